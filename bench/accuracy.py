@@ -34,16 +34,22 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from labtool.estimation import endpoints, four_param, ml, paper, rls, velocity  # noqa: E402
 from labtool.estimation.crlb import cramer_rao  # noqa: E402
 from labtool.estimation.identifiability import motion_summary  # noqa: E402
-from labtool.estimation.synthetic import Segment, SyntheticConfig, endpoint_session, simulate_segments  # noqa: E402
+from labtool.estimation.methods import endpoints, four_param, ml, paper, rls, velocity  # noqa: E402
 from labtool.estimation.tracks import angles_from_counts, angles_from_speeds, build_tracks  # noqa: E402
-from labtool.model import Params, load_profile  # noqa: E402
-from labtool.paths import make_path  # noqa: E402
-from labtool.session import load  # noqa: E402
-from labtool.simulation import SimulationConfig, simulate_session  # noqa: E402
-from labtool.validation import validate  # noqa: E402
+from labtool.estimation.validation import validate  # noqa: E402
+from labtool.kinematics.params import Params  # noqa: E402
+from labtool.kinematics.profiles import load_profile  # noqa: E402
+from labtool.planning.paths import make_path  # noqa: E402
+from labtool.session.reader import load  # noqa: E402
+from labtool.simulation.segments import (  # noqa: E402
+    Segment,
+    SyntheticConfig,
+    endpoint_session,
+    simulate_segments,
+)
+from labtool.simulation.sessions import SimulationConfig, simulate_session  # noqa: E402
 
 NOMINAL = np.array([0.008, 0.008, 0.053])
 NAMES = ("r_right", "r_left", "wheelbase")

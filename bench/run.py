@@ -20,12 +20,12 @@ from pathlib import Path
 
 import numpy as np
 
-from labtool.experiment import Experiment, RunConfig
-from labtool.model import load_profile
-from labtool.plan import phase_plans
-from labtool.recording import open_session
-from labtool.rig import open_rig
-from labtool.session import load
+from labtool.capture.engine import Experiment, RunConfig
+from labtool.capture.recording import open_session
+from labtool.capture.rig import open_rig
+from labtool.kinematics.profiles import load_profile
+from labtool.planning.choice import phase_plans
+from labtool.session.reader import load
 
 
 def one_run(folder: Path, *, realtime: bool, ident: float, val: float, size: tuple[int, int]) -> dict:

@@ -24,10 +24,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from labtool.estimation import estimate_session, four_param, ml, paper, rls  # noqa: E402
-from labtool.estimation.session_results import _plan  # noqa: E402
-from labtool.session import load  # noqa: E402
-from labtool.simulation import SimulationConfig, simulate_session  # noqa: E402
+from labtool.estimation import estimate_session  # noqa: E402
+from labtool.estimation.methods import four_param, ml, paper, rls  # noqa: E402
+from labtool.estimation.pipeline import _plan  # noqa: E402
+from labtool.session.reader import load  # noqa: E402
+from labtool.simulation.sessions import SimulationConfig, simulate_session  # noqa: E402
 
 OUT = ROOT / "bench" / "out" / "speed"
 LABTOOL = ROOT / ".venv" / "bin" / "labtool"

@@ -33,7 +33,7 @@ from drivers.sim.camera import (
     render_plane,
 )
 from drivers.sim.world import World
-from labtool.sync import estimate_time_offset
+from labtool.estimation.sync import estimate_time_offset
 from labtool.vision.calibration import Chessboard, calibrate_intrinsics, detect_board, floor_from_view
 from labtool.vision.camera_model import CameraModel
 from labtool.vision.tracker import MarkerGeometry, Tracker, poses_from_pixels

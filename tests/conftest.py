@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from labtool.simulation import SimulationConfig, simulate_session
+from labtool.simulation.sessions import SimulationConfig, simulate_session
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 FOREIGN_SESSION = SHARED / "examples" / "foreign-session"

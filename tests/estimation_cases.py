@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from labtool.estimation.synthetic import Segment, SyntheticConfig, simulate_segments
-from labtool.model import Params
-from labtool.paths import SpeedSchedule
+from labtool.kinematics.params import Params
+from labtool.planning.paths import SpeedSchedule
+from labtool.simulation.segments import Segment, SyntheticConfig, simulate_segments
 
 Rows = list[list[str]]
 

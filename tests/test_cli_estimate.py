@@ -11,8 +11,9 @@ import pytest
 from estimation_cases import swap_wheel_columns
 
 from labtool.cli import main
-from labtool.session import RESULTS, load
-from labtool.simulation import SimulationConfig, simulate_session
+from labtool.session.format import RESULTS
+from labtool.session.reader import load
+from labtool.simulation.sessions import SimulationConfig, simulate_session
 
 PARAMS = ("r_right", "r_left", "wheelbase")
 

@@ -10,12 +10,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from labtool.estimation import ml, paper
 from labtool.estimation.crlb import cramer_rao
+from labtool.estimation.methods import ml, paper
 from labtool.estimation.tracks import angles_from_counts, build_tracks
-from labtool.model import Params
-from labtool.session import load
-from labtool.simulation import SimulationConfig, simulate_session
+from labtool.kinematics.params import Params
+from labtool.session.reader import load
+from labtool.simulation.sessions import SimulationConfig, simulate_session
 
 RUNS = 16
 

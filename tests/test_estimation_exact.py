@@ -14,13 +14,14 @@ import numpy as np
 import pytest
 from estimation_cases import TRUE, noise_free
 
-from labtool.estimation import endpoints, estimate_session, paper, rls, velocity
-from labtool.estimation.synthetic import Segment, SyntheticConfig, endpoint_session, simulate_segments
+from labtool.estimation import estimate_session
+from labtool.estimation.methods import endpoints, paper, rls, velocity
 from labtool.estimation.tracks import angles_from_counts, angles_from_speeds, build_tracks
-from labtool.model import load_profile
-from labtool.paths import make_path
-from labtool.session import load
-from labtool.simulation import SimulationConfig, simulate_session
+from labtool.kinematics.profiles import load_profile
+from labtool.planning.paths import make_path
+from labtool.session.reader import load
+from labtool.simulation.segments import Segment, SyntheticConfig, endpoint_session, simulate_segments
+from labtool.simulation.sessions import SimulationConfig, simulate_session
 
 LIMIT = 2e-4  # 0.02 %
 

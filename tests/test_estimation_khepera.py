@@ -17,10 +17,10 @@ import pytest
 from estimation_cases import KHEPERA_TABLE1
 
 from labtool.estimation import estimate_session
-from labtool.estimation.synthetic import Segment, SyntheticConfig, simulate_segments
-from labtool.model import load_profile
-from labtool.paths import make_path
-from labtool.session import load
+from labtool.kinematics.profiles import load_profile
+from labtool.planning.paths import make_path
+from labtool.session.reader import load
+from labtool.simulation.segments import Segment, SyntheticConfig, simulate_segments
 
 
 def _khepera(tmp_path: Path, name: str, **config: object) -> Path:

@@ -8,10 +8,11 @@ import numpy as np
 import pytest
 from estimation_cases import TRUE
 
-from labtool.estimation import rls
+from labtool.estimation.methods import rls
 from labtool.estimation.tracks import angles_from_counts, build_tracks
-from labtool.session import EncoderData, SessionData, load
-from labtool.simulation import SimulationConfig, simulate_session
+from labtool.session.data import EncoderData, SessionData
+from labtool.session.reader import load
+from labtool.simulation.sessions import SimulationConfig, simulate_session
 
 
 @pytest.fixture(scope="module")

@@ -17,14 +17,15 @@ from estimation_cases import (
     swap_wheel_columns,
 )
 
-from labtool.estimation import estimate_session, paper
+from labtool.estimation import estimate_session
+from labtool.estimation.methods import paper
 from labtool.estimation.stats import params_from_alphas
-from labtool.estimation.synthetic import spin, straight
 from labtool.estimation.tracks import Track, angles_from_counts, build_tracks
-from labtool.model import load_profile
-from labtool.paths import make_path
-from labtool.session import load
-from labtool.simulation import SimulationConfig, simulate_session
+from labtool.kinematics.profiles import load_profile
+from labtool.planning.paths import make_path
+from labtool.session.reader import load
+from labtool.simulation.segments import spin, straight
+from labtool.simulation.sessions import SimulationConfig, simulate_session
 
 
 def _session(tmp_path: Path, name: str = "s", **config: object) -> Path:

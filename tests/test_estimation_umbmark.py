@@ -9,8 +9,8 @@ import pytest
 from estimation_cases import TRUE
 
 from labtool.estimation import estimate_session
-from labtool.estimation.synthetic import SyntheticConfig, umbmark_session
-from labtool.session import load
+from labtool.session.reader import load
+from labtool.simulation.segments import SyntheticConfig, umbmark_session
 
 
 @pytest.fixture(scope="module")
@@ -45,7 +45,7 @@ def test_square_sessions_also_run_the_trajectory_methods(squares) -> None:
 
 def test_umbmark_needs_both_directions(tmp_path: Path) -> None:
     from labtool.errors import NotIdentifiable
-    from labtool.estimation import umbmark
+    from labtool.estimation.methods import umbmark
     from labtool.estimation.tracks import angles_from_counts
 
     data = load(umbmark_session(tmp_path / "one", SyntheticConfig(seed=1), runs=1))

@@ -12,14 +12,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from labtool.arena import Arena
+from labtool.capture.engine import Experiment, PhasePlan, Progress, RunConfig
+from labtool.capture.rig import open_rig
 from labtool.estimation import estimate_session
-from labtool.experiment import Experiment, PhasePlan, Progress, RunConfig
-from labtool.model import Params, load_profile
-from labtool.paths import make_path
-from labtool.plan import phase_plans
-from labtool.rig import open_rig
-from labtool.session import Writer, load
+from labtool.kinematics.params import Params
+from labtool.kinematics.profiles import load_profile
+from labtool.planning.arena import Arena
+from labtool.planning.choice import phase_plans
+from labtool.planning.paths import make_path
+from labtool.session.reader import load
+from labtool.session.writer import Writer
 
 PROFILE = load_profile("khepera2")
 SMALL = (640, 480)
@@ -293,8 +295,8 @@ def test_a_simulated_run_tracks_through_the_calibration_it_is_given(tmp_path, ca
     high in the calibration makes every length, and so both radii, 1 % too large."""
     import json
 
+    from labtool.capture.rig import camera_model_of, sim_pinhole
     from labtool.cli import main
-    from labtool.rig import camera_model_of, sim_pinhole
 
     true_model = camera_model_of(sim_pinhole(SMALL), 0.035)
     d = true_model.to_dict()

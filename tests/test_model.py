@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from labtool.errors import BadInput
-from labtool.model import Params, load_profile
+from labtool.kinematics.params import Params
+from labtool.kinematics.profiles import load_profile
 
 
 def test_alphas_and_back():

@@ -3,8 +3,8 @@ import math
 import numpy as np
 import pytest
 
-from labtool.model import Params
-from labtool.odometry import dead_reckon, dead_reckon_counts, integrate
+from labtool.kinematics.odometry import dead_reckon, dead_reckon_counts, integrate
+from labtool.kinematics.params import Params
 
 P = Params(0.00795, 0.00803, 0.0542)
 

@@ -3,9 +3,9 @@ import math
 import numpy as np
 import pytest
 
-from labtool.arena import Arena
-from labtool.model import load_profile
-from labtool.paths import (
+from labtool.kinematics.profiles import load_profile
+from labtool.planning.arena import Arena
+from labtool.planning.paths import (
     CLOSED_LOOP_KINDS,
     OperatorDrive,
     PathRejected,

@@ -11,13 +11,13 @@ import cv2
 import numpy as np
 import pytest
 
+from labtool.capture.engine import Experiment, RunConfig
+from labtool.capture.recording import open_session
+from labtool.capture.rig import open_rig, sim_pinhole
 from labtool.cli import main
-from labtool.experiment import Experiment, RunConfig
-from labtool.model import load_profile
-from labtool.plan import phase_plans
-from labtool.recording import open_session
-from labtool.rig import open_rig, sim_pinhole
-from labtool.session import load
+from labtool.kinematics.profiles import load_profile
+from labtool.planning.choice import phase_plans
+from labtool.session.reader import load
 from labtool.vision.camera_model import CameraModel
 
 PROFILE = load_profile("khepera2")

@@ -17,7 +17,9 @@ import pytest
 
 from labtool.cli import main
 from labtool.errors import SessionError, SessionWriteError
-from labtool.session import Writer, list_sessions, load, read_manifest
+from labtool.session.listing import list_sessions
+from labtool.session.reader import load, read_manifest
+from labtool.session.writer import Writer
 
 ROBOT = {
     "model": "khepera2",
@@ -198,7 +200,7 @@ def test_full_disk_is_a_typed_error_and_keeps_what_was_written(tmp_path):
 KILL_SCRIPT = textwrap.dedent(
     """
     import sys, time
-    from labtool.session import Writer
+    from labtool.session.writer import Writer
     robot = {"ticks_per_rev": 600, "nominal": {"r_right": 0.008, "r_left": 0.008, "wheelbase": 0.053}}
     w = Writer(sys.argv[1], robot=robot)
     t0 = time.monotonic()

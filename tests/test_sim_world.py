@@ -10,10 +10,10 @@ import pytest
 
 from drivers.sim.world import World, WorldParams, wrap_int32
 from labtool.cli import main
-from labtool.model import Params
-from labtool.odometry import dead_reckon_counts
-from labtool.session import load
-from labtool.sync import interpolate_counts
+from labtool.estimation.sync import interpolate_counts
+from labtool.kinematics.odometry import dead_reckon_counts
+from labtool.kinematics.params import Params
+from labtool.session.reader import load
 
 TRUE = WorldParams(r_right=0.00795, r_left=0.00803, wheelbase=0.0542)
 

@@ -1,4 +1,4 @@
-"""labtool.sync: counts at camera times, link-delay correction, and the camera time offset."""
+"""labtool.estimation.sync: counts at camera times, link-delay correction, and the camera time offset."""
 
 from __future__ import annotations
 
@@ -10,7 +10,12 @@ import pytest
 from drivers.sim.camera import LedMarker, PinholeCamera, SimCamera
 from drivers.sim.world import World
 from labtool.errors import NotIdentifiable
-from labtool.sync import correct_link_delay, estimate_time_offset, interpolate_counts, usable_intervals
+from labtool.estimation.sync import (
+    correct_link_delay,
+    estimate_time_offset,
+    interpolate_counts,
+    usable_intervals,
+)
 from labtool.vision.camera_model import CameraModel
 from labtool.vision.tracker import MarkerGeometry, Tracker
 

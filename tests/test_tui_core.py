@@ -14,19 +14,27 @@ import pytest
 from tui_pilot import RESULTS
 
 from drivers.clock import SimulatedClock
-from labtool.arena import Arena
+from labtool.capture.engine import (
+    EncoderSample,
+    Finished,
+    PhaseEnded,
+    PhaseStarted,
+    PoseSample,
+    Progress,
+)
 from labtool.errors import BadInput, CameraFailure
-from labtool.experiment import EncoderSample, Finished, PhaseEnded, PhaseStarted, PoseSample, Progress
-from labtool.model import Params, load_profile
-from labtool.odometry import dead_reckon_counts
-from labtool.paths import PathRejected, make_path, predict
-from labtool.plan import phase_plans
-from labtool.planning import planned_bound, predict_phases
-from labtool.playback import Playback, session_events
-from labtool.session import load
+from labtool.export.tables import parameter_rows, validation_rows
+from labtool.kinematics.odometry import dead_reckon_counts
+from labtool.kinematics.params import Params
+from labtool.kinematics.profiles import load_profile
+from labtool.planning.arena import Arena
+from labtool.planning.bound import planned_bound, predict_phases
+from labtool.planning.choice import phase_plans
+from labtool.planning.paths import PathRejected, make_path, predict
+from labtool.session.playback import Playback, session_events
+from labtool.session.reader import load
 from labtool.tui.bridge import EngineBridge, LiveRls
 from labtool.tui.choices import CalibrationWork
-from labtool.tui.format import parameter_rows, validation_rows
 from labtool.tui.lab import grab_frame, load_profile_file, load_views, save_profile
 from labtool.tui.run_model import RunModel
 from labtool.tui.state import RunHandle

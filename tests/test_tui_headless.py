@@ -48,15 +48,18 @@ def test_the_core_and_every_headless_command_import_without_textual(tmp_path):
     out = _python(
         """
         import contextlib, io
-        import labtool.cli, labtool.experiment, labtool.session, labtool.rig, labtool.recording
-        import labtool.estimation, labtool.validation, labtool.playback, labtool.planning
+        import importlib, pkgutil
+        import labtool
+        for info in pkgutil.walk_packages(labtool.__path__, "labtool."):
+            if not info.name.startswith(("labtool.tui.", "labtool.__main__")):
+                importlib.import_module(info.name)
         from labtool.estimation import estimate_session
         from labtool.cli import COMMAND_MODULES, build_parser, main
         build_parser()  # imports every command module
         for name in COMMAND_MODULES:
             assert f"labtool.commands.{name}" in sys.modules, name
         # The plain parts of the TUI package are core code too: no Textual in them either.
-        import labtool.tui.lab, labtool.tui.format, labtool.tui.run_model, labtool.tui.state
+        import labtool.tui.lab, labtool.export.tables, labtool.tui.run_model, labtool.tui.state
         help_text = io.StringIO()
         with contextlib.redirect_stdout(help_text), contextlib.suppress(SystemExit):
             main(["--help"])
@@ -102,7 +105,7 @@ def test_the_demo_without_a_terminal_runs_the_experiment_headless(tmp_path):
     assert "method" in out.stdout and "r_right mm" in out.stdout and "ml" in out.stdout  # the result table
     (folder,) = list((tmp_path / "demo-sessions").iterdir())
     assert folder.name.endswith("-demo")
-    from labtool.session import load
+    from labtool.session.reader import load
 
     data = load(folder)
     assert data.status == "complete" and data.phase_names == ("identification", "validation")

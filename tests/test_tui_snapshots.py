@@ -19,10 +19,11 @@ import pytest
 from textual.pilot import Pilot
 from tui_pilot import RESULTS, at_step, until
 
-from labtool.experiment import PoseSample
-from labtool.model import Params, RobotProfile
-from labtool.simulation import DEFAULT_TRUE as TRUTH
-from labtool.simulation import SimulationConfig, simulate_session
+from labtool.capture.engine import PoseSample
+from labtool.kinematics.params import Params
+from labtool.kinematics.profiles import RobotProfile
+from labtool.simulation.sessions import DEFAULT_TRUE as TRUTH
+from labtool.simulation.sessions import SimulationConfig, simulate_session
 from labtool.tui.app import LabtoolApp
 
 SIZE = (100, 30)

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import pytest
 
-from labtool.session import load
+from labtool.session.reader import load
 
 TMUX = shutil.which("tmux")
 LABTOOL = Path(sys.executable).with_name("labtool")

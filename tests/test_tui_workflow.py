@@ -15,8 +15,8 @@ import pytest
 from textual.widgets import DataTable, Input
 from tui_pilot import at_step, screen_text, sync, until
 
-from labtool.model import load_profile
-from labtool.session import load
+from labtool.kinematics.profiles import load_profile
+from labtool.session.reader import load
 from labtool.tui.app import LabtoolApp
 from labtool.vision.camera_model import CameraModel
 

@@ -10,10 +10,10 @@ from estimation_cases import TRUE
 
 from labtool.errors import SessionError
 from labtool.estimation import estimate_session
-from labtool.model import Params
-from labtool.session import load
-from labtool.simulation import SimulationConfig, simulate_session
-from labtool.validation import validate
+from labtool.estimation.validation import validate
+from labtool.kinematics.params import Params
+from labtool.session.reader import load
+from labtool.simulation.sessions import SimulationConfig, simulate_session
 
 
 @pytest.fixture(scope="module")

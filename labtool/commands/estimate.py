@@ -44,7 +44,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from labtool.estimation import estimate_session
-    from labtool.session import load
+    from labtool.session.reader import load
 
     started = time.perf_counter()
     data = load(args.session)
@@ -61,7 +61,7 @@ def publish(results: Any, folder: Path, *, as_json: bool, extra: dict[str, Any] 
 
     Shared by `estimate`, `replay` and `run`, so that all three print and save the same thing.
     """
-    from labtool.session import write_results
+    from labtool.session.writer import write_results
 
     obj = results.to_json()
     if extra:

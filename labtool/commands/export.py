@@ -1,6 +1,6 @@
 """`labtool export SESSION --format FORMAT [--out PATH]`: the calibration in the form another tool reads.
 
-The formats and the writing live in `labtool.export`; this is the command line.
+The formats and the writing live in `labtool.export.formats`; this is the command line.
 """
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 from labtool.errors import BadInput
-from labtool.export import FORMATS, export, load_results, ros_yaml_text
+from labtool.export.formats import FORMATS, export, load_results, ros_yaml_text
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -11,7 +11,7 @@ import argparse
 import json
 from pathlib import Path
 
-from labtool.session import load
+from labtool.session.reader import load
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -21,7 +21,7 @@ from drivers.sim.khepera import RECOVERABLE_FAULTS, LinkModel, SimulatedKhepera
 from drivers.sim.khepera_servers import PtyServer, TcpServer
 from drivers.sim.world import World, WorldParams
 from labtool.errors import BadInput, RobotFailure
-from labtool.model import Params
+from labtool.kinematics.params import Params
 from protocols.khepera import BAUD_RATES
 
 

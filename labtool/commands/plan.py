@@ -16,11 +16,11 @@ import math
 from pathlib import Path
 from typing import Any
 
-from labtool.arena import Arena
 from labtool.errors import CheckFailed
-from labtool.model import load_profile
-from labtool.paths import PATH_KINDS, PathRejected, check_path, make_path
-from labtool.planning import DEFAULT_SIGMA_THETA, DEFAULT_SIGMA_XY, planned_bound
+from labtool.kinematics.profiles import load_profile
+from labtool.planning.arena import Arena
+from labtool.planning.bound import DEFAULT_SIGMA_THETA, DEFAULT_SIGMA_XY, planned_bound
+from labtool.planning.paths import PATH_KINDS, PathRejected, check_path, make_path
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -55,7 +55,7 @@ def _arena(calibration: Path | None) -> tuple[Arena, str]:
         camera = CameraModel.load(calibration)
         height = camera.marker_height or 0.0
         return Arena.from_camera(camera, height), str(calibration)
-    from labtool.rig import camera_model_of, sim_pinhole
+    from labtool.capture.rig import camera_model_of, sim_pinhole
 
     return Arena.from_camera(camera_model_of(sim_pinhole(), 0.035), 0.035), "simulated camera"
 

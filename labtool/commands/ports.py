@@ -14,8 +14,8 @@ import sys
 from serial.tools import list_ports
 
 from drivers.khepera import DEFAULT_BAUD, KheperaII
+from labtool.capture.device_errors import robot_failures
 from labtool.errors import BadInput
-from labtool.robot_errors import robot_failures
 from protocols.khepera import BAUD_RATES
 
 

@@ -34,8 +34,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from labtool.commands.estimate import publish
     from labtool.estimation import estimate_session
-    from labtool.replay import load_calibration, retrack
-    from labtool.session import load
+    from labtool.session.reader import load
+    from labtool.vision.retrack import load_calibration, retrack
 
     if args.calibration is not None and not args.retrack:
         raise BadInput("--calibration is for re-tracking: add --retrack")

@@ -12,13 +12,22 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
+from labtool.capture.engine import (
+    DRIVE_MODES,
+    Experiment,
+    Finished,
+    Notice,
+    PhaseStarted,
+    Progress,
+    RunConfig,
+)
+from labtool.capture.recording import open_session
+from labtool.capture.rig import open_rig
 from labtool.errors import BadInput
-from labtool.experiment import DRIVE_MODES, Experiment, Finished, Notice, PhaseStarted, Progress, RunConfig
-from labtool.model import Params, load_profile
-from labtool.paths import PATH_KINDS
-from labtool.plan import PathPlan
-from labtool.recording import open_session
-from labtool.rig import open_rig
+from labtool.kinematics.params import Params
+from labtool.kinematics.profiles import load_profile
+from labtool.planning.choice import PathPlan
+from labtool.planning.paths import PATH_KINDS
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -209,6 +218,6 @@ def _report(folder: Path, as_json: bool) -> int:
     """Estimate and validate the fresh session, as `labtool estimate` would."""
     from labtool.commands.estimate import publish
     from labtool.estimation import estimate_session
-    from labtool.session import load
+    from labtool.session.reader import load
 
     return publish(estimate_session(load(folder)), folder, as_json=as_json)

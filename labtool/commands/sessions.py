@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from labtool.session import list_sessions
+from labtool.session.listing import list_sessions
 
 DEFAULT_ROOT = Path("sessions")
 

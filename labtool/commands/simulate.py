@@ -9,9 +9,9 @@ import time
 from pathlib import Path
 
 from labtool.errors import BadInput
-from labtool.model import Params
-from labtool.paths import PATH_KINDS
-from labtool.simulation import DEFAULT_TRUE, SimulationConfig, simulate_session
+from labtool.kinematics.params import Params
+from labtool.planning.paths import PATH_KINDS
+from labtool.simulation.sessions import DEFAULT_TRUE, SimulationConfig, simulate_session
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -13,9 +13,9 @@ import sys
 from datetime import UTC, datetime
 from pathlib import Path
 
+from labtool.capture.recording import DEFAULT_ROOT
 from labtool.errors import BadInput
-from labtool.recording import DEFAULT_ROOT
-from labtool.session import make_session_id
+from labtool.session.format import make_session_id
 
 # The demo experiment, shared by the app's --demo defaults and the headless fallback.
 DEMO_RUN = (

@@ -12,7 +12,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from labtool.model import Params
+from labtool.kinematics.params import Params
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -32,8 +32,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from labtool.session import load
-    from labtool.validation import validate, validation_phase
+    from labtool.estimation.validation import validate, validation_phase
+    from labtool.session.reader import load
 
     data = load(args.session)
     phase = validation_phase(data, args.phase)

@@ -1,11 +1,12 @@
 """Estimation of the odometric parameters (r_right, r_left, wheelbase) from a session.
 
-`estimate_session` is the entry point; each method is a module: `paper`,
-`endpoints`, `velocity`, `four_param`, `ml`, `rls`, `umbmark`. See
+`estimate_session` (in `pipeline`) is the entry point; each method is a module of
+`methods/`, and the helpers they share (tracks, stats, trajectory, crlb,
+identifiability, checks, sync, validation) sit beside the pipeline. See
 docs/estimation.md for the methods, the choices made and how to read them.
 
-The names below are loaded on first use, so that `labtool.validation` (which
-the entry point calls) can import the estimation helpers it shares.
+Imports `labtool.kinematics` and `labtool.session`; never `capture`, `tui` or `commands`.
+The names below are loaded on first use, so that importing a helper does not load the pipeline.
 """
 
 from __future__ import annotations
@@ -17,9 +18,9 @@ __all__ = ["METHODS", "Estimate", "FourParamEstimate", "SessionResults", "estima
 
 def __getattr__(name: str) -> Any:
     if name in ("METHODS", "SessionResults", "estimate_session"):
-        from labtool.estimation import session_results
+        from labtool.estimation import pipeline
 
-        return getattr(session_results, name)
+        return getattr(pipeline, name)
     if name in ("Estimate", "FourParamEstimate"):
         from labtool.estimation import result
 

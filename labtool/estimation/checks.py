@@ -22,7 +22,7 @@ import numpy as np
 
 from labtool.estimation.result import FourParamEstimate
 from labtool.estimation.tracks import TrackSet
-from labtool.model import Params
+from labtool.kinematics.params import Params
 
 SIGNIFICANT = 4.0
 PLAUSIBLE = 0.3  # an estimate this far (relative) from nominal is worth a warning about units

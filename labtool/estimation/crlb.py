@@ -17,7 +17,7 @@ import numpy as np
 
 from labtool.estimation.tracks import Track
 from labtool.estimation.trajectory import TrajectoryModel, normal_equations
-from labtool.model import Params
+from labtool.kinematics.params import Params
 
 
 @dataclass

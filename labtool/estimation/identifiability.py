@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from labtool.model import Params
+from labtool.kinematics.params import Params
 
 CONDITION_LIMIT = 75.0
 CONDITION_WARN = 30.0

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from labtool.estimation.stats import Z95
-from labtool.model import PARAM_NAMES, Params
+from labtool.kinematics.params import PARAM_NAMES, Params
 
 
 def jsonable(value: Any) -> Any:

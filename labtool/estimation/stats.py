@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from labtool.model import Params
+from labtool.kinematics.params import Params
 
 Z95 = 1.959963984540054  # two-sided 95 % normal quantile
 

@@ -3,7 +3,7 @@
 A *track* is a stretch of one phase in which the encoder stream has no gap and
 the camera headings can be unwrapped without doubt. Estimators never see raw
 rows: poses whose status is not ``ok`` are dropped, encoder gaps split tracks
-(a gap is never bridged, as `labtool.sync.interpolate_counts` promises), and
+(a gap is never bridged, as `labtool.estimation.sync.interpolate_counts` promises), and
 wheel angles are interpolated at the camera times.
 
 Headings are unwrapped *with the encoders*: the tracker's heading minus the
@@ -25,10 +25,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from labtool.estimation.stats import moving_median
-from labtool.model import Params
-from labtool.odometry import wheel_angles
-from labtool.session import EncoderData, Phase, SessionData
-from labtool.sync import interpolate_counts
+from labtool.estimation.sync import interpolate_counts
+from labtool.kinematics.odometry import wheel_angles
+from labtool.kinematics.params import Params
+from labtool.session.data import EncoderData, Phase, SessionData
 
 DEFAULT_MAX_GAP = 0.25  # s; the default of interpolate_counts, written down once here
 MIN_TRACK_POSES = 5

@@ -2,7 +2,7 @@
 
 Camera times are inserted into the encoder grid (wheel angles interpolated
 linearly, i.e. constant wheel speed between encoder readings) and the union
-grid is dead-reckoned with `labtool.odometry`, whose exact arc update makes
+grid is dead-reckoned with `labtool.kinematics.odometry`, whose exact arc update makes
 the pose at a camera time the exact partial arc of its encoder interval.
 
 The Jacobian with respect to (r_right, r_left, wheelbase) is analytic and
@@ -19,8 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from labtool.estimation.tracks import Track, wrap_angle
-from labtool.model import Params
-from labtool.odometry import increments, integrate
+from labtool.kinematics.odometry import increments, integrate
+from labtool.kinematics.params import Params
 
 
 @dataclass(frozen=True)

@@ -3,7 +3,7 @@
 Structure (after harlequin and posting, shared/DESIGN.md): the screens only
 show and ask; the device, engine and estimation work runs in thread workers
 that never touch a widget and report back in typed messages
-(`labtool.tui.messages`); the core (`labtool.experiment`, `labtool.session`,
+(`labtool.tui.messages`); the core (`labtool.capture.engine`, `labtool.session`,
 `labtool.estimation`) knows nothing of Textual. Runs and replays belong to
 the app, not to a screen, so the operator can look at any step while the
 robot drives; Space or Escape on the Run step, the command palette, `q`, a
@@ -28,10 +28,11 @@ from textual.app import App, ScreenStackError, SystemCommand
 from textual.binding import Binding, BindingType
 from textual.screen import Screen
 
+from labtool.capture.recording import DEFAULT_ROOT
 from labtool.errors import LabtoolError
-from labtool.model import RobotProfile, load_profile
-from labtool.recording import DEFAULT_ROOT
-from labtool.session import load, write_results
+from labtool.kinematics.profiles import RobotProfile, load_profile
+from labtool.session.reader import load
+from labtool.session.writer import write_results
 from labtool.tui.choices import PathChoice
 from labtool.tui.messages import (
     EstimatesReady,
@@ -48,8 +49,8 @@ from labtool.tui.state import LabState, RunHandle
 from labtool.tui.widgets.step_bar import STEP_NAMES, STEPS
 
 if TYPE_CHECKING:
-    from labtool.experiment import Experiment, PhasePlan
-    from labtool.paths import OperatorDrive
+    from labtool.capture.engine import Experiment, PhasePlan
+    from labtool.planning.paths import OperatorDrive
     from labtool.tui.bridge import EngineBridge
     from labtool.tui.choices import CameraChoice, RobotChoice
 
@@ -66,9 +67,9 @@ STEP_SCREENS = {
 WARM_UP = (
     "labtool.tui.lab",
     "labtool.tui.bridge",
-    "labtool.playback",
-    "labtool.planning",
-    "labtool.estimation.session_results",
+    "labtool.session.playback",
+    "labtool.planning.bound",
+    "labtool.estimation.pipeline",
     "labtool.tui.screens.help",
     *(target.split(":")[0] for target in STEP_SCREENS.values()),
 )
@@ -283,7 +284,7 @@ class LabtoolApp(App[int]):
         except LabtoolError as exc:
             self.report_failure(WorkFailed("run", str(exc)))
             return
-        from labtool.paths import OperatorDrive
+        from labtool.planning.paths import OperatorDrive
 
         self._drives = [p.schedule for p in plans if isinstance(p.schedule, OperatorDrive)]
         if (calibration := self.steps.get("camera")) is not None:
@@ -367,7 +368,7 @@ class LabtoolApp(App[int]):
 
     @work(thread=True, group="run")
     def _replay_worker(self, handle: RunHandle, folder: Path, speed: float | None) -> None:
-        from labtool.playback import Playback
+        from labtool.session.playback import Playback
 
         bridge = self._bridge()
         try:

@@ -22,7 +22,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from labtool.experiment import (
+from labtool.capture.engine import (
     EncoderSample,
     Event,
     Finished,
@@ -32,8 +32,9 @@ from labtool.experiment import (
     PoseSample,
     Progress,
 )
-from labtool.model import Params, RobotProfile
-from labtool.odometry import increments, integrate, wheel_angles
+from labtool.kinematics.odometry import increments, integrate, wheel_angles
+from labtool.kinematics.params import Params
+from labtool.kinematics.profiles import RobotProfile
 from labtool.tui.messages import RunBatch
 
 
@@ -46,14 +47,16 @@ class LiveEstimator(Protocol):
 
 
 class LiveRls:
-    """The recursive estimator of `labtool.estimation.rls` on the identification phase (Fig. 4).
+    """The recursive estimator of `labtool.estimation.methods.rls` on the identification phase (Fig. 4).
 
     Only the identification phase is fed, as the batch estimators use only
     it: the validation path must stay data the estimate never saw.
     """
 
     def __init__(self, profile: RobotProfile, phase: str = "identification") -> None:
-        from labtool.estimation.rls import RecursiveEstimator  # scipy: not at start-up (bench/tui_startup.py)
+        from labtool.estimation.methods.rls import (
+            RecursiveEstimator,
+        )  # scipy: not at start-up (bench/tui_startup.py)
 
         self.rls = RecursiveEstimator(
             ticks_per_rev=profile.ticks_per_rev, nominal=profile.nominal, keep_history=False

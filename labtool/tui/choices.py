@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from drivers.khepera import DEFAULT_BAUD
-from labtool.plan import PathPlan
+from labtool.planning.choice import PathPlan
 
 if TYPE_CHECKING:
     from labtool.vision.calibration import BoardView, Chessboard, FloorCalibration, IntrinsicCalibration

@@ -25,14 +25,16 @@ from drivers.sim.camera import (
     calibration_poses,
     render_plane,
 )
-from labtool.arena import Arena
+from labtool.capture.device_errors import robot_failures
+from labtool.capture.engine import Experiment, PhasePlan, RunConfig, RunOutcome, Subscriber
+from labtool.capture.recording import open_session
+from labtool.capture.rig import Rig, camera_model_of, open_rig, sim_pinhole
 from labtool.errors import BadInput, CameraFailure
-from labtool.experiment import Experiment, PhasePlan, RunConfig, RunOutcome, Subscriber
-from labtool.model import Params, RobotProfile
-from labtool.recording import open_session
-from labtool.rig import Rig, camera_model_of, open_rig, sim_pinhole
-from labtool.robot_errors import robot_failures
-from labtool.session import load, write_results
+from labtool.kinematics.params import Params
+from labtool.kinematics.profiles import RobotProfile
+from labtool.planning.arena import Arena
+from labtool.session.reader import load
+from labtool.session.writer import write_results
 from labtool.tui.choices import CalibrationWork, CameraChoice, RobotChoice
 from labtool.vision.calibration import (
     BoardView,
@@ -310,6 +312,6 @@ def analyse_session(folder: Path) -> tuple[dict[str, Any], dict[str, Any] | None
 
 def export_session(folder: Path, fmt: str) -> Path:
     """Write one of `labtool export`'s formats into the session folder; the path written."""
-    from labtool.export import export  # matplotlib and scipy.io: only when asked
+    from labtool.export.formats import export  # matplotlib and scipy.io: only when asked
 
     return export(folder, fmt)

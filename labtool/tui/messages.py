@@ -11,9 +11,9 @@ from textual.message import Message
 from labtool.errors import LabtoolError
 
 if TYPE_CHECKING:  # annotations only: the first screen must not wait for OpenCV and SciPy
-    from labtool.experiment import Finished, Notice, PhaseEnded, PhaseStarted, Progress, RunOutcome
-    from labtool.model import Params
-    from labtool.paths import Prediction
+    from labtool.capture.engine import Finished, Notice, PhaseEnded, PhaseStarted, Progress, RunOutcome
+    from labtool.kinematics.params import Params
+    from labtool.planning.paths import Prediction
     from labtool.vision.calibration import FloorCalibration, IntrinsicCalibration
     from labtool.vision.tracker import TrackResult
 

@@ -11,10 +11,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from labtool.arena import Arena
+from labtool.planning.arena import Arena
 
 if TYPE_CHECKING:  # the model itself is plain Python, testable without Textual
-    from labtool.experiment import Notice, Progress
+    from labtool.capture.engine import Notice, Progress
     from labtool.tui.messages import RunBatch
 
 
@@ -53,7 +53,7 @@ class RunModel:
 
     def apply(self, batch: RunBatch) -> list[Notice]:
         """Take in one batch; returns its notices (for the app to show)."""
-        from labtool.experiment import PhaseEnded, PhaseStarted
+        from labtool.capture.engine import PhaseEnded, PhaseStarted
 
         if self.status == "starting":
             self.status = "recording"

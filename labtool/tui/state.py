@@ -12,7 +12,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from labtool.model import Params, RobotProfile
+from labtool.kinematics.params import Params
+from labtool.kinematics.profiles import RobotProfile
 from labtool.tui.choices import CalibrationWork, CameraChoice, PathChoice, RobotChoice
 from labtool.tui.run_model import RunModel
 

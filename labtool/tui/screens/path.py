@@ -17,12 +17,12 @@ from textual.containers import Horizontal, Vertical
 from textual.timer import Timer
 from textual.widgets import Button, Checkbox, Input, Label, Select, Static
 
-from labtool.arena import Arena
 from labtool.errors import BadInput, LabtoolError
-from labtool.model import RobotProfile
-from labtool.paths import CLOSED_LOOP_KINDS, PATH_KINDS, PathRejected
-from labtool.plan import OPERATOR
-from labtool.planning import planned_bound, predict_phases
+from labtool.kinematics.profiles import RobotProfile
+from labtool.planning.arena import Arena
+from labtool.planning.bound import planned_bound, predict_phases
+from labtool.planning.choice import OPERATOR
+from labtool.planning.paths import CLOSED_LOOP_KINDS, PATH_KINDS, PathRejected
 from labtool.tui.choices import PathChoice
 from labtool.tui.lab import arena_for
 from labtool.tui.messages import PathPreviewed

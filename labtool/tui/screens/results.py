@@ -10,7 +10,7 @@ from textual.binding import Binding, BindingType
 from textual.containers import Horizontal
 from textual.widgets import Button, DataTable, Label, Static
 
-from labtool.tui.format import (
+from labtool.export.tables import (
     PARAMETER_HEADER,
     VALIDATION_HEADER,
     identifiability_line,

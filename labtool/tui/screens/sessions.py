@@ -11,8 +11,8 @@ from textual.binding import Binding, BindingType
 from textual.containers import Horizontal
 from textual.widgets import Button, DataTable, Input, Label, Static
 
-from labtool.session import SessionSummary, list_sessions
-from labtool.tui.format import mm
+from labtool.export.tables import mm
+from labtool.session.listing import SessionSummary, list_sessions
 from labtool.tui.messages import SessionsListed, WorkFailed
 from labtool.tui.screens.base import StepScreen
 

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from textual_plotext import PlotextPlot
 
-from labtool.arena import Arena
+from labtool.planning.arena import Arena
 
 MAX_POINTS = 600
 

@@ -1,0 +1,295 @@
+"""The lab rig -- a robot and a camera -- assembled from what the operator names.
+
+`labtool run`, the TUI and the benchmarks all start an experiment from two
+words: the robot (`mock`, a device path, or any pyserial URL) and the camera
+(`sim`, a V4L2 index or path, a video file, an image folder). This module turns
+them into a connected `Robot`, a `PoseFeed`, the camera calibration and the
+arena, on one clock. The simulated lab is the real code path with simulated
+devices at its ends: the real `KheperaII` driver talks to the simulated robot
+(in-process `sim://` in fast mode, a pseudo-terminal in real time) and the real
+tracker follows the LEDs in rendered frames.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from drivers.camera import CameraError, open_source
+from drivers.clock import Clock, MonotonicClock, SimulatedClock
+from drivers.khepera import KheperaII
+from drivers.robot import RobotLinkError
+from drivers.sim.camera import LedMarker, PinholeCamera, SimCamera
+from drivers.sim.khepera import SimulatedKhepera
+from drivers.sim.world import World, WorldParams
+from labtool.capture.pose_feed import PoseFeed, SteppedFeed, ThreadedFeed
+from labtool.errors import BadInput, CameraFailure, RobotFailure
+from labtool.kinematics.params import Params
+from labtool.kinematics.profiles import RobotProfile
+from labtool.planning.arena import Arena
+from labtool.vision.camera_model import CameraModel
+from labtool.vision.tracker import MarkerGeometry, Tracker
+
+DEFAULT_TRUE = Params(0.00795, 0.00803, 0.0542)
+
+
+@dataclass
+class SimulatedLab:
+    """The simulated end of the rig: tests and benchmarks read its ground truth."""
+
+    world: World
+    robot: SimulatedKhepera
+    camera: SimCamera | None
+    truth: Params
+    seed: int | None
+    server: Any = None  # PtyServer in real time
+
+    def close(self) -> None:
+        if self.server is not None:
+            with contextlib.suppress(Exception):
+                self.server.stop()
+
+
+@dataclass
+class Rig:
+    robot: KheperaII
+    feed: PoseFeed
+    camera: CameraModel
+    arena: Arena
+    clock: Clock
+    fast: bool
+    robot_info: dict[str, Any]
+    camera_info: dict[str, Any]
+    sim: SimulatedLab | None = None
+    _closed: bool = field(default=False, repr=False)
+
+    def close(self) -> None:
+        """Stop the robot and release everything; safe to call twice."""
+        if self._closed:
+            return
+        self._closed = True
+        with contextlib.suppress(Exception):
+            self.feed.close()
+        with contextlib.suppress(RobotLinkError, OSError):
+            self.robot.close()
+        if self.sim is not None:
+            self.sim.close()
+
+    def simulation_manifest(self) -> dict[str, Any] | None:
+        if self.sim is None:
+            return None
+        return {"true": self.sim.truth.as_dict(), "seed": self.sim.seed, "source": "labtool run --robot mock"}
+
+
+def sim_pinhole(size: tuple[int, int] = (1024, 768)) -> PinholeCamera:
+    """The simulated overhead camera: 2 m up, a 1.9 m x 1.4 m floor view, k1 = -0.2 (notes/vision.md)."""
+    f = 1100.0 * size[0] / 1024.0
+    return PinholeCamera.overhead(
+        image_size=size, f=f, k1=-0.2, height=2.0, roll=0.01, pitch=-0.015, yaw=0.02
+    )
+
+
+def camera_model_of(pinhole: PinholeCamera, marker_height: float) -> CameraModel:
+    """What a perfect calibration of the simulated camera would give."""
+    return CameraModel(
+        image_size=pinhole.image_size,
+        K=pinhole.K,
+        dist=pinhole.dist,
+        model="full",
+        R=pinhole.R,
+        t=pinhole.t,
+        marker_height=marker_height,
+        rms_px=0.0,
+        floor_error_m=0.0,
+    )
+
+
+def marker_info(geometry: MarkerGeometry, height: float) -> dict[str, Any]:
+    """The marker as the session manifest records it, so a replay re-maps pixels the same way."""
+    return {
+        "separation": geometry.separation,
+        "height": height,
+        "axle_offset": list(geometry.axle_offset),
+        "heading_offset": geometry.heading_offset,
+        "front": geometry.front.name,
+        "back": geometry.back.name,
+    }
+
+
+def open_rig(
+    robot: str,
+    camera: str,
+    profile: RobotProfile,
+    *,
+    realtime: bool = False,
+    seed: int | None = None,
+    true: Params | None = None,
+    slip: float = 0.0,
+    fault_rate: float = 0.0,
+    baud: int = 38400,
+    calibration: Path | None = None,
+    marker: MarkerGeometry | None = None,
+    image_size: tuple[int, int] = (1024, 768),
+    fps: float = 20.0,
+) -> Rig:
+    """Connect the robot and the camera the operator named; raises a `LabtoolError` that says what to fix."""
+    if camera == "sim" and robot != "mock":
+        raise BadInput("--camera sim renders the simulated robot: use it with --robot mock")
+    if robot == "mock" and camera != "sim":
+        raise BadInput("a real camera cannot see the simulated robot: use --camera sim with --robot mock")
+    if robot == "mock":
+        return _simulated_rig(
+            profile,
+            realtime=realtime,
+            seed=seed,
+            true=true or DEFAULT_TRUE,
+            slip=slip,
+            fault_rate=fault_rate,
+            baud=baud,
+            image_size=image_size,
+            fps=fps,
+            calibration=calibration,
+        )
+    return _real_rig(robot, camera, profile, baud=baud, calibration=calibration, marker=marker)
+
+
+def _simulated_rig(
+    profile: RobotProfile,
+    *,
+    realtime: bool,
+    seed: int | None,
+    true: Params,
+    slip: float,
+    fault_rate: float,
+    baud: int,
+    image_size: tuple[int, int],
+    fps: float,
+    calibration: Path | None = None,
+) -> Rig:
+    """The simulated lab. The tracker maps pixels with the camera's true model, or with
+    `calibration` when one is given: then a calibration's errors reach the estimates, as in a lab.
+    """
+    from drivers.sim.khepera import LinkModel
+
+    clock: Clock = MonotonicClock() if realtime else SimulatedClock()
+    world = World(
+        WorldParams(
+            r_right=true.r_right,
+            r_left=true.r_left,
+            wheelbase=true.wheelbase,
+            ticks_per_rev=profile.ticks_per_rev,
+            slip=slip,
+        ),
+        seed=seed,
+        t0=clock.now(),
+    )
+    sim_robot = SimulatedKhepera(
+        world, clock=clock, link=LinkModel(baud=baud), seed=seed, fault_rate=fault_rate
+    )
+    server = None
+    if realtime:
+        from drivers.sim.khepera_servers import PtyServer
+
+        server = PtyServer(sim_robot)
+        server.start()
+        url = server.path
+    else:
+        from drivers.sim.protocol_sim import attach
+
+        url = attach(sim_robot)
+    led = LedMarker()
+    pinhole = sim_pinhole(image_size)
+    sim_cam = SimCamera(pinhole, sim_robot.pose_at, led, clock=clock, fps=fps, t0=clock.now(), seed=seed)
+    lab = SimulatedLab(world, sim_robot, sim_cam, true, seed, server)
+    try:
+        driver = KheperaII(url, baud=baud, clock=clock, ticks_per_rev=profile.ticks_per_rev)
+    except RobotLinkError as exc:
+        lab.close()
+        raise RobotFailure(str(exc)) from None
+    model = camera_model_of(pinhole, led.led_height) if calibration is None else _calibrated(calibration)
+    if model.image_size != pinhole.image_size:
+        lab.close()
+        raise BadInput(
+            f"{calibration} is for {model.image_size[0]}x{model.image_size[1]} images, the simulated "
+            f"camera renders {pinhole.image_size[0]}x{pinhole.image_size[1]}: calibrate at that size "
+            "or give --image-size"
+        )
+    geometry = MarkerGeometry(separation=led.separation, height=led.led_height, axle_offset=led.axle_offset)
+    tracker = Tracker(model, geometry)
+    feed: PoseFeed = (
+        ThreadedFeed(sim_cam, tracker, clock) if realtime else SteppedFeed(sim_cam, tracker, clock)
+    )
+    return Rig(
+        robot=driver,
+        feed=feed,
+        camera=model,
+        arena=Arena.from_camera(model, led.led_height),
+        clock=clock,
+        fast=not realtime,
+        robot_info={"port": url, "simulated": True, "baud": baud},
+        camera_info={
+            "source": "sim",
+            "fps": fps,
+            "image_size": list(image_size),
+            "simulated": True,
+            "calibration": str(calibration)
+            if calibration is not None
+            else "true model of the simulated camera",
+            "marker": marker_info(geometry, led.led_height),
+        },
+        sim=lab,
+    )
+
+
+def _calibrated(calibration: Path) -> CameraModel:
+    model = CameraModel.load(calibration)
+    if not model.has_floor:
+        raise BadInput(f"{calibration} has no floor calibration yet: run 'labtool camera floor' first")
+    return model
+
+
+def _real_rig(
+    robot: str,
+    camera: str,
+    profile: RobotProfile,
+    *,
+    baud: int,
+    calibration: Path | None,
+    marker: MarkerGeometry | None,
+) -> Rig:
+    if calibration is None:
+        raise BadInput(
+            "a real camera needs its calibration: give --calibration camera.json "
+            "(made by 'labtool camera calibrate' and 'labtool camera floor')"
+        )
+    model = _calibrated(calibration)
+    geometry = marker or MarkerGeometry(separation=0.04)
+    tracker = Tracker(model, geometry)
+    clock = MonotonicClock()
+    try:
+        driver = KheperaII(robot, baud=baud, clock=clock, ticks_per_rev=profile.ticks_per_rev)
+    except RobotLinkError as exc:
+        raise RobotFailure(str(exc)) from None
+    try:
+        source = open_source(camera, clock=clock)
+    except CameraError as exc:
+        with contextlib.suppress(Exception):
+            driver.close()
+        raise CameraFailure(str(exc)) from None
+    height = tracker.height
+    return Rig(
+        robot=driver,
+        feed=ThreadedFeed(source, tracker, clock),
+        camera=model,
+        arena=Arena.from_camera(model, height),
+        clock=clock,
+        fast=False,
+        robot_info={"port": robot, "baud": baud},
+        camera_info={
+            "source": camera,
+            "calibration": str(calibration),
+            "marker": marker_info(geometry, height),
+        },
+    )

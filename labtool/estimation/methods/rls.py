@@ -1,0 +1,528 @@
+"""Recursive least squares: live estimates while the robot drives (the paper's Fig. 4).
+
+Both steps of `paper` run recursively, in information form: exponentially
+weighted sums of the instrument-regressor products, solved (2x2 and 1x1)
+after every camera increment. A forgetting factor keeps the covariance from
+collapsing on long runs (a plain RLS becomes certain of whatever it saw first
+and stops tracking); its memory is 1/(1 - forgetting) increments, 2000 (100 s
+at 20 Hz) by default.
+
+Like `paper`, step 1 uses the regressors `lag` increments before and after as
+its instrument against the encoder quantisation bias, so the live estimator
+processes each increment `lag` increments late (0.25 s at 20 Hz; `flush`
+at the end of a run); step 2 uses the regressor `lag` increments earlier.
+The covariance follows from the pose-noise structure of increments, with
+the forgetting weights carried through.
+
+`RecursiveEstimator` takes samples one at a time, as the experiment engine
+receives them; `estimate` runs the same recursion vectorised over a session's
+tracks. On the same data both give the same series.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from labtool.estimation.result import Estimate
+from labtool.estimation.stats import Z95, ew_sum, lagged_instruments
+from labtool.estimation.tracks import DEFAULT_MAX_GAP, Track, TrackSet, wrap_angle
+from labtool.estimation.trajectory import sinc_half
+from labtool.kinematics.params import PARAM_NAMES, Params
+
+DEFAULT_FORGETTING = 0.9995
+HEADING_FORGETTING = 0.99  # memory of the heading offset used to project displacements (~5 s)
+PRIOR_WEIGHT = 1e-6  # weight of the nominal values before any data (information units of one increment)
+MIN_ROWS = 20  # increments before an estimate is reported
+RHO_GATE = 0.01  # relative std of -alpha_R/alpha_L below which step 2 starts
+
+
+@dataclass
+class RlsOptions:
+    forgetting: float = DEFAULT_FORGETTING
+    lag: int | None = None  # instrument lag in increments; None: from the sampling (TrackSet.instrument_lag)
+
+
+@dataclass
+class RlsSeries:
+    """Estimates after every increment: times, values (n, 3) and standard deviations (n, 3)."""
+
+    t: np.ndarray
+    values: np.ndarray
+    std: np.ndarray
+
+    def decimated(self, max_points: int = 400) -> dict[str, list[float]]:
+        n = self.t.size
+        idx = np.unique(np.linspace(0, n - 1, min(max_points, n)).astype(int)) if n else np.empty(0, int)
+        out: dict[str, list[float]] = {"t": self.t[idx].tolist()}
+        for k, name in enumerate(PARAM_NAMES):
+            out[name] = self.values[idx, k].tolist()
+            out[f"{name}_std"] = self.std[idx, k].tolist()
+        return out
+
+
+@dataclass
+class RlsResult:
+    estimate: Estimate
+    series: RlsSeries
+
+
+# --------------------------------------------------------------------------- shared algebra
+
+
+def _params_cov(
+    alpha: np.ndarray, r_left: np.ndarray, cov1: np.ndarray, var2: np.ndarray, g: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Vectorised eq. 19-21 with the step-1 -> step-2 propagation: (n, 3) values, (n, 3, 3) covariances."""
+    ar, al, rl = alpha[:, 0], alpha[:, 1], r_left
+    n = ar.size
+    cov3 = np.zeros((n, 3, 3))
+    cov3[:, :2, :2] = cov1
+    cg = np.einsum("nij,nj->ni", cov1, g)
+    cov3[:, :2, 2] = cg
+    cov3[:, 2, :2] = cg
+    cov3[:, 2, 2] = np.einsum("ni,ni->n", g, cg) + var2
+    J = np.zeros((n, 3, 3))
+    J[:, 0] = np.column_stack([-rl / al, ar * rl / al**2, -ar / al])
+    J[:, 1, 2] = 1.0
+    J[:, 2] = np.column_stack([np.zeros(n), rl / al**2, -1.0 / al])
+    values = np.column_stack([-ar / al * rl, rl, -rl / al])
+    return values, np.einsum("nij,njk,nlk->nil", J, cov3, J)
+
+
+def _rho_gradient(alpha: np.ndarray) -> np.ndarray:
+    """d(-alpha_R/alpha_L)/d(alpha_R, alpha_L)."""
+    return np.column_stack([-1.0 / alpha[:, 1], alpha[:, 0] / alpha[:, 1] ** 2])
+
+
+# --------------------------------------------------------------------------- batch (vectorised)
+
+
+def _ew(x: np.ndarray, lam: float) -> np.ndarray:
+    """s[k] = lam s[k-1] + x[k] along axis 0."""
+    return ew_sum(x, lam)
+
+
+def estimate(trackset: TrackSet, options: RlsOptions | None = None) -> RlsResult:
+    options = options or RlsOptions()
+    lam = options.forgetting
+    lag = trackset.instrument_lag if options.lag is None else options.lag
+    nominal = trackset.nominal
+    tracks = trackset.tracks
+    # Step 1 rows (all tracks in time order); a row is used when its instrument exists.
+    a_rows, y_rows, z_rows, used_rows, first_rows, t_rows, id_rows = [], [], [], [], [], [], []
+    for tr in tracks:
+        a = np.column_stack([np.diff(tr.phi_r), np.diff(tr.phi_l)])
+        n = a.shape[0]
+        z = lagged_instruments(a, lag)  # before and after, as paper does (the live one waits for "after")
+        used = np.all(np.isfinite(z), axis=1)
+        first = np.zeros(n, dtype=bool)
+        if used.any():
+            first[int(np.argmax(used))] = True
+        a_rows.append(a)
+        y_rows.append(np.diff(tr.theta))
+        z_rows.append(z)
+        used_rows.append(used)
+        id_rows.append(np.full(n, len(id_rows)))
+        first_rows.append(first)
+        t_rows.append(tr.t[1:])
+    A = np.vstack(a_rows)
+    Y = np.concatenate(y_rows)
+    Z = np.vstack(z_rows)
+    used = np.concatenate(used_rows)
+    first = np.concatenate(first_rows)
+    T = np.concatenate(t_rows)
+    track_id = np.concatenate(id_rows)
+    u = np.flatnonzero(used)
+    if u.size < MIN_ROWS:
+        raise ValueError("too few increments for the recursive estimate")
+    Au, Yu, Zu = A[u], Y[u], Z[u]
+    k = np.arange(1, u.size + 1)
+    decay = lam**k
+    alpha0 = np.array([nominal.alpha_right, nominal.alpha_left])
+    Sza = _ew(np.einsum("ni,nj->nij", Zu, Au).reshape(-1, 4), lam).reshape(-1, 2, 2)
+    Sza += PRIOR_WEIGHT * decay[:, None, None] * np.eye(2)
+    Szy = _ew(Zu * Yu[:, None], lam) + PRIOR_WEIGHT * decay[:, None] * alpha0
+    alpha = np.linalg.solve(Sza, Szy[:, :, None])[:, :, 0]
+    weight = _ew(np.ones(u.size), lam)
+    # Residual sum of squares of all rows at the *current* estimate, from running sums (the residuals
+    # of early rows at their early estimates would inflate the noise for as long as they are remembered).
+    Saa = _ew(np.einsum("ni,nj->nij", Au, Au).reshape(-1, 4), lam).reshape(-1, 2, 2)
+    Say = _ew(Au * Yu[:, None], lam)
+    Syy = _ew(Yu**2, lam)
+    rss1 = Syy - 2 * np.einsum("ni,ni->n", alpha, Say) + np.einsum("ni,nij,nj->n", alpha, Saa, alpha)
+    sig1 = np.clip(rss1, 0.0, None) / (2.0 * weight)
+    M1 = _noise_structure(Zu[:, :, None], first[u], lam)
+    Sinv = np.linalg.inv(Sza)
+    cov1 = sig1[:, None, None] * np.einsum("nij,njk,nlk->nil", Sinv, M1, Sinv)
+    # The alpha in force at every row (latest update at or before it; nominal before the first).
+    pos = np.searchsorted(u, np.arange(A.shape[0]), side="right") - 1
+    alpha_all = np.where(pos[:, None] >= 0, alpha[np.clip(pos, 0, None)], alpha0)
+    # Step 2 rows, track by track (the heading offset restarts with every track).
+    rho_row = -alpha_all[:, 0] / alpha_all[:, 1]
+    x_rows, y2_rows, U_rows, sr_rows = [], [], [], []
+    start = 0
+    for tr in tracks:
+        n = len(tr) - 1
+        al = alpha_all[start : start + n]
+        x, y2, U, sr = _step2_rows(tr, al)
+        x_rows.append(x)
+        y2_rows.append(y2)
+        U_rows.append(U)
+        sr_rows.append(sr)
+        start += n
+    X2 = np.concatenate(x_rows)
+    Y2 = np.concatenate(y2_rows)
+    U2 = np.vstack(U_rows)
+    SR = np.concatenate(sr_rows)
+    Z2 = np.full(X2.size, np.nan)
+    start = 0
+    for tr in tracks:
+        n = len(tr) - 1
+        if n > lag:
+            Z2[start + lag : start + n] = X2[start : start + n - lag]
+        start += n
+    gate = _gate(alpha, cov1)
+    v = u[gate:]
+    v = v[np.isfinite(Z2[v])]  # step 2's instrument is the regressor `lag` rows before, in the same track
+    at = np.searchsorted(u, v)  # where the rows of step 2 are among the step-1 updates
+    x2u, y2u, z2u, U2u, sru = X2[v], Y2[v], Z2[v], U2[v], SR[v]
+    first2 = np.concatenate(([True], track_id[v][1:] != track_id[v][:-1]))
+    k2 = np.arange(1, v.size + 1)
+    decay2 = lam**k2
+    r0 = nominal.r_left
+    # The regressor is linear in rho, x = (rho sr + sl)/2: keeping the two sums apart lets every row
+    # use the newest rho instead of the one in force when it arrived (which would bias rL early on).
+    rho = -alpha[at, 0] / alpha[at, 1]
+    s_zsr = _ew(z2u * 0.5 * sru, lam)
+    Szx = rho * s_zsr + _ew(z2u * (x2u - 0.5 * rho_row[v] * sru), lam) + PRIOR_WEIGHT * decay2
+    Szy2 = _ew(z2u * y2u, lam) + PRIOR_WEIGHT * decay2 * r0
+    r_left = Szy2 / Szx
+    # RSS at the current (rho, rL): y - rL (rho p + q) with p = sr/2, q = sl/2.
+    pp, qq = 0.5 * sru, x2u - 0.5 * rho_row[v] * sru
+    s_pp, s_qq, s_pq = _ew(pp * pp, lam), _ew(qq * qq, lam), _ew(pp * qq, lam)
+    s_yp, s_yq, s_yy = _ew(y2u * pp, lam), _ew(y2u * qq, lam), _ew(y2u**2, lam)
+    b1, b2 = r_left * rho, r_left
+    rss2 = s_yy - 2 * (b1 * s_yp + b2 * s_yq) + b1 * b1 * s_pp + 2 * b1 * b2 * s_pq + b2 * b2 * s_qq
+    sig2 = np.clip(rss2, 0.0, None) / (2.0 * _ew(np.ones(v.size), lam))
+    M2 = _noise_structure((z2u[:, None] * U2u)[:, None, :], first2, lam)[:, 0, 0]
+    var2 = sig2 * M2 / Szx**2
+    # d rL / d rho: the regressor is (rho sr + sl)/2, so d rL/d rho = -rL sum(z sr/2)/sum(z x).
+    drho = -r_left * s_zsr / Szx
+    alpha2, cov12 = alpha[at], cov1[at]
+    g = drho[:, None] * _rho_gradient(alpha2)
+    values, cov = _params_cov(alpha2, r_left, cov12, var2, g)
+    std = np.sqrt(np.clip(np.diagonal(cov, axis1=1, axis2=2), 0.0, None))
+    series = RlsSeries(T[v], values, std)
+    final = Estimate(
+        "rls",
+        Params.from_array(values[-1]),
+        0.5 * (cov[-1] + cov[-1].T),
+        {
+            "forgetting": lam,
+            "memory_increments": 1.0 / (1.0 - lam) if lam < 1 else math.inf,
+            "instrument_lag": lag,
+            "n_updates": int(u.size),
+            "step2_start": float(T[v[0]]),
+            "sigma_theta": float(np.sqrt(sig1[-1])),
+            "sigma_xy": float(np.sqrt(sig2[-1])),
+        },
+    )
+    return RlsResult(final, series)
+
+
+def _rho_relative_std(alpha: np.ndarray, cov1: np.ndarray) -> np.ndarray:
+    g = _rho_gradient(alpha)
+    var = np.einsum("ni,nij,nj->n", g, cov1, g)
+    return np.sqrt(np.clip(var, 0.0, None)) / np.abs(alpha[:, 0] / alpha[:, 1])
+
+
+def _gate(alpha: np.ndarray, cov1: np.ndarray) -> int:
+    """First step-1 update after which step 2 may start: MIN_ROWS updates and rho known within RHO_GATE.
+
+    The live estimator opens the same gate; the fallback for data that never reach RHO_GATE is batch-only.
+
+    Step 2's regressor uses the step-1 estimate in force; rows regressed with
+    an early, poor alpha would bias rL for as long as the memory keeps them.
+    """
+    rel = _rho_relative_std(alpha, cov1)
+    ready = (np.arange(rel.size) >= MIN_ROWS - 1) & (rel < RHO_GATE)
+    if not ready.any():  # never that precise: start where it was most precise, the errors will say so
+        return MIN_ROWS - 1 + int(np.argmin(rel[MIN_ROWS - 1 :])) if rel.size >= MIN_ROWS else rel.size - 1
+    return int(np.argmax(ready))
+
+
+def _noise_structure(W: np.ndarray, first: np.ndarray, lam: float) -> np.ndarray:
+    """Exponentially weighted sum of the pose-noise coefficients of increments (see stats.fit_increments).
+
+    W[k] (k x d) is the instrument row k times the unit projection vector(s).
+    An increment's noise is n[k+1] - n[k]; with weights lam^(K-k), pose noise
+    n[j] gets lam^(K-j) (lam W[j-1] - W[j]) inside a track, the track's last
+    pose its own term, and the newest pose W[K].
+    """
+    prev = np.concatenate([np.zeros((1, *W.shape[1:])), W[:-1]])
+    d = np.where(first[:, None, None], -W, lam * prev - W)
+    D = np.einsum("nid,njd->nij", d, d)
+    # A track's last pose, closed when the next track starts.
+    close = lam * prev
+    D += np.where(first[:, None, None], np.einsum("nid,njd->nij", close, close), 0.0)
+    Mp = _ew(D.reshape(D.shape[0], -1), lam * lam).reshape(D.shape)
+    return Mp + np.einsum("nid,njd->nij", W, W)
+
+
+def _step2_rows(tr: Track, alpha: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Regressor, projected displacement, heading unit vector and dphi_R*sinc per increment of a track.
+
+    `alpha` (n, 2) is the step-1 estimate in force at each increment. The
+    heading offset is an exponentially weighted mean of (theta - alpha . phi)
+    over the samples up to the end of the increment.
+    """
+    n = len(tr) - 1
+    lam_h = HEADING_FORGETTING
+    th, pr, pl = tr.theta, tr.phi_r, tr.phi_l
+    s1 = _ew(np.ones(n + 1), lam_h)
+    st = _ew(th, lam_h)
+    sr_ = _ew(pr, lam_h)
+    sl_ = _ew(pl, lam_h)
+    ar, al = alpha[:, 0], alpha[:, 1]
+    offset = (st[1:] - ar * sr_[1:] - al * sl_[1:]) / s1[1:]
+    hm = offset + ar * 0.5 * (pr[:-1] + pr[1:]) + al * 0.5 * (pl[:-1] + pl[1:])
+    d_r, d_l = np.diff(pr), np.diff(pl)
+    sinc = sinc_half(0.5 * (ar * d_r + al * d_l))
+    c, s = np.cos(hm), np.sin(hm)
+    y = np.diff(tr.x) * c + np.diff(tr.y) * s
+    rho = -ar / al
+    sr = d_r * sinc
+    x = 0.5 * (rho * sr + d_l * sinc)
+    return x, y, np.column_stack([c, s]), sr
+
+
+# --------------------------------------------------------------------------- live
+
+
+@dataclass
+class RlsSnapshot:
+    t: float
+    params: Params
+    cov: np.ndarray
+
+    @property
+    def std(self) -> np.ndarray:
+        return np.sqrt(np.clip(np.diag(self.cov), 0.0, None))
+
+    @property
+    def ci95(self) -> tuple[np.ndarray, np.ndarray]:
+        v = self.params.as_array()
+        return v - Z95 * self.std, v + Z95 * self.std
+
+
+class RecursiveEstimator:
+    """Feed encoder readings and camera poses as they arrive; read `current` at any time.
+
+    Poses wait until an encoder reading at or after their time arrives (the
+    counts at a camera time are interpolated, never extrapolated); a gap in
+    the encoder stream longer than `max_gap` restarts the increment chain, as
+    a new track does in the batch estimate. Headings are unwrapped against the
+    nominal turning, so any branch may come in.
+    """
+
+    def __init__(
+        self,
+        *,
+        ticks_per_rev: int,
+        nominal: Params,
+        forgetting: float = DEFAULT_FORGETTING,
+        lag: int = 5,
+        max_gap: float = DEFAULT_MAX_GAP,
+        keep_history: bool = True,
+    ) -> None:
+        self.k = 2.0 * math.pi / ticks_per_rev
+        self.nominal = nominal
+        self.lam = forgetting
+        self.lag = lag
+        self.max_gap = max_gap
+        self.keep_history = keep_history
+        self.history: list[RlsSnapshot] = []
+        self._snapshot: RlsSnapshot | None = None
+        self._enc: tuple[float, float, float] | None = None
+        self._pending: deque[tuple[float, float, float, float]] = deque()
+        self._alpha = np.array([nominal.alpha_right, nominal.alpha_left])
+        # Step 1: instrument-regressor sums, noise structure, residuals
+        self._Sza = PRIOR_WEIGHT * np.eye(2)
+        self._Szy = PRIOR_WEIGHT * self._alpha.copy()
+        self._M1p = np.zeros((2, 2))
+        self._S1 = np.zeros(6)  # running a a^T (3 entries), a y (2), y y: residuals at the current alpha
+        self._w1 = 0.0
+        self._rows1 = 0
+        self._cov1 = np.full((2, 2), np.inf)
+        self._last_W1: np.ndarray | None = None
+        # Step 2, which starts once step 1 has settled (see _gate)
+        self._open = False
+        self._Szsl = PRIOR_WEIGHT  # sum z (x - rho sr/2) = sum z sl/2, plus the prior's weight
+        self._Szy2 = PRIOR_WEIGHT * nominal.r_left
+        self._M2p = 0.0
+        self._S2 = np.zeros(6)  # running pp, qq, pq, yp, yq, yy for step 2's residuals
+        self._w2 = 0.0
+        self._Szsr = 0.0
+        self._last_W2: np.ndarray | None = None
+        self._new_track()
+
+    # -- input
+    def add_encoder(self, t: float, left: int, right: int) -> None:
+        phi_r, phi_l = right * self.k, left * self.k
+        prev = self._enc
+        if prev is not None and t - prev[0] > self.max_gap:
+            self._pending = deque(p for p in self._pending if p[0] > t)  # poses in the gap are lost
+            self.flush()
+            prev = None
+        self._enc = (float(t), phi_r, phi_l)
+        while self._pending and self._pending[0][0] <= t:
+            pt, x, y, th = self._pending.popleft()
+            if prev is None or pt < prev[0]:
+                continue  # before the first usable reading: nothing to interpolate from
+            f = (pt - prev[0]) / (t - prev[0]) if t > prev[0] else 1.0
+            self._sample(pt, x, y, th, prev[1] + f * (phi_r - prev[1]), prev[2] + f * (phi_l - prev[2]))
+
+    def add_pose(
+        self, t: float, x: float | None, y: float | None, theta: float | None, ok: bool = True
+    ) -> None:
+        if not ok or x is None or y is None or theta is None:
+            return
+        self._pending.append((float(t), float(x), float(y), float(theta)))
+
+    def flush(self) -> None:
+        """End the current stretch: use its last increments, whose instruments have no 'after' side.
+
+        Each increment waits `lag` increments for the second half of its
+        instrument, so the newest estimate lags the data by that much (0.25 s
+        at 20 Hz); call this when a run or phase ends to use everything.
+        """
+        while self._next < self._count:
+            self._process(self._next, final=True)
+        self._new_track()
+
+    @property
+    def current(self) -> RlsSnapshot | None:
+        """The latest estimate, once both steps have data (None before)."""
+        return self._snapshot
+
+    # -- internals
+    def _new_track(self) -> None:
+        self._prev: tuple[float, float, float, float, float, float] | None = None  # t, x, y, theta, pr, pl
+        self._inc: dict[int, tuple] = {}  # increments of this stretch still needed, by index
+        self._count = 0  # increments seen in this stretch
+        self._next = 0  # next increment to process
+        self._x_buf: deque[float] = deque(maxlen=self.lag + 1)
+        self._h = np.zeros(4)  # heading-offset sums: weight, theta, phi_r, phi_l
+        self._first1 = self._first2 = True
+
+    @staticmethod
+    def _chain(M: np.ndarray, W: np.ndarray, last: np.ndarray | None, first: bool, lam: float) -> np.ndarray:
+        """One step of _noise_structure's recursion."""
+        if first:
+            d = -W
+            M = lam * lam * M + d @ d.T
+            if last is not None:
+                close = lam * last
+                M = M + close @ close.T
+            return M
+        d = lam * last - W
+        return lam * lam * M + d @ d.T
+
+    def _sample(self, t: float, x: float, y: float, raw: float, pr: float, pl: float) -> None:
+        prev = self._prev
+        if prev is None:
+            theta = raw
+        else:
+            pred = self.nominal.alpha_right * (pr - prev[4]) + self.nominal.alpha_left * (pl - prev[5])
+            theta = prev[3] + pred + float(wrap_angle(raw - prev[3] - pred))
+        self._h = HEADING_FORGETTING * self._h + np.array([1.0, theta, pr, pl])
+        self._prev = (t, x, y, theta, pr, pl)
+        if prev is None:
+            return
+        a = np.array([pr - prev[4], pl - prev[5]])
+        mid = (0.5 * (prev[4] + pr), 0.5 * (prev[5] + pl))
+        self._inc[self._count] = (a, theta - prev[3], x - prev[1], y - prev[2], mid, self._h.copy(), t)
+        self._count += 1
+        ready = self._count - 1 - self.lag  # the increment whose 'after' instrument has just arrived
+        while self._next <= ready:
+            self._process(self._next, final=False)
+
+    def _process(self, i: int, final: bool) -> None:
+        lam = self.lam
+        a, dtheta, dx, dy, mid, hsum, t = self._inc[i]
+        sides = [self._inc[j][0] for j in (i - self.lag, i + self.lag) if 0 <= j < self._count and j != i]
+        if self.lag == 0:
+            sides = [a]
+        self._next = i + 1
+        self._inc.pop(i - self.lag, None)  # no later row needs it as an instrument
+        if not sides:
+            return
+        z = sum(sides) / len(sides)
+        self._Sza = lam * self._Sza + np.outer(z, a)
+        self._Szy = lam * self._Szy + z * dtheta
+        self._alpha = np.linalg.solve(self._Sza, self._Szy)
+        self._w1 = lam * self._w1 + 1.0
+        self._S1 = lam * self._S1 + np.array(
+            [a[0] * a[0], a[0] * a[1], a[1] * a[1], a[0] * dtheta, a[1] * dtheta, dtheta * dtheta]
+        )
+        s = self._S1
+        al_ = self._alpha
+        rss1 = (
+            s[5]
+            - 2 * (al_[0] * s[3] + al_[1] * s[4])
+            + (al_[0] * al_[0] * s[0] + 2 * al_[0] * al_[1] * s[1] + al_[1] * al_[1] * s[2])
+        )
+        W1 = z[:, None]
+        self._M1p = self._chain(self._M1p, W1, self._last_W1, self._first1, lam)
+        self._last_W1, self._first1 = W1, False
+        self._rows1 += 1
+        Sinv = np.linalg.inv(self._Sza)
+        self._cov1 = (max(rss1, 0.0) / (2.0 * self._w1)) * Sinv @ (self._M1p + W1 @ W1.T) @ Sinv.T
+        if not self._open and self._rows1 >= MIN_ROWS:
+            rel = _rho_relative_std(self._alpha[None, :], self._cov1[None])[0]
+            self._open = bool(rel < RHO_GATE)
+        ar, al = self._alpha
+        # Step-2 regressor with the alpha now in force and the heading sums at the increment's end.
+        wsum, st, sr_, sl_ = hsum
+        offset = (st - ar * sr_ - al * sl_) / wsum
+        hm = offset + ar * mid[0] + al * mid[1]
+        sinc = float(sinc_half(np.array(0.5 * (ar * a[0] + al * a[1]))))
+        c, sn = math.cos(hm), math.sin(hm)
+        y2 = dx * c + dy * sn
+        sr = a[0] * sinc
+        xr = 0.5 * (-ar / al * sr + a[1] * sinc)
+        self._x_buf.append(xr)
+        if not (len(self._x_buf) == self.lag + 1 and self._open):
+            return
+        z2 = self._x_buf[0]
+        rho = -ar / al
+        self._Szsr = lam * self._Szsr + z2 * 0.5 * sr
+        self._Szsl = lam * self._Szsl + z2 * (xr - 0.5 * rho * sr)
+        self._Szy2 = lam * self._Szy2 + z2 * y2
+        szx = rho * self._Szsr + self._Szsl
+        r_left = self._Szy2 / szx
+        self._w2 = lam * self._w2 + 1.0
+        pq_p, pq_q = 0.5 * sr, xr - 0.5 * rho * sr
+        self._S2 = lam * self._S2 + np.array(
+            [pq_p * pq_p, pq_q * pq_q, pq_p * pq_q, y2 * pq_p, y2 * pq_q, y2 * y2]
+        )
+        s2 = self._S2
+        b1, b2 = r_left * rho, r_left
+        rss2 = s2[5] - 2 * (b1 * s2[3] + b2 * s2[4]) + b1 * b1 * s2[0] + 2 * b1 * b2 * s2[2] + b2 * b2 * s2[1]
+        W2 = (z2 * np.array([c, sn]))[None, :]
+        self._M2p = float(self._chain(np.array([[self._M2p]]), W2, self._last_W2, self._first2, lam)[0, 0])
+        self._last_W2, self._first2 = W2, False
+        var2 = (max(rss2, 0.0) / (2.0 * self._w2)) * (self._M2p + float((W2 @ W2.T)[0, 0])) / szx**2
+        drho = -r_left * self._Szsr / szx
+        g = drho * _rho_gradient(self._alpha[None, :])
+        values, cov = _params_cov(
+            self._alpha[None, :], np.array([r_left]), self._cov1[None], np.array([var2]), g
+        )
+        snap = RlsSnapshot(t, Params.from_array(values[0]), 0.5 * (cov[0] + cov[0].T))
+        self._snapshot = snap
+        if self.keep_history:
+            self.history.append(snap)

@@ -1,0 +1,416 @@
+"""One entry point for the CLI, the TUI and the experiment engine: every method that can run, checked.
+
+`estimate_session` decides what the session can support (dense camera poses,
+poses only at rest around trajectory phases, wheel speeds, closed squares),
+checks that the data can identify the parameters and that the wiring is
+right before anything is fitted, runs the methods, puts the Cramér-Rao bound
+of the session's own trajectory beside them and validates each on data it
+did not see. `SessionResults.to_json()` is the object of `labtool estimate
+--json` and of results.json (spec/cli.md).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from labtool import __version__
+from labtool.errors import BadInput, NotIdentifiable
+from labtool.estimation.checks import heading_problem, plausibility, wiring_problem
+from labtool.estimation.crlb import Bound, cramer_rao
+from labtool.estimation.identifiability import Identifiability, assess
+from labtool.estimation.methods import endpoints, four_param, ml, paper, rls, umbmark, velocity
+from labtool.estimation.result import Estimate, FourParamEstimate, jsonable
+from labtool.estimation.tracks import (
+    TrackSet,
+    WheelAngles,
+    angles_from_counts,
+    angles_from_speeds,
+    build_tracks,
+    has_speeds,
+)
+from labtool.estimation.validation import ValidationResult, cross_validate, validate
+from labtool.kinematics.params import PARAM_NAMES, Params
+from labtool.session.data import Phase, SessionData
+
+METHODS = ("ml", "paper", "four_param", "rls", "velocity", "endpoints", "umbmark")
+DEFAULT_ORDER = ("ml", "paper", "endpoints", "velocity", "umbmark")
+NEEDS = {
+    "ml": "camera poses during the motion and encoder counts",
+    "paper": "camera poses during the motion and encoder counts",
+    "four_param": "camera poses during the motion and encoder counts",
+    "rls": "camera poses during the motion and encoder counts",
+    "velocity": "wheel speeds (speed_left, speed_right columns in encoders.csv) and camera poses",
+    "endpoints": "phases of kind 'trajectory' with poses before and after each",
+    "umbmark": "closed squares driven clockwise and counter-clockwise (path kind 'square')",
+}
+
+
+@dataclass
+class SessionResults:
+    session: str
+    nominal: Params
+    ok: bool = True
+    default: str | None = None
+    estimates: dict[str, Estimate] = field(default_factory=dict)
+    four: FourParamEstimate | None = None
+    rls: rls.RlsResult | None = None
+    crlb: Bound | None = None
+    crlb_noise: tuple[float, float] | None = None
+    identifiability: Identifiability | None = None
+    validation: dict[str, ValidationResult] | None = None
+    cross_validation: dict[str, Any] | None = None
+    checks: dict[str, Any] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+    data: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def message(self) -> str:
+        return self.identifiability.message if self.identifiability else ""
+
+    def best(self) -> Estimate | None:
+        return self.estimates.get(self.default or "")
+
+    def restricted(self, method: str) -> SessionResults:
+        """The same results with only one method (and nominal in validation), as --method asks."""
+        keep = dict(self.estimates)
+        out = SessionResults(**{**self.__dict__})
+        out.estimates = {method: keep[method]} if method in keep else {}
+        out.four = self.four if method == "four_param" else None
+        out.rls = self.rls if method == "rls" else None
+        out.default = method if (method in out.estimates or out.four is not None) else None
+        if self.validation is not None:
+            out.validation = {k: v for k, v in self.validation.items() if k in ("nominal", method)}
+        if self.cross_validation is not None:
+            cv = self.cross_validation
+            out.cross_validation = {
+                k: v for k, v in cv.items() if not isinstance(v, dict) or k in ("nominal", method)
+            }
+        return out
+
+    def to_json(self) -> dict[str, Any]:
+        crlb_std = self.crlb.std if self.crlb is not None else None
+        methods: dict[str, Any] = {}
+        for name, est in self.estimates.items():
+            # UMBmark fixes the mean radius, so its spread is not comparable with an unbiased bound.
+            methods[name] = est.to_json(None if name == "umbmark" else crlb_std)
+            if name == "rls" and self.rls is not None:
+                methods[name]["series"] = self.rls.series.decimated()
+        if self.four is not None:
+            methods["four_param"] = self.four.to_json()
+        out: dict[str, Any] = {
+            "session": self.session,
+            "ok": self.ok,
+            "default": self.default,
+            "methods": methods,
+            "nominal": self.nominal.as_dict(),
+        }
+        if self.crlb is not None:
+            out["crlb"] = {
+                **dict(zip(PARAM_NAMES, self.crlb.std.tolist(), strict=True)),
+                "cov": self.crlb.cov.tolist(),
+                "sigma_xy": self.crlb_noise[0] if self.crlb_noise else None,
+                "sigma_theta": self.crlb_noise[1] if self.crlb_noise else None,
+            }
+        else:
+            out["crlb"] = None
+        out["identifiability"] = (
+            self.identifiability.to_json()
+            if self.identifiability
+            else {"condition": None, "ok": self.ok, "message": ""}
+        )
+        if self.validation is not None:
+            out["validation"] = {name: v.summary() for name, v in self.validation.items()}
+        if self.cross_validation is not None:
+            out["cross_validation"] = self.cross_validation
+        out["checks"] = self.checks
+        out["warnings"] = list(dict.fromkeys(self.warnings))
+        out["data"] = self.data
+        out["software"] = {"name": "labtool", "version": __version__}
+        return jsonable(out)
+
+
+# --------------------------------------------------------------------------- planning
+
+
+def estimation_phases(data: SessionData) -> list[Phase]:
+    """Phases for the dense methods: those named identification, else all but validation and trajectory."""
+    named = [p for p in data.phases if p.name == "identification"]
+    if named:
+        return named
+    return [p for p in data.phases if p.name != "validation" and not p.is_trajectory]
+
+
+@dataclass
+class _Plan:
+    counts: TrackSet | None
+    speeds: TrackSet | None
+    trajectory: list[Phase]
+    squares: bool
+    wheels: WheelAngles
+
+    def available(self) -> list[str]:
+        out = []
+        if self.counts is not None:
+            out += ["ml", "paper", "four_param", "rls"]
+        if self.speeds is not None:
+            out.append("velocity")
+        if self.trajectory:
+            out.append("endpoints")
+        if self.squares:
+            out.append("umbmark")
+        return out
+
+
+def _plan(data: SessionData) -> _Plan:
+    wheels = angles_from_counts(data.encoders, data.ticks_per_rev)
+    dense = estimation_phases(data)
+    counts = speeds = None
+    if dense:
+        moving = any(wheels.window(p.t0, p.t1).moves for p in dense)
+        if moving:
+            ts = build_tracks(data, dense, wheels)
+            counts = ts if ts.tracks else None
+        if has_speeds(data.encoders):
+            ts = build_tracks(data, dense, angles_from_speeds(data.encoders, data.ticks_per_rev))
+            speeds = ts if ts.tracks else None
+    trajectory = [p for p in data.phases if p.is_trajectory]
+    sq = umbmark.square_phases(data)
+    return _Plan(counts, speeds, trajectory, bool(sq["cw"] and sq["ccw"]), wheels)
+
+
+def _step1_rows(ts: TrackSet) -> np.ndarray:
+    X, _ = paper.heading_increments(ts.tracks)
+    return np.vstack(X) if X else np.empty((0, 2))
+
+
+# --------------------------------------------------------------------------- the entry point
+
+
+def estimate_session(
+    data: SessionData,
+    methods: Sequence[str] | None = None,
+    *,
+    time_offset: bool | None = None,
+    validation: bool = True,
+) -> SessionResults:
+    """Every requested (default: every possible) method on a session, checked, bounded and validated."""
+    res = SessionResults(data.id, data.nominal)
+    res.warnings.extend(data.warnings)
+    plan = _plan(data)
+    available = plan.available()
+    if methods:
+        unknown = [m for m in methods if m not in METHODS]
+        if unknown:
+            raise BadInput(f"unknown method '{unknown[0]}'; choose one of {', '.join(METHODS)}")
+        missing = [m for m in methods if m not in available]
+        if missing:
+            raise BadInput(
+                f"method '{missing[0]}' cannot run on session {data.id}: it needs {NEEDS[missing[0]]}"
+            )
+        wanted = list(methods)
+    else:
+        wanted = available
+    primary = plan.counts or plan.speeds
+    res.data = _data_summary(data, plan)
+    if primary is None and not plan.trajectory and not plan.squares:
+        res.ok = False
+        res.identifiability = Identifiability(
+            math.inf,
+            False,
+            "No phase of this session has camera poses together with moving wheels: record an "
+            "identification phase with the camera on (or trajectory phases with poses at rest).",
+        )
+        return res
+    # -- identifiability and wiring, before anything is fitted
+    if primary is not None:
+        res.warnings.extend(primary.warnings)
+        res.checks.update(
+            {
+                "headings_unwrapped": int(primary.stats.get("headings_wrapped", 0)),
+                "heading_flips_dropped": int(primary.stats.get("heading_flips", 0)),
+                "hidden_turns": int(primary.stats.get("hidden_turns", 0)),
+                "encoder_gaps": int(primary.stats.get("encoder_gaps", 0)),
+            }
+        )
+        ident = assess(_step1_rows(primary), data.nominal)
+        problem = heading_problem(primary)
+        if problem and ident.ok:
+            ident = Identifiability(ident.condition, False, problem, motion=ident.motion)
+            res.checks["headings"] = "inconsistent"
+    else:
+        A, _ = (
+            endpoints.step1_rows(endpoints.motions(data, plan.wheels, plan.trajectory), data.nominal)
+            if (plan.trajectory)
+            else (np.empty((0, 2)), None)
+        )
+        ident = assess(A, data.nominal, what="motions") if plan.trajectory else Identifiability(1.0, True, "")
+    res.identifiability = ident
+    res.warnings.extend(ident.warnings)
+    if not ident.ok:
+        res.ok = False
+        return res
+    try:
+        four = four_param.estimate(primary) if primary is not None else None
+    except np.linalg.LinAlgError:
+        four = None
+    if four is not None:
+        problem = wiring_problem(four)
+        res.checks["wheels"] = problem[0] if problem else "ok"
+        if problem:
+            res.ok = False
+            res.identifiability = Identifiability(ident.condition, False, problem[1], motion=ident.motion)
+            return res
+        if "four_param" in wanted:
+            res.four = four
+            if abs(four.consistency) > 4.0 * four.consistency_std and abs(four.consistency_relative) > 0.002:
+                z = abs(four.consistency) / four.consistency_std
+                res.warnings.append(
+                    f"the 4-parameter fit violates the physical model (c11 c22 + c12 c21 = "
+                    f"{four.consistency_relative * 100:+.2f} % of c11 c22, {z:.0f} sigma): is the marker "
+                    "centred on the wheel axle? do the wheels slip in turns?"
+                )
+    # -- the methods
+    est: dict[str, Estimate] = {}
+    if plan.counts is not None and ({"paper", "ml", "rls"} & set(wanted)):
+        est["paper"] = paper.estimate(plan.counts)
+        if "ml" in wanted:
+            try:
+                est["ml"] = ml.estimate(plan.counts, est["paper"], ml.MLOptions(time_offset=time_offset))
+                res.warnings.extend(est["ml"].diagnostics.get("warnings", []))
+            except (ValueError, np.linalg.LinAlgError) as exc:
+                res.warnings.append(f"ml could not run ({exc}); paper is the default")
+        if "rls" in wanted:
+            try:
+                res.rls = rls.estimate(plan.counts)
+                est["rls"] = res.rls.estimate
+            except (ValueError, np.linalg.LinAlgError) as exc:
+                res.warnings.append(f"rls could not run ({exc})")
+        if "paper" not in wanted:
+            del est["paper"]
+    if "velocity" in wanted and plan.speeds is not None:
+        est["velocity"] = velocity.estimate(plan.speeds)
+    for name, run in (
+        ("endpoints", lambda: endpoints.estimate(data, plan.wheels, plan.trajectory)),
+        ("umbmark", lambda: umbmark.estimate(data, plan.wheels, _sigma_hint(est))),
+    ):
+        if name not in wanted:
+            continue
+        try:
+            est[name] = run()
+        except NotIdentifiable as exc:
+            if primary is None and name == "endpoints":
+                res.ok = False
+                res.identifiability = Identifiability(ident.condition, False, str(exc), motion=ident.motion)
+                return res
+            res.warnings.append(f"{name} could not run: {exc}")
+    for name, e in est.items():
+        if not e.params.is_physical():
+            res.ok = False
+            res.identifiability = Identifiability(
+                ident.condition,
+                False,
+                f"{name} gives a non-physical result ({_mm_list(e.params)}): the wheel columns may be "
+                "swapped or an encoder may count backwards; check the wiring.",
+                motion=ident.motion,
+            )
+            return res
+        warning = plausibility(e.params, data.nominal, name)
+        if warning:
+            res.warnings.append(warning)
+    res.estimates = {name: est[name] for name in METHODS if name in est}
+    res.default = next((m for m in DEFAULT_ORDER if m in res.estimates), None)
+    if (
+        res.default == "ml"
+        and "paper" in res.estimates
+        and res.estimates["ml"].diagnostics.get("serially_correlated")
+    ):
+        # Slip or a camera error: ml's white-noise model fails, and in the Monte Carlo with slip its
+        # intervals cover the truth 70-80 % of the time even widened, while paper's (an increment model
+        # that tolerates slip) stay near 95 %, with a smaller error on the radii.
+        res.default = "paper"
+        res.warnings.append(
+            "ml's residuals are serially correlated (wheel slip or a camera error), so its white-noise "
+            "model does not hold: paper, whose uncertainty stays honest with slip, is the default"
+        )
+    if res.default is None and res.four is not None:
+        res.default = "four_param"
+    # -- the yardstick
+    if plan.counts is not None and res.estimates:
+        ref = res.estimates.get("ml") or res.estimates.get("paper") or next(iter(res.estimates.values()))
+        sxy = float(ref.diagnostics.get("sigma_xy") or 0.0)
+        sth = float(ref.diagnostics.get("sigma_theta") or 0.0)
+        if sxy > 0 and sth > 0:
+            if "crlb_cov" in ref.diagnostics:  # ml computed it at its estimate already
+                res.crlb = Bound.from_cov(np.array(ref.diagnostics.pop("crlb_cov")))
+            else:
+                res.crlb = cramer_rao(plan.counts.tracks, ref.params, sxy, sth)
+            res.crlb_noise = (sxy, sth)
+            ident.condition_full = res.crlb.condition
+    # -- validation on data the estimates never saw
+    if validation:
+        _validate(data, plan, res)
+    return res
+
+
+def _mm_list(p: Params) -> str:
+    return ", ".join(f"{v * 1000:.3f} mm" for v in p.as_array())
+
+
+def _sigma_hint(est: dict[str, Estimate]) -> float | None:
+    for name in ("ml", "paper"):
+        if name in est:
+            return float(est[name].diagnostics.get("sigma_xy") or 0.0) or None
+    return None
+
+
+def _validate(data: SessionData, plan: _Plan, res: SessionResults) -> None:
+    models: dict[str, Params | np.ndarray] = {name: e.params for name, e in res.estimates.items()}
+    if res.four is not None:
+        models["four_param"] = res.four.c
+    if data.has_phase("validation"):
+        try:
+            res.validation = validate(data, models)
+        except BadInput as exc:
+            res.warnings.append(f"no validation: {exc}")
+        return
+    if plan.counts is None:
+        return
+    fitters: dict[str, Any] = {}
+    if "paper" in res.estimates or "ml" in res.estimates:
+        fitters["paper"] = lambda ts: paper.estimate(ts).params
+    if "ml" in res.estimates:
+        start = res.estimates["ml"]
+
+        def fit_ml(ts: TrackSet) -> Params:
+            options = ml.MLOptions(time_offset=False, covariance=False, one_step=True)
+            return ml.estimate(ts, start, options).params
+
+        fitters["ml"] = fit_ml
+    if fitters:
+        res.cross_validation = cross_validate(plan.counts, fitters)
+
+
+def _data_summary(data: SessionData, plan: _Plan) -> dict[str, Any]:
+    ts = plan.counts or plan.speeds
+    out: dict[str, Any] = {
+        "phases": list(data.phase_names),
+        "duration": data.duration,
+        "poses": len(data.poses),
+        "encoder_readings": len(data.encoders),
+    }
+    if ts is not None:
+        out.update(
+            {
+                "poses_used": ts.n_poses,
+                "tracks": len(ts.tracks),
+                "identification_seconds": ts.duration,
+            }
+        )
+    if plan.trajectory:
+        out["motions"] = len(plan.trajectory)
+    return out

@@ -1,0 +1,4 @@
+"""What leaves labtool: ROS parameters, MATLAB, CSV, the HTML report, and the result tables of CLI and app.
+
+Imports the core (`estimation`, `session`, `kinematics`); never Textual.
+"""

@@ -1,0 +1,196 @@
+"""Exports: the calibration in the form another tool reads (ROS, MATLAB, a report, spreadsheets).
+
+Formats are entries of `FORMATS`; adding one is writing a function that takes
+the results object (as in results.json), the output path, the method and the
+session folder, and registering it with its default file name. Exports use the
+session's results.json when there is one, else estimate first (and write
+results.json). `labtool export` and the TUI both call `export()`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from labtool import __version__
+from labtool.errors import BadInput, NotIdentifiable, SessionWriteError
+
+
+@dataclass(frozen=True)
+class ExportFormat:
+    default_name: str
+    write: Callable[[dict[str, Any], Path, str, Path], None]  # (results object, path, method, session)
+    help: str
+
+
+def _method(results: dict[str, Any], method: str | None) -> tuple[str, dict[str, Any]]:
+    name = method or results.get("default")
+    methods = results.get("methods") or {}
+    if not name or name not in methods or "r_right" not in methods[name]:
+        usable = [k for k, v in methods.items() if "r_right" in v]
+        raise BadInput(
+            f"no physical estimate '{name}' in the results of session {results.get('session')}; "
+            f"choose --method from: {', '.join(usable) or 'none'}"
+        )
+    return name, methods[name]
+
+
+def ros_yaml_text(
+    results: dict[str, Any], method: str | None = None, node: str = "diff_drive_controller"
+) -> str:
+    """ros2_controllers diff_drive_controller parameters: nominal values and the multipliers on them."""
+    name, m = _method(results, method)
+    nominal = results["nominal"]
+    radius = 0.5 * (nominal["r_right"] + nominal["r_left"])
+    sep = nominal["wheelbase"]
+    std = m.get("std") or {}
+
+    def mm(key: str) -> str:
+        s = std.get(key)
+        return f"{m[key] * 1000:.4f} mm" + (f" ± {s * 1000:.4f}" if s is not None else "")
+
+    return "\n".join(
+        [
+            f"# Odometry calibration by labtool {__version__}: session {results['session']}, method {name}",
+            f"# r_right = {mm('r_right')}, r_left = {mm('r_left')}, wheelbase = {mm('wheelbase')}",
+            "# diff_drive_controller uses wheel_radius * {left,right}_wheel_radius_multiplier and",
+            "# wheel_separation * wheel_separation_multiplier; the nominal values are kept so that the",
+            "# multipliers show the correction. The wheelbase is the effective one, which odometry needs.",
+            f"{node}:",
+            "  ros__parameters:",
+            f"    wheel_separation: {sep:.6g}",
+            f"    wheel_radius: {radius:.6g}",
+            f"    wheel_separation_multiplier: {m['wheelbase'] / sep:.6f}",
+            f"    left_wheel_radius_multiplier: {m['r_left'] / radius:.6f}",
+            f"    right_wheel_radius_multiplier: {m['r_right'] / radius:.6f}",
+            "",
+        ]
+    )
+
+
+def _write_ros_yaml(results: dict[str, Any], path: Path, method: str, session: Path) -> None:
+    path.write_text(ros_yaml_text(results, method), encoding="utf-8")
+
+
+def _matlab(value: Any) -> Any:
+    """JSON values to what scipy.io.savemat stores: structs, arrays, cell arrays; None as NaN."""
+    import numpy as np
+
+    if isinstance(value, dict):
+        return {str(k): _matlab(v) for k, v in value.items()}
+    if isinstance(value, list):
+        if all(isinstance(v, int | float) or v is None for v in value) or (
+            value and all(isinstance(v, list) for v in value)
+        ):
+            try:
+                return np.array(_matlab_numbers(value), dtype=float)
+            except (TypeError, ValueError):
+                pass
+        cell = np.empty(len(value), dtype=object)
+        for i, v in enumerate(value):
+            cell[i] = _matlab(v)
+        return cell
+    if value is None:
+        return math.nan
+    return value
+
+
+def _matlab_numbers(value: Any) -> Any:
+    if isinstance(value, list):
+        return [_matlab_numbers(v) for v in value]
+    return math.nan if value is None else value
+
+
+def _write_mat(results: dict[str, Any], path: Path, method: str, session: Path) -> None:
+    from scipy.io import savemat
+
+    name, m = _method(results, method)
+    data = {
+        "session": results["session"],
+        "method": name,
+        "r_right": m["r_right"],
+        "r_left": m["r_left"],
+        "wheelbase": m["wheelbase"],
+        "cov": m["cov"],
+        "nominal": results["nominal"],
+        "results": results,
+    }
+    savemat(path, _matlab(data), long_field_names=True, do_compression=True)
+
+
+def _session_results(session: Path) -> tuple[Any, Any]:
+    """The session and its full results (time series included), for the formats that draw or tabulate."""
+    from labtool.estimation import estimate_session
+    from labtool.session.reader import load
+
+    data = load(session)
+    results = estimate_session(data)
+    if not results.ok:
+        raise NotIdentifiable(results.message)
+    return data, results
+
+
+def _write_report(results: dict[str, Any], path: Path, method: str, session: Path) -> None:
+    from labtool.export.report import write_report
+
+    write_report(*_session_results(session), path)
+
+
+def _write_csv(results: dict[str, Any], path: Path, method: str, session: Path) -> None:
+    from labtool.export.spreadsheet import write_csv_export
+
+    write_csv_export(*_session_results(session), path)
+
+
+FORMATS: dict[str, ExportFormat] = {
+    "ros-yaml": ExportFormat("odometry.ros.yaml", _write_ros_yaml, "ros2_controllers diff_drive_controller"),
+    "mat": ExportFormat("results.mat", _write_mat, "MATLAB .mat (scipy.io), every method and validation"),
+    "report": ExportFormat("report.html", _write_report, "HTML report with the figures, self-contained"),
+    "csv": ExportFormat("export", _write_csv, "a folder with parameters.csv and trajectory.csv"),
+}
+
+
+def load_results(folder: Path) -> dict[str, Any]:
+    """The session's results.json, or fresh results when it is missing or unreadable."""
+    from labtool.session.format import RESULTS
+    from labtool.session.reader import load
+    from labtool.session.writer import write_results
+
+    path = folder / RESULTS
+    if path.exists():
+        try:
+            obj = json.loads(path.read_text(encoding="utf-8"))
+            if isinstance(obj, dict) and obj.get("methods") and obj.get("ok", True):
+                return obj
+        except (OSError, ValueError):
+            pass
+    from labtool.estimation import estimate_session
+
+    results = estimate_session(load(folder))
+    obj = results.to_json()
+    if not results.ok:
+        raise NotIdentifiable(results.message)
+    try:
+        write_results(folder, obj)
+    except SessionWriteError as exc:
+        print(f"labtool: results.json not written ({exc})", file=sys.stderr)
+    return obj
+
+
+def export(folder: Path, fmt: str, out: Path | None = None, method: str | None = None) -> Path:
+    """Write `fmt` for the session in `folder` (by default inside it); the path written."""
+    if fmt not in FORMATS:
+        raise BadInput(f"unknown export format '{fmt}'; choose one of {', '.join(FORMATS)}")
+    spec = FORMATS[fmt]
+    results = load_results(folder)
+    path = out or folder / spec.default_name
+    try:
+        spec.write(results, path, method, folder)
+    except OSError as exc:
+        raise BadInput(f"could not write {path}: {exc.strerror or exc}; choose another --out") from None
+    return path

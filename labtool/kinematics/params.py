@@ -1,0 +1,109 @@
+"""The robot's odometric parameters and the forms the paper uses for them.
+
+Everything downstream works with `Params` (wheel radii and wheelbase, metres).
+The estimators produce the paper's intermediate forms -- alpha_R = rR/b and
+alpha_L = -rL/b (eq. 3), or the unconstrained 4-parameter C matrix of Antonelli,
+Chiaverini & Fusco 2005 -- and convert back here, in one place, so the sign
+convention (alpha_L negative, y toward the left wheel) is written down once.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from labtool.errors import BadInput
+
+PARAM_NAMES = ("r_right", "r_left", "wheelbase")
+
+
+@dataclass(frozen=True)
+class Params:
+    """Physical odometric parameters: right and left wheel radius, wheelbase (m)."""
+
+    r_right: float
+    r_left: float
+    wheelbase: float
+
+    @property
+    def alpha_right(self) -> float:
+        return self.r_right / self.wheelbase
+
+    @property
+    def alpha_left(self) -> float:
+        return -self.r_left / self.wheelbase
+
+    def c_matrix(self) -> np.ndarray:
+        """[v, w] = C [wR, wL]: the 4-parameter form of the same model (c11 c22 + c12 c21 = 0)."""
+        return np.array(
+            [
+                [self.r_right / 2.0, self.r_left / 2.0],
+                [self.r_right / self.wheelbase, -self.r_left / self.wheelbase],
+            ]
+        )
+
+    def as_array(self) -> np.ndarray:
+        return np.array([self.r_right, self.r_left, self.wheelbase], dtype=float)
+
+    def as_dict(self) -> dict[str, float]:
+        return {"r_right": self.r_right, "r_left": self.r_left, "wheelbase": self.wheelbase}
+
+    def is_physical(self) -> bool:
+        values = self.as_array()
+        return bool(np.all(np.isfinite(values)) and np.all(values > 0))
+
+    @classmethod
+    def from_array(cls, values: np.ndarray | list[float] | tuple[float, ...]) -> Params:
+        r_right, r_left, wheelbase = (float(v) for v in values)
+        return cls(r_right, r_left, wheelbase)
+
+    @classmethod
+    def from_dict(cls, data: dict, *, where: str = "parameters") -> Params:
+        try:
+            return cls(*(float(data[name]) for name in PARAM_NAMES))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise BadInput(
+                f"{where}: expected numbers r_right, r_left, wheelbase in metres ({exc})"
+            ) from None
+
+    @classmethod
+    def parse(cls, text: str) -> Params:
+        """Parse 'R_RIGHT,R_LEFT,WHEELBASE' in metres, as the command line takes them."""
+        parts = [p.strip() for p in text.split(",")]
+        try:
+            values = [float(p) for p in parts]
+        except ValueError:
+            values = []
+        if len(values) != 3 or not all(math.isfinite(v) and v > 0 for v in values):
+            raise BadInput(
+                f"'{text}' is not R_RIGHT,R_LEFT,WHEELBASE: give three positive numbers in metres, "
+                "e.g. 0.008,0.008,0.053"
+            )
+        return cls.from_array(values)
+
+    @classmethod
+    def from_alphas(cls, alpha_right: float, alpha_left: float, r_left: float) -> Params:
+        """Paper eq. 19-21: rR = -alpha_R/alpha_L rL, b = rR/alpha_R."""
+        r_right = -alpha_right / alpha_left * r_left
+        return cls(r_right, r_left, r_right / alpha_right)
+
+    @classmethod
+    def from_c_rows(cls, c: np.ndarray) -> tuple[Params, Params]:
+        """The physical parameters implied by each row of an unconstrained C matrix.
+
+        Row 1 gives the radii (rR = 2 c11, rL = 2 c12); row 2 gives the wheelbase
+        from each radius (b = rR / c21 and b = -rL / c22), averaged. Using the
+        radii of row 1 with the ratios of row 2 gives a second reading; when the
+        model holds the two agree.
+        """
+        c = np.asarray(c, dtype=float)
+        r_right, r_left = 2.0 * c[0, 0], 2.0 * c[0, 1]
+        from_row1 = cls(r_right, r_left, 0.5 * (r_right / c[1, 0] - r_left / c[1, 1]))
+        # Row 2 fixes the ratios alpha; take the scale (mean radius) of row 1.
+        alpha_r, alpha_l = c[1, 0], c[1, 1]
+        mean_r = 0.5 * (r_right + r_left)
+        b = 2.0 * mean_r / (alpha_r - alpha_l)
+        from_row2 = cls(alpha_r * b, -alpha_l * b, b)
+        return from_row1, from_row2

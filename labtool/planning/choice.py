@@ -1,0 +1,138 @@
+"""The plan of an experiment: which phases, on which paths, from the operator's few choices.
+
+Shared by `labtool run`, `labtool simulate` and the TUI, so that the same
+words give the same session everywhere: identification on the chosen path,
+then validation on a *different* path (validating on the path the estimate was
+fitted on would flatter it).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # the plan is light data; the engine and numpy come in when phases are built
+    from labtool.capture.engine import PhasePlan
+    from labtool.kinematics.profiles import RobotProfile
+
+
+OPERATOR = "operator"  # the operator drives with the arrow keys (the TUI), not a schedule
+
+
+def default_validation_kind(kind: str) -> str:
+    return "figure8" if kind == "generic" else "generic"
+
+
+@dataclass
+class PathPlan:
+    """The operator's choice of paths, as `labtool run` options or the TUI's Path form give it."""
+
+    kind: str = "generic"
+    duration: float = 100.0
+    validation_kind: str | None = None  # None: the default other kind
+    validation: float = 60.0
+    speed: float = 0.08
+    radius: float = 0.15
+    side: float = 0.4
+    bound: float = 0.45
+    direction: str = "ccw"
+    seed: int = 0
+    follow: bool = True
+
+    @property
+    def validation_path(self) -> str:
+        if self.validation_kind:
+            return self.validation_kind
+        return OPERATOR if self.kind == OPERATOR else default_validation_kind(self.kind)
+
+    def _with_operator(self, profile: RobotProfile) -> list[PhasePlan]:
+        """Phases the operator drives by hand, with or beside a scheduled one."""
+        from labtool.capture.engine import PhasePlan
+        from labtool.planning.paths import OperatorDrive
+
+        def phase(name: str, kind: str, duration: float, seed: int) -> PhasePlan:
+            if kind == OPERATOR:
+                return PhasePlan(name, OperatorDrive(profile), follow=False)
+            scheduled = phase_plans(
+                profile,
+                path=kind,
+                duration=duration,
+                validation=0.0,
+                seed=seed,
+                follow=self.follow,
+                shape=self._shape(),
+            )[0]
+            return PhasePlan(name, scheduled.schedule, scheduled.follow)
+
+        plans = [phase("identification", self.kind, self.duration, self.seed)]
+        if self.validation > 0:
+            plans.append(phase("validation", self.validation_path, self.validation, self.seed + 1))
+        return plans
+
+    def plans(self, profile: RobotProfile) -> list[PhasePlan]:
+        if OPERATOR in (self.kind, self.validation_path):
+            return self._with_operator(profile)
+        return phase_plans(
+            profile,
+            path=self.kind,
+            duration=self.duration,
+            validation_path=self.validation_path,
+            validation=self.validation,
+            seed=self.seed,
+            follow=self.follow,
+            shape=self._shape(),
+        )
+
+    def _shape(self) -> dict[str, Any]:
+        return {
+            "speed": self.speed,
+            "radius": self.radius,
+            "side": self.side,
+            "bound": self.bound,
+            "direction": self.direction,
+        }
+
+
+def phase_plans(
+    profile: RobotProfile,
+    *,
+    path: str,
+    duration: float,
+    validation_path: str | None = None,
+    validation: float = 60.0,
+    seed: int = 0,
+    follow: bool = True,
+    shape: dict[str, Any] | None = None,
+    period: float = 0.06,
+) -> list[PhasePlan]:
+    """Identification, then (if `validation` > 0) validation on another path with another seed."""
+    from labtool.capture.engine import PhasePlan
+    from labtool.planning.paths import make_path
+
+    shape = dict(shape or {})
+    direction = shape.pop("direction", "ccw")
+    plans = [
+        PhasePlan(
+            "identification",
+            make_path(path, duration, profile, seed=seed, direction=direction, period=period, **shape),
+            follow=follow,
+        )
+    ]
+    if validation > 0:
+        kind = validation_path or default_validation_kind(path)
+        plans.append(
+            PhasePlan(
+                "validation",
+                make_path(
+                    kind,
+                    validation,
+                    profile,
+                    seed=seed + 1,
+                    direction="ccw" if kind != path else direction,
+                    period=period,
+                    **shape,
+                ),
+                follow=follow,
+            )
+        )
+    return plans

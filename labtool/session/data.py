@@ -1,0 +1,185 @@
+"""What a loaded session holds, as numpy arrays: where live capture, replay and imports meet.
+
+The estimators, the validation and the app's views consume `SessionData` and
+never know whether it came from a robot a second ago or from a folder recorded
+last year.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from labtool.errors import SessionError
+from labtool.kinematics.params import Params
+from labtool.session.format import MANIFEST
+
+# --------------------------------------------------------------------------- data model
+
+
+@dataclass(frozen=True)
+class Phase:
+    """A named interval of the session, with the path that was driven in it."""
+
+    name: str
+    t0: float
+    t1: float
+    path: dict[str, Any] = field(default_factory=dict)
+    info: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def kind(self) -> str:
+        return str(self.path.get("kind", ""))
+
+    @property
+    def is_trajectory(self) -> bool:
+        """An endpoint-session motion (paper Sect. 3.2): poses only before and after."""
+        return self.name == "trajectory"
+
+    @property
+    def duration(self) -> float:
+        return self.t1 - self.t0
+
+
+@dataclass(frozen=True)
+class EncoderData:
+    """Encoder readings: continuous integer counts at host times (s)."""
+
+    t: np.ndarray
+    left: np.ndarray
+    right: np.ndarray
+    rtt: np.ndarray | None = None
+    extra: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return int(self.t.size)
+
+    def window(self, t0: float, t1: float) -> EncoderData:
+        keep = (self.t >= t0) & (self.t <= t1)
+        return _masked(self, keep)
+
+
+@dataclass(frozen=True)
+class PoseData:
+    """External pose measurements; x, y, theta are NaN where `status` is not 'ok'.
+
+    `theta` is as recorded (any branch); use `ok()` for the unwrapped ok samples.
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    theta: np.ndarray
+    status: np.ndarray
+    pixels: np.ndarray | None = None  # (N, 4): u_front, v_front, u_back, v_back
+    extra: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return int(self.t.size)
+
+    @property
+    def is_ok(self) -> np.ndarray:
+        return self.status == "ok"
+
+    def window(self, t0: float, t1: float) -> PoseData:
+        keep = (self.t >= t0) & (self.t <= t1)
+        return _masked(self, keep)
+
+    def ok(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(t, x, y, theta) of the ok samples, theta unwrapped (DESIGN: unwrap before differencing)."""
+        m = self.is_ok
+        return self.t[m], self.x[m], self.y[m], np.unwrap(self.theta[m])
+
+
+@dataclass(frozen=True)
+class CommandData:
+    t: np.ndarray
+    left: np.ndarray
+    right: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.t.size)
+
+    def window(self, t0: float, t1: float) -> CommandData:
+        keep = (self.t >= t0) & (self.t <= t1)
+        return _masked(self, keep)
+
+
+def _masked(data: Any, keep: np.ndarray) -> Any:
+    changes: dict[str, Any] = {}
+    for name, value in vars(data).items():
+        if isinstance(value, np.ndarray):
+            changes[name] = value[keep]
+        elif isinstance(value, dict):
+            changes[name] = {k: v[keep] for k, v in value.items()}
+    return replace(data, **changes)
+
+
+@dataclass(frozen=True)
+class SessionData:
+    """Everything a session holds, as numpy arrays: what estimators, validation and the TUI consume."""
+
+    folder: Path | None
+    manifest: dict[str, Any]
+    id: str
+    status: str
+    ticks_per_rev: int
+    nominal: Params
+    phases: tuple[Phase, ...]
+    encoders: EncoderData
+    poses: PoseData
+    commands: CommandData | None = None
+    events: tuple[dict[str, Any], ...] = ()
+    camera: dict[str, Any] | None = None
+    frames: np.ndarray | None = None  # (N, 2): frame index, t
+    warnings: tuple[str, ...] = ()
+
+    @property
+    def phase_names(self) -> tuple[str, ...]:
+        return tuple(p.name for p in self.phases)
+
+    @property
+    def truth(self) -> Params | None:
+        """The simulator's true parameters, for sessions made by a simulator."""
+        true = (self.manifest.get("simulation") or {}).get("true")
+        if not isinstance(true, dict):
+            return None
+        try:
+            return Params.from_dict(true, where=f"{MANIFEST} simulation.true")
+        except Exception:
+            return None
+
+    @property
+    def duration(self) -> float:
+        if not self.phases:
+            return 0.0
+        return self.phases[-1].t1 - self.phases[0].t0
+
+    def has_phase(self, name: str) -> bool:
+        return any(p.name == name for p in self.phases)
+
+    def phase(self, name: str) -> Phase:
+        for p in self.phases:
+            if p.name == name:
+                return p
+        raise SessionError(
+            f"session {self.id} has no '{name}' phase (it has: {', '.join(self.phase_names) or 'none'})"
+        )
+
+    def phases_named(self, name: str) -> tuple[Phase, ...]:
+        return tuple(p for p in self.phases if p.name == name)
+
+    def select(self, phase: Phase | str) -> SessionData:
+        """The same session restricted to one phase: its streams cut to [t0, t1]."""
+        p = self.phase(phase) if isinstance(phase, str) else phase
+        return replace(
+            self,
+            phases=(p,),
+            encoders=self.encoders.window(p.t0, p.t1),
+            poses=self.poses.window(p.t0, p.t1),
+            commands=None if self.commands is None else self.commands.window(p.t0, p.t1),
+            events=tuple(e for e in self.events if p.t0 <= float(e.get("t", p.t0)) <= p.t1),
+        )

@@ -1,0 +1,57 @@
+"""Format version 1 of a session folder (docs/session-format.md): its files, statuses and ids.
+
+The names are written down once here, for the writer, the reader, the listing
+and the exporters alike.
+"""
+
+from __future__ import annotations
+
+import re
+from datetime import UTC, datetime
+
+from labtool.errors import SessionError
+
+FORMAT = "labtool-session"
+VERSION = 1
+STATUSES = ("recording", "complete", "aborted", "interrupted")
+POSE_STATUSES = ("ok", "missing", "rejected")
+PIXEL_COLUMNS = ("u_front", "v_front", "u_back", "v_back")
+_ID_RE = re.compile(r"^[A-Za-z0-9._-]+$")
+
+MANIFEST = "session.json"
+ENCODERS = "encoders.csv"
+POSES = "poses.csv"
+COMMANDS = "commands.csv"
+EVENTS = "events.jsonl"
+CAMERA = "camera.json"
+FRAMES = "frames.csv"
+RESULTS = "results.json"
+
+
+# --------------------------------------------------------------------------- ids and small helpers
+
+
+def check_session_id(session_id: object, where: str = MANIFEST) -> str:
+    """An id is a folder name: letters, digits, '-', '_', '.', and never a path."""
+    if (
+        not isinstance(session_id, str)
+        or not _ID_RE.match(session_id)
+        or ".." in session_id
+        or session_id.startswith(".")
+    ):
+        raise SessionError(
+            f"{where}: id {session_id!r} is not allowed; use letters, digits, '-', '_' and '.' only "
+            "(no '/', no '..')"
+        )
+    return session_id
+
+
+def make_session_id(start: datetime, path_kind: str) -> str:
+    """'20261213T101500Z-figure8': sorts by time, says what was driven."""
+    stamp = start.astimezone(UTC).strftime("%Y%m%dT%H%M%SZ")
+    kind = re.sub(r"[^A-Za-z0-9._-]+", "-", path_kind).strip("-.") or "session"
+    return f"{stamp}-{kind}"
+
+
+def iso_utc(moment: datetime) -> str:
+    return moment.astimezone(UTC).strftime("%Y-%m-%dT%H:%M:%S.") + f"{moment.microsecond // 1000:03d}Z"

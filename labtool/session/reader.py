@@ -1,0 +1,413 @@
+"""The strict session reader: a folder of format version 1 (docs/session-format.md) into `SessionData`.
+
+Reading is tolerant of exactly one thing, a last line cut short by a crash
+(it is dropped, with a warning), and strict about everything else: each
+problem is a `SessionError` naming the file and line and saying what is wrong.
+A session that says `recording` while no writer holds its lock reads as
+`interrupted`, without touching the folder: a read never modifies what the
+user wrote. The reader relies only on the format, so it loads folders written
+by other tools.
+"""
+
+from __future__ import annotations
+
+import csv
+import fcntl
+import json
+import math
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from labtool.errors import SessionError
+from labtool.kinematics.params import Params
+from labtool.session.data import CommandData, EncoderData, Phase, PoseData, SessionData
+from labtool.session.format import (
+    CAMERA,
+    COMMANDS,
+    ENCODERS,
+    EVENTS,
+    FORMAT,
+    FRAMES,
+    MANIFEST,
+    PIXEL_COLUMNS,
+    POSE_STATUSES,
+    POSES,
+    STATUSES,
+    VERSION,
+    check_session_id,
+)
+
+# --------------------------------------------------------------------------- reader
+
+
+def read_manifest(folder: Path | str) -> dict[str, Any]:
+    """The parsed and checked session.json alone (cheap: for listings)."""
+    folder = Path(folder)
+    path = folder / MANIFEST
+    if not folder.is_dir():
+        raise SessionError(f"{folder} is not a session folder (no such directory)")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise SessionError(
+            f"{path}: missing; a session folder needs a session.json manifest (is this a session folder?)"
+        ) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SessionError(f"{path}: cannot be read ({exc})") from None
+    try:
+        manifest = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise SessionError(f"{path}: line {exc.lineno}: not valid JSON ({exc.msg})") from None
+    if not isinstance(manifest, dict):
+        raise SessionError(f"{path}: must hold a JSON object")
+    _check_manifest(manifest, path)
+    return manifest
+
+
+def writer_alive(folder: Path | str) -> bool:
+    """True while a process holds the writer's lock on this folder's encoders.csv."""
+    try:
+        fh = open(Path(folder) / ENCODERS, "rb")  # noqa: SIM115 - the lock needs the raw descriptor
+    except OSError:
+        return False
+    with fh:
+        try:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return True
+        except OSError:
+            return False
+        fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+        return False
+
+
+def effective_status(folder: Path | str, manifest: dict[str, Any]) -> str:
+    status = manifest["status"]
+    if status == "recording" and not writer_alive(folder):
+        return "interrupted"
+    return status
+
+
+def load(folder: Path | str) -> SessionData:
+    """Read and check a session folder; raises `SessionError` naming the file and line at fault."""
+    folder = Path(folder)
+    manifest = read_manifest(folder)
+    status = effective_status(folder, manifest)
+    warnings: list[str] = []
+    if status == "interrupted":
+        warnings.append(
+            f"session {manifest['id']} was interrupted while recording (no writer is running); "
+            "its data up to the interruption is used"
+        )
+
+    encoders = _read_encoders(folder / ENCODERS, warnings)
+    poses_path = folder / POSES
+    if poses_path.exists():
+        poses = _read_poses(poses_path, warnings)
+    else:
+        empty = np.empty(0)
+        poses = PoseData(empty, empty, empty, empty, np.empty(0, dtype="<U8"))
+    commands = None
+    if (folder / COMMANDS).exists():
+        table = _read_csv(folder / COMMANDS, {"t": float, "left": int, "right": int}, warnings)
+        commands = CommandData(table["t"], table["left"], table["right"])
+    frames = None
+    if (folder / FRAMES).exists():
+        table = _read_csv(folder / FRAMES, {"frame": int, "t": float}, warnings, time_column="t")
+        frames = np.column_stack([table["frame"], table["t"]]) if len(table["t"]) else np.empty((0, 2))
+    events = _read_events(folder / EVENTS, warnings) if (folder / EVENTS).exists() else ()
+    camera = None
+    if (folder / CAMERA).exists():
+        try:
+            camera = json.loads((folder / CAMERA).read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise SessionError(f"{folder / CAMERA}: not valid JSON ({exc})") from None
+        if not isinstance(camera, dict):
+            raise SessionError(f"{folder / CAMERA}: must hold a JSON object")
+
+    phases = _build_phases(manifest, status, encoders, folder / MANIFEST, warnings)
+    robot = manifest["robot"]
+    return SessionData(
+        folder=folder,
+        manifest=manifest,
+        id=manifest["id"],
+        status=status,
+        ticks_per_rev=int(robot["ticks_per_rev"]),
+        nominal=Params.from_dict(robot["nominal"], where=f"{folder / MANIFEST} robot.nominal"),
+        phases=phases,
+        encoders=encoders,
+        poses=poses,
+        commands=commands,
+        events=events,
+        camera=camera,
+        frames=frames,
+        warnings=tuple(warnings),
+    )
+
+
+def _check_manifest(m: dict[str, Any], path: Path) -> None:
+    def bad(what: str) -> SessionError:
+        return SessionError(f"{path}: {what}")
+
+    for key in ("format", "version", "id", "status", "robot", "phases"):
+        if key not in m:
+            raise bad(f"required key '{key}' is missing (see the session format, version 1)")
+    if m["format"] != FORMAT:
+        raise bad(f"format is {m['format']!r}, expected '{FORMAT}': this is not a labtool session")
+    if m["version"] != VERSION:
+        raise bad(
+            f"format version {m['version']!r} is not supported (this labtool reads version {VERSION}); "
+            "upgrade labtool"
+        )
+    check_session_id(m["id"], where=str(path))
+    if m["status"] not in STATUSES:
+        raise bad(f"status {m['status']!r} is unknown; expected one of {', '.join(STATUSES)}")
+    robot = m["robot"]
+    if not isinstance(robot, dict):
+        raise bad("'robot' must be an object")
+    ticks = robot.get("ticks_per_rev")
+    if isinstance(ticks, bool) or not isinstance(ticks, int) or ticks <= 0:
+        raise bad("robot.ticks_per_rev must be a positive integer (pulses per wheel revolution)")
+    nominal = robot.get("nominal")
+    if not isinstance(nominal, dict):
+        raise bad("robot.nominal is missing; give r_right, r_left and wheelbase in metres")
+    params = Params.from_dict(nominal, where=f"{path} robot.nominal")
+    if not params.is_physical():
+        raise bad("robot.nominal values must be positive, finite lengths in metres")
+    phases = m["phases"]
+    if not isinstance(phases, list) or not phases:
+        raise bad("'phases' must be a list with at least one phase")
+    previous_t1 = -math.inf
+    for i, ph in enumerate(phases):
+        where = f"phases[{i}]"
+        if not isinstance(ph, dict) or not isinstance(ph.get("name"), str) or not ph["name"]:
+            raise bad(f"{where} needs a 'name'")
+        t0 = ph.get("t0")
+        if not _is_number(t0):
+            raise bad(f"{where} ('{ph['name']}'): t0 must be a number of session seconds")
+        if "t1" in ph or m["status"] in ("complete", "aborted") or i < len(phases) - 1:
+            t1 = ph.get("t1")
+            if not _is_number(t1):
+                raise bad(f"{where} ('{ph['name']}'): t1 must be a number of session seconds")
+            if not t0 < t1:
+                raise bad(f"{where} ('{ph['name']}'): t0 ({t0}) must be before t1 ({t1})")
+        if t0 < previous_t1:
+            raise bad(f"{where} ('{ph['name']}') overlaps the phase before it")
+        previous_t1 = ph.get("t1", t0)
+        if "path" in ph and not isinstance(ph["path"], dict):
+            raise bad(f"{where} ('{ph['name']}'): 'path' must be an object")
+
+
+def _is_number(value: object) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _build_phases(
+    manifest: dict[str, Any], status: str, encoders: EncoderData, path: Path, warnings: list[str]
+) -> tuple[Phase, ...]:
+    end_of_data = float(encoders.t[-1]) if len(encoders) else -math.inf
+    out = []
+    for raw in manifest["phases"]:
+        t0 = float(raw["t0"])
+        if "t1" in raw:
+            t1 = float(raw["t1"])
+        else:  # the phase that was being recorded: it ends with the data
+            t1 = end_of_data
+            if t1 <= t0:
+                warnings.append(f"phase '{raw['name']}' was started but holds no data; it is left out")
+                continue
+        inside = int(np.count_nonzero((encoders.t >= t0) & (encoders.t <= t1)))
+        if inside < 2 and status != "complete":
+            # A run stopped (or killed) right after a phase began: the phase is real but empty.
+            warnings.append(
+                f"phase '{raw['name']}' holds no data (the run ended as it began); it is left out"
+            )
+            continue
+        if inside < 2:
+            raise SessionError(
+                f"{path}: phase '{raw['name']}' ({t0:g} s to {t1:g} s) lies outside the data in "
+                f"{ENCODERS} ({_span(encoders.t)}); fix the phase times or the data"
+            )
+        info = {k: v for k, v in raw.items() if k not in ("name", "t0", "t1", "path")}
+        out.append(Phase(raw["name"], t0, t1, dict(raw.get("path") or {}), info))
+    if not out:
+        raise SessionError(f"{path}: no phase holds any data; the session is empty")
+    return tuple(out)
+
+
+def _span(t: np.ndarray) -> str:
+    return "no rows" if t.size == 0 else f"{t[0]:g} s to {t[-1]:g} s"
+
+
+def _read_encoders(path: Path, warnings: list[str]) -> EncoderData:
+    if not path.exists():
+        raise SessionError(f"{path}: missing; every session needs its raw encoder readings")
+    table = _read_csv(path, {"t": float, "left": int, "right": int}, warnings, optional={"rtt": float})
+    known = {"t", "left", "right", "rtt"}
+    extra = {k: v for k, v in table.items() if k not in known}
+    return EncoderData(table["t"], table["left"], table["right"], table.get("rtt"), extra)
+
+
+def _read_poses(path: Path, warnings: list[str]) -> PoseData:
+    optional: dict[str, type] = dict.fromkeys(PIXEL_COLUMNS, float)
+    table = _read_csv(
+        path,
+        {"t": float, "x": float, "y": float, "theta": float, "status": str},
+        warnings,
+        optional=optional,
+        pose_rows=True,
+    )
+    pixels = None
+    if all(c in table for c in PIXEL_COLUMNS):
+        pixels = np.column_stack([table[c] for c in PIXEL_COLUMNS])
+    known = {"t", "x", "y", "theta", "status", *PIXEL_COLUMNS}
+    extra = {k: v for k, v in table.items() if k not in known}
+    return PoseData(table["t"], table["x"], table["y"], table["theta"], table["status"], pixels, extra)
+
+
+def _read_events(path: Path, warnings: list[str]) -> tuple[dict[str, Any], ...]:
+    lines = _read_lines(path, warnings)
+    events = []
+    for lineno, line in lines:
+        if not line.strip():
+            continue
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError as exc:
+            raise SessionError(f"{path}: line {lineno}: not valid JSON ({exc.msg})") from None
+        if not isinstance(record, dict) or "kind" not in record:
+            raise SessionError(f"{path}: line {lineno}: an event is an object with 'kind' and 't'")
+        events.append(record)
+    return tuple(events)
+
+
+def _read_lines(path: Path, warnings: list[str]) -> list[tuple[int, str]]:
+    """Numbered lines of a text file, without a last line cut short by a crash."""
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise SessionError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = data[: exc.start].count(b"\n") + 1
+        raise SessionError(f"{path}: line {line}: not UTF-8 text") from None
+    if text.startswith("\ufeff"):
+        text = text[1:]
+    lines = text.split("\n")
+    if lines and lines[-1] == "":
+        lines.pop()
+    elif lines:
+        warnings.append(
+            f"{path.name}: ignored its last line (line {len(lines)}), cut short by an interrupted write"
+        )
+        lines.pop()
+    return [(i + 1, line.rstrip("\r")) for i, line in enumerate(lines)]
+
+
+def _read_csv(
+    path: Path,
+    required: dict[str, type],
+    warnings: list[str],
+    *,
+    optional: dict[str, type] | None = None,
+    time_column: str = "t",
+    pose_rows: bool = False,
+) -> dict[str, np.ndarray]:
+    """Parse one CSV file into columns; every malformed row is an error naming file and line."""
+    optional = optional or {}
+    lines = _read_lines(path, warnings)
+    if not lines:
+        raise SessionError(f"{path}: empty; it needs a header line ({','.join(required)})")
+    header_no, header_line = lines[0]
+    header = [h.strip() for h in next(csv.reader([header_line]))]
+    missing = [c for c in required if c not in header]
+    if missing:
+        raise SessionError(
+            f"{path}: line {header_no}: header lacks column(s) {', '.join(missing)} "
+            f"(expected {','.join(required)})"
+        )
+    if len(set(header)) != len(header):
+        raise SessionError(f"{path}: line {header_no}: a column name appears twice in the header")
+    body = [(n, line) for n, line in lines[1:] if line.strip()]
+    numbers = [n for n, _ in body]
+    if any('"' in line for _, line in body):
+        rows = [next(csv.reader([line])) for _, line in body]
+    else:
+        rows = [line.split(",") for _, line in body]
+    width = len(header)
+    for (lineno, _), row in zip(body, rows, strict=True):
+        if len(row) != width:
+            raise SessionError(f"{path}: line {lineno}: {len(row)} fields where the header has {width}")
+    columns = list(zip(*rows, strict=True)) if rows else [() for _ in header]
+    types = {**{h: float for h in header}, **optional, **required}
+    out: dict[str, np.ndarray] = {}
+    status = None
+    if pose_rows:
+        status = np.array([s.strip() for s in columns[header.index("status")]], dtype="<U8")
+        bad = ~np.isin(status, POSE_STATUSES)
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise SessionError(
+                f"{path}: line {numbers[i]}: status {str(status[i])!r} is not one of ok, missing, rejected"
+            )
+    for name, col in zip(header, columns, strict=True):
+        kind = types[name]
+        if kind is str:
+            out[name] = status if (pose_rows and name == "status") else np.array(col, dtype=str)
+            continue
+        may_be_empty = name not in required or (pose_rows and name in ("x", "y", "theta"))
+        out[name] = _convert(path, name, col, numbers, kind, may_be_empty)
+    if pose_rows and status is not None:
+        ok = status == "ok"
+        for name in ("x", "y", "theta"):
+            values = out[name]
+            bad = ok & ~np.isfinite(values)
+            if bad.any():
+                i = int(np.argmax(bad))
+                raise SessionError(f"{path}: line {numbers[i]}: an 'ok' pose needs a finite {name}")
+            values[~ok] = np.nan
+    t = out[time_column]
+    if t.size > 1:
+        back = np.diff(t) < 0
+        if back.any():
+            i = int(np.argmax(back)) + 1
+            raise SessionError(
+                f"{path}: line {numbers[i]}: time goes backwards ({t[i - 1]:g} s, then {t[i]:g} s); "
+                "rows must be in time order"
+            )
+    return out
+
+
+def _convert(
+    path: Path, name: str, col: Iterable[str], numbers: list[int], kind: type, may_be_empty: bool
+) -> np.ndarray:
+    """One column to numbers; empty cells become NaN only where the format allows them."""
+    values = [c.strip() for c in col]
+    empty = np.array([v == "" for v in values], dtype=bool)
+    if may_be_empty and empty.any():
+        values = [v if v else "nan" for v in values]
+    try:
+        if kind is int:
+            arr = np.array(values, dtype=np.int64) if values else np.empty(0, dtype=np.int64)
+        else:
+            arr = np.array(values, dtype=float) if values else np.empty(0)
+    except (ValueError, OverflowError):
+        for lineno, v in zip(numbers, values, strict=True):
+            try:
+                int(v) if kind is int else float(v)
+            except (ValueError, OverflowError):
+                what = "an integer count" if kind is int else "a number"
+                raise SessionError(f"{path}: line {lineno}: {name} {v!r} is not {what}") from None
+        raise SessionError(f"{path}: column {name} cannot be read") from None
+    if kind is float:
+        bad = ~np.isfinite(arr) & ~(empty if may_be_empty else np.zeros_like(empty))
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise SessionError(
+                f"{path}: line {numbers[i]}: {name} is {str(values[i])!r}, not a finite number"
+            )
+    return arr

@@ -1,0 +1,380 @@
+"""The session writer: streams one session to a folder so that a crash loses at most a second.
+
+Writing follows the Bluesky idea that every run has a start, a stream of
+timestamped rows and a stop with an exit status: the manifest says
+`recording` from the first moment, rows are appended and flushed by a
+background thread at least twice a second, and the manifest is only ever
+replaced atomically. While a `Writer` is alive it holds an advisory lock on
+`encoders.csv`, so that a reader can tell a live session from an interrupted one.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import io
+import json
+import math
+import os
+import threading
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from labtool.errors import SessionWriteError
+from labtool.session.format import (
+    CAMERA,
+    COMMANDS,
+    ENCODERS,
+    EVENTS,
+    FORMAT,
+    FRAMES,
+    MANIFEST,
+    PIXEL_COLUMNS,
+    POSE_STATUSES,
+    POSES,
+    RESULTS,
+    VERSION,
+    check_session_id,
+    iso_utc,
+    make_session_id,
+)
+
+
+def write_json_atomic(path: Path, data: dict[str, Any]) -> None:
+    """Write a temporary file beside `path`, fsync it, rename it over `path`."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        with open(tmp, "w", encoding="utf-8", newline="\n") as fh:
+            json.dump(data, fh, indent=2, allow_nan=False)
+            fh.write("\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except OSError as exc:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise SessionWriteError(
+            f"could not write {path}: {exc.strerror or exc}; free disk space or check permissions "
+            f"(the data recorded so far is kept in {path.parent})"
+        ) from None
+
+
+def _fmt(value: float, digits: int) -> str:
+    if not math.isfinite(value):
+        raise ValueError("non-finite value")
+    return f"{value:.{digits}f}"
+
+
+# --------------------------------------------------------------------------- writer
+
+
+class _Stream:
+    """One append-only CSV or JSONL file, opened lazily, written under the writer's lock."""
+
+    def __init__(self, path: Path, header: str | None) -> None:
+        self.path = path
+        self.header = header
+        self.fh: io.TextIOWrapper | None = None
+
+    def open(self) -> io.TextIOWrapper:
+        if self.fh is None:
+            self.fh = open(self.path, "a", encoding="utf-8", newline="\n", buffering=64 * 1024)  # noqa: SIM115 - kept open for the run
+            if self.header is not None and self.fh.tell() == 0:
+                self.fh.write(self.header + "\n")
+        return self.fh
+
+
+class Writer:
+    """Streams one session to a folder, so that a crash loses at most the last second.
+
+    Rows are appended as they come (from any thread); a flusher thread pushes
+    them to the operating system every `flush_interval` seconds, and phase
+    boundaries and `finish` flush and fsync. A failed write (a full disk, a
+    removed folder) raises `SessionWriteError` on that call or the next one;
+    the rows already on disk stay readable.
+    """
+
+    def __init__(
+        self,
+        folder: Path | str,
+        *,
+        session_id: str | None = None,
+        robot: dict[str, Any],
+        created: datetime | None = None,
+        manifest: dict[str, Any] | None = None,
+        pose_pixels: bool = False,
+        encoder_rtt: bool = True,
+        flush_interval: float = 0.5,
+    ) -> None:
+        self.folder = Path(folder)
+        self.id = check_session_id(session_id or self.folder.name, where="session id")
+        created = created or datetime.now(UTC)
+        for key in ("ticks_per_rev", "nominal"):
+            if key not in robot:
+                raise ValueError(f"robot description needs '{key}'")
+        try:
+            self.folder.mkdir(parents=True, exist_ok=False)
+        except FileExistsError:
+            raise SessionWriteError(
+                f"{self.folder} already exists; choose another --out folder or remove the old one"
+            ) from None
+        except OSError as exc:
+            raise SessionWriteError(
+                f"could not create {self.folder}: {exc.strerror or exc}; check the path and permissions"
+            ) from None
+        self._manifest: dict[str, Any] = {
+            "format": FORMAT,
+            "version": VERSION,
+            "id": self.id,
+            "created": iso_utc(created),
+            "status": "recording",
+            "robot": dict(robot),
+            "phases": [],
+        }
+        if manifest:
+            self._manifest.update(manifest)
+        self._lock = threading.RLock()
+        self._last_t = 0.0  # latest row time: where an open phase ends if finish() is not told
+        self._first_t: float | None = None
+        self._error: SessionWriteError | None = None
+        self._finished = False
+        self._pose_pixels = pose_pixels
+        self._encoder_rtt = encoder_rtt
+        self._streams = {
+            ENCODERS: _Stream(self.folder / ENCODERS, "t,left,right" + (",rtt" if encoder_rtt else "")),
+            POSES: _Stream(
+                self.folder / POSES,
+                "t,x,y,theta,status" + ("," + ",".join(PIXEL_COLUMNS) if pose_pixels else ""),
+            ),
+            COMMANDS: _Stream(self.folder / COMMANDS, "t,left,right"),
+            EVENTS: _Stream(self.folder / EVENTS, None),
+            FRAMES: _Stream(self.folder / FRAMES, "frame,t"),
+        }
+        self._guard(lambda: self._streams[ENCODERS].open())
+        self._guard(lambda: self._streams[POSES].open())
+        # The lock tells readers a process is still writing (released by the kernel on any death).
+        fcntl.flock(self._streams[ENCODERS].open().fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        self._guard(self._flush_all)
+        self._write_manifest()
+        self._stop_flusher = threading.Event()
+        self._flusher = threading.Thread(
+            target=self._flush_loop, args=(flush_interval,), name=f"session-flush-{self.id}", daemon=True
+        )
+        self._flusher.start()
+
+    @classmethod
+    def create(
+        cls, root: Path | str, path_kind: str, *, created: datetime | None = None, **kwargs: Any
+    ) -> Writer:
+        """A new session folder under `root` named from the UTC start time and the path."""
+        created = created or datetime.now(UTC)
+        base = make_session_id(created, path_kind)
+        root = Path(root)
+        session_id, n = base, 1
+        while (root / session_id).exists():
+            n += 1
+            session_id = f"{base}.{n}"
+        return cls(root / session_id, session_id=session_id, created=created, **kwargs)
+
+    # -- context manager: an exception leaving the block aborts the session with its message
+    def __enter__(self) -> Writer:
+        return self
+
+    def __exit__(self, exc_type: Any, exc: BaseException | None, tb: Any) -> None:
+        if not self._finished:
+            if exc is None:
+                self.finish("complete")
+            else:
+                reason = str(exc) or exc.__class__.__name__
+                with contextlib.suppress(SessionWriteError):
+                    self.finish("aborted", reason=reason)
+
+    @property
+    def manifest(self) -> dict[str, Any]:
+        with self._lock:
+            return json.loads(json.dumps(self._manifest))
+
+    @property
+    def finished(self) -> bool:
+        return self._finished
+
+    # -- rows
+    def encoder(self, t: float, left: int, right: int, rtt: float | None = None) -> None:
+        row = f"{_fmt(t, 6)},{int(left)},{int(right)}"
+        if self._encoder_rtt:
+            row += "," + ("" if rtt is None else _fmt(rtt, 6))
+        self._append(ENCODERS, row, t)
+
+    def pose(
+        self,
+        t: float,
+        x: float | None,
+        y: float | None,
+        theta: float | None,
+        status: str = "ok",
+        pixels: tuple[float, float, float, float] | None = None,
+    ) -> None:
+        if status not in POSE_STATUSES:
+            raise ValueError(f"pose status must be one of {POSE_STATUSES}")
+        if status == "ok":
+            if x is None or y is None or theta is None:
+                raise ValueError("an ok pose needs x, y and theta")
+            row = f"{_fmt(t, 6)},{_fmt(x, 7)},{_fmt(y, 7)},{_fmt(theta, 7)},ok"
+        else:
+            row = f"{_fmt(t, 6)},,,,{status}"
+        if self._pose_pixels:
+            if pixels is None:
+                row += ",,,,"
+            else:
+                row += "," + ",".join("" if not math.isfinite(p) else f"{p:.3f}" for p in pixels)
+        self._append(POSES, row, t)
+
+    def command(self, t: float, left: int, right: int) -> None:
+        self._append(COMMANDS, f"{_fmt(t, 6)},{int(left)},{int(right)}", t)
+
+    def frame(self, index: int, t: float) -> None:
+        self._append(FRAMES, f"{int(index)},{_fmt(t, 6)}", t)
+
+    def event(self, t: float, kind: str, **fields: Any) -> None:
+        record = {"t": round(float(t), 6), "kind": kind, **fields}
+        self._append(EVENTS, json.dumps(record, allow_nan=False, default=str), float(t))
+
+    # -- phases and manifest
+    def begin_phase(self, name: str, t0: float, path: dict[str, Any] | None = None, **extra: Any) -> None:
+        with self._lock:
+            phases = self._manifest["phases"]
+            if phases and "t1" not in phases[-1]:
+                raise ValueError(f"phase '{phases[-1]['name']}' is still open")
+            if phases and t0 < phases[-1]["t1"]:
+                raise ValueError("phases must not overlap")
+            phases.append({"name": name, "t0": round(float(t0), 6), "path": dict(path or {}), **extra})
+            self.event(t0, "phase_start", phase=name)
+            self._boundary()
+
+    def end_phase(self, t1: float, **extra: Any) -> None:
+        with self._lock:
+            phase = self._open_phase()
+            if phase is None:
+                raise ValueError("no phase is open")
+            phase["t1"] = max(round(float(t1), 6), phase["t0"] + 1e-6)
+            phase.update(extra)
+            self.event(t1, "phase_end", phase=phase["name"])
+            self._boundary()
+
+    def update_manifest(self, **keys: Any) -> None:
+        """Add or replace top-level manifest keys (robot.firmware, camera, simulation, ...)."""
+        with self._lock:
+            for key, value in keys.items():
+                if key in ("format", "version", "id", "status", "phases"):
+                    raise ValueError(f"'{key}' is managed by the writer")
+                self._manifest[key] = value
+            self._write_manifest()
+
+    def write_camera(self, camera: dict[str, Any]) -> None:
+        self._guard(lambda: write_json_atomic(self.folder / CAMERA, camera))
+
+    def finish(self, status: str = "complete", reason: str | None = None, t: float | None = None) -> None:
+        """Close any open phase, flush everything, and record how the run ended."""
+        if status not in ("complete", "aborted"):
+            raise ValueError("a writer finishes a session as 'complete' or 'aborted'")
+        with self._lock:
+            if self._finished:
+                return
+            self._finished = True
+            self._stop_flusher.set()
+            phase = self._open_phase()
+            if phase is not None:
+                end = self._last_t if t is None else float(t)
+                phase["t1"] = max(round(end, 6), phase["t0"] + 1e-6)
+            if not self._manifest["phases"] and self._first_t is not None:
+                # Stopped before any motion (a refused path, a robot that never answered): the
+                # format needs a phase, and the rows recorded at rest are worth keeping.
+                end = max(self._last_t, self._first_t + 1e-6)
+                self._manifest["phases"].append(
+                    {
+                        "name": "setup",
+                        "t0": round(self._first_t, 6),
+                        "t1": round(end, 6),
+                        "path": {"kind": "rest"},
+                    }
+                )
+            self._manifest["status"] = status
+            if reason:
+                self._manifest["reason"] = reason
+            errors: list[SessionWriteError] = []
+            try:
+                self._flush_all(sync=True)
+            except SessionWriteError as exc:
+                errors.append(exc)
+            for stream in self._streams.values():
+                if stream.fh is not None:
+                    with contextlib.suppress(OSError):
+                        stream.fh.close()
+                    stream.fh = None
+            try:
+                self._write_manifest()
+            except SessionWriteError as exc:
+                errors.append(exc)
+            if errors:
+                raise errors[0]
+
+    # -- internals
+    def _open_phase(self) -> dict[str, Any] | None:
+        phases = self._manifest["phases"]
+        return phases[-1] if phases and "t1" not in phases[-1] else None
+
+    def _append(self, name: str, row: str, t: float) -> None:
+        with self._lock:
+            if self._error is not None:
+                raise self._error
+            if self._finished:
+                raise ValueError(f"session {self.id} is finished; no more rows can be written")
+            self._last_t = max(self._last_t, t)
+            if self._first_t is None:
+                self._first_t = t
+            self._guard(lambda: self._streams[name].open().write(row + "\n"))
+
+    def _guard(self, action: Any) -> Any:
+        try:
+            return action()
+        except OSError as exc:
+            self._error = SessionWriteError(
+                f"could not write to {self.folder}: {exc.strerror or exc}; free disk space or check the "
+                "drive, then start a new session (the data recorded so far is kept and loads)"
+            )
+            raise self._error from None
+
+    def _flush_all(self, sync: bool = False) -> None:
+        for stream in self._streams.values():
+            if stream.fh is not None:
+                fh = stream.fh
+                self._guard(fh.flush)
+                if sync:
+                    self._guard(lambda fh=fh: os.fsync(fh.fileno()))
+
+    def _boundary(self) -> None:
+        self._flush_all(sync=True)
+        self._write_manifest()
+
+    def _write_manifest(self) -> None:
+        try:
+            write_json_atomic(self.folder / MANIFEST, self._manifest)
+        except SessionWriteError as exc:
+            self._error = exc
+            raise
+
+    def _flush_loop(self, interval: float) -> None:
+        while not self._stop_flusher.wait(interval):
+            with self._lock:
+                if self._finished or self._error is not None:
+                    return
+                with contextlib.suppress(SessionWriteError):
+                    self._flush_all()
+
+
+def write_results(folder: Path | str, results: dict[str, Any]) -> Path:
+    """results.json is derived: replaced atomically, never appended."""
+    path = Path(folder) / RESULTS
+    write_json_atomic(path, results)
+    return path

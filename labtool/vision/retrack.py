@@ -1,0 +1,108 @@
+"""Re-tracking a saved session through a (new) camera calibration.
+
+The raw measurement of a camera is where the LEDs appeared in the image; the
+floor poses in poses.csv are derived from it through the calibration in use at
+the time. When the camera is recalibrated later (a better board, a measured
+marker height), the stored LED pixels -- or the stored video -- give the
+poses that calibration would have produced, and the session can be
+re-estimated without driving the robot again. The folder is never modified:
+the re-tracked poses live in memory; only the derived results.json is
+rewritten.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from drivers.camera import CameraError, VideoFileSource
+from labtool.errors import BadInput, CameraFailure
+from labtool.session.data import PoseData, SessionData
+from labtool.session.format import CAMERA, FRAMES
+from labtool.vision.camera_model import CameraModel
+from labtool.vision.tracker import MarkerGeometry, Tracker, poses_from_pixels
+
+
+def marker_geometry(data: SessionData, camera: CameraModel) -> MarkerGeometry:
+    """The marker as the session recorded it (labtool run writes camera.marker into the manifest)."""
+    info = (data.manifest.get("camera") or {}).get("marker")
+    if not isinstance(info, dict) or "separation" not in info:
+        raise BadInput(
+            f"session {data.id} does not record its marker geometry (camera.marker in session.json); "
+            "it cannot be re-tracked"
+        )
+    try:
+        return MarkerGeometry(
+            separation=float(info["separation"]),
+            height=float(info["height"]) if info.get("height") is not None else camera.marker_height,
+            axle_offset=tuple(float(v) for v in info.get("axle_offset", (0.0, 0.0))),  # type: ignore[arg-type]
+            heading_offset=float(info.get("heading_offset", 0.0)),
+        )
+    except (TypeError, ValueError):
+        raise BadInput(f"session {data.id}: camera.marker in session.json is not readable") from None
+
+
+def load_calibration(data: SessionData, calibration: Path | None) -> tuple[CameraModel, str]:
+    if calibration is not None:
+        return CameraModel.load(calibration), str(calibration)
+    if data.camera is None or data.folder is None:
+        raise BadInput(
+            f"session {data.id} has no camera.json: give the new calibration with --calibration FILE"
+        )
+    return CameraModel.from_dict(data.camera, source=str(data.folder / CAMERA)), str(data.folder / CAMERA)
+
+
+def retrack(data: SessionData, camera: CameraModel) -> tuple[SessionData, dict[str, Any]]:
+    """The session with its poses re-derived through `camera`, and a note of what was done."""
+    geometry = marker_geometry(data, camera)
+    poses = data.poses
+    if poses.pixels is not None and np.isfinite(poses.pixels).any():
+        px = poses.pixels
+        remapped = poses_from_pixels(camera, geometry, px[:, 0], px[:, 1], px[:, 2], px[:, 3])
+        status = np.asarray(remapped.status, dtype="<U8")
+        new = PoseData(poses.t, remapped.x, remapped.y, remapped.theta, status, poses.pixels, poses.extra)
+        source = "pixels"
+    else:
+        new = _retrack_video(data, camera, geometry)
+        source = "video"
+    ok_before, ok_after = int(poses.is_ok.sum()), int(new.is_ok.sum())
+    note = {"source": source, "poses_ok_before": ok_before, "poses_ok_after": ok_after}
+    return replace(data, poses=new, camera=camera.to_dict()), note
+
+
+def _retrack_video(data: SessionData, camera: CameraModel, geometry: MarkerGeometry) -> PoseData:
+    folder = data.folder
+    videos = sorted(folder.glob("video.*")) if folder is not None else []
+    if not videos or folder is None or not (folder / FRAMES).exists():
+        raise BadInput(
+            f"session {data.id} keeps neither LED pixel columns in poses.csv nor a video with frames.csv; "
+            "it cannot be re-tracked"
+        )
+    try:
+        source = VideoFileSource(videos[0], frames_csv=folder / FRAMES)
+    except CameraError as exc:
+        raise CameraFailure(str(exc)) from None
+    tracker = Tracker(camera, geometry)
+    rows = []
+    try:
+        while (item := source.read()) is not None:
+            rows.append(tracker.update(*item))
+    except CameraError as exc:
+        raise CameraFailure(str(exc)) from None
+    finally:
+        source.close()
+    if not rows:
+        raise CameraFailure(f"{videos[0]} holds no frames")
+    t = np.array([r.t for r in rows])
+    pixels = np.array([[r.u_front, r.v_front, r.u_back, r.v_back] for r in rows])
+    return PoseData(
+        t,
+        np.array([r.x for r in rows]),
+        np.array([r.y for r in rows]),
+        np.array([r.theta for r in rows]),
+        np.array([r.status for r in rows], dtype="<U8"),
+        pixels,
+    )
