@@ -4,7 +4,7 @@ The port is opened with `serial.serial_for_url`, so a device path
 (`/dev/ttyUSB0`), `socket://127.0.0.1:PORT` (the simulated robot over TCP) and
 `sim://NAME` (the simulated robot in-process) all run this same code.
 
-Link discipline, against the mistakes listed in shared/notes/khepera-protocol.md:
+Link discipline, against the mistakes listed in docs/background/khepera-protocol.md:
 
 - one command in flight, under a lock, and every reply read -- setters too --
   so that a query never parses the previous command's answer;

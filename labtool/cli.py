@@ -2,7 +2,7 @@
 
 Each subcommand lives in its own module under `labtool.commands` and exposes
 `register(subparsers)`; this file only wires them up and turns expected
-failures into one line on stderr and the exit code of spec/cli.md. Nothing
+failures into one line on stderr and the exit code of docs/cli.md. Nothing
 here imports Textual, so every subcommand runs without a terminal.
 """
 

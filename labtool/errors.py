@@ -1,7 +1,7 @@
 """Typed failures a user can cause, each carrying a sentence that says what to do.
 
 The CLI turns any `LabtoolError` into one line on stderr and its `exit_code`
-(the codes are fixed by spec/cli.md), so expected failures never show a
+(the codes are fixed by docs/cli.md), so expected failures never show a
 traceback. Drivers cannot import labtool; their own exceptions are mapped to
 these at the edge (see `labtool.cli`).
 """
@@ -28,7 +28,7 @@ class BadInput(LabtoolError):
 
 
 class SessionError(BadInput):
-    """A session folder that does not follow spec/session-format.md."""
+    """A session folder that does not follow docs/session-format.md."""
 
 
 class SessionWriteError(LabtoolError):

@@ -5,7 +5,7 @@ the host and the simulated robot both build on these functions, so the two ends
 of every test speak through the same definitions and a fix lands on both sides.
 
 The facts (line format, reply letters, argument ranges) are collected in
-shared/notes/khepera-protocol.md. In short: a command is an upper-case letter,
+docs/background/khepera-protocol.md. In short: a command is an upper-case letter,
 then `,`-separated signed decimal integers, ended by LF (CR is accepted); a
 reply is the same letter in lower case with its values, ended by CRLF; a setter
 answers with the bare letter. `Command not found` and `z,...` are the robot's
@@ -442,7 +442,7 @@ class WheelMotion:
     """One wheel's part of a K reply.
 
     `mode` is passed through as sent: sources disagree on whether 0 means
-    position or speed control (shared/notes/khepera-protocol.md).
+    position or speed control (docs/background/khepera-protocol.md).
     """
 
     target_reached: bool

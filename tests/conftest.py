@@ -8,14 +8,13 @@ import pytest
 
 from labtool.simulation.sessions import SimulationConfig, simulate_session
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
-FOREIGN_SESSION = SHARED / "examples" / "foreign-session"
+FIXTURES = Path(__file__).resolve().parent / "fixtures"
+FOREIGN_SESSION = FIXTURES / "foreign-session"
 
 
 @pytest.fixture
 def foreign_session() -> Path:
-    if not FOREIGN_SESSION.is_dir():
-        pytest.skip("../shared/examples/foreign-session is not beside this checkout")
+    """A session folder written by another tool (tests/fixtures/README.md)."""
     return FOREIGN_SESSION
 
 

@@ -1,4 +1,4 @@
-"""`labtool estimate`, `validate` and `export` as scripts use them (spec/cli.md)."""
+"""`labtool estimate`, `validate` and `export` as scripts use them (docs/cli.md)."""
 
 from __future__ import annotations
 

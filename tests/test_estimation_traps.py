@@ -1,4 +1,4 @@
-"""Each trap of shared/notes/estimation.md as a regression test: detected and explained, not fitted."""
+"""Each trap of docs/background/estimation.md as a regression test: detected and explained, not fitted."""
 
 from __future__ import annotations
 

@@ -12,14 +12,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from labtool.capture.engine import Experiment, PhasePlan, Progress, RunConfig
+from labtool.capture.engine import Experiment, RunConfig
 from labtool.capture.rig import open_rig
 from labtool.estimation import estimate_session
 from labtool.kinematics.params import Params
 from labtool.kinematics.profiles import load_profile
 from labtool.planning.arena import Arena
-from labtool.planning.choice import phase_plans
+from labtool.planning.choice import PhasePlan, phase_plans
 from labtool.planning.paths import make_path
+from labtool.session.events import Progress
 from labtool.session.reader import load
 from labtool.session.writer import Writer
 

@@ -14,14 +14,6 @@ import pytest
 from tui_pilot import RESULTS
 
 from drivers.clock import SimulatedClock
-from labtool.capture.engine import (
-    EncoderSample,
-    Finished,
-    PhaseEnded,
-    PhaseStarted,
-    PoseSample,
-    Progress,
-)
 from labtool.errors import BadInput, CameraFailure
 from labtool.export.tables import parameter_rows, validation_rows
 from labtool.kinematics.odometry import dead_reckon_counts
@@ -31,6 +23,14 @@ from labtool.planning.arena import Arena
 from labtool.planning.bound import planned_bound, predict_phases
 from labtool.planning.choice import phase_plans
 from labtool.planning.paths import PathRejected, make_path, predict
+from labtool.session.events import (
+    EncoderSample,
+    Finished,
+    PhaseEnded,
+    PhaseStarted,
+    PoseSample,
+    Progress,
+)
 from labtool.session.playback import Playback, session_events
 from labtool.session.reader import load
 from labtool.tui.bridge import EngineBridge, LiveRls

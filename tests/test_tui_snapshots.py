@@ -19,9 +19,9 @@ import pytest
 from textual.pilot import Pilot
 from tui_pilot import RESULTS, at_step, until
 
-from labtool.capture.engine import PoseSample
 from labtool.kinematics.params import Params
 from labtool.kinematics.profiles import RobotProfile
+from labtool.session.events import PoseSample
 from labtool.simulation.sessions import DEFAULT_TRUE as TRUTH
 from labtool.simulation.sessions import SimulationConfig, simulate_session
 from labtool.tui.app import LabtoolApp

@@ -13,7 +13,7 @@ from typing import Any
 from textual.app import App
 from textual.pilot import Pilot
 
-# A results object of the `labtool estimate --json` shape (spec/cli.md), fixed: the screens' tests must not
+# A results object of the `labtool estimate --json` shape (docs/cli.md), fixed: the screens' tests must not
 # change when an estimator is tuned. Values from a simulated 20 s + 10 s session.
 RESULTS = {
     "session": "20261213T101500Z-generic",

@@ -76,7 +76,7 @@ BANNER = (
     "K-Team S.A., serial protocol ready",
 )
 DEFAULT_VERSION = ("5.01", "5.00")
-# K-Team defaults (shared/notes/khepera-protocol.md).
+# K-Team defaults (docs/background/khepera-protocol.md).
 DEFAULT_PROFILE = (20, 64, 20, 64)
 DEFAULT_SPEED_PID = (3800, 800, 100)
 DEFAULT_POSITION_PID = (3000, 20, 4000)

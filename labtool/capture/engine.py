@@ -26,10 +26,9 @@ import contextlib
 import math
 import threading
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 from drivers.clock import Clock
 from drivers.robot import PositionControl, Robot, RobotLinkError
@@ -38,98 +37,26 @@ from labtool.capture.pose_feed import PoseFeed
 from labtool.errors import CameraFailure, Interrupted, LabtoolError, RobotFailure, SessionWriteError
 from labtool.kinematics.profiles import RobotProfile
 from labtool.planning.arena import Arena
-from labtool.planning.paths import OperatorDrive, SpeedSchedule, check_path, slew
+from labtool.planning.choice import PhasePlan
+from labtool.planning.paths import SpeedSchedule, check_path, slew
+from labtool.session.events import (
+    CommandSent,
+    EncoderSample,
+    Event,
+    Finished,
+    PhaseEnded,
+    PhaseStarted,
+    PoseSample,
+    Progress,
+    Subscriber,
+)
 from labtool.session.writer import Writer
 from labtool.vision.tracker import TrackResult
 
 DRIVE_MODES = ("speed", "horizon")
 
 
-# --------------------------------------------------------------------------- what subscribers receive
-
-
-@dataclass(frozen=True)
-class PhaseStarted:
-    t: float
-    name: str
-    path: dict[str, Any]
-    duration: float
-
-
-@dataclass(frozen=True)
-class PhaseEnded:
-    t: float
-    name: str
-
-
-@dataclass(frozen=True)
-class EncoderSample:
-    t: float
-    left: int
-    right: int
-    rtt: float
-
-
-@dataclass(frozen=True)
-class PoseSample:
-    t: float
-    status: str
-    x: float
-    y: float
-    theta: float
-
-
-@dataclass(frozen=True)
-class CommandSent:
-    t: float
-    left: int
-    right: int
-
-
-@dataclass(frozen=True)
-class Progress:
-    """Once a second or so: how the run goes."""
-
-    t: float
-    phase: str
-    phase_fraction: float
-    encoder_rate: float
-    camera_rate: float
-    missing_poses: int
-    late_ticks: int
-    link_faults: int
-    marker: str
-
-
-@dataclass(frozen=True)
-class Notice:
-    t: float
-    level: str  # "warning" or "error"
-    message: str
-
-
-@dataclass(frozen=True)
-class Finished:
-    t: float
-    status: str
-    reason: str | None
-    folder: Path
-
-
-Event = PhaseStarted | PhaseEnded | EncoderSample | PoseSample | CommandSent | Progress | Notice | Finished
-Subscriber = Callable[[Event], None]
-
-
 # --------------------------------------------------------------------------- configuration and outcome
-
-
-@dataclass
-class PhasePlan:
-    """One phase: a name from the session format, a schedule, and whether to follow it with the camera."""
-
-    name: str
-    schedule: SpeedSchedule | OperatorDrive
-    follow: bool = False
 
 
 @dataclass

@@ -84,7 +84,10 @@ class Rig:
 
 
 def sim_pinhole(size: tuple[int, int] = (1024, 768)) -> PinholeCamera:
-    """The simulated overhead camera: 2 m up, a 1.9 m x 1.4 m floor view, k1 = -0.2 (notes/vision.md)."""
+    """The simulated overhead camera: 2 m up, a 1.9 m x 1.4 m floor view, k1 = -0.2.
+
+    The figures are those of docs/background/vision.md.
+    """
     f = 1100.0 * size[0] / 1024.0
     return PinholeCamera.overhead(
         image_size=size, f=f, k1=-0.2, height=2.0, roll=0.01, pitch=-0.015, yaw=0.02

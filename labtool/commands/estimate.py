@@ -1,6 +1,6 @@
 """`labtool estimate SESSION [--method NAME] [--json]`: the parameters, their uncertainty and validation.
 
-stdout: a short table (or with --json the object of spec/cli.md, which is also
+stdout: a short table (or with --json the object of docs/cli.md, which is also
 written to the session's results.json); stderr: progress and warnings. Exit 5
 with the identifiability sentence when the data cannot identify the
 parameters (with --json the object is still printed, "ok": false).
@@ -32,7 +32,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--method", help="only this method (ml, paper, four_param, rls, velocity, endpoints, umbmark)"
     )
-    p.add_argument("--json", action="store_true", help="print the results object (spec/cli.md) on stdout")
+    p.add_argument("--json", action="store_true", help="print the results object (docs/cli.md) on stdout")
     p.add_argument(
         "--time-offset",
         choices=tuple(TIME_OFFSET),

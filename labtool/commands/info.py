@@ -1,6 +1,6 @@
 """`labtool info SESSION`: check a session folder against the format and summarise it.
 
-Not in spec/cli.md's first table; added so an operator (or a colleague's
+Not in docs/cli.md's first table; added so an operator (or a colleague's
 tool's author) can check that a folder is a valid session without running
 an estimate. Read-only, like every reader.
 """

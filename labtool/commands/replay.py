@@ -27,7 +27,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("session", type=Path, help="session folder")
     p.add_argument("--retrack", action="store_true", help="re-derive the poses through a calibration")
     p.add_argument("--calibration", type=Path, help="camera.json to re-track with (default: the session's)")
-    p.add_argument("--json", action="store_true", help="print the results object (spec/cli.md) on stdout")
+    p.add_argument("--json", action="store_true", help="print the results object (docs/cli.md) on stdout")
     p.set_defaults(func=run)
 
 

@@ -1,4 +1,4 @@
-"""`labtool run`: drive a real or simulated experiment end to end and save the session (spec/cli.md)."""
+"""`labtool run`: drive a real or simulated experiment end to end and save the session (docs/cli.md)."""
 
 from __future__ import annotations
 
@@ -12,15 +12,7 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from labtool.capture.engine import (
-    DRIVE_MODES,
-    Experiment,
-    Finished,
-    Notice,
-    PhaseStarted,
-    Progress,
-    RunConfig,
-)
+from labtool.capture.engine import DRIVE_MODES, Experiment, RunConfig
 from labtool.capture.recording import open_session
 from labtool.capture.rig import open_rig
 from labtool.errors import BadInput
@@ -28,6 +20,7 @@ from labtool.kinematics.params import Params
 from labtool.kinematics.profiles import load_profile
 from labtool.planning.choice import PathPlan
 from labtool.planning.paths import PATH_KINDS
+from labtool.session.events import Finished, Notice, PhaseStarted, Progress
 
 
 def register(sub: argparse._SubParsersAction) -> None:

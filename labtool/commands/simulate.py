@@ -1,4 +1,4 @@
-"""`labtool simulate --out DIR`: a complete simulated session in seconds (spec/cli.md)."""
+"""`labtool simulate --out DIR`: a complete simulated session in seconds (docs/cli.md)."""
 
 from __future__ import annotations
 

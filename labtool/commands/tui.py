@@ -69,10 +69,12 @@ def open_app(*, demo: bool, sessions_root: Path = DEFAULT_ROOT) -> int:
 
 def run(args: argparse.Namespace) -> int:
     if args.demo and not has_terminal():
-        from labtool.cli import build_parser
+        from labtool.commands import run as run_command
 
         print("labtool: no terminal: running the simulated demo experiment headless", file=sys.stderr)
-        demo_args = build_parser().parse_args(["run", *DEMO_RUN, "--out", str(_demo_folder(args.sessions))])
+        parser = argparse.ArgumentParser(prog="labtool")
+        run_command.register(parser.add_subparsers())
+        demo_args = parser.parse_args(["run", *DEMO_RUN, "--out", str(_demo_folder(args.sessions))])
         return int(demo_args.func(demo_args) or 0)
     return open_app(demo=args.demo, sessions_root=args.sessions)
 

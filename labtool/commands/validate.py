@@ -1,7 +1,7 @@
 """`labtool validate SESSION --params R_RIGHT,R_LEFT,WHEELBASE`: how well given parameters predict the camera.
 
 Dead-reckons the validation phase (or --phase NAME) with the given and the
-nominal parameters and compares with the camera (spec/cli.md, `validate --json`).
+nominal parameters and compares with the camera (docs/cli.md, `validate --json`).
 """
 
 from __future__ import annotations

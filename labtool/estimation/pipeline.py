@@ -6,7 +6,7 @@ checks that the data can identify the parameters and that the wiring is
 right before anything is fitted, runs the methods, puts the Cramér-Rao bound
 of the session's own trajectory beside them and validates each on data it
 did not see. `SessionResults.to_json()` is the object of `labtool estimate
---json` and of results.json (spec/cli.md).
+--json` and of results.json (docs/cli.md).
 """
 
 from __future__ import annotations

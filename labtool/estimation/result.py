@@ -1,4 +1,4 @@
-"""What an estimator returns, and how it is written to results.json (spec/cli.md).
+"""What an estimator returns, and how it is written to results.json (docs/cli.md).
 
 Every method that yields physical parameters returns an `Estimate`: the
 parameters, their full 3x3 covariance (the three are 0.96-0.99 correlated, so

@@ -1,4 +1,4 @@
-"""The Results tables as rows of text, from the `labtool estimate --json` object (spec/cli.md).
+"""The Results tables as rows of text, from the `labtool estimate --json` object (docs/cli.md).
 
 Plain functions of the JSON, so the screen, its tests and any other front end
 show the same numbers: lengths in millimetres at the edge (SI inside), a

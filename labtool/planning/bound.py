@@ -17,15 +17,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from labtool.capture.engine import PhasePlan
 from labtool.estimation.crlb import cramer_rao
 from labtool.estimation.tracks import Track
 from labtool.kinematics.params import PARAM_NAMES
 from labtool.kinematics.profiles import RobotProfile
 from labtool.planning.arena import Arena
+from labtool.planning.choice import PhasePlan
 from labtool.planning.paths import Prediction, SpeedSchedule, check_path, predict
 
-DEFAULT_SIGMA_XY = 0.002  # m, a good overhead camera (notes/estimation.md)
+DEFAULT_SIGMA_XY = 0.002  # m, a good overhead camera (docs/background/estimation.md)
 DEFAULT_SIGMA_THETA = math.radians(1.5)
 DEFAULT_CAMERA_PERIOD = 0.05
 # The three parameters are 0.96-0.99 correlated, so even good paths give conditions near 1e4

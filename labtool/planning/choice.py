@@ -11,9 +11,18 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
-if TYPE_CHECKING:  # the plan is light data; the engine and numpy come in when phases are built
-    from labtool.capture.engine import PhasePlan
+if TYPE_CHECKING:  # the plan is light data; numpy and the paths come in when phases are built
     from labtool.kinematics.profiles import RobotProfile
+    from labtool.planning.paths import OperatorDrive, SpeedSchedule
+
+
+@dataclass
+class PhasePlan:
+    """One phase: a name from the session format, a schedule, and whether to follow it with the camera."""
+
+    name: str
+    schedule: SpeedSchedule | OperatorDrive
+    follow: bool = False
 
 
 OPERATOR = "operator"  # the operator drives with the arrow keys (the TUI), not a schedule
@@ -47,7 +56,6 @@ class PathPlan:
 
     def _with_operator(self, profile: RobotProfile) -> list[PhasePlan]:
         """Phases the operator drives by hand, with or beside a scheduled one."""
-        from labtool.capture.engine import PhasePlan
         from labtool.planning.paths import OperatorDrive
 
         def phase(name: str, kind: str, duration: float, seed: int) -> PhasePlan:
@@ -106,7 +114,6 @@ def phase_plans(
     period: float = 0.06,
 ) -> list[PhasePlan]:
     """Identification, then (if `validation` > 0) validation on another path with another seed."""
-    from labtool.capture.engine import PhasePlan
     from labtool.planning.paths import make_path
 
     shape = dict(shape or {})

@@ -20,7 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from drivers.clock import Clock, MonotonicClock
-from labtool.capture.engine import (
+from labtool.session.data import SessionData
+from labtool.session.events import (
     CommandSent,
     EncoderSample,
     Event,
@@ -31,7 +32,6 @@ from labtool.capture.engine import (
     PoseSample,
     Progress,
 )
-from labtool.session.data import SessionData
 
 # Order of simultaneous rows: a phase that ends as the next begins closes first; samples come after.
 _PHASE_END, _PHASE_START, _ENCODER, _POSE, _COMMAND, _NOTICE = range(6)

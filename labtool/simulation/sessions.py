@@ -25,7 +25,7 @@ from labtool.planning.choice import default_validation_kind
 from labtool.planning.paths import PATH_KINDS, SpeedSchedule, make_path
 from labtool.session.writer import Writer
 
-DEFAULT_TRUE = Params(0.00795, 0.00803, 0.0542)  # the truth used in shared/notes/estimation.md
+DEFAULT_TRUE = Params(0.00795, 0.00803, 0.0542)  # the truth used in docs/background/estimation.md
 
 
 @dataclass

@@ -1,6 +1,6 @@
 """The Textual app: one guided experiment from camera calibration to a saved session, and its replay.
 
-Structure (after harlequin and posting, shared/DESIGN.md): the screens only
+Structure (after harlequin and posting, docs/design.md): the screens only
 show and ask; the device, engine and estimation work runs in thread workers
 that never touch a widget and report back in typed messages
 (`labtool.tui.messages`); the core (`labtool.capture.engine`, `labtool.session`,
@@ -49,7 +49,8 @@ from labtool.tui.state import LabState, RunHandle
 from labtool.tui.widgets.step_bar import STEP_NAMES, STEPS
 
 if TYPE_CHECKING:
-    from labtool.capture.engine import Experiment, PhasePlan
+    from labtool.capture.engine import Experiment
+    from labtool.planning.choice import PhasePlan
     from labtool.planning.paths import OperatorDrive
     from labtool.tui.bridge import EngineBridge
     from labtool.tui.choices import CameraChoice, RobotChoice

@@ -22,7 +22,10 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from labtool.capture.engine import (
+from labtool.kinematics.odometry import increments, integrate, wheel_angles
+from labtool.kinematics.params import Params
+from labtool.kinematics.profiles import RobotProfile
+from labtool.session.events import (
     EncoderSample,
     Event,
     Finished,
@@ -32,9 +35,6 @@ from labtool.capture.engine import (
     PoseSample,
     Progress,
 )
-from labtool.kinematics.odometry import increments, integrate, wheel_angles
-from labtool.kinematics.params import Params
-from labtool.kinematics.profiles import RobotProfile
 from labtool.tui.messages import RunBatch
 
 

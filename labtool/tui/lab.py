@@ -26,13 +26,15 @@ from drivers.sim.camera import (
     render_plane,
 )
 from labtool.capture.device_errors import robot_failures
-from labtool.capture.engine import Experiment, PhasePlan, RunConfig, RunOutcome, Subscriber
+from labtool.capture.engine import Experiment, RunConfig, RunOutcome
 from labtool.capture.recording import open_session
 from labtool.capture.rig import Rig, camera_model_of, open_rig, sim_pinhole
 from labtool.errors import BadInput, CameraFailure
 from labtool.kinematics.params import Params
 from labtool.kinematics.profiles import RobotProfile
 from labtool.planning.arena import Arena
+from labtool.planning.choice import PhasePlan
+from labtool.session.events import Subscriber
 from labtool.session.reader import load
 from labtool.session.writer import write_results
 from labtool.tui.choices import CalibrationWork, CameraChoice, RobotChoice

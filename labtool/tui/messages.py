@@ -11,9 +11,10 @@ from textual.message import Message
 from labtool.errors import LabtoolError
 
 if TYPE_CHECKING:  # annotations only: the first screen must not wait for OpenCV and SciPy
-    from labtool.capture.engine import Finished, Notice, PhaseEnded, PhaseStarted, Progress, RunOutcome
+    from labtool.capture.engine import RunOutcome
     from labtool.kinematics.params import Params
     from labtool.planning.paths import Prediction
+    from labtool.session.events import Finished, Notice, PhaseEnded, PhaseStarted, Progress
     from labtool.vision.calibration import FloorCalibration, IntrinsicCalibration
     from labtool.vision.tracker import TrackResult
 

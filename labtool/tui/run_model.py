@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 from labtool.planning.arena import Arena
 
 if TYPE_CHECKING:  # the model itself is plain Python, testable without Textual
-    from labtool.capture.engine import Notice, Progress
+    from labtool.session.events import Notice, Progress
     from labtool.tui.messages import RunBatch
 
 
@@ -53,7 +53,7 @@ class RunModel:
 
     def apply(self, batch: RunBatch) -> list[Notice]:
         """Take in one batch; returns its notices (for the app to show)."""
-        from labtool.capture.engine import PhaseEnded, PhaseStarted
+        from labtool.session.events import PhaseEnded, PhaseStarted
 
         if self.status == "starting":
             self.status = "recording"

@@ -1,6 +1,6 @@
 """Camera calibration: intrinsics from board views, floor extrinsics, and the paper's one-view fit.
 
-The recommended recipe (notes/vision.md) is two steps: intrinsics from 10-20
+The recommended recipe (docs/background/vision.md) is two steps: intrinsics from 10-20
 tilted board views, then the floor pose from a board lying on the floor (or
 surveyed floor points) with the intrinsics held fixed. The paper instead fits
 all 11 parameters from one floor view; that maps the floor itself well but

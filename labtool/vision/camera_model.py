@@ -2,11 +2,11 @@
 
 Pixels are mapped to the horizontal plane *at the marker's height*, not to the
 floor: with the camera 2 m up and LEDs a few centimetres high, a z = 0 mapping
-is off by centimetres towards the image edges (notes/vision.md). The lens is
+is off by centimetres towards the image edges (docs/background/vision.md). The lens is
 inverted iteratively to convergence, since OpenCV's default of 5 fixed
 iterations leaves a visible error in the image corners for k1 around -0.2.
 
-The file format is `camera.json` of spec/session-format.md; `PaperCamera` is
+The file format is `camera.json` of docs/session-format.md; `PaperCamera` is
 the parameterisation of Antonelli & Chiaverini (one radial term k_r, focal
 lengths, principal point, camera position and roll/pitch/yaw), for fitting and
 reporting in the paper's terms.

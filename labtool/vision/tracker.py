@@ -2,7 +2,7 @@
 
 Each LED is thresholded in HSV, then located by an intensity-weighted centroid
 of a colour-difference image (a binary-mask centroid is ten times noisier,
-notes/vision.md). Front and back LEDs are paired by their separation measured
+docs/background/vision.md). Front and back LEDs are paired by their separation measured
 in millimetres *on the plane at the marker's height*, which rejects
 reflections and other robots; the pose is then the wheel-axle midpoint, offset
 from the LED midpoint by a calibrated vector.

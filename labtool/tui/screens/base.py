@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, ClassVar
+from typing import TYPE_CHECKING, ClassVar, cast
 
 from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
@@ -38,10 +38,7 @@ class StepScreen(Screen[None]):
 
     @property
     def lab(self) -> LabtoolApp:
-        from labtool.tui.app import LabtoolApp
-
-        assert isinstance(self.app, LabtoolApp)
-        return self.app
+        return cast("LabtoolApp", self.app)
 
     @property
     def state(self) -> LabState:
