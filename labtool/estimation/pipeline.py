@@ -153,6 +153,11 @@ class _Plan:
     squares: bool
     wheels: WheelAngles
 
+    @property
+    def primary(self) -> TrackSet | None:
+        """The dense tracks the checks look at: from counts, else from wheel speeds."""
+        return self.counts or self.speeds
+
     def available(self) -> list[str]:
         out = []
         if self.counts is not None:
@@ -191,6 +196,10 @@ def _step1_rows(ts: TrackSet) -> np.ndarray:
 # --------------------------------------------------------------------------- the entry point
 
 
+class _Unidentifiable(Exception):
+    """Ends the pipeline with `ok` false: the message says which motion or wiring is at fault."""
+
+
 def estimate_session(
     data: SessionData,
     methods: Sequence[str] | None = None,
@@ -198,35 +207,59 @@ def estimate_session(
     time_offset: bool | None = None,
     validation: bool = True,
 ) -> SessionResults:
-    """Every requested (default: every possible) method on a session, checked, bounded and validated."""
+    """Every requested (default: every possible) method on a session, checked, bounded and validated.
+
+    The steps, in order: plan what the session supports, check that the data identify the
+    parameters and that the wiring is right (nothing is fitted before), fit, judge each result,
+    choose the default, put the Cramér-Rao bound beside it, validate on data the fit never saw.
+    """
     res = SessionResults(data.id, data.nominal)
     res.warnings.extend(data.warnings)
     plan = _plan(data)
-    available = plan.available()
-    if methods:
-        unknown = [m for m in methods if m not in METHODS]
-        if unknown:
-            raise BadInput(f"unknown method '{unknown[0]}'; choose one of {', '.join(METHODS)}")
-        missing = [m for m in methods if m not in available]
-        if missing:
-            raise BadInput(
-                f"method '{missing[0]}' cannot run on session {data.id}: it needs {NEEDS[missing[0]]}"
-            )
-        wanted = list(methods)
-    else:
-        wanted = available
-    primary = plan.counts or plan.speeds
+    wanted = _wanted(data, plan, methods)
     res.data = _data_summary(data, plan)
-    if primary is None and not plan.trajectory and not plan.squares:
+    try:
+        _check_identifiable(data, plan, res)
+        _check_wiring(plan, wanted, res)
+        estimates = _fit(data, plan, wanted, res, time_offset=time_offset)
+        _judge(estimates, data.nominal, res)
+    except _Unidentifiable as stop:
         res.ok = False
-        res.identifiability = Identifiability(
-            math.inf,
-            False,
-            "No phase of this session has camera poses together with moving wheels: record an "
-            "identification phase with the camera on (or trajectory phases with poses at rest).",
-        )
+        base = res.identifiability or Identifiability(math.inf, False, "")
+        if base.ok or base.message != str(stop):
+            res.identifiability = Identifiability(base.condition, False, str(stop), motion=base.motion)
         return res
-    # -- identifiability and wiring, before anything is fitted
+    res.estimates = {name: estimates[name] for name in METHODS if name in estimates}
+    _choose_default(res)
+    _bound(plan, res)
+    if validation:
+        _validate(data, plan, res)
+    return res
+
+
+def _wanted(data: SessionData, plan: _Plan, methods: Sequence[str] | None) -> list[str]:
+    """The methods to run: those asked for (each must be able to run here), else all that can."""
+    available = plan.available()
+    if not methods:
+        return available
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown:
+        raise BadInput(f"unknown method '{unknown[0]}'; choose one of {', '.join(METHODS)}")
+    missing = [m for m in methods if m not in available]
+    if missing:
+        raise BadInput(f"method '{missing[0]}' cannot run on session {data.id}: it needs {NEEDS[missing[0]]}")
+    return list(methods)
+
+
+def _check_identifiable(data: SessionData, plan: _Plan, res: SessionResults) -> None:
+    """Can the motion identify the parameters? Sets `res.identifiability` and the data checks."""
+    primary = plan.primary
+    if primary is None and not plan.trajectory and not plan.squares:
+        res.identifiability = Identifiability(math.inf, False, "")
+        raise _Unidentifiable(
+            "No phase of this session has camera poses together with moving wheels: record an "
+            "identification phase with the camera on (or trajectory phases with poses at rest)."
+        )
     if primary is not None:
         res.warnings.extend(primary.warnings)
         res.checks.update(
@@ -242,56 +275,48 @@ def estimate_session(
         if problem and ident.ok:
             ident = Identifiability(ident.condition, False, problem, motion=ident.motion)
             res.checks["headings"] = "inconsistent"
+    elif plan.trajectory:
+        A, _ = endpoints.step1_rows(endpoints.motions(data, plan.wheels, plan.trajectory), data.nominal)
+        ident = assess(A, data.nominal, what="motions")
     else:
-        A, _ = (
-            endpoints.step1_rows(endpoints.motions(data, plan.wheels, plan.trajectory), data.nominal)
-            if (plan.trajectory)
-            else (np.empty((0, 2)), None)
-        )
-        ident = assess(A, data.nominal, what="motions") if plan.trajectory else Identifiability(1.0, True, "")
+        ident = Identifiability(1.0, True, "")
     res.identifiability = ident
     res.warnings.extend(ident.warnings)
     if not ident.ok:
-        res.ok = False
-        return res
+        raise _Unidentifiable(ident.message)
+
+
+def _check_wiring(plan: _Plan, wanted: list[str], res: SessionResults) -> None:
+    """The unconstrained 4-parameter fit shows swapped wheels and reversed encoders before any fit."""
+    if plan.primary is None:
+        return
     try:
-        four = four_param.estimate(primary) if primary is not None else None
+        four = four_param.estimate(plan.primary)
     except np.linalg.LinAlgError:
-        four = None
-    if four is not None:
-        problem = wiring_problem(four)
-        res.checks["wheels"] = problem[0] if problem else "ok"
-        if problem:
-            res.ok = False
-            res.identifiability = Identifiability(ident.condition, False, problem[1], motion=ident.motion)
-            return res
-        if "four_param" in wanted:
-            res.four = four
-            if abs(four.consistency) > 4.0 * four.consistency_std and abs(four.consistency_relative) > 0.002:
-                z = abs(four.consistency) / four.consistency_std
-                res.warnings.append(
-                    f"the 4-parameter fit violates the physical model (c11 c22 + c12 c21 = "
-                    f"{four.consistency_relative * 100:+.2f} % of c11 c22, {z:.0f} sigma): is the marker "
-                    "centred on the wheel axle? do the wheels slip in turns?"
-                )
-    # -- the methods
+        return
+    problem = wiring_problem(four)
+    res.checks["wheels"] = problem[0] if problem else "ok"
+    if problem:
+        raise _Unidentifiable(problem[1])
+    if "four_param" not in wanted:
+        return
+    res.four = four
+    if abs(four.consistency) > 4.0 * four.consistency_std and abs(four.consistency_relative) > 0.002:
+        z = abs(four.consistency) / four.consistency_std
+        res.warnings.append(
+            f"the 4-parameter fit violates the physical model (c11 c22 + c12 c21 = "
+            f"{four.consistency_relative * 100:+.2f} % of c11 c22, {z:.0f} sigma): is the marker "
+            "centred on the wheel axle? do the wheels slip in turns?"
+        )
+
+
+def _fit(
+    data: SessionData, plan: _Plan, wanted: list[str], res: SessionResults, *, time_offset: bool | None
+) -> dict[str, Estimate]:
+    """Run the wanted methods; a method that cannot run on these data says so in a warning."""
     est: dict[str, Estimate] = {}
     if plan.counts is not None and ({"paper", "ml", "rls"} & set(wanted)):
-        est["paper"] = paper.estimate(plan.counts)
-        if "ml" in wanted:
-            try:
-                est["ml"] = ml.estimate(plan.counts, est["paper"], ml.MLOptions(time_offset=time_offset))
-                res.warnings.extend(est["ml"].diagnostics.get("warnings", []))
-            except (ValueError, np.linalg.LinAlgError) as exc:
-                res.warnings.append(f"ml could not run ({exc}); paper is the default")
-        if "rls" in wanted:
-            try:
-                res.rls = rls.estimate(plan.counts)
-                est["rls"] = res.rls.estimate
-            except (ValueError, np.linalg.LinAlgError) as exc:
-                res.warnings.append(f"rls could not run ({exc})")
-        if "paper" not in wanted:
-            del est["paper"]
+        est.update(_fit_dense(plan.counts, wanted, res, time_offset=time_offset))
     if "velocity" in wanted and plan.speeds is not None:
         est["velocity"] = velocity.estimate(plan.speeds)
     for name, run in (
@@ -303,26 +328,48 @@ def estimate_session(
         try:
             est[name] = run()
         except NotIdentifiable as exc:
-            if primary is None and name == "endpoints":
-                res.ok = False
-                res.identifiability = Identifiability(ident.condition, False, str(exc), motion=ident.motion)
-                return res
+            if plan.primary is None and name == "endpoints":
+                raise _Unidentifiable(str(exc)) from None
             res.warnings.append(f"{name} could not run: {exc}")
+    return est
+
+
+def _fit_dense(
+    counts: TrackSet, wanted: list[str], res: SessionResults, *, time_offset: bool | None
+) -> dict[str, Estimate]:
+    """paper, then ml started from it, and the recursive estimator, on dense camera tracks."""
+    est = {"paper": paper.estimate(counts)}
+    if "ml" in wanted:
+        try:
+            est["ml"] = ml.estimate(counts, est["paper"], ml.MLOptions(time_offset=time_offset))
+            res.warnings.extend(est["ml"].diagnostics.get("warnings", []))
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            res.warnings.append(f"ml could not run ({exc}); paper is the default")
+    if "rls" in wanted:
+        try:
+            res.rls = rls.estimate(counts)
+            est["rls"] = res.rls.estimate
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            res.warnings.append(f"rls could not run ({exc})")
+    if "paper" not in wanted:
+        del est["paper"]
+    return est
+
+
+def _judge(est: dict[str, Estimate], nominal: Params, res: SessionResults) -> None:
+    """A non-physical result stops everything (wiring); an implausible one is a warning."""
     for name, e in est.items():
         if not e.params.is_physical():
-            res.ok = False
-            res.identifiability = Identifiability(
-                ident.condition,
-                False,
+            raise _Unidentifiable(
                 f"{name} gives a non-physical result ({_mm_list(e.params)}): the wheel columns may be "
-                "swapped or an encoder may count backwards; check the wiring.",
-                motion=ident.motion,
+                "swapped or an encoder may count backwards; check the wiring."
             )
-            return res
-        warning = plausibility(e.params, data.nominal, name)
+        warning = plausibility(e.params, nominal, name)
         if warning:
             res.warnings.append(warning)
-    res.estimates = {name: est[name] for name in METHODS if name in est}
+
+
+def _choose_default(res: SessionResults) -> None:
     res.default = next((m for m in DEFAULT_ORDER if m in res.estimates), None)
     if (
         res.default == "ml"
@@ -339,22 +386,24 @@ def estimate_session(
         )
     if res.default is None and res.four is not None:
         res.default = "four_param"
-    # -- the yardstick
-    if plan.counts is not None and res.estimates:
-        ref = res.estimates.get("ml") or res.estimates.get("paper") or next(iter(res.estimates.values()))
-        sxy = float(ref.diagnostics.get("sigma_xy") or 0.0)
-        sth = float(ref.diagnostics.get("sigma_theta") or 0.0)
-        if sxy > 0 and sth > 0:
-            if "crlb_cov" in ref.diagnostics:  # ml computed it at its estimate already
-                res.crlb = Bound.from_cov(np.array(ref.diagnostics.pop("crlb_cov")))
-            else:
-                res.crlb = cramer_rao(plan.counts.tracks, ref.params, sxy, sth)
-            res.crlb_noise = (sxy, sth)
-            ident.condition_full = res.crlb.condition
-    # -- validation on data the estimates never saw
-    if validation:
-        _validate(data, plan, res)
-    return res
+
+
+def _bound(plan: _Plan, res: SessionResults) -> None:
+    """The Cramér-Rao bound of the session's own trajectory and noise, at the best estimate."""
+    if plan.counts is None or not res.estimates:
+        return
+    ref = res.estimates.get("ml") or res.estimates.get("paper") or next(iter(res.estimates.values()))
+    sxy = float(ref.diagnostics.get("sigma_xy") or 0.0)
+    sth = float(ref.diagnostics.get("sigma_theta") or 0.0)
+    if sxy <= 0 or sth <= 0:
+        return
+    if "crlb_cov" in ref.diagnostics:  # ml computed it at its estimate already
+        res.crlb = Bound.from_cov(np.array(ref.diagnostics.pop("crlb_cov")))
+    else:
+        res.crlb = cramer_rao(plan.counts.tracks, ref.params, sxy, sth)
+    res.crlb_noise = (sxy, sth)
+    if res.identifiability is not None:
+        res.identifiability.condition_full = res.crlb.condition
 
 
 def _mm_list(p: Params) -> str:

@@ -149,56 +149,67 @@ def load(folder: Path | str) -> SessionData:
 
 
 def _check_manifest(m: dict[str, Any], path: Path) -> None:
-    def bad(what: str) -> SessionError:
-        return SessionError(f"{path}: {what}")
-
     for key in ("format", "version", "id", "status", "robot", "phases"):
         if key not in m:
-            raise bad(f"required key '{key}' is missing (see the session format, version 1)")
+            raise SessionError(f"{path}: required key '{key}' is missing (see the session format, version 1)")
     if m["format"] != FORMAT:
-        raise bad(f"format is {m['format']!r}, expected '{FORMAT}': this is not a labtool session")
+        raise SessionError(
+            f"{path}: format is {m['format']!r}, expected '{FORMAT}': this is not a labtool session"
+        )
     if m["version"] != VERSION:
-        raise bad(
-            f"format version {m['version']!r} is not supported (this labtool reads version {VERSION}); "
-            "upgrade labtool"
+        raise SessionError(
+            f"{path}: format version {m['version']!r} is not supported (this labtool reads version "
+            f"{VERSION}); upgrade labtool"
         )
     check_session_id(m["id"], where=str(path))
     if m["status"] not in STATUSES:
-        raise bad(f"status {m['status']!r} is unknown; expected one of {', '.join(STATUSES)}")
-    robot = m["robot"]
+        raise SessionError(
+            f"{path}: status {m['status']!r} is unknown; expected one of {', '.join(STATUSES)}"
+        )
+    _check_robot(m["robot"], path)
+    _check_phases(m["phases"], m["status"], path)
+
+
+def _check_robot(robot: object, path: Path) -> None:
     if not isinstance(robot, dict):
-        raise bad("'robot' must be an object")
+        raise SessionError(f"{path}: 'robot' must be an object")
     ticks = robot.get("ticks_per_rev")
     if isinstance(ticks, bool) or not isinstance(ticks, int) or ticks <= 0:
-        raise bad("robot.ticks_per_rev must be a positive integer (pulses per wheel revolution)")
+        raise SessionError(
+            f"{path}: robot.ticks_per_rev must be a positive integer (pulses per wheel revolution)"
+        )
     nominal = robot.get("nominal")
     if not isinstance(nominal, dict):
-        raise bad("robot.nominal is missing; give r_right, r_left and wheelbase in metres")
+        raise SessionError(f"{path}: robot.nominal is missing; give r_right, r_left and wheelbase in metres")
     params = Params.from_dict(nominal, where=f"{path} robot.nominal")
     if not params.is_physical():
-        raise bad("robot.nominal values must be positive, finite lengths in metres")
-    phases = m["phases"]
+        raise SessionError(f"{path}: robot.nominal values must be positive, finite lengths in metres")
+
+
+def _check_phases(phases: object, status: str, path: Path) -> None:
+    """At least one phase, each named with t0 < t1, in order; only a live last phase may lack t1."""
     if not isinstance(phases, list) or not phases:
-        raise bad("'phases' must be a list with at least one phase")
+        raise SessionError(f"{path}: 'phases' must be a list with at least one phase")
     previous_t1 = -math.inf
     for i, ph in enumerate(phases):
-        where = f"phases[{i}]"
+        where = f"{path}: phases[{i}]"
         if not isinstance(ph, dict) or not isinstance(ph.get("name"), str) or not ph["name"]:
-            raise bad(f"{where} needs a 'name'")
+            raise SessionError(f"{where} needs a 'name'")
+        where = f"{where} ('{ph['name']}')"
         t0 = ph.get("t0")
         if not _is_number(t0):
-            raise bad(f"{where} ('{ph['name']}'): t0 must be a number of session seconds")
-        if "t1" in ph or m["status"] in ("complete", "aborted") or i < len(phases) - 1:
+            raise SessionError(f"{where}: t0 must be a number of session seconds")
+        if "t1" in ph or status in ("complete", "aborted") or i < len(phases) - 1:
             t1 = ph.get("t1")
             if not _is_number(t1):
-                raise bad(f"{where} ('{ph['name']}'): t1 must be a number of session seconds")
+                raise SessionError(f"{where}: t1 must be a number of session seconds")
             if not t0 < t1:
-                raise bad(f"{where} ('{ph['name']}'): t0 ({t0}) must be before t1 ({t1})")
+                raise SessionError(f"{where}: t0 ({t0}) must be before t1 ({t1})")
         if t0 < previous_t1:
-            raise bad(f"{where} ('{ph['name']}') overlaps the phase before it")
+            raise SessionError(f"{where} overlaps the phase before it")
         previous_t1 = ph.get("t1", t0)
         if "path" in ph and not isinstance(ph["path"], dict):
-            raise bad(f"{where} ('{ph['name']}'): 'path' must be an object")
+            raise SessionError(f"{where}: 'path' must be an object")
 
 
 def _is_number(value: object) -> bool:
@@ -322,16 +333,7 @@ def _read_csv(
     lines = _read_lines(path, warnings)
     if not lines:
         raise SessionError(f"{path}: empty; it needs a header line ({','.join(required)})")
-    header_no, header_line = lines[0]
-    header = [h.strip() for h in next(csv.reader([header_line]))]
-    missing = [c for c in required if c not in header]
-    if missing:
-        raise SessionError(
-            f"{path}: line {header_no}: header lacks column(s) {', '.join(missing)} "
-            f"(expected {','.join(required)})"
-        )
-    if len(set(header)) != len(header):
-        raise SessionError(f"{path}: line {header_no}: a column name appears twice in the header")
+    header = _header(path, *lines[0], required)
     body = [(n, line) for n, line in lines[1:] if line.strip()]
     numbers = [n for n, _ in body]
     if any('"' in line for _, line in body):
@@ -362,15 +364,36 @@ def _read_csv(
         may_be_empty = name not in required or (pose_rows and name in ("x", "y", "theta"))
         out[name] = _convert(path, name, col, numbers, kind, may_be_empty)
     if pose_rows and status is not None:
-        ok = status == "ok"
-        for name in ("x", "y", "theta"):
-            values = out[name]
-            bad = ok & ~np.isfinite(values)
-            if bad.any():
-                i = int(np.argmax(bad))
-                raise SessionError(f"{path}: line {numbers[i]}: an 'ok' pose needs a finite {name}")
-            values[~ok] = np.nan
-    t = out[time_column]
+        _check_pose_values(path, out, status == "ok", numbers)
+    _check_time_order(path, out[time_column], numbers)
+    return out
+
+
+def _header(path: Path, lineno: int, line: str, required: dict[str, type]) -> list[str]:
+    header = [h.strip() for h in next(csv.reader([line]))]
+    missing = [c for c in required if c not in header]
+    if missing:
+        raise SessionError(
+            f"{path}: line {lineno}: header lacks column(s) {', '.join(missing)} "
+            f"(expected {','.join(required)})"
+        )
+    if len(set(header)) != len(header):
+        raise SessionError(f"{path}: line {lineno}: a column name appears twice in the header")
+    return header
+
+
+def _check_pose_values(path: Path, out: dict[str, np.ndarray], ok: np.ndarray, numbers: list[int]) -> None:
+    """An ok pose has finite x, y, theta; the others are NaN whatever the file held."""
+    for name in ("x", "y", "theta"):
+        values = out[name]
+        bad = ok & ~np.isfinite(values)
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise SessionError(f"{path}: line {numbers[i]}: an 'ok' pose needs a finite {name}")
+        values[~ok] = np.nan
+
+
+def _check_time_order(path: Path, t: np.ndarray, numbers: list[int]) -> None:
     if t.size > 1:
         back = np.diff(t) < 0
         if back.any():
@@ -379,7 +402,6 @@ def _read_csv(
                 f"{path}: line {numbers[i]}: time goes backwards ({t[i - 1]:g} s, then {t[i]:g} s); "
                 "rows must be in time order"
             )
-    return out
 
 
 def _convert(
