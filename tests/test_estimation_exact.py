@@ -101,7 +101,7 @@ def test_velocity_method_is_exact_on_noise_free_speed_data(tmp_path: Path) -> No
     assert res.ok and res.default == "velocity" and list(res.estimates) == ["velocity"]
 
 
-def test_rls_converges_to_the_batch_least_squares_of_all_data(results) -> None:
+def test_rls_series_learns_and_ends_at_its_estimate(results) -> None:
     series = results.rls.series
     assert series.t.size > 500
     assert np.all(np.diff(series.t) > 0)
@@ -110,4 +110,19 @@ def test_rls_converges_to_the_batch_least_squares_of_all_data(results) -> None:
     # the early estimates are further from the truth than the last one (it learns)
     first = np.abs(series.values[0] / TRUE.as_array() - 1).max()
     assert first > np.abs(final / TRUE.as_array() - 1).max()
-    assert isinstance(rls.RlsSeries, type)
+
+
+def test_rls_without_forgetting_converges_to_the_batch_least_squares_of_all_data(tmp_path: Path) -> None:
+    """With no forgetting, the recursion's last step-1 estimate is the batch instrumental-variable fit
+    of every increment (paper's step 1), and its parameters agree with paper's batch estimate."""
+    folder = simulate_session(tmp_path / "noisy", SimulationConfig(duration=100, validation=0, seed=11))
+    data = load(folder)
+    ts = build_tracks(
+        data, [data.phase("identification")], angles_from_counts(data.encoders, data.ticks_per_rev)
+    )
+    recursive = rls.estimate(ts, rls.RlsOptions(forgetting=1.0)).estimate
+    batch_alpha = paper.step1(ts.tracks, ts.instrument_lag).coef
+    alpha = np.array([recursive.params.alpha_right, recursive.params.alpha_left])
+    np.testing.assert_allclose(alpha, batch_alpha, rtol=1e-6)
+    batch = paper.estimate(ts)
+    assert np.all(np.abs(recursive.params.as_array() - batch.params.as_array()) < 2.5 * batch.std)

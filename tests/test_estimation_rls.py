@@ -6,7 +6,6 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from estimation_cases import TRUE
 
 from labtool.estimation.methods import rls
 from labtool.estimation.tracks import angles_from_counts, build_tracks
@@ -58,9 +57,20 @@ def test_live_estimator_reproduces_the_batch_series(session: SessionData) -> Non
     assert np.allclose([h.t for h in live.history], batch.series.t)
 
 
-def test_rls_ends_near_the_truth_with_an_honest_interval(session: SessionData) -> None:
-    est = rls.estimate(_tracks(session)).estimate
-    assert np.all(np.abs(est.params.as_array() - TRUE.as_array()) < 4 * est.std)
+def test_rls_ends_near_the_truth_with_an_honest_interval(tmp_path) -> None:
+    """Over 40 sessions its 95 % intervals hold the truth about 95 % of the time, and its errors are
+    the size its standard deviations say (neither overstated nor understated by half)."""
+    z = []
+    for seed in range(40):
+        config = SimulationConfig(duration=40, validation=0, seed=seed)
+        data = load(simulate_session(tmp_path / f"s{seed}", config))
+        est = rls.estimate(_tracks(data)).estimate
+        z.append((est.params.as_array() - data.truth.as_array()) / est.std)
+    z = np.array(z)
+    coverage = np.mean(np.abs(z) < 1.96, axis=0)
+    assert np.all((coverage >= 0.85) & (coverage <= 1.0)), coverage
+    rms = np.sqrt(np.mean(z**2, axis=0))
+    assert np.all((rms > 0.7) & (rms < 1.4)), rms
 
 
 def test_forgetting_keeps_the_covariance_from_collapsing(session: SessionData) -> None:

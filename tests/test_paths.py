@@ -28,7 +28,11 @@ def test_closed_loop_paths_return_to_their_start(kind):
     # Whole turns: the heading is back too. A figure 8 starts on a left arc and ends on a right
     # one, so its ramp up and ramp down both cost heading the same way (~4 degrees).
     assert abs(turns - round(turns)) < (0.02 if kind == "figure8" else 0.005)
-    assert abs(schedule.duration - 60.0) < 0.5 * schedule.duration  # whole laps near what was asked
+    # Whole laps, as many as come nearest to what was asked.
+    laps = schedule.description["laps"]
+    lap = schedule.duration / laps
+    assert laps == max(1, round(60.0 / lap))
+    assert abs(schedule.duration - 60.0) <= lap / 2
 
 
 def test_square_both_directions_turns_each_way():

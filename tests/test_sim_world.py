@@ -163,4 +163,7 @@ def test_pose_at_looks_back_exactly_and_forgets_old_history():
     a.advance_to(10.0)
     with pytest.raises(ValueError, match="older than"):
         a.pose_at(2.5)
-    assert a.pose_at(9.0) is not None
+    c = World(seed=1)
+    c.set_wheel_speeds(8.0, 12.0)
+    c.advance_to(9.0)
+    assert a.pose_at(9.0) == pytest.approx(c.pose(), abs=1e-12)

@@ -15,6 +15,7 @@ from tui_pilot import RESULTS
 
 from drivers.clock import SimulatedClock
 from labtool.errors import BadInput, CameraFailure
+from labtool.estimation import estimate_session
 from labtool.export.tables import parameter_rows, validation_rows
 from labtool.kinematics.odometry import dead_reckon_counts
 from labtool.kinematics.params import Params
@@ -160,9 +161,13 @@ def test_live_rls_follows_the_identification_phase_to_the_truth(session):
             after.append(live.current())
     assert at_end is not None and after
     assert all(p == at_end for p in after)  # the validation phase is never fed to the estimate
-    truth = session.truth
-    for name in ("r_right", "r_left", "wheelbase"):
-        assert getattr(at_end, name) == pytest.approx(getattr(truth, name), rel=0.01), name
+    # The live estimate is the offline recursive estimate of the same phase, to rounding, and that is
+    # within 3 standard deviations of the truth; nominal is not (its wheelbase is 2.3 % off, 3.5 sigma).
+    offline = estimate_session(session, ["rls"], validation=False).estimates["rls"]
+    np.testing.assert_allclose(at_end.as_array(), offline.params.as_array(), rtol=1e-9)
+    truth = session.truth.as_array()
+    assert np.all(np.abs(at_end.as_array() - truth) < 3 * offline.std)
+    assert np.any(np.abs(session.nominal.as_array() - truth) > 3 * offline.std)
 
 
 def test_run_handle_applies_an_early_stop_when_the_engine_arrives():

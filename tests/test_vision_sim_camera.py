@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import time
 
 import cv2
 import numpy as np
@@ -108,16 +107,18 @@ def test_leds_are_drawn_where_opencv_projects_them(lens):
     assert mid[:2] - np.array(pose[:2]) == pytest.approx([-0.01 * math.cos(2.5), -0.01 * math.sin(2.5)])
 
 
-def test_a_full_frame_renders_well_under_100_ms():
+def test_a_full_frame_renders_at_the_camera_size_and_changes_with_the_pose():
+    """Its speed (under 100 ms a frame) is measured by bench/vision.py, not here."""
     cam = SimCamera(PinholeCamera.overhead(), _still, seed=5)
-    cam.render((0.0, 0.0, 0.0))
-    times = []
-    for k in range(5):
-        start = time.perf_counter()
-        frame = cam.render((0.05 * k, 0.0, 0.1 * k))
-        times.append(time.perf_counter() - start)
-    assert frame.shape == (768, 1024, 3)
-    assert np.median(times) < 0.1
+    a = cam.render((0.0, 0.0, 0.0))
+    again = cam.render((0.0, 0.0, 0.0))
+    moved = cam.render((0.2, 0.0, 0.5))
+    assert a.shape == moved.shape == (768, 1024, 3) and a.dtype == np.uint8
+
+    def changed(x: np.ndarray, y: np.ndarray) -> int:  # pixels changed beyond the sensor noise
+        return int(np.count_nonzero(np.any(np.abs(x.astype(int) - y) > 60, axis=-1)))
+
+    assert changed(a, again) == 0 and changed(a, moved) > 500  # only the LEDs moved
 
 
 def test_bad_settings_are_refused(lens):

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -186,18 +185,18 @@ def test_gating_rejects_jumps_then_relocks_after_losing_the_robot(sim, true_came
     assert r.ok and abs(r.x - 0.4) < 0.0005
 
 
-def test_locked_tracking_is_fast_enough_for_60_fps(lens, true_camera):
+def test_locked_tracking_follows_every_frame_of_a_full_size_camera(lens, true_camera):
+    """Its speed (the 60 fps target) is measured by bench/vision.py, not here."""
     sim = SimCamera(lens, _path, MARKER, seed=4, fps=30, duration=2.0)
     frames = list(sim)
+    assert frames[0][1].shape == (768, 1024, 3)
     tracker = Tracker(true_camera, GEOMETRY)
     tracker.update(*frames[0])
-    times = []
     for t, frame in frames[1:]:
-        start = time.perf_counter()
-        assert tracker.update(t, frame).ok
-        times.append(time.perf_counter() - start)
-    assert frames[0][1].shape == (768, 1024, 3)
-    assert np.median(times) < 1 / 60
+        r = tracker.update(t, frame)
+        assert r.ok and tracker.locked
+        x, y, _ = _path(t)
+        assert math.hypot(r.x - x, r.y - y) < 0.002
 
 
 def test_tracker_refuses_what_it_cannot_use(lens, true_camera):
