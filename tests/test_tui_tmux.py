@@ -171,6 +171,7 @@ def test_a_dropped_connection_stops_the_robot_and_finalises_the_session(terminal
     term.wait_for("identification", timeout=20)
     term.wait_for(lambda text: _session_time(text) >= 3.0, timeout=20)
     (folder,) = list(root.iterdir())
+    assert _processes_mentioning(str(root))  # the app, seen from outside
     term.hang_up()
     deadline = time.monotonic() + 30
     manifest: dict = {}
@@ -185,3 +186,24 @@ def test_a_dropped_connection_stops_the_robot_and_finalises_the_session(terminal
     assert any(e["kind"] == "robot_stop" for e in data.events)
     assert (data.commands.left[-1], data.commands.right[-1]) == (0, 0)
     assert data.phase("identification").duration < 60
+    # ... and the app has ended by itself: no process left behind, asleep without its terminal.
+    deadline = time.monotonic() + 10
+    while _processes_mentioning(str(root)) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not _processes_mentioning(str(root))
+
+
+def _processes_mentioning(text: str) -> list[int]:
+    """Live (not zombie) processes whose command line contains `text`."""
+    found = []
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit():
+            continue
+        try:
+            cmdline = (proc / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            state = (proc / "stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            continue
+        if text in cmdline and state != "Z" and int(proc.name) != os.getpid():
+            found.append(int(proc.name))
+    return found

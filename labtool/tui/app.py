@@ -16,7 +16,9 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import importlib
+import os
 import signal
+import threading
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import replace
@@ -76,6 +78,7 @@ WARM_UP = (
 )
 
 SHUTDOWN_TIMEOUT = 20.0  # s to let the engine stop the robot and finalise before the app gives up waiting
+EXIT_GRACE = 1.0  # s for Textual to restore the terminal after a signal, before the process just ends
 DEMO_PATH = PathChoice(duration=60.0, validation=30.0)  # the `make demo` experiment (labtool.commands.tui)
 
 
@@ -150,9 +153,30 @@ class LabtoolApp(App[int]):
         reason = f"stopped by {signal.Signals(sig).name}"
         if self._handle is not None:
             self._handle.stop(reason)  # at once, before anything else
-        self.run_worker(self._stop_and_exit(reason), group="shutdown", exclusive=True)
+        self._exit_after_signal(sig)
+        self.run_worker(
+            self._stop_and_exit(reason, return_code=128 + sig), group="shutdown", exclusive=True
+        )
 
-    async def _stop_and_exit(self, reason: str) -> None:
+    def _exit_after_signal(self, sig: int) -> None:
+        """Make sure the process ends once the run is finalised, even if the terminal is gone.
+
+        After a hang-up Textual's own shutdown can block for ever writing to the dead terminal
+        (its output queue fills and nobody drains it), so the process would stay, asleep, with
+        SIGTERM handled by a loop that no longer turns. The robot is stopped and the session
+        finalised by then; nothing is left to save, so the process leaves without the terminal.
+        """
+        handle = self._handle
+
+        def watchdog() -> None:
+            if handle is not None:
+                handle.finished.wait(SHUTDOWN_TIMEOUT)
+            time.sleep(EXIT_GRACE)
+            os._exit(128 + sig)
+
+        threading.Thread(target=watchdog, name="exit-after-signal", daemon=True).start()
+
+    async def _stop_and_exit(self, reason: str, return_code: int = 0) -> None:
         handle = self._handle
         if handle is not None and self.state.run.active:
             handle.stop(reason)
@@ -160,7 +184,7 @@ class LabtoolApp(App[int]):
             deadline = time.monotonic() + SHUTDOWN_TIMEOUT
             while not handle.finished.is_set() and time.monotonic() < deadline:
                 await asyncio.sleep(0.05)
-        self.exit(0)
+        self.exit(return_code)
 
     async def action_quit(self) -> None:
         await self._stop_and_exit("stopped by the operator (quit)")
