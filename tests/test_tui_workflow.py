@@ -253,7 +253,8 @@ async def test_the_operator_drives_a_phase_with_the_arrow_keys_and_ends_it(tmp_p
             ),
             "the operator path",
         )
-        assert "e ends the phase" in screen_text(app)
+        # The plan is redrawn after the state changes (a moment later on a busy machine).
+        await until(pilot, lambda: "e ends the phase" in screen_text(app), "the operator's keys on the plan")
         await pilot.press("4", "s")
         await until(
             pilot,
