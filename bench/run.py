@@ -6,6 +6,11 @@ Real time: the simulated robot behind a pseudo-terminal at 38400 baud, the camer
 rendering at 20 Hz in its own thread -- the figures are the achieved encoder and
 camera rates, their jitter, dropped samples and the CPU load of this process.
 
+Both go through the run facade (`labtool.capture.run.LabRun`), as `labtool run` and the
+app do. The wall-clock claims live here, not in the unit tests: fast mode must beat the
+time it simulates, real time must take it, and the round trip over the pty stays near
+the 8 ms that 38400 baud allows (exit status 1 if a claim fails).
+
     .venv/bin/python bench/run.py            # 100 s identification + 60 s validation
     .venv/bin/python bench/run.py --quick    # 20 s + 10 s
 """
@@ -14,15 +19,15 @@ from __future__ import annotations
 
 import argparse
 import resource
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-from labtool.capture.engine import Experiment, RunConfig
-from labtool.capture.recording import open_session
-from labtool.capture.rig import open_rig
+from labtool.capture.rig import RigSpec
+from labtool.capture.run import LabRun, RunRequest
 from labtool.kinematics.profiles import load_profile
 from labtool.planning.choice import phase_plans
 from labtool.session.reader import load
@@ -30,24 +35,21 @@ from labtool.session.reader import load
 
 def one_run(folder: Path, *, realtime: bool, ident: float, val: float, size: tuple[int, int]) -> dict:
     profile = load_profile("khepera2")
-    rig = open_rig("mock", "sim", profile, seed=7, realtime=realtime, image_size=size)
-    writer = open_session(rig, profile, path_kind="generic", component="bench", out=folder)
     plans = phase_plans(profile, path="generic", duration=ident, validation=val, seed=7)
-    exp = Experiment(
-        rig.robot,
-        rig.feed,
-        writer,
-        RunConfig(phases=plans, arena=rig.arena),
-        clock=rig.clock,
+    request = RunRequest(
+        plans=plans,
         profile=profile,
+        rig=RigSpec(seed=7, realtime=realtime, image_size=size),
+        component="bench",
+        out=folder,
     )
+    lab = LabRun(request)
     cpu0 = resource.getrusage(resource.RUSAGE_SELF)
     wall0 = time.perf_counter()
-    outcome = exp.run()
+    outcome = lab.run()
     wall = time.perf_counter() - wall0
     cpu1 = resource.getrusage(resource.RUSAGE_SELF)
-    stats = rig.robot.stats
-    rig.close()
+    stats = lab.rig.robot.stats
     data = load(folder)
     span = data.phases[-1].t1 - data.phases[0].t0
     enc_dt = np.diff(data.encoders.t)
@@ -89,6 +91,25 @@ def main() -> None:
     for k in keys:
         cells = [f"{r[k]:.3g}" if isinstance(r[k], float) else str(r[k]) for r in rows]
         print(f"{k:<24}" + "".join(f"{c:>20}" for c in cells))
+    failed = [claim for claim, ok in claims(rows) if not ok]
+    for claim in failed:
+        print(f"FAILED: {claim}", file=sys.stderr)
+    if failed:
+        sys.exit(1)
+
+
+def claims(rows: list[dict]) -> list[tuple[str, bool]]:
+    """What the engine promises about time, measured (the unit tests do not wait on a wall clock)."""
+    out = []
+    for r in rows:
+        out.append((f"{r['mode']}: the run completes", r["status"] == "complete"))
+        if r["mode"].startswith("fast"):
+            out.append(("fast mode runs faster than the time it simulates", r["wall_s"] < r["simulated_s"]))
+        else:
+            out.append(("real time takes at least the time it drives", r["wall_s"] >= r["simulated_s"]))
+            out.append(("the pty round trip stays under 20 ms (8 ms at 38400 baud)", r["rtt_p50_ms"] < 20.0))
+            out.append(("encoders at the 60 ms period", abs(1000 / r["encoder_hz"] - 60.0) < 10.0))
+    return out
 
 
 if __name__ == "__main__":

@@ -11,9 +11,9 @@ import cv2
 import numpy as np
 import pytest
 
-from labtool.capture.engine import Experiment, RunConfig
-from labtool.capture.recording import open_session
-from labtool.capture.rig import open_rig, sim_pinhole
+from labtool.capture.rig import RigSpec, sim_pinhole
+from labtool.capture.run import RunRequest
+from labtool.capture.run import run_session as run_lab_session
 from labtool.cli import main
 from labtool.kinematics.profiles import load_profile
 from labtool.planning.choice import phase_plans
@@ -27,28 +27,23 @@ PROFILE = load_profile("khepera2")
 def run_session(tmp_path_factory) -> Path:
     """A real fast run (driver, tracker) with identification and validation, recorded with LED pixels."""
     folder = tmp_path_factory.mktemp("replay") / "run"
-    rig = open_rig("mock", "sim", PROFILE, seed=4, image_size=(640, 480))
-    try:
-        writer = open_session(rig, PROFILE, path_kind="generic", component="test", out=folder)
-        plans = phase_plans(
-            PROFILE,
-            path="generic",
-            duration=25.0,
-            validation_path="figure8",
-            validation=12.0,
-            seed=4,
-            shape={"radius": 0.1, "bound": 0.3},
-        )
-        outcome = Experiment(
-            rig.robot,
-            rig.feed,
-            writer,
-            RunConfig(phases=plans, arena=rig.arena),
-            clock=rig.clock,
-            profile=PROFILE,
-        ).run()
-    finally:
-        rig.close()
+    plans = phase_plans(
+        PROFILE,
+        path="generic",
+        duration=25.0,
+        validation_path="figure8",
+        validation=12.0,
+        seed=4,
+        shape={"radius": 0.1, "bound": 0.3},
+    )
+    request = RunRequest(
+        plans=plans,
+        profile=PROFILE,
+        rig=RigSpec(seed=4, image_size=(640, 480)),
+        component="test",
+        out=folder,
+    )
+    outcome = run_lab_session(request)
     assert outcome.status == "complete", outcome.reason
     return folder
 

@@ -19,7 +19,7 @@ from collections.abc import Callable
 from typing import Any, Protocol
 
 from drivers.clock import Clock
-from labtool.errors import CameraFailure
+from labtool.errors import camera_failure
 from labtool.vision.tracker import TrackResult
 
 
@@ -43,15 +43,6 @@ class PoseFeed(Protocol):
         ...
 
     def close(self) -> None: ...
-
-
-def camera_error(exc: BaseException) -> CameraFailure:
-    """A camera driver failure as the operator's sentence (drivers cannot raise labtool errors)."""
-    if isinstance(exc, CameraFailure):
-        return exc
-    return CameraFailure(
-        str(exc) or f"the camera failed ({exc.__class__.__name__}); check its cable and driver"
-    )
 
 
 class ThreadedFeed:
@@ -91,7 +82,7 @@ class ThreadedFeed:
                 while True:
                     out.append(self._queue.get_nowait())
             if self._error is not None:
-                raise camera_error(self._error)
+                raise camera_failure(self._error)
             remaining = until - self._clock.now()
             if remaining <= 0 or (self.ended and self._queue.empty()):
                 if remaining > 0:
@@ -133,7 +124,7 @@ class SteppedFeed:
             try:
                 item = self._source.read()
             except Exception as exc:
-                raise camera_error(exc) from None
+                raise camera_failure(exc) from None
             if item is None:
                 self.ended = True
                 break

@@ -2,12 +2,14 @@
 
 `labtool run`, the TUI and the benchmarks all start an experiment from two
 words: the robot (`mock`, a device path, or any pyserial URL) and the camera
-(`sim`, a V4L2 index or path, a video file, an image folder). This module turns
-them into a connected `Robot`, a `PoseFeed`, the camera calibration and the
-arena, on one clock. The simulated lab is the real code path with simulated
-devices at its ends: the real `KheperaII` driver talks to the simulated robot
-(in-process `sim://` in fast mode, a pseudo-terminal in real time) and the real
-tracker follows the LEDs in rendered frames.
+(`sim`, a V4L2 index or path, a video file, an image folder), with the few
+settings of a `RigSpec`. This module turns them into a connected `Robot`, a
+`PoseFeed`, the camera calibration and the arena, on one clock, and a
+`LinkLog` that keeps the robot link's recovered faults for the session. The
+simulated lab is the real code path with simulated devices at its ends: the
+real `KheperaII` driver talks to the simulated robot (in-process `sim://` in
+fast mode, a pseudo-terminal in real time) and the real tracker follows the
+LEDs in rendered frames.
 """
 
 from __future__ import annotations
@@ -17,15 +19,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from drivers.camera import CameraError, open_source
+from drivers.camera import open_source
 from drivers.clock import Clock, MonotonicClock, SimulatedClock
 from drivers.khepera import KheperaII
 from drivers.robot import RobotLinkError
 from drivers.sim.camera import LedMarker, PinholeCamera, SimCamera
 from drivers.sim.khepera import SimulatedKhepera
 from drivers.sim.world import World, WorldParams
+from labtool.capture.link_log import LinkLog
 from labtool.capture.pose_feed import PoseFeed, SteppedFeed, ThreadedFeed
-from labtool.errors import BadInput, CameraFailure, RobotFailure
+from labtool.errors import BadInput, device_errors
 from labtool.kinematics.params import Params
 from labtool.kinematics.profiles import RobotProfile
 from labtool.planning.arena import Arena
@@ -62,6 +65,7 @@ class Rig:
     fast: bool
     robot_info: dict[str, Any]
     camera_info: dict[str, Any]
+    link: LinkLog
     sim: SimulatedLab | None = None
     _closed: bool = field(default=False, repr=False)
 
@@ -121,41 +125,51 @@ def marker_info(geometry: MarkerGeometry, height: float) -> dict[str, Any]:
     }
 
 
-def open_rig(
-    robot: str,
-    camera: str,
-    profile: RobotProfile,
-    *,
-    realtime: bool = False,
-    seed: int | None = None,
-    true: Params | None = None,
-    slip: float = 0.0,
-    fault_rate: float = 0.0,
-    baud: int = 38400,
-    calibration: Path | None = None,
-    marker: MarkerGeometry | None = None,
-    image_size: tuple[int, int] = (1024, 768),
-    fps: float = 20.0,
-) -> Rig:
+@dataclass(frozen=True)
+class RigSpec:
+    """What the operator names to assemble a rig (`labtool run`'s options, the app's choices).
+
+    `true`, `slip` and `fault_rate` shape the simulated robot, `image_size` and `fps` the
+    simulated camera; `calibration` is required for a real camera and, for the simulated one,
+    replaces its true model (so that a calibration's errors reach the estimates).
+    """
+
+    robot: str = "mock"
+    camera: str = "sim"
+    realtime: bool = False
+    seed: int | None = None
+    true: Params | None = None
+    slip: float = 0.0
+    fault_rate: float = 0.0
+    baud: int = 38400
+    calibration: Path | None = None
+    marker: MarkerGeometry | None = None
+    image_size: tuple[int, int] = (1024, 768)
+    fps: float = 20.0
+
+
+def open_rig(spec: RigSpec, profile: RobotProfile) -> Rig:
     """Connect the robot and the camera the operator named; raises a `LabtoolError` that says what to fix."""
-    if camera == "sim" and robot != "mock":
+    if spec.camera == "sim" and spec.robot != "mock":
         raise BadInput("--camera sim renders the simulated robot: use it with --robot mock")
-    if robot == "mock" and camera != "sim":
+    if spec.robot == "mock" and spec.camera != "sim":
         raise BadInput("a real camera cannot see the simulated robot: use --camera sim with --robot mock")
-    if robot == "mock":
+    if spec.robot == "mock":
         return _simulated_rig(
             profile,
-            realtime=realtime,
-            seed=seed,
-            true=true or DEFAULT_TRUE,
-            slip=slip,
-            fault_rate=fault_rate,
-            baud=baud,
-            image_size=image_size,
-            fps=fps,
-            calibration=calibration,
+            realtime=spec.realtime,
+            seed=spec.seed,
+            true=spec.true or DEFAULT_TRUE,
+            slip=spec.slip,
+            fault_rate=spec.fault_rate,
+            baud=spec.baud,
+            image_size=spec.image_size,
+            fps=spec.fps,
+            calibration=spec.calibration,
         )
-    return _real_rig(robot, camera, profile, baud=baud, calibration=calibration, marker=marker)
+    return _real_rig(
+        spec.robot, spec.camera, profile, baud=spec.baud, calibration=spec.calibration, marker=spec.marker
+    )
 
 
 def _simulated_rig(
@@ -176,6 +190,15 @@ def _simulated_rig(
     """
     from drivers.sim.khepera import LinkModel
 
+    led = LedMarker()
+    pinhole = sim_pinhole(image_size)
+    model = camera_model_of(pinhole, led.led_height) if calibration is None else _calibrated(calibration)
+    if model.image_size != pinhole.image_size:
+        raise BadInput(
+            f"{calibration} is for {model.image_size[0]}x{model.image_size[1]} images, the simulated "
+            f"camera renders {pinhole.image_size[0]}x{pinhole.image_size[1]}: calibrate at that size "
+            "or give --image-size"
+        )
     clock: Clock = MonotonicClock() if realtime else SimulatedClock()
     world = World(
         WorldParams(
@@ -202,23 +225,17 @@ def _simulated_rig(
         from drivers.sim.protocol_sim import attach
 
         url = attach(sim_robot)
-    led = LedMarker()
-    pinhole = sim_pinhole(image_size)
     sim_cam = SimCamera(pinhole, sim_robot.pose_at, led, clock=clock, fps=fps, t0=clock.now(), seed=seed)
     lab = SimulatedLab(world, sim_robot, sim_cam, true, seed, server)
+    link = LinkLog(clock)
     try:
-        driver = KheperaII(url, baud=baud, clock=clock, ticks_per_rev=profile.ticks_per_rev)
-    except RobotLinkError as exc:
+        with device_errors():
+            driver = KheperaII(
+                url, baud=baud, clock=clock, ticks_per_rev=profile.ticks_per_rev, on_link_event=link
+            )
+    except BaseException:
         lab.close()
-        raise RobotFailure(str(exc)) from None
-    model = camera_model_of(pinhole, led.led_height) if calibration is None else _calibrated(calibration)
-    if model.image_size != pinhole.image_size:
-        lab.close()
-        raise BadInput(
-            f"{calibration} is for {model.image_size[0]}x{model.image_size[1]} images, the simulated "
-            f"camera renders {pinhole.image_size[0]}x{pinhole.image_size[1]}: calibrate at that size "
-            "or give --image-size"
-        )
+        raise
     geometry = MarkerGeometry(separation=led.separation, height=led.led_height, axle_offset=led.axle_offset)
     tracker = Tracker(model, geometry)
     feed: PoseFeed = (
@@ -232,6 +249,7 @@ def _simulated_rig(
         clock=clock,
         fast=not realtime,
         robot_info={"port": url, "simulated": True, "baud": baud},
+        link=link,
         camera_info={
             "source": "sim",
             "fps": fps,
@@ -271,16 +289,18 @@ def _real_rig(
     geometry = marker or MarkerGeometry(separation=0.04)
     tracker = Tracker(model, geometry)
     clock = MonotonicClock()
+    link = LinkLog(clock)
+    with device_errors():
+        driver = KheperaII(
+            robot, baud=baud, clock=clock, ticks_per_rev=profile.ticks_per_rev, on_link_event=link
+        )
     try:
-        driver = KheperaII(robot, baud=baud, clock=clock, ticks_per_rev=profile.ticks_per_rev)
-    except RobotLinkError as exc:
-        raise RobotFailure(str(exc)) from None
-    try:
-        source = open_source(camera, clock=clock)
-    except CameraError as exc:
+        with device_errors():
+            source = open_source(camera, clock=clock)
+    except BaseException:
         with contextlib.suppress(Exception):
             driver.close()
-        raise CameraFailure(str(exc)) from None
+        raise
     height = tracker.height
     return Rig(
         robot=driver,
@@ -290,6 +310,7 @@ def _real_rig(
         clock=clock,
         fast=False,
         robot_info={"port": robot, "baud": baud},
+        link=link,
         camera_info={
             "source": camera,
             "calibration": str(calibration),

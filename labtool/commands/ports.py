@@ -14,8 +14,7 @@ import sys
 from serial.tools import list_ports
 
 from drivers.khepera import DEFAULT_BAUD, KheperaII
-from labtool.capture.device_errors import robot_failures
-from labtool.errors import BadInput
+from labtool.errors import BadInput, device_errors
 from protocols.khepera import BAUD_RATES
 
 
@@ -55,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
 def _check(port: str, baud: int, as_json: bool) -> int:
     if baud not in BAUD_RATES:
         raise BadInput(f"--baud {baud}: the Khepera II runs at one of {', '.join(map(str, BAUD_RATES))}")
-    with robot_failures(), KheperaII(port, baud=baud) as robot:
+    with device_errors(), KheperaII(port, baud=baud) as robot:
         identity = robot.version()
         reading = robot.read_encoders()
     if as_json:

@@ -12,10 +12,10 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from labtool.capture.engine import DRIVE_MODES, Experiment, RunConfig
-from labtool.capture.recording import open_session
-from labtool.capture.rig import open_rig
-from labtool.errors import BadInput
+from labtool.capture.engine import DRIVE_MODES, RunOptions
+from labtool.capture.rig import RigSpec
+from labtool.capture.run import LabRun, RunRequest
+from labtool.errors import BadInput, Interrupted, LabtoolError, Terminated
 from labtool.kinematics.params import Params
 from labtool.kinematics.profiles import load_profile
 from labtool.planning.choice import PathPlan
@@ -86,19 +86,65 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-@contextlib.contextmanager
-def stop_on_signals(experiment: Experiment) -> Iterator[None]:
-    """Ctrl-C, SIGTERM and SIGHUP (an SSH drop) all stop the robot and finalise the session."""
+class SignalGuard:
+    """`labtool run`'s signals, from the first argument checked to the last line of the report.
 
-    def handler(signum: int, frame: FrameType | None) -> None:
-        experiment.request_stop(f"stopped by {signal.Signals(signum).name}")
+    Ctrl-C, SIGTERM and SIGHUP (an SSH drop) all end the command with the robot stopped and
+    the session finalised, and exit 130 (143 for SIGTERM), wherever they land:
 
-    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
-    try:
-        yield
-    finally:
-        for s, h in previous.items():
-            signal.signal(s, h)
+    - while the run is open, the signal asks it to stop (`request_stop`): the engine stops the
+      robot and finalises the session with "stopped by SIGTERM";
+    - during the set-up (paths, rig, folder), it is kept until the run exists, which then stops
+      at its first tick -- raising in the middle of opening a port could leave it half open;
+    - after the run (the estimate that follows a saved session), it raises `Interrupted` or
+      `Terminated`, which the CLI prints as one line with its exit code.
+
+    Only the first signal counts: a second or third Ctrl-C while the first is being honoured
+    changes nothing, up to the end of the process (one used to land after the command had
+    returned and end the process by the raw SIGINT, exit -2).
+    """
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+    def __init__(self) -> None:
+        self.received: tuple[str, LabtoolError] | None = None
+        self._lab: LabRun | None = None
+        self._after = False
+        self._previous: dict[signal.Signals, Any] = {}
+
+    def __enter__(self) -> SignalGuard:
+        self._previous = {s: signal.signal(s, self._handler) for s in self.SIGNALS}
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        """Restore the handlers -- unless a signal came: the exit code is decided then, and a
+        repeated Ctrl-C landing on the way out of the interpreter must not turn it into -2."""
+        for s, handler in self._previous.items():
+            signal.signal(s, handler if self.received is None else signal.SIG_IGN)
+
+    @contextlib.contextmanager
+    def running(self, lab: LabRun) -> Iterator[None]:
+        """The window in which a signal stops `lab` rather than raising."""
+        self._lab = lab
+        if self.received is not None:  # it came during the set-up
+            lab.request_stop(*self.received)
+        try:
+            yield
+        finally:
+            self._lab = None
+            self._after = True
+
+    def _handler(self, signum: int, frame: FrameType | None) -> None:
+        if self.received is not None:
+            return
+        name = signal.Signals(signum).name
+        reason = f"stopped by {name}"
+        error = Terminated(reason) if signum == signal.SIGTERM else Interrupted(reason)
+        self.received = (reason, error)
+        if self._lab is not None:
+            self._lab.request_stop(reason, error)
+        elif self._after:
+            raise error
 
 
 class ProgressPrinter:
@@ -147,6 +193,11 @@ def _image_size(text: str) -> tuple[int, int]:
 
 
 def run(args: argparse.Namespace) -> int:
+    with SignalGuard() as guard:
+        return _run(args, guard)
+
+
+def _run(args: argparse.Namespace, guard: SignalGuard) -> int:
     profile = load_profile("khepera2")
     if args.duration <= 0 or args.validation < 0:
         raise BadInput("--duration must be positive and --validation zero or positive")
@@ -167,43 +218,39 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         follow=args.follow,
     ).plans(profile)
-    rig = open_rig(
-        args.robot,
-        args.camera,
-        profile,
-        realtime=args.realtime,
-        seed=args.seed,
-        true=args.true,
-        slip=args.slip,
-        fault_rate=args.fault_rate,
-        baud=args.baud,
-        calibration=args.calibration,
-        image_size=_image_size(args.image_size),
+    request = RunRequest(
+        plans=plans,
+        profile=profile,
+        rig=RigSpec(
+            robot=args.robot,
+            camera=args.camera,
+            realtime=args.realtime,
+            seed=args.seed,
+            true=args.true,
+            slip=args.slip,
+            fault_rate=args.fault_rate,
+            baud=args.baud,
+            calibration=args.calibration,
+            image_size=_image_size(args.image_size),
+        ),
+        options=RunOptions(drive=args.drive, horizon=args.horizon, marker_timeout=args.marker_timeout),
+        path_kind=args.path,
+        component="run",
+        out=args.out,
     )
-    try:
-        writer = open_session(rig, profile, path_kind=args.path, component="run", out=args.out)
-        config = RunConfig(
-            phases=plans,
-            arena=rig.arena,
-            drive=args.drive,
-            horizon=args.horizon,
-            marker_timeout=args.marker_timeout,
-        )
-        experiment = Experiment(rig.robot, rig.feed, writer, config, clock=rig.clock, profile=profile)
-        experiment.subscribe(ProgressPrinter())
+    with LabRun(request) as lab, guard.running(lab):
+        lab.subscribe(ProgressPrinter())
         started = time.perf_counter()
-        with stop_on_signals(experiment):
-            outcome = experiment.run()
-        print(
-            f"labtool: saved {outcome.folder} ({outcome.status}) "
-            f"in {time.perf_counter() - started:.1f} s wall",
-            file=sys.stderr,
-        )
-    finally:
-        rig.close()
+        outcome = lab.run()
+    print(
+        f"labtool: saved {outcome.folder} ({outcome.status}) in {time.perf_counter() - started:.1f} s wall",
+        file=sys.stderr,
+    )
     if outcome.error is not None:
         print(f"labtool: {outcome.error}", file=sys.stderr)
         return outcome.exit_code
+    if guard.received is not None:  # came as the run was ending: saved complete, no estimate
+        raise guard.received[1]
     return _report(outcome.folder, args.json)
 
 

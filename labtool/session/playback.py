@@ -5,7 +5,8 @@ engine's events; feeding them the same events rebuilt from a folder makes a
 replay look and behave exactly like the run did, whichever tool recorded it
 (DESIGN: live capture and replay meet at `SessionData`). Progress is
 recomputed from the rows the way the engine computes it, once a second of
-session time.
+session time; the start carries the manifest, and the recorded warnings,
+errors, link faults and the final stop come back as the events they were.
 """
 
 from __future__ import annotations
@@ -26,34 +27,50 @@ from labtool.session.events import (
     EncoderSample,
     Event,
     Finished,
+    LinkEvent,
     Notice,
     PhaseEnded,
     PhaseStarted,
     PoseSample,
     Progress,
+    RobotStopped,
+    RunStarted,
 )
 
 # Order of simultaneous rows: a phase that ends as the next begins closes first; samples come after.
-_PHASE_END, _PHASE_START, _ENCODER, _POSE, _COMMAND, _NOTICE = range(6)
+_PHASE_END, _PHASE_START, _ENCODER, _POSE, _COMMAND, _RECORD = range(6)
+# events.jsonl kinds that come back as events (the others are the phases, already in the manifest).
+_RECORDED = ("warning", "error", "link", "robot_stop")
 
 
 def session_events(data: SessionData, *, progress_every: float = 1.0) -> Iterator[Event]:
-    """The session's events in time order, ending with `Finished` (status and reason of the manifest)."""
+    """The session's events in time order, from `RunStarted` (the manifest) to `Finished` (its status)."""
     rows = _merged_rows(data)
+    yield _start(data, rows[0][0] if rows else 0.0)
     encoder_times: deque[float] = deque(maxlen=64)
     pose_times: deque[float] = deque(maxlen=64)
     missing = 0
+    link_faults = 0
     marker = "missing"
     phase: tuple[str, float, float] | None = None  # name, t0, duration
     next_progress = -math.inf
     enc, poses, cmds = data.encoders, data.poses, data.commands
+    pixels = poses.pixels
     t_last = 0.0
     for t, kind, i in rows:
         t_last = t
         if kind == _PHASE_START:
             p = data.phases[i]
             phase = (p.name, p.t0, p.duration)
-            yield PhaseStarted(p.t0, p.name, dict(p.path), p.duration)
+            drive, mode = p.info.get("drive"), p.info.get("command_mode")
+            yield PhaseStarted(
+                p.t0,
+                p.name,
+                dict(p.path),
+                p.duration,
+                drive=drive if isinstance(drive, str) else None,
+                command_mode=mode if isinstance(mode, str) else None,
+            )
         elif kind == _PHASE_END:
             p = data.phases[i]
             yield PhaseEnded(p.t1, p.name)
@@ -68,7 +85,9 @@ def session_events(data: SessionData, *, progress_every: float = 1.0) -> Iterato
                 if phase is not None:
                     name = phase[0]
                     frac = min(1.0, (t - phase[1]) / phase[2]) if phase[2] > 0 else 0.0
-                yield Progress(t, name, frac, _rate(encoder_times), _rate(pose_times), missing, 0, 0, marker)
+                yield Progress(
+                    t, name, frac, _rate(encoder_times), _rate(pose_times), missing, 0, link_faults, marker
+                )
         elif kind == _POSE:
             status = str(poses.status[i])
             marker = status
@@ -76,16 +95,48 @@ def session_events(data: SessionData, *, progress_every: float = 1.0) -> Iterato
                 pose_times.append(t)
             else:
                 missing += 1
-            yield PoseSample(t, status, float(poses.x[i]), float(poses.y[i]), float(poses.theta[i]))
+            px = None if pixels is None else (*(float(v) for v in pixels[i]),)
+            yield PoseSample(
+                t, status, float(poses.x[i]), float(poses.y[i]), float(poses.theta[i]), px  # type: ignore[arg-type]
+            )
         elif kind == _COMMAND:
             assert cmds is not None
             yield CommandSent(t, int(cmds.left[i]), int(cmds.right[i]))
-        elif kind == _NOTICE:
-            event = data.events[i]
-            level = "error" if event.get("kind") == "error" else "warning"
-            yield Notice(t, level, str(event.get("message", "")))
+        elif kind == _RECORD:
+            event = _record(t, data.events[i])
+            link_faults += isinstance(event, LinkEvent)
+            yield event
     reason = data.manifest.get("reason")
-    yield Finished(t_last, data.status, str(reason) if reason else None, data.folder or Path())
+    summary = data.manifest.get("summary")
+    yield Finished(
+        t_last,
+        data.status,
+        str(reason) if reason else None,
+        data.folder or Path(),
+        failed=any(e.get("kind") == "error" for e in data.events),
+        summary=dict(summary) if isinstance(summary, dict) else {},
+    )
+
+
+def _start(data: SessionData, first_t: float) -> RunStarted:
+    """The start as the engine emitted it: the manifest, and the drive of the `run_start` record."""
+    record = next((e for e in data.events if e.get("kind") == "run_start"), {})
+    drive, period = record.get("drive"), record.get("period")
+    return RunStarted(
+        min(0.0, first_t),
+        dict(data.manifest),
+        drive if isinstance(drive, str) else None,
+        float(period) if isinstance(period, int | float) and not isinstance(period, bool) else None,
+    )
+
+
+def _record(t: float, event: dict) -> Event:
+    kind = event.get("kind")
+    if kind == "link":
+        return LinkEvent(t, str(event.get("event", "")), str(event.get("detail", "")))
+    if kind == "robot_stop":
+        return RobotStopped(t)
+    return Notice(t, "error" if kind == "error" else "warning", str(event.get("message", "")))
 
 
 def _merged_rows(data: SessionData) -> list[tuple[float, int, int]]:
@@ -103,14 +154,14 @@ def _merged_rows(data: SessionData) -> list[tuple[float, int, int]]:
     add(data.poses.t, _POSE)
     if data.commands is not None:
         add(data.commands.t, _COMMAND)
-    notices = [
+    records = [
         (float(e["t"]), k)
         for k, e in enumerate(data.events)
-        if e.get("kind") in ("warning", "error") and isinstance(e.get("t"), int | float)
+        if e.get("kind") in _RECORDED and isinstance(e.get("t"), int | float) and math.isfinite(e["t"])
     ]
-    if notices:
-        times, index = zip(*notices, strict=True)
-        parts.append(np.column_stack([times, np.full(len(times), _NOTICE), index]))
+    if records:
+        times, index = zip(*records, strict=True)
+        parts.append(np.column_stack([times, np.full(len(times), _RECORD), index]))
     if not parts:
         return []
     table = np.vstack(parts)

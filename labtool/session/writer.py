@@ -137,6 +137,7 @@ class Writer:
         self._lock = threading.RLock()
         self._last_t = 0.0  # latest row time: where an open phase ends if finish() is not told
         self._first_t: float | None = None
+        self._phase_encoders = 0  # encoder rows since the open phase began
         self._error: SessionWriteError | None = None
         self._finished = False
         self._pose_pixels = pose_pixels
@@ -205,6 +206,7 @@ class Writer:
         if self._encoder_rtt:
             row += "," + ("" if rtt is None else _fmt(rtt, 6))
         self._append(ENCODERS, row, t)
+        self._phase_encoders += 1
 
     def pose(
         self,
@@ -249,6 +251,7 @@ class Writer:
             if phases and t0 < phases[-1]["t1"]:
                 raise ValueError("phases must not overlap")
             phases.append({"name": name, "t0": round(float(t0), 6), "path": dict(path or {}), **extra})
+            self._phase_encoders = 0
             self.event(t0, "phase_start", phase=name)
             self._boundary()
 
@@ -274,8 +277,15 @@ class Writer:
     def write_camera(self, camera: dict[str, Any]) -> None:
         self._guard(lambda: write_json_atomic(self.folder / CAMERA, camera))
 
-    def finish(self, status: str = "complete", reason: str | None = None, t: float | None = None) -> None:
-        """Close any open phase, flush everything, and record how the run ended."""
+    def finish(
+        self,
+        status: str = "complete",
+        reason: str | None = None,
+        t: float | None = None,
+        *,
+        summary: dict[str, Any] | None = None,
+    ) -> None:
+        """Close any open phase, flush everything, and record how the run ended (and its `summary`)."""
         if status not in ("complete", "aborted"):
             raise ValueError("a writer finishes a session as 'complete' or 'aborted'")
         with self._lock:
@@ -287,6 +297,10 @@ class Writer:
             if phase is not None:
                 end = self._last_t if t is None else float(t)
                 phase["t1"] = max(round(end, 6), phase["t0"] + 1e-6)
+                if len(self._manifest["phases"]) == 1 and self._phase_encoders < 2:
+                    # Stopped as the first phase began: a reader leaves out a phase without two
+                    # readings, which would leave none; the rows at rest go in `setup` below.
+                    self._manifest["phases"].clear()
             if not self._manifest["phases"] and self._first_t is not None:
                 # Stopped before any motion (a refused path, a robot that never answered): the
                 # format needs a phase, and the rows recorded at rest are worth keeping.
@@ -302,6 +316,8 @@ class Writer:
             self._manifest["status"] = status
             if reason:
                 self._manifest["reason"] = reason
+            if summary:
+                self._manifest["summary"] = summary
             errors: list[SessionWriteError] = []
             try:
                 self._flush_all(sync=True)

@@ -49,7 +49,7 @@ from labtool.tui.state import LabState, RunHandle
 from labtool.tui.widgets.step_bar import STEP_NAMES, STEPS
 
 if TYPE_CHECKING:
-    from labtool.capture.engine import Experiment
+    from labtool.capture.run import LabRun
     from labtool.planning.choice import PhasePlan
     from labtool.planning.paths import OperatorDrive
     from labtool.tui.bridge import EngineBridge
@@ -337,11 +337,11 @@ class LabtoolApp(App[int]):
         bridge = self._bridge()
         folder: Path | None = None
 
-        def started(experiment: Experiment, where: Path) -> None:
+        def started(lab: LabRun) -> None:
             nonlocal folder
-            folder = where
-            handle.attach(experiment.request_stop)
-            self.post_message(RunStarted(where))
+            folder = lab.folder
+            handle.attach(lab.request_stop)
+            self.post_message(RunStarted(lab.folder))
 
         try:
             outcome = run_experiment(

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from drivers.camera import IMAGE_SUFFIXES, CameraError, open_source
+from drivers.camera import IMAGE_SUFFIXES, open_source
 from drivers.khepera import KheperaII
 from drivers.sim.camera import (
     CheckerBoard,
@@ -25,11 +25,10 @@ from drivers.sim.camera import (
     calibration_poses,
     render_plane,
 )
-from labtool.capture.device_errors import robot_failures
-from labtool.capture.engine import Experiment, RunConfig, RunOutcome
-from labtool.capture.recording import open_session
-from labtool.capture.rig import Rig, camera_model_of, open_rig, sim_pinhole
-from labtool.errors import BadInput, CameraFailure
+from labtool.capture.engine import RunOptions, RunOutcome
+from labtool.capture.rig import Rig, RigSpec, camera_model_of, open_rig, sim_pinhole
+from labtool.capture.run import LabRun, RunRequest, run_session
+from labtool.errors import BadInput, CameraFailure, device_errors
 from labtool.kinematics.params import Params
 from labtool.kinematics.profiles import RobotProfile
 from labtool.planning.arena import Arena
@@ -67,16 +66,16 @@ def list_serial_ports() -> list[tuple[str, str]]:
 def check_robot(choice: RobotChoice, profile: RobotProfile) -> str:
     """Open the robot, read its firmware version, and close it again; raises `RobotFailure`/`BadInput`."""
     if choice.simulated:
-        rig = open_rig("mock", "sim", profile, seed=choice.seed, image_size=(160, 120))
+        rig = open_rig(RigSpec(seed=choice.seed, image_size=(160, 120)), profile)
         try:
-            with robot_failures():
+            with device_errors():
                 return rig.robot.version()
         finally:
             rig.close()
     if not choice.port:
         raise BadInput("choose the robot's serial port first (or the simulated robot)")
     ticks = profile.ticks_per_rev
-    with robot_failures(), KheperaII(choice.port, baud=choice.baud, ticks_per_rev=ticks) as robot:
+    with device_errors(), KheperaII(choice.port, baud=choice.baud, ticks_per_rev=ticks) as robot:
         return robot.version()
 
 
@@ -92,11 +91,8 @@ def check_camera(choice: CameraChoice) -> str:
 def grab_frame(source: str) -> np.ndarray:
     if not source.strip():
         raise BadInput("give the camera: a device number (0), a /dev/video path, a video file or a folder")
-    try:
-        with contextlib.closing(open_source(source)) as cam:
-            item = cam.read()
-    except CameraError as exc:
-        raise CameraFailure(str(exc)) from None
+    with device_errors(), contextlib.closing(open_source(source)) as cam:
+        item = cam.read()
     if item is None:
         raise CameraFailure(f"{source} gave no frame: check the cable, the device number or the file")
     return item[1]
@@ -208,16 +204,13 @@ def arena_for(camera: CameraChoice, work: CalibrationWork) -> Arena | None:
     return Arena.from_camera(model, height)
 
 
-def open_lab_rig(
-    robot: RobotChoice, camera: CameraChoice, work: CalibrationWork, profile: RobotProfile
-) -> Rig:
-    """The rig for a run or a tracker preview (the robot is connected, the camera streaming)."""
+def lab_rig_spec(robot: RobotChoice, camera: CameraChoice, work: CalibrationWork) -> RigSpec:
+    """The rig the operator chose in steps 1 and 2, as `labtool run` would name it."""
     if not robot.simulated and not camera.simulated and work.profile_path is None:
         raise BadInput("a real camera needs its calibration: save or load a camera profile in step 2")
-    return open_rig(
-        robot.url,
-        camera.spec,
-        profile,
+    return RigSpec(
+        robot=robot.url,
+        camera=camera.spec,
         realtime=robot.realtime,
         seed=robot.seed,
         baud=robot.baud,
@@ -226,6 +219,13 @@ def open_lab_rig(
         calibration=None if camera.simulated else work.profile_path,
         image_size=camera.image_size,
     )
+
+
+def open_lab_rig(
+    robot: RobotChoice, camera: CameraChoice, work: CalibrationWork, profile: RobotProfile
+) -> Rig:
+    """The rig for a tracker preview (the robot is connected, the camera streaming)."""
+    return open_rig(lab_rig_spec(robot, camera, work), profile)
 
 
 def preview_poses(rig: Rig, seconds: float) -> Sequence[TrackResult]:
@@ -257,31 +257,25 @@ def run_experiment(
     sessions_root: Path,
     path_kind: str,
     subscribers: Sequence[Subscriber],
-    on_start: Callable[[Experiment, Path], None],
+    on_start: Callable[[LabRun], None],
+    options: RunOptions | None = None,
 ) -> RunOutcome:
-    """Open the rig, record one session under `sessions_root`, close the rig; blocks for the whole run.
+    """Record one session under `sessions_root` through the run facade; blocks for the whole run.
 
-    `on_start(experiment, folder)` is called once the session exists and
-    before the robot moves, so that the caller can hand the experiment's
-    `request_stop` to the operator's stop key.
+    `options` are the engine's (`labtool run --drive/--horizon/--marker-timeout`; the app keeps
+    their defaults). `on_start(lab)` is called once the session exists and before the robot
+    moves, so that the caller can hand `lab.request_stop` to the operator's stop key.
     """
-    rig = open_lab_rig(robot, camera, work, profile)
-    try:
-        writer = open_session(rig, profile, path_kind=path_kind, component="tui", root=sessions_root)
-        experiment = Experiment(
-            rig.robot,
-            rig.feed,
-            writer,
-            RunConfig(phases=plans, arena=rig.arena),
-            clock=rig.clock,
-            profile=profile,
-        )
-        for subscriber in subscribers:
-            experiment.subscribe(subscriber)
-        on_start(experiment, writer.folder)
-        return experiment.run()
-    finally:
-        rig.close()
+    request = RunRequest(
+        plans=plans,
+        profile=profile,
+        rig=lab_rig_spec(robot, camera, work),
+        options=options or RunOptions(),
+        path_kind=path_kind,
+        component="tui",
+        root=sessions_root,
+    )
+    return run_session(request, subscribers=subscribers, on_start=on_start)
 
 
 # --------------------------------------------------------------------------- after the run

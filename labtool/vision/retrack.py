@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from drivers.camera import CameraError, VideoFileSource
-from labtool.errors import BadInput, CameraFailure
+from drivers.camera import VideoFileSource
+from labtool.errors import BadInput, CameraFailure, device_errors
 from labtool.session.data import PoseData, SessionData
 from labtool.session.format import CAMERA, FRAMES
 from labtool.vision.camera_model import CameraModel
@@ -81,17 +81,14 @@ def _retrack_video(data: SessionData, camera: CameraModel, geometry: MarkerGeome
             f"session {data.id} keeps neither LED pixel columns in poses.csv nor a video with frames.csv; "
             "it cannot be re-tracked"
         )
-    try:
+    with device_errors():
         source = VideoFileSource(videos[0], frames_csv=folder / FRAMES)
-    except CameraError as exc:
-        raise CameraFailure(str(exc)) from None
     tracker = Tracker(camera, geometry)
     rows = []
     try:
-        while (item := source.read()) is not None:
-            rows.append(tracker.update(*item))
-    except CameraError as exc:
-        raise CameraFailure(str(exc)) from None
+        with device_errors():
+            while (item := source.read()) is not None:
+                rows.append(tracker.update(*item))
     finally:
         source.close()
     if not rows:
