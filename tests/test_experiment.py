@@ -522,6 +522,42 @@ def test_what_each_drive_mode_guarantees_when_the_host_dies(tmp_path, drive):
         assert min(abs(s) for s in speeds) > 1.0  # still driving: speed mode relies on the host
 
 
+def test_the_engine_options_reach_the_robot_from_the_cli_and_from_the_app(tmp_path, capsys):
+    from labtool.cli import main
+    from labtool.tui.choices import CalibrationWork, CameraChoice, RobotChoice
+    from labtool.tui.lab import run_experiment
+
+    args = ["run", "--path", "circle", "--radius", "0.1", "--duration", "4", "--validation", "0",
+            "--image-size", "640x480", "--drive", "horizon", "--horizon", "0.4",
+            "--marker-timeout", "1.5"]  # fmt: skip
+    main([*args, "--out", str(tmp_path / "cli")])
+    capsys.readouterr()
+    data = load(tmp_path / "cli")
+    assert data.status == "complete" and data.phases[0].info["command_mode"] == "horizon"
+    # The app: the same options object, through the same facade.
+    options = RunOptions(drive="horizon", horizon=0.4, marker_timeout=1.5)
+    started = []
+    outcome = run_experiment(
+        RobotChoice(seed=2),
+        CameraChoice(image_size=SMALL),
+        CalibrationWork(),
+        PROFILE,
+        _circle(4.0),
+        sessions_root=tmp_path / "app",
+        path_kind="circle",
+        subscribers=[],
+        on_start=started.append,
+        options=options,
+    )
+    assert outcome.status == "complete", outcome.reason
+    (lab,) = started
+    assert lab.experiment.options is options
+    assert any(c.startswith("C,") for c in lab.rig.sim.robot.received())
+    data = load(outcome.folder)
+    assert data.phases[0].info["command_mode"] == "horizon"
+    assert data.manifest["software"]["component"] == "tui"
+
+
 def test_bad_engine_options_are_refused_before_anything_opens(tmp_path, capsys):
     from labtool.cli import main
 
