@@ -9,13 +9,17 @@ here imports Textual, so every subcommand runs without a terminal.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import os
+import signal
 import sys
 from collections.abc import Sequence
+from types import FrameType
+from typing import Any
 
 from labtool import __version__
-from labtool.errors import LabtoolError
+from labtool.errors import Interrupted, LabtoolError, Terminated
 
 # labtool's linear algebra is many small problems: a multithreaded BLAS only fights the robot
 # loop and other jobs for the cores (measured: a one-hour estimate 2.5-4.7 s with threads, 2.5-3.1 s
@@ -59,18 +63,47 @@ def main(argv: Sequence[str] | None = None) -> int:
             # Before the parser: building it imports every headless command (OpenCV, SciPy), which
             # would double the wait for the app's first screen.
             return _open_tui()
-        args = build_parser().parse_args(args_list)
-        if args.command is None:
-            return _open_tui()
-        return int(args.func(args) or 0)
+        previous = _terminate_as_exception()
+        try:
+            args = build_parser().parse_args(args_list)
+            if args.command is None:
+                return _open_tui()
+            return int(args.func(args) or 0)
+        finally:
+            with contextlib.suppress(ValueError, TypeError):
+                signal.signal(signal.SIGTERM, previous)
     except LabtoolError as exc:
+        if isinstance(exc, Interrupted) and argv is None:
+            _ignore_further_signals()
         print(f"labtool: {exc}", file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt:
+        if argv is None:
+            _ignore_further_signals()
         print("labtool: interrupted", file=sys.stderr)
         return 130
     except BrokenPipeError:
         return 0
+
+
+def _terminate_as_exception() -> Any:
+    """SIGTERM ends a headless command like Ctrl-C does -- one line and its exit code (143) -- instead
+    of killing it mid-write; `labtool run` and the app install their own handlers on top."""
+
+    def handler(signum: int, frame: FrameType | None) -> None:
+        raise Terminated("terminated (SIGTERM)")
+
+    try:
+        return signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # not the main thread (a test calling main() from a worker)
+        return signal.getsignal(signal.SIGTERM)
+
+
+def _ignore_further_signals() -> None:
+    """The process's exit code is decided: a second Ctrl-C on the way out must not turn 130 into -2."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(ValueError):
+            signal.signal(sig, signal.SIG_IGN)
 
 
 def _open_tui() -> int:

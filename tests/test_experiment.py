@@ -454,10 +454,10 @@ SLOW_ESTIMATE = """
 import sys, time
 import labtool.estimation as estimation
 _estimate = estimation.estimate_session
-def _held(data):
+def _held(data, *args, **kwargs):
     print("test: estimating", file=sys.stderr, flush=True)
     time.sleep(60)
-    return _estimate(data)
+    return _estimate(data, *args, **kwargs)
 estimation.estimate_session = _held
 """
 
@@ -480,6 +480,20 @@ def test_a_signal_during_the_estimate_after_a_saved_run_exits_with_its_code(tmp_
     assert proc.returncode == EXIT[sig], err
     assert load(folder).status == "complete"  # the run was saved before the signal
     assert f"labtool: stopped by {sig.name}" in err and "Traceback" not in err
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_during_any_headless_command_exits_with_its_code(make_session, sig):
+    proc = _labtool("estimate", str(make_session("est", duration=20.0, validation=0.0)), script=SLOW_ESTIMATE)
+    line = ""
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and not line.startswith("test: estimating"):
+        line = proc.stderr.readline() or "(ended)"
+    proc.send_signal(sig)
+    err = _ended(proc)
+    assert proc.returncode == EXIT[sig], err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
 
 
 @pytest.mark.timeout(90)
