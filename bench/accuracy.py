@@ -43,12 +43,8 @@ from labtool.kinematics.params import Params  # noqa: E402
 from labtool.kinematics.profiles import load_profile  # noqa: E402
 from labtool.planning.paths import make_path  # noqa: E402
 from labtool.session.reader import load  # noqa: E402
-from labtool.simulation.segments import (  # noqa: E402
-    Segment,
-    SyntheticConfig,
-    endpoint_session,
-    simulate_segments,
-)
+from labtool.simulation.core import LabConfig, Segment, simulate_segments  # noqa: E402
+from labtool.simulation.segments import endpoint_session  # noqa: E402
 from labtool.simulation.sessions import SimulationConfig, simulate_session  # noqa: E402
 
 NOMINAL = np.array([0.008, 0.008, 0.053])
@@ -116,7 +112,7 @@ def endpoint_run(job: tuple[int, bool]) -> dict[str, Any]:
     true = truth_for(seed)
     sxy, sth = (SIGMA_XY, SIGMA_TH) if noisy else (0.0, 0.0)
     with tempfile.TemporaryDirectory() as tmp:
-        cfg = SyntheticConfig(true=true, seed=seed, sigma_xy=sxy, sigma_theta=sth)
+        cfg = LabConfig(true=true, seed=seed, sigma_xy=sxy, sigma_theta=sth)
         data = load(endpoint_session(Path(tmp) / "e", cfg, motions=16))
     wheels = angles_from_counts(data.encoders, data.ticks_per_rev)
     est = endpoints.estimate(data, wheels, list(data.phases_named("trajectory")))
@@ -131,7 +127,7 @@ def velocity_run(job: tuple[int, bool]) -> dict[str, Any]:
     sxy, sth = (SIGMA_XY, SIGMA_TH) if noisy else (0.0, 0.0)
     sched = make_path("generic", 100, load_profile("khepera2"), seed=seed)
     with tempfile.TemporaryDirectory() as tmp:
-        cfg = SyntheticConfig(
+        cfg = LabConfig(
             true=true, seed=seed, sigma_xy=sxy, sigma_theta=sth, wheel_speeds=True, zero_counts=True
         )
         data = load(

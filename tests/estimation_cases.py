@@ -15,7 +15,7 @@ import numpy as np
 
 from labtool.kinematics.params import Params
 from labtool.planning.paths import SpeedSchedule
-from labtool.simulation.segments import Segment, SyntheticConfig, simulate_segments
+from labtool.simulation.core import LabConfig, Segment, simulate_segments
 
 Rows = list[list[str]]
 
@@ -89,7 +89,7 @@ def hold(kind: str, knots: list[tuple[float, float, float]], duration: float) ->
 def single_phase(out: Path, schedule: SpeedSchedule, **config: object) -> Path:
     """An identification phase driving `schedule`, no validation."""
     return simulate_segments(
-        out, [Segment("identification", schedule.duration, schedule)], SyntheticConfig(**config)
+        out, [Segment("identification", schedule.duration, schedule)], LabConfig(**config)
     )
 
 

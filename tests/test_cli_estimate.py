@@ -11,6 +11,7 @@ import pytest
 from estimation_cases import swap_wheel_columns
 
 from labtool.cli import main
+from labtool.export.tables import parameter_rows, render_text, title_line
 from labtool.session.format import RESULTS
 from labtool.session.reader import load
 from labtool.simulation.sessions import SimulationConfig, simulate_session
@@ -70,6 +71,25 @@ def test_estimate_table_is_short_and_readable(folder: Path, capsys) -> None:
     assert any(line.startswith("ml ") and "±" in line for line in lines)
     assert any(line.startswith("CRLB") for line in lines)
     assert "estimated in" in err
+
+
+def test_estimate_and_replay_print_the_same_table_the_app_shows(folder: Path, capsys) -> None:
+    """One formatter: the text of `estimate` and `replay` is render_text of the `estimate --json` object."""
+    rc, estimated, _ = run(capsys, "estimate", str(folder))
+    assert rc == 0
+    rc, replayed, _ = run(capsys, "replay", str(folder))
+    assert rc == 0 and replayed == estimated
+    _, out, _ = run(capsys, "estimate", str(folder), "--json")
+    obj = json.loads(out)
+    assert estimated == render_text(obj, truth=load(folder).truth) + "\n"
+    _, rows = parameter_rows(obj, truth=load(folder).truth)
+    lines = estimated.splitlines()
+    assert lines[0] == title_line(obj) and "identifiable" in lines[0]
+    for cells in rows:  # every row of the app's table, in order, and its numbers
+        line = next(line for line in lines if line.startswith(cells[0] + " "))
+        assert all(cell in line for cell in cells)
+    assert [line.split("  ")[0] for line in lines[2 : 2 + len(rows)]] == [r[0] for r in rows]
+    assert any(line.startswith("true (sim)") for line in lines)  # a simulated session shows its truth
 
 
 def test_unknown_or_impossible_method_is_bad_input(folder: Path, capsys) -> None:

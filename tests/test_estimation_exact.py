@@ -20,7 +20,8 @@ from labtool.estimation.tracks import angles_from_counts, angles_from_speeds, bu
 from labtool.kinematics.profiles import load_profile
 from labtool.planning.paths import make_path
 from labtool.session.reader import load
-from labtool.simulation.segments import Segment, SyntheticConfig, endpoint_session, simulate_segments
+from labtool.simulation.core import LabConfig, Segment, simulate_segments
+from labtool.simulation.segments import endpoint_session
 from labtool.simulation.sessions import SimulationConfig, simulate_session
 
 LIMIT = 2e-4  # 0.02 %
@@ -74,7 +75,7 @@ def test_paper_without_instruments_is_biased_by_encoder_quantisation(clean: Path
 
 
 def test_endpoints_method_is_exact_on_noise_free_endpoint_data(tmp_path: Path) -> None:
-    folder = endpoint_session(tmp_path / "ends", SyntheticConfig(seed=4, **noise_free()), motions=12)
+    folder = endpoint_session(tmp_path / "ends", LabConfig(seed=4, **noise_free()), motions=12)
     data = load(folder)
     est = endpoints.estimate(
         data, angles_from_counts(data.encoders, data.ticks_per_rev), list(data.phases_named("trajectory"))
@@ -89,7 +90,7 @@ def test_endpoints_method_is_exact_on_noise_free_endpoint_data(tmp_path: Path) -
 def test_velocity_method_is_exact_on_noise_free_speed_data(tmp_path: Path) -> None:
     profile = load_profile("khepera2")
     sched = make_path("generic", 80, profile, seed=2)
-    cfg = SyntheticConfig(seed=2, wheel_speeds=True, zero_counts=True, **noise_free())
+    cfg = LabConfig(seed=2, wheel_speeds=True, zero_counts=True, **noise_free())
     folder = simulate_segments(tmp_path / "speeds", [Segment("identification", sched.duration, sched)], cfg)
     data = load(folder)
     ts = build_tracks(

@@ -20,7 +20,7 @@ from labtool.estimation import estimate_session
 from labtool.kinematics.profiles import load_profile
 from labtool.planning.paths import make_path
 from labtool.session.reader import load
-from labtool.simulation.segments import Segment, SyntheticConfig, simulate_segments
+from labtool.simulation.core import LabConfig, Segment, simulate_segments
 
 
 def _khepera(tmp_path: Path, name: str, **config: object) -> Path:
@@ -28,7 +28,7 @@ def _khepera(tmp_path: Path, name: str, **config: object) -> Path:
     ident = make_path("generic", 100, profile, seed=7)
     val = make_path("figure8", 40, profile)
     segs = [Segment("identification", ident.duration, ident), Segment("validation", val.duration, val)]
-    return simulate_segments(tmp_path / name, segs, SyntheticConfig(true=KHEPERA_TABLE1, seed=7, **config))
+    return simulate_segments(tmp_path / name, segs, LabConfig(true=KHEPERA_TABLE1, seed=7, **config))
 
 
 @pytest.fixture(scope="module")

@@ -12,12 +12,12 @@ from labtool.estimation import estimate_session
 from labtool.kinematics.profiles import load_profile
 from labtool.planning.paths import make_path
 from labtool.session.reader import load
-from labtool.simulation.segments import Segment, SyntheticConfig, simulate_segments
+from labtool.simulation.core import LabConfig, Segment, simulate_segments
 
 
 def _session(tmp_path: Path, delay: float) -> Path:
     sched = make_path("generic", 60, load_profile("khepera2"), seed=4)
-    cfg = SyntheticConfig(seed=4, camera_delay=delay)
+    cfg = LabConfig(seed=4, camera_delay=delay)
     return simulate_segments(tmp_path / f"d{delay}", [Segment("identification", sched.duration, sched)], cfg)
 
 

@@ -10,12 +10,13 @@ from estimation_cases import TRUE
 
 from labtool.estimation import estimate_session
 from labtool.session.reader import load
-from labtool.simulation.segments import SyntheticConfig, umbmark_session
+from labtool.simulation.core import LabConfig
+from labtool.simulation.segments import umbmark_session
 
 
 @pytest.fixture(scope="module")
 def squares(tmp_path_factory: pytest.TempPathFactory):
-    folder = umbmark_session(tmp_path_factory.mktemp("umb") / "sq", SyntheticConfig(seed=9), runs=2)
+    folder = umbmark_session(tmp_path_factory.mktemp("umb") / "sq", LabConfig(seed=9), runs=2)
     return estimate_session(load(folder))
 
 
@@ -48,7 +49,7 @@ def test_umbmark_needs_both_directions(tmp_path: Path) -> None:
     from labtool.estimation.methods import umbmark
     from labtool.estimation.tracks import angles_from_counts
 
-    data = load(umbmark_session(tmp_path / "one", SyntheticConfig(seed=1), runs=1))
+    data = load(umbmark_session(tmp_path / "one", LabConfig(seed=1), runs=1))
     only_cw = type(data)(**{**data.__dict__, "phases": tuple(p for p in data.phases if "ccw" not in p.name)})
     with pytest.raises(NotIdentifiable, match="both clockwise and counter-clockwise"):
         umbmark.estimate(only_cw, angles_from_counts(data.encoders, data.ticks_per_rev))

@@ -115,3 +115,71 @@ def test_plan_command_compares_paths_before_driving(capsys):
     # A path too big for the camera's view is refused, with exit 1 when asked about it alone.
     assert main(["plan", "--path", "square", "--side", "1.5"]) == 1
     assert "would leave the camera's view" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- the path options, declared once
+
+
+def test_run_plan_and_simulate_take_the_same_path_options_as_the_app():
+    """One description of the choice: the same options, the same defaults, the same PathPlan."""
+    from labtool.cli import build_parser
+    from labtool.commands.path_options import path_plan_from
+    from labtool.planning.choice import PathPlan
+    from labtool.tui.choices import PathChoice
+
+    parser = build_parser()
+    given = ["--path", "square", "--side", "0.3", "--direction", "cw", "--speed", "0.06", "--seed", "4"]
+    given += ["--duration", "50", "--radius", "0.12", "--bound", "0.3"]
+    commands = {"run": ["run"], "simulate": ["simulate", "--out", "x"], "plan": ["plan"]}
+    plans = {name: path_plan_from(parser.parse_args([*words, *given])) for name, words in commands.items()}
+    expected = PathPlan(
+        kind="square", duration=50.0, speed=0.06, radius=0.12, side=0.3, bound=0.3, direction="cw", seed=4
+    )
+    assert plans == dict.fromkeys(commands, expected)
+    defaults = {name: path_plan_from(parser.parse_args(words)) for name, words in commands.items()}
+    assert defaults == dict.fromkeys(commands, PathChoice())  # the app's form starts from the same
+    with_validation = parser.parse_args(["run", "--validation-path", "circle", "--validation", "20"])
+    assert path_plan_from(with_validation).validation_path == "circle"
+    assert path_plan_from(with_validation).validation == 20.0
+
+
+@pytest.mark.parametrize("option", [("--duration", "0.5"), ("--speed", "0"), ("--radius", "nan")])
+def test_a_path_number_out_of_range_is_refused_alike_by_every_command(option, tmp_path, capsys):
+    from labtool.cli import main
+
+    messages = set()
+    for words in (["run"], ["simulate", "--out", str(tmp_path / "s")], ["plan"]):
+        assert main([*words, *option]) == 2
+        messages.add(capsys.readouterr().err.strip())
+    (message,) = messages  # one sentence, whichever command
+    assert message.startswith("labtool: the ") and "must be at least" in message
+    assert not (tmp_path / "s").exists()
+
+
+def test_plan_predicts_the_path_run_drives(capsys):
+    """`plan --path square` is the square `run --path square` drives: one way round unless asked."""
+    import json
+
+    from labtool.cli import build_parser, main
+    from labtool.commands.path_options import path_plan_from
+
+    for direction in ("ccw", "both"):
+        words = ["--path", "square", "--side", "0.3", "--duration", "60", "--direction", direction]
+        assert main(["plan", *words, "--json"]) == 0
+        (row,) = json.loads(capsys.readouterr().out)["paths"]
+        run_plan = path_plan_from(build_parser().parse_args(["run", *words]))
+        schedule = run_plan.plans(PROFILE)[0].schedule
+        assert row["duration"] == schedule.duration and row["peak_units"] == schedule.peak_units
+        assert schedule.description["direction"] == direction
+
+
+def test_plan_refuses_both_ways_for_a_path_that_goes_one_way(capsys):
+    import json
+
+    from labtool.cli import main
+
+    assert main(["plan", "--direction", "both", "--json"]) == 0
+    rows = {r["path"]: r for r in json.loads(capsys.readouterr().out)["paths"]}
+    assert rows["square"]["refused"] is None
+    assert "direction must be one of ccw, cw for circle" in rows["circle"]["refused"]
+    assert main(["plan", "--path", "circle", "--direction", "both"]) == 2

@@ -93,7 +93,7 @@ def test_slip_is_a_random_walk_growing_with_distance():
 def test_noise_free_session_agrees_with_its_truth_to_the_quantisation(make_session):
     folder = make_session(
         "nf",
-        path="circle",
+        kind="circle",
         duration=30.0,
         validation=0.0,
         sigma_xy=0.0,

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import re
 
 import numpy as np
 import pytest
@@ -15,7 +16,7 @@ from tui_pilot import RESULTS
 
 from drivers.clock import SimulatedClock
 from labtool.errors import BadInput, CameraFailure
-from labtool.export.tables import parameter_rows, validation_rows
+from labtool.export.tables import parameter_rows, render_text, validation_caption, validation_rows
 from labtool.kinematics.odometry import dead_reckon_counts
 from labtool.kinematics.params import Params
 from labtool.kinematics.profiles import load_profile
@@ -181,7 +182,7 @@ def test_run_handle_applies_an_early_stop_when_the_engine_arrives():
 
 
 def test_parameter_rows_show_each_method_in_mm_with_std_and_crlb_ratio():
-    header, rows = parameter_rows(RESULTS, PROFILE.nominal, Params(0.00795, 0.00803, 0.0542))
+    header, rows = parameter_rows(RESULTS, truth=Params(0.00795, 0.00803, 0.0542), nominal=PROFILE.nominal)
     assert header == ["method", "r_right mm", "r_left mm", "wheelbase mm", "σ/CRLB"]
     assert rows == [
         ["nominal", "8.0000", "8.0000", "53.000", ""],
@@ -194,8 +195,43 @@ def test_parameter_rows_show_each_method_in_mm_with_std_and_crlb_ratio():
             "54.192 ± 0.002",
             "1.0 1.0 1.0",
         ],  # from the crlb block
+        ["CRLB", "± 0.0001", "± 0.0001", "± 0.002", ""],
         ["true (sim)", "7.9500", "8.0300", "54.200", ""],
     ]
+    # A results object carries its session's nominal values, which win over the app's profile.
+    own = {**RESULTS, "nominal": {"r_right": 0.0081, "r_left": 0.0079, "wheelbase": 0.055}}
+    assert parameter_rows(own, nominal=PROFILE.nominal)[1][0] == ["nominal", "8.1000", "7.9000", "55.000", ""]
+    assert parameter_rows({"methods": {}})[1] == []  # nothing known, nothing made up
+
+
+def test_without_a_validation_phase_the_rows_are_the_cross_validation_and_say_so():
+    cv = {
+        "kind": "time-blocked cross-validation",
+        "note": "...",
+        "blocks": 4,
+        "nominal": {"pos_rms": 0.05, "pos_max": 0.09, "pos_final": 0.02, "heading_rms": 0.1},
+        "ml": {"pos_rms": 0.002, "pos_max": 0.004, "pos_final": 0.001, "heading_rms": 0.01},
+    }
+    results = {**RESULTS, "validation": None, "cross_validation": cv}
+    assert validation_rows(results)[1] == [
+        ["nominal", "50.0", "90.0", "20.0", "5.73"],
+        ["ml", "2.0", "4.0", "1.0", "0.57"],
+    ]
+    assert "no validation phase" in validation_caption(results) and "4 blocks" in validation_caption(results)
+    assert validation_caption({**RESULTS, "validation": None}) is None
+
+
+def test_the_text_rendering_is_the_rows_in_columns():
+    text = render_text(RESULTS, truth=Params(0.00795, 0.00803, 0.0542))
+    lines = text.splitlines()
+    assert lines[0] == "session 20261213T101500Z-generic (default ml): identifiable (step-1 condition 8.1)"
+    header, rows = parameter_rows(RESULTS, truth=Params(0.00795, 0.00803, 0.0542))
+    for cells, line in zip([header, *rows], lines[1:], strict=False):
+        assert re.split(r"\s{2,}", line.strip()) == [c for c in cells if c]  # columns 2+ spaces apart
+    assert "ml *" in text and "CRLB" in text and "validation error on the validation phase" in text
+    assert lines[-1] == "warning: " + RESULTS["warnings"][0]
+    widths = {len(line) for line in lines[1 : 1 + len(rows) + 1]}
+    assert max(widths) - min(widths) < 20  # columns, not ragged text
 
 
 def test_validation_rows_in_mm_and_degrees_and_missing_values_as_dashes():

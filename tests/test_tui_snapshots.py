@@ -69,7 +69,7 @@ def lab(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     )
     simulate_session(
         tmp_path / "sessions" / "20261212T090000Z-figure8",
-        SimulationConfig(path="figure8", duration=15.0, validation=0.0, seed=5),
+        SimulationConfig(kind="figure8", duration=15.0, validation=0.0, seed=5),
     )
     return tmp_path
 

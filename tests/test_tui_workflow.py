@@ -15,6 +15,8 @@ import pytest
 from textual.widgets import DataTable, Input
 from tui_pilot import at_step, screen_text, sync, until
 
+from labtool.cli import main
+from labtool.export.tables import parameter_rows, title_line, validation_rows
 from labtool.kinematics.profiles import load_profile
 from labtool.session.reader import load
 from labtool.tui.app import LabtoolApp
@@ -160,7 +162,7 @@ async def test_space_or_escape_stops_the_robot_at_once_and_the_session_says_why(
 
 @pytest.mark.timeout(60)
 @sync
-async def test_a_path_that_leaves_the_arena_is_refused_with_the_reason(tmp_path, monkeypatch):
+async def test_a_path_that_leaves_the_arena_is_refused_with_the_reason(tmp_path, monkeypatch, capsys):
     _ports(monkeypatch)
     app = LabtoolApp(sessions_root=tmp_path / "sessions")
     async with app.run_test(size=SIZE) as pilot:
@@ -175,11 +177,22 @@ async def test_a_path_that_leaves_the_arena_is_refused_with_the_reason(tmp_path,
         await pilot.pause(0.3)
         assert app.state.run.status == "idle"  # nothing started
         assert not (tmp_path / "sessions").exists()
+        # A number out of range: the form says what `labtool run` says, from the same check.
+        await pilot.press("3")
+        await at_step(pilot, "path")
+        await _type(pilot, app, "#duration", "0.5")
+        await until(pilot, lambda: "must be at least" in screen_text(app), "the form's complaint")
+        shown = screen_text(app)
+    assert main(["run", "--duration", "0.5"]) == 2
+    said = capsys.readouterr().err.strip().removeprefix("labtool: ")
+    assert said == "the duration must be at least 1 s" and said in shown
 
 
 @pytest.mark.timeout(60)
 @sync
-async def test_a_saved_session_replays_through_the_run_and_results_views(tmp_path, make_session, monkeypatch):
+async def test_a_saved_session_replays_through_the_run_and_results_views(
+    tmp_path, make_session, monkeypatch, capsys
+):
     _ports(monkeypatch)
     root = tmp_path / "sessions"
     root.mkdir()
@@ -199,6 +212,18 @@ async def test_a_saved_session_replays_through_the_run_and_results_views(tmp_pat
         ml = app.state.results["methods"]["ml"]
         assert ml["r_left"] == pytest.approx(data.truth.r_left, rel=3e-3)
         assert "20261213T101500Z-generic" in screen_text(app)
+        shown = {n: _cells(app.screen.query_one(f"#{n}", DataTable)) for n in ("params", "validation")}
+        title = screen_text(app)
+    # The app's tables are the formatter's rows of the object `labtool estimate --json` prints.
+    assert main(["estimate", str(folder), "--json"]) == 0
+    obj = json.loads(capsys.readouterr().out)
+    assert shown["params"] == parameter_rows(obj, truth=data.truth)[1]
+    assert shown["validation"] == validation_rows(obj)[1] and len(shown["validation"]) >= 3
+    assert title_line(obj) in title
+
+
+def _cells(table: DataTable) -> list[list[str]]:
+    return [[str(cell) for cell in table.get_row_at(r)] for r in range(table.row_count)]
 
 
 @pytest.mark.timeout(30)

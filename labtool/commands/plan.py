@@ -5,7 +5,9 @@ to its start, whether it stays in the camera's view (the arena of
 --calibration, or of the simulated camera), and the Cramér-Rao bound and
 condition of the identification it would give for an assumed camera noise --
 the uncertainty to expect from the best estimator, and whether some
-combination of the parameters would stay unidentified.
+combination of the parameters would stay unidentified. The path options are
+`labtool run`'s (labtool/commands/path_options.py), so a path planned here is
+the path `run` drives with the same options.
 """
 
 from __future__ import annotations
@@ -13,14 +15,16 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from labtool.errors import CheckFailed
+from labtool.commands.path_options import add_path_options, path_plan_from
+from labtool.errors import BadInput, CheckFailed
 from labtool.kinematics.profiles import load_profile
 from labtool.planning.arena import Arena
 from labtool.planning.bound import DEFAULT_SIGMA_THETA, DEFAULT_SIGMA_XY, planned_bound
-from labtool.planning.paths import PATH_KINDS, PathRejected, check_path, make_path
+from labtool.planning.paths import PATH_KINDS, PathRejected, check_path
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -29,13 +33,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="compare paths before driving: arena fit, closure, predicted CRLB and identifiability",
         description=__doc__.splitlines()[0].split(": ", 1)[1],
     )
-    p.add_argument("--path", choices=PATH_KINDS, help="only this path (exit 1 if it is refused)")
-    p.add_argument("--duration", type=float, default=100.0, help="identification seconds (default 100)")
-    p.add_argument("--speed", type=float, default=0.08)
-    p.add_argument("--radius", type=float, default=0.15)
-    p.add_argument("--side", type=float, default=0.4)
-    p.add_argument("--bound", type=float, default=0.45)
-    p.add_argument("--seed", type=int, default=0)
+    add_path_options(p, validation=False, every_kind=True)
     p.add_argument("--calibration", type=Path, help="camera.json whose floor view is the arena")
     p.add_argument("--start", default="0,0,0", metavar="X,Y,THETA", help="start pose (m, m, rad)")
     p.add_argument(
@@ -78,19 +76,17 @@ def run(args: argparse.Namespace) -> int:
     x0, y0, th0 = _floats(args.start, 3, "--start")
     sigma_xy, sigma_deg = _floats(args.noise, 2, "--noise")
     kinds = [args.path] if args.path else list(PATH_KINDS)
+    chosen = replace(path_plan_from(args), validation=0.0)  # a number out of range: exit 2 at once
     rows: list[dict[str, Any]] = []
     for kind in kinds:
-        schedule = make_path(
-            kind,
-            args.duration,
-            profile,
-            seed=args.seed,
-            speed=args.speed,
-            radius=args.radius,
-            side=args.side,
-            bound=args.bound,
-            direction="both" if kind == "square" else "ccw",
-        )
+        try:
+            (identification,) = replace(chosen, kind=kind).plans(profile)
+        except BadInput as exc:  # e.g. --direction both, which only a square goes
+            if args.path:
+                raise
+            rows.append({"path": kind, "duration": args.duration, "ok": False, "refused": str(exc)})
+            continue
+        schedule = identification.schedule
         row: dict[str, Any] = {"path": kind, "duration": schedule.duration, "peak_units": schedule.peak_units}
         try:
             prediction = check_path(schedule, profile, arena=arena, pose0=(x0, y0, th0))

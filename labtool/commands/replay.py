@@ -53,4 +53,4 @@ def run(args: argparse.Namespace) -> int:
         )
     results = estimate_session(data)
     print(f"replayed in {time.perf_counter() - started:.2f} s", file=sys.stderr)
-    return publish(results, args.session, as_json=args.json, extra=extra)
+    return publish(results, args.session, as_json=args.json, extra=extra, truth=data.truth)

@@ -15,11 +15,10 @@ from typing import Any
 from labtool.capture.engine import DRIVE_MODES, Experiment, RunConfig
 from labtool.capture.recording import open_session
 from labtool.capture.rig import open_rig
+from labtool.commands.path_options import add_path_options, path_plan_from
 from labtool.errors import BadInput
 from labtool.kinematics.params import Params
 from labtool.kinematics.profiles import load_profile
-from labtool.planning.choice import PathPlan
-from labtool.planning.paths import PATH_KINDS
 from labtool.session.events import Finished, Notice, PhaseStarted, Progress
 
 
@@ -33,19 +32,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--robot", default="mock", help="serial device, pyserial URL, or 'mock' (the default)")
     p.add_argument("--camera", default="sim", help="V4L2 index or path, video file, image folder, or 'sim'")
     p.add_argument("--calibration", type=Path, help="camera.json of a real camera")
-    p.add_argument(
-        "--path", default="generic", choices=PATH_KINDS, help="identification path (default generic)"
-    )
-    p.add_argument("--validation-path", choices=PATH_KINDS, help="validation path (default: another kind)")
-    p.add_argument("--duration", type=float, default=100.0, help="identification seconds (default 100)")
-    p.add_argument("--validation", type=float, default=60.0, help="validation seconds (default 60; 0: none)")
-    p.add_argument("--speed", type=float, default=0.08, help="body speed in m/s (default 0.08)")
-    p.add_argument("--radius", type=float, default=0.15, help="circle and figure8 radius, m (default 0.15)")
-    p.add_argument("--side", type=float, default=0.4, help="square side and line length, m (default 0.4)")
-    p.add_argument("--bound", type=float, default=0.45, help="generic path: radius it stays within, m")
-    p.add_argument("--direction", default="ccw", help="ccw, cw (or both, for square)")
+    add_path_options(p)
     p.add_argument("--out", type=Path, help="session folder to create (default sessions/<id>)")
-    p.add_argument("--seed", type=int, default=0)
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--fast", action="store_true", help="simulated robot in-process, faster than real time")
     mode.add_argument(
@@ -148,25 +136,11 @@ def _image_size(text: str) -> tuple[int, int]:
 
 def run(args: argparse.Namespace) -> int:
     profile = load_profile("khepera2")
-    if args.duration <= 0 or args.validation < 0:
-        raise BadInput("--duration must be positive and --validation zero or positive")
     if args.realtime and args.robot != "mock":
         raise BadInput(
             "--realtime and --fast choose how the simulated robot runs: use them with --robot mock"
         )
-    plans = PathPlan(
-        kind=args.path,
-        duration=args.duration,
-        validation_kind=args.validation_path,
-        validation=args.validation,
-        speed=args.speed,
-        radius=args.radius,
-        side=args.side,
-        bound=args.bound,
-        direction=args.direction,
-        seed=args.seed,
-        follow=args.follow,
-    ).plans(profile)
+    plans = path_plan_from(args).plans(profile)  # the shared path options, checked
     rig = open_rig(
         args.robot,
         args.camera,
@@ -213,4 +187,5 @@ def _report(folder: Path, as_json: bool) -> int:
     from labtool.estimation import estimate_session
     from labtool.session.reader import load
 
-    return publish(estimate_session(load(folder)), folder, as_json=as_json)
+    data = load(folder)
+    return publish(estimate_session(data), folder, as_json=as_json, truth=data.truth)

@@ -8,9 +8,9 @@ import sys
 import time
 from pathlib import Path
 
+from labtool.commands.path_options import add_path_options, path_plan_from
 from labtool.errors import BadInput
 from labtool.kinematics.params import Params
-from labtool.planning.paths import PATH_KINDS
 from labtool.simulation.sessions import DEFAULT_TRUE, SimulationConfig, simulate_session
 
 
@@ -22,11 +22,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "and save the session. The true parameters are stored in the manifest.",
     )
     p.add_argument("--out", required=True, type=Path, help="session folder to create")
-    p.add_argument("--path", default="generic", choices=PATH_KINDS, help="identification path")
-    p.add_argument("--validation-path", choices=PATH_KINDS, help="validation path (default: another kind)")
-    p.add_argument("--duration", type=float, default=100.0, help="identification seconds (default 100)")
-    p.add_argument("--validation", type=float, default=60.0, help="validation seconds (default 60; 0: none)")
-    p.add_argument("--seed", type=int, default=0)
+    add_path_options(p)
     p.add_argument(
         "--true",
         type=Params.parse,
@@ -45,7 +41,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--missing", type=float, default=0.0, help="fraction of camera frames lost (default 0)")
     p.add_argument("--encoder-period", type=float, default=0.060)
     p.add_argument("--camera-period", type=float, default=0.050)
-    p.add_argument("--speed", type=float, default=0.08, help="body speed in m/s (default 0.08)")
     p.set_defaults(func=run)
 
 
@@ -61,12 +56,8 @@ def _noise(text: str) -> tuple[float, float]:
 
 def run(args: argparse.Namespace) -> int:
     sigma_xy, sigma_theta = (0.0, 0.0) if args.noise_free else _noise(args.noise)
-    config = SimulationConfig(
-        path=args.path,
-        validation_path=args.validation_path,
-        duration=args.duration,
-        validation=args.validation,
-        seed=args.seed,
+    config = SimulationConfig.from_plan(
+        path_plan_from(args),
         true=args.true,
         sigma_xy=sigma_xy,
         sigma_theta=sigma_theta,
@@ -74,7 +65,6 @@ def run(args: argparse.Namespace) -> int:
         missing=args.missing,
         encoder_period=args.encoder_period,
         camera_period=args.camera_period,
-        speed=args.speed,
     )
     if args.noise_free:
         config.encoder_jitter = 0.0

@@ -1,8 +1,12 @@
-"""The Results tables as rows of text, from the `labtool estimate --json` object (docs/cli.md).
+"""The results tables, as rows of text from the `labtool estimate --json` object (docs/cli.md).
 
-Plain functions of the JSON, so the screen, its tests and any other front end
-show the same numbers: lengths in millimetres at the edge (SI inside), a
-method the session could not run shown as '-', never as a made-up zero.
+The one formatter of the estimates: `labtool estimate`, `replay` and `run`
+print `render_text`, the app's Results screen fills its tables with
+`parameter_rows` and `validation_rows` and its lines with `title_line` and
+`note_lines`, so every front end shows the same numbers the same way.
+Plain functions of the JSON, so a results.json written last year reads the
+same: lengths in millimetres at the edge (SI inside), a method the session
+could not run shown as '-', never as a made-up zero.
 """
 
 from __future__ import annotations
@@ -15,6 +19,8 @@ from labtool.kinematics.params import PARAM_NAMES, Params
 DIGITS = {"r_right": 4, "r_left": 4, "wheelbase": 3}
 METHOD_ORDER = ("paper", "four_param", "ml")
 VALIDATION_ORDER = ("nominal", "paper", "four_param", "ml")
+
+Table = tuple[list[str], list[list[str]]]  # header, rows
 
 
 def _number(value: Any) -> float | None:
@@ -58,23 +64,33 @@ def default_method(results: dict[str, Any]) -> str | None:
     return None
 
 
+def _nominal(results: dict[str, Any], fallback: Params | None) -> dict[str, Any] | None:
+    nominal = results.get("nominal")
+    if isinstance(nominal, dict):
+        return nominal
+    return fallback.as_dict() if fallback is not None else None
+
+
 PARAMETER_HEADER = ["method", "r_right mm", "r_left mm", "wheelbase mm", "σ/CRLB"]
 
 
 def parameter_rows(
-    results: dict[str, Any], nominal: Params, truth: Params | None = None
-) -> tuple[list[str], list[list[str]]]:
+    results: dict[str, Any], *, truth: Params | None = None, nominal: Params | None = None
+) -> Table:
     """One row per method (as in the paper's Table 1): values ± std in mm and std / CRLB.
 
-    Rows: nominal, paper, four_param, ml, then any other method the session
-    supported, then the simulator's truth when known; the default method is
-    marked with '*'.
+    Rows: nominal (the results' own, else `nominal`), paper, four_param, ml,
+    then any other method the session supported, the Cramér-Rao bound, and
+    the simulator's truth when known; the default method is marked with '*'.
     """
     methods = results.get("methods") or {}
     best = default_method(results)
     names = [m for m in METHOD_ORDER if m in methods]
     names += [m for m in methods if m not in names]
-    rows = [["nominal", *(mm(getattr(nominal, n), DIGITS[n]) for n in PARAM_NAMES), ""]]
+    rows = []
+    nominal_values = _nominal(results, nominal)
+    if nominal_values is not None:
+        rows.append(["nominal", *(mm(nominal_values.get(n), DIGITS[n]) for n in PARAM_NAMES), ""])
     for m in names:
         data = methods[m] or {}
         label = f"{m} *" if m == best else m
@@ -85,6 +101,9 @@ def parameter_rows(
         std = data.get("std") or {}
         values = [with_std(data.get(n), std.get(n), DIGITS[n]) for n in PARAM_NAMES]
         rows.append([label, *values, _crlb_ratios(results, m)])
+    crlb = results.get("crlb") or {}
+    if any(_number(crlb.get(n)) is not None for n in PARAM_NAMES):
+        rows.append(["CRLB", *("± " + mm(crlb.get(n), DIGITS[n]) for n in PARAM_NAMES), ""])
     if truth is not None:
         rows.append(["true (sim)", *(mm(getattr(truth, n), DIGITS[n]) for n in PARAM_NAMES), ""])
     return list(PARAMETER_HEADER), rows
@@ -106,15 +125,26 @@ def _crlb_ratios(results: dict[str, Any], method: str) -> str:
 VALIDATION_HEADER = ["method", "RMS mm", "max", "end", "θ RMS °"]
 
 
-def validation_rows(results: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
-    """Header and one row per method of the validation errors (mm, degrees); empty without validation."""
-    validation = results.get("validation") or {}
-    header = list(VALIDATION_HEADER)
-    names = [m for m in VALIDATION_ORDER if m in validation]
-    names += [m for m in validation if m not in names]
+def _errors(results: dict[str, Any]) -> dict[str, Any]:
+    """The validation phase's errors per method, or (without one) the cross-validation's."""
+    errors = results.get("validation")
+    if not isinstance(errors, dict) or not errors:
+        errors = results.get("cross_validation") or {}
+    return {name: v for name, v in errors.items() if isinstance(v, dict) or v is None}
+
+
+def validation_rows(results: dict[str, Any]) -> Table:
+    """Header and one row per method of the validation errors (mm, degrees); empty without validation.
+
+    Without a validation phase the rows are the time-blocked cross-validation's
+    (`validation_caption` says which).
+    """
+    errors = _errors(results)
+    names = [m for m in VALIDATION_ORDER if m in errors]
+    names += [m for m in errors if m not in names]
     rows = []
     for m in names:
-        v = validation[m] or {}
+        v = errors[m] or {}
         heading = _number(v.get("heading_rms"))
         rows.append(
             [
@@ -125,15 +155,72 @@ def validation_rows(results: dict[str, Any]) -> tuple[list[str], list[list[str]]
                 "-" if heading is None else f"{math.degrees(heading):.2f}",
             ]
         )
-    return header, rows
+    return list(VALIDATION_HEADER), rows
+
+
+def validation_caption(results: dict[str, Any]) -> str | None:
+    """What the validation rows were measured on, or None when there are none."""
+    if not _errors(results):
+        return None
+    if isinstance(results.get("validation"), dict) and results["validation"]:
+        return "validation error on the validation phase (never used for the fit)"
+    cv = results.get("cross_validation") or {}
+    kind = cv.get("kind", "cross-validation")
+    return f"no validation phase: errors from {kind} over {cv.get('blocks')} blocks (optimistic)"
 
 
 def identifiability_line(results: dict[str, Any]) -> str:
     ident = results.get("identifiability") or {}
     cond = _number(ident.get("condition"))
+    limit = _number(ident.get("limit"))
     text = "identifiable" if ident.get("ok", True) else "NOT identifiable"
     if cond is not None:
-        text += f" (condition {cond:.1f})"
+        text += f" (step-1 condition {cond:.1f}" + (f", limit {limit:.0f})" if limit is not None else ")")
     if ident.get("message"):
         text += f": {ident['message']}"
     return text
+
+
+def title_line(results: dict[str, Any]) -> str:
+    best = default_method(results)
+    default = f" (default {best})" if best else ""
+    return f"session {results.get('session', '?')}{default}: {identifiability_line(results)}"
+
+
+def note_lines(results: dict[str, Any]) -> list[str]:
+    """What the tables need said beside them: the 4-parameter consistency, then each warning."""
+    lines = []
+    four = (results.get("methods") or {}).get("four_param") or {}
+    consistency = _number(four.get("consistency"))
+    if consistency is not None:
+        text = f"4-parameter consistency c11 c22 + c12 c21 = {consistency:.3g}"
+        relative, z = _number(four.get("consistency_relative")), _number(four.get("consistency_z"))
+        if relative is not None:
+            text += f" ({relative * 100:+.2f} %" + (f", {abs(z):.1f} sigma)" if z is not None else ")")
+        lines.append(text + "; four_param shows its row 1")
+    lines.extend(f"warning: {w}" for w in results.get("warnings") or [])
+    return lines
+
+
+def text_table(header: list[str], rows: list[list[str]]) -> list[str]:
+    """Columns padded to their widest cell: the first left-aligned, numbers right-aligned."""
+    widths = [max(len(r[i]) for r in [header, *rows]) for i in range(len(header))]
+
+    def line(cells: list[str]) -> str:
+        first = cells[0].ljust(widths[0])
+        rest = (c.rjust(w) for c, w in zip(cells[1:], widths[1:], strict=True))
+        return "  ".join([first, *rest]).rstrip()
+
+    return [line(header), *(line(r) for r in rows)]
+
+
+def render_text(results: dict[str, Any], *, truth: Params | None = None) -> str:
+    """The tables as plain text, for a terminal, a log or a pipe: what the CLI prints on stdout."""
+    lines = [title_line(results), *text_table(*parameter_rows(results, truth=truth))]
+    header, rows = validation_rows(results)
+    if rows:
+        lines += ["", str(validation_caption(results)), *text_table(header, rows)]
+    notes = note_lines(results)
+    if notes:
+        lines += ["", *notes]
+    return "\n".join(lines)

@@ -1,15 +1,22 @@
 """The plan of an experiment: which phases, on which paths, from the operator's few choices.
 
-Shared by `labtool run`, `labtool simulate` and the TUI, so that the same
-words give the same session everywhere: identification on the chosen path,
-then validation on a *different* path (validating on the path the estimate was
-fitted on would flatter it).
+Shared by `labtool run`, `labtool plan`, `labtool simulate` and the app, so
+that the same words give the same session everywhere: identification on the
+chosen path, then validation on a *different* path (validating on the path
+the estimate was fitted on would flatter it). The choice is described once,
+here: its fields and defaults (`PathPlan`), the numbers' labels, units and
+least values (`PATH_NUMBERS`) and the directions in words (`DIRECTION_WORDS`), from which
+the commands declare their options (labtool/commands/path_options.py) and
+the app builds its Path form (labtool/tui/screens/path.py).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
+
+from labtool.errors import BadInput
 
 if TYPE_CHECKING:  # the plan is light data; numpy and the paths come in when phases are built
     from labtool.kinematics.profiles import RobotProfile
@@ -32,9 +39,38 @@ def default_validation_kind(kind: str) -> str:
     return "figure8" if kind == "generic" else "generic"
 
 
+@dataclass(frozen=True)
+class PathNumber:
+    """One number of the choice: `--NAME` on the command line, `LABEL UNIT` in the app's form."""
+
+    name: str  # the PathPlan field
+    label: str
+    unit: str
+    minimum: float  # the least value either front end accepts
+    help: str
+
+    def describe(self, default: float) -> str:
+        return f"{self.help}, {self.unit} (default {default:g})"
+
+
+PATH_NUMBERS = (
+    PathNumber("duration", "duration", "s", 1.0, "identification time"),
+    PathNumber("validation", "validation", "s", 0.0, "validation time, on another path (0: none)"),
+    PathNumber("speed", "speed", "m/s", 0.005, "body speed"),
+    PathNumber("radius", "radius", "m", 0.02, "turn radius of circle and figure8"),
+    PathNumber("side", "side", "m", 0.02, "square side and spin-and-line line length"),
+    PathNumber("bound", "bound", "m", 0.05, "radius around the start the generic path stays within"),
+)
+# The ways round a closed path goes (labtool.planning.paths.SQUARE_DIRECTIONS), in words.
+DIRECTION_WORDS = {"ccw": "counter-clockwise", "cw": "clockwise", "both": "both ways (square only)"}
+
+
 @dataclass
 class PathPlan:
-    """The operator's choice of paths, as `labtool run` options or the TUI's Path form give it."""
+    """The operator's choice of paths, as the commands' path options or the app's Path form give it.
+
+    Its defaults are every front end's defaults.
+    """
 
     kind: str = "generic"
     duration: float = 100.0
@@ -47,6 +83,23 @@ class PathPlan:
     direction: str = "ccw"
     seed: int = 0
     follow: bool = True
+
+    def check(self) -> None:
+        """Refuse numbers, kinds and directions no front end accepts, with what to change.
+
+        Whether a path fits the arena and the robot is `planning.paths.check_path`'s to say.
+        """
+        from labtool.planning.paths import PATH_KINDS, SQUARE_DIRECTIONS
+
+        for number in PATH_NUMBERS:
+            value = getattr(self, number.name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value >= number.minimum):
+                raise BadInput(f"the {number.label} must be at least {number.minimum:g} {number.unit}")
+        for kind in (self.kind, self.validation_path):
+            if kind not in (*PATH_KINDS, OPERATOR):
+                raise BadInput(f"unknown path '{kind}'; choose one of {', '.join(PATH_KINDS)}")
+        if self.direction not in SQUARE_DIRECTIONS:
+            raise BadInput(f"the direction is one of {', '.join(SQUARE_DIRECTIONS)}, not '{self.direction}'")
 
     @property
     def validation_path(self) -> str:

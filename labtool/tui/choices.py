@@ -58,7 +58,8 @@ class CameraChoice:
         return self.source or "(no camera chosen)"
 
 
-# The path form holds the same choice `labtool run` takes as options.
+# The path form holds the same choice the commands take as path options: one class, one set of
+# defaults (labtool/planning/choice.py), so the app and `labtool run` plan the same path.
 PathChoice = PathPlan
 
 

@@ -1,6 +1,10 @@
 """Step 3, Path: what the robot will drive, previewed in the arena with its predicted uncertainty.
 
-Every change re-plans (after a short pause in typing) in a worker: the
+The form is built from the one description of the path choice
+(labtool/planning/choice.py: `PathPlan`'s fields and defaults, `PATH_NUMBERS`,
+`DIRECTION_WORDS`), the same the commands declare their path options from,
+and checked by `PathPlan.check`, so the app and `labtool run` accept the same
+paths. Every change re-plans (after a short pause in typing) in a worker: the
 phases are predicted from the robot's start pose with the engine's own
 checks, so a path the engine would refuse is refused here first, with the
 same reason.
@@ -8,7 +12,6 @@ same reason.
 
 from __future__ import annotations
 
-import math
 from dataclasses import replace
 
 from textual import on, work
@@ -21,22 +24,13 @@ from labtool.errors import BadInput, LabtoolError
 from labtool.kinematics.profiles import RobotProfile
 from labtool.planning.arena import Arena
 from labtool.planning.bound import planned_bound, predict_phases
-from labtool.planning.choice import OPERATOR
-from labtool.planning.paths import CLOSED_LOOP_KINDS, PATH_KINDS, PathRejected
+from labtool.planning.choice import DIRECTION_WORDS, OPERATOR, PATH_NUMBERS
+from labtool.planning.paths import CLOSED_LOOP_KINDS, PATH_KINDS, SQUARE_DIRECTIONS, PathRejected
 from labtool.tui.choices import PathChoice
 from labtool.tui.lab import arena_for
 from labtool.tui.messages import PathPreviewed
 from labtool.tui.screens.base import StepScreen
 from labtool.tui.widgets.plots import FloorPlot, Series
-
-NUMBER_FIELDS = {  # input id -> (PathChoice field, label, minimum)
-    "duration": ("duration", "duration s", 1.0),
-    "validation": ("validation", "validation s", 0.0),
-    "speed": ("speed", "speed m/s", 0.005),
-    "radius": ("radius", "radius m", 0.02),
-    "side": ("side", "side m", 0.02),
-    "bound": ("bound", "bound m", 0.05),
-}
 
 
 def kind_label(kind: str) -> str:
@@ -94,14 +88,15 @@ class PathScreen(StepScreen):
                         id="validation-kind",
                         compact=True,
                     )
-                for input_id, (name, label, _) in NUMBER_FIELDS.items():
+                for number in PATH_NUMBERS:
                     with Horizontal(classes="row"):
-                        yield Label(label, classes="label")
-                        yield Input(f"{getattr(choice, name):g}", id=input_id, compact=True, type="number")
+                        yield Label(f"{number.label} {number.unit}", classes="label")
+                        value = f"{getattr(choice, number.name):g}"
+                        yield Input(value, id=number.name, compact=True, type="number")
                 with Horizontal(classes="row"):
                     yield Label("direction", classes="label")
                     yield Select(
-                        [("counter-clockwise", "ccw"), ("clockwise", "cw"), ("both (square)", "both")],
+                        [(DIRECTION_WORDS[d], d) for d in SQUARE_DIRECTIONS],
                         value=choice.direction,
                         allow_blank=False,
                         id="direction",
@@ -143,21 +138,19 @@ class PathScreen(StepScreen):
             self._plan()
 
     def _read_choice(self) -> PathChoice:
+        """The form as a PathPlan, checked as the commands check their path options."""
         values: dict[str, object] = {}
-        for input_id, (name, label, minimum) in NUMBER_FIELDS.items():
-            text = self.query_one(f"#{input_id}", Input).value
+        for number in PATH_NUMBERS:
+            text = self.query_one(f"#{number.name}", Input).value
             try:
-                value = float(text)
+                values[number.name] = float(text)
             except ValueError:
-                raise BadInput(f"{label}: '{text}' is not a number") from None
-            if not math.isfinite(value) or value < minimum:
-                raise BadInput(f"{label} must be at least {minimum:g}")
-            values[name] = value
+                raise BadInput(f"the {number.label}: '{text}' is not a number") from None
         try:
             seed = int(self.query_one("#seed", Input).value or 0)
         except ValueError:
             raise BadInput("the seed is a whole number") from None
-        return replace(
+        choice = replace(
             self.state.path,
             kind=str(self.query_one("#kind", Select).value),
             validation_kind=str(self.query_one("#validation-kind", Select).value),
@@ -166,6 +159,8 @@ class PathScreen(StepScreen):
             follow=self.query_one("#follow", Checkbox).value,
             **values,  # type: ignore[arg-type]
         )
+        choice.check()
+        return choice
 
     def commit(self) -> str | None:
         """Take the form as it is now, even while the preview still waits for typing to pause.

@@ -1,4 +1,7 @@
-"""Step 5, Results: the parameters per method with their uncertainty, the validation error, exports."""
+"""Step 5, Results: the parameters per method with their uncertainty, the validation error, exports.
+
+The tables are labtool/export/tables.py's rows, the same `labtool estimate` prints.
+"""
 
 from __future__ import annotations
 
@@ -13,8 +16,10 @@ from textual.widgets import Button, DataTable, Label, Static
 from labtool.export.tables import (
     PARAMETER_HEADER,
     VALIDATION_HEADER,
-    identifiability_line,
+    note_lines,
     parameter_rows,
+    title_line,
+    validation_caption,
     validation_rows,
 )
 from labtool.tui.screens.base import StepScreen
@@ -84,8 +89,8 @@ class ResultsScreen(StepScreen):
             self.query_one("#fig10", TimePlot).draw(title="validation error (Fig. 10)", series=[])
             self.query_one("#warnings", Static).update("")
             return
-        title.update(f"session {results.get('session', '?')}: {identifiability_line(results)}")
-        params.add_rows(parameter_rows(results, self.lab.profile.nominal, state.truth)[1])
+        title.update(title_line(results))
+        params.add_rows(parameter_rows(results, truth=state.truth, nominal=self.lab.profile.nominal)[1])
         validation.add_rows(validation_rows(results)[1])
         series = []
         for method, data in (state.series or {}).items():
@@ -97,7 +102,8 @@ class ResultsScreen(StepScreen):
         self.query_one("#fig10", TimePlot).draw(
             title="validation position error (Fig. 10)", series=series, ylabel="mm"
         )
-        warnings = list(results.get("warnings") or [])
-        self.query_one("#warnings", Static).update(
-            "\n".join(f"warning: {w}" for w in warnings) if warnings else "no warnings"
-        )
+        caption = validation_caption(results)
+        notes = [caption, *note_lines(results)] if caption else note_lines(results)
+        if not results.get("warnings"):
+            notes.append("no warnings")
+        self.query_one("#warnings", Static).update("\n".join(notes))

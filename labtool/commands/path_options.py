@@ -1,0 +1,80 @@
+"""The path options of `labtool run`, `labtool plan` and `labtool simulate`, declared once.
+
+The options, their help and defaults come from `labtool.planning.choice`
+(`PathPlan`, `PATH_NUMBERS`), the same description the app's Path form is
+built from, so the same words give the same path in every front end.
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import fields
+
+from labtool.planning.choice import DIRECTION_WORDS, PATH_NUMBERS, PathPlan
+from labtool.planning.paths import PATH_KINDS, SQUARE_DIRECTIONS
+
+_DEFAULT = PathPlan()
+
+
+def add_path_options(
+    parser: argparse.ArgumentParser, *, validation: bool = True, every_kind: bool = False
+) -> None:
+    """--path, --validation-path, --duration, --validation, --speed, --radius, --side, --bound,
+    --direction and --seed, in a group of their own.
+
+    validation: declare --validation-path and --validation (`labtool plan` predicts the
+    identification alone). every_kind: without --path, the command looks at every kind.
+    """
+    group = parser.add_argument_group("path")
+    if every_kind:
+        group.add_argument("--path", choices=PATH_KINDS, help="only this path (default: compare every kind)")
+    else:
+        group.add_argument(
+            "--path",
+            default=_DEFAULT.kind,
+            choices=PATH_KINDS,
+            help=f"identification path (default {_DEFAULT.kind})",
+        )
+    if validation:
+        group.add_argument(
+            "--validation-path",
+            choices=PATH_KINDS,
+            help="validation path (default: another kind than --path)",
+        )
+    for number in PATH_NUMBERS:
+        if number.name == "validation" and not validation:
+            continue
+        default = getattr(_DEFAULT, number.name)
+        group.add_argument(
+            f"--{number.name}",
+            type=float,
+            default=default,
+            metavar=number.unit.upper(),
+            help=number.describe(default),
+        )
+    words = ", ".join(f"{d}: {DIRECTION_WORDS[d]}" for d in SQUARE_DIRECTIONS)
+    group.add_argument(
+        "--direction",
+        default=_DEFAULT.direction,
+        choices=SQUARE_DIRECTIONS,
+        help=f"which way circle, figure8 and square go round ({words}; default {_DEFAULT.direction})",
+    )
+    group.add_argument(
+        "--seed",
+        type=int,
+        default=_DEFAULT.seed,
+        help=f"seed of the generic path (and of a simulated robot and camera; default {_DEFAULT.seed})",
+    )
+
+
+def path_plan_from(args: argparse.Namespace, kind: str | None = None) -> PathPlan:
+    """The PathPlan the options ask for (`kind` instead of --path, for a command that compares kinds).
+
+    Checked: a number below its least value or an unknown kind is BadInput (exit 2).
+    """
+    given = {f.name: getattr(args, f.name) for f in fields(PathPlan) if hasattr(args, f.name)}
+    given["kind"] = kind or args.path or _DEFAULT.kind
+    given["validation_kind"] = getattr(args, "validation_path", None)
+    plan = PathPlan(**given)
+    plan.check()
+    return plan

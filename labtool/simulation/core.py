@@ -1,0 +1,307 @@
+"""The one session simulator: a run of segments in the simulated lab, written as a live run writes it.
+
+Whole sessions (`labtool simulate`, `simulation.sessions`) and the segment
+sessions the estimator tests need (endpoints, UMBmark squares, wheel speeds,
+a lagging camera, `simulation.segments`) all go through `simulate_segments`
+here, so they cannot drift apart: one world set-up, one merge of encoder
+polls, camera frames and segment boundaries, one way of reading the counters
+(unwrapped as the driver does, `drivers.counters.Int32Unwrapper`), every
+command recorded, one manifest. The world is `drivers.sim.world`, an
+independent implementation, so an estimator checked on these sessions is
+checked against physics labtool did not write.
+
+It samples the world as the lab would: encoders polled every ~60 ms with
+jitter, each poll followed by the next speed command (integers on the wire:
+the world gets what the robot would), camera poses every ~50 ms with jitter,
+noise, losses and headings wrapped as a tracker reports them.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from drivers.counters import Int32Unwrapper
+from drivers.sim.world import World, WorldParams
+from labtool.errors import BadInput
+from labtool.kinematics.params import Params
+from labtool.kinematics.profiles import RobotProfile, load_profile
+from labtool.planning.paths import SpeedSchedule
+from labtool.session.format import ENCODERS
+from labtool.session.writer import Writer
+
+DEFAULT_TRUE = Params(0.00795, 0.00803, 0.0542)  # the truth used in docs/background/estimation.md
+
+
+@dataclass
+class LabConfig:
+    """The simulated lab: the robot's truth, its wheels, the encoder polling and the camera.
+
+    Recorded in the manifest as `simulation`, so a session carries the truth
+    it was made from.
+    """
+
+    true: Params = DEFAULT_TRUE
+    seed: int = 0
+    sigma_xy: float = 0.002  # m, camera position noise
+    sigma_theta: float = math.radians(1.5)  # rad, camera heading noise
+    slip: float = 0.0  # m per sqrt(m) rolled
+    encoder_period: float = 0.060
+    encoder_jitter: float = 0.008
+    camera_period: float = 0.050
+    camera_jitter: float = 0.004
+    missing: float = 0.0  # fraction of camera frames without a pose
+    rtt: float = 0.008  # s, the request-to-reply time recorded with each encoder poll
+    camera_delay: float = 0.0  # s by which camera timestamps lag the moment the image shows
+    marker_offset: float = 0.0  # m, tracked point to the left of the axle midpoint (violates the model)
+    wheel_speeds: bool = False  # add speed_left, speed_right (ticks/s) to encoders.csv
+    speed_noise: float = 0.0  # ticks/s, on the recorded speeds
+    zero_counts: bool = False  # record constant counts (a robot that reports only speeds)
+    pose0: tuple[float, float, float] = (0.0, 0.0, 0.3)
+    counts0: tuple[int, int] = (0, 0)  # raw (left, right) counters at the start, as G would set them
+    profile: str = "khepera2"
+    extra_manifest: dict[str, Any] = field(default_factory=dict)
+
+    def check(self) -> None:
+        """Refuse a lab that cannot be sampled, with the option to change."""
+        for name in ("sigma_xy", "sigma_theta", "slip", "missing", "encoder_jitter", "camera_jitter"):
+            if getattr(self, name) < 0:
+                raise BadInput(f"{name.replace('_', '-')} must not be negative")
+        if self.speed_noise < 0 or self.rtt < 0:
+            raise BadInput("speed noise and round-trip time must not be negative")
+        if not 0 <= self.missing < 1:
+            raise BadInput("--missing is a fraction of camera frames, between 0 and 1")
+        if min(self.encoder_period, self.camera_period) <= 0:
+            raise BadInput("sampling periods must be positive")
+        if self.encoder_jitter >= self.encoder_period / 2 or self.camera_jitter >= self.camera_period / 2:
+            raise BadInput("jitter must stay below half the sampling period")
+        if not self.true.is_physical():
+            raise BadInput("--true needs three positive lengths in metres")
+        if any(not -(2**31) <= c < 2**31 for c in self.counts0):
+            raise BadInput("the start counts are signed 32-bit, as the robot's counters")
+
+    def manifest(self, component: str) -> dict[str, Any]:
+        return {
+            "software": {"name": "labtool", "component": component},
+            "simulation": {
+                "true": self.true.as_dict(),
+                "seed": self.seed,
+                "noise": {
+                    "sigma_xy": self.sigma_xy,
+                    "sigma_theta": self.sigma_theta,
+                    "slip": self.slip,
+                    "missing": self.missing,
+                    "encoder_period": self.encoder_period,
+                    "encoder_jitter": self.encoder_jitter,
+                    "camera_period": self.camera_period,
+                    "camera_jitter": self.camera_jitter,
+                    "camera_delay": self.camera_delay,
+                    "marker_offset": self.marker_offset,
+                },
+                "pose0": list(self.pose0),
+                "counts0": list(self.counts0),
+            },
+            **self.extra_manifest,
+        }
+
+
+@dataclass
+class Segment:
+    """A stretch of the run: a named phase driving a schedule, or an unnamed rest (schedule None)."""
+
+    name: str | None
+    duration: float
+    schedule: SpeedSchedule | None = None
+    poses: bool = True  # does the camera report poses during this segment?
+    path: dict[str, Any] | None = None  # the phase's path description (default: the schedule's)
+
+
+def sample_times(rng: np.random.Generator, t1: float, period: float, jitter: float) -> np.ndarray:
+    """Sample instants over [0, t1]: one per period, each moved by up to +-jitter (a polled device)."""
+    n = math.floor(t1 / period)
+    return period * (np.arange(n) + 0.5) + rng.uniform(-jitter, jitter, size=n)
+
+
+# Event kinds, in the order they are handled when two fall on the same instant.
+_BOUNDARY, _ENCODER, _CAMERA = 0, 1, 2
+
+
+def simulate_segments(
+    out: Path | str,
+    segments: Sequence[Segment],
+    config: LabConfig | None = None,
+    *,
+    component: str = "simulation",
+) -> Path:
+    """Write a session of consecutive segments to the folder `out` and return it.
+
+    `component` is recorded as `software.component` (docs/session-format.md):
+    the command or module that made the session.
+    """
+    config = config or LabConfig()
+    config.check()
+    if not segments or any(not s.duration > 0 for s in segments):
+        raise BadInput("a simulated session needs segments of positive duration")
+    profile = load_profile(config.profile)
+    rng = np.random.default_rng(config.seed)
+    world = World(
+        WorldParams(
+            r_right=config.true.r_right,
+            r_left=config.true.r_left,
+            wheelbase=config.true.wheelbase,
+            ticks_per_rev=profile.ticks_per_rev,
+            slip=config.slip,
+        ),
+        seed=int(rng.integers(2**31)),
+        pose0=config.pose0,
+    )
+    world.set_counts(*config.counts0)
+    # Boundaries at the microseconds the writer records, so one phase ends where the next begins.
+    starts = np.round(np.concatenate(([0.0], np.cumsum([s.duration for s in segments]))), 6)
+    t_end = float(starts[-1])
+    enc_t = sample_times(rng, t_end, config.encoder_period, config.encoder_jitter)
+    cam_t = sample_times(rng, t_end, config.camera_period, config.camera_jitter)
+    events = sorted(
+        [(float(t), _ENCODER) for t in enc_t]
+        + [(float(t), _CAMERA) for t in cam_t]
+        + [(float(s), _BOUNDARY) for s in starts[1:-1]]
+    )
+    out = Path(out)
+    writer = Writer(
+        out,
+        session_id=out.name,
+        robot=_robot(profile),
+        created=datetime.now(UTC),
+        manifest=config.manifest(component),
+    )
+    run = _Run(world, writer, segments, starts, profile)
+    speeds: list[tuple[float, float]] = []
+    k = profile.ticks_per_rev / (2.0 * math.pi)  # ticks per radian
+    with writer:
+        run.enter(0)
+        run.command(0.0)
+        for t, what in events:
+            world.advance_to(t)
+            if what == _BOUNDARY:
+                run.next_segment(t)
+            elif what == _ENCODER:  # the robot loop: read the encoders, then send the next speeds
+                left, right = run.read_counts()
+                if config.zero_counts:
+                    left = right = 0
+                writer.encoder(t, left, right, config.rtt)
+                if config.wheel_speeds:
+                    w_l, w_r = world.wheel_speeds()
+                    noise = config.speed_noise * rng.standard_normal(2) if config.speed_noise else (0, 0)
+                    speeds.append((w_l * k + noise[0], w_r * k + noise[1]))
+                run.command(t)
+            else:
+                _camera_frame(writer, world, config, rng, t, t_end, segments[run.index].poses)
+        world.advance_to(t_end)
+        writer.command(t_end, 0, 0)  # the final stop, as a live run ends
+        run.leave()
+        writer.finish("complete", t=t_end)
+    if config.wheel_speeds:
+        _add_speed_columns(out / ENCODERS, speeds)
+    return out
+
+
+def _robot(profile: RobotProfile) -> dict[str, Any]:
+    return {
+        "model": profile.model,
+        "ticks_per_rev": profile.ticks_per_rev,
+        "nominal": profile.nominal.as_dict(),
+        "port": "simulated",
+    }
+
+
+class _Run:
+    """Where the simulated run is: the current segment, its phase, the counters as the driver reads them."""
+
+    def __init__(
+        self,
+        world: World,
+        writer: Writer,
+        segments: Sequence[Segment],
+        starts: np.ndarray,
+        profile: RobotProfile,
+    ) -> None:
+        self.world = world
+        self.writer = writer
+        self.segments = segments
+        self.starts = starts
+        self.profile = profile
+        self.index = 0
+        self.counters = (Int32Unwrapper(), Int32Unwrapper())
+
+    def enter(self, i: int) -> None:
+        self.index = i
+        seg = self.segments[i]
+        if seg.name:
+            path = seg.path or (seg.schedule.description if seg.schedule else {"kind": "rest"})
+            self.writer.begin_phase(seg.name, float(self.starts[i]), path)
+
+    def leave(self) -> None:
+        if self.segments[self.index].name:
+            self.writer.end_phase(float(self.starts[self.index + 1]))
+
+    def next_segment(self, t: float) -> None:
+        self.leave()
+        self.enter(self.index + 1)
+        self.command(t)
+
+    def read_counts(self) -> tuple[int, int]:
+        """The counters as the driver reports them: continuous past the robot's 32-bit roll-over."""
+        raw_left, raw_right = self.world.counts()
+        return self.counters[0].update(raw_left), self.counters[1].update(raw_right)
+
+    def command(self, t: float) -> None:
+        """Send (and record) the current segment's command; robot units are integers on the wire."""
+        seg = self.segments[self.index]
+        left, right = seg.schedule.at(t - float(self.starts[self.index])) if seg.schedule else (0.0, 0.0)
+        cmd_l, cmd_r = round(left), round(right)
+        self.world.set_wheel_speeds(cmd_l * self.profile.speed_unit, cmd_r * self.profile.speed_unit)
+        self.writer.command(t, cmd_l, cmd_r)
+
+
+def _camera_frame(
+    writer: Writer,
+    world: World,
+    config: LabConfig,
+    rng: np.random.Generator,
+    t: float,
+    t_end: float,
+    poses: bool,
+) -> None:
+    """One camera frame: the marker's pose with noise, stamped late by the camera's delay, or lost."""
+    stamp = t + config.camera_delay
+    if not poses or not 0 <= stamp < t_end:
+        return
+    if config.missing and rng.random() < config.missing:
+        writer.pose(stamp, None, None, None, "missing")
+        return
+    x, y, theta = world.observe_pose(config.sigma_xy, config.sigma_theta)
+    if config.marker_offset:
+        heading = world.pose()[2]  # the marker sits off the axle at the true heading
+        x -= config.marker_offset * math.sin(heading)
+        y += config.marker_offset * math.cos(heading)
+    writer.pose(stamp, x, y, theta, "ok")
+
+
+def _add_speed_columns(path: Path, speeds: list[tuple[float, float]]) -> None:
+    """Velocity sessions (docs/session-format.md): the writer has no speed columns, so they join after."""
+    with open(path, encoding="utf-8", newline="") as fh:
+        rows = list(csv.reader(fh))
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", encoding="utf-8", newline="\n") as fh:
+        fh.write(",".join([*rows[0], "speed_left", "speed_right"]) + "\n")
+        for row, (sl, sr) in zip(rows[1:], speeds, strict=True):
+            fh.write(",".join([*row, f"{sl:.4f}", f"{sr:.4f}"]) + "\n")
+    os.replace(tmp, path)
