@@ -11,7 +11,7 @@ import pytest
 from estimation_cases import swap_wheel_columns
 
 from labtool.cli import main
-from labtool.export.tables import parameter_rows, render_text, title_line
+from labtool.export.tables import parameter_rows, render_text, text_table, title_line, validation_rows
 from labtool.session.format import RESULTS
 from labtool.session.reader import load
 from labtool.simulation.sessions import SimulationConfig, simulate_session
@@ -151,6 +151,9 @@ def test_validate_json_follows_the_contract(folder: Path, capsys) -> None:
         assert set(v) >= {"pos_rms", "pos_max", "heading_rms", "pos_final", "distance"}
     assert given["distance"] == nominal["distance"] > 1.0
     assert given["pos_max"] < nominal["pos_max"]
+    params = f"{truth.r_right},{truth.r_left},{truth.wheelbase}"
+    rc, text, _ = run(capsys, "validate", str(folder), "--params", params)
+    assert rc == 0 and text.splitlines()[1:] == text_table(*validation_rows(obj))  # the shared rows
 
 
 def test_validate_rejects_bad_params_and_missing_phase(folder: Path, capsys) -> None:

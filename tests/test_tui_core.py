@@ -224,7 +224,7 @@ def test_without_a_validation_phase_the_rows_are_the_cross_validation_and_say_so
 def test_the_text_rendering_is_the_rows_in_columns():
     text = render_text(RESULTS, truth=Params(0.00795, 0.00803, 0.0542))
     lines = text.splitlines()
-    assert lines[0] == "session 20261213T101500Z-generic (default ml): identifiable (step-1 condition 8.1)"
+    assert lines[0] == "session 20261213T101500Z-generic: identifiable (condition 8.1)"
     header, rows = parameter_rows(RESULTS, truth=Params(0.00795, 0.00803, 0.0542))
     for cells, line in zip([header, *rows], lines[1:], strict=False):
         assert re.split(r"\s{2,}", line.strip()) == [c for c in cells if c]  # columns 2+ spaces apart

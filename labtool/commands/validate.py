@@ -8,10 +8,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 from pathlib import Path
 from typing import Any
 
+from labtool.export.tables import text_table, validation_rows
 from labtool.kinematics.params import Params
 
 
@@ -50,11 +50,5 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"session {data.id}, phase '{phase.name}', {obj['validation']['nominal']['distance']:.2f} m travelled"
     )
-    print(f"{'':<8} {'pos rms mm':>11} {'pos max mm':>11} {'pos final mm':>13} {'heading rms deg':>16}")
-    for name in ("given", "nominal"):
-        v = obj["validation"][name]
-        print(
-            f"{name:<8} {v['pos_rms'] * 1000:11.1f} {v['pos_max'] * 1000:11.1f} "
-            f"{v['pos_final'] * 1000:13.1f} {math.degrees(v['heading_rms']):16.2f}"
-        )
+    print("\n".join(text_table(*validation_rows(obj))))  # the rows estimate and the app print
     return 0

@@ -175,16 +175,18 @@ def identifiability_line(results: dict[str, Any]) -> str:
     limit = _number(ident.get("limit"))
     text = "identifiable" if ident.get("ok", True) else "NOT identifiable"
     if cond is not None:
-        text += f" (step-1 condition {cond:.1f}" + (f", limit {limit:.0f})" if limit is not None else ")")
+        text += f" (condition {cond:.1f}" + (f", limit {limit:.0f})" if limit is not None else ")")
     if ident.get("message"):
         text += f": {ident['message']}"
     return text
 
 
 def title_line(results: dict[str, Any]) -> str:
-    best = default_method(results)
-    default = f" (default {best})" if best else ""
-    return f"session {results.get('session', '?')}{default}: {identifiability_line(results)}"
+    """One line (it fits 80 columns): the session and whether its data identify the parameters.
+
+    The default method is the row marked '*'.
+    """
+    return f"session {results.get('session', '?')}: {identifiability_line(results)}"
 
 
 def note_lines(results: dict[str, Any]) -> list[str]:

@@ -102,8 +102,10 @@ class ResultsScreen(StepScreen):
         self.query_one("#fig10", TimePlot).draw(
             title="validation position error (Fig. 10)", series=series, ylabel="mm"
         )
-        caption = validation_caption(results)
-        notes = [caption, *note_lines(results)] if caption else note_lines(results)
+        notes = note_lines(results)
+        # Fig. 10 beside the table says it is the validation phase; say so when it is not.
+        if not results.get("validation") and validation_caption(results):
+            notes.insert(0, str(validation_caption(results)))
         if not results.get("warnings"):
             notes.append("no warnings")
         self.query_one("#warnings", Static).update("\n".join(notes))
