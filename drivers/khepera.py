@@ -4,22 +4,17 @@ The port is opened with `serial.serial_for_url`, so a device path
 (`/dev/ttyUSB0`), `socket://127.0.0.1:PORT` (the simulated robot over TCP) and
 `sim://NAME` (the simulated robot in-process) all run this same code.
 
-Link discipline, against the mistakes listed in docs/background/khepera-protocol.md:
-
-- one command in flight, under a lock, and every reply read -- setters too --
-  so that a query never parses the previous command's answer;
-- every exchange bounded by a deadline on the injectable clock (no blocking read);
-- the echo letter of every reply checked; on a timeout, an unreadable line or an
-  out-of-step reply, the driver drains the line until it is quiet, sends a
-  *barrier* (a B, whose reply letter differs from the failed command's, and
-  discards everything before its answer: a late reply to the failed command
-  can then never be taken for the answer to its resend), and resends. Every
-  command used is absolute, so a resend is safe;
-- after the retries, a typed `RobotLinkError` whose message tells the operator
-  what to check;
-- the robot's reset banner mid-run is reported (`RobotReset`), never hidden:
-  the counters restarted from zero;
-- `close()` and the context manager's exit always try to stop the robot first.
+Every decision about the link -- which line answers which command, when to
+drain, when to send the barrier and resend, when to give up, what a reset
+banner means -- is made by the sans-I/O state machine
+`protocols.khepera_link.KheperaLink` (rules in its docstring and in
+docs/khepera.md). This class is its I/O: it owns the serial port, the lock that
+keeps one command in flight, the clock that turns the machine's waits into
+deadlines (the reply timeout plus the wire time at the baud rate; the quiet
+time of a drain, bounded by `max_drain`), the reopening of a port that failed,
+the unwrapping of the 32-bit counters, and the sentences the operator reads
+(`RobotLinkError` subclasses, drivers/robot.py). `close()` and the context
+manager's exit always try to stop the robot first.
 """
 
 from __future__ import annotations
@@ -28,7 +23,6 @@ import contextlib
 import errno
 import math
 import threading
-from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TypeVar
@@ -51,13 +45,9 @@ from protocols.khepera import (
     BAUD_RATES,
     MAX_SPEED_UNITS,
     Ambient,
-    BannerSeen,
     Command,
-    CommandNotFound,
     Counters,
-    FramingError,
     LedAction,
-    LineFramer,
     MotionStatus,
     Proximity,
     ReadAmbient,
@@ -67,8 +57,6 @@ from protocols.khepera import (
     ReadSpeed,
     ReadVersion,
     Reply,
-    ReplyError,
-    RobotError,
     SetCounters,
     SetLed,
     SetPositionPid,
@@ -78,10 +66,19 @@ from protocols.khepera import (
     SetSpeedPid,
     Version,
     WheelSpeeds,
-    encode_command,
-    is_banner,
-    parse_reply,
     wire_time,
+)
+from protocols.khepera_link import (
+    NEED_DATA,
+    AwaitQuiet,
+    ExchangeFailed,
+    FaultKind,
+    KheperaLink,
+    LinkFault,
+    ReplyReceived,
+    ResetSeen,
+    Resync,
+    Transmit,
 )
 
 DEFAULT_BAUD = 38400
@@ -99,19 +96,16 @@ class LinkStats:
     """Counts of what happened on the link, for the benchmark and the session's event log."""
 
     exchanges: int = 0  # commands that got their reply
-    retries: int = 0  # resends after a failed attempt
+    retries: int = 0  # resends after a failed try
+    resyncs: int = 0  # drain-and-barrier rounds (before each resend, and after an exchange that gave up)
     timeouts: int = 0
-    garbled: int = 0  # unreadable lines (noise, wrong baud, over-long)
-    out_of_step: int = 0  # replies to another command, or malformed
+    garbled: int = 0  # lines that are no reply: noise, wrong baud, over-long, malformed
+    out_of_step: int = 0  # well-formed replies to another command
     rejected: int = 0  # Command not found / z, errors
     stray: int = 0  # unsolicited lines found before a command was sent
     reconnects: int = 0
     resets: int = 0
     failures: int = 0  # exchanges that ended in a RobotLinkError
-
-
-class _NoReply(Exception):
-    """Internal: the deadline passed without a complete line."""
 
 
 class _PortLost(Exception):
@@ -122,13 +116,18 @@ class _PortLost(Exception):
         self.cause = cause
 
 
+class _WriteBlocked(Exception):
+    """Internal: the write timed out (output blocked): as good as no answer."""
+
+
 LinkEventHandler = Callable[[str, str], None]
-# Link events counted in LinkStats by _note (the others are counted where they happen).
-_EVENT_COUNTERS = {
-    "timeout": "timeouts",
-    "garbled": "garbled",
-    "out_of_step": "out_of_step",
-    "rejected": "rejected",
+# The state machine's fault kinds counted in LinkStats (and reported under the same names).
+_FAULT_COUNTERS = {
+    FaultKind.TIMEOUT: "timeouts",
+    FaultKind.GARBLED: "garbled",
+    FaultKind.OUT_OF_STEP: "out_of_step",
+    FaultKind.REJECTED: "rejected",
+    FaultKind.STRAY: "stray",
 }
 
 
@@ -143,9 +142,9 @@ class KheperaII:
     clock so that samples share its time line (and a `SimulatedClock` together
     with a `sim://` robot for runs faster than real time).
 
-    `on_link_event(kind, detail)` is called for every recovered fault
-    (`timeout`, `garbled`, `out_of_step`, `rejected`, `stray`, `reconnect`,
-    `reset`), so that a session can record them.
+    `on_link_event(kind, detail)` is called for every fault the link recovers
+    from or reports (`timeout`, `garbled`, `out_of_step`, `rejected`, `stray`,
+    `resync`, `reconnect`, `reset`), so that a session can record them.
     """
 
     max_speed: int = MAX_SPEED_UNITS
@@ -188,19 +187,19 @@ class KheperaII:
         # so this only bounds how late a timeout is noticed.
         self._poll = min(0.01, self._quiet / 2.0)
         self._lock = threading.RLock()
-        self._framer = LineFramer()
-        self._lines: deque[str | FramingError] = deque()
+        self._link = KheperaLink(self._retries)
         self._unwrap = (Int32Unwrapper(), Int32Unwrapper())
+        # The wait the link armed: until `_deadline`; a drain (`_draining`) moves it on with every
+        # byte, up to `_drain_limit`.
+        self._deadline = 0.0
+        self._draining = False
+        self._drain_limit = 0.0
+        self._t_sent = 0.0  # when the command (not a barrier) was last written
         self._closed = False
         self._port: serial.SerialBase | None = self._open_port()
         try:
-            self._drain()
-        except BannerSeen:
-            pass  # the robot was just switched on: expected on open
-        except _PortLost as exc:
-            self._close_port()
-            raise self._port_error(exc.cause) from None
-        try:
+            # A new link drains first (the banner of a robot just switched on), and a banner
+            # during this first B costs a try instead of failing it.
             reply = self._exchange(ReadVersion(), opening=True)
         except RobotLinkError:
             self._close_port()
@@ -349,7 +348,7 @@ class KheperaII:
         return reply
 
     def _exchange(self, command: Command, *, opening: bool = False) -> tuple[Reply, float, float]:
-        """Send `command` and return (reply, send time, reply time), retrying as described above."""
+        """Send `command` and return (reply, send time, reply time), as `KheperaLink` decides."""
         with self._lock:
             if self._closed and not opening:
                 raise RobotDisconnected(f"the connection to the Khepera II on {self.url} is closed")
@@ -358,77 +357,103 @@ class KheperaII:
                     f"the serial port {self.url} was lost earlier in this run: check the cable "
                     "and the robot's power, then start again"
                 )
-            failures: list[BaseException] = []
-            for attempt in range(self._retries + 1):
-                try:
-                    if attempt:
-                        self.stats.retries += 1
-                        self._resync(command)
-                    result = self._attempt(command)
-                    self.stats.exchanges += 1
-                    return result
-                except _NoReply as exc:
-                    failures.append(exc)
-                    self._note("timeout", f"no reply to {command.text()!r}")
-                except FramingError as exc:
-                    failures.append(exc)
-                    self._note("garbled", str(exc))
-                except BannerSeen as exc:
-                    self._after_reset()
-                    if not opening:
-                        self.stats.failures += 1
-                        raise self._reset_error() from None
-                    failures.append(exc)
-                except (CommandNotFound, RobotError) as exc:
-                    failures.append(exc)
-                    self._note("rejected", f"{command.text()!r} -> {exc.line!r}")
-                except ReplyError as exc:
-                    failures.append(exc)
-                    self._note("out_of_step", str(exc))
-                except _PortLost as exc:
-                    failures.append(exc)
-                    self._reconnect(exc)
-            self.stats.failures += 1
-            raise self._give_up(command, failures)
-
-    def _attempt(self, command: Command) -> tuple[Reply, float, float]:
-        self._discard_stray()
-        data = encode_command(command)
-        t0 = self._clock.now()
-        self._write(data)
-        line = self._read_line(t0 + self._deadline_span(len(data)))
-        t1 = self._clock.now()
-        return parse_reply(line, command), t0, t1
-
-    def _resync(self, command: Command) -> None:
-        """Drain, then send a barrier and discard every line before its reply, then drain again."""
-        self._drain()
-        barrier: Command = ReadSpeed() if isinstance(command, ReadVersion) else ReadVersion()
-        data = encode_command(barrier)
-        self._write(data)
-        deadline = self._clock.now() + self._deadline_span(len(data))
-        while True:
             try:
-                line = self._read_line(deadline)
-                parse_reply(line, barrier)
-                break
-            except BannerSeen:
+                self._take_waiting()  # lines that came unasked since the last exchange are stray
+                self._transmit(self._link.send(command, banner_expected=opening), barrier=False)
+                while True:
+                    event = self._link.next_event()
+                    if event is NEED_DATA:
+                        self._wait()
+                        continue
+                    done = self._carry_out(event)
+                    if done is not None:
+                        return done
+            except BaseException:
+                # A failure, an interrupt or a raising event handler: the exchange is over either
+                # way, and the next one resyncs before it sends (its reply may still come).
+                self._link.abandon()
                 raise
-            except (ReplyError, FramingError):
-                continue  # a late reply to an earlier command: exactly what the barrier removes
-        self._drain()
+
+    def _carry_out(self, event: object) -> tuple[Reply, float, float] | None:
+        """Carry out one event of the link; the exchange's result when it ends."""
+        if isinstance(event, ReplyReceived):
+            self.stats.exchanges += 1
+            return event.reply, self._t_sent, self._clock.now()
+        if isinstance(event, Transmit):
+            self._transmit(event.data, barrier=event.barrier)
+        elif isinstance(event, AwaitQuiet):
+            now = self._clock.now()
+            self._draining = True
+            self._drain_limit = now + self._max_drain
+            self._deadline = now + self._quiet
+        elif isinstance(event, LinkFault):
+            counter = _FAULT_COUNTERS.get(event.kind)
+            if counter is not None:
+                setattr(self.stats, counter, getattr(self.stats, counter) + 1)
+            self._note(event.kind.value, event.detail)
+        elif isinstance(event, Resync):
+            self.stats.resyncs += 1
+            self.stats.retries += event.retry
+            why = f"after {event.reason.value}" if event.reason else "the previous exchange gave up"
+            self._note("resync", f"before {event.command.text()!r}: {why}")
+        elif isinstance(event, ResetSeen):
+            self._after_reset()
+        elif isinstance(event, ExchangeFailed):
+            self.stats.failures += 1
+            raise self._give_up(event)
+        return None
 
     def _deadline_span(self, request_bytes: int) -> float:
         return self._reply_timeout + wire_time(request_bytes + _LONGEST_REPLY, self.baud)
 
-    # ------------------------------------------------------------------ line I/O
+    # ------------------------------------------------------------------ port I/O
+
+    def _transmit(self, data: bytes, *, barrier: bool) -> None:
+        """Write what the link asks for and arm its reply deadline; tell the link if the port failed."""
+        if not data:
+            return  # the link drains or resyncs first; its bytes come as a Transmit event
+        now = self._clock.now()
+        if not barrier:
+            self._t_sent = now
+        self._draining = False
+        self._deadline = now + self._deadline_span(len(data))
+        try:
+            self._write(data)
+        except _WriteBlocked:
+            self._link.timeout()
+        except _PortLost as exc:
+            self._reconnect(exc)
+
+    def _wait(self) -> None:
+        """One step of the armed wait: report it over to the link, or feed it what arrived."""
+        if self._clock.now() >= self._deadline:
+            self._link.timeout()
+            return
+        try:
+            data = self._read_some()
+        except _PortLost as exc:
+            self._reconnect(exc)
+            return
+        if data:
+            self._link.receive_data(data)
+            if self._draining:
+                self._deadline = min(self._clock.now() + self._quiet, self._drain_limit)
+
+    def _take_waiting(self) -> None:
+        assert self._port is not None
+        try:
+            waiting = self._port.in_waiting
+            if waiting:
+                self._link.receive_data(self._port.read(waiting))
+        except (serial.SerialException, OSError) as exc:
+            self._reconnect(_PortLost(exc))
 
     def _write(self, data: bytes) -> None:
         assert self._port is not None
         try:
             self._port.write(data)
         except serial.SerialTimeoutException:
-            raise _NoReply() from None  # output blocked: as good as no answer
+            raise _WriteBlocked() from None
         except (serial.SerialException, OSError) as exc:
             raise _PortLost(exc) from None
 
@@ -439,56 +464,6 @@ class KheperaII:
             return self._port.read(waiting if waiting > 0 else 1)
         except (serial.SerialException, OSError) as exc:
             raise _PortLost(exc) from None
-
-    def _read_line(self, deadline: float) -> str:
-        """The next complete line; framing errors are raised, as a reply would be."""
-        while not self._lines:
-            if self._clock.now() >= deadline:
-                raise _NoReply()
-            data = self._read_some()
-            if data:
-                self._lines.extend(self._framer.feed(data))
-        item = self._lines.popleft()
-        if isinstance(item, FramingError):
-            raise item
-        return item
-
-    def _drain(self) -> None:
-        """Read and discard until the line has been quiet for `quiet` s (at most `max_drain` s).
-
-        Raises BannerSeen afterwards if a reset banner was among the discarded lines.
-        """
-        now = self._clock.now()
-        quiet_until = now + self._quiet
-        give_up = now + self._max_drain
-        banner = any(isinstance(item, str) and is_banner(item) for item in self._lines)
-        while now < quiet_until and now < give_up:
-            data = self._read_some()
-            now = self._clock.now()
-            if data:
-                quiet_until = now + self._quiet
-                banner |= any(isinstance(i, str) and is_banner(i) for i in self._framer.feed(data))
-        self._lines.clear()
-        self._framer.reset()
-        if banner:
-            raise BannerSeen("start-up banner while draining", "")
-
-    def _discard_stray(self) -> None:
-        """Lines that arrived unasked since the last exchange are stale: drop them before sending."""
-        assert self._port is not None
-        try:
-            waiting = self._port.in_waiting
-        except (serial.SerialException, OSError) as exc:
-            raise _PortLost(exc) from None
-        if waiting:
-            self._lines.extend(self._framer.feed(self._read_some()))
-        while self._lines:
-            item = self._lines.popleft()
-            if isinstance(item, str) and is_banner(item):
-                self._lines.clear()
-                raise BannerSeen("start-up banner between commands", item)
-            self.stats.stray += 1
-            self._note("stray", repr(item) if isinstance(item, str) else str(item))
 
     # ------------------------------------------------------------------ port
 
@@ -536,8 +511,6 @@ class KheperaII:
     def _reconnect(self, lost: _PortLost) -> None:
         """The port failed: reopen it (a USB adapter re-enumerating, a socket reconnecting) or give up."""
         self._close_port()
-        self._lines.clear()
-        self._framer.reset()
         deadline = self._clock.now() + self._reconnect_timeout
         while True:
             try:
@@ -554,25 +527,14 @@ class KheperaII:
                 self._clock.sleep(0.1)
         self.stats.reconnects += 1
         self._note("reconnect", str(lost.cause))
+        self._link.reconnected()
 
     def _after_reset(self) -> None:
+        """The robot restarted: its counters begin again from zero, so unwrapping starts afresh."""
         self.stats.resets += 1
         self._note("reset", "start-up banner received")
-        try:
-            self._drain()
-        except BannerSeen:
-            pass
-        except _PortLost:
-            pass  # reported by the next exchange
         for unwrap in self._unwrap:
             unwrap.forget()
-
-    def _reset_error(self) -> RobotReset:
-        return RobotReset(
-            f"the Khepera II on {self.url} restarted during the run (its start-up banner arrived): "
-            "its counters were zeroed and it stopped; check the battery charge and the power "
-            "connector, then start the run again"
-        )
 
     def _stop_for_close(self) -> None:
         try:
@@ -586,36 +548,34 @@ class KheperaII:
             ) from None
 
     def _note(self, kind: str, detail: str) -> None:
-        counter = _EVENT_COUNTERS.get(kind)
-        if counter is not None:
-            setattr(self.stats, counter, getattr(self.stats, counter) + 1)
         if self._on_event is not None:
             self._on_event(kind, detail)
 
-    def _give_up(self, command: Command, failures: list[BaseException]) -> RobotLinkError:
-        tries = len(failures)
+    def _give_up(self, failed: ExchangeFailed) -> RobotLinkError:
+        """The operator's sentence for an exchange the link gave up on: what happened and what to check."""
+        command, tries = failed.command, failed.tries
         where = f"the Khepera II on {self.url} at {self.baud} baud"
-        last = failures[-1] if failures else None
-        if isinstance(last, CommandNotFound | RobotError):
-            return RobotRejected(
-                f"{where} refused {command.text()!r} ({last.line!r}, {tries} tries): check that the "
-                "mode switch selects the serial-protocol mode and that the firmware supports it"
+        if failed.reason is FaultKind.RESET:
+            return RobotReset(
+                f"the Khepera II on {self.url} restarted during the run (its start-up banner arrived): "
+                "its counters were zeroed and it stopped; check the battery charge and the power "
+                "connector, then start the run again"
             )
-        if all(isinstance(f, _NoReply | _PortLost) for f in failures):
+        if failed.reason is FaultKind.REJECTED:
+            return RobotRejected(
+                f"{where} refused {command.text()!r} ({failed.last_line!r}, {tries} tries): check that "
+                "the mode switch selects the serial-protocol mode and that the firmware supports it"
+            )
+        if failed.reason is FaultKind.TIMEOUT:
             return RobotTimeout(
                 f"{where} did not answer {command.text()!r} ({tries} tries, {self._reply_timeout:g} s "
                 "each): check that the robot is switched on and charged, that the cable is plugged "
                 f"in, and that the mode switch selects the serial protocol at {self.baud} baud"
             )
-        seen = next(
-            (getattr(f, "line", None) or getattr(f, "raw", None) for f in reversed(failures)
-             if isinstance(f, ReplyError | FramingError)),
-            None,
-        )
         return RobotGarbled(
             f"{where} sent unreadable or out-of-step replies to {command.text()!r} ({tries} tries, "
-            f"last {seen!r}): check that the baud rate {self.baud} matches the robot's mode switch, "
-            "and check the cable"
+            f"last {failed.last_line!r}): check that the baud rate {self.baud} matches the robot's "
+            "mode switch, and check the cable"
         )
 
 
