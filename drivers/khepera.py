@@ -77,7 +77,7 @@ from protocols.khepera_link import (
     LinkFault,
     ReplyReceived,
     ResetSeen,
-    Resync,
+    Retry,
     Transmit,
 )
 
@@ -97,7 +97,7 @@ class LinkStats:
 
     exchanges: int = 0  # commands that got their reply
     retries: int = 0  # resends after a failed try
-    resyncs: int = 0  # drain-and-barrier rounds (before each resend, and after an exchange that gave up)
+    resyncs: int = 0  # barriers sent (a reply to an earlier write might still have come)
     timeouts: int = 0
     garbled: int = 0  # lines that are no reply: noise, wrong baud, over-long, malformed
     out_of_step: int = 0  # well-formed replies to another command
@@ -380,6 +380,11 @@ class KheperaII:
             self.stats.exchanges += 1
             return event.reply, self._t_sent, self._clock.now()
         if isinstance(event, Transmit):
+            if event.barrier:
+                self.stats.resyncs += 1
+                command = self._link.command
+                assert command is not None
+                self._note("resync", f"barrier {event.command.text()!r} before {command.text()!r}")
             self._transmit(event.data, barrier=event.barrier)
         elif isinstance(event, AwaitQuiet):
             now = self._clock.now()
@@ -391,11 +396,8 @@ class KheperaII:
             if counter is not None:
                 setattr(self.stats, counter, getattr(self.stats, counter) + 1)
             self._note(event.kind.value, event.detail)
-        elif isinstance(event, Resync):
-            self.stats.resyncs += 1
-            self.stats.retries += event.retry
-            why = f"after {event.reason.value}" if event.reason else "the previous exchange gave up"
-            self._note("resync", f"before {event.command.text()!r}: {why}")
+        elif isinstance(event, Retry):
+            self.stats.retries += 1
         elif isinstance(event, ResetSeen):
             self._after_reset()
         elif isinstance(event, ExchangeFailed):

@@ -2,47 +2,56 @@
 
 `KheperaLink` holds every decision the host side of the link makes and none of
 its I/O (the h11 model). The caller -- drivers/khepera.py with a serial port
-and a clock, or a test with plain bytes -- feeds it four inputs:
+and a clock, or a test with plain bytes -- gives it these inputs:
 
-- `send(command)`: start an exchange; returns the bytes to write now (empty when
-  the link must first be drained or resynchronised: the command's bytes then
-  come later as a `Transmit` event);
+- `send(command)`: start an exchange; returns the command's bytes to write now,
+  or nothing yet when the link must first drain or send a barrier (the
+  command's bytes then come as a `Transmit` event);
 - `receive_data(data)`: bytes read from the robot;
 - `timeout()`: the wait the connection asked for is over -- after a `Transmit`,
-  the reply deadline passed without the line it waits for; after an
-  `AwaitQuiet`, no byte arrived for the quiet time (or the drain's own limit
-  was reached);
-- `reconnected()`: the transport failed and was reopened (bytes in flight are gone);
-  `abandon()`: the caller stops an exchange half-way (an interrupt).
+  the reply deadline passed without its reply; after an `AwaitQuiet`, no byte
+  arrived for the quiet time (or the drain's own limit was reached);
+- `reconnected()`: the transport failed and was reopened (bytes in flight are
+  gone); `abandon()`: the caller stops an exchange half-way (an interrupt);
 
 and takes events from `next_event()` until the exchange ends with
-`ReplyReceived` or `ExchangeFailed`; `NEED_DATA` means "read, or call
-`timeout()` when the armed wait is over". Why each rule holds:
+`ReplyReceived` or `ExchangeFailed`. `NEED_DATA` means "read, or call
+`timeout()` once the armed wait is over".
 
-- One command in flight, and every reply read (setters too), so a query never
-  parses the previous command's answer.
-- A reply is taken only when its echo letter is the command's and it parses. A
-  noise line (non-ASCII, over-long, or not of the reply's shape) does not end the
-  wait: the robot may still answer, so the connection keeps listening until the
-  line is quiet, and a valid reply in that time is the answer (nothing else can
-  be outstanding: see the next rule). Only then is the try counted as failed.
-- A try that fails (no reply, noise and then silence, a reply to another
-  command, `Command not found`, `z,...`) is followed by a resync: drain until
-  quiet, send a *barrier* -- B, or E when the command is B, whose reply letter
-  differs from the command's -- discard every line before its answer, drain
-  again, resend. The robot answers in order, so once the barrier is answered no
-  earlier reply can still arrive: a late reply to the failed try can never be
-  taken for the answer to its resend. Every command is absolute, so a resend is
-  safe. After `retries` resends the exchange gives up (`ExchangeFailed`).
-- An exchange that gave up may still be answered late, so the next exchange
-  starts with a resync before its command is sent.
-- The ROM's banner means the robot was reset (counters zeroed, motors stopped).
-  During an exchange that expects it (`banner_expected`, the first B after
-  opening the port) it costs a try; otherwise it is reported (`ResetSeen`), the
-  rest of the banner is drained, and the exchange fails with reason `RESET`. A
-  banner between exchanges makes the next exchange fail the same way without
-  sending its command: the caller must learn of the reset before it drives on.
-- Lines that arrive between exchanges are stale (`STRAY` faults).
+The rules, and why they hold:
+
+- **Pairing in order.** The robot answers every line it receives, in order, at
+  most once. The connection keeps the writes not yet answered (the
+  *outstanding* list, with the reply letter each expects) and pairs every
+  arriving reply with the *earliest* outstanding write of its letter; that
+  write and every earlier one are then settled, since the robot answers in
+  order (a refusal, `Command not found` or `z,...`, settles the earliest one).
+  A settled write never produces a later reply, so a reply paired with the
+  command just sent is its answer. A reply paired with an earlier write -- the
+  late answer to a try that timed out -- is discarded and the wait goes on.
+- **A command never goes out while an earlier write with its reply letter is
+  outstanding**: first a *barrier* is sent, a harmless query (B, E or H) whose
+  reply letter is not outstanding, and its answer settles the whole list; then
+  the command. So a late reply to a failed try can never be taken for the answer
+  to its resend, nor a late reply of an exchange that gave up for the next one's.
+  Every command is absolute, so a resend is safe.
+- **Noise does not end the wait.** A line that is no reply (non-ASCII bytes,
+  over-long, not of a reply's shape, a reply to nothing sent) may precede the
+  answer, so the connection listens on until the line is quiet, and a reply in
+  that time is still accepted. Only then does the try count as failed.
+- **Retry or give up.** A failed try (no reply in time, noise and then silence,
+  a refusal, a damaged reply) is followed by a drain until quiet, the barrier if
+  needed, and a resend; after `retries` resends the exchange gives up
+  (`ExchangeFailed`, with the reason the operator's message follows from).
+- **The ROM's banner** means the robot was reset (counters zeroed, motors
+  stopped, its queue forgotten). During an exchange that expects it
+  (`banner_expected`: the first B after opening the port) it costs a try;
+  otherwise it is reported (`ResetSeen`), the rest of the banner is drained and
+  the exchange fails with reason `RESET`. A banner between exchanges makes the
+  next exchange fail so, without sending its command: the caller must learn of
+  the reset before it drives on.
+- Lines between exchanges are stale (`STRAY` faults), and a new or reopened
+  link drains before its first command.
 
 Breaking the connection's own rules (a second `send` before the first exchange
 ended, a `timeout` with nothing armed) raises `LinkUsageError` at once; faults
@@ -56,18 +65,18 @@ from dataclasses import dataclass
 from enum import Enum, StrEnum
 
 from protocols.khepera import (
+    COMMAND_NOT_FOUND,
     MAX_LINE,
     Command,
     CommandNotFound,
     FramingError,
     LineFramer,
-    MalformedReply,
     ProtocolError,
+    ReadCounters,
     ReadSpeed,
     ReadVersion,
     Reply,
     RobotError,
-    UnexpectedReply,
     encode_command,
     is_banner,
     parse_reply,
@@ -150,16 +159,12 @@ class ResetSeen:
 
 
 @dataclass(frozen=True)
-class Resync:
-    """A drain-and-barrier begins before `command` is sent.
-
-    `retry`: after a failed try of this exchange, for `reason`; otherwise
-    because the previous exchange gave up and its reply may still come.
-    """
+class Retry:
+    """Try `attempt` of `command` failed for `reason`; the command will be sent again (after a drain)."""
 
     command: Command
-    retry: bool
-    reason: FaultKind | None
+    attempt: int
+    reason: FaultKind
 
 
 @dataclass(frozen=True)
@@ -172,28 +177,20 @@ class ExchangeFailed:
     last_line: Line | None
 
 
-Event = ReplyReceived | Transmit | AwaitQuiet | LinkFault | ResetSeen | Resync | ExchangeFailed
+Event = ReplyReceived | Transmit | AwaitQuiet | LinkFault | ResetSeen | Retry | ExchangeFailed
 
 
 class _Then(Enum):
     """What a drain leads to once the line is quiet."""
 
-    SEND = "send"  # the command
-    BARRIER = "barrier"
+    PROCEED = "proceed"  # the command, or a barrier first
     FAIL = "fail"  # the exchange fails (a reset mid-run)
 
 
-class _Needs(Enum):
-    """What the next exchange must do before its command is sent."""
-
-    NOTHING = 0
-    DRAIN = 1  # a new or reopened transport: whatever the robot printed before is unknown
-    RESYNC = 2  # the previous exchange gave up: its reply may still come
-
-
-def barrier_for(command: Command) -> Command:
-    """A harmless query whose reply letter differs from `command`'s."""
-    return ReadSpeed() if isinstance(command, ReadVersion) else ReadVersion()
+# Harmless queries every firmware answers, in order of preference as barriers.
+_BARRIERS: tuple[Command, ...] = (ReadVersion(), ReadSpeed(), ReadCounters())
+# A write further back than this many writes is taken as lost: bounds the list on a dead line.
+MAX_OUTSTANDING = 32
 
 
 class KheperaLink:
@@ -207,12 +204,16 @@ class KheperaLink:
         self._events: deque[Event] = deque()
         self._state = LinkState.IDLE
         self._command: Command | None = None
-        self._barrier: Command | None = None
         self._banner_expected = False
         self._failures: list[tuple[FaultKind, Line | None]] = []
         self._noise: tuple[FaultKind, Line | None] = (FaultKind.GARBLED, None)
-        self._then = _Then.SEND
-        self._needs = _Needs.DRAIN
+        self._then = _Then.PROCEED
+        # Writes not yet answered, oldest first: (write number, reply letter expected).
+        self._outstanding: list[tuple[int, str]] = []
+        self._writes = 0
+        self._awaited = -1  # the write number whose reply the current wait is for
+        self._last_write: Command = ReadVersion()  # what that write was: the command or a barrier
+        self._drain_first = True  # a new link: what the robot printed before is unknown
         self._pending_reset = False  # a banner arrived between exchanges, not yet failed on
         self._flushing_reset = False  # a reset was reported and its banner is being drained
 
@@ -225,10 +226,15 @@ class KheperaLink:
         """The command of the exchange in progress (or of the last one)."""
         return self._command
 
+    @property
+    def outstanding(self) -> tuple[str, ...]:
+        """The reply letters of the writes that may still be answered, oldest first."""
+        return tuple(letter for _, letter in self._outstanding)
+
     # ------------------------------------------------------------------ inputs
 
     def send(self, command: Command, *, banner_expected: bool = False) -> bytes:
-        """Start the exchange of `command`; returns the bytes to write now, possibly none yet.
+        """Start the exchange of `command`; returns its bytes to write now, or b"" if they come later.
 
         `banner_expected`: the robot may be booting (the port was just opened),
         so its banner costs a try instead of failing the exchange.
@@ -242,21 +248,21 @@ class KheperaLink:
         self._command = command
         self._banner_expected = banner_expected
         self._failures = []
-        needs, self._needs = self._needs, _Needs.NOTHING
         if self._pending_reset:
             self._pending_reset = False
             if not banner_expected:
                 self._drain(_Then.FAIL)  # the reset is reported before anything else is sent
                 return b""
-            needs = max(needs, _Needs.DRAIN, key=lambda n: n.value)
-        if needs is _Needs.RESYNC:
-            self._emit(Resync(command, retry=False, reason=None))
-            self._drain(_Then.BARRIER)
+            self._drain_first = True
+        if self._drain_first:
+            self._drain_first = False
+            self._drain(_Then.PROCEED)
             return b""
-        if needs is _Needs.DRAIN:
-            self._drain(_Then.SEND)
+        data, barrier = self._next_write()
+        if barrier:
+            self._emit(Transmit(data, self._last_write, True))
             return b""
-        return self._transmit(barrier=False)
+        return data
 
     def receive_data(self, data: bytes) -> None:
         """Bytes read from the robot; each complete line is judged in the state it arrives in."""
@@ -271,10 +277,8 @@ class KheperaLink:
         command = self._current()
         if state is LinkState.DRAINING:
             self._end_drain()
-            if self._then is _Then.SEND:
-                self._emit_transmit(barrier=False)
-            elif self._then is _Then.BARRIER:
-                self._emit_transmit(barrier=True)
+            if self._then is _Then.PROCEED:
+                self._proceed()
             else:
                 self._give_up(FaultKind.RESET, self._failures[-1][1] if self._failures else None)
         elif state is LinkState.LISTENING:
@@ -284,11 +288,10 @@ class KheperaLink:
             self._emit(LinkFault(FaultKind.TIMEOUT, f"no reply to {command.text()!r}"))
             self._try_failed(FaultKind.TIMEOUT, None)
         else:
-            assert self._barrier is not None
             self._emit(
                 LinkFault(
                     FaultKind.TIMEOUT,
-                    f"no reply to the barrier {self._barrier.text()!r} before resending {command.text()!r}",
+                    f"no reply to the barrier {self._last_write.text()!r} sent before {command.text()!r}",
                 )
             )
             self._try_failed(FaultKind.TIMEOUT, None)
@@ -297,8 +300,7 @@ class KheperaLink:
         """The transport failed and was reopened: a partial line and every reply in flight are gone."""
         self._framer.reset()
         if self._state is LinkState.IDLE:
-            if self._needs is _Needs.NOTHING:
-                self._needs = _Needs.DRAIN
+            self._drain_first = True
             return
         if self._state is LinkState.DRAINING and self._then is _Then.FAIL:
             self._end_drain()
@@ -308,12 +310,9 @@ class KheperaLink:
         self._try_failed(FaultKind.LOST, None)
 
     def abandon(self) -> None:
-        """The caller stopped waiting half-way (an interrupt): forget the exchange; the next resyncs first."""
-        if self._state is LinkState.IDLE:
-            return
+        """The caller stopped waiting half-way (an interrupt): the exchange ends, its writes outstanding."""
         self._state = LinkState.IDLE
         self._flushing_reset = False
-        self._needs = _Needs.RESYNC
         self._events.clear()
 
     def next_event(self) -> Event | _NeedData:
@@ -322,41 +321,60 @@ class KheperaLink:
     # ------------------------------------------------------------------ lines
 
     def _on_line(self, item: str | FramingError) -> None:
-        state = self._state
         if isinstance(item, str) and is_banner(item):
             self._on_banner(item)
-        elif state is LinkState.IDLE:
+            return
+        paired = self._pair(item)
+        state = self._state
+        if state is LinkState.IDLE:
+            if self._flushing_reset:
+                return  # the rest of a banner that arrived between exchanges
             shown = repr(item) if isinstance(item, str) else str(item)
             self._emit(LinkFault(FaultKind.STRAY, shown, _raw(item)))
         elif state in (LinkState.AWAITING_REPLY, LinkState.LISTENING):
-            self._on_reply_line(item)
-        elif state is LinkState.AWAITING_BARRIER and isinstance(item, str):
-            assert self._barrier is not None
-            try:
-                parse_reply(item, self._barrier)
-            except ProtocolError:
-                return  # a late reply to an earlier try: exactly what the barrier removes
-            self._drain(_Then.SEND)
-        # DRAINING, or noise while awaiting the barrier: discarded.
+            self._on_reply_line(item, paired)
+        elif state is LinkState.AWAITING_BARRIER and paired == self._awaited:
+            self._proceed()  # the barrier is answered: nothing sent before it can still come
+        # Otherwise (draining, or a line before the barrier's answer): discarded, once paired.
 
-    def _on_reply_line(self, item: str | FramingError) -> None:
-        command = self._current()
+    def _pair(self, item: str | FramingError) -> int | None:
+        """The write `item` answers, settling it and every earlier one; None when it answers none we know."""
         if isinstance(item, FramingError):
-            self._on_noise(FaultKind.GARBLED, str(item), _raw(item))
-            return
-        try:
-            reply = parse_reply(item, command)
-        except (CommandNotFound, RobotError):
-            self._emit(LinkFault(FaultKind.REJECTED, f"{command.text()!r} -> {item!r}", item))
-            self._try_failed(FaultKind.REJECTED, item)
-        except UnexpectedReply as exc:
-            self._emit(LinkFault(FaultKind.OUT_OF_STEP, str(exc), item))
-            self._try_failed(FaultKind.OUT_OF_STEP, item)
-        except MalformedReply as exc:
-            self._on_noise(FaultKind.GARBLED, str(exc), item)
+            return None  # noise answers nothing for sure
+        if item == COMMAND_NOT_FOUND or item == "z" or item.startswith("z,"):
+            index = 0 if self._outstanding else None  # a refusal of some write: the earliest is settled
         else:
-            self._state = LinkState.IDLE
-            self._emit(ReplyReceived(command, reply))
+            letter = _reply_letter(item)
+            index = next((i for i, (_, expected) in enumerate(self._outstanding) if expected == letter), None)
+        if index is None:
+            return None
+        number = self._outstanding[index][0]
+        del self._outstanding[: index + 1]
+        return number
+
+    def _on_reply_line(self, item: str | FramingError, paired: int | None) -> None:
+        command = self._current()
+        if paired == self._awaited:
+            assert isinstance(item, str)
+            try:
+                reply = parse_reply(item, command)
+            except (CommandNotFound, RobotError):
+                self._emit(LinkFault(FaultKind.REJECTED, f"{command.text()!r} -> {item!r}", item))
+                self._try_failed(FaultKind.REJECTED, item)
+            except ProtocolError as exc:  # the answer, damaged: nothing more of it can come
+                self._emit(LinkFault(FaultKind.GARBLED, str(exc), item))
+                self._try_failed(FaultKind.GARBLED, item)
+            else:
+                self._state = LinkState.IDLE
+                self._emit(ReplyReceived(command, reply))
+        elif paired is not None:
+            self._emit(LinkFault(FaultKind.OUT_OF_STEP, f"late reply {item!r} to an earlier command", item))
+        elif isinstance(item, FramingError):
+            self._on_noise(FaultKind.GARBLED, str(item), _raw(item))
+        elif _reply_letter(item) is not None:
+            self._on_noise(FaultKind.OUT_OF_STEP, f"{item!r} answers no command sent", item)
+        else:
+            self._on_noise(FaultKind.GARBLED, f"not a reply: {item!r}", item)
 
     def _on_noise(self, kind: FaultKind, detail: str, line: Line | None) -> None:
         """A line that is no reply: report it, and listen on until quiet (the reply may still come)."""
@@ -367,6 +385,7 @@ class KheperaLink:
             self._emit(AwaitQuiet())
 
     def _on_banner(self, line: str) -> None:
+        self._outstanding.clear()  # the robot forgot its queue
         if self._flushing_reset:
             return  # more of the banner of a reset already reported
         self._flushing_reset = True
@@ -384,17 +403,17 @@ class KheperaLink:
     # ------------------------------------------------------------------ decisions
 
     def _try_failed(self, kind: FaultKind, line: Line | None, *, quiet: bool = False) -> None:
-        """Resync and resend, or give up once every try is spent. `quiet`: the line was just drained."""
+        """Drain and resend, or give up once every try is spent. `quiet`: the line was just drained."""
         self._failures.append((kind, line))
         if len(self._failures) > self.retries:
             reason, evidence = self._verdict()
             self._give_up(reason, evidence)
             return
-        self._emit(Resync(self._current(), retry=True, reason=kind))
+        self._emit(Retry(self._current(), len(self._failures) + 1, kind))
         if quiet:
-            self._emit_transmit(barrier=True)
+            self._proceed()
         else:
-            self._drain(_Then.BARRIER)
+            self._drain(_Then.PROCEED)
 
     def _verdict(self) -> tuple[FaultKind, Line | None]:
         """Why the exchange failed, from all its tries: what the operator should check follows from it."""
@@ -408,15 +427,45 @@ class KheperaLink:
 
     def _give_up(self, reason: FaultKind, evidence: Line | None) -> None:
         self._state = LinkState.IDLE
-        # After a reset the robot's queue is empty and its banner drained: nothing can come late.
-        self._needs = _Needs.NOTHING if reason is FaultKind.RESET else _Needs.RESYNC
         self._emit(ExchangeFailed(self._current(), reason, len(self._failures), evidence))
+
+    def _choose_barrier(self) -> Command:
+        """A barrier whose reply letter is not outstanding, so that its answer can only be its own.
+
+        If every candidate's letter is outstanding (a line silent through several
+        barriers), the one whose earliest outstanding write is the most recent:
+        an answer paired with that write settles the most of the list.
+        """
+        command = self._current()
+        candidates = [b for b in _BARRIERS if b.letter != command.letter]
+        letters = self.outstanding
+        free = [b for b in candidates if b.reply_letter not in letters]
+        if free:
+            return free[0]
+        return max(candidates, key=lambda b: letters.index(b.reply_letter))
 
     # ------------------------------------------------------------------ transitions
 
     def _current(self) -> Command:
         assert self._command is not None
         return self._command
+
+    def _next_write(self) -> tuple[bytes, bool]:
+        """The command, or a barrier first if an earlier write with its reply letter may still be answered."""
+        command = self._current()
+        barrier = command.reply_letter in self.outstanding
+        sent = self._choose_barrier() if barrier else command
+        self._writes += 1
+        self._awaited = self._writes
+        self._outstanding.append((self._writes, sent.reply_letter))
+        del self._outstanding[:-MAX_OUTSTANDING]
+        self._last_write = sent
+        self._state = LinkState.AWAITING_BARRIER if barrier else LinkState.AWAITING_REPLY
+        return encode_command(sent), barrier
+
+    def _proceed(self) -> None:
+        data, barrier = self._next_write()
+        self._emit(Transmit(data, self._last_write, barrier))
 
     def _drain(self, then: _Then) -> None:
         self._state = LinkState.DRAINING
@@ -427,23 +476,14 @@ class KheperaLink:
         self._framer.reset()  # a partial line left when the line went quiet is noise
         self._flushing_reset = False
 
-    def _transmit(self, *, barrier: bool) -> bytes:
-        command = self._current()
-        if barrier:
-            self._barrier = barrier_for(command)
-            self._state = LinkState.AWAITING_BARRIER
-            return encode_command(self._barrier)
-        self._state = LinkState.AWAITING_REPLY
-        return encode_command(command)
-
-    def _emit_transmit(self, *, barrier: bool) -> None:
-        data = self._transmit(barrier=barrier)
-        sent = self._barrier if barrier else self._command
-        assert sent is not None
-        self._emit(Transmit(data, sent, barrier))
-
     def _emit(self, event: Event) -> None:
         self._events.append(event)
+
+
+def _reply_letter(line: str) -> str | None:
+    """The echo letter of a reply-shaped line (`h,1,2`, `d`), or None."""
+    head = line.split(",", 1)[0]
+    return head if len(head) == 1 and "a" <= head <= "y" else None
 
 
 def _raw(item: str | FramingError) -> Line | None:
