@@ -369,8 +369,8 @@ class KheperaII:
                     if done is not None:
                         return done
             except BaseException:
-                # A failure, an interrupt or a raising event handler: the exchange is over either
-                # way, and the next one resyncs before it sends (its reply may still come).
+                # An interrupt or a raising event handler: the exchange is over; its write stays
+                # outstanding in the link, so a late reply to it is never taken for another's.
                 self._link.abandon()
                 raise
 
@@ -413,7 +413,7 @@ class KheperaII:
     def _transmit(self, data: bytes, *, barrier: bool) -> None:
         """Write what the link asks for and arm its reply deadline; tell the link if the port failed."""
         if not data:
-            return  # the link drains or resyncs first; its bytes come as a Transmit event
+            return  # the link drains or sends a barrier first; the command comes as a Transmit event
         now = self._clock.now()
         if not barrier:
             self._t_sent = now

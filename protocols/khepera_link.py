@@ -311,9 +311,12 @@ class KheperaLink:
 
     def abandon(self) -> None:
         """The caller stopped waiting half-way (an interrupt): the exchange ends, its writes outstanding."""
+        if self._state is LinkState.IDLE:
+            return
         self._state = LinkState.IDLE
         self._flushing_reset = False
-        self._events.clear()
+        # Its pending events go with it, but a reset seen must still reach the caller.
+        self._events = deque(e for e in self._events if isinstance(e, ResetSeen))
 
     def next_event(self) -> Event | _NeedData:
         return self._events.popleft() if self._events else NEED_DATA

@@ -257,13 +257,21 @@ def test_banner_on_open_is_flushed(peer_factory) -> None:
         assert robot.read_encoders()[1:3] == (7, -5)
 
 
-def test_out_of_step_reply_is_resynchronised(peer_factory) -> None:
-    stale = [True]
+@pytest.mark.parametrize(
+    ("first_reply", "counter"),
+    [(b"d\r\n", "out_of_step"), (b"h,1\xb7,2\r\n", "garbled")],  # a stray d; a garbled h
+)
+def test_a_bad_reply_is_recovered_counted_and_reported(
+    peer_factory, first_reply: bytes, counter: str
+) -> None:
+    # Which line is accepted when is the state machine's (tests/test_protocol_khepera_link.py);
+    # here: the driver carries its decisions out on a real port, and counts and reports them.
+    bad = [True]
 
     def h(line: str) -> object:
-        if stale[0]:
-            stale[0] = False
-            return b"d\r\n"  # the answer to an earlier D, late
+        if bad[0]:
+            bad[0] = False
+            return first_reply
         return "default"
 
     peer = peer_factory(robot_like({"H": h}))
@@ -271,55 +279,60 @@ def test_out_of_step_reply_is_resynchronised(peer_factory) -> None:
     with KheperaII(peer.path, on_link_event=lambda k, d: events.append((k, d)), **FAST) as robot:
         reading = robot.read_encoders()
     assert (reading.left, reading.right) == (7, -5)
-    assert robot.stats.out_of_step == 1 and robot.stats.retries == 1
-    assert events[0][0] == "out_of_step"
-    # After the mismatch: a barrier B, then the resend.
+    assert getattr(robot.stats, counter) == 1
+    assert (robot.stats.retries, robot.stats.resyncs, robot.stats.failures) == (1, 1, 0)
+    assert [k for k, _ in events] == [counter, "resync"]
+    # After the bad line and a quiet line: a barrier B, then the resend.
     assert peer.lines[1:] == ["H", "B", "H", "D,0,0"]
 
 
-def test_a_late_reply_is_never_taken_for_the_answer_to_its_resend(peer_factory) -> None:
-    calls = itertools.count(1)
+def test_a_noise_line_before_every_reply_still_connects_and_reads_right(peer_factory) -> None:
+    answer = robot_like()
 
-    def h(line: str) -> object:
-        n = next(calls)
-        if n == 1:
-            return [(0.15, b"h,111,111\r\n")]  # 3 timeouts late; the robot was busy
-        return f"h,{n}00,{n}00\r\n".encode()
+    def noisy(line: str) -> bytes:
+        reply = answer(line)
+        assert isinstance(reply, bytes)
+        return b"\xf3\x9a~\x81\r\n" + reply  # line noise just before every answer
 
-    peer = peer_factory(robot_like({"H": h}))
-    with KheperaII(peer.path, **{**FAST, "retries": 3}) as robot:
-        reading = robot.read_encoders()
-        follow = robot.read_encoders()
-    # The reply accepted is the one to the last H sent, and the next exchange is in step.
-    last_h = sum(1 for line in peer.lines if line == "H") - 1  # minus the follow-up
-    assert (reading.left, reading.right) == (last_h * 100, last_h * 100)
-    assert follow.left == (last_h + 1) * 100
-    assert robot.stats.timeouts >= 1
-
-
-def test_stray_line_between_commands_is_discarded(peer_factory) -> None:
-    peer = peer_factory()
+    peer = peer_factory(noisy)
     with KheperaII(peer.path, **FAST) as robot:
-        peer.send_later(0.0, b"h,999,999\r\n")  # unsolicited: a duplicate from the line
-        time.sleep(0.05)
-        reading = robot.read_encoders()
-    assert (reading.left, reading.right) == (7, -5)
-    assert robot.stats.stray == 1
+        assert robot.firmware is not None and robot.firmware.bios == "5.01"
+        readings = [robot.read_encoders() for _ in range(3)]
+        robot.set_speed(3, 3)
+    assert [(r.left, r.right) for r in readings] == [(7, -5), (14, -10), (21, -15)]
+    assert robot.stats.garbled == 6 and robot.stats.retries == 0 and robot.stats.failures == 0
+    assert peer.lines == ["B", "H", "H", "H", "D,3,3", "D,0,0"]  # every command answered once
 
 
-def test_garbled_reply_is_retried(peer_factory) -> None:
-    noisy = [True]
+def test_a_link_event_handler_that_raises_leaves_the_driver_usable(peer_factory) -> None:
+    answer = robot_like()
+    held: list[bytes] = []
 
-    def h(line: str) -> object:
-        if noisy[0]:
-            noisy[0] = False
-            return b"h,1\xb7,2\r\n"
-        return "default"
+    def late(line: str) -> bytes:
+        if line == "H" and len(peer.lines) == 2:
+            held.append(b"h,5,5\r\n")
+            return b"\xff\r\n"  # noise; the answer to this H comes late, just before the next
+        out = answer(line)
+        assert isinstance(out, bytes)
+        stale = held.pop() if held else b""
+        return stale + out
 
-    peer = peer_factory(robot_like({"H": h}))
-    with KheperaII(peer.path, **FAST) as robot:
-        assert robot.read_encoders()[1:3] == (7, -5)
-    assert robot.stats.garbled == 1
+    seen: list[str] = []
+
+    def handler(kind: str, detail: str) -> None:
+        seen.append(kind)
+        if len(seen) == 1:
+            raise KeyboardInterrupt  # Ctrl-C lands in the middle of an exchange
+
+    peer = peer_factory(late)
+    robot = KheperaII(peer.path, on_link_event=handler, **FAST)
+    with pytest.raises(KeyboardInterrupt):
+        robot.read_encoders()
+    # The abandoned H may still be answered, so the next H waits behind a barrier.
+    assert robot.read_encoders()[1:3] == (7, -5)  # not the stale h,5,5
+    robot.close()
+    assert seen == ["garbled", "resync"]
+    assert peer.lines == ["B", "H", "B", "H", "D,0,0"]
 
 
 def test_reset_mid_run_is_reported_and_counts_restart(peer_factory) -> None:
