@@ -569,10 +569,11 @@ class KheperaII:
                 "the mode switch selects the serial-protocol mode and that the firmware supports it"
             )
         if failed.reason is FaultKind.TIMEOUT:
+            heard = "" if failed.heard is None else f"; the last line received was {failed.heard!r}"
             return RobotTimeout(
                 f"{where} did not answer {command.text()!r} ({tries} tries, {self._reply_timeout:g} s "
-                "each): check that the robot is switched on and charged, that the cable is plugged "
-                f"in, and that the mode switch selects the serial protocol at {self.baud} baud"
+                f"each{heard}): check that the robot is switched on and charged, that the cable is "
+                f"plugged in, and that the mode switch selects the serial protocol at {self.baud} baud"
             )
         return RobotGarbled(
             f"{where} sent unreadable or out-of-step replies to {command.text()!r} ({tries} tries, "

@@ -169,12 +169,18 @@ class Retry:
 
 @dataclass(frozen=True)
 class ExchangeFailed:
-    """The exchange gave up. `reason` is TIMEOUT, GARBLED, REJECTED or RESET; `last_line` the evidence."""
+    """The exchange gave up. `reason` is TIMEOUT, GARBLED, REJECTED or RESET; `last_line` the evidence.
+
+    `heard`: the last line received during the exchange, whatever it was (a
+    drained one too), for the operator's message: a silent robot and a port that
+    says it is busy both end in TIMEOUT.
+    """
 
     command: Command
     reason: FaultKind
     tries: int
     last_line: Line | None
+    heard: Line | None = None
 
 
 Event = ReplyReceived | Transmit | AwaitQuiet | LinkFault | ResetSeen | Retry | ExchangeFailed
@@ -206,6 +212,7 @@ class KheperaLink:
         self._command: Command | None = None
         self._banner_expected = False
         self._failures: list[tuple[FaultKind, Line | None]] = []
+        self._heard: Line | None = None
         self._noise: tuple[FaultKind, Line | None] = (FaultKind.GARBLED, None)
         self._then = _Then.PROCEED
         # Writes not yet answered, oldest first: (write number, reply letter expected).
@@ -248,6 +255,7 @@ class KheperaLink:
         self._command = command
         self._banner_expected = banner_expected
         self._failures = []
+        self._heard = None
         if self._pending_reset:
             self._pending_reset = False
             if not banner_expected:
@@ -324,6 +332,8 @@ class KheperaLink:
     # ------------------------------------------------------------------ lines
 
     def _on_line(self, item: str | FramingError) -> None:
+        if self._state is not LinkState.IDLE:
+            self._heard = _raw(item)
         if isinstance(item, str) and is_banner(item):
             self._on_banner(item)
             return
@@ -430,7 +440,7 @@ class KheperaLink:
 
     def _give_up(self, reason: FaultKind, evidence: Line | None) -> None:
         self._state = LinkState.IDLE
-        self._emit(ExchangeFailed(self._current(), reason, len(self._failures), evidence))
+        self._emit(ExchangeFailed(self._current(), reason, len(self._failures), evidence, self._heard))
 
     def _choose_barrier(self) -> Command:
         """A barrier whose reply letter is not outstanding, so that its answer can only be its own.

@@ -288,6 +288,22 @@ def test_silence_gives_up_after_the_retries_with_a_barrier_before_each() -> None
     assert link.state is LinkState.IDLE
 
 
+def test_a_failed_exchange_says_what_was_last_heard() -> None:
+    link = opened(retries=0)
+    link.send(ReadCounters())
+    link.timeout()
+    assert events(link)[-1] == ExchangeFailed(ReadCounters(), FaultKind.TIMEOUT, 1, None, None)
+    link.send(SetSpeed(0, 0))
+    link.receive_data(b"Port already in use\r\n")  # what ser2net says when taken, say
+    link.timeout()
+    failed = events(link)[-1]
+    assert isinstance(failed, ExchangeFailed) and failed.heard == "Port already in use"
+    link.send(SetSpeed(0, 0))
+    link.timeout()
+    (last,) = [e for e in events(link) if isinstance(e, ExchangeFailed)]
+    assert last.heard is None  # each exchange tells its own
+
+
 @pytest.mark.parametrize(
     ("answer", "reason", "evidence"),
     [
@@ -318,7 +334,7 @@ def test_the_verdict_names_what_went_wrong(answer: bytes, reason: FaultKind, evi
     assert faults == [reason] * 3
     # A reply to no command sent is out of step; giving up, it reads as "unreadable or out of step".
     verdict = FaultKind.GARBLED if reason is FaultKind.OUT_OF_STEP else reason
-    assert failed == ExchangeFailed(ReadCounters(), verdict, 3, evidence)
+    assert failed == ExchangeFailed(ReadCounters(), verdict, 3, evidence, heard=evidence)
 
 
 def test_an_abandoned_exchange_leaves_its_write_outstanding() -> None:
@@ -379,8 +395,9 @@ def test_banner_while_awaiting_the_barrier_is_a_reset_too() -> None:
     link.receive_data(BANNER)
     assert kinds(events(link)) == ["ResetSeen", "AwaitQuiet"]
     link.timeout()
+    banner = "ROM of minirobot KHEPERA II version 5.01"
     assert events(link)[-1] == ExchangeFailed(
-        ReadCounters(), FaultKind.RESET, 2, "ROM of minirobot KHEPERA II version 5.01"
+        ReadCounters(), FaultKind.RESET, 2, banner, heard="K-Team S.A., serial protocol ready"
     )
 
 

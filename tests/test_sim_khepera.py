@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import os
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -20,9 +21,9 @@ import pytest
 
 from drivers.clock import SimulatedClock
 from drivers.khepera import KheperaII
-from drivers.robot import RobotGarbled, RobotReset
+from drivers.robot import RobotGarbled, RobotReset, RobotTimeout
 from drivers.sim.khepera import Fault, LinkModel, SimulatedKhepera
-from drivers.sim.khepera_servers import PtyServer, TcpServer
+from drivers.sim.khepera_servers import BUSY_LINE, PtyServer, TcpServer
 from drivers.sim.protocol_sim import attach, detach
 from drivers.sim.world import World, WorldParams
 from labtool import cli
@@ -199,6 +200,61 @@ def test_tcp_transport_and_reconnect() -> None:
         assert k.stats.reconnects == 1
 
 
+def _read_until_closed(sock: socket.socket, limit: float = 3.0) -> bytes:
+    """Everything the server sends until it closes its end (a reset would raise here)."""
+    sock.settimeout(limit)
+    data = b""
+    while chunk := sock.recv(4096):
+        data += chunk
+    return data
+
+
+def test_tcp_second_client_is_told_the_robot_is_busy_and_the_first_keeps_it() -> None:
+    robot = SimulatedKhepera(seed=3)
+    with TcpServer(robot) as server, KheperaII(server.url, **FAST) as k:
+        with socket.create_connection((server.host, server.port), timeout=3.0) as second:
+            second.sendall(b"D,50,50\n")  # a client that talks at once is not reset either
+            assert _read_until_closed(second) == BUSY_LINE
+        # A second driver is told why it got no answer.
+        with pytest.raises(RobotTimeout, match="last line received was 'busy: another client"):
+            KheperaII(server.url, **FAST)
+        assert "Khepera II" in k.version()  # the first client never noticed
+        k.set_speed(3, 3)
+    assert "D,50,50" not in robot.received()  # the refused client's command never reached the robot
+    assert robot.received()[-2:] == ["D,3,3", "D,0,0"]
+
+
+def test_tcp_replies_queued_for_a_client_that_left_never_reach_the_next() -> None:
+    robot = SimulatedKhepera(seed=3, link=LinkModel(latency=0.0, jitter=0.0))
+    with TcpServer(robot) as server:
+        robot.inject(Fault.STALL, duration=0.3)  # the robot is busy when the first client leaves
+        with socket.create_connection((server.host, server.port), timeout=3.0) as first:
+            first.sendall(b"D,10,10\nH\n")
+            for _ in range(300):  # until the robot has both lines (bounded: 3 s)
+                if len(robot.received()) == 2:
+                    break
+                time.sleep(0.01)
+        with socket.create_connection((server.host, server.port), timeout=3.0) as second:
+            second.sendall(b"B\n")
+            second.settimeout(3.0)
+            data = b""
+            while b"\n" not in data and (chunk := second.recv(4096)):
+                data += chunk
+    # The first client's answers (d, then h,...) would come first: the robot answers in order.
+    assert data == b"b,5.01,5.00\r\n"
+    d, h, b = robot.log
+    assert (d.line, h.line, b.line) == ("D,10,10", "H", "B")
+    # Its commands took effect (the stop a leaving client sent must still stop the robot) ...
+    assert d.t_processed is not None and h.t_processed is not None
+    # ... and their replies went nowhere.
+    assert d.reply is None and h.reply is None and b.reply == b"b,5.01,5.00\r\n"
+
+
+def test_tcp_server_refuses_a_port_out_of_range() -> None:
+    with pytest.raises(ValueError, match="0 to 65535"):
+        TcpServer(SimulatedKhepera(seed=1), port=99999)
+
+
 # ----------------------------------------------------------------------------- in-process, fast
 
 
@@ -330,6 +386,10 @@ def test_mock_robot_command_prints_where_to_connect_and_stops_on_sigterm(where: 
         with KheperaII(target, **FAST) as k:
             assert "Khepera II" in k.version()
             k.set_speed(5, 5)
+            if where[0] == "--tcp":
+                host, port = target.removeprefix("socket://").split(":")
+                with socket.create_connection((host, int(port)), timeout=3.0) as second:
+                    assert _read_until_closed(second) == BUSY_LINE
     finally:
         proc.send_signal(signal.SIGTERM)
         _, err = proc.communicate(timeout=10)
@@ -341,6 +401,24 @@ def test_mock_robot_rejects_bad_options(capsys) -> None:
     assert cli.main(["mock-robot", "--baud", "1234"]) == 2
     assert "9600" in capsys.readouterr().err
     assert cli.main(["mock-robot", "--fault-rate", "2"]) == 2
+
+
+@pytest.mark.parametrize("port", ["99999", "65536", "-1", "abc", "8O80", "", "٣"])
+def test_mock_robot_refuses_a_bad_tcp_port_in_one_sentence(capsys, port: str) -> None:
+    assert cli.main(["mock-robot", "--tcp", port]) == 2
+    err = capsys.readouterr().err
+    assert err == f"labtool: --tcp {port}: give a port number from 0 to 65535 (0: any free port)\n"
+
+
+def test_mock_robot_refuses_a_port_in_use_in_one_sentence(capsys) -> None:
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen(1)
+        port = taken.getsockname()[1]
+        assert cli.main(["mock-robot", "--tcp", str(port)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"labtool: --tcp {port}: port {port} on 127.0.0.1 is in use")
+    assert "choose another port" in err and len(err.splitlines()) == 1
 
 
 def test_ports_check_reports_the_robot_and_maps_failures_to_exit_3(capsys) -> None:

@@ -156,6 +156,7 @@ class _Pending:
     record: CommandRecord
     fault: Fault | None
     duration: float
+    orphan: bool = False  # the host that sent it left: the command takes effect, its reply goes nowhere
 
 
 @dataclass
@@ -288,6 +289,19 @@ class SimulatedKhepera:
             self._framer.reset()
             return self._generation
 
+    def disconnect(self) -> None:
+        """The host end detached (a TCP client left): replies on their way to it are dropped.
+
+        Commands it sent that are still being processed take effect -- a stop sent
+        just before leaving still stops the robot -- but their replies go nowhere,
+        so the next host to connect never reads an answer to someone else's command.
+        """
+        with self._lock:
+            self._outbox.clear()
+            self._framer.reset()
+            for pending in self._pending:
+                pending.orphan = True
+
     def receive(self, data: bytes, t: float, baud: int | None = None) -> None:
         """Bytes from the host reached the robot's end of the cable at `t`.
 
@@ -396,7 +410,7 @@ class SimulatedKhepera:
         if p.fault is Fault.GARBLE_COMMAND:
             line = self._garble_command(line)
         reply = self._firmware(line, t)
-        if reply is None:
+        if reply is None or p.orphan:
             return
         if p.fault is Fault.DROP:
             return

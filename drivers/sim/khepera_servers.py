@@ -34,6 +34,10 @@ from typing import Self
 from drivers.sim.khepera import LinkDown, SimulatedKhepera
 
 _TICK = 0.05  # s: longest sleep of the server loop when nothing is due
+# What a second TCP client reads before it is closed: one cable, one host.
+# (Not naming the robot: a line with the word KHEPERA reads as the reset banner.)
+BUSY_LINE = b"busy: another client is connected to this simulated robot; try again once it has left\r\n"
+_REFUSED_LINGER = 2.0  # s a refused client has to read the busy line and close its end
 
 _BAUD_CONSTANTS = {
     getattr(termios, f"B{rate}"): rate
@@ -205,14 +209,23 @@ class PtyServer(_Server):
 
 
 class TcpServer(_Server):
-    """The robot on 127.0.0.1:port (port 0: any free port); one client at a time."""
+    """The robot on 127.0.0.1:port (port 0: any free port); one client at a time.
+
+    A second client, while one is connected, reads `BUSY_LINE` and is closed (it
+    is not reset: its end is shut down only after the line, and closed once the
+    client closes or after `_REFUSED_LINGER`). When a client leaves, replies
+    still on their way to it are dropped: the next client never reads them.
+    """
 
     def __init__(self, robot: SimulatedKhepera, port: int = 0, host: str = "127.0.0.1") -> None:
+        if not 0 <= port <= 65535:
+            raise ValueError(f"a TCP port is from 0 to 65535, got {port}")
         super().__init__(robot)
         self.host = host
         self.port = port
         self._listener: socket.socket | None = None
         self._client: socket.socket | None = None
+        self._refused: dict[socket.socket, float] = {}  # refused clients, until when they may linger
         self._generation = 0
 
     @property
@@ -224,10 +237,14 @@ class TcpServer(_Server):
 
     def _listen(self) -> None:
         s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        s.bind((self.host, self.port))
-        s.listen(1)
-        s.setblocking(False)
+        try:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            s.bind((self.host, self.port))
+            s.listen(1)
+            s.setblocking(False)
+        except OSError:
+            s.close()
+            raise
         self.port = s.getsockname()[1]
         self._listener = s
 
@@ -236,30 +253,74 @@ class TcpServer(_Server):
             with contextlib.suppress(OSError):
                 self._client.close()
             self._client = None
+            self.robot.disconnect()  # what was on its way to this client is not the next one's
 
     def _teardown(self) -> None:
         self._drop_client()
+        for conn in list(self._refused):
+            self._close_refused(conn)
         if self._listener is not None:
             with contextlib.suppress(OSError):
                 self._listener.close()
             self._listener = None
 
     def _fds(self) -> list[int]:
-        fds = []
+        # The client first: a client that left is dropped before a new one is accepted.
+        fds = [] if self._client is None else [self._client.fileno()]
+        fds += [conn.fileno() for conn in self._refused]
         if self._listener is not None:
             fds.append(self._listener.fileno())
-        if self._client is not None:
-            fds.append(self._client.fileno())
         return fds
 
+    def _client_left(self) -> bool:
+        """Whether the client has closed its end (checked before refusing a new one as busy)."""
+        assert self._client is not None
+        try:
+            return self._client.recv(1, socket.MSG_PEEK) == b""
+        except (BlockingIOError, InterruptedError):
+            return False
+        except OSError:
+            return True
+
+    def _refuse(self, conn: socket.socket) -> None:
+        """Tell a second client that the robot is taken, then close without resetting it."""
+        try:
+            conn.setblocking(False)
+            conn.send(BUSY_LINE)  # a fresh socket's buffer takes one short line at once
+            conn.shutdown(socket.SHUT_WR)
+        except OSError:
+            conn.close()
+            return
+        # Closing now, with bytes from the client unread, would send a reset that can destroy
+        # the line before it is read: wait for the client to close its end (or the linger time).
+        self._refused[conn] = self.robot.clock.now() + _REFUSED_LINGER
+
+    def _close_refused(self, conn: socket.socket) -> None:
+        self._refused.pop(conn, None)
+        with contextlib.suppress(OSError):
+            conn.close()
+
     def _on_readable(self, fd: int) -> None:
+        refused = next((c for c in self._refused if c.fileno() == fd), None)
+        if refused is not None:
+            try:
+                data = refused.recv(4096)  # whatever it sends is discarded
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                data = b""
+            if not data:
+                self._close_refused(refused)
+            return
         if self._listener is not None and fd == self._listener.fileno():
             try:
                 conn, _ = self._listener.accept()
             except (BlockingIOError, InterruptedError):
                 return
+            if self._client is not None and self._client_left():
+                self._drop_client()
             if self._client is not None:
-                conn.close()  # one cable, one host
+                self._refuse(conn)  # one cable, one host
                 return
             try:
                 self._generation = self.robot.connect()
@@ -290,6 +351,10 @@ class TcpServer(_Server):
 
     def _tend_link(self) -> None:
         robot = self.robot
+        now = robot.clock.now()
+        for conn, until in list(self._refused.items()):
+            if now >= until:
+                self._close_refused(conn)
         if robot.generation != self._generation and self._client is not None:
             self._drop_client()
         down = robot.clock.now() < robot.down_until

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import errno
 import signal
 import sys
 from collections.abc import Iterator
@@ -24,6 +25,8 @@ from labtool.errors import BadInput, RobotFailure
 from labtool.kinematics.params import Params
 from protocols.khepera import BAUD_RATES
 
+MAX_TCP_PORT = 65535
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -34,7 +37,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     where = p.add_mutually_exclusive_group()
     where.add_argument("--pty", action="store_true", help="on a pseudo-terminal (the default)")
-    where.add_argument("--tcp", type=int, metavar="PORT", help="on 127.0.0.1:PORT (0: any free port)")
+    # A string, checked in run(): a bad port gets one sentence and exit 2, not argparse's usage.
+    where.add_argument("--tcp", metavar="PORT", help="on 127.0.0.1:PORT (0: any free port)")
     p.add_argument(
         "--link",
         type=Path,
@@ -103,19 +107,41 @@ def build_robot(args: argparse.Namespace) -> SimulatedKhepera:
     )
 
 
-def run(args: argparse.Namespace) -> int:
-    robot = build_robot(args)
-    if args.link is not None and args.tcp is not None:
-        raise BadInput("--link names a device path: use it with --pty")
+def tcp_port(text: str) -> int:
+    """`--tcp PORT`: a TCP port number, 0 for any free one."""
+    port = int(text) if text.isascii() and text.isdigit() else -1
+    if not 0 <= port <= MAX_TCP_PORT:
+        raise BadInput(f"--tcp {text}: give a port number from 0 to {MAX_TCP_PORT} (0: any free port)")
+    return port
+
+
+def _start(server: PtyServer | TcpServer, args: argparse.Namespace) -> None:
     try:
-        server: PtyServer | TcpServer = (
-            TcpServer(robot, port=args.tcp) if args.tcp is not None else PtyServer(robot, link_path=args.link)
-        )
         server.start()
     except OSError as exc:
-        where = f"127.0.0.1:{args.tcp}" if args.tcp is not None else "a pseudo-terminal"
-        raise RobotFailure(f"cannot serve the simulated robot on {where} ({exc}): choose another port "
-                           "or check that /dev/pts is available") from None
+        server.stop()  # releases what the server had made (its wake-up pipe)
+        if isinstance(server, PtyServer):
+            raise RobotFailure(f"cannot serve the simulated robot on a pseudo-terminal ({exc}): "
+                               "check that /dev/pts is available") from None
+        if exc.errno == errno.EADDRINUSE:
+            why = "is in use by another program (or another mock-robot)"
+        elif exc.errno in (errno.EACCES, errno.EPERM):
+            why = "needs privileges (ports below 1024 do)"
+        else:
+            why = f"cannot be listened on ({exc.strerror or exc})"
+        raise BadInput(f"--tcp {args.tcp}: port {server.port} on 127.0.0.1 {why}: choose another port, "
+                       "or 0 for any free one") from None
+
+
+def run(args: argparse.Namespace) -> int:
+    port = tcp_port(args.tcp) if args.tcp is not None else None
+    robot = build_robot(args)
+    if args.link is not None and port is not None:
+        raise BadInput("--link names a device path: use it with --pty")
+    server: PtyServer | TcpServer = (
+        TcpServer(robot, port=port) if port is not None else PtyServer(robot, link_path=args.link)
+    )
+    _start(server, args)
     where = server.url if isinstance(server, TcpServer) else server.path
     print(where, flush=True)
     print(
