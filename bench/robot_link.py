@@ -118,6 +118,7 @@ def run(
         "mixups": mixups,
         "faults": dict(faults),
         "retries": stats.retries,
+        "resyncs": stats.resyncs,
         "timeouts": stats.timeouts,
         "garbled": stats.garbled,
         "rejected": stats.rejected,
@@ -173,7 +174,8 @@ def main() -> int:
             f"{label}: faults injected {total} {faults or ''}; driver saw timeouts {r['timeouts']}, "
             f"garbled {r['garbled']}, rejected {r['rejected']}, out of step {r['out_of_step']}, "
             f"reconnects {r['reconnects']}, resets {r['resets']}; "
-            f"retries {r['retries']}; reported errors {r['failed']} {r['errors'] or ''}; "
+            f"retries {r['retries']}, barriers {r['resyncs']}; "
+            f"reported errors {r['failed']} {r['errors'] or ''}; "
             f"wall {r['wall_s']:.1f} s"
         )
     ok = all(r["mixups"] == 0 for _, r in rows) and rows[0][1]["failed"] == 0
