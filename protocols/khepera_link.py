@@ -107,7 +107,7 @@ class LinkState(StrEnum):
 class FaultKind(StrEnum):
     TIMEOUT = "timeout"  # no reply (or no barrier reply) before the deadline
     GARBLED = "garbled"  # a line that is not a reply: noise, wrong baud rate, over-long, malformed
-    OUT_OF_STEP = "out_of_step"  # a well-formed reply to another command
+    OUT_OF_STEP = "out_of_step"  # a well-formed reply to another command (a late one, or to none sent)
     REJECTED = "rejected"  # `Command not found` or `z,...`
     STRAY = "stray"  # a line that arrived between exchanges
     LOST = "lost"  # the transport was reopened during the exchange
@@ -160,7 +160,7 @@ class ResetSeen:
 
 @dataclass(frozen=True)
 class Retry:
-    """Try `attempt` of `command` failed for `reason`; the command will be sent again (after a drain)."""
+    """A try of `command` failed for `reason`; try number `attempt` follows (after a drain)."""
 
     command: Command
     attempt: int
