@@ -323,14 +323,16 @@ def test_link_faults_are_recorded_one_by_one_with_totals_in_the_summary(tmp_path
     stats = lab.rig.robot.stats
     reported = stats.timeouts + stats.garbled + stats.out_of_step + stats.rejected + stats.stray
     reported += stats.reconnects + stats.resets
-    assert len(link) >= 5 and len(link) == reported
+    faults = [e for e in link if e["event"] != "resync"]
+    assert len(faults) >= 5 and len(faults) == reported
+    assert len(link) - len(faults) == stats.resyncs  # each barrier sent is recorded too
     assert {e["event"] for e in link} <= {
-        "timeout", "garbled", "out_of_step", "rejected", "stray", "reconnect", "reset"
+        "timeout", "garbled", "out_of_step", "rejected", "stray", "reconnect", "reset", "resync"
     }  # fmt: skip
     assert all(e["detail"] for e in link)
     assert all(0.0 <= e["t"] <= data.phases[-1].t1 + 1.0 for e in link)
     summary = data.manifest["summary"]["link"]
-    assert summary == {"faults": len(link), "retries": stats.retries, "resyncs": stats.retries}
+    assert summary == {"faults": len(faults), "retries": stats.retries, "resyncs": stats.resyncs}
     assert stats.retries > 0
     # A replay gives them back as the events they were.
     from labtool.session.playback import session_events

@@ -411,7 +411,8 @@ class Experiment:
         if self._link is None:
             return
         for t, kind, detail in self._link.drain():
-            self._counts.link += 1
+            if kind != "resync":  # a barrier sent is the recovery, not a fault
+                self._counts.link += 1
             emit(LinkEvent(max(0.0, t - self._t_start), kind, detail))
 
     # -- camera
@@ -508,8 +509,8 @@ class Experiment:
         return None
 
     def _summary(self) -> dict[str, Any]:
-        """The run's totals for the manifest. The Khepera driver resynchronises the line (a drain and
-        a barrier) before every resend, so its resyncs are its retries unless it counts them apart."""
+        """The run's totals for the manifest: faults met, commands resent, barriers sent (a driver
+        that does not count its barriers apart resynchronises before every resend)."""
         stats = getattr(self.robot, "stats", None)
         retries = int(getattr(stats, "retries", 0))
         resyncs = int(getattr(stats, "resyncs", retries))
