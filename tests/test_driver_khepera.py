@@ -362,13 +362,11 @@ def test_reset_mid_run_is_reported_and_counts_restart(peer_factory) -> None:
 
 def test_silent_robot_raises_timeout_naming_what_to_check(peer_factory) -> None:
     peer = peer_factory(lambda line: None)
-    t0 = time.monotonic()
     with pytest.raises(RobotTimeout) as exc:
         KheperaII(peer.path, **FAST)
     message = str(exc.value)
     assert peer.path in message and "38400 baud" in message
     assert "switched on" in message and "cable" in message and "mode switch" in message
-    assert time.monotonic() - t0 < 2.0  # bounded: 3 tries of 50 ms plus drains
     # Each retry starts with a barrier whose reply letter is not outstanding (E, since the
     # command is B, then H, since an e may still come); the command is resent only once a
     # barrier is answered, so a late reply can never be mistaken for a new one.

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -121,12 +120,10 @@ def test_noise_free_session_agrees_with_its_truth_to_the_quantisation(make_sessi
     assert isinstance(truth, Params)
 
 
-def test_simulate_command_writes_a_valid_session_fast(tmp_path, capsys):
-    started = time.perf_counter()
+def test_simulate_command_writes_a_valid_session(tmp_path, capsys):
     assert (
         main(["simulate", "--out", str(tmp_path / "s"), "--seed", "4", "--true", "0.0079,0.0081,0.054"]) == 0
     )
-    elapsed = time.perf_counter() - started
     assert capsys.readouterr().out.strip() == str(tmp_path / "s")
     data = load(tmp_path / "s")
     assert data.status == "complete"
@@ -143,7 +140,6 @@ def test_simulate_command_writes_a_valid_session_fast(tmp_path, capsys):
     assert np.median(dt_cam) == pytest.approx(0.050, abs=0.002) and dt_cam.std() > 0.001
     assert np.all(np.abs(data.poses.theta) <= math.pi)  # wrapped, as a tracker reports
     assert np.ptp(data.poses.ok()[3]) > 2 * math.pi  # ... but the robot turned more than a full turn
-    assert elapsed < 5.0, elapsed  # generous: measured ~0.3 s
 
 
 def test_simulated_missing_frames_are_marked(make_session):

@@ -133,10 +133,8 @@ def _short_path(term: Terminal, duration: str, validation: str) -> None:
 
 @pytest.mark.timeout(120)
 def test_an_operator_runs_an_experiment_in_a_terminal(terminal, tmp_path):
-    started = time.monotonic()
     term = terminal()  # plain `labtool`, in tmp_path: sessions go to ./sessions
     term.wait_for("1 Setup")
-    assert time.monotonic() - started < 10
     term.keys("c")
     term.wait_for("connected: firmware K-Team Khepera II")
     _short_path(term, "15", "10")

@@ -32,10 +32,9 @@ from labtool.errors import BadInput, device_errors
 from labtool.kinematics.params import Params
 from labtool.kinematics.profiles import RobotProfile
 from labtool.planning.arena import Arena
+from labtool.simulation.core import DEFAULT_TRUE
 from labtool.vision.camera_model import CameraModel
 from labtool.vision.tracker import MarkerGeometry, Tracker
-
-DEFAULT_TRUE = Params(0.00795, 0.00803, 0.0542)
 
 
 @dataclass

@@ -15,25 +15,14 @@ from pathlib import Path
 
 from labtool.capture.recording import DEFAULT_ROOT
 from labtool.errors import BadInput
+from labtool.planning.choice import DEMO_PLAN
 from labtool.session.format import make_session_id
 
-# The demo experiment, shared by the app's --demo defaults and the headless fallback.
+# The demo experiment (labtool.planning.choice.DEMO_PLAN) on the simulated lab, as `labtool run` options.
 DEMO_RUN = (
-    "--robot",
-    "mock",
-    "--camera",
-    "sim",
-    "--fast",
-    "--path",
-    "generic",
-    "--duration",
-    "60",
-    "--validation",
-    "30",
-    "--image-size",
-    "640x480",
-    "--seed",
-    "0",
+    *("--robot", "mock", "--camera", "sim", "--fast", "--image-size", "640x480"),
+    *("--path", DEMO_PLAN.kind, "--duration", f"{DEMO_PLAN.duration:g}"),
+    *("--validation", f"{DEMO_PLAN.validation:g}", "--seed", str(DEMO_PLAN.seed)),
 )
 
 

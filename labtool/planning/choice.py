@@ -154,6 +154,11 @@ class PathPlan:
         }
 
 
+
+# The `make demo` experiment: the app's --demo path and the headless demo run both start from it.
+DEMO_PLAN = PathPlan(kind="generic", duration=60.0, validation=30.0, seed=0)
+
+
 def phase_plans(
     profile: RobotProfile,
     *,

@@ -33,6 +33,7 @@ from textual.screen import Screen
 from labtool.capture.recording import DEFAULT_ROOT
 from labtool.errors import LabtoolError
 from labtool.kinematics.profiles import RobotProfile, load_profile
+from labtool.planning.choice import DEMO_PLAN
 from labtool.session.reader import load
 from labtool.session.writer import write_results
 from labtool.tui.choices import PathChoice
@@ -79,7 +80,7 @@ WARM_UP = (
 
 SHUTDOWN_TIMEOUT = 20.0  # s to let the engine stop the robot and finalise before the app gives up waiting
 EXIT_GRACE = 1.0  # s for Textual to restore the terminal after a signal, before the process just ends
-DEMO_PATH = PathChoice(duration=60.0, validation=30.0)  # the `make demo` experiment (labtool.commands.tui)
+DEMO_PATH: PathChoice = DEMO_PLAN  # the `make demo` experiment, as the headless demo runs it
 
 
 class LabtoolApp(App[int]):
