@@ -42,10 +42,14 @@ class SessionError(BadInput):
     """A session folder that does not follow docs/session-format.md."""
 
 
-class SessionWriteError(LabtoolError):
-    """Recording could not continue (disk full, folder removed); the data already written is kept."""
+class WriteFailed(LabtoolError):
+    """A file could not be written (disk full, no permission, folder gone); nothing else was touched."""
 
     exit_code = 2
+
+
+class SessionWriteError(WriteFailed):
+    """Recording could not continue (disk full, folder removed); the data already written is kept."""
 
 
 class RobotFailure(LabtoolError):

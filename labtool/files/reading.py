@@ -1,0 +1,103 @@
+"""Reading a file someone handed us: a regular file, within a size, optionally inside a folder.
+
+The file is opened without blocking (a FIFO opens at once and is then refused), checked with
+fstat on the open descriptor (so what is checked is what is read), and never read past its
+limit. Inside a session folder a symbolic link is refused outright, wherever it points: the
+folder must hold its data, not point at someone else's.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import os
+import stat
+from pathlib import Path
+from typing import BinaryIO
+
+from labtool.errors import BadInput
+
+MiB = 1 << 20
+
+
+def _describe(mode: int) -> str:
+    if stat.S_ISDIR(mode):
+        return "a folder"
+    if stat.S_ISFIFO(mode):
+        return "a named pipe"
+    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
+        return "a device"
+    if stat.S_ISSOCK(mode):
+        return "a socket"
+    return "not a regular file"
+
+
+def within(path: Path, folder: Path) -> bool:
+    """Whether `path`, links resolved, lies inside `folder` (links resolved too)."""
+    try:
+        return Path(os.path.realpath(path)).is_relative_to(os.path.realpath(folder))
+    except (OSError, ValueError):
+        return False
+
+
+def open_regular(
+    path: Path | str, *, limit: int, what: str = "file", inside: Path | str | None = None
+) -> BinaryIO:
+    """A binary file object on `path` once it is known to be a regular file of at most `limit` bytes.
+
+    `inside`: `path` must be in that folder and must not be a symbolic link. Raises `BadInput`
+    with one sentence naming the file and what it is instead.
+    """
+    path = Path(path)
+    flags = os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC
+    if inside is not None:
+        flags |= os.O_NOFOLLOW
+        if not within(path.parent, Path(inside)):
+            raise BadInput(f"{path}: lies outside the folder {inside}; a session keeps its files inside it")
+    try:
+        fd = os.open(path, flags)
+    except FileNotFoundError:
+        raise BadInput(f"{path}: no such {what}") from None
+    except OSError as exc:
+        if inside is not None and path.is_symlink():
+            raise BadInput(
+                f"{path}: is a symbolic link; a session folder must hold its own files, not links to others"
+            ) from None
+        if os.path.isdir(path):
+            raise BadInput(f"{path}: is a folder, not a {what}") from None
+        raise BadInput(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            raise BadInput(f"{path}: is {_describe(info.st_mode)}, not a {what}")
+        if info.st_size > limit:
+            raise BadInput(
+                f"{path}: is {info.st_size / MiB:.1f} MiB, more than the {limit / MiB:g} MiB a {what} "
+                "may hold; it is not one, or it is damaged"
+            )
+        # Blocking reads from here on: a regular file never blocks.
+        fcntl.fcntl(fd, fcntl.F_SETFL, fcntl.fcntl(fd, fcntl.F_GETFL) & ~os.O_NONBLOCK)
+        return os.fdopen(fd, "rb")
+    except BaseException:
+        os.close(fd)
+        raise
+
+
+def read_bytes(
+    path: Path | str, *, limit: int, what: str = "file", inside: Path | str | None = None
+) -> bytes:
+    with open_regular(path, limit=limit, what=what, inside=inside) as fh:
+        data = fh.read(limit + 1)
+    if len(data) > limit:  # it grew while we read
+        raise BadInput(f"{path}: is larger than the {limit / MiB:g} MiB a {what} may hold")
+    return data
+
+
+def read_text(path: Path | str, *, limit: int, what: str = "file", inside: Path | str | None = None) -> str:
+    """UTF-8 text (a byte-order mark is dropped), or one sentence saying it is not text."""
+    data = read_bytes(path, limit=limit, what=what, inside=inside)
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = data[: exc.start].count(b"\n") + 1
+        raise BadInput(f"{path}: line {line}: not UTF-8 text; is this really a {what}?") from None
+    return text.removeprefix("\ufeff")
