@@ -32,6 +32,7 @@ COMMAND_MODULES = (
     "replay",
     "validate",
     "export",
+    "import_data",
     "camera",
     "info",
     "mock_robot",

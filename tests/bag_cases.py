@@ -1,0 +1,209 @@
+"""ROS bags written with rosbags' own writers from sessions whose truth is known (tests and bench/).
+
+`session_to_bag` publishes what a ROS robot would have recorded during a simulated session: the
+wheel angles as sensor_msgs/JointState (the counts times 2 pi / ticks per revolution, as a
+driver on a 600-count encoder publishes them) or as raw ticks, and the camera's poses as one of
+the pose types (or as a /tf transform), stamped at the session's times from `BASE_NS`. The
+reader never sees labtool's own files, so the importer is checked against a bag that only
+rosbags wrote.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rosbags.rosbag1 import Writer as Writer1
+from rosbags.rosbag2 import StoragePlugin
+from rosbags.rosbag2 import Writer as Writer2
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+from labtool.session.reader import load
+
+NS = 1_000_000_000
+BASE_NS = 1_700_000_000 * NS  # 2023-11-14T22:13:20Z: the clock of the recorded robot
+LEFT, RIGHT = "left_wheel_joint", "right_wheel_joint"
+TICKS_TYPE = "labtool_test/msg/WheelTicks"
+TICKS_DEF = "std_msgs/Header header\nint32 left_ticks\nint32 right_ticks\n"
+TF_DEF = "geometry_msgs/TransformStamped[] transforms\n"
+STORAGES = ("ros1", "sqlite3", "mcap")
+POSE_KINDS = {
+    "pose": "geometry_msgs/msg/PoseStamped",
+    "pose_cov": "geometry_msgs/msg/PoseWithCovarianceStamped",
+    "transform": "geometry_msgs/msg/TransformStamped",
+    "odometry": "nav_msgs/msg/Odometry",
+    "tf": "tf2_msgs/msg/TFMessage",
+}
+
+
+def bag_path(folder: Path, storage: str, name: str = "run") -> Path:
+    return folder / (f"{name}.bag" if storage == "ros1" else name)
+
+
+class BagWriter:
+    """One bag of any storage, with the serializer and message classes of its ROS version."""
+
+    def __init__(self, path: Path, storage: str) -> None:
+        self.ros1 = storage == "ros1"
+        self.store = get_typestore(Stores.ROS1_NOETIC if self.ros1 else Stores.LATEST)
+        extra = get_types_from_msg(TICKS_DEF, TICKS_TYPE)
+        if "tf2_msgs/msg/TFMessage" not in self.store.types:
+            extra.update(get_types_from_msg(TF_DEF, "tf2_msgs/msg/TFMessage"))
+        self.store.register(extra)
+        if self.ros1:
+            self.writer: Any = Writer1(path)
+        else:
+            plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+            self.writer = Writer2(path, version=9, storage_plugin=plugin)
+        self.serialize = self.store.serialize_ros1 if self.ros1 else self.store.serialize_cdr
+        self.connections: dict[str, Any] = {}
+
+    def __enter__(self) -> BagWriter:
+        self.writer.open()
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.writer.close()
+
+    def t(self, name: str) -> Any:
+        return self.store.types[name]
+
+    def write(self, topic: str, msg: Any, receive_ns: int) -> None:
+        msgtype = msg.__msgtype__
+        if topic not in self.connections:
+            self.connections[topic] = self.writer.add_connection(topic, msgtype, typestore=self.store)
+        self.writer.write(self.connections[topic], int(receive_ns), self.serialize(msg, msgtype))
+
+    # -- message builders
+    def stamp(self, ns: int) -> Any:
+        return self.t("builtin_interfaces/msg/Time")(sec=int(ns // NS), nanosec=int(ns % NS))
+
+    def header(self, ns: int, frame: str = "") -> Any:
+        h = self.t("std_msgs/msg/Header")
+        if self.ros1:
+            return h(seq=0, stamp=self.stamp(ns), frame_id=frame)
+        return h(stamp=self.stamp(ns), frame_id=frame)
+
+    def joint_state(self, ns: int, names: list[str], positions: list[float]) -> Any:
+        empty = np.zeros(0)
+        return self.t("sensor_msgs/msg/JointState")(
+            header=self.header(ns), name=names, position=np.array(positions), velocity=empty, effort=empty
+        )
+
+    def ticks(self, ns: int, left: int, right: int) -> Any:
+        return self.t(TICKS_TYPE)(header=self.header(ns), left_ticks=int(left), right_ticks=int(right))
+
+    def int32_array(self, values: list[int]) -> Any:
+        layout = self.t("std_msgs/msg/MultiArrayLayout")(dim=[], data_offset=0)
+        return self.t("std_msgs/msg/Int32MultiArray")(layout=layout, data=np.array(values, dtype=np.int32))
+
+    def pose(self, kind: str, ns: int, x: float, y: float, q: tuple[float, float, float, float]) -> Any:
+        point = self.t("geometry_msgs/msg/Point")(x=x, y=y, z=0.02)
+        quat = self.t("geometry_msgs/msg/Quaternion")(x=q[0], y=q[1], z=q[2], w=q[3])
+        pose = self.t("geometry_msgs/msg/Pose")(position=point, orientation=quat)
+        if kind == "pose":
+            return self.t("geometry_msgs/msg/PoseStamped")(header=self.header(ns, "world"), pose=pose)
+        cov = np.zeros(36)
+        if kind == "pose_cov":
+            with_cov = self.t("geometry_msgs/msg/PoseWithCovariance")(pose=pose, covariance=cov)
+            return self.t("geometry_msgs/msg/PoseWithCovarianceStamped")(
+                header=self.header(ns, "world"), pose=with_cov
+            )
+        if kind == "odometry":
+            with_cov = self.t("geometry_msgs/msg/PoseWithCovariance")(pose=pose, covariance=cov)
+            vec = self.t("geometry_msgs/msg/Vector3")
+            twist = self.t("geometry_msgs/msg/Twist")(
+                linear=vec(x=0.0, y=0.0, z=0.0), angular=vec(x=0.0, y=0.0, z=0.0)
+            )
+            twist_cov = self.t("geometry_msgs/msg/TwistWithCovariance")(twist=twist, covariance=cov)
+            return self.t("nav_msgs/msg/Odometry")(
+                header=self.header(ns, "world"), child_frame_id="base_link", pose=with_cov, twist=twist_cov
+            )
+        return self.transform(ns, "world", "base_link", x, y, q)
+
+    def transform(self, ns: int, parent: str, child: str, x: float, y: float, q: tuple[float, ...]) -> Any:
+        vec = self.t("geometry_msgs/msg/Vector3")(x=x, y=y, z=0.02)
+        rot = self.t("geometry_msgs/msg/Quaternion")(x=q[0], y=q[1], z=q[2], w=q[3])
+        tr = self.t("geometry_msgs/msg/Transform")(translation=vec, rotation=rot)
+        return self.t("geometry_msgs/msg/TransformStamped")(
+            header=self.header(ns, parent), child_frame_id=child, transform=tr
+        )
+
+    def tf(self, transforms: list[Any]) -> Any:
+        return self.t("tf2_msgs/msg/TFMessage")(transforms=transforms)
+
+
+def yaw_quaternion(theta: float, tilt: float = 0.0) -> tuple[float, float, float, float]:
+    """The quaternion of heading theta about z, then `tilt` rad of roll about the body's x."""
+    cz, sz = math.cos(theta / 2), math.sin(theta / 2)
+    cx, sx = math.cos(tilt / 2), math.sin(tilt / 2)
+    # q = qz(theta) * qx(tilt)
+    return (cz * sx, sz * sx, sz * cx, cz * cx)
+
+
+def session_to_bag(
+    session: Path,
+    bag: Path,
+    storage: str = "mcap",
+    *,
+    wheels: str = "joints",
+    truth: str = "pose",
+    receive_delay_ns: int = 3_000_000,
+    receive_jitter_ns: int = 0,
+    pose_offset_ns: int = 0,
+    tilt: float = 0.0,
+    zero_stamps: bool = False,
+    extra_joints: bool = False,
+    seed: int = 0,
+) -> Path:
+    """Write the session's encoders and ok poses as a bag; returns the bag's path.
+
+    wheels: "joints" (JointState on /joint_states), "ticks" (WheelTicks on /wheel_ticks) or
+    "int32" (Int32MultiArray [left, right] on /wheel_ticks, no header). truth: a key of
+    POSE_KINDS, on /mocap/pose (or /tf for "tf"). Receive times are the stamps plus
+    `receive_delay_ns` (plus uniform jitter up to `receive_jitter_ns`).
+    """
+    data = load(session)
+    rng = np.random.default_rng(seed)
+    k = 2.0 * math.pi / data.ticks_per_rev
+    enc, poses = data.encoders, data.poses
+    events: list[tuple[int, int, int]] = [(BASE_NS + round(float(t) * NS), 0, i) for i, t in enumerate(enc.t)]
+    ok = np.flatnonzero(poses.is_ok)
+    events += [(BASE_NS + round(float(poses.t[i]) * NS) + pose_offset_ns, 1, int(i)) for i in ok]
+    events.sort()
+    with BagWriter(bag, storage) as w:
+        for ns, what, i in events:
+            receive = (
+                ns + receive_delay_ns + (int(rng.integers(0, receive_jitter_ns)) if receive_jitter_ns else 0)
+            )
+            stamp = 0 if zero_stamps else ns
+            if what == 0:
+                left, right = int(enc.left[i]), int(enc.right[i])
+                if wheels == "joints":
+                    names, pos = [LEFT, RIGHT], [left * k, right * k]
+                    if extra_joints:  # an arm's joints in the same message, and the wheels' order swapped
+                        names, pos = ["arm_joint", RIGHT, LEFT], [0.1, right * k, left * k]
+                    w.write("/joint_states", w.joint_state(stamp, names, pos), receive)
+                elif wheels == "ticks":
+                    w.write("/wheel_ticks", w.ticks(stamp, left, right), receive)
+                else:
+                    w.write("/wheel_ticks", w.int32_array([left, right]), receive)
+            else:
+                q = yaw_quaternion(float(poses.theta[i]), tilt)
+                x, y = float(poses.x[i]), float(poses.y[i])
+                if truth == "tf":
+                    w.write(
+                        "/tf",
+                        w.tf(
+                            [
+                                w.transform(stamp, "map", "odom", 0.0, 0.0, (0, 0, 0, 1)),
+                                w.transform(stamp, "world", "base_link", x, y, q),
+                            ]
+                        ),
+                        receive,
+                    )
+                else:
+                    w.write("/mocap/pose", w.pose(truth, stamp, x, y, q), receive)
+    return bag
