@@ -199,14 +199,14 @@ def plan_phases(
                 f"--validation-last {request.validation_last:g} must be positive and shorter than the "
                 f"{t1 - t0:.1f} s in which wheels and poses overlap"
             )
-        start_val = t1 - request.validation_last
+        start_val = round(t1 - request.validation_last, 6)  # session times are kept to the microsecond
     elif request.split is not None:
         if not t0 < request.split < t1:
             raise BadInput(
                 f"--split {request.split:g} lies outside the data: wheels and poses overlap from "
                 f"{t0:.1f} s to {t1:.1f} s (session seconds, from the first message imported)"
             )
-        start_val = request.split
+        start_val = round(request.split, 6)
     end_ident = t1 if start_val is None else start_val
     source = {"kind": "recorded", "source": rec.pose_source}
     if request.trajectory_at_rest:
@@ -262,9 +262,13 @@ def _rests(t: np.ndarray, left: np.ndarray, right: np.ndarray, tol: int) -> list
     edges = np.flatnonzero(np.diff(np.concatenate(([0], still.astype(np.int8), [0]))))
     out = []
     for a, b in zip(edges[::2], edges[1::2] - 1, strict=True):
-        # Widen the core to every reading that holds the rest's counts (the robot stood still there too).
-        ref_l, ref_r = np.median(left[a : b + 1]), np.median(right[a : b + 1])
-        at_rest = (np.abs(left - ref_l) <= tol) & (np.abs(right - ref_r) <= tol)
+        # Widen the core to every reading that holds the rest's counts (the robot stood still there
+        # too): exactly them for a clean encoder, within the core's own dither for one that dithers.
+        core_l, core_r = left[a : b + 1], right[a : b + 1]
+        ref_l, ref_r = np.median(core_l), np.median(core_r)
+        spread_l = max(ref_l - core_l.min(), core_l.max() - ref_l)
+        spread_r = max(ref_r - core_r.min(), core_r.max() - ref_r)
+        at_rest = (np.abs(left - ref_l) <= spread_l) & (np.abs(right - ref_r) <= spread_r)
         while a > 0 and at_rest[a - 1]:
             a -= 1
         while b < t.size - 1 and at_rest[b + 1]:
