@@ -145,10 +145,10 @@ def test_export_ros_yaml_gives_the_multipliers_on_nominal(folder: Path, capsys) 
     obj = json.loads((folder / RESULTS).read_text())
     rc, out, _ = run(capsys, "export", str(folder), "--format", "ros-yaml", "--out", "-")
     assert rc == 0
-    values = {
-        k.strip(): float(v)
-        for k, v in (line.split(":") for line in out.splitlines() if line.startswith("    "))
-    }
+    from ruamel.yaml import YAML
+
+    # The parameters block also carries the covariance lists (docs/ros.md): read it as YAML.
+    values = YAML(typ="safe", pure=True).load(out)["diff_drive_controller"]["ros__parameters"]
     ml, nominal = obj["methods"]["ml"], obj["nominal"]
     assert values["wheel_separation"] == pytest.approx(nominal["wheelbase"])
     assert values["wheel_radius"] * values["left_wheel_radius_multiplier"] == pytest.approx(

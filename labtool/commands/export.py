@@ -9,8 +9,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from labtool.errors import BadInput
-from labtool.export.formats import FORMATS, export, load_results, ros_yaml_text
+from labtool.export.formats import FORMATS, export, export_text
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -31,9 +30,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     if args.out is not None and str(args.out) == "-":
-        if args.format != "ros-yaml":
-            raise BadInput(f"--out - (stdout) works for text formats only, not {args.format}")
-        sys.stdout.write(ros_yaml_text(load_results(args.session), args.method))
+        sys.stdout.write(export_text(args.session, args.format, args.method))
         return 0
     print(export(args.session, args.format, args.out, args.method))
     return 0

@@ -19,6 +19,7 @@ from typing import Any
 
 from labtool import __version__
 from labtool.errors import BadInput, NotIdentifiable, SessionWriteError
+from labtool.export.odometry_noise import WINDOW, OdometryNoise, odometry_noise
 
 
 @dataclass(frozen=True)
@@ -40,24 +41,64 @@ def _method(results: dict[str, Any], method: str | None) -> tuple[str, dict[str,
     return name, methods[name]
 
 
-def ros_yaml_text(
-    results: dict[str, Any], method: str | None = None, node: str = "diff_drive_controller"
-) -> str:
-    """ros2_controllers diff_drive_controller parameters: nominal values and the multipliers on them."""
-    name, m = _method(results, method)
-    nominal = results["nominal"]
-    radius = 0.5 * (nominal["r_right"] + nominal["r_left"])
-    sep = nominal["wheelbase"]
+def _yaml_float(value: float) -> str:
+    """A float that YAML 1.1 (ROS 1's rosparam) reads as one too: a point and a signed exponent."""
+    return f"{value:.4e}"
+
+
+def _noise_lines(noise: OdometryNoise | None, indent: str) -> list[str]:
+    """The covariance parameters and the comment that says what they are (export/odometry_noise.py)."""
+    if noise is None:
+        return [
+            f"{indent}# pose_covariance_diagonal and twist_covariance_diagonal are not set: the session has",
+            f"{indent}# no validation (or cross-validation) and no fit that measures the odometry's noise.",
+        ]
+    deg = math.degrees
+    kind = "measured" if noise.measured else "an upper bound"
+    pose = ", ".join(_yaml_float(v) for v in noise.pose_diagonal())
+    twist = ", ".join(_yaml_float(v) for v in noise.twist_diagonal())
+    return [
+        f"{indent}# Odometry noise, {kind} from {noise.source}:",
+        f"{indent}# wheel slip {noise.slip:.2g} m/√m of wheel travel. Per metre driven the path gains "
+        f"±{math.sqrt(noise.path_per_metre) * 1000:.2g} mm",
+        f"{indent}# and the heading ±{deg(math.sqrt(noise.heading_per_metre)):.2g}°; per radian turned on "
+        f"the spot the heading ±{deg(math.sqrt(noise.heading_per_radian)):.2g}°.",
+        f"{indent}# pose_covariance_diagonal: variance added per metre driven (x, y) and per radian turned",
+        f"{indent}# (yaw); z, roll, pitch are not measured (1e6). twist_covariance_diagonal: velocities",
+        f"{indent}# averaged over {WINDOW:g} s (velocity_rolling_window_size 10 at 50 Hz) at this session's",
+        f"{indent}# wheel speed; multiply by {WINDOW:g} s / your window.",
+        f"{indent}pose_covariance_diagonal: [{pose}]",
+        f"{indent}twist_covariance_diagonal: [{twist}]",
+    ]
+
+
+def _calibration_header(results: dict[str, Any], name: str, m: dict[str, Any]) -> list[str]:
     std = m.get("std") or {}
 
     def mm(key: str) -> str:
         s = std.get(key)
         return f"{m[key] * 1000:.4f} mm" + (f" ± {s * 1000:.4f}" if s is not None else "")
 
+    return [
+        f"# Odometry calibration by labtool {__version__}: session {results['session']}, method {name}",
+        f"# r_right = {mm('r_right')}, r_left = {mm('r_left')}, wheelbase = {mm('wheelbase')}",
+    ]
+
+
+def ros_yaml_text(
+    results: dict[str, Any],
+    method: str | None = None,
+    node: str = "diff_drive_controller",
+    noise: OdometryNoise | None = None,
+) -> str:
+    """ros2_controllers diff_drive_controller parameters: nominal values, multipliers on them, noise."""
+    name, m = _method(results, method)
+    nominal = results["nominal"]
+    radius = 0.5 * (nominal["r_right"] + nominal["r_left"])
+    sep = nominal["wheelbase"]
     return "\n".join(
         [
-            f"# Odometry calibration by labtool {__version__}: session {results['session']}, method {name}",
-            f"# r_right = {mm('r_right')}, r_left = {mm('r_left')}, wheelbase = {mm('wheelbase')}",
+            *_calibration_header(results, name, m),
             "# diff_drive_controller uses wheel_radius * {left,right}_wheel_radius_multiplier and",
             "# wheel_separation * wheel_separation_multiplier; the nominal values are kept so that the",
             "# multipliers show the correction. The wheelbase is the effective one, which odometry needs.",
@@ -68,13 +109,75 @@ def ros_yaml_text(
             f"    wheel_separation_multiplier: {m['wheelbase'] / sep:.6f}",
             f"    left_wheel_radius_multiplier: {m['r_left'] / radius:.6f}",
             f"    right_wheel_radius_multiplier: {m['r_right'] / radius:.6f}",
+            *_noise_lines(noise, "    "),
             "",
         ]
     )
 
 
+def ros1_yaml_text(
+    results: dict[str, Any],
+    method: str | None = None,
+    node: str = "diff_drive_controller",
+    noise: OdometryNoise | None = None,
+) -> str:
+    """ROS 1 (ros_controllers) diff_drive_controller parameters, with the per-wheel radius multipliers."""
+    name, m = _method(results, method)
+    nominal = results["nominal"]
+    radius = 0.5 * (nominal["r_right"] + nominal["r_left"])
+    sep = nominal["wheelbase"]
+    mean = 0.5 * (m["r_right"] + m["r_left"]) / radius
+    return "\n".join(
+        [
+            *_calibration_header(results, name, m),
+            "# ROS 1 diff_drive_controller (ros_controllers) uses wheel_radius * {left,right}_wheel_",
+            "# radius_multiplier and wheel_separation * wheel_separation_multiplier. The per-wheel",
+            "# multipliers exist from ros_controllers 0.14.0 on (Melodic, Noetic); a wheel_radius_multiplier",
+            "# overrides both, so it is left out. Kinetic (before 0.14) has only wheel_radius_multiplier:",
+            "# use the commented line there instead, which cannot tell the two radii apart (their mean).",
+            f"{node}:  # your controller's name",
+            "  type: diff_drive_controller/DiffDriveController",
+            f"  wheel_separation: {sep:.6g}",
+            f"  wheel_radius: {radius:.6g}",
+            f"  wheel_separation_multiplier: {m['wheelbase'] / sep:.6f}",
+            f"  left_wheel_radius_multiplier: {m['r_left'] / radius:.6f}",
+            f"  right_wheel_radius_multiplier: {m['r_right'] / radius:.6f}",
+            f"  # wheel_radius_multiplier: {mean:.6f}  # ros_controllers < 0.14 only",
+            *_noise_lines(noise, "  "),
+            "",
+        ]
+    )
+
+
+def session_noise(results: dict[str, Any], method: str | None, session: Path) -> OdometryNoise | None:
+    """The odometry noise of the session's estimate (export/odometry_noise.py), for the ROS exports."""
+    from labtool.session.reader import load
+
+    name, _ = _method(results, method)
+    return odometry_noise(results, load(session), name)
+
+
+TEXT_FORMATS: dict[str, Callable[..., str]] = {"ros-yaml": ros_yaml_text, "ros1-yaml": ros1_yaml_text}
+
+
+def export_text(folder: Path, fmt: str, method: str | None = None) -> str:
+    """A text format as a string (for `--out -`)."""
+    if fmt not in TEXT_FORMATS:
+        raise BadInput(f"--out - (stdout) works for text formats only ({', '.join(TEXT_FORMATS)}), not {fmt}")
+    results = load_results(folder)
+    return TEXT_FORMATS[fmt](results, method, noise=session_noise(results, method, folder))
+
+
 def _write_ros_yaml(results: dict[str, Any], path: Path, method: str, session: Path) -> None:
-    path.write_text(ros_yaml_text(results, method), encoding="utf-8")
+    path.write_text(
+        ros_yaml_text(results, method, noise=session_noise(results, method, session)), encoding="utf-8"
+    )
+
+
+def _write_ros1_yaml(results: dict[str, Any], path: Path, method: str, session: Path) -> None:
+    path.write_text(
+        ros1_yaml_text(results, method, noise=session_noise(results, method, session)), encoding="utf-8"
+    )
 
 
 def _matlab(value: Any) -> Any:
@@ -149,6 +252,9 @@ def _write_csv(results: dict[str, Any], path: Path, method: str, session: Path) 
 
 FORMATS: dict[str, ExportFormat] = {
     "ros-yaml": ExportFormat("odometry.ros.yaml", _write_ros_yaml, "ros2_controllers diff_drive_controller"),
+    "ros1-yaml": ExportFormat(
+        "odometry.ros1.yaml", _write_ros1_yaml, "ROS 1 ros_controllers diff_drive_controller"
+    ),
     "mat": ExportFormat("results.mat", _write_mat, "MATLAB .mat (scipy.io), every method and validation"),
     "report": ExportFormat("report.html", _write_report, "HTML report with the figures, self-contained"),
     "csv": ExportFormat("export", _write_csv, "a folder with parameters.csv and trajectory.csv"),
