@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 import pytest
-from rosbags.typesys import Stores, get_typestore
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from labtool.importers import ros_wire
 from labtool.importers.ros_streams import JointStream, PoseStream, pose_paths
@@ -144,3 +144,42 @@ def test_field_paths():
     assert ros_wire.base_type(defs, "sensor_msgs/msg/JointState", ["name", 0]) == "string"
     assert ros_wire.base_type(defs, "sensor_msgs/msg/JointState", ["header"]) is None
     assert ros_wire.base_type(defs, "sensor_msgs/msg/JointState", ["nope"]) is None
+
+
+def test_tf_messages_of_several_publishers():
+    """The tracker's transform alone, and inside other publishers' messages at another index: all read."""
+    tf_type = "tf2_msgs/msg/TFMessage"
+    store = get_typestore(Stores.ROS1_NOETIC)
+    store.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms\n", tf_type))
+    t = store.types
+
+    def tr(ns: int, parent: str, child: str, x: float):
+        return t["geometry_msgs/msg/TransformStamped"](
+            header=_header(store, ns, parent, True),
+            child_frame_id=child,
+            transform=t["geometry_msgs/msg/Transform"](
+                translation=t["geometry_msgs/msg/Vector3"](x=x, y=2 * x, z=0.0),
+                rotation=t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+            ),
+        )
+
+    fast, slow = (
+        PoseStream("/tf", "header", ("world", "robot")),
+        PoseStream("/tf", "header", ("world", "robot")),
+    )
+    for i in range(300):
+        ns = 10**9 + i * 10**7
+        if i % 5 == 0:
+            transforms = [tr(ns, "odom", "base_link", 9.0), tr(ns, "/world", "robot", float(i))]
+        elif i % 5 == 1:
+            transforms = [tr(ns, "base_link", "laser", 1.0)]
+        else:
+            transforms = [tr(ns, "world", "robot", float(i))]
+        raw = bytes(store.serialize_ros1(t[tf_type](transforms=transforms), tf_type))
+        for s in (fast, slow):
+            s.add(raw, 0, tf_type)
+    t_fast, v_fast = fast.rows(store, True)
+    t_slow, v_slow = _slow(slow, store, True)
+    assert np.array_equal(t_fast, t_slow) and np.array_equal(v_fast, v_slow)
+    assert t_fast.size == 240 and np.array_equal(v_fast[:, 1], 2 * v_fast[:, 0])
+    assert ("base_link", "laser") in fast.pairs_seen

@@ -3,7 +3,7 @@
 Each stream collects the raw messages of its topic while the bag is read, then decodes them:
 in bulk, at byte offsets proven on a reference message (`ros_wire`), for every message laid
 out as one of a few references, and one message at a time for the rest (a JointState of
-another publisher, a /tf message carrying several transforms). Both paths give the same rows:
+another publisher, a /tf message of another layout). Both paths give the same rows:
 a stamp in integer nanoseconds and the stream's numbers. What a stream cannot find (a joint, a
 field, a transform) is a `BadInput` naming it and listing what the topic does hold.
 """
@@ -34,7 +34,6 @@ MAX_TILT = math.radians(5.0)  # roll or pitch beyond this: the pose is not in a 
 MAX_TILTED_FRACTION = 0.01  # a few tilted samples (a glitch) are rejected; more refuse the stream
 MAX_LAYOUTS = 4  # references tried for the bulk path before the rest is decoded one by one
 REFERENCE_SEARCH = 200  # messages looked at to find a reference
-STAMP = ["header.stamp.sec", "header.stamp.nanosec"]
 INTEGER_KINDS = frozenset({"int8", "int16", "int32", "int64", "uint8", "uint16", "uint32", "uint64", "byte"})
 
 
@@ -66,8 +65,15 @@ class Stream:
 
     # -- what subclasses say about a message
     def fields(self, msg: Any, msgtype: str) -> list[str] | None:
-        """Paths of this stream's numbers in messages laid out as `msg`; None: use `values`."""
+        """Paths of the stamp (with header stamps) and the numbers in messages laid out as `msg`.
+
+        None: `msg` holds nothing for this stream, or only `values` can read it.
+        """
         return None
+
+    def _stamped(self, paths: list[str], header: str = "header") -> list[str]:
+        stamp = [f"{header}.stamp.sec", f"{header}.stamp.nanosec"] if self.stamps == "header" else []
+        return stamp + paths
 
     def values(self, msg: Any, msgtype: str, receive_ns: int) -> tuple[int, list[float]] | None:
         """(stamp ns, numbers) of one message, or None when it holds nothing for this stream."""
@@ -135,8 +141,7 @@ class Stream:
         else:
             return None
         stamped = self.stamps == "header"
-        wanted = (STAMP if stamped else []) + paths
-        layout = ros_wire.find_layout(typestore, msgtype, ros1, self.raws[i], wanted)
+        layout = ros_wire.find_layout(typestore, msgtype, ros1, self.raws[i], paths)
         if layout is None:
             return None
         done, cols = ros_wire.decode(layout, [self.raws[j] for j in pending])
@@ -164,7 +169,7 @@ class JointStream(Stream):
 
     def fields(self, msg: Any, msgtype: str) -> list[str] | None:
         idx = self._index(msg)
-        return None if idx is None else [f"position[{idx[0]}]", f"position[{idx[1]}]"]
+        return None if idx is None else self._stamped([f"position[{idx[0]}]", f"position[{idx[1]}]"])
 
     def values(self, msg: Any, msgtype: str, receive_ns: int) -> tuple[int, list[float]] | None:
         idx = self._index(msg)
@@ -255,7 +260,7 @@ class TickStream(Stream):
 
     def fields(self, msg: Any, msgtype: str) -> list[str] | None:
         self._get(msg)  # a missing index is the user's error, said now
-        return list(self.paths)
+        return self._stamped(list(self.paths))
 
     def values(self, msg: Any, msgtype: str, receive_ns: int) -> tuple[int, list[float]] | None:
         return self.stamp(msg, receive_ns), [float(v) for v in self._get(msg)]
@@ -285,7 +290,22 @@ class PoseStream(Stream):
         self.pairs_seen: set[tuple[str, str]] = set()
 
     def fields(self, msg: Any, msgtype: str) -> list[str] | None:
-        return None if msgtype in TF_TYPES else pose_paths(msgtype)
+        if msgtype not in TF_TYPES:
+            return self._stamped(pose_paths(msgtype))
+        i = self._pair_index(msg)
+        if i is None:
+            return None
+        paths = [f"transforms[{i}].{p}" for p in pose_paths("geometry_msgs/msg/TransformStamped")]
+        return self._stamped(paths, f"transforms[{i}].header")
+
+    def _pair_index(self, msg: Any) -> int | None:
+        for i, tr in enumerate(msg.transforms):
+            key = (tr.header.frame_id.lstrip("/"), tr.child_frame_id.lstrip("/"))
+            if key == self.pair:
+                return i
+            if len(self.pairs_seen) < 50:
+                self.pairs_seen.add(key)
+        return None
 
     def values(self, msg: Any, msgtype: str, receive_ns: int) -> tuple[int, list[float]] | None:
         if msgtype not in TF_TYPES:
@@ -293,14 +313,12 @@ class PoseStream(Stream):
             return self.stamp(msg, receive_ns), [
                 float(ros_wire.get_field(msg, ros_wire.parse_path(p))) for p in paths
             ]
-        for tr in msg.transforms:
-            key = (tr.header.frame_id.lstrip("/"), tr.child_frame_id.lstrip("/"))
-            if key == self.pair:
-                p, q = tr.transform.translation, tr.transform.rotation
-                return self.stamp(tr, receive_ns), [p.x, p.y, q.x, q.y, q.z, q.w]
-            if len(self.pairs_seen) < 50:
-                self.pairs_seen.add(key)
-        return None
+        i = self._pair_index(msg)
+        if i is None:
+            return None
+        tr = msg.transforms[i]
+        p, q = tr.transform.translation, tr.transform.rotation
+        return self.stamp(tr, receive_ns), [p.x, p.y, q.x, q.y, q.z, q.w]
 
     def result(self, typestore: Any, ros1: bool) -> tuple[np.ndarray, np.ndarray]:
         t, v = self.rows(typestore, ros1)
