@@ -147,8 +147,8 @@ def test_joint_angles_of_an_unknown_encoder_are_rounded_finely(original, bags, t
     angle = data.encoders.left * (2 * math.pi / data.ticks_per_rev)
     assert np.abs(angle - source.encoders.left * (2 * math.pi / 600)).max() <= math.pi / 2**20 + 1e-12
     mine, theirs = estimate_session(data).to_json(), estimate_session(source).to_json()
-    for method in PHYSICAL:
-        assert np.abs(_params(mine, method) / _params(theirs, method) - 1.0).max() < 1e-4
+    for method in PHYSICAL:  # the rounding is far below the 600-count encoder's step: no visible change
+        assert np.abs(_params(mine, method) / _params(theirs, method) - 1.0).max() < 1e-6
 
 
 def test_ticks_from_a_custom_message(original, tmp_path):
