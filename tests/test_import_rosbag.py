@@ -242,9 +242,13 @@ def test_a_few_tilted_samples_are_rejected_not_the_stream(original, tmp_path):
 # --------------------------------------------------------------------------- phases
 
 
-def test_validation_last_and_no_phase_option(original, bags, tmp_path):
+def test_validation_last_and_no_phase_option(original, bags, tmp_path, capsys):
     out = tmp_path / "last"
-    assert _import(bags["mcap"], out, *JOINTS, *POSE, "--profile", "khepera2", "--validation-last", "45") == 0
+    assert _import(bags["mcap"], out, *JOINTS, *POSE, "--profile", "khepera2", "--validation-last", "45",
+                   "--json") == 0  # fmt: skip
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["session"] == str(out) and summary["ticks_per_rev"] == 600
+    assert [p["name"] for p in summary["phases"]] == ["identification", "validation"]
     ident, val = load(out).phases
     assert (ident.name, val.name) == ("identification", "validation")
     assert val.t1 - val.t0 == pytest.approx(45.0, abs=1e-6) and ident.t1 == val.t0
@@ -348,36 +352,33 @@ def test_list_names_each_topic_with_the_option_that_takes_it(original, tmp_path,
 # --------------------------------------------------------------------------- bad input: one sentence, exit 2
 
 
-def _bad_bag(tmp_path: Path, kind: str) -> Path:
+def _bad_bag(tmp_path: Path, kind: str, bags: dict[str, Path]) -> Path:
     if kind == "garbage.bag":
         path = tmp_path / "garbage.bag"
         path.write_bytes(b"#ROSBAG V2.0\n" + bytes(range(256)) * 40)
     elif kind == "truncated.mcap":
         path = tmp_path / "cut.mcap"
-        data = (tmp_path / "src" / "src.mcap").read_bytes()
+        data = next(bags["mcap"].glob("*.mcap")).read_bytes()
         path.write_bytes(data[: len(data) // 2])
     elif kind == "not-a-db.db3":
         path = tmp_path / "x.db3"
         path.write_bytes(b"this is not sqlite" * 100)
     else:  # a ROS 1 bag cut in the middle of a chunk
         path = tmp_path / "cut.bag"
-        data = (tmp_path / "src.bag").read_bytes()
+        data = bags["ros1"].read_bytes()
         path.write_bytes(data[: len(data) * 2 // 3])
     return path
 
 
 @pytest.mark.parametrize("kind", ["garbage.bag", "truncated.mcap", "not-a-db.db3", "truncated.bag"])
-def test_a_corrupt_bag(kind, original, tmp_path, capsys):
-    session_to_bag(original, tmp_path / "src", "mcap")  # the folder holds src.mcap
-    session_to_bag(original, tmp_path / "src.bag", "ros1")
-    bag = _bad_bag(tmp_path, kind)
+def test_a_corrupt_bag(kind, bags, tmp_path, capsys):
+    bag = _bad_bag(tmp_path, kind, bags)
     out = tmp_path / "out"
     code = _import(bag, out, *JOINTS, *POSE, "--profile", "khepera2")
     _one_line_error(capsys, code, str(bag))
     assert not out.exists()
-    code = main(["import", "rosbag", str(bag), "--list"])
-    assert code in (0, 2)  # a truncated file may still list its index; reading it fails above
-    capsys.readouterr()
+    if kind in ("garbage.bag", "not-a-db.db3"):
+        _one_line_error(capsys, main(["import", "rosbag", str(bag), "--list"]), "not a readable ROS bag")
 
 
 CASES = {

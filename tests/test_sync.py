@@ -145,6 +145,7 @@ def test_latency_of_a_rendered_camera_is_recovered_end_to_end():
             theta.append(r.theta)
             ok.append(r.ok)
     assert np.mean(ok) > 0.99  # the robot circles within the view
-    result = estimate_time_offset(np.array(enc_t), np.array(left), np.array(right), np.array(pose_t),
-                                  np.array(theta), ok=np.array(ok))
+    result = estimate_time_offset(
+        np.array(enc_t), np.array(left), np.array(right), np.array(pose_t), np.array(theta), ok=np.array(ok)
+    )
     assert abs(result.offset - latency) < 0.002

@@ -137,8 +137,9 @@ def test_canonical_corner_order_matches_the_board_frame(lens):
 def test_charuco_board_calibrates(lens):
     board = CharucoBoard(9, 6, 0.025, 0.018)
     picture = board.opencv_board().generateImage((1000, 700), marginSize=0)
-    texture = TextureBoard(cv2.copyMakeBorder(picture, 50, 50, 50, 50, cv2.BORDER_CONSTANT, value=255),
-                           0.025 / 100)
+    texture = TextureBoard(
+        cv2.copyMakeBorder(picture, 50, 50, 50, 50, cv2.BORDER_CONSTANT, value=255), 0.025 / 100
+    )
     rng = np.random.default_rng(5)
     views = []
     for R, t in calibration_poses(lens, texture, 5, seed=3):
@@ -213,14 +214,16 @@ def test_board_size_must_be_cols_x_rows(text):
 @pytest.fixture(scope="module")
 def overhead() -> PinholeCamera:
     """The lab camera: 2 m up, slightly tilted, the same lens as the board views."""
-    return PinholeCamera.overhead(f=TRUE_F, k1=TRUE_K1, height=2.0, centre=(0.3, 0.2), roll=-0.04,
-                                  pitch=0.06, yaw=0.25)
+    return PinholeCamera.overhead(
+        f=TRUE_F, k1=TRUE_K1, height=2.0, centre=(0.3, 0.2), roll=-0.04, pitch=0.06, yaw=0.25
+    )
 
 
 @pytest.fixture(scope="module")
 def floor_view(overhead) -> BoardView:
-    image = render_plane(overhead, PlanePose.world_plane(overhead, 0.0), CheckerBoard(9, 6, 0.06),
-                         rng=np.random.default_rng(8))
+    image = render_plane(
+        overhead, PlanePose.world_plane(overhead, 0.0), CheckerBoard(9, 6, 0.06), rng=np.random.default_rng(8)
+    )
     return detect_board(image, Chessboard(9, 6, 0.06), "floor.png")
 
 
@@ -258,8 +261,9 @@ def test_floor_from_surveyed_points(paper_calibration, overhead, tmp_path):
     rng = np.random.default_rng(2)
     csv = tmp_path / "points.csv"
     noisy = uv[:12] + rng.normal(0, 0.05, (12, 2))
-    lines = ["x,y,u,v"] + [f"{p[0]:.5f},{p[1]:.5f},{q[0]:.4f},{q[1]:.4f}"
-                           for p, q in zip(pts[:12], noisy, strict=True)]
+    lines = ["x,y,u,v"] + [
+        f"{p[0]:.5f},{p[1]:.5f},{q[0]:.4f},{q[1]:.4f}" for p, q in zip(pts[:12], noisy, strict=True)
+    ]
     csv.write_text("\n".join(lines) + "\n")
     pixels, floor_pts = load_floor_points(csv)
     assert pixels.shape == (12, 2) and np.all(floor_pts[:, 2] == 0)
@@ -324,8 +328,19 @@ def test_paper_single_view_fit_maps_the_floor_but_warns(overhead):
 
 def test_cli_calibrate_then_floor_writes_a_camera_file(board_images, overhead, tmp_path, capsys):
     intrinsics = tmp_path / "intrinsics.json"
-    code = main(["camera", "calibrate", *map(str, board_images[:9]), "--board", "9x6", "--square", "0.025",
-                 "--out", str(intrinsics)])
+    code = main(
+        [
+            "camera",
+            "calibrate",
+            *map(str, board_images[:9]),
+            "--board",
+            "9x6",
+            "--square",
+            "0.025",
+            "--out",
+            str(intrinsics),
+        ]
+    )
     out = capsys.readouterr()
     assert code == 0
     assert "RMS reprojection error" in out.out and "coverage" in out.out and "view00.png" in out.err
@@ -336,8 +351,23 @@ def test_cli_calibrate_then_floor_writes_a_camera_file(board_images, overhead, t
     image = render_plane(overhead, PlanePose.world_plane(overhead, 0.0), CheckerBoard(9, 6, 0.06))
     cv2.imwrite(str(floor_png), image)
     final = tmp_path / "camera.json"
-    code = main(["camera", "floor", str(floor_png), "--camera", str(intrinsics), "--board", "9x6",
-                 "--square", "0.06", "--marker-height", "0.035", "--out", str(final)])
+    code = main(
+        [
+            "camera",
+            "floor",
+            str(floor_png),
+            "--camera",
+            str(intrinsics),
+            "--board",
+            "9x6",
+            "--square",
+            "0.06",
+            "--marker-height",
+            "0.035",
+            "--out",
+            str(final),
+        ]
+    )
     out = capsys.readouterr()
     assert code == 0, out.err
     assert "floor error on held-out points" in out.out and " mm RMS" in out.out
@@ -345,8 +375,23 @@ def test_cli_calibrate_then_floor_writes_a_camera_file(board_images, overhead, t
     assert cam.has_floor and cam.marker_height == 0.035 and cam.floor_error_m < 0.0003
     assert cam.rms_px == pytest.approx(CameraModel.load(intrinsics).rms_px)
 
-    code = main(["camera", "floor", str(floor_png), "--camera", str(intrinsics), "--board", "9x6",
-                 "--square", "0.06", "--fit", "paper", "--out", str(tmp_path / "paper.json")])
+    code = main(
+        [
+            "camera",
+            "floor",
+            str(floor_png),
+            "--camera",
+            str(intrinsics),
+            "--board",
+            "9x6",
+            "--square",
+            "0.06",
+            "--fit",
+            "paper",
+            "--out",
+            str(tmp_path / "paper.json"),
+        ]
+    )
     out = capsys.readouterr()
     assert code == 0 and "cannot separate focal length" in out.err
     assert CameraModel.load(tmp_path / "paper.json").to_paper().k_r < 0
@@ -354,8 +399,19 @@ def test_cli_calibrate_then_floor_writes_a_camera_file(board_images, overhead, t
 
 def test_cli_errors_name_the_file_and_exit_2(board_images, tmp_path, capsys):
     out = str(tmp_path / "c.json")
-    code = main(["camera", "calibrate", *map(str, board_images[:2]), "--board", "8x6", "--square", "0.025",
-                 "--out", out])
+    code = main(
+        [
+            "camera",
+            "calibrate",
+            *map(str, board_images[:2]),
+            "--board",
+            "8x6",
+            "--square",
+            "0.025",
+            "--out",
+            out,
+        ]
+    )
     err = capsys.readouterr().err
     assert code == 2 and "need at least 3 images" in err and "no 8x6 checkerboard found in" in err
     assert "view00.png" in err
@@ -365,12 +421,26 @@ def test_cli_errors_name_the_file_and_exit_2(board_images, tmp_path, capsys):
     code = main(["camera", "calibrate", str(garbage), "--board", "9x6", "--square", "0.025", "--out", out])
     assert code == 2 and "garbage.jpg" in capsys.readouterr().err
 
-    code = main(["camera", "calibrate", str(board_images[0]), "--board", "9x6", "--square", "25",
-                 "--out", out])
+    code = main(
+        ["camera", "calibrate", str(board_images[0]), "--board", "9x6", "--square", "25", "--out", out]
+    )
     assert code == 2 and "metres" in capsys.readouterr().err
 
-    code = main(["camera", "floor", str(board_images[0]), "--camera", str(tmp_path / "none.json"),
-                 "--board", "9x6", "--square", "0.025", "--out", out])
+    code = main(
+        [
+            "camera",
+            "floor",
+            str(board_images[0]),
+            "--camera",
+            str(tmp_path / "none.json"),
+            "--board",
+            "9x6",
+            "--square",
+            "0.025",
+            "--out",
+            out,
+        ]
+    )
     assert code == 2 and "none.json" in capsys.readouterr().err
     assert not Path(out).exists()
 

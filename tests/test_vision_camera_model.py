@@ -168,8 +168,9 @@ def test_paper_parameters_round_trip_and_mean_what_they_say():
 def test_level_camera_has_zero_angles():
     R = rotation_from_angles(0.0, 0.0, 0.0)
     assert np.allclose(R, np.diag([1.0, -1.0, -1.0]))
-    cam = CameraModel((640, 480), np.diag([500.0, 500.0, 1.0]), np.zeros(5), "paper", R=R,
-                      t=-R @ np.array([0.0, 0.0, 1.5]))
+    cam = CameraModel(
+        (640, 480), np.diag([500.0, 500.0, 1.0]), np.zeros(5), "paper", R=R, t=-R @ np.array([0.0, 0.0, 1.5])
+    )
     p = cam.to_paper()
     assert max(abs(p.roll), abs(p.pitch), abs(p.yaw)) < 1e-12
     assert math.isclose(p.position[2], 1.5)

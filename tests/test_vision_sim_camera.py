@@ -27,8 +27,12 @@ def test_newton_undistortion_agrees_with_opencv(lens):
     rng = np.random.default_rng(0)
     uv = np.column_stack([rng.uniform(0, 639, 200), rng.uniform(0, 479, 200)])
     x, y = lens.pixel_rays(uv[:, 0], uv[:, 1])
-    ref = cv2.undistortPoints(uv.reshape(-1, 1, 2), lens.K, lens.dist,
-                              criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12))
+    ref = cv2.undistortPoints(
+        uv.reshape(-1, 1, 2),
+        lens.K,
+        lens.dist,
+        criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12),
+    )
     assert np.max(np.abs(np.column_stack([x, y]) - ref.reshape(-1, 2))) < 1e-9
     xd, yd = lens.distort_normalised(x, y)
     assert np.max(np.abs(np.column_stack([xd * 700 + 319.5, yd * 700 + 239.5]) - uv)) < 1e-9

@@ -90,8 +90,11 @@ def test_mapping_raised_leds_to_the_floor_is_off_by_more_than_a_centimetre(run, 
     truth, results, _ = run
     pix = np.array([[r.u_front, r.v_front, r.u_back, r.v_back] for r in results]).T
     right = poses_from_pixels(true_camera, GEOMETRY, *pix)
-    wrong = poses_from_pixels(true_camera, MarkerGeometry(SEPARATION, height=0.0, axle_offset=OFFSET,
-                                                          separation_tolerance=1.0), *pix)
+    wrong = poses_from_pixels(
+        true_camera,
+        MarkerGeometry(SEPARATION, height=0.0, axle_offset=OFFSET, separation_tolerance=1.0),
+        *pix,
+    )
     t = np.array(truth)
     err_right = np.hypot(right.x - t[:, 0], right.y - t[:, 1])
     err_wrong = np.hypot(wrong.x - t[:, 0], wrong.y - t[:, 1])
@@ -118,8 +121,9 @@ def test_remapping_stored_pixels_reproduces_the_tracker(run, true_camera):
 
 def test_tracking_through_an_estimated_floor_calibration(lens, sim):
     """Camera intrinsics known, floor pose from a board on the floor: still well under a millimetre."""
-    floor_image = render_plane(lens, PlanePose.world_plane(lens, 0.0), CheckerBoard(9, 6, 0.06),
-                               rng=np.random.default_rng(1))
+    floor_image = render_plane(
+        lens, PlanePose.world_plane(lens, 0.0), CheckerBoard(9, 6, 0.06), rng=np.random.default_rng(1)
+    )
     view = detect_board(floor_image, Chessboard(9, 6, 0.06), "floor.png")
     intrinsics = CameraModel(lens.image_size, lens.K, lens.dist, "paper")
     camera = floor_from_view(intrinsics, view, marker_height=HEIGHT).camera
@@ -164,8 +168,10 @@ def test_reflection_is_rejected_and_never_paired(sim, true_camera):
 def test_two_markers_in_view_are_ambiguous_until_locked(sim, true_camera):
     pose, other = _path(2.0), (-0.3, 0.25, 1.0)
     f2, b2 = MARKER.led_positions(other)
-    second = [Glow(*f2, bgr=MARKER.front_bgr, sigma=MARKER.led_sigma),
-              Glow(*b2, bgr=MARKER.back_bgr, sigma=MARKER.led_sigma)]
+    second = [
+        Glow(*f2, bgr=MARKER.front_bgr, sigma=MARKER.led_sigma),
+        Glow(*b2, bgr=MARKER.back_bgr, sigma=MARKER.led_sigma),
+    ]
     tracker = Tracker(true_camera, GEOMETRY)
     r = tracker.update(0.0, sim.render(pose, glows=second))
     assert r.status == "rejected" and "markers in view" in r.reason

@@ -28,7 +28,7 @@ from labtool.session.writer import Writer
 
 # Counts per revolution for wheel angles that come as real numbers (ROS JointState positions, in
 # radians) from an encoder whose resolution is unknown: a quantum of 6.0e-6 rad (the rounding
-# adds at most 3.0e-6 rad, 1/1750 of a 600-count Khepera encoder's step), so the rounding is
+# adds at most 3.0e-6 rad, 1/3500 of the step of a 600-count Khepera encoder), so the rounding is
 # negligible beside any real encoder. The session reader takes integer ticks per revolution.
 HIGH_RESOLUTION_TICKS = 2**20
 

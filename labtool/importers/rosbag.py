@@ -14,9 +14,11 @@ needs:
 
 Time is the header stamp by default (when the sensor saw it, not when the recorder got it),
 or the bag's receive time with `stamps="receive"`. The floor plane is z up: the heading is
-the quaternion's yaw, and a pose stream whose roll or pitch exceed MAX_TILT is refused, since
-its yaw would not be the robot's heading. Every failure the bag or the options can cause is a
-`BadInput` that names the topic, field or joint at fault.
+the quaternion's yaw, and a pose stream whose roll or pitch exceed a few degrees is refused
+(ros_streams.MAX_TILT), since its yaw would not be the robot's heading. The messages are kept
+raw while the bag is read and decoded per stream afterwards (ros_streams, ros_wire). Every
+failure the bag or the options can cause is a `BadInput` that names the topic, field or joint
+at fault.
 """
 
 from __future__ import annotations
