@@ -214,6 +214,7 @@ class _Plan:
     feeds: dict[tuple[str, int], Stream] = field(default_factory=dict)
     connections: list[Any] = field(default_factory=list)
     types: dict[str, str] = field(default_factory=dict)
+    topics: dict[str, str] = field(default_factory=dict)
 
 
 def _wheel_stream(reader: Any, bag: Path, sel: BagSelection) -> tuple[list[Any], JointStream | TickStream]:
@@ -222,16 +223,16 @@ def _wheel_stream(reader: Any, bag: Path, sel: BagSelection) -> tuple[list[Any],
         if src.left == src.right:
             raise BadInput("--left-joint and --right-joint name the same joint; give the two wheels' joints")
         conns = _connections(reader, src.topic, bag, {JOINT_STATE}, "--joints")
-        return conns, JointStream(src.topic, src.left, src.right, sel.stamps)
+        return conns, JointStream(conns[0].topic, src.left, src.right, sel.stamps)
     conns = _connections(reader, src.topic, bag, None, "--ticks")
     fields = (src.left_field, src.right_field)
-    return conns, TickStream(src.topic, fields, sel.stamps, conns[0].msgtype, reader.typestore.fielddefs)
+    return conns, TickStream(conns[0].topic, fields, sel.stamps, conns[0].msgtype, reader.typestore.fielddefs)
 
 
 def _truth_stream(reader: Any, bag: Path, sel: BagSelection) -> tuple[list[Any], PoseStream]:
     if isinstance(sel.truth, PoseTopic):
         conns = _connections(reader, sel.truth.topic, bag, set(POSE_FIELDS), "--pose")
-        return conns, PoseStream(sel.truth.topic, sel.stamps)
+        return conns, PoseStream(conns[0].topic, sel.stamps)
     conns = [c for c in reader.connections if c.msgtype in TF_TYPES and c.topic in TF_TOPICS]
     if not conns:
         raise BadInput(
@@ -259,6 +260,7 @@ def _plan(reader: Any, bag: Path, sel: BagSelection) -> _Plan:
     plan = _Plan(wheels, truth, connections=wconns + tconns)
     plan.feeds = {(c.topic, c.id): wheels for c in wconns} | {(c.topic, c.id): truth for c in tconns}
     plan.types = {"wheels": wconns[0].msgtype, "truth": tconns[0].msgtype}
+    plan.topics = {"wheels": wconns[0].topic, "truth": tconns[0].topic}  # as the bag spells them
     return plan
 
 
@@ -286,7 +288,7 @@ def read_bag(bag: Path, sel: BagSelection, known_ticks: int | None = None) -> Re
     if isinstance(sel.wheels, JointWheels):
         cl, cr, ticks, note = counts_from_angles(left, right, known_ticks)
         notes["wheels"] = {
-            "topic": sel.wheels.topic,
+            "topic": plan.topics["wheels"],
             "type": plan.types["wheels"],
             "left_joint": sel.wheels.left,
             "right_joint": sel.wheels.right,
@@ -296,14 +298,14 @@ def read_bag(bag: Path, sel: BagSelection, known_ticks: int | None = None) -> Re
         cl, cr = left, right
         ticks = int(sel.wheels.ticks_per_rev or known_ticks or 0)
         notes["wheels"] = {
-            "topic": sel.wheels.topic,
+            "topic": plan.topics["wheels"],
             "type": plan.types["wheels"],
             "left_field": sel.wheels.left_field,
             "right_field": sel.wheels.right_field,
         }
     poses, counts = planar_poses(t_p, values, plan.truth.name)
     if isinstance(sel.truth, PoseTopic):
-        notes["poses"] = {"topic": sel.truth.topic, "type": plan.types["truth"], **counts}
+        notes["poses"] = {"topic": plan.topics["truth"], "type": plan.types["truth"], **counts}
     else:
         notes["poses"] = {"tf": [sel.truth.parent, sel.truth.child], **counts}
     return Recording(WheelSeries(t_w, cl, cr), poses, ticks, plan.wheels.name, plan.truth.name, notes)
