@@ -36,6 +36,7 @@ COMMAND_MODULES = (
     "replay",
     "validate",
     "export",
+    "import_data",
     "camera",
     "info",
     "mock_robot",
