@@ -11,21 +11,30 @@ Each way the wiring can be wrong flips a recognisable set of signs:
     one encoder counting backwards:                           c21, c22 of one sign, c11, c12 of opposite signs
     marker mounted back to front:                             c21 > 0 > c22, c11, c12 < 0
 
-Only signs that are significant (|c| > 4 std) are read. Headings that do not
-follow the encoders at all (radians logged as degrees, a marker seen from
-another robot) are caught by the track builder and reported here.
+Only signs that are significant (|c| > 4 std) are read, and only on data the
+screen has cleaned: a wild frame or an encoder glitch is named as such
+(`screening_problem`, `encoder_problem`, `glitch_warning`), never as wiring.
+Headings that do not follow the encoders at all (radians logged as degrees, a
+marker seen from another robot) are caught by the screen and reported here.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from labtool.estimation.result import FourParamEstimate
+from labtool.estimation.screening import Glitch
 from labtool.estimation.tracks import TrackSet
 from labtool.kinematics.params import Params
 
 SIGNIFICANT = 4.0
 PLAUSIBLE = 0.3  # an estimate this far (relative) from nominal is worth a warning about units
+TOO_MANY_WILD = 0.2  # share of camera frames with wild headings or positions beyond which nothing is fitted
+TOO_MANY_FLIPS = 0.45  # share of flipped headings beyond which front and back are almost a coin toss
+TOO_MANY_GLITCHES = 0.01  # share of encoder readings that may be glitches ...
+MAX_GLITCHES = 5  # ... or this many, whichever is more
 
 
 def wiring_problem(four: FourParamEstimate) -> tuple[str, str] | None:
@@ -73,17 +82,60 @@ def wiring_problem(four: FourParamEstimate) -> tuple[str, str] | None:
     )
 
 
-def heading_problem(trackset: TrackSet) -> str | None:
-    """A sentence when the camera headings do not follow the encoders at all."""
-    flips = trackset.stats.get("heading_flips", 0)
-    total = trackset.stats.get("poses_ok", 0)
-    if total and flips > 0.2 * total:
+def screening_problem(trackset: TrackSet) -> str | None:
+    """A sentence when the camera data are too spoilt to repair, naming the real cause; else None.
+
+    The screen (`labtool.estimation.screening`) corrects the odd flipped heading
+    and drops the odd wild frame; beyond these shares the data cannot be told
+    apart from the fault, and fitting them would give confident nonsense.
+    """
+    s = trackset.stats
+    total = int(s.get("poses_ok", 0))
+    if not total:
+        return None
+    wild = int(s.get("wild_headings", 0))
+    flips = int(s.get("heading_flips_corrected", 0) + s.get("heading_flips_dropped", 0))
+    outliers = int(s.get("outlier_poses_dropped", 0))
+    if wild > TOO_MANY_WILD * total:
         return (
-            f"{int(flips)} of {int(total)} camera headings jump by more than 90 degrees against the turning "
-            "the encoders show: check that poses.csv theta is in radians and that the marker's front and "
-            "back are not swapped."
+            f"{wild} of {total} camera headings follow neither the turning the encoders show nor its "
+            "opposite: check that poses.csv theta is in radians and that the encoders belong to this robot."
+        )
+    if flips > TOO_MANY_FLIPS * total:
+        return (
+            f"{flips} of {total} camera headings are 180 degrees off: the tracker confuses the marker's "
+            "front and back LEDs too often to tell which is which; fix its LED colours or thresholds, then "
+            "record again."
+        )
+    if outliers > TOO_MANY_WILD * total:
+        return (
+            f"{outliers} of {total} camera poses are far from where the encoders put the robot: too many "
+            "wild frames (reflections, another marker, a tracker that loses the LEDs) to tell the robot's "
+            "track; fix the tracking (lighting, thresholds, the arena), then record again."
         )
     return None
+
+
+def encoder_problem(glitches: Sequence[Glitch], readings: int) -> str | None:
+    """A sentence when the encoder counts jump too often to be trusted (an encoder or link fault)."""
+    if len(glitches) > max(MAX_GLITCHES, TOO_MANY_GLITCHES * readings):
+        return (
+            f"{len(glitches)} of {readings} encoder readings jump by more than the wheels can turn: the "
+            "encoder or its link is faulty (garbled replies, a counter that skips); check the cable, the "
+            "baud rate and the driver, then record again."
+        )
+    return None
+
+
+def glitch_warning(glitches: Sequence[Glitch]) -> str | None:
+    if not glitches:
+        return None
+    worst = max(glitches, key=lambda g: abs(g.ticks))
+    return (
+        f"{len(glitches)} encoder reading(s) changed faster than the wheels can turn (worst: "
+        f"{worst.describe()}): encoder glitches (a garbled reply, a counter that skips), left out of "
+        "every fit; not a camera gap and not the wiring"
+    )
 
 
 def plausibility(params: Params, nominal: Params, method: str) -> str | None:

@@ -20,7 +20,13 @@ import numpy as np
 
 from labtool import __version__
 from labtool.errors import BadInput, NotIdentifiable
-from labtool.estimation.checks import heading_problem, plausibility, wiring_problem
+from labtool.estimation.checks import (
+    encoder_problem,
+    glitch_warning,
+    plausibility,
+    screening_problem,
+    wiring_problem,
+)
 from labtool.estimation.crlb import Bound, cramer_rao
 from labtool.estimation.identifiability import Identifiability, assess
 from labtool.estimation.methods import endpoints, four_param, ml, paper, rls, umbmark, velocity
@@ -260,18 +266,31 @@ def _check_identifiable(data: SessionData, plan: _Plan, res: SessionResults) -> 
             "No phase of this session has camera poses together with moving wheels: record an "
             "identification phase with the camera on (or trajectory phases with poses at rest)."
         )
+    glitches = plan.wheels.glitches
+    res.checks["encoder_glitches"] = len(glitches)
+    warning = glitch_warning(glitches)
+    if warning:
+        res.warnings.append(warning)
+    problem = encoder_problem(glitches, len(data.encoders))
+    if problem:
+        res.identifiability = Identifiability(math.inf, False, "")
+        res.checks["encoders"] = "glitching"
+        raise _Unidentifiable(problem)
     if primary is not None:
         res.warnings.extend(primary.warnings)
+        s = primary.stats
         res.checks.update(
             {
-                "headings_unwrapped": int(primary.stats.get("headings_wrapped", 0)),
-                "heading_flips_dropped": int(primary.stats.get("heading_flips", 0)),
-                "hidden_turns": int(primary.stats.get("hidden_turns", 0)),
-                "encoder_gaps": int(primary.stats.get("encoder_gaps", 0)),
+                "headings_unwrapped": int(s.get("headings_wrapped", 0)),
+                "heading_flips_corrected": int(s.get("heading_flips_corrected", 0)),
+                "heading_flips_dropped": int(s.get("heading_flips_dropped", 0)),
+                "outlier_poses_dropped": int(s.get("outlier_poses_dropped", 0)),
+                "hidden_turns": int(s.get("hidden_turns", 0)),
+                "encoder_gaps": int(s.get("encoder_gaps", 0)),
             }
         )
         ident = assess(_step1_rows(primary), data.nominal)
-        problem = heading_problem(primary)
+        problem = screening_problem(primary)
         if problem and ident.ok:
             ident = Identifiability(ident.condition, False, problem, motion=ident.motion)
             res.checks["headings"] = "inconsistent"

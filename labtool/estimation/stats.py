@@ -194,7 +194,20 @@ def moving_average(x: np.ndarray, size: int) -> np.ndarray:
 
 
 def moving_median(x: np.ndarray, size: int) -> np.ndarray:
+    """Centred running median of odd `size`, the edges repeating the end values (as 'nearest').
+
+    Sorting a copy of the windows is several times faster than np.median on them.
+    """
     size = max(1, size | 1)
     half = size // 2
+    if x.size == 0 or size == 1:
+        return np.array(x, dtype=float)
     padded = np.concatenate((np.full(half, x[0]), x, np.full(half, x[-1])))
-    return np.median(np.lib.stride_tricks.sliding_window_view(padded, size), axis=1)
+    windows = np.lib.stride_tricks.sliding_window_view(padded, size).copy()
+    windows.sort(axis=1)
+    return windows[:, half]
+
+
+def wrap_angle(a: np.ndarray | float) -> np.ndarray:
+    """Angles on [-pi, pi)."""
+    return (np.asarray(a, dtype=float) + math.pi) % (2.0 * math.pi) - math.pi

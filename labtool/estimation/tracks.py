@@ -10,9 +10,13 @@ Headings are unwrapped *with the encoders*: the tracker's heading minus the
 turning predicted by the nominal parameters changes slowly (by the few percent
 the nominal values are off), so unwrapping that difference and adding the
 prediction back is right even across a camera gap that hid more than pi of
-turning, where a plain ``np.unwrap`` silently loses a turn. The same slowly
-varying difference exposes samples whose heading jumps by about pi (front and
-back LEDs confused), which are dropped with a warning instead of being fitted.
+turning, where a plain ``np.unwrap`` silently loses a turn. Before that,
+`labtool.estimation.screening` finds what a real tracker and link get wrong:
+headings pi off (front and back LEDs confused: corrected, or dropped when the
+position is wrong too), wild positions and headings (dropped), and encoder
+readings that jump faster than the wheels can turn (dropped, or the stream
+cut there). What was found is counted in `TrackSet.stats` and its times kept
+in `TrackSet.screened`.
 """
 
 from __future__ import annotations
@@ -24,7 +28,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from labtool.estimation.stats import moving_median
+from labtool.estimation.screening import Glitch, PoseScreen, Stretch, screen_encoders, screen_poses
+from labtool.estimation.stats import wrap_angle
 from labtool.estimation.sync import interpolate_counts
 from labtool.kinematics.odometry import wheel_angles
 from labtool.kinematics.params import Params
@@ -38,9 +43,7 @@ SPEED_COLUMNS = ("speed_left", "speed_right")
 NOMINAL_TOLERANCE = 0.1
 
 
-def wrap_angle(a: np.ndarray | float) -> np.ndarray:
-    """Angles on [-pi, pi)."""
-    return (np.asarray(a, dtype=float) + math.pi) % (2.0 * math.pi) - math.pi
+__all__ = ["wrap_angle"]  # re-exported: callers take it from here with the tracks
 
 
 @dataclass(frozen=True)
@@ -51,10 +54,14 @@ class WheelAngles:
     right: np.ndarray
     left: np.ndarray
     source: str  # "counts" or "speeds"
+    breaks: np.ndarray | None = None  # per reading: the interval to the next one must not be bridged
+    glitches: tuple[Glitch, ...] = ()  # encoder glitches found (and left out) in the readings
 
     def window(self, t0: float, t1: float) -> WheelAngles:
         keep = (self.t >= t0) & (self.t <= t1)
-        return WheelAngles(self.t[keep], self.right[keep], self.left[keep], self.source)
+        breaks = None if self.breaks is None else self.breaks[keep]
+        glitches = tuple(g for g in self.glitches if t0 <= g.t <= t1)
+        return WheelAngles(self.t[keep], self.right[keep], self.left[keep], self.source, breaks, glitches)
 
     @property
     def moves(self) -> bool:
@@ -63,11 +70,16 @@ class WheelAngles:
 
 
 def angles_from_counts(encoders: EncoderData, ticks_per_rev: int) -> WheelAngles:
+    """Wheel angles from the counts, encoder glitches left out (`screening.screen_encoders`)."""
+    screen = screen_encoders(encoders.t, encoders.left, encoders.right)
+    keep = screen.keep
     return WheelAngles(
-        encoders.t,
-        wheel_angles(encoders.right, ticks_per_rev),
-        wheel_angles(encoders.left, ticks_per_rev),
+        encoders.t[keep],
+        wheel_angles(encoders.right[keep], ticks_per_rev),
+        wheel_angles(encoders.left[keep], ticks_per_rev),
         "counts",
+        screen.breaks if screen.glitches else None,
+        screen.glitches,
     )
 
 
@@ -167,6 +179,10 @@ class TrackSet:
     source: str
     warnings: list[str] = field(default_factory=list)
     stats: dict[str, float] = field(default_factory=dict)
+    # Camera times of what the screen found: "flips_corrected", "flips_dropped", "outliers"; and
+    # the encoder glitches. For tests and benchmarks that check them against what was spoilt.
+    screened: dict[str, np.ndarray] = field(default_factory=dict)
+    glitches: tuple[Glitch, ...] = ()
 
     @property
     def n_poses(self) -> int:
@@ -181,7 +197,15 @@ class TrackSet:
         return sum(t.duration for t in self.tracks)
 
     def subset(self, tracks: list[Track]) -> TrackSet:
-        return TrackSet(tracks, self.nominal, self.source, list(self.warnings), dict(self.stats))
+        return TrackSet(
+            tracks,
+            self.nominal,
+            self.source,
+            list(self.warnings),
+            dict(self.stats),
+            self.screened,
+            self.glitches,
+        )
 
     @property
     def instrument_lag(self) -> int:
@@ -201,14 +225,43 @@ class TrackSet:
         return max(2, math.ceil(3.0 * float(np.median(enc)) / float(np.median(cam))) + 1)
 
 
-def _runs(t: np.ndarray, max_gap: float) -> list[tuple[int, int]]:
-    """[start, stop) index ranges of a time series with no step longer than max_gap."""
+def _runs(t: np.ndarray, max_gap: float, breaks: np.ndarray | None = None) -> list[tuple[int, int]]:
+    """[start, stop) index ranges of a time series with no step longer than max_gap and no break."""
     if t.size == 0:
         return []
-    breaks = np.flatnonzero(np.diff(t) > max_gap) + 1
-    starts = np.concatenate(([0], breaks))
-    stops = np.concatenate((breaks, [t.size]))
+    cut = np.diff(t) > max_gap
+    if breaks is not None:
+        cut |= breaks[:-1]
+    starts = np.concatenate(([0], np.flatnonzero(cut) + 1))
+    stops = np.concatenate((starts[1:], [t.size]))
     return [(int(a), int(b)) for a, b in zip(starts, stops, strict=True) if b - a >= 2]
+
+
+@dataclass
+class _Run:
+    """One gap-free encoder stretch of a phase, with the camera samples inside it."""
+
+    phase: str
+    enc_t: np.ndarray
+    enc_r: np.ndarray
+    enc_l: np.ndarray
+    cam: Stretch
+
+
+STATS = (
+    "poses",
+    "poses_ok",
+    "poses_used",
+    "encoder_gaps",
+    "encoder_glitches",
+    "headings_wrapped",
+    "heading_flips_corrected",
+    "heading_flips_dropped",
+    "wild_headings",
+    "outlier_poses_dropped",
+    "hidden_turns",
+    "heading_splits",
+)
 
 
 def build_tracks(
@@ -218,50 +271,46 @@ def build_tracks(
     *,
     max_gap: float = DEFAULT_MAX_GAP,
 ) -> TrackSet:
-    """Tracks of the given phases from the session's ok poses and the given wheel angles."""
-    nominal = data.nominal
+    """Tracks of the given phases from the session's ok poses and the given wheel angles.
+
+    First every gap-free stretch is collected, then all are screened together
+    (`screening.screen_poses`: flips, wild headings and positions), then each
+    stretch's kept samples are unwrapped with the encoders into tracks.
+    """
+    stats: dict[str, float] = dict.fromkeys(STATS, 0)
+    runs, glitches = _collect_runs(data, phases, wheels, stats, max_gap)
+    verdicts = screen_poses([r.cam for r in runs], data.nominal)
     warnings: list[str] = []
-    stats = {
-        "poses": 0,
-        "poses_ok": 0,
-        "poses_used": 0,
-        "encoder_gaps": 0,
-        "headings_wrapped": 0,
-        "heading_flips": 0,
-        "hidden_turns": 0,
-        "heading_splits": 0,
-    }
     tracks: list[Track] = []
-    poses = data.poses
-    for phase in phases:
-        in_phase = (poses.t >= phase.t0) & (poses.t <= phase.t1)
-        stats["poses"] += int(in_phase.sum())
-        ok = in_phase & poses.is_ok
-        stats["poses_ok"] += int(ok.sum())
-        w = wheels.window(phase.t0, phase.t1)
-        runs = _runs(w.t, max_gap)
-        stats["encoder_gaps"] += int(np.count_nonzero(np.diff(w.t) > max_gap))
-        for a, b in runs:
-            et, er, el = w.t[a:b], w.right[a:b], w.left[a:b]
-            cam = ok & (poses.t >= et[0]) & (poses.t <= et[-1])
-            if cam.sum() < MIN_TRACK_POSES:
+    found: dict[str, list[np.ndarray]] = {"flips_corrected": [], "flips_dropped": [], "outliers": []}
+    for run, v in zip(runs, verdicts, strict=True):
+        _count(run.cam.t, v, stats, found)
+        c = run.cam
+        idx = np.flatnonzero(v.keep)
+        t, raw, pr, pl = c.t[idx], v.theta[idx], c.phi_r[idx], c.phi_l[idx]
+        stats["headings_wrapped"] += int(np.count_nonzero(np.abs(np.diff(raw)) > math.pi))
+        for piece in _unwrap_headings(t, pr, pl, data.nominal, stats, warnings):
+            if piece.sum() < MIN_TRACK_POSES:
                 continue
-            ct = poses.t[cam]
-            counts, valid = interpolate_counts(et, np.column_stack([er, el]), ct, max_gap=max_gap)
-            ct = ct[valid]
-            raw = poses.theta[cam][valid]
-            px, py = poses.x[cam][valid], poses.y[cam][valid]
-            pr, pl = counts[valid, 0], counts[valid, 1]
-            for piece in _unwrap_headings(ct, raw, pr, pl, nominal, stats, warnings):
-                if piece.sum() < MIN_TRACK_POSES:
-                    continue
-                theta = _guided_unwrap(raw[piece], pr[piece], pl[piece], nominal)
-                tracks.append(
-                    Track(
-                        phase.name, et, er, el, ct[piece], px[piece], py[piece], theta, pr[piece], pl[piece]
-                    )
+            sel = idx[piece]
+            theta = _guided_unwrap(raw[piece], pr[piece], pl[piece], data.nominal)
+            tracks.append(
+                Track(
+                    run.phase,
+                    run.enc_t,
+                    run.enc_r,
+                    run.enc_l,
+                    c.t[sel],
+                    c.x[sel],
+                    c.y[sel],
+                    theta,
+                    c.phi_r[sel],
+                    c.phi_l[sel],
                 )
+            )
     stats["poses_used"] = sum(len(t) for t in tracks)
+    stats["encoder_glitches"] = len(glitches)
+    warnings.extend(_screen_warnings(stats))
     if stats["poses"] and stats["poses_ok"] < stats["poses"]:
         lost = stats["poses"] - stats["poses_ok"]
         if lost > 0.2 * stats["poses"]:
@@ -269,7 +318,74 @@ def build_tracks(
                 f"{lost} of {stats['poses']} camera poses are missing or rejected; check the lighting and "
                 "the marker if this is more than a few percent"
             )
-    return TrackSet(tracks, nominal, wheels.source, warnings, stats)
+    screened = {k: np.concatenate(v) if v else np.empty(0) for k, v in found.items()}
+    return TrackSet(tracks, data.nominal, wheels.source, warnings, stats, screened, glitches)
+
+
+def _collect_runs(
+    data: SessionData, phases: Sequence[Phase], wheels: WheelAngles, stats: dict[str, float], max_gap: float
+) -> tuple[list[_Run], tuple[Glitch, ...]]:
+    """Per phase, the encoder stretches without gaps or glitches and the ok camera samples inside."""
+    poses = data.poses
+    runs: list[_Run] = []
+    glitches: list[Glitch] = []
+    for phase in phases:
+        in_phase = (poses.t >= phase.t0) & (poses.t <= phase.t1)
+        stats["poses"] += int(in_phase.sum())
+        ok = in_phase & poses.is_ok
+        stats["poses_ok"] += int(ok.sum())
+        w = wheels.window(phase.t0, phase.t1)
+        glitches.extend(w.glitches)
+        stats["encoder_gaps"] += int(np.count_nonzero(np.diff(w.t) > max_gap))
+        for a, b in _runs(w.t, max_gap, w.breaks):
+            et, er, el = w.t[a:b], w.right[a:b], w.left[a:b]
+            cam = ok & (poses.t >= et[0]) & (poses.t <= et[-1])
+            if cam.sum() < MIN_TRACK_POSES:
+                continue
+            ct = poses.t[cam]
+            counts, valid = interpolate_counts(et, np.column_stack([er, el]), ct, max_gap=max_gap)
+            stretch = Stretch(
+                ct[valid],
+                poses.x[cam][valid],
+                poses.y[cam][valid],
+                poses.theta[cam][valid],
+                counts[valid, 0],
+                counts[valid, 1],
+            )
+            runs.append(_Run(phase.name, et, er, el, stretch))
+    return runs, tuple(glitches)
+
+
+def _count(t: np.ndarray, v: PoseScreen, stats: dict[str, float], found: dict[str, list[np.ndarray]]) -> None:
+    stats["heading_flips_corrected"] += int(v.corrected.sum())
+    stats["heading_flips_dropped"] += int(v.flips_dropped.sum())
+    stats["wild_headings"] += int((v.wild_heading & ~v.flipped).sum())
+    stats["outlier_poses_dropped"] += int(v.outliers.sum())
+    found["flips_corrected"].append(t[v.corrected])
+    found["flips_dropped"].append(t[v.flips_dropped])
+    found["outliers"].append(t[v.outliers])
+
+
+def _screen_warnings(stats: dict[str, float]) -> list[str]:
+    """One sentence per kind of camera fault the screen found and repaired, naming it.
+
+    (Encoder glitches are the whole session's, so `checks.glitch_warning` words them.)
+    """
+    out = []
+    corrected, dropped = int(stats["heading_flips_corrected"]), int(stats["heading_flips_dropped"])
+    if corrected or dropped:
+        out.append(
+            f"{corrected + dropped} camera heading(s) were 180 degrees off (the tracker swapped the marker's "
+            f"front and back LEDs): {corrected} corrected, {dropped} dropped because the position was wrong "
+            "too"
+        )
+    wild = int(stats["outlier_poses_dropped"])
+    if wild:
+        out.append(
+            f"{wild} camera pose(s) were far from where the encoders put the robot and were dropped (wild "
+            "frames: a reflection, another marker, a tracker that lost the LEDs), not a wiring fault"
+        )
+    return out
 
 
 def _nominal_turn(pr: np.ndarray, pl: np.ndarray, nominal: Params) -> np.ndarray:
@@ -284,50 +400,32 @@ def _guided_unwrap(raw: np.ndarray, pr: np.ndarray, pl: np.ndarray, nominal: Par
 
 def _unwrap_headings(
     t: np.ndarray,
-    raw: np.ndarray,
     pr: np.ndarray,
     pl: np.ndarray,
     nominal: Params,
     stats: dict[str, float],
     warnings: list[str],
 ) -> list[np.ndarray]:
-    """Boolean masks of the pieces that can be unwrapped; flips dropped, doubtful gaps split."""
+    """Boolean masks of the pieces that can be unwrapped with the encoders; doubtful gaps split."""
     n = t.size
     if n == 0:
         return []
-    stats["headings_wrapped"] += int(np.count_nonzero(np.abs(np.diff(raw)) > math.pi))
     pred = _nominal_turn(pr, pl, nominal)
-    q = np.unwrap(wrap_angle(raw - pred))
-    # A sample whose heading is ~pi away from its neighbours' (after removing the turning) is a flip.
-    med = moving_median(q, min(9, n))
-    flip = np.abs(q - med) > 0.5 * math.pi
-    if flip.any():
-        stats["heading_flips"] += int(flip.sum())
-        if flip.sum() > 0.2 * n:
-            warnings.append(
-                f"{int(flip.sum())} of {n} camera headings disagree with the encoders by more than 90 "
-                "degrees; the front and back of the marker may be swapped, or the encoders do not belong to "
-                "this robot"
-            )
-    keep = ~flip
-    idx = np.flatnonzero(keep)
     masks: list[np.ndarray] = []
-    if idx.size == 0:
-        return masks
-    turn = np.abs(np.diff(pred[idx]))
+    turn = np.abs(np.diff(pred))
     hidden = turn > math.pi
     doubtful = turn * NOMINAL_TOLERANCE > 0.5 * math.pi
     if hidden.any():
         stats["hidden_turns"] += int(hidden.sum())
         worst = int(np.argmax(turn))
-        lost = t[idx[worst + 1]] - t[idx[worst]]
+        lost = t[worst + 1] - t[worst]
         warnings.append(
-            f"the camera lost the robot for {lost:.1f} s at t = {t[idx[worst]]:.1f} s while it turned about "
+            f"the camera lost the robot for {lost:.1f} s at t = {t[worst]:.1f} s while it turned about "
             f"{math.degrees(turn[worst]):.0f} degrees; the heading was unwrapped with the encoders"
         )
     cuts = np.flatnonzero(doubtful) + 1
     stats["heading_splits"] += int(cuts.size)
-    for piece in np.split(idx, cuts):
+    for piece in np.split(np.arange(n), cuts):
         mask = np.zeros(n, dtype=bool)
         mask[piece] = True
         masks.append(mask)

@@ -1,0 +1,315 @@
+"""What a real tracker and a real robot link get wrong, found before anything is fitted.
+
+Three faults spoil real recordings, and each must be found by what it is, not
+by the damage it does downstream (a wrong estimate, a wiring sentence, a
+camera gap that "turned 2.8e17 degrees"):
+
+- **Heading flips.** A tracker that confuses the marker's front and back LEDs
+  reports the heading pi off, for one frame or a whole stretch. Each heading
+  is judged against the turning the encoders predict *modulo pi*: the
+  difference (camera heading minus nominal turning) is doubled before it is
+  unwrapped, so a flip, which adds pi, adds 2 pi and vanishes; its running
+  median is the slowly varying offset of the true heading, and each frame's
+  wrapped residual from it is then near 0 (right), near pi (flipped) or
+  neither (a wild heading). A flip of any length at any position is found
+  the same way. Which of the two is "right" is what most frames say, unless
+  the positions say otherwise: the robot moves forward along its heading when
+  the encoders say it drives forward. A flipped frame whose position agrees
+  with the motion is corrected (pi added); otherwise it is dropped.
+- **Wild positions.** A reflection, another robot's marker or a tracker that
+  lost the LEDs puts a pose centimetres or metres off. The camera positions
+  are compared with the encoder-predicted motion (nominal path length along
+  the smoothed camera heading, its scale fitted): their difference drifts
+  slowly, and a pose more than 5 robust standard deviations (and 3 mm) off
+  its running median is dropped.
+- **Encoder glitches.** A garbled reply decodes to a count such as 9.2e18, a
+  counter skips thousands of ticks. A reading whose count changes faster than
+  the wheels can turn (3x the fastest 0.5 % of the session's own wheel
+  rates) is a glitch: a single bad reading between two that agree is
+  dropped, a jump that stays cuts the encoder stream there (never bridged).
+
+Everything is vectorised and linear in the number of samples.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from labtool.estimation.stats import moving_median, wrap_angle
+from labtool.kinematics.params import Params
+
+HEADING_WINDOW = 9  # camera samples in the running median of the heading offset
+POSITION_WINDOW = 21  # camera samples in the running median of the position offset
+HEADING_Z = 6.0  # a heading further than this many robust std from 0 and from pi is wild
+POSITION_Z = 5.0  # a position further than this many robust std (per axis) off the motion is wild
+MIN_HEADING_TOL = 0.03  # rad: the heading tolerance on noise-free data
+MIN_POSITION_TOL = 0.003  # m: the position tolerance on noise-free data
+MAX_SEGMENT_GAP = 1.0  # s: a camera gap this long starts a new segment of the screen
+NOMINAL_TOLERANCE = 0.1  # the nominal parameters are assumed within this fraction of the truth
+GLITCH_FACTOR = 3.0  # a count changing this many times faster than the fastest wheel rates is a glitch
+MIN_GLITCH_TICKS = 20.0  # ticks per reading below which a change is never called a glitch
+MIN_MOVING_INTERVALS = 20
+
+
+def _robust_std(v: np.ndarray) -> float:
+    return 1.4826 * float(np.median(np.abs(v))) if v.size else 0.0
+
+
+# --------------------------------------------------------------------------- encoders
+
+
+@dataclass(frozen=True)
+class Glitch:
+    """One encoder reading that changed faster than the wheels can turn."""
+
+    t: float  # time of the first bad reading
+    wheel: str  # "left", "right" or "both"
+    ticks: float  # the count change of the bad interval
+    kind: str  # "spike": one reading, dropped; "step": a jump that stays, the stream is cut there
+
+    def describe(self) -> str:
+        return f"{self.wheel} count {self.ticks:+.3g} ticks at t = {self.t:.2f} s"
+
+
+@dataclass(frozen=True)
+class EncoderScreen:
+    keep: np.ndarray  # readings to use
+    breaks: np.ndarray  # per kept reading: the interval to the next kept reading must not be bridged
+    glitches: tuple[Glitch, ...]
+    limit: float  # ticks per second above which a count change is a glitch
+
+
+def screen_encoders(t: np.ndarray, left: np.ndarray, right: np.ndarray) -> EncoderScreen:
+    """Find readings whose counts change faster than the wheels can turn (see the module notes)."""
+    n = t.size
+    no = EncoderScreen(np.ones(n, dtype=bool), np.zeros(n, dtype=bool), (), math.inf)
+    if n < 3:
+        return no
+    counts = np.column_stack([np.asarray(left, dtype=float), np.asarray(right, dtype=float)])
+    dt = np.maximum(np.diff(t), 1e-3)
+    d = np.diff(counts, axis=0)
+    rate = np.abs(d) / dt[:, None]
+    moving = np.abs(d) > 2.0
+    typical = float(np.median(dt))
+    fast = float(np.percentile(rate[moving], 99.5)) if moving.sum() >= MIN_MOVING_INTERVALS else 0.0
+    limit = max(GLITCH_FACTOR * fast, MIN_GLITCH_TICKS / typical)
+    bad = (rate > limit).any(axis=1)
+    if not bad.any():
+        return EncoderScreen(no.keep, no.breaks, (), limit)
+    keep = np.ones(n, dtype=bool)
+    step = np.zeros(n - 1, dtype=bool)
+    glitches: list[Glitch] = []
+    i = 0
+    while i < n - 1:
+        if not bad[i]:
+            i += 1
+            continue
+        wheel = _wheel(rate[i] > limit)
+        # A single bad reading k = i + 1 between two that agree: drop it.
+        if i + 1 < n - 1 and bad[i + 1]:
+            span = max(t[i + 2] - t[i], 1e-3)
+            if np.all(np.abs(counts[i + 2] - counts[i]) / span <= limit):
+                keep[i + 1] = False
+                glitches.append(Glitch(float(t[i + 1]), wheel, float(_worst(d[i])), "spike"))
+                i += 2
+                continue
+        step[i] = True
+        glitches.append(Glitch(float(t[i + 1]), wheel, float(_worst(d[i])), "step"))
+        i += 1
+    # A step between kept readings j and the next kept one breaks the interval after j.
+    index = np.flatnonzero(keep)
+    steps_before = np.concatenate(([0], np.cumsum(step)))  # steps in intervals < k
+    breaks = np.zeros(index.size, dtype=bool)
+    breaks[:-1] = steps_before[index[1:]] > steps_before[index[:-1]]
+    full = np.zeros(n, dtype=bool)
+    full[index] = breaks
+    return EncoderScreen(keep, full[keep], tuple(glitches), limit)
+
+
+def _wheel(which: np.ndarray) -> str:
+    return "both" if which.all() else ("left" if which[0] else "right")
+
+
+def _worst(d: np.ndarray) -> float:
+    return float(d[int(np.argmax(np.abs(d)))])
+
+
+# --------------------------------------------------------------------------- poses
+
+
+@dataclass
+class PoseScreen:
+    """The verdict on each camera sample of one gap-free stretch."""
+
+    theta: np.ndarray  # headings as recorded, pi added to the flipped ones
+    keep: np.ndarray
+    flipped: np.ndarray  # headings pi off (corrected where kept)
+    wild_heading: np.ndarray  # headings neither right nor pi off
+    wild_position: np.ndarray  # positions off the encoder-predicted motion
+
+    @property
+    def corrected(self) -> np.ndarray:
+        return self.flipped & self.keep
+
+    @property
+    def flips_dropped(self) -> np.ndarray:
+        return self.flipped & ~self.keep
+
+    @property
+    def outliers(self) -> np.ndarray:
+        return ~self.flipped & ~self.keep
+
+
+@dataclass
+class _Segment:
+    """Samples [a, b) of one stretch with no long camera gap: heading offset and motion."""
+
+    stretch: int
+    a: int
+    b: int
+    heading: np.ndarray  # smoothed heading: turning plus a slowly varying offset (mod pi, then a branch)
+    r: np.ndarray  # each camera heading minus it, wrapped: near 0 right, near pi flipped
+    scale: float = 1.0  # camera displacement over nominal odometric displacement
+    scale_se: float = math.inf
+
+
+@dataclass
+class Stretch:
+    """The inputs of the screen for one gap-free stretch of camera samples with encoder angles."""
+
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    theta: np.ndarray  # as recorded
+    phi_r: np.ndarray
+    phi_l: np.ndarray
+
+
+def screen_poses(stretches: list[Stretch], nominal: Params) -> list[PoseScreen]:
+    """Heading flips, wild headings and wild positions of every stretch (see the module notes).
+
+    Screened together because two decisions need the whole session: the noise
+    levels the tolerances are set from, and whether a stretch whose heading
+    points against its motion is flipped (most stretches agree) or the marker
+    is mounted backwards (they all do, which the wiring check reports).
+    """
+    segments: list[_Segment] = []
+    for k, s in enumerate(stretches):
+        pred = nominal.alpha_right * s.phi_r + nominal.alpha_left * s.phi_l
+        for a, b in _segment_bounds(s.t, pred):
+            raw = s.theta[a:b] - pred[a:b]
+            doubled = np.unwrap(2.0 * wrap_angle(raw)) * 0.5
+            heading = pred[a:b] + moving_median(doubled, min(HEADING_WINDOW, b - a))
+            segments.append(_Segment(k, a, b, heading, wrap_angle(s.theta[a:b] - heading)))
+    if not segments:
+        return []
+    folded = np.concatenate([wrap_angle(2.0 * g.r) * 0.5 for g in segments])
+    tol_theta = float(np.clip(HEADING_Z * _robust_std(folded), MIN_HEADING_TOL, 0.25 * math.pi))
+    for g in segments:
+        flipped = np.abs(wrap_angle(g.r - math.pi)) <= tol_theta
+        right = np.abs(g.r) <= tol_theta
+        if flipped.sum() > right.sum():
+            _turn(g)
+        _motion(g, stretches[g.stretch], nominal)
+    _orient(segments)
+    return _verdicts(stretches, segments, nominal, tol_theta)
+
+
+def _turn(g: _Segment) -> None:
+    """Put a segment's heading offset on the other branch (pi further)."""
+    g.heading = g.heading + math.pi
+    g.r = wrap_angle(g.r - math.pi)
+    g.scale = -g.scale
+
+
+def _segment_bounds(t: np.ndarray, pred: np.ndarray) -> list[tuple[int, int]]:
+    """Cut where the camera was blind long enough, or while the robot turned too much, to unwrap mod pi."""
+    cut = (np.diff(t) > MAX_SEGMENT_GAP) | (np.abs(np.diff(pred)) * NOMINAL_TOLERANCE > 0.25 * math.pi)
+    edges = np.concatenate(([0], np.flatnonzero(cut) + 1, [t.size]))
+    return [(int(a), int(b)) for a, b in itertools.pairwise(edges) if b > a]
+
+
+def _increments(g: _Segment, s: Stretch, nominal: Params) -> np.ndarray:
+    """Nominal odometric displacement between successive samples, along the smoothed camera heading."""
+    a, b = g.a, g.b
+    ds = 0.5 * (nominal.r_right * np.diff(s.phi_r[a:b]) + nominal.r_left * np.diff(s.phi_l[a:b]))
+    dth = np.diff(g.heading)
+    mid = g.heading[:-1] + 0.5 * dth
+    half = 0.5 * dth
+    chord = ds * np.where(np.abs(half) < 1e-6, 1.0, np.sin(half) / np.where(half == 0, 1.0, half))
+    return np.column_stack([chord * np.cos(mid), chord * np.sin(mid)])
+
+
+def _motion(g: _Segment, s: Stretch, nominal: Params) -> None:
+    """Scale (and sign) of the camera displacement against the odometric one, with its standard error."""
+    if g.b - g.a < 5:
+        return
+    inc = _increments(g, s, nominal)
+    dp = np.column_stack([np.diff(s.x[g.a : g.b]), np.diff(s.y[g.a : g.b])])
+    norm2 = np.sum(inc * inc, axis=1)
+    if not np.any(norm2 > 0):
+        return
+    sel = norm2 >= np.median(norm2[norm2 > 0])
+    if sel.sum() < 10:
+        return
+    ratio = np.sum(dp[sel] * inc[sel], axis=1) / norm2[sel]
+    g.scale = float(np.median(ratio))
+    g.scale_se = 1.25 * _robust_std(ratio - g.scale) / math.sqrt(sel.sum())
+
+
+def _orient(segments: list[_Segment]) -> None:
+    """Segments whose heading points against their motion are turned, unless most of the session's do.
+
+    When most frames point against the motion the marker is mounted back to
+    front (or the encoders count backwards): the wiring check says so, nothing
+    is corrected here.
+    """
+    sure = [g for g in segments if abs(g.scale) > 5.0 * g.scale_se]
+    against = sum(g.b - g.a for g in sure if g.scale < 0)
+    if 2 * against > sum(g.b - g.a for g in sure):
+        return
+    for g in sure:
+        if g.scale < 0:
+            _turn(g)
+
+
+def _verdicts(
+    stretches: list[Stretch], segments: list[_Segment], nominal: Params, tol_theta: float
+) -> list[PoseScreen]:
+    """Per sample: flipped, wild heading, wild position; then what is kept."""
+    out = [
+        PoseScreen(
+            s.theta.copy(),
+            np.ones(s.t.size, dtype=bool),
+            np.zeros(s.t.size, dtype=bool),
+            np.zeros(s.t.size, dtype=bool),
+            np.zeros(s.t.size, dtype=bool),
+        )
+        for s in stretches
+    ]
+    offsets: list[tuple[_Segment, np.ndarray]] = []
+    for g in segments:
+        s, v = stretches[g.stretch], out[g.stretch]
+        v.flipped[g.a : g.b] = np.abs(wrap_angle(g.r - math.pi)) <= tol_theta
+        v.wild_heading[g.a : g.b] = ~v.flipped[g.a : g.b] & (np.abs(g.r) > tol_theta)
+        if g.b - g.a < 5:
+            continue
+        inc = _increments(g, s, nominal) * g.scale
+        odo = np.vstack([np.zeros((1, 2)), np.cumsum(inc, axis=0)])
+        diff = np.column_stack([s.x[g.a : g.b], s.y[g.a : g.b]]) - odo
+        w = min(POSITION_WINDOW, g.b - g.a)
+        local = np.column_stack([moving_median(diff[:, 0], w), moving_median(diff[:, 1], w)])
+        offsets.append((g, diff - local))
+    if offsets:
+        sigma = _robust_std(np.concatenate([e.ravel() for _, e in offsets]))
+        tol_xy = max(POSITION_Z * sigma, MIN_POSITION_TOL)
+        for g, e in offsets:
+            out[g.stretch].wild_position[g.a : g.b] = np.hypot(e[:, 0], e[:, 1]) > tol_xy
+    for v in out:
+        v.keep = ~v.wild_heading & ~v.wild_position
+        v.theta[v.flipped] += math.pi
+    return out
