@@ -332,35 +332,47 @@ def _check_wiring(plan: _Plan, wanted: list[str], res: SessionResults) -> None:
 def _fit(
     data: SessionData, plan: _Plan, wanted: list[str], res: SessionResults, *, time_offset: bool | None
 ) -> dict[str, Estimate]:
-    """Run the wanted methods; a method that cannot run on these data says so in a warning."""
+    """Run the wanted methods; a method that cannot run on these data says so in a warning.
+
+    endpoints runs first: where it ran, it is one of ml's starts.
+    """
     est: dict[str, Estimate] = {}
+    if "endpoints" in wanted:
+        try:
+            est["endpoints"] = endpoints.estimate(data, plan.wheels, plan.trajectory)
+        except NotIdentifiable as exc:
+            if plan.primary is None:
+                raise _Unidentifiable(str(exc)) from None
+            res.warnings.append(f"endpoints could not run: {exc}")
     if plan.counts is not None and ({"paper", "ml", "rls"} & set(wanted)):
-        est.update(_fit_dense(plan.counts, wanted, res, time_offset=time_offset))
+        starts = [("nominal", data.nominal)]
+        if "endpoints" in est:
+            starts.append(("endpoints", est["endpoints"].params))
+        est.update(_fit_dense(plan.counts, wanted, res, time_offset=time_offset, starts=tuple(starts)))
     if "velocity" in wanted and plan.speeds is not None:
         est["velocity"] = velocity.estimate(plan.speeds)
-    for name, run in (
-        ("endpoints", lambda: endpoints.estimate(data, plan.wheels, plan.trajectory)),
-        ("umbmark", lambda: umbmark.estimate(data, plan.wheels, _sigma_hint(est))),
-    ):
-        if name not in wanted:
-            continue
+    if "umbmark" in wanted:
         try:
-            est[name] = run()
+            est["umbmark"] = umbmark.estimate(data, plan.wheels, _sigma_hint(est))
         except NotIdentifiable as exc:
-            if plan.primary is None and name == "endpoints":
-                raise _Unidentifiable(str(exc)) from None
-            res.warnings.append(f"{name} could not run: {exc}")
+            res.warnings.append(f"umbmark could not run: {exc}")
     return est
 
 
 def _fit_dense(
-    counts: TrackSet, wanted: list[str], res: SessionResults, *, time_offset: bool | None
+    counts: TrackSet,
+    wanted: list[str],
+    res: SessionResults,
+    *,
+    time_offset: bool | None,
+    starts: tuple[tuple[str, Params], ...] = (),
 ) -> dict[str, Estimate]:
-    """paper, then ml started from it, and the recursive estimator, on dense camera tracks."""
+    """paper, then ml started from it and from the other starts, and the recursive estimator."""
     est = {"paper": paper.estimate(counts)}
     if "ml" in wanted:
         try:
-            est["ml"] = ml.estimate(counts, est["paper"], ml.MLOptions(time_offset=time_offset))
+            options = ml.MLOptions(time_offset=time_offset, starts=starts)
+            est["ml"] = ml.estimate(counts, est["paper"], options)
             res.warnings.extend(est["ml"].diagnostics.get("warnings", []))
         except (ValueError, np.linalg.LinAlgError) as exc:
             res.warnings.append(f"ml could not run ({exc}); paper is the default")

@@ -2,16 +2,20 @@
 
 Joint nonlinear least squares over (r_right, r_left, wheelbase), the initial
 pose of every track (nuisance) and, optionally, a camera-encoder time offset,
-weighted by noise levels estimated from the residuals, started from `paper`.
-For white pose noise and exact encoders this is the maximum-likelihood
-estimate, and it reaches the Cramér-Rao bound (the notes measure 1.1-1.6 x).
+weighted by noise levels estimated from the residuals, started from `paper`
+and from the other starts the caller gives (nominal, endpoints): the lowest
+cost wins, and starts that end in different minima are reported. For white
+pose noise and exact encoders this is the maximum-likelihood estimate, and it
+reaches the Cramér-Rao bound (RMSE/CRLB 0.9-1.1 in the Monte Carlo of
+docs/benchmarks.md).
 
 Robustness: a Huber loss at 3 sigma keeps the odd outlier (a reflection, a
 slipping wheel) from pulling the fit; heading residuals are wrapped, so no
 unwrapping decision enters the fit. When the residuals are serially
-correlated (wheel slip, a time offset, camera calibration error), the
-white-noise covariance is optimistic, so it is replaced by a batch-means
-sandwich and a warning says why.
+correlated (wheel slip, camera calibration error), the white-noise covariance
+is optimistic: the fit is redone on short windows with their own start pose,
+which are independent, and the covariance is a jackknife over them, with a
+warning that says why.
 """
 
 from __future__ import annotations
@@ -22,23 +26,30 @@ from dataclasses import dataclass
 import numpy as np
 
 from labtool.estimation.result import Estimate
-from labtool.estimation.stats import symmetric
+from labtool.estimation.stats import Z95, symmetric
 from labtool.estimation.tracks import TrackSet, windows
 from labtool.estimation.trajectory import Normal, TrackBlock, TrajectoryModel, normal_equations
+from labtool.kinematics.params import Params
 
 HUBER_SCALE = 3.0
 MAX_OFFSET = 0.2  # s; a larger camera-encoder offset is a synchronisation failure, not something to fit
 CORRELATED = 0.3  # lag-1 autocorrelation of position residuals above which white-noise errors are not trusted
+SLIP_WINDOW = 3.0  # s; windows of the refit when the residuals are serially correlated
+PROBE_POSES = 4000  # camera samples the starts are compared on (every k-th sample of a long session)
+DISTINCT = 3.0  # starts whose minima differ by more than this many standard deviations are reported
 
 
 @dataclass
 class MLOptions:
     time_offset: bool | None = None  # None: fit it and keep it only if significant
     robust: bool = True  # Huber loss at 3 sigma
-    window: float | None = None  # s; cut tracks into windows with their own initial pose (None: whole tracks)
+    # s; cut tracks into windows with their own initial pose (None: whole tracks), and take the
+    # covariance as a jackknife over the windows
+    window: float | None = None
     max_iter: int = 40  # Gauss-Newton steps per pass
     covariance: bool = True  # False: the point estimate only (cross-validation folds)
     one_step: bool = False  # a single Gauss-Newton step from the start, unchecked (start already near)
+    starts: tuple[tuple[str, Params], ...] = ()  # further starts (name, params): the lowest cost is kept
 
 
 def _robust_sigma(r: np.ndarray) -> float:
@@ -55,10 +66,11 @@ def _noise(raw: list[np.ndarray]) -> tuple[float, float]:
     return _robust_sigma(allr[:, :2].ravel()), _robust_sigma(allr[:, 2])
 
 
-def _lag1(raw: list[np.ndarray], col: slice) -> float:
+def _lag1(raw: list[np.ndarray], col: slice, scale: float = math.inf) -> float:
+    """Lag-1 autocorrelation of residuals clipped at HUBER_SCALE * scale (two wild frames do not make it)."""
     num = den = 0.0
     for r in raw:
-        v = r[:, col]
+        v = np.clip(r[:, col], -HUBER_SCALE * scale, HUBER_SCALE * scale)
         num += float(np.sum(v[:-1] * v[1:]))
         den += float(np.sum(v * v))
     return num / den if den > 0 else 0.0
@@ -149,45 +161,192 @@ def _fit(
     return z, sigma, max_iter
 
 
-def _batch_means_covariance(
-    blocks: list[TrackBlock], weights: list[np.ndarray], normal: Normal, cov: np.ndarray, block_s: float = 5.0
-) -> np.ndarray:
-    """Sandwich covariance with scores summed over blocks of `block_s` seconds (serially correlated noise).
+def _window_jackknife(blocks: list[TrackBlock], weights: list[np.ndarray], normal: Normal) -> np.ndarray:
+    """Covariance of the global parameters from the spread of leave-one-window-out estimates.
 
-    Each sample's score on the global parameters is profiled against its
-    track's pose parameters, so the nuisance poses do not absorb it twice.
+    With wheel slip the pose error is a random walk: residuals are correlated
+    over a whole track, and no white-noise or short-block formula holds. Cut
+    into windows that each have their own start pose, a window's residuals
+    depend only on the slip inside it, so the windows are independent and the
+    leave-one-out estimates (to first order, d_w = (A - I_w)^-1 s_w, from the
+    window's profiled information I_w and score s_w) give an honest covariance
+    (the cluster jackknife, CR3). It is widened by the Student t quantile of
+    the number of windows over the normal one, because the variance comes from
+    a finite number of them. (A batch-means sandwich over 5 s blocks of whole
+    tracks covered the truth only 75-82 % of the time with slip; this covers it
+    95-96 % in the Monte Carlo of docs/benchmarks.md.)
     """
-    ng = cov.shape[0]
-    omega = np.zeros((ng, ng))
-    for b, w, Hgp, Hinv in zip(blocks, weights, normal.Hgp, normal.Hpp_inv, strict=True):
-        n = b.t.size
-        wr = w * b.r
-        sg = b.Jg * wr[:, None]
-        sp = b.Jp * wr[:, None]
-        per_sample_g = sg[:n] + sg[n : 2 * n] + sg[2 * n :]
-        per_sample_p = sp[:n] + sp[n : 2 * n] + sp[2 * n :]
-        profiled = per_sample_g - per_sample_p @ (Hgp @ Hinv).T
-        block = np.floor((b.t - b.t[0]) / block_s).astype(int)
-        sums = np.zeros((int(block.max()) + 1, ng))
-        np.add.at(sums, block, profiled)
-        omega += sums.T @ sums
-    return cov @ omega @ cov
+    info, score = [], []
+    for b, w, Hgp, Hinv, gp in zip(blocks, weights, normal.Hgp, normal.Hpp_inv, normal.gp, strict=True):
+        WJ = b.Jg * w[:, None]
+        Hgg = WJ.T @ b.Jg
+        gg = WJ.T @ b.r
+        info.append(Hgg - Hgp @ Hinv @ Hgp.T)
+        score.append(gg - Hgp @ Hinv @ gp)
+    A = normal.S
+    g = len(info)
+    d = np.array([np.linalg.lstsq(A - i_w, s_w, rcond=None)[0] for i_w, s_w in zip(info, score, strict=True)])
+    d -= d.mean(axis=0)
+    cov = (g - 1) / g * (d.T @ d)
+    return cov * (_t975(g - 1) / Z95) ** 2
+
+
+def _t975(dof: int) -> float:
+    """Two-sided 95 % Student t quantile (Cornish-Fisher expansion: within 1 % from 3 degrees of freedom)."""
+    if dof <= 0:
+        return math.inf
+    z = Z95
+    v = float(dof)
+    return (
+        z
+        + (z**3 + z) / (4 * v)
+        + (5 * z**5 + 16 * z**3 + 3 * z) / (96 * v**2)
+        + (3 * z**7 + 19 * z**5 + 17 * z**3 - 15 * z) / (384 * v**3)
+    )
 
 
 def _offset_test(
-    tracks: list, z: np.ndarray, sigma: tuple[float, float], robust: bool
+    tracks: list, z: np.ndarray, sigma: tuple[float, float], robust: bool, jackknife: bool = False
 ) -> tuple[float, float]:
-    """One Gauss-Newton step in the time offset from the fit without it: (offset, its std)."""
+    """One Gauss-Newton step in the time offset from the fit without it: (offset, its std).
+
+    With `jackknife` (tracks cut in windows) the std is the windows' jackknife:
+    the white-noise one makes slip look like a significant offset.
+    """
     probe = TrajectoryModel(tracks, offset=True)
     zo = np.insert(z, 3, 0.0)
     blocks = probe.blocks(zo, sigma)
-    normal = normal_equations(blocks, _weights(blocks, robust))
+    weights = _weights(blocks, robust)
+    normal = normal_equations(blocks, weights)
     dg, _ = normal.step()
     cov = np.linalg.pinv(normal.S)
+    if jackknife and len(blocks) > probe.n_global + 1:
+        cov = np.maximum(cov, _window_jackknife(blocks, weights, normal))
     return float(dg[3]), float(math.sqrt(max(cov[3, 3], 0.0)))
 
 
+@dataclass
+class _Start:
+    name: str
+    params: Params
+    z: np.ndarray | None = None
+    sigma: tuple[float, float] = (0.0, 0.0)
+    cost: float = math.inf
+
+
+def _decimated(tracks: list, stride: int) -> list:
+    if stride <= 1:
+        return tracks
+    out = []
+    for t in tracks:
+        keep = np.zeros(len(t), dtype=bool)
+        keep[::stride] = True
+        keep[-1] = True
+        out.append(t.cut(keep))
+    return out
+
+
+def _best_start(
+    tracks: list, starts: list[_Start], sigma: tuple[float, float], robust: bool, max_iter: int
+) -> tuple[_Start, TrajectoryModel, list[str]]:
+    """Each start fitted on every k-th camera sample; the lowest robust cost at a common noise level wins.
+
+    Gauss-Newton from one start can end in a wrong minimum (a start spoilt by bad
+    frames went to r_right = 2 mm from paper while nominal reached the truth), and
+    nothing in one run shows it. Minima are compared on a decimated model so that
+    an hour of data costs no more than a hundred seconds; the winner is then
+    polished on all the data. Returns the winner, the probe model and warnings.
+    """
+    n = sum(len(t) for t in tracks)
+    stride = max(1, math.ceil(n / PROBE_POSES))
+    probe = TrajectoryModel(_decimated(tracks, stride))
+    for st in starts:
+        try:
+            z0 = probe.pack(st.params, probe.initial_poses(st.params), 0.0)
+            st.z, st.sigma, _ = _fit(probe, z0, sigma, robust, max_iter)
+        except (ValueError, np.linalg.LinAlgError, FloatingPointError):
+            st.z = None
+    done = [st for st in starts if st.z is not None and np.all(np.isfinite(st.z))]
+    if not done:
+        raise ValueError("no start of the joint fit converged")
+    common = (min(st.sigma[0] for st in done), min(st.sigma[1] for st in done))
+    for st in done:
+        st.cost = _cost(probe.residuals(st.z, common), robust)
+    best = min(done, key=lambda st: st.cost)
+    assert best.z is not None
+    blocks = probe.blocks(best.z, common)
+    std = np.sqrt(
+        np.clip(np.diag(np.linalg.pinv(normal_equations(blocks, _weights(blocks, robust)).S))[:3], 0, None)
+    )
+    warnings = []
+    for st in done:
+        assert st.z is not None
+        gap = np.abs(st.z[:3] - best.z[:3]) / np.maximum(std, 1e-300)
+        if st is not best and gap.max() > DISTINCT:
+            warnings.append(
+                f"ml started from {st.name} ends in another minimum ({_mm(st.z[:3])}, {gap.max():.0f} sigma "
+                f"away, a higher cost) than from {best.name} ({_mm(best.z[:3])}); the lowest cost was kept: "
+                "look for wild frames or a start far from the truth"
+            )
+    return best, probe, warnings
+
+
+def _mm(v: np.ndarray) -> str:
+    return ", ".join(f"{x * 1000:.3f}" for x in v) + " mm"
+
+
+def _start(
+    model: TrajectoryModel,
+    tracks: list,
+    start: Estimate,
+    options: MLOptions,
+    sigma: tuple[float, float],
+    warnings: list[str],
+) -> tuple[np.ndarray, tuple[float, float], int]:
+    """The fit from the best of the starts (see `_best_start`); (z, sigma, iterations)."""
+    robust = options.robust
+    starts = [_Start(start.method, start.params)]
+    for name, params in options.starts:
+        if params.is_physical() and all(np.any(params.as_array() != st.params.as_array()) for st in starts):
+            starts.append(_Start(name, params))
+    params = start.params
+    if len(starts) > 1 and not model.offset:
+        best, probe, notes = _best_start(tracks, starts, sigma, robust, options.max_iter)
+        warnings.extend(notes)
+        if len(probe.tracks) == len(model.tracks) and sum(len(t) for t in probe.tracks) == sum(
+            len(t) for t in model.tracks
+        ):
+            return best.z, best.sigma, 0  # the probe was the whole model: nothing to polish
+        params, sigma = Params(*(float(v) for v in best.z[:3])), best.sigma
+    z = model.pack(params, model.initial_poses(params), 0.0)
+    return _fit(model, z, sigma, robust, options.max_iter)
+
+
+def _time_offset(
+    model: TrajectoryModel,
+    tracks: list,
+    z: np.ndarray,
+    sigma: tuple[float, float],
+    options: MLOptions,
+) -> tuple[TrajectoryModel, np.ndarray, tuple[float, float], int, dict[str, float | bool | None]]:
+    """Is there a camera-encoder time offset? One Gauss-Newton step in it tells, for one Jacobian."""
+    info: dict[str, float | bool | None] = {"fitted": bool(options.time_offset), "value": 0.0, "std": None}
+    if options.time_offset is not None:
+        return model, z, sigma, 0, info
+    delta, delta_std = _offset_test(model.tracks, z, sigma, options.robust, jackknife=bool(options.window))
+    info.update(value=delta, std=delta_std)
+    if abs(delta) > 3.0 * delta_std and abs(delta) > 0.002:
+        model = TrajectoryModel(tracks, offset=True, max_offset=MAX_OFFSET)
+        params, _, _poses = TrajectoryModel(tracks).unpack(z)
+        z = model.pack(params, model.initial_poses(params, delta), delta)
+        z, sigma, it = _fit(model, z, sigma, options.robust, options.max_iter)
+        info["fitted"] = True
+        return model, z, sigma, it, info
+    return model, z, sigma, 0, info
+
+
 def estimate(trackset: TrackSet, start: Estimate, options: MLOptions | None = None) -> Estimate:
+    """The joint fit from `start` (and `options.starts`), with its covariance and the CRLB at the optimum."""
     options = options or MLOptions()
     robust = options.robust
     warnings: list[str] = []
@@ -201,60 +360,99 @@ def estimate(trackset: TrackSet, start: Estimate, options: MLOptions | None = No
         model = TrajectoryModel(tracks, offset=True, max_offset=MAX_OFFSET)
     if not model.tracks:
         raise ValueError("no track is long enough for the joint fit")
-    z = model.pack(start.params, model.initial_poses(start.params), 0.0)
     if options.one_step:
         # One Newton step from a consistent start is as good as the optimum to first order.
+        z = model.pack(start.params, model.initial_poses(start.params), 0.0)
         blocks = model.blocks(z, sigma)
         dg, dp = normal_equations(blocks, _weights(blocks, robust)).step()
         params, _, _ = model.unpack(_apply(model, z, dg, dp))
         return Estimate("ml", params, np.full((3, 3), np.nan), {"iterations": 1})
-    z, sigma, iterations = _fit(model, z, sigma, robust, options.max_iter)
+    z, sigma, iterations = _start(model, tracks, start, options, sigma, warnings)
     if not options.covariance:
         params, _, _ = model.unpack(z)
         return Estimate("ml", params, np.full((3, 3), np.nan), {"iterations": iterations})
-    offset_info: dict[str, float | bool | None] = {
-        "fitted": bool(options.time_offset),
-        "value": 0.0,
-        "std": None,
-    }
-    if options.time_offset is None:
-        # Is there a camera-encoder time offset? One Gauss-Newton step in it tells, for one Jacobian.
-        delta, delta_std = _offset_test(model.tracks, z, sigma, robust)
-        offset_info.update(value=delta, std=delta_std)
-        if abs(delta) > 3.0 * delta_std and abs(delta) > 0.002:
-            model = TrajectoryModel(tracks, offset=True, max_offset=MAX_OFFSET)
-            params, _, _poses = TrajectoryModel(tracks).unpack(z)
-            z = model.pack(params, model.initial_poses(params, delta), delta)
-            z, sigma, it = _fit(model, z, sigma, robust, options.max_iter)
-            iterations += it
-            offset_info["fitted"] = True
+    model, z, sigma, it, offset_info = _time_offset(model, tracks, z, sigma, options)
+    iterations += it
+    est = _result(model, z, sigma, robust, iterations, offset_info, warnings, windowed=options.window)
+    if est.diagnostics["serially_correlated"] and options.window is None:
+        return _refit_in_windows(trackset, est, options, warnings)
+    return est
+
+
+def _refit_in_windows(
+    trackset: TrackSet, white: Estimate, options: MLOptions, warnings: list[str]
+) -> Estimate:
+    """Serially correlated residuals (slip, a camera error): the fit again on short windows.
+
+    Each window gets its own start pose, so slip accumulated before it does not
+    enter it: the windows are independent, the estimate loses little (with slip
+    it is better: RMSE of the radii 0.08 % against 0.45 % for whole tracks and
+    0.11 % for paper in the Monte Carlo) and its covariance is an honest
+    jackknife over the windows (`_window_jackknife`).
+    """
+    rho = max(white.diagnostics["lag1_xy"], white.diagnostics["lag1_theta"])
+    note = (
+        f"the ml residuals are serially correlated (lag-1 {rho:.2f}: wheel slip or a camera calibration "
+        f"error): ml was refitted on {SLIP_WINDOW:.0f} s windows, each with its own start pose, and its "
+        "uncertainty is a jackknife over them"
+    )
+    # A time offset judged with white-noise errors is spurious under slip: the windows judge it again.
+    lag = "the camera timestamps lag"
+    windowed = MLOptions(
+        time_offset=options.time_offset, robust=options.robust, window=SLIP_WINDOW, max_iter=options.max_iter
+    )
+    try:
+        est = estimate(trackset, white, windowed)
+    except (ValueError, np.linalg.LinAlgError):
+        warnings.append(note.split(": ml was")[0] + ": its white-noise uncertainty is optimistic")
+        return white
+    est.diagnostics["warnings"] = [
+        *(w for w in warnings if not w.startswith(lag)),
+        *(w for w in est.diagnostics["warnings"] if w.startswith(lag)),
+        note,
+    ]
+    est.diagnostics["serially_correlated"] = True
+    est.diagnostics["whole_track_lag1"] = rho
+    est.diagnostics["crlb_cov"] = white.diagnostics["crlb_cov"]
+    return est
+
+
+def _result(
+    model: TrajectoryModel,
+    z: np.ndarray,
+    sigma: tuple[float, float],
+    robust: bool,
+    iterations: int,
+    offset_info: dict[str, float | bool | None],
+    warnings: list[str],
+    *,
+    windowed: float | None = None,
+) -> Estimate:
+    """Covariance (a jackknife over the windows when fitted in windows), CRLB and diagnostics at z."""
     blocks = model.blocks(z, sigma)
     weights = _weights(blocks, robust)
     normal = normal_equations(blocks, weights)
     cov_g = symmetric(np.linalg.pinv(normal.S))
+    if windowed and len(blocks) > model.n_global + 1:
+        # Never narrower than the white-noise covariance: the jackknife only widens it.
+        jack = _window_jackknife(blocks, weights, normal)
+        d = np.sqrt(np.maximum(np.diag(jack) / np.diag(cov_g), 1.0))
+        cov_g = cov_g * np.outer(d, d)
     if model.offset:
-        offset_info.update(value=float(z[3]), std=float(math.sqrt(max(cov_g[3, 3], 0.0))))
+        std = math.sqrt(max(cov_g[3, 3], 0.0))
+        offset_info.update(value=float(z[3]), std=std)
         if offset_info["fitted"]:
             warnings.append(
                 f"the camera timestamps lag the encoders by {z[3] * 1000:.0f} ms "
-                f"(± {math.sqrt(max(cov_g[3, 3], 0.0)) * 1000:.1f} ms); ml corrects for it, but check the "
-                "clock synchronisation"
+                f"(± {std * 1000:.1f} ms); ml corrects for it, but check the clock synchronisation"
             )
     # The Cramér-Rao bound at this estimate and noise: the same blocks without the Huber weights.
     crlb = np.linalg.pinv(normal_equations(blocks).S)[:3, :3]
     raw = model.raw_residuals(z)
-    rho_xy = 0.5 * (_lag1(raw, slice(0, 1)) + _lag1(raw, slice(1, 2)))
-    rho_th = _lag1(raw, slice(2, 3))
+    rho_xy = 0.5 * (_lag1(raw, slice(0, 1), sigma[0]) + _lag1(raw, slice(1, 2), sigma[0]))
+    rho_th = _lag1(raw, slice(2, 3), sigma[1])
     cov = cov_g[:3, :3]
     serial = max(rho_xy, rho_th) > CORRELATED
-    if serial:
-        sandwich = _batch_means_covariance(blocks, weights, normal, cov_g)
-        d = np.sqrt(np.maximum(np.diag(sandwich)[:3] / np.diag(cov_g)[:3], 1.0))
-        cov = cov * np.outer(d, d)
-        warnings.append(
-            f"the ml residuals are serially correlated (lag-1 {max(rho_xy, rho_th):.2f}; wheel slip, "
-            "a time offset or camera calibration error): its uncertainty is widened from 5 s batch means"
-        )
     params, _, _ = model.unpack(z)
     outliers = float(np.mean(np.concatenate(weights) < 1.0))
     if outliers > 0.05:
@@ -273,6 +471,8 @@ def estimate(trackset: TrackSet, start: Estimate, options: MLOptions | None = No
         "lag1_xy": rho_xy,
         "lag1_theta": rho_th,
         "serially_correlated": serial,
+        "window": windowed,
+        "covariance": "window jackknife" if windowed else "inverse information",
         "residual_rms_xy": float(np.sqrt(np.mean(allraw[:, :2] ** 2))),
         "residual_rms_theta": float(np.sqrt(np.mean(allraw[:, 2] ** 2))),
         "robust_loss": "huber" if robust else "none",
