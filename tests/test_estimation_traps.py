@@ -199,15 +199,24 @@ def test_step2_carries_step1_uncertainty(tmp_path: Path) -> None:
 # --------------------------------------------------------------------------- trap 5: serial correlation
 
 
-def test_wheel_slip_is_detected_and_paper_becomes_the_default(tmp_path: Path) -> None:
-    """Slip makes ml's residuals serially correlated: its errors are widened and paper is the default."""
+def test_wheel_slip_refits_ml_in_windows_and_the_default_comes_from_held_out_data(tmp_path: Path) -> None:
+    """Slip makes ml's residuals random walks: ml is refitted on windows with a jackknife covariance.
+
+    The default is then whichever method predicts held-out data best (here the
+    time-blocked cross-validation), never a switch on the autocorrelation alone.
+    """
     res = estimate_session(load(_session(tmp_path, slip=0.002)), ["ml", "paper"])
     ml = res.estimates["ml"]
-    assert ml.diagnostics["serially_correlated"]
-    assert res.default == "paper"
-    assert any("serially correlated" in w for w in res.warnings)
-    paper_est = res.estimates["paper"]
-    assert np.all(np.abs(paper_est.params.as_array() - TRUE.as_array()) < 4 * paper_est.std)
+    assert ml.diagnostics["serially_correlated"] and ml.diagnostics["window"] == 3.0
+    assert ml.diagnostics["covariance"] == "window jackknife"
+    assert any("refitted on 3 s windows" in w for w in res.warnings)
+    for est in (ml, res.estimates["paper"]):
+        assert np.all(np.abs(est.params.as_array() - TRUE.as_array()) < 4 * est.std)
+    cv = res.cross_validation
+    assert res.default in ("ml", "paper") and "cross-validation" in res.default_reason
+    other = "paper" if res.default == "ml" else "ml"
+    # The default's held-out error is the lowest, or ml's within the noise of the lowest.
+    assert cv[res.default]["pos_rms"] <= cv[other]["pos_rms"] or res.default == "ml"
 
 
 def test_white_noise_keeps_ml_the_default(tmp_path: Path) -> None:

@@ -134,8 +134,12 @@ def test_retrack_from_the_stored_video(run_session, tmp_path, capsys):
     assert rep["replay"]["source"] == "video"
     assert rep["replay"]["poses_ok_after"] >= 0.98 * t.size
     est = _json_out(capsys, "estimate", str(_copy(run_session, tmp_path, "orig")))
+    # The MJPG re-track's errors are smooth over the image (serially correlated), so ml is fitted in
+    # windows with an honest uncertainty: the two must agree within it.
     for k in ("r_right", "r_left", "wheelbase"):
-        assert rep["methods"]["ml"][k] == pytest.approx(est["methods"]["ml"][k], rel=2e-4)
+        again, first = rep["methods"]["ml"][k], est["methods"]["ml"][k]
+        assert abs(again - first) <= 3 * rep["methods"]["ml"]["std"][k]
+        assert again == pytest.approx(first, rel=5e-3)
 
 
 def test_retrack_needs_pixels_or_video(foreign_session, tmp_path, capsys):

@@ -143,6 +143,8 @@ def format_table(obj: dict[str, Any]) -> str:
         lines.append(f"step-1 condition {ident['condition']:.1f} (limit {ident.get('limit', 75):.0f})")
     if cv is not None:
         lines.append(f"no validation phase: errors are from {cv.get('kind')} over {cv.get('blocks')} blocks")
+    if obj.get("default_reason"):
+        lines.append(f"default {obj['default_reason']}")
     if obj["warnings"]:
         lines.append("warnings:")
         lines.extend(f"  - {w}" for w in obj["warnings"])

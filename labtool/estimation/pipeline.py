@@ -39,12 +39,19 @@ from labtool.estimation.tracks import (
     build_tracks,
     has_speeds,
 )
-from labtool.estimation.validation import ValidationResult, cross_validate, validate
+from labtool.estimation.validation import (
+    ValidationResult,
+    cross_validation,
+    mean_square_difference,
+    validate,
+)
 from labtool.kinematics.params import PARAM_NAMES, Params
 from labtool.session.data import Phase, SessionData
 
 METHODS = ("ml", "paper", "four_param", "rls", "velocity", "endpoints", "umbmark")
+# The methods the default is chosen from, in the order ties go (ml first: it reaches the bound).
 DEFAULT_ORDER = ("ml", "paper", "endpoints", "velocity", "umbmark")
+TIE = 2.0  # standard errors within which two held-out errors are a tie
 NEEDS = {
     "ml": "camera poses during the motion and encoder counts",
     "paper": "camera poses during the motion and encoder counts",
@@ -62,6 +69,7 @@ class SessionResults:
     nominal: Params
     ok: bool = True
     default: str | None = None
+    default_reason: str = ""
     estimates: dict[str, Estimate] = field(default_factory=dict)
     four: FourParamEstimate | None = None
     rls: rls.RlsResult | None = None
@@ -73,6 +81,10 @@ class SessionResults:
     checks: dict[str, Any] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
     data: dict[str, Any] = field(default_factory=dict)
+    # Each method's errors on data its fit never saw (validation, else cross-validation), by sample.
+    held_out: dict[str, ValidationResult] = field(default_factory=dict)
+    # Camera times and glitches the screen found (screening.py), for tests and benchmarks.
+    screened: dict[str, Any] = field(default_factory=dict)
 
     @property
     def message(self) -> str:
@@ -89,6 +101,7 @@ class SessionResults:
         out.four = self.four if method == "four_param" else None
         out.rls = self.rls if method == "rls" else None
         out.default = method if (method in out.estimates or out.four is not None) else None
+        out.default_reason = f"{method}: the only method asked for" if out.default else ""
         if self.validation is not None:
             out.validation = {k: v for k, v in self.validation.items() if k in ("nominal", method)}
         if self.cross_validation is not None:
@@ -112,6 +125,7 @@ class SessionResults:
             "session": self.session,
             "ok": self.ok,
             "default": self.default,
+            "default_reason": self.default_reason,
             "methods": methods,
             "nominal": self.nominal.as_dict(),
         }
@@ -236,10 +250,10 @@ def estimate_session(
             res.identifiability = Identifiability(base.condition, False, str(stop), motion=base.motion)
         return res
     res.estimates = {name: estimates[name] for name in METHODS if name in estimates}
-    _choose_default(res)
     _bound(plan, res)
     if validation:
         _validate(data, plan, res)
+    _choose_default(res)
     return res
 
 
@@ -267,6 +281,7 @@ def _check_identifiable(data: SessionData, plan: _Plan, res: SessionResults) -> 
             "identification phase with the camera on (or trajectory phases with poses at rest)."
         )
     glitches = plan.wheels.glitches
+    res.screened = {"glitches": glitches, **(primary.screened if primary is not None else {})}
     res.checks["encoder_glitches"] = len(glitches)
     warning = glitch_warning(glitches)
     if warning:
@@ -401,22 +416,50 @@ def _judge(est: dict[str, Estimate], nominal: Params, res: SessionResults) -> No
 
 
 def _choose_default(res: SessionResults) -> None:
-    res.default = next((m for m in DEFAULT_ORDER if m in res.estimates), None)
-    if (
-        res.default == "ml"
-        and "paper" in res.estimates
-        and res.estimates["ml"].diagnostics.get("serially_correlated")
-    ):
-        # Slip or a camera error: ml's white-noise model fails, and in the Monte Carlo with slip its
-        # intervals cover the truth 70-80 % of the time even widened, while paper's (an increment model
-        # that tolerates slip) stay near 95 %, with a smaller error on the radii.
-        res.default = "paper"
-        res.warnings.append(
-            "ml's residuals are serially correlated (wheel slip or a camera error), so its white-noise "
-            "model does not hold: paper, whose uncertainty stays honest with slip, is the default"
+    """The default by out-of-sample evidence: the lowest held-out error, ties going to ml.
+
+    Held out is the validation phase where there is one, else the time-blocked
+    cross-validation. A method whose error is within TIE standard errors of the
+    lowest (`validation.mean_square_difference`) ties with it, and ties go in
+    DEFAULT_ORDER. Without held-out data, DEFAULT_ORDER alone decides.
+    """
+    candidates = [m for m in DEFAULT_ORDER if m in res.estimates]
+    if not candidates:
+        res.default = "four_param" if res.four is not None else None
+        res.default_reason = "four_param: no physical method could run" if res.default else ""
+        return
+    kind = "validation" if res.validation is not None else "cross-validation"
+    scored = [m for m in candidates if m in res.held_out]
+    if not scored:
+        res.default = candidates[0]
+        res.default_reason = (
+            f"{res.default}: no held-out data to compare the methods on (no validation phase, no "
+            "cross-validation), so the first that ran of " + ", ".join(DEFAULT_ORDER)
         )
-    if res.default is None and res.four is not None:
-        res.default = "four_param"
+        return
+    rms = {m: float(np.sqrt(np.mean(res.held_out[m].pos_err ** 2))) for m in scored}
+    best = min(scored, key=lambda m: rms[m])
+    for m in scored:
+        diff, se = mean_square_difference(res.held_out[m], res.held_out[best])
+        if m == best or diff <= TIE * se:
+            res.default = m
+            break
+    res.default_reason = _reason(res.default or best, best, rms, kind, res.held_out)
+
+
+def _reason(chosen: str, best: str, rms: dict[str, float], kind: str, held_out: dict) -> str:
+    others = ", ".join(f"{m} {v * 1000:.1f} mm" for m, v in rms.items() if m != chosen)
+    if len(rms) == 1:
+        return f"{chosen}: the only method with a {kind} error ({rms[chosen] * 1000:.1f} mm RMS)"
+    if chosen == best:
+        return f"{chosen}: lowest {kind} error, {rms[chosen] * 1000:.1f} mm RMS ({others})"
+    _, se = mean_square_difference(held_out[chosen], held_out[best])
+    noise = math.sqrt(TIE * se + rms[best] ** 2) - rms[best]
+    return (
+        f"{chosen}: its {kind} error, {rms[chosen] * 1000:.1f} mm RMS, is within the noise "
+        f"(+{noise * 1000:.1f} mm) of the lowest, {best}'s {rms[best] * 1000:.1f} mm, and ties go to "
+        f"{chosen} ({others})"
+    )
 
 
 def _bound(plan: _Plan, res: SessionResults) -> None:
@@ -455,6 +498,7 @@ def _validate(data: SessionData, plan: _Plan, res: SessionResults) -> None:
     if data.has_phase("validation"):
         try:
             res.validation = validate(data, models)
+            res.held_out = dict(res.validation)
         except BadInput as exc:
             res.warnings.append(f"no validation: {exc}")
         return
@@ -465,14 +509,15 @@ def _validate(data: SessionData, plan: _Plan, res: SessionResults) -> None:
         fitters["paper"] = lambda ts: paper.estimate(ts).params
     if "ml" in res.estimates:
         start = res.estimates["ml"]
+        window = start.diagnostics.get("window")
 
         def fit_ml(ts: TrackSet) -> Params:
-            options = ml.MLOptions(time_offset=False, covariance=False, one_step=True)
+            options = ml.MLOptions(time_offset=False, covariance=False, one_step=True, window=window)
             return ml.estimate(ts, start, options).params
 
         fitters["ml"] = fit_ml
     if fitters:
-        res.cross_validation = cross_validate(plan.counts, fitters)
+        res.cross_validation, res.held_out = cross_validation(plan.counts, fitters)
 
 
 def _data_summary(data: SessionData, plan: _Plan) -> dict[str, Any]:

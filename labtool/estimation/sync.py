@@ -245,7 +245,9 @@ def estimate_time_offset(
     from scipy.optimize import minimize_scalar  # 0.4 s to import: only when an offset is fitted
 
     res = minimize_scalar(
-        lambda d: fit(d, ts, ths, segs)[1], bounds=(coarse - bracket, coarse + bracket), method="bounded",
+        lambda d: fit(d, ts, ths, segs)[1],
+        bounds=(coarse - bracket, coarse + bracket),
+        method="bounded",
         options={"xatol": 1e-6},
     )
     offset = float(res.x)

@@ -17,6 +17,7 @@ optimistic next to a separate validation run.
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -39,6 +40,7 @@ from labtool.session.data import Phase, SessionData
 
 ALIGN_SECONDS = 2.0
 CV_BLOCKS = 4
+NOISE_BLOCK = 5.0  # s; the held-out error's noise is estimated from means over blocks this long
 
 # Odometry to validate: physical parameters, or the 2x2 C matrix of the 4-parameter model.
 Odometry = Params | np.ndarray
@@ -147,12 +149,40 @@ def validate(
     return out
 
 
+def mean_square_difference(a: ValidationResult, b: ValidationResult) -> tuple[float, float]:
+    """pos_rms(a)^2 - pos_rms(b)^2 over the same samples, and its standard error.
+
+    The error series are serially correlated, so the standard error comes from
+    means over blocks of NOISE_BLOCK seconds (inf with fewer than 3 blocks).
+    """
+    if a.t.size != b.t.size or a.t.size == 0:
+        return math.nan, math.inf
+    d = a.pos_err**2 - b.pos_err**2
+    block = np.floor((a.t - a.t[0]) / NOISE_BLOCK).astype(int)
+    _, index, counts = np.unique(block, return_inverse=True, return_counts=True)
+    if counts.size < 3:
+        return float(d.mean()), math.inf
+    means = np.bincount(index, weights=d) / counts
+    m = float(d.mean())
+    se = math.sqrt(float(np.sum(counts**2 * (means - m) ** 2)) / d.size**2 * counts.size / (counts.size - 1))
+    return m, se
+
+
 def cross_validate(
     trackset: TrackSet,
     fitters: Mapping[str, Callable[[TrackSet], Odometry]],
     blocks: int = CV_BLOCKS,
 ) -> dict[str, Any]:
     """Time-blocked cross-validation: each block validated with parameters fitted on the others."""
+    return cross_validation(trackset, fitters, blocks)[0]
+
+
+def cross_validation(
+    trackset: TrackSet,
+    fitters: Mapping[str, Callable[[TrackSet], Odometry]],
+    blocks: int = CV_BLOCKS,
+) -> tuple[dict[str, Any], dict[str, ValidationResult]]:
+    """`cross_validate`'s summary, and each method's held-out errors (all blocks, time order)."""
     tracks = trackset.tracks
     t0 = min(t.t[0] for t in tracks)
     t1 = max(t.t[-1] for t in tracks)
@@ -178,7 +208,7 @@ def cross_validate(
         "note": "no validation phase: each time block is validated with parameters fitted on the others",
         "blocks": used,
     }
-    for name, parts in results.items():
-        if parts:
-            out[name] = ValidationResult.combine(parts).summary()
-    return out
+    series = {name: ValidationResult.combine(parts) for name, parts in results.items() if parts}
+    for name, v in series.items():
+        out[name] = v.summary()
+    return out, series

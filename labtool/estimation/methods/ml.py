@@ -34,7 +34,9 @@ from labtool.kinematics.params import Params
 HUBER_SCALE = 3.0
 MAX_OFFSET = 0.2  # s; a larger camera-encoder offset is a synchronisation failure, not something to fit
 CORRELATED = 0.3  # lag-1 autocorrelation of position residuals above which white-noise errors are not trusted
-SLIP_WINDOW = 3.0  # s; windows of the refit when the residuals are serially correlated
+SLIP_WINDOW = 3.0  # s; windows of the refit when the residuals are serially correlated over long lags
+LONG_LAG = 1.0  # s; residuals still correlated (> LONG_RANGE) this far apart: slip or a camera error
+LONG_RANGE = 0.1
 PROBE_POSES = 4000  # camera samples the starts are compared on (every k-th sample of a long session)
 DISTINCT = 3.0  # starts whose minima differ by more than this many standard deviations are reported
 
@@ -66,14 +68,29 @@ def _noise(raw: list[np.ndarray]) -> tuple[float, float]:
     return _robust_sigma(allr[:, :2].ravel()), _robust_sigma(allr[:, 2])
 
 
-def _lag1(raw: list[np.ndarray], col: slice, scale: float = math.inf) -> float:
-    """Lag-1 autocorrelation of residuals clipped at HUBER_SCALE * scale (two wild frames do not make it)."""
+def _lag1(raw: list[np.ndarray], col: slice, scale: float = math.inf, lag: int = 1) -> float:
+    """Autocorrelation at `lag` of residuals clipped at HUBER_SCALE * scale (so two wild frames cannot)."""
     num = den = 0.0
     for r in raw:
         v = np.clip(r[:, col], -HUBER_SCALE * scale, HUBER_SCALE * scale)
-        num += float(np.sum(v[:-1] * v[1:]))
+        num += float(np.sum(v[:-lag] * v[lag:])) if v.shape[0] > lag else 0.0
         den += float(np.sum(v * v))
     return num / den if den > 0 else 0.0
+
+
+def _correlation(
+    raw: list[np.ndarray], sigma: tuple[float, float], tracks: list
+) -> tuple[float, float, float]:
+    """Lag-1 autocorrelation of the position and heading residuals, and the larger one at 1 s."""
+    rho_xy = 0.5 * (_lag1(raw, slice(0, 1), sigma[0]) + _lag1(raw, slice(1, 2), sigma[0]))
+    rho_th = _lag1(raw, slice(2, 3), sigma[1])
+    dt = float(np.median(np.concatenate([np.diff(t.t) for t in tracks if len(t) > 1])))
+    k = max(2, round(LONG_LAG / dt)) if dt > 0 else 20
+    far = max(
+        0.5 * (_lag1(raw, slice(0, 1), sigma[0], k) + _lag1(raw, slice(1, 2), sigma[0], k)),
+        _lag1(raw, slice(2, 3), sigma[1], k),
+    )
+    return rho_xy, rho_th, far
 
 
 def _huber(r: np.ndarray) -> tuple[float, np.ndarray]:
@@ -203,6 +220,31 @@ def _t975(dof: int) -> float:
         + (5 * z**5 + 16 * z**3 + 3 * z) / (96 * v**2)
         + (3 * z**7 + 19 * z**5 + 17 * z**3 - 15 * z) / (384 * v**3)
     )
+
+
+def _batch_means_covariance(
+    blocks: list[TrackBlock], weights: list[np.ndarray], normal: Normal, cov: np.ndarray, block_s: float = 5.0
+) -> np.ndarray:
+    """Sandwich covariance with scores summed over blocks of `block_s` seconds (short-range correlation).
+
+    Each sample's score on the global parameters is profiled against its
+    track's pose parameters, so the nuisance poses do not absorb it twice.
+    """
+    ng = cov.shape[0]
+    omega = np.zeros((ng, ng))
+    for b, w, Hgp, Hinv in zip(blocks, weights, normal.Hgp, normal.Hpp_inv, strict=True):
+        n = b.t.size
+        wr = w * b.r
+        sg = b.Jg * wr[:, None]
+        sp = b.Jp * wr[:, None]
+        profiled = (sg[:n] + sg[n : 2 * n] + sg[2 * n :]) - (sp[:n] + sp[n : 2 * n] + sp[2 * n :]) @ (
+            Hgp @ Hinv
+        ).T
+        block = np.floor((b.t - b.t[0]) / block_s).astype(int)
+        sums = np.zeros((int(block.max()) + 1, ng))
+        np.add.at(sums, block, profiled)
+        omega += sums.T @ sums
+    return cov @ omega @ cov
 
 
 def _offset_test(
@@ -374,7 +416,7 @@ def estimate(trackset: TrackSet, start: Estimate, options: MLOptions | None = No
     model, z, sigma, it, offset_info = _time_offset(model, tracks, z, sigma, options)
     iterations += it
     est = _result(model, z, sigma, robust, iterations, offset_info, warnings, windowed=options.window)
-    if est.diagnostics["serially_correlated"] and options.window is None:
+    if est.diagnostics["slip_like"] and options.window is None:
         return _refit_in_windows(trackset, est, options, warnings)
     return est
 
@@ -449,10 +491,19 @@ def _result(
     # The Cramér-Rao bound at this estimate and noise: the same blocks without the Huber weights.
     crlb = np.linalg.pinv(normal_equations(blocks).S)[:3, :3]
     raw = model.raw_residuals(z)
-    rho_xy = 0.5 * (_lag1(raw, slice(0, 1), sigma[0]) + _lag1(raw, slice(1, 2), sigma[0]))
-    rho_th = _lag1(raw, slice(2, 3), sigma[1])
-    cov = cov_g[:3, :3]
+    rho_xy, rho_th, far = _correlation(raw, sigma, model.tracks)
     serial = max(rho_xy, rho_th) > CORRELATED
+    if serial and not windowed and far <= LONG_RANGE:
+        # Correlated over a few samples only (encoder quantisation against a very precise camera):
+        # scores summed over 5 s blocks are independent, and widen the white-noise covariance.
+        sandwich = _batch_means_covariance(blocks, weights, normal, cov_g)
+        d = np.sqrt(np.maximum(np.diag(sandwich) / np.diag(cov_g), 1.0))
+        cov_g = cov_g * np.outer(d, d)
+        warnings.append(
+            f"the ml residuals are serially correlated over a few samples (lag-1 {max(rho_xy, rho_th):.2f}): "
+            "its uncertainty is widened from 5 s batch means"
+        )
+    cov = cov_g[:3, :3]
     params, _, _ = model.unpack(z)
     outliers = float(np.mean(np.concatenate(weights) < 1.0))
     if outliers > 0.05:
@@ -471,6 +522,8 @@ def _result(
         "lag1_xy": rho_xy,
         "lag1_theta": rho_th,
         "serially_correlated": serial,
+        "long_range_correlation": far,
+        "slip_like": bool(serial and far > LONG_RANGE),
         "window": windowed,
         "covariance": "window jackknife" if windowed else "inverse information",
         "residual_rms_xy": float(np.sqrt(np.mean(allraw[:, :2] ** 2))),
