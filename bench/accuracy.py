@@ -26,6 +26,7 @@ import multiprocessing as mp
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +35,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from labtool.estimation import estimate_session  # noqa: E402
 from labtool.estimation.crlb import cramer_rao  # noqa: E402
 from labtool.estimation.identifiability import motion_summary  # noqa: E402
 from labtool.estimation.methods import endpoints, four_param, ml, paper, rls, velocity  # noqa: E402
@@ -50,6 +52,7 @@ from labtool.simulation.segments import (  # noqa: E402
     simulate_segments,
 )
 from labtool.simulation.sessions import SimulationConfig, simulate_session  # noqa: E402
+from labtool.simulation.spoil import spoil_session  # noqa: E402
 
 NOMINAL = np.array([0.008, 0.008, 0.053])
 NAMES = ("r_right", "r_left", "wheelbase")
@@ -97,9 +100,6 @@ def dense_run(job: tuple[int, bool, float]) -> dict[str, Any]:
     _record(out, "paper", p, truth)
     m = ml.estimate(ts, p)
     _record(out, "ml", m, truth)
-    # What estimate_session reports by default: ml, unless its residuals are serially correlated
-    # (session_results.estimate_session).
-    _record(out, "default", p if m.diagnostics.get("serially_correlated") else m, truth)
     _record(out, "rls", rls.estimate(ts).estimate, truth)
     f = four_param.estimate(ts)
     out["four_param"] = {
@@ -311,14 +311,245 @@ def targets(noisy: dict[str, Any], clean_rows: list[dict[str, Any]], val: dict[s
     return checks
 
 
+# --------------------------------------------------------------------------- spoilt tracker, default choice
+
+GLITCH_KINDS = ("value", "spike", "step")
+
+
+def spoilt_run(seed: int) -> dict[str, Any]:
+    """A noisy session spoilt as a real tracker and link spoil them, through the whole pipeline.
+
+    1 % of the frames flipped in runs of 1-30, 0.5 % thrown 5-500 mm (log-uniform), and in every
+    third session one encoder glitch (a 9.2e18 count, a one-reading jump or a lasting jump of
+    500-5000 ticks). The CRLB is the clean session's, at the truth.
+    """
+    true = truth_for(seed)
+    truth = true.as_array()
+    glitch = GLITCH_KINDS[(seed // 3) % 3] if seed % 3 == 0 else None
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg = SimulationConfig(duration=100, validation=0, seed=seed, true=true)
+        folder = simulate_session(Path(tmp) / "s", cfg)
+        clean = _tracks(load(folder))
+        crlb = (cramer_rao(clean.tracks, true, SIGMA_XY, SIGMA_TH).std / truth).tolist()
+        spoilt = spoil_session(folder, 50_000 + seed, glitch=glitch)
+        res = estimate_session(load(folder))
+    out: dict[str, Any] = {"crlb": crlb, "ok": res.ok, "message": res.message, "default": res.default}
+    out.update(_found(res, spoilt))
+    for name in ("ml", "paper", "rls"):
+        if name in res.estimates:
+            _record(out, name, res.estimates[name], truth)
+    if res.default in res.estimates:
+        _record(out, "default", res.estimates[res.default], truth)
+    return out
+
+
+def _found(res, spoilt) -> dict[str, Any]:
+    """What the screen found against what was spoilt: flipped frames that reached a fit uncorrected."""
+    screened = res.screened
+    used = screened.get("used", np.empty(0))
+    corrected = screened.get("flips_corrected", np.empty(0))
+    dropped = screened.get("flips_dropped", np.empty(0))
+    flagged = np.concatenate([corrected, dropped])
+    missed_runs = 0
+    missed_frames = 0
+    for run in spoilt.flip_runs:
+        times = np.array(run)
+        entered = np.isin(times, used) & ~np.isin(times, corrected)
+        missed_frames += int(entered.sum())
+        missed_runs += bool(entered.any())
+    flipped = spoilt.flipped_times
+    thrown = np.array([d for _, d in spoilt.thrown])
+    thrown_t = spoilt.thrown_times
+    outliers = screened.get("outliers", np.empty(0))
+    glitch_t = [g.t for g in screened.get("glitches", ())]
+    return {
+        "flip_runs": len(spoilt.flip_runs),
+        "flipped": int(flipped.size),
+        "missed_runs": missed_runs,
+        "missed_frames": missed_frames,
+        "false_flips": int(np.count_nonzero(~np.isin(flagged, flipped))),
+        "corrected": int(corrected.size),
+        "flips_dropped": int(dropped.size),
+        "thrown": thrown.tolist(),
+        "thrown_dropped": np.isin(thrown_t, np.concatenate([outliers, dropped])).tolist(),
+        "clean_dropped": int(np.count_nonzero(~np.isin(outliers, thrown_t))),
+        "glitches": [[g[2], any(abs(t - g[0]) < 1e-9 for t in glitch_t)] for g in spoilt.glitches],
+        "false_glitches": max(0, len(glitch_t) - len(spoilt.glitches)),
+    }
+
+
+def default_run(job: tuple[int, float]) -> dict[str, Any]:
+    """100 s identification + 60 s validation: the default chosen with and without the validation phase.
+
+    Without it (as most sessions are recorded) the choice comes from the cross-validation of the
+    identification data; either way the validation phase then says how good the choice was.
+    """
+    seed, slip = job
+    true = truth_for(seed)
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg = SimulationConfig(duration=100, validation=60, seed=seed, true=true, slip=slip)
+        data = load(simulate_session(Path(tmp) / "s", cfg))
+    with_val = estimate_session(data, ["ml", "paper"])
+    ident_only = replace(data, phases=(data.phase("identification"),))
+    by_cv = estimate_session(ident_only, ["ml", "paper"])
+    errors = {
+        m: v.summary() for m, v in validate(data, {m: e.params for m, e in by_cv.estimates.items()}).items()
+    }
+    return {
+        "rms": {m: errors[m]["pos_rms"] for m in ("ml", "paper")},
+        "max": {m: errors[m]["pos_max"] for m in ("ml", "paper")},
+        "by_cv": by_cv.default,
+        "by_validation": with_val.default,
+        "validation_rms": {m: with_val.validation[m].summary()["pos_rms"] for m in ("ml", "paper")},
+    }
+
+
+def spoilt_table(rows: list[dict[str, Any]]) -> tuple[str, dict[str, Any]]:
+    ok = [r for r in rows if r["ok"]]
+    crlb = np.array([r["crlb"] for r in rows])
+    crlb_rms = np.sqrt(np.mean(crlb**2, axis=0))
+    lines = [
+        "| method | runs | bias ± SE r_right % | r_left % | wheelbase % | RMSE / clean CRLB (rR, rL, b) "
+        "| reported std / scatter | 95 % coverage | max abs(error)/std |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    summary: dict[str, Any] = {}
+    for m in ("ml", "paper", "rls", "default"):
+        sel = [r[m] for r in ok if m in r]
+        if not sel:
+            continue
+        err = np.array([s["err"] for s in sel])
+        std = np.array([s["std"] for s in sel])
+        n = len(err)
+        bias, se = err.mean(axis=0), err.std(axis=0, ddof=1) / math.sqrt(n)
+        rmse = np.sqrt(np.mean(err**2, axis=0))
+        z = np.abs(err) / std
+        summary[m] = {
+            "bias_in_se": (np.abs(bias) / se).tolist(),
+            "rmse_over_crlb": (rmse / crlb_rms).tolist(),
+            "coverage": (z <= 1.96).mean(axis=0).tolist(),
+            "max_z": float(z.max()),
+        }
+        cells = [f"{bias[k] * 100:+.4f} ± {se[k] * 100:.4f}" for k in range(3)]
+        lines.append(
+            f"| {m} | {n} | {cells[0]} | {cells[1]} | {cells[2]} | "
+            f"{', '.join(f'{v:.2f}' for v in rmse / crlb_rms)} | "
+            f"{', '.join(f'{v:.2f}' for v in std.mean(axis=0) / err.std(axis=0, ddof=1))} | "
+            f"{', '.join(f'{v * 100:.0f} %' for v in (z <= 1.96).mean(axis=0))} | {z.max():.1f} |"
+        )
+    thrown = np.concatenate([np.array(r["thrown"]) for r in rows])
+    dropped = np.concatenate([np.array(r["thrown_dropped"], dtype=bool) for r in rows])
+    glitches = [g for r in rows for g in r["glitches"]]
+    far = [
+        r
+        for r in ok
+        if any(
+            max(abs(e) / s for e, s in zip(r[m]["err"], r[m]["std"], strict=True)) > 5
+            for m in ("ml", "paper", "rls", "default")
+            if m in r
+        )
+    ]
+    summary["five_sigma"] = len(far)
+    summary["found"] = {
+        "flip_runs": sum(r["flip_runs"] for r in rows),
+        "missed_runs": sum(r["missed_runs"] for r in rows),
+        "flipped": sum(r["flipped"] for r in rows),
+        "missed_frames": sum(r["missed_frames"] for r in rows),
+        "false_flips": sum(r["false_flips"] for r in rows),
+        "glitches": len(glitches),
+        "glitches_missed": sum(not g[1] for g in glitches),
+        "false_glitches": sum(r["false_glitches"] for r in rows),
+        "not_ok": [r["message"] for r in rows if not r["ok"]],
+    }
+    f = summary["found"]
+    lines += [
+        "",
+        f"- flips: {f['flip_runs']} runs ({f['flipped']} frames) spoilt; {f['missed_runs']} runs "
+        f"({f['missed_frames']} frames) reached a fit uncorrected; {sum(r['corrected'] for r in rows)} "
+        f"corrected, {sum(r['flips_dropped'] for r in rows)} dropped (position wrong too), "
+        f"{f['false_flips']} flagged that were not flipped",
+        f"- thrown poses: {thrown.size} ({np.mean(thrown >= 0.01) * 100:.0f} % of them >= 10 mm); dropped "
+        f"{dropped.sum()} ({dropped[thrown >= 0.01].mean() * 100:.0f} % of those >= 10 mm, "
+        f"{dropped[thrown < 0.01].mean() * 100 if (thrown < 0.01).any() else 0:.0f} % of the 5-10 mm ones); "
+        f"{sum(r['clean_dropped'] for r in rows)} clean poses dropped",
+        f"- encoder glitches: {f['glitches']} spoilt ("
+        + ", ".join(f"{k} {sum(g[0] == k for g in glitches)}" for k in GLITCH_KINDS)
+        + f"), {f['glitches_missed']} missed, {f['false_glitches']} false",
+        f"- sessions refused (exit 5): {len(f['not_ok'])}"
+        + (f" ({'; '.join(sorted(set(f['not_ok'])))})" if f["not_ok"] else ""),
+        f"- sessions with exit 0 and an estimate more than 5 sigma from the truth: {len(far)}",
+    ]
+    return "\n".join(lines), summary
+
+
+def default_table(rows: list[dict[str, Any]], label: str) -> tuple[str, dict[str, Any]]:
+    """How good the chosen default was on the validation phase, chosen without it (cv) and with it."""
+    out: dict[str, Any] = {}
+    lines = []
+    for key, what in (
+        ("by_cv", "cross-validation (validation phase hidden)"),
+        ("by_validation", "validation"),
+    ):
+        within = []
+        for r in rows:
+            rms = r["rms"] if key == "by_cv" else r["validation_rms"]
+            within.append(rms[r[key]] <= 1.1 * min(rms.values()))
+        share = float(np.mean(within))
+        chosen = {m: sum(r[key] == m for r in rows) for m in ("ml", "paper")}
+        out[key] = {"within_10pct": share, "chosen": chosen}
+        lines.append(
+            f"| {label} | {what} | {len(rows)} | ml {chosen['ml']}, paper {chosen['paper']} | "
+            f"{share * 100:.0f} % |"
+        )
+    return "\n".join(lines), out
+
+
+def spoilt_targets(sp: dict[str, Any], defaults: dict[str, dict[str, Any]]) -> list[str]:
+    f = sp["found"]
+    checks = [
+        f"every flip run found: {'PASS' if f['missed_runs'] == 0 else 'FAIL'} ({f['missed_runs']} of "
+        f"{f['flip_runs']} missed)",
+        f"every glitch found: {'PASS' if f['glitches_missed'] == 0 else 'FAIL'} ({f['glitches_missed']} of "
+        f"{f['glitches']} missed)",
+    ]
+    if "ml" in sp:
+        worst = max(sp["ml"]["rmse_over_crlb"])
+        checks.append(
+            f"spoilt: ml RMSE <= 1.3 clean CRLB: {'PASS' if worst <= 1.3 else 'FAIL'} ({worst:.2f})"
+        )
+    if "paper" in sp:
+        worst = max(sp["paper"]["bias_in_se"])
+        checks.append(f"spoilt: paper |bias| <= 2 SE: {'PASS' if worst <= 2 else 'FAIL'} ({worst:.1f} SE)")
+    checks.append(
+        f"spoilt: no exit 0 with an estimate > 5 sigma from the truth: "
+        f"{'PASS' if sp['five_sigma'] == 0 else 'FAIL'} ({sp['five_sigma']} sessions)"
+    )
+    for label, d in defaults.items():
+        for key in ("by_cv", "by_validation"):
+            share = d[key]["within_10pct"]
+            checks.append(
+                f"default ({label}, chosen by {key[3:]}) within 10 % of the best validation error in >= 95 % "
+                f"of sessions: {'PASS' if share >= 0.95 else 'FAIL'} ({share * 100:.0f} %)"
+            )
+    return checks
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="20 runs per table instead of 100")
     ap.add_argument("--runs", type=int, help="runs per table")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--slip", type=float, default=0.001, help="wheel slip of the last table (m per sqrt(m))")
+    ap.add_argument(
+        "--only",
+        choices=("all", "classic", "spoilt"),
+        default="all",
+        help="classic: the four tables above; spoilt: the spoilt-tracker and default-choice tables",
+    )
     args = ap.parse_args()
     n = args.runs or (20 if args.quick else 100)
+    if args.only == "spoilt":
+        return spoilt_main(n, args.workers, args.slip)
     started = time.perf_counter()
     with mp.Pool(args.workers) as pool:
         clean = pool.map(dense_run, [(s, False, 0.0) for s in range(n)])
@@ -348,6 +579,40 @@ def main() -> int:
     out.mkdir(exist_ok=True)
     (out / "accuracy.json").write_text(
         json.dumps({"runs": n, "noisy": noisy_sum, "slip": slip_sum, "validation": val_sum}, indent=1)
+    )
+    if args.only == "all":
+        return spoilt_main(n, args.workers, args.slip)
+    return 0
+
+
+def spoilt_main(n: int, workers: int, slip: float) -> int:
+    """The spoilt-tracker table and the default-choice table (docs/benchmarks.md)."""
+    started = time.perf_counter()
+    with mp.Pool(workers) as pool:
+        spoilt = pool.map(spoilt_run, range(n))
+        clean_default = pool.map(default_run, [(s, 0.0) for s in range(n)])
+        slip_default = pool.map(default_run, [(s, slip) for s in range(n)])
+    sp_md, sp_sum = spoilt_table(spoilt)
+    clean_md, clean_sum = default_table(clean_default, "clean")
+    slip_md, slip_sum = default_table(slip_default, f"slip {slip}")
+    print(
+        f"# Spoilt tracker and default choice, {n} runs per table ({time.perf_counter() - started:.0f} s)\n"
+    )
+    print("## Spoilt tracker (1 % flipped in runs of 1-30, 0.5 % thrown 5-500 mm, a glitch in 1/3)\n")
+    print(sp_md)
+    print("\n## Default choice: validation error of the default against the best of ml and paper\n")
+    print("| sessions | chosen by | runs | chosen | within 10 % of the best |\n|---|---|---|---|---|")
+    print(clean_md)
+    print(slip_md)
+    print("\n## Targets\n")
+    for line in spoilt_targets(sp_sum, {"clean": clean_sum, f"slip {slip}": slip_sum}):
+        print(f"- {line}")
+    out = ROOT / "bench" / "out"
+    out.mkdir(exist_ok=True)
+    (out / "accuracy_spoilt.json").write_text(
+        json.dumps(
+            {"runs": n, "spoilt": sp_sum, "default_clean": clean_sum, "default_slip": slip_sum}, indent=1
+        )
     )
     return 0
 

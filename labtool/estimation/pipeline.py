@@ -51,7 +51,8 @@ from labtool.session.data import Phase, SessionData
 METHODS = ("ml", "paper", "four_param", "rls", "velocity", "endpoints", "umbmark")
 # The methods the default is chosen from, in the order ties go (ml first: it reaches the bound).
 DEFAULT_ORDER = ("ml", "paper", "endpoints", "velocity", "umbmark")
-TIE = 2.0  # standard errors within which two held-out errors are a tie
+TIE = 2.0  # standard errors within which two held-out errors are a tie ...
+TIE_SHARE = 0.05  # ... if they also differ by less than this fraction
 NEEDS = {
     "ml": "camera poses during the motion and encoder counts",
     "paper": "camera poses during the motion and encoder counts",
@@ -282,6 +283,10 @@ def _check_identifiable(data: SessionData, plan: _Plan, res: SessionResults) -> 
         )
     glitches = plan.wheels.glitches
     res.screened = {"glitches": glitches, **(primary.screened if primary is not None else {})}
+    if primary is not None:
+        res.screened["used"] = (
+            np.concatenate([t.t for t in primary.tracks]) if primary.tracks else np.empty(0)
+        )
     res.checks["encoder_glitches"] = len(glitches)
     warning = glitch_warning(glitches)
     if warning:
@@ -420,8 +425,9 @@ def _choose_default(res: SessionResults) -> None:
 
     Held out is the validation phase where there is one, else the time-blocked
     cross-validation. A method whose error is within TIE standard errors of the
-    lowest (`validation.mean_square_difference`) ties with it, and ties go in
-    DEFAULT_ORDER. Without held-out data, DEFAULT_ORDER alone decides.
+    lowest (`validation.mean_square_difference`) and within TIE_SHARE of it ties
+    with it, and ties go in DEFAULT_ORDER. Without held-out data, DEFAULT_ORDER
+    alone decides.
     """
     candidates = [m for m in DEFAULT_ORDER if m in res.estimates]
     if not candidates:
@@ -441,7 +447,7 @@ def _choose_default(res: SessionResults) -> None:
     best = min(scored, key=lambda m: rms[m])
     for m in scored:
         diff, se = mean_square_difference(res.held_out[m], res.held_out[best])
-        if m == best or diff <= TIE * se:
+        if m == best or (diff <= TIE * se and rms[m] <= (1.0 + TIE_SHARE) * rms[best]):
             res.default = m
             break
     res.default_reason = _reason(res.default or best, best, rms, kind, res.held_out)
