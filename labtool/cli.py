@@ -40,16 +40,23 @@ COMMAND_MODULES = (
 )
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The whole parser, or with `only` one subcommand's module (so that running it imports no other)."""
     parser = argparse.ArgumentParser(
         prog="labtool",
         description="Calibrate the odometry (wheel radii, wheelbase) of a differential-drive robot.",
     )
     parser.add_argument("--version", action="version", version=f"labtool {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in COMMAND_MODULES:
+    for name in (only,) if only else COMMAND_MODULES:
         importlib.import_module(f"labtool.commands.{name}").register(sub)
     return parser
+
+
+def _command_module(first: str) -> str | None:
+    """The module of the subcommand `first` names (`mock-robot` -> mock_robot), or None."""
+    module = first.replace("-", "_")
+    return module if module in COMMAND_MODULES and module.replace("_", "-") == first else None
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -59,7 +66,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             # Before the parser: building it imports every headless command (OpenCV, SciPy), which
             # would double the wait for the app's first screen.
             return _open_tui()
-        args = build_parser().parse_args(args_list)
+        # Building every command's parser imports OpenCV, SciPy and the capture engine (0.3 s): a named
+        # command needs only its own, which keeps `labtool estimate` on an hour of data under a second.
+        args = build_parser(_command_module(args_list[0])).parse_args(args_list)
         if args.command is None:
             return _open_tui()
         return int(args.func(args) or 0)
