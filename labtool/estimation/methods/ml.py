@@ -27,7 +27,7 @@ import numpy as np
 
 from labtool.estimation.result import Estimate
 from labtool.estimation.stats import Z95, symmetric
-from labtool.estimation.tracks import TrackSet, windows
+from labtool.estimation.tracks import Track, TrackSet, windows
 from labtool.estimation.trajectory import Normal, TrackBlock, TrajectoryModel, normal_equations
 from labtool.kinematics.params import Params
 
@@ -277,6 +277,12 @@ class _Start:
 
 
 def _decimated(tracks: list, stride: int) -> list:
+    """Every `stride`-th camera sample, with the wheel angles at those samples as the only encoder grid.
+
+    Dead-reckoning arcs between decimated samples are coarser than the encoder
+    grid, which is good enough to tell which minimum a start falls into and
+    makes the probe cost proportional to its samples, not to the encoder rows.
+    """
     if stride <= 1:
         return tracks
     out = []
@@ -284,7 +290,8 @@ def _decimated(tracks: list, stride: int) -> list:
         keep = np.zeros(len(t), dtype=bool)
         keep[::stride] = True
         keep[-1] = True
-        out.append(t.cut(keep))
+        c = t.cut(keep)
+        out.append(Track(c.phase, c.t, c.phi_r, c.phi_l, c.t, c.x, c.y, c.theta, c.phi_r, c.phi_l))
     return out
 
 

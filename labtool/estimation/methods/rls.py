@@ -81,16 +81,27 @@ def _params_cov(
     n = ar.size
     cov3 = np.zeros((n, 3, 3))
     cov3[:, :2, :2] = cov1
-    cg = np.einsum("nij,nj->ni", cov1, g)
+    cg = (cov1 @ g[:, :, None])[:, :, 0]
     cov3[:, :2, 2] = cg
     cov3[:, 2, :2] = cg
-    cov3[:, 2, 2] = np.einsum("ni,ni->n", g, cg) + var2
+    cov3[:, 2, 2] = np.sum(g * cg, axis=1) + var2
     J = np.zeros((n, 3, 3))
     J[:, 0] = np.column_stack([-rl / al, ar * rl / al**2, -ar / al])
     J[:, 1, 2] = 1.0
     J[:, 2] = np.column_stack([np.zeros(n), rl / al**2, -1.0 / al])
     values = np.column_stack([-ar / al * rl, rl, -rl / al])
-    return values, np.einsum("nij,njk,nlk->nil", J, cov3, J)
+    return values, J @ cov3 @ J.transpose(0, 2, 1)
+
+
+def _inv2(m: np.ndarray) -> np.ndarray:
+    """Inverses of a stack of 2x2 matrices (n, 2, 2), in closed form (np.linalg.inv is 10x slower here)."""
+    det = m[:, 0, 0] * m[:, 1, 1] - m[:, 0, 1] * m[:, 1, 0]
+    out = np.empty_like(m)
+    out[:, 0, 0] = m[:, 1, 1] / det
+    out[:, 1, 1] = m[:, 0, 0] / det
+    out[:, 0, 1] = -m[:, 0, 1] / det
+    out[:, 1, 0] = -m[:, 1, 0] / det
+    return out
 
 
 def _rho_gradient(alpha: np.ndarray) -> np.ndarray:
@@ -143,21 +154,38 @@ def estimate(trackset: TrackSet, options: RlsOptions | None = None) -> RlsResult
     k = np.arange(1, u.size + 1)
     decay = lam**k
     alpha0 = np.array([nominal.alpha_right, nominal.alpha_left])
-    Sza = _ew(np.einsum("ni,nj->nij", Zu, Au).reshape(-1, 4), lam).reshape(-1, 2, 2)
-    Sza += PRIOR_WEIGHT * decay[:, None, None] * np.eye(2)
-    Szy = _ew(Zu * Yu[:, None], lam) + PRIOR_WEIGHT * decay[:, None] * alpha0
-    alpha = np.linalg.solve(Sza, Szy[:, :, None])[:, :, 0]
-    weight = _ew(np.ones(u.size), lam)
+    # All running sums of step 1 in one pass (each _ew call costs a pass over the rows).
+    sums = _ew(
+        np.column_stack(
+            [
+                (Zu[:, :, None] * Au[:, None, :]).reshape(-1, 4),
+                Zu * Yu[:, None],
+                np.ones(u.size),
+                (Au[:, :, None] * Au[:, None, :]).reshape(-1, 4),
+                Au * Yu[:, None],
+                Yu**2,
+            ]
+        ),
+        lam,
+    )
+    Sza = sums[:, 0:4].reshape(-1, 2, 2) + PRIOR_WEIGHT * decay[:, None, None] * np.eye(2)
+    Szy = sums[:, 4:6] + PRIOR_WEIGHT * decay[:, None] * alpha0
+    Sinv = _inv2(Sza)
+    alpha = (Sinv @ Szy[:, :, None])[:, :, 0]
+    weight = sums[:, 6]
     # Residual sum of squares of all rows at the *current* estimate, from running sums (the residuals
     # of early rows at their early estimates would inflate the noise for as long as they are remembered).
-    Saa = _ew(np.einsum("ni,nj->nij", Au, Au).reshape(-1, 4), lam).reshape(-1, 2, 2)
-    Say = _ew(Au * Yu[:, None], lam)
-    Syy = _ew(Yu**2, lam)
-    rss1 = Syy - 2 * np.einsum("ni,ni->n", alpha, Say) + np.einsum("ni,nij,nj->n", alpha, Saa, alpha)
+    Saa = sums[:, 7:11].reshape(-1, 2, 2)
+    Say = sums[:, 11:13]
+    Syy = sums[:, 13]
+    rss1 = (
+        Syy
+        - 2 * np.sum(alpha * Say, axis=1)
+        + np.sum(alpha[:, :, None] * Saa * alpha[:, None, :], axis=(1, 2))
+    )
     sig1 = np.clip(rss1, 0.0, None) / (2.0 * weight)
     M1 = _noise_structure(Zu[:, :, None], first[u], lam)
-    Sinv = np.linalg.inv(Sza)
-    cov1 = sig1[:, None, None] * np.einsum("nij,njk,nlk->nil", Sinv, M1, Sinv)
+    cov1 = sig1[:, None, None] * (Sinv @ M1 @ Sinv.transpose(0, 2, 1))
     # The alpha in force at every row (latest update at or before it; nominal before the first).
     pos = np.searchsorted(u, np.arange(A.shape[0]), side="right") - 1
     alpha_all = np.where(pos[:, None] >= 0, alpha[np.clip(pos, 0, None)], alpha0)
@@ -197,17 +225,31 @@ def estimate(trackset: TrackSet, options: RlsOptions | None = None) -> RlsResult
     # The regressor is linear in rho, x = (rho sr + sl)/2: keeping the two sums apart lets every row
     # use the newest rho instead of the one in force when it arrived (which would bias rL early on).
     rho = -alpha[at, 0] / alpha[at, 1]
-    s_zsr = _ew(z2u * 0.5 * sru, lam)
-    Szx = rho * s_zsr + _ew(z2u * (x2u - 0.5 * rho_row[v] * sru), lam) + PRIOR_WEIGHT * decay2
-    Szy2 = _ew(z2u * y2u, lam) + PRIOR_WEIGHT * decay2 * r0
+    pp, qq = 0.5 * sru, x2u - 0.5 * rho_row[v] * sru
+    s_zsr, s_zq, s_zy, s_pp, s_qq, s_pq, s_yp, s_yq, s_yy, s_one = _ew(
+        np.column_stack(
+            [
+                z2u * pp,
+                z2u * qq,
+                z2u * y2u,
+                pp * pp,
+                qq * qq,
+                pp * qq,
+                y2u * pp,
+                y2u * qq,
+                y2u**2,
+                np.ones(v.size),
+            ]
+        ),
+        lam,
+    ).T
+    Szx = rho * s_zsr + s_zq + PRIOR_WEIGHT * decay2
+    Szy2 = s_zy + PRIOR_WEIGHT * decay2 * r0
     r_left = Szy2 / Szx
     # RSS at the current (rho, rL): y - rL (rho p + q) with p = sr/2, q = sl/2.
-    pp, qq = 0.5 * sru, x2u - 0.5 * rho_row[v] * sru
-    s_pp, s_qq, s_pq = _ew(pp * pp, lam), _ew(qq * qq, lam), _ew(pp * qq, lam)
-    s_yp, s_yq, s_yy = _ew(y2u * pp, lam), _ew(y2u * qq, lam), _ew(y2u**2, lam)
     b1, b2 = r_left * rho, r_left
     rss2 = s_yy - 2 * (b1 * s_yp + b2 * s_yq) + b1 * b1 * s_pp + 2 * b1 * b2 * s_pq + b2 * b2 * s_qq
-    sig2 = np.clip(rss2, 0.0, None) / (2.0 * _ew(np.ones(v.size), lam))
+    sig2 = np.clip(rss2, 0.0, None) / (2.0 * s_one)
     M2 = _noise_structure((z2u[:, None] * U2u)[:, None, :], first2, lam)[:, 0, 0]
     var2 = sig2 * M2 / Szx**2
     # d rL / d rho: the regressor is (rho sr + sl)/2, so d rL/d rho = -rL sum(z sr/2)/sum(z x).
@@ -236,7 +278,7 @@ def estimate(trackset: TrackSet, options: RlsOptions | None = None) -> RlsResult
 
 def _rho_relative_std(alpha: np.ndarray, cov1: np.ndarray) -> np.ndarray:
     g = _rho_gradient(alpha)
-    var = np.einsum("ni,nij,nj->n", g, cov1, g)
+    var = np.sum(g[:, :, None] * cov1 * g[:, None, :], axis=(1, 2))
     return np.sqrt(np.clip(var, 0.0, None)) / np.abs(alpha[:, 0] / alpha[:, 1])
 
 
@@ -265,12 +307,12 @@ def _noise_structure(W: np.ndarray, first: np.ndarray, lam: float) -> np.ndarray
     """
     prev = np.concatenate([np.zeros((1, *W.shape[1:])), W[:-1]])
     d = np.where(first[:, None, None], -W, lam * prev - W)
-    D = np.einsum("nid,njd->nij", d, d)
+    D = d @ d.transpose(0, 2, 1)
     # A track's last pose, closed when the next track starts.
     close = lam * prev
-    D += np.where(first[:, None, None], np.einsum("nid,njd->nij", close, close), 0.0)
+    D += np.where(first[:, None, None], close @ close.transpose(0, 2, 1), 0.0)
     Mp = _ew(D.reshape(D.shape[0], -1), lam * lam).reshape(D.shape)
-    return Mp + np.einsum("nid,njd->nij", W, W)
+    return Mp + W @ W.transpose(0, 2, 1)
 
 
 def _step2_rows(tr: Track, alpha: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
