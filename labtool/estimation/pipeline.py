@@ -513,15 +513,9 @@ def _validate(data: SessionData, plan: _Plan, res: SessionResults) -> None:
     fitters: dict[str, Any] = {}
     if "paper" in res.estimates or "ml" in res.estimates:
         fitters["paper"] = lambda ts: paper.estimate(ts).params
-    if "ml" in res.estimates:
-        start = res.estimates["ml"]
-        window = start.diagnostics.get("window")
-
-        def fit_ml(ts: TrackSet) -> Params:
-            options = ml.MLOptions(time_offset=False, covariance=False, one_step=True, window=window)
-            return ml.estimate(ts, start, options).params
-
-        fitters["ml"] = fit_ml
+    refit = res.estimates["ml"].refit if "ml" in res.estimates else None
+    if refit is not None:
+        fitters["ml"] = lambda ts: refit.on(np.concatenate([t.t for t in ts.tracks]))
     if fitters:
         res.cross_validation, res.held_out = cross_validation(plan.counts, fitters)
 

@@ -45,6 +45,8 @@ class Estimate:
     cov: np.ndarray
     diagnostics: dict[str, Any] = field(default_factory=dict)
     extra: dict[str, Any] = field(default_factory=dict)  # method-specific top-level JSON fields
+    # What the fit leaves for cheap refits on part of its data (ml: `ml.Refit`); never written out.
+    refit: Any = field(default=None, repr=False, compare=False)
 
     @property
     def std(self) -> np.ndarray:

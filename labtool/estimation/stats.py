@@ -171,15 +171,16 @@ def ew_sum(x: np.ndarray, lam: float) -> np.ndarray:
         return out
     if lam >= 1.0:
         return np.cumsum(x, axis=0)
-    block = max(1, int(500.0 / -math.log(lam)))
+    log_lam = math.log(lam)
+    block = max(1, int(500.0 / -log_lam))
     carry = np.zeros(x.shape[1:])
+    shape = (-1,) + (1,) * (x.ndim - 1)
     for start in range(0, n, block):
         stop = min(start + block, n)
-        k = np.arange(1, stop - start + 1, dtype=float)
-        shape = (-1,) + (1,) * (x.ndim - 1)
-        grow = lam ** (-k).reshape(shape)
-        s = np.cumsum(x[start:stop] * (grow / lam**-1.0), axis=0)  # weights lam^-(k-1) for the k-th term
-        out[start:stop] = (lam ** (k - 1)).reshape(shape) * s + (lam**k).reshape(shape) * carry
+        grow = np.exp(np.arange(stop - start, dtype=float) * -log_lam)  # lam^-i, i = 0, 1, ...
+        s = np.cumsum(x[start:stop] * grow.reshape(shape), axis=0)
+        shrink = (1.0 / grow).reshape(shape)  # lam^i
+        out[start:stop] = shrink * (s + lam * carry)
         carry = out[stop - 1]
     return out
 

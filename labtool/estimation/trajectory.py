@@ -264,6 +264,24 @@ class TrajectoryModel:
         scale = np.array([sigma[0], sigma[0], sigma[1]])
         return np.concatenate([(r / scale).T.ravel() for r in self.raw_residuals(z)])
 
+    def offset_columns(self, z: np.ndarray, sigma: tuple[float, float]) -> list[np.ndarray]:
+        """Per track, the column `blocks` would add for a time offset: d(scaled residual)/d(offset).
+
+        The pose stamped t is the dead-reckoned one at t - offset, so the
+        derivative is minus the velocity; residuals are camera minus model.
+        """
+        params, delta, poses = self.unpack(z)
+        rr, rl, b = params.r_right, params.r_left, params.wheelbase
+        out = []
+        for i in range(len(self.tracks)):
+            g = self._grid(i, delta)
+            _, _, th = self._dead_reckon(i, g, params, poses[i], delta)
+            v = 0.5 * (rr * g.rate_r + rl * g.rate_l)
+            w = (rr * g.rate_r - rl * g.rate_l) / b
+            tc = th[g.cam]
+            out.append(np.concatenate([v * np.cos(tc) / sigma[0], v * np.sin(tc) / sigma[0], w / sigma[1]]))
+        return out
+
     def blocks(self, z: np.ndarray, sigma: tuple[float, float]) -> list[TrackBlock]:
         params, delta, poses = self.unpack(z)
         out = []

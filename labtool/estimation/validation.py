@@ -33,7 +33,7 @@ from labtool.estimation.tracks import (
     build_tracks,
     wrap_angle,
 )
-from labtool.estimation.trajectory import make_grid
+from labtool.estimation.trajectory import Grid, make_grid
 from labtool.kinematics.odometry import increments, integrate
 from labtool.kinematics.params import Params
 from labtool.session.data import Phase, SessionData
@@ -88,10 +88,13 @@ def _increments(model: Odometry, phi_r: np.ndarray, phi_l: np.ndarray) -> tuple[
 
 
 def validate_track(
-    track: Track, model: Odometry, nominal: Params, align: float = ALIGN_SECONDS
+    track: Track, model: Odometry, nominal: Params, align: float = ALIGN_SECONDS, grid: Grid | None = None
 ) -> ValidationResult:
-    """Dead-reckon one track from its first pose (aligned on the first `align` seconds)."""
-    grid = make_grid(track.enc_t, track.enc_r, track.enc_l, track.t)
+    """Dead-reckon one track from its first pose (aligned on the first `align` seconds).
+
+    `grid` is the track's `make_grid`, when the caller validates several models on it.
+    """
+    grid = grid or make_grid(track.enc_t, track.enc_r, track.enc_l, track.t)
     ds, dth = _increments(model, grid.phi_r, grid.phi_l)
     x, y, th = integrate(ds, dth, (0.0, 0.0, 0.0))
     c = grid.cam
@@ -111,8 +114,13 @@ def validate_track(
     return ValidationResult(track.t, pos, head, float(np.sum(np.abs(nominal_ds))))
 
 
-def validate_tracks(tracks: list[Track], model: Odometry, nominal: Params) -> ValidationResult:
-    return ValidationResult.combine([validate_track(t, model, nominal) for t in tracks])
+def validate_tracks(
+    tracks: list[Track], model: Odometry, nominal: Params, grids: list[Grid] | None = None
+) -> ValidationResult:
+    grids = grids or [make_grid(t.enc_t, t.enc_r, t.enc_l, t.t) for t in tracks]
+    return ValidationResult.combine(
+        [validate_track(t, model, nominal, grid=g) for t, g in zip(tracks, grids, strict=True)]
+    )
 
 
 def validation_phase(data: SessionData, name: str | None = None) -> Phase:
@@ -143,9 +151,10 @@ def validate(
     """Each odometry on the validation phase; `nominal` is always included, first."""
     ph = validation_phase(data, phase)
     tracks = validation_tracks(data, ph)
-    out = {"nominal": validate_tracks(tracks, data.nominal, data.nominal)}
+    grids = [make_grid(t.enc_t, t.enc_r, t.enc_l, t.t) for t in tracks]
+    out = {"nominal": validate_tracks(tracks, data.nominal, data.nominal, grids)}
     for name, model in models.items():
-        out[name] = validate_tracks(tracks, model, data.nominal)
+        out[name] = validate_tracks(tracks, model, data.nominal, grids)
     return out
 
 
@@ -200,9 +209,10 @@ def cross_validation(
         except Exception:  # a fold whose training data cannot be fitted is left out
             continue
         used += 1
-        results["nominal"].append(validate_tracks(test, trackset.nominal, trackset.nominal))
+        grids = [make_grid(t.enc_t, t.enc_r, t.enc_l, t.t) for t in test]
+        results["nominal"].append(validate_tracks(test, trackset.nominal, trackset.nominal, grids))
         for name, model in fitted.items():
-            results[name].append(validate_tracks(test, model, trackset.nominal))
+            results[name].append(validate_tracks(test, model, trackset.nominal, grids))
     out: dict[str, Any] = {
         "kind": "time-blocked cross-validation",
         "note": "no validation phase: each time block is validated with parameters fitted on the others",

@@ -37,6 +37,8 @@ CORRELATED = 0.3  # lag-1 autocorrelation of position residuals above which whit
 SLIP_WINDOW = 3.0  # s; windows of the refit when the residuals are serially correlated over long lags
 LONG_LAG = 1.0  # s; residuals still correlated (> LONG_RANGE) this far apart: slip or a camera error
 LONG_RANGE = 0.1
+STEP_TOLERANCE = 0.1  # standard deviations: a step smaller than this ends the iteration
+REFRESH = 10.0  # standard deviations: after a step smaller than this the next reuses the Jacobian
 PROBE_POSES = 4000  # camera samples the starts are compared on (every k-th sample of a long session)
 DISTINCT = 3.0  # starts whose minima differ by more than this many standard deviations are reported
 
@@ -124,6 +126,29 @@ def _rescale(
     return np.where(heading, r * (old[1] / new[1]), r * (old[0] / new[0]))
 
 
+def _with_residuals(
+    blocks: list[TrackBlock], r: np.ndarray, j_sigma: tuple[float, float], sigma: tuple[float, float]
+) -> list[TrackBlock]:
+    """The blocks with the residuals `r` (stacked, scaled by `sigma`) and their Jacobians rescaled to it.
+
+    Near the optimum the Jacobian hardly changes from one step to the next, so a
+    step may reuse the last one with fresh residuals: the cost of an iteration
+    is then one dead reckoning instead of a Jacobian.
+    """
+    out, start = [], 0
+    fx, ft = j_sigma[0] / sigma[0], j_sigma[1] / sigma[1]
+    for b in blocks:
+        n = b.t.size
+        J = b.J
+        if fx != 1.0 or ft != 1.0:
+            J = J.copy()
+            J[: 2 * n] *= fx
+            J[2 * n :] *= ft
+        out.append(TrackBlock(r[start : start + 3 * n], J, b.n_global, b.t))
+        start += 3 * n
+    return out
+
+
 def _fit(
     model: TrajectoryModel,
     z: np.ndarray,
@@ -131,23 +156,34 @@ def _fit(
     robust: bool,
     max_iter: int = 40,
     update_sigma: bool = True,
-) -> tuple[np.ndarray, tuple[float, float], int]:
+) -> tuple[np.ndarray, tuple[float, float], int, list[TrackBlock]]:
     """Damped Gauss-Newton, reweighted for the Huber loss, with the noise levels re-estimated as it goes.
 
     A good start (paper) makes this converge in a handful of steps; each costs
-    one Jacobian and a Schur-reduced solve, which is what lets an hour of data
-    fit in a fraction of a second. After each accepted step the noise levels
-    are re-estimated from the residuals (the weights only set the balance of
-    positions and headings). Iteration stops when no global parameter moves
-    by more than 1 % of its standard deviation and the noise levels by less
-    than 1 %.
+    a Schur-reduced solve and, while the steps are large, one Jacobian, which
+    is what lets an hour of data fit in a fraction of a second. After each
+    accepted step the noise levels are re-estimated from the residuals (the
+    weights only set the balance of positions and headings). Iteration stops
+    when no global parameter moved by more than 10 % of its standard deviation
+    in the last step (Gauss-Newton converging fast, what is left is far
+    smaller) and the noise levels by less than 1 %. Returns the parameters, the
+    noise levels, the iterations and the blocks at the end (their Jacobian
+    from at most one step before).
     """
     heading = model.heading_mask
     r = model.residuals(z, sigma)
     cost = _cost(r, robust)
     lam = 0.0
-    for it in range(1, max_iter + 1):
-        blocks = model.blocks(z, sigma)
+    blocks: list[TrackBlock] = []
+    j_sigma = sigma
+    fresh = True
+    it = 0
+    while it < max_iter:
+        it += 1
+        if fresh:
+            blocks, j_sigma = model.blocks(z, sigma), sigma
+        else:
+            blocks, j_sigma = _with_residuals(blocks, r, j_sigma, sigma), sigma
         weights = _weights(blocks, robust)
         while True:
             normal = normal_equations(blocks, weights, lam)
@@ -157,9 +193,14 @@ def _fit(
             cost_new = _cost(r_new, robust)
             if np.isfinite(cost_new) and cost_new <= cost * (1 + 1e-12) and np.all(z_new[:3] > 0):
                 break
+            if not fresh:  # a stale Jacobian failed: take a fresh one before damping
+                break
             lam = max(10.0 * lam, 1e-6)
             if lam > 1e8:
-                return z, sigma, it
+                return z, sigma, it, _with_residuals(blocks, r, j_sigma, sigma)
+        if not fresh and not (np.isfinite(cost_new) and cost_new <= cost * (1 + 1e-12)):
+            fresh = True
+            continue
         lam = 0.0 if lam <= 1e-6 else lam / 10.0
         z, r, cost = z_new, r_new, cost_new
         change = 0.0
@@ -173,9 +214,11 @@ def _fit(
             cost = _cost(r, robust)
             sigma = new
         std = np.sqrt(np.clip(np.diag(np.linalg.pinv(normal.S)), 0.0, None))
-        if np.all(np.abs(dg) <= 1e-2 * std) and change < 0.01:
-            return z, sigma, it
-    return z, sigma, max_iter
+        moved = np.abs(dg) / np.maximum(std, 1e-300)
+        if np.all(moved <= STEP_TOLERANCE) and change < 0.01:
+            return z, sigma, it, _with_residuals(blocks, r, j_sigma, sigma)
+        fresh = bool(np.any(moved > REFRESH))
+    return z, sigma, max_iter, _with_residuals(blocks, r, j_sigma, sigma)
 
 
 def _window_jackknife(blocks: list[TrackBlock], weights: list[np.ndarray], normal: Normal) -> np.ndarray:
@@ -248,23 +291,73 @@ def _batch_means_covariance(
 
 
 def _offset_test(
-    tracks: list, z: np.ndarray, sigma: tuple[float, float], robust: bool, jackknife: bool = False
+    model: TrajectoryModel,
+    z: np.ndarray,
+    sigma: tuple[float, float],
+    blocks: list[TrackBlock],
+    robust: bool,
+    jackknife: bool = False,
 ) -> tuple[float, float]:
     """One Gauss-Newton step in the time offset from the fit without it: (offset, its std).
 
-    With `jackknife` (tracks cut in windows) the std is the windows' jackknife:
-    the white-noise one makes slip look like a significant offset.
+    The fit's own blocks at z gain the offset column, so the test costs one
+    dead reckoning, not a Jacobian. With `jackknife` (tracks cut in windows)
+    the std is the windows' jackknife: the white-noise one makes slip look like
+    a significant offset.
     """
-    probe = TrajectoryModel(tracks, offset=True)
-    zo = np.insert(z, 3, 0.0)
-    blocks = probe.blocks(zo, sigma)
-    weights = _weights(blocks, robust)
-    normal = normal_equations(blocks, weights)
+    columns = model.offset_columns(z, sigma)
+    probe = [
+        TrackBlock(b.r, np.insert(b.J, 3, col, axis=1), b.n_global + 1, b.t)
+        for b, col in zip(blocks, columns, strict=True)
+    ]
+    weights = _weights(probe, robust)
+    normal = normal_equations(probe, weights)
     dg, _ = normal.step()
     cov = np.linalg.pinv(normal.S)
-    if jackknife and len(blocks) > probe.n_global + 1:
-        cov = np.maximum(cov, _window_jackknife(blocks, weights, normal))
+    if jackknife and len(probe) > probe[0].n_global + 1:
+        cov = np.maximum(cov, _window_jackknife(probe, weights, normal))
     return float(dg[3]), float(math.sqrt(max(cov[3, 3], 0.0)))
+
+
+class Refit:
+    """One Gauss-Newton step from the fit to a subset of its samples, each stretch with its own start pose.
+
+    Cross-validation refits ml on all but one time block. Profiled against
+    the start pose of each stretch, a sample's information and score do not
+    depend on where its stretch starts (moving the start is a rigid motion,
+    which the pose columns span), so the information of any stretch comes
+    from the fit's own Jacobian rows: a refit costs a few milliseconds instead
+    of a new Jacobian, and to first order it is the one-step estimate a new
+    fit from the optimum would give.
+    """
+
+    def __init__(self, z: np.ndarray, blocks: list[TrackBlock], weights: list[np.ndarray]) -> None:
+        self.z = z
+        self._blocks = blocks
+        self._wj = [b.J * w[:, None] for b, w in zip(blocks, weights, strict=True)]
+
+    def on(self, times: np.ndarray) -> Params:
+        """The parameters refitted on the samples at `times` (runs of them within a track are stretches)."""
+        ng = self._blocks[0].n_global
+        S = np.zeros((ng, ng))
+        rhs = np.zeros(ng)
+        for b, wj in zip(self._blocks, self._wj, strict=True):
+            n = b.t.size
+            member = np.isin(b.t, times)
+            if not member.any():
+                continue
+            edges = np.flatnonzero(np.diff(np.concatenate(([0], member.astype(np.int8), [0]))))
+            for i0, i1 in zip(edges[::2], edges[1::2], strict=True):
+                if i1 - i0 < 3:
+                    continue
+                rows = np.concatenate([np.arange(i0, i1) + k * n for k in range(3)])
+                H = wj[rows].T @ b.J[rows]
+                g = wj[rows].T @ b.r[rows]
+                A = H[:ng, ng:] @ np.linalg.inv(H[ng:, ng:])
+                S += H[:ng, :ng] - A @ H[ng:, :ng]
+                rhs += g[:ng] - A @ g[ng:]
+        dg = -np.linalg.solve(S, rhs)
+        return Params(*(float(v) for v in self.z[:3] + dg[:3]))
 
 
 @dataclass
@@ -312,7 +405,7 @@ def _best_start(
     for st in starts:
         try:
             z0 = probe.pack(st.params, probe.initial_poses(st.params), 0.0)
-            st.z, st.sigma, _ = _fit(probe, z0, sigma, robust, max_iter)
+            st.z, st.sigma, _, _ = _fit(probe, z0, sigma, robust, max_iter)
         except (ValueError, np.linalg.LinAlgError, FloatingPointError):
             st.z = None
     done = [st for st in starts if st.z is not None and np.all(np.isfinite(st.z))]
@@ -351,8 +444,8 @@ def _start(
     options: MLOptions,
     sigma: tuple[float, float],
     warnings: list[str],
-) -> tuple[np.ndarray, tuple[float, float], int]:
-    """The fit from the best of the starts (see `_best_start`); (z, sigma, iterations)."""
+) -> tuple[np.ndarray, tuple[float, float], int, list[TrackBlock] | None]:
+    """The fit from the best of the starts (see `_best_start`); (z, sigma, iterations, blocks at z)."""
     robust = options.robust
     starts = [_Start(start.method, start.params)]
     for name, params in options.starts:
@@ -365,33 +458,43 @@ def _start(
         if len(probe.tracks) == len(model.tracks) and sum(len(t) for t in probe.tracks) == sum(
             len(t) for t in model.tracks
         ):
-            return best.z, best.sigma, 0  # the probe was the whole model: nothing to polish
+            return best.z, best.sigma, 0, None  # the probe was the whole model: nothing to polish
         params, sigma = Params(*(float(v) for v in best.z[:3])), best.sigma
     z = model.pack(params, model.initial_poses(params), 0.0)
     return _fit(model, z, sigma, robust, options.max_iter)
 
 
-def _time_offset(
-    model: TrajectoryModel,
-    tracks: list,
-    z: np.ndarray,
-    sigma: tuple[float, float],
-    options: MLOptions,
-) -> tuple[TrajectoryModel, np.ndarray, tuple[float, float], int, dict[str, float | bool | None]]:
+@dataclass
+class _Fit:
+    """Where the fit ended: the model, the parameter vector, noise levels, iterations, blocks at z."""
+
+    model: TrajectoryModel
+    z: np.ndarray
+    sigma: tuple[float, float]
+    iterations: int
+    offset: dict[str, float | bool | None]
+    blocks: list[TrackBlock] | None = None
+
+
+def _time_offset(fit: _Fit, tracks: list, options: MLOptions) -> _Fit:
     """Is there a camera-encoder time offset? One Gauss-Newton step in it tells, for one Jacobian."""
-    info: dict[str, float | bool | None] = {"fitted": bool(options.time_offset), "value": 0.0, "std": None}
+    fit.offset = {"fitted": bool(options.time_offset), "value": 0.0, "std": None}
     if options.time_offset is not None:
-        return model, z, sigma, 0, info
-    delta, delta_std = _offset_test(model.tracks, z, sigma, options.robust, jackknife=bool(options.window))
-    info.update(value=delta, std=delta_std)
+        return fit
+    if fit.blocks is None:
+        fit.blocks = fit.model.blocks(fit.z, fit.sigma)
+    delta, delta_std = _offset_test(
+        fit.model, fit.z, fit.sigma, fit.blocks, options.robust, jackknife=bool(options.window)
+    )
+    fit.offset.update(value=delta, std=delta_std)
     if abs(delta) > 3.0 * delta_std and abs(delta) > 0.002:
         model = TrajectoryModel(tracks, offset=True, max_offset=MAX_OFFSET)
-        params, _, _poses = TrajectoryModel(tracks).unpack(z)
+        params, _, _poses = TrajectoryModel(tracks).unpack(fit.z)
         z = model.pack(params, model.initial_poses(params, delta), delta)
-        z, sigma, it = _fit(model, z, sigma, options.robust, options.max_iter)
-        info["fitted"] = True
-        return model, z, sigma, it, info
-    return model, z, sigma, 0, info
+        z, sigma, it, blocks = _fit(model, z, fit.sigma, options.robust, options.max_iter)
+        fit.offset["fitted"] = True
+        return _Fit(model, z, sigma, fit.iterations + it, fit.offset, blocks)
+    return fit
 
 
 def estimate(trackset: TrackSet, start: Estimate, options: MLOptions | None = None) -> Estimate:
@@ -416,13 +519,12 @@ def estimate(trackset: TrackSet, start: Estimate, options: MLOptions | None = No
         dg, dp = normal_equations(blocks, _weights(blocks, robust)).step()
         params, _, _ = model.unpack(_apply(model, z, dg, dp))
         return Estimate("ml", params, np.full((3, 3), np.nan), {"iterations": 1})
-    z, sigma, iterations = _start(model, tracks, start, options, sigma, warnings)
+    z, sigma, iterations, blocks = _start(model, tracks, start, options, sigma, warnings)
     if not options.covariance:
         params, _, _ = model.unpack(z)
         return Estimate("ml", params, np.full((3, 3), np.nan), {"iterations": iterations})
-    model, z, sigma, it, offset_info = _time_offset(model, tracks, z, sigma, options)
-    iterations += it
-    est = _result(model, z, sigma, robust, iterations, offset_info, warnings, windowed=options.window)
+    fit = _time_offset(_Fit(model, z, sigma, iterations, {}, blocks), tracks, options)
+    est = _result(fit, robust, warnings, windowed=options.window)
     if est.diagnostics["slip_like"] and options.window is None:
         return _refit_in_windows(trackset, est, options, warnings)
     return est
@@ -466,19 +568,10 @@ def _refit_in_windows(
     return est
 
 
-def _result(
-    model: TrajectoryModel,
-    z: np.ndarray,
-    sigma: tuple[float, float],
-    robust: bool,
-    iterations: int,
-    offset_info: dict[str, float | bool | None],
-    warnings: list[str],
-    *,
-    windowed: float | None = None,
-) -> Estimate:
+def _result(fit: _Fit, robust: bool, warnings: list[str], *, windowed: float | None = None) -> Estimate:
     """Covariance (a jackknife over the windows when fitted in windows), CRLB and diagnostics at z."""
-    blocks = model.blocks(z, sigma)
+    model, z, sigma, iterations, offset_info = fit.model, fit.z, fit.sigma, fit.iterations, fit.offset
+    blocks = fit.blocks if fit.blocks is not None else model.blocks(z, sigma)
     weights = _weights(blocks, robust)
     normal = normal_equations(blocks, weights)
     cov_g = symmetric(np.linalg.pinv(normal.S))
@@ -547,4 +640,4 @@ def _result(
         "time_offset_probe": offset_info["value"],
         "time_offset_std": offset_info["std"],
     }
-    return Estimate("ml", params, symmetric(cov), diagnostics, extra)
+    return Estimate("ml", params, symmetric(cov), diagnostics, extra, Refit(z, blocks, weights))
