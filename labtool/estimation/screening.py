@@ -23,10 +23,11 @@ camera gap that "turned 2.8e17 degrees"):
   slowly, and a pose more than 5 robust standard deviations (and 3 mm) off
   its running median is dropped.
 - **Encoder glitches.** A garbled reply decodes to a count such as 9.2e18, a
-  counter skips thousands of ticks. A reading whose count changes faster than
-  the wheels can turn (3x the fastest 0.5 % of the session's own wheel
-  rates) is a glitch: a single bad reading between two that agree is
-  dropped, a jump that stays cuts the encoder stream there (never bridged).
+  counter skips thousands of ticks. A wheel's speed changes smoothly, so an
+  interval whose rate departs from the running median of its neighbours' by
+  more than three wheel speeds (local, or the session's median) is a glitch:
+  a single bad reading between two that agree is dropped, a jump that stays
+  cuts the encoder stream there (never bridged).
 
 Everything is vectorised and linear in the number of samples.
 """
@@ -50,7 +51,8 @@ MIN_HEADING_TOL = 0.03  # rad: the heading tolerance on noise-free data
 MIN_POSITION_TOL = 0.003  # m: the position tolerance on noise-free data
 MAX_SEGMENT_GAP = 1.0  # s: a camera gap this long starts a new segment of the screen
 NOMINAL_TOLERANCE = 0.1  # the nominal parameters are assumed within this fraction of the truth
-GLITCH_FACTOR = 3.0  # a count changing this many times faster than the fastest wheel rates is a glitch
+GLITCH_FACTOR = 3.0  # a rate this many wheel speeds away from its neighbours' median is a glitch
+GLITCH_WINDOW = 5  # encoder intervals in that running median
 MIN_GLITCH_TICKS = 20.0  # ticks per reading below which a change is never called a glitch
 MIN_MOVING_INTERVALS = 20
 
@@ -80,11 +82,18 @@ class EncoderScreen:
     keep: np.ndarray  # readings to use
     breaks: np.ndarray  # per kept reading: the interval to the next kept reading must not be bridged
     glitches: tuple[Glitch, ...]
-    limit: float  # ticks per second above which a count change is a glitch
+    limit: float  # ticks per second: the median departure from the neighbours' rate called a glitch
 
 
 def screen_encoders(t: np.ndarray, left: np.ndarray, right: np.ndarray) -> EncoderScreen:
-    """Find readings whose counts change faster than the wheels can turn (see the module notes)."""
+    """Find readings whose counts change faster than the wheels can turn (see the module notes).
+
+    A wheel's speed changes smoothly (it has inertia and a speed loop), so the
+    rate of each interval is compared with the running median of its
+    neighbours' rates: a glitch departs from it by more than GLITCH_FACTOR times
+    the local (or the session's median) wheel speed, plus MIN_GLITCH_TICKS of
+    quantisation. Medians, so that even many glitches do not hide one another.
+    """
     n = t.size
     no = EncoderScreen(np.ones(n, dtype=bool), np.zeros(n, dtype=bool), (), math.inf)
     if n < 3:
@@ -92,14 +101,16 @@ def screen_encoders(t: np.ndarray, left: np.ndarray, right: np.ndarray) -> Encod
     counts = np.column_stack([np.asarray(left, dtype=float), np.asarray(right, dtype=float)])
     dt = np.maximum(np.diff(t), 1e-3)
     d = np.diff(counts, axis=0)
-    rate = np.abs(d) / dt[:, None]
+    rate = d / dt[:, None]
+    local = np.column_stack([moving_median(rate[:, k], GLITCH_WINDOW) for k in range(2)])
     moving = np.abs(d) > 2.0
-    typical = float(np.median(dt))
-    fast = float(np.percentile(rate[moving], 99.5)) if moving.sum() >= MIN_MOVING_INTERVALS else 0.0
-    limit = max(GLITCH_FACTOR * fast, MIN_GLITCH_TICKS / typical)
-    bad = (rate > limit).any(axis=1)
+    typical = float(np.median(np.abs(rate[moving]))) if moving.sum() >= MIN_MOVING_INTERVALS else 0.0
+    floor = MIN_GLITCH_TICKS / float(np.median(dt))
+    limit = GLITCH_FACTOR * np.maximum(np.abs(local), typical) + floor
+    bad_wheel = np.abs(rate - local) > limit
+    bad = bad_wheel.any(axis=1)
     if not bad.any():
-        return EncoderScreen(no.keep, no.breaks, (), limit)
+        return EncoderScreen(no.keep, no.breaks, (), float(np.median(limit)))
     keep = np.ones(n, dtype=bool)
     step = np.zeros(n - 1, dtype=bool)
     glitches: list[Glitch] = []
@@ -108,11 +119,12 @@ def screen_encoders(t: np.ndarray, left: np.ndarray, right: np.ndarray) -> Encod
         if not bad[i]:
             i += 1
             continue
-        wheel = _wheel(rate[i] > limit)
+        wheel = _wheel(bad_wheel[i])
         # A single bad reading k = i + 1 between two that agree: drop it.
         if i + 1 < n - 1 and bad[i + 1]:
             span = max(t[i + 2] - t[i], 1e-3)
-            if np.all(np.abs(counts[i + 2] - counts[i]) / span <= limit):
+            merged = (counts[i + 2] - counts[i]) / span
+            if np.all(np.abs(merged - local[i]) <= limit[i]):
                 keep[i + 1] = False
                 glitches.append(Glitch(float(t[i + 1]), wheel, float(_worst(d[i])), "spike"))
                 i += 2
@@ -127,7 +139,7 @@ def screen_encoders(t: np.ndarray, left: np.ndarray, right: np.ndarray) -> Encod
     breaks[:-1] = steps_before[index[1:]] > steps_before[index[:-1]]
     full = np.zeros(n, dtype=bool)
     full[index] = breaks
-    return EncoderScreen(keep, full[keep], tuple(glitches), limit)
+    return EncoderScreen(keep, full[keep], tuple(glitches), float(np.median(limit)))
 
 
 def _wheel(which: np.ndarray) -> str:

@@ -3,8 +3,10 @@
 Step 1 (eq. 8-13) regresses heading increments between successive camera
 samples on wheel-angle increments and gives alpha_R, alpha_L exactly (no
 discretisation). Step 2 (eq. 14-18) needs the path-length increment of each
-interval, which a camera does not measure. Summing |dp| from noisy positions
-is biased upward by about N sigma^2 / L (trap 1: +40 % on rL for a Khepera at
+interval, which a camera does not measure. Summing |dp| of N noisy positions
+(sigma per axis) over a path of length L is biased upward by about
+N^2 sigma^2 / L: each step of length L/N gains about sigma^2 / (L/N) (trap 1:
+2.2 m on an 8 m path at N = 2000, sigma = 2 mm; +40 % on rL for a Khepera at
 20 Hz); instead the *signed displacement projected on the heading* is used:
 
     (p[k+1] - p[k]) . (cos h_k, sin h_k) = rL u_k sinc(dtheta_k / 2),

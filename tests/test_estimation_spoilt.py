@@ -1,0 +1,260 @@
+"""Sessions spoilt the way a real tracker and link spoil them (labtool.simulation.spoil): each finding of
+issue 11 as a regression test. Monte Carlo figures are in bench/accuracy.py (--only spoilt)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from estimation_cases import TRUE
+
+from labtool.estimation import estimate_session
+from labtool.estimation.methods import ml, paper
+from labtool.estimation.tracks import _guided_unwrap, angles_from_counts, build_tracks, wrap_angle
+from labtool.session.reader import load
+from labtool.simulation import spoil
+from labtool.simulation.sessions import SimulationConfig, simulate_session
+
+
+@pytest.fixture(scope="module")
+def clean(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A 100 s `labtool simulate` session with a 60 s validation phase (the issue's reproduction)."""
+    return simulate_session(tmp_path_factory.mktemp("spoilt") / "clean", SimulationConfig(duration=100))
+
+
+@pytest.fixture(scope="module")
+def short(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return simulate_session(
+        tmp_path_factory.mktemp("spoilt") / "short", SimulationConfig(duration=60, validation=0, seed=5)
+    )
+
+
+def _copy(folder: Path, tmp_path: Path, name: str = "s") -> Path:
+    return Path(shutil.copytree(folder, tmp_path / name))
+
+
+def _within(est, sigmas: float = 4.0) -> bool:
+    return bool(np.all(np.abs(est.params.as_array() - TRUE.as_array()) < sigmas * est.std))
+
+
+# --------------------------------------------------------------------------- heading flips
+
+
+def test_two_flipped_rows_are_corrected_and_counted(clean: Path, tmp_path: Path) -> None:
+    """pi added to poses.csv rows 500-501 gave paper b = 45.6 mm and heading_flips_dropped 0."""
+    folder = _copy(clean, tmp_path)
+    times = spoil.flip_headings(folder, [500, 501])
+    res = estimate_session(load(folder))
+    assert res.ok
+    assert res.checks["heading_flips_corrected"] == 2 and res.checks["heading_flips_dropped"] == 0
+    assert np.array_equal(np.sort(res.screened["flips_corrected"]), np.sort(times))
+    assert _within(res.estimates["paper"]) and _within(res.estimates["ml"])
+    assert any("180 degrees off" in w and "2 corrected" in w for w in res.warnings)
+    checks = res.to_json()["checks"]
+    for key in (
+        "heading_flips_corrected",
+        "heading_flips_dropped",
+        "outlier_poses_dropped",
+        "encoder_glitches",
+        "headings_unwrapped",
+    ):
+        assert key in checks
+
+
+@pytest.mark.parametrize("length", [1, 2, 5, 30])
+def test_a_flip_run_of_any_length_at_any_position_is_found(short: Path, tmp_path: Path, length: int) -> None:
+    """Before, runs of 1 frame were caught at 2 of 3 positions, of 2 at 1 of 3, of 5 at 0 of 3."""
+    ok = spoil.ok_rows(short)
+    for k, start in enumerate((150, 600, 1100)):
+        folder = _copy(short, tmp_path, f"s{k}")
+        times = spoil.flip_headings(folder, ok[start : start + length])
+        res = estimate_session(load(folder), ["paper"], validation=False)
+        found = np.sort(np.concatenate([res.screened["flips_corrected"], res.screened["flips_dropped"]]))
+        assert np.array_equal(found, np.sort(times)), (length, start)
+        assert _within(res.estimates["paper"])
+
+
+def test_a_flipped_stretch_is_corrected_and_constant_toggling_is_refused(short: Path, tmp_path: Path) -> None:
+    ok = spoil.ok_rows(short)
+    folder = _copy(short, tmp_path, "stretch")
+    spoil.flip_headings(folder, ok[100 : 100 + int(0.4 * len(ok))])  # 40 % of the session in one stretch
+    res = estimate_session(load(folder), ["paper"], validation=False)
+    assert res.ok and res.checks["heading_flips_corrected"] == int(0.4 * len(ok))
+    assert _within(res.estimates["paper"])
+    # Every other frame flipped: front and back are a coin toss, so nothing is fitted and the cause is named.
+    folder = _copy(short, tmp_path, "toggle")
+    spoil.flip_headings(folder, ok[::2])
+    res = estimate_session(load(folder))
+    assert not res.ok and "180 degrees off" in res.message and "LEDs" in res.message
+    assert "wiring" not in res.message
+
+
+# --------------------------------------------------------------------------- ml's start
+
+
+def test_ml_started_in_a_wrong_basin_is_rescued_by_its_other_starts(tmp_path: Path) -> None:
+    """ml started from a paper spoilt by a mis-unwrapped flip ended far from the truth; nominal did not."""
+    data = load(simulate_session(tmp_path / "s", SimulationConfig(duration=100, validation=0, seed=0)))
+    ts = build_tracks(
+        data, [data.phase("identification")], angles_from_counts(data.encoders, data.ticks_per_rev)
+    )
+    clean_ml = ml.estimate(ts, paper.estimate(ts))
+    # What the old track builder made of two flipped frames: unwrapped onto the wrong branch.
+    t = ts.tracks[0]
+    raw = wrap_angle(t.theta)
+    raw[[1000, 1001]] += math.pi
+    spoilt = ts.subset([dataclasses.replace(t, theta=_guided_unwrap(raw, t.phi_r, t.phi_l, data.nominal))])
+    start = paper.estimate(spoilt)
+    assert abs(start.params.wheelbase / TRUE.wheelbase - 1) > 0.1
+    alone = ml.estimate(spoilt, start)
+    both = ml.estimate(spoilt, start, ml.MLOptions(starts=(("nominal", data.nominal),)))
+    gap = np.abs(alone.params.as_array() - clean_ml.params.as_array()) / clean_ml.std
+    assert gap.max() > 3  # from paper alone: somewhere else
+    assert np.allclose(both.params.as_array(), clean_ml.params.as_array(), rtol=2e-5)
+    assert any(
+        "ends in another minimum" in w and "lowest cost was kept" in w for w in both.diagnostics["warnings"]
+    )
+
+
+def test_the_pipeline_starts_ml_from_nominal_too(short: Path) -> None:
+    res = estimate_session(load(short), ["ml"], validation=False)
+    assert res.ok and not any("another minimum" in w for w in res.warnings)  # clean: one minimum
+    assert _within(res.estimates["ml"])
+
+
+# --------------------------------------------------------------------------- the default
+
+
+def test_two_bad_frames_do_not_switch_the_default_and_it_comes_from_validation(
+    clean: Path, tmp_path: Path
+) -> None:
+    """Two bad frames pushed ml's lag-1 to 0.46 and switched the default to paper, blaming wheel slip."""
+    folder = _copy(clean, tmp_path)
+    ok = spoil.ok_rows(folder)
+    spoil.throw_poses(folder, [ok[400], ok[1300]], [0.3, 0.25], np.random.default_rng(1))
+    res = estimate_session(load(folder))
+    assert res.ok and res.checks["outlier_poses_dropped"] == 2
+    assert not res.estimates["ml"].diagnostics["serially_correlated"]
+    assert not any("slip" in w for w in res.warnings)
+    val = res.validation
+    assert res.default == "ml" and val["ml"].summary()["pos_rms"] <= val["paper"].summary()["pos_rms"]
+    assert res.default_reason.startswith("ml: lowest validation error")
+    assert res.to_json()["default_reason"] == res.default_reason
+
+
+def test_without_a_validation_phase_the_default_comes_from_cross_validation(short: Path) -> None:
+    res = estimate_session(load(short), ["ml", "paper"])
+    cv = res.cross_validation
+    assert res.default == "ml" and "cross-validation" in res.default_reason
+    assert cv["ml"]["pos_rms"] <= cv["paper"]["pos_rms"] * 1.05
+
+
+def test_ml_refit_on_a_subset_is_the_one_step_fit_of_that_subset(short: Path) -> None:
+    """Cross-validation refits ml from the fit's own Jacobian rows; a new one-step fit agrees."""
+    data = load(short)
+    ts = build_tracks(
+        data, [data.phase("identification")], angles_from_counts(data.encoders, data.ticks_per_rev)
+    )
+    est = ml.estimate(ts, paper.estimate(ts), ml.MLOptions(time_offset=False))
+    everything = est.refit.on(np.concatenate([t.t for t in ts.tracks]))
+    assert np.allclose(everything.as_array(), est.params.as_array(), atol=0.05 * est.std.min())
+    t = ts.tracks[0]
+    train = ts.subset([p for p in (t.between(t.t[0], 20.0), t.between(35.0, t.t[-1])) if p is not None])
+    quick = est.refit.on(np.concatenate([p.t for p in train.tracks]))
+    options = ml.MLOptions(time_offset=False, covariance=False, one_step=True)
+    step = ml.estimate(train, est, options).params
+    assert np.all(np.abs(quick.as_array() - step.as_array()) < 0.1 * est.std)
+    assert np.any(np.abs(quick.as_array() - est.params.as_array()) > 0.1 * est.std)  # a real refit
+
+
+# --------------------------------------------------------------------------- wild positions
+
+
+def test_ten_wild_poses_are_dropped_and_named_as_wild_frames_not_wiring(clean: Path, tmp_path: Path) -> None:
+    """Ten poses at x = 10 m ended in exit 5 with "signs that no wiring explains"."""
+    folder = _copy(clean, tmp_path)
+    ok = spoil.ok_rows(folder)
+    wild = [ok[i] for i in range(100, 2000, 190)]
+    spoil.place_poses(folder, wild, x=10.0)
+    res = estimate_session(load(folder))
+    assert res.ok and res.checks["wheels"] == "ok"
+    assert res.checks["outlier_poses_dropped"] == len(wild) == 10
+    sentence = next(w for w in res.warnings if "wild frames" in w)
+    assert "not a wiring fault" in sentence
+    assert not any("no wiring explains" in w for w in res.warnings)
+    assert _within(res.estimates["ml"]) and _within(res.estimates["paper"])
+
+
+def test_too_many_wild_frames_are_refused_with_the_real_cause(short: Path, tmp_path: Path) -> None:
+    folder = _copy(short, tmp_path)
+    ok = spoil.ok_rows(folder)
+    rng = np.random.default_rng(2)
+    rows = sorted(rng.choice(len(ok), size=len(ok) // 4, replace=False))
+    spoil.throw_poses(folder, [ok[i] for i in rows], rng.uniform(0.05, 0.5, len(rows)).tolist(), rng)
+    res = estimate_session(load(folder))
+    assert not res.ok
+    assert "too many wild frames" in res.message and "wiring" not in res.message
+
+
+# --------------------------------------------------------------------------- encoder glitches
+
+
+def test_a_huge_count_is_named_an_encoder_glitch_not_a_camera_gap(clean: Path, tmp_path: Path) -> None:
+    """A count of 9.2e18 was explained as the camera losing the robot while it turned 2.8e17 degrees."""
+    folder = _copy(clean, tmp_path)
+    t, wheel, _ = spoil.encoder_glitch(folder, 800, "left", value=spoil.HUGE_COUNT)
+    res = estimate_session(load(folder))
+    assert res.ok and res.checks["encoder_glitches"] == 1 and res.checks["hidden_turns"] == 0
+    (glitch,) = res.screened["glitches"]
+    assert glitch.t == pytest.approx(t) and glitch.kind == "spike" and glitch.wheel == wheel == "left"
+    sentence = next(w for w in res.warnings if "encoder glitch" in w)
+    assert "9.2e+18" in sentence and "not a camera gap" in sentence
+    assert not any("camera lost the robot" in w for w in res.warnings)
+    assert _within(res.estimates["ml"]) and _within(res.estimates["paper"])
+
+
+def test_a_counter_that_jumps_for_good_cuts_the_encoder_stream(short: Path, tmp_path: Path) -> None:
+    folder = _copy(short, tmp_path)
+    spoil.encoder_glitch(folder, 400, "right", jump=-3000, persist=True)
+    res = estimate_session(load(folder), ["paper", "ml"], validation=False)
+    assert res.ok and [g.kind for g in res.screened["glitches"]] == ["step"]
+    assert res.data["tracks"] == 2  # fitted as two stretches, never across the jump
+    assert _within(res.estimates["paper"]) and _within(res.estimates["ml"])
+
+
+def test_an_encoder_that_keeps_jumping_is_refused_as_an_encoder_fault(short: Path, tmp_path: Path) -> None:
+    folder = _copy(short, tmp_path)
+    for row in range(50, 950, 60):  # 15 in 1000 readings: more than 1 % of them
+        spoil.encoder_glitch(folder, row, "left", jump=2000)
+    res = estimate_session(load(folder))
+    assert not res.ok and res.checks["encoder_glitches"] == 15
+    assert "encoder or its link is faulty" in res.message and "camera" not in res.message
+
+
+# --------------------------------------------------------------------------- the spoiler itself
+
+
+def test_spoil_session_spoils_as_asked_and_says_what_it_did(short: Path, tmp_path: Path) -> None:
+    folder = _copy(short, tmp_path)
+    before = load(folder)
+    report = spoil.spoil_session(folder, 7, glitch="value")
+    after = load(folder)
+    n_ok = int(before.poses.is_ok.sum())
+    lengths = [len(run) for run in report.flip_runs]
+    assert sum(lengths) == round(0.01 * n_ok) and all(1 <= n <= 30 for n in lengths)
+    turned = np.isin(after.poses.t, report.flipped_times)
+    d = wrap_angle(after.poses.theta[turned] - before.poses.theta[turned])
+    assert np.allclose(np.abs(d), math.pi, atol=1e-5)
+    moved = np.hypot(after.poses.x - before.poses.x, after.poses.y - before.poses.y)
+    thrown = np.isin(after.poses.t, report.thrown_times)
+    assert len(report.thrown) == round(0.005 * n_ok)
+    assert np.allclose(moved[thrown], [d for _, d in report.thrown], atol=1e-6)
+    assert np.all((moved[thrown] >= 0.005 - 1e-6) & (moved[thrown] <= 0.5 + 1e-6))
+    assert np.all(moved[~thrown] == 0)
+    ((t, wheel, kind),) = report.glitches
+    row = int(np.flatnonzero(after.encoders.t == t)[0])
+    assert kind == "value" and getattr(after.encoders, wheel)[row] == spoil.HUGE_COUNT
