@@ -5,7 +5,10 @@
 1. The target case: a one-hour session (72 000 camera poses, 60 000 encoder
    rows, no validation phase, so cross-validation runs too), `labtool
    estimate SESSION --json` as a user runs it: wall time including Python
-   start-up, imports and loading the CSV files (target < 3 s). Best of 3.
+   start-up, imports and loading the CSV files, every method and the
+   cross-validation (target < 1 s). Best and median of 5, with the CPU time
+   and the machine's load average, since the machine is shared.
+   Then where the time goes: each stage of the pipeline, in-process, CPU time.
 2. Scaling: sessions of 10 k, 100 k and 1 M camera samples, in-process times
    of loading, estimate_session and per method, and the cost per sample.
 
@@ -16,6 +19,9 @@ few minutes to simulate). --quick skips the 1 M session.
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import statistics
 import subprocess
 import sys
 import time
@@ -44,6 +50,61 @@ def session(name: str, seconds: float) -> Path:
             f"  (simulated {name}: {seconds:.0f} s in {time.perf_counter() - started:.0f} s)", file=sys.stderr
         )
     return folder
+
+
+def cli_runs(folder: Path, repeat: int = 5) -> tuple[list[float], list[float]]:
+    """Wall and CPU (user + sys of the child) seconds of `labtool estimate --json`, each run."""
+    walls, cpus = [], []
+    for _ in range(repeat):
+        before = os.times()
+        started = time.perf_counter()
+        subprocess.run([str(LABTOOL), "estimate", str(folder), "--json"], check=True, capture_output=True)
+        walls.append(time.perf_counter() - started)
+        after = os.times()
+        cpus.append(
+            after.children_user - before.children_user + after.children_system - before.children_system
+        )
+    return walls, cpus
+
+
+def stages(folder: Path) -> list[tuple[str, float]]:
+    """CPU seconds of each stage of estimate_session on one session (what the wall time is made of)."""
+    from labtool.estimation import pipeline
+    from labtool.estimation.validation import cross_validation
+
+    def cpu(fn, *args, **kwargs):
+        started = time.process_time()
+        value = fn(*args, **kwargs)
+        return time.process_time() - started, value
+
+    out = []
+    t, data = cpu(load, folder)
+    out.append(("load the CSV files", t))
+    t, plan = cpu(pipeline._plan, data)
+    out.append(("tracks and screening (flips, wild poses, glitches)", t))
+    ts = plan.counts
+    t, _ = cpu(four_param.estimate, ts)
+    out.append(("four_param (the wiring check)", t))
+    t, p = cpu(paper.estimate, ts)
+    out.append(("paper", t))
+    t, m = cpu(ml.estimate, ts, p, ml.MLOptions(starts=(("nominal", data.nominal),)))
+    out.append(("ml (two starts, time-offset test, covariance)", t))
+    t, _ = cpu(rls.estimate, ts)
+    out.append(("rls (the whole series)", t))
+    fitters = {"paper": lambda s: paper.estimate(s).params, "ml": lambda s: m.refit.on(_times(s))}
+    t, _ = cpu(cross_validation, ts, fitters)
+    out.append(("cross-validation (4 folds of paper and ml, validated)", t))
+    t, res = cpu(pipeline.estimate_session, data)
+    out.append(("estimate_session, all of it", t))
+    t, _ = cpu(lambda: json.dumps(res.to_json(), indent=2))
+    out.append(("the JSON object", t))
+    return out
+
+
+def _times(ts) -> object:
+    import numpy as np
+
+    return np.concatenate([t.t for t in ts.tracks])
 
 
 def cli_wall(folder: Path, repeat: int = 3) -> float:
@@ -87,12 +148,21 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true", help="skip the 1 M sample session")
     args = ap.parse_args()
     hour = session("hour", 3600)
-    wall = cli_wall(hour)
+    load_before = os.getloadavg()[0]
+    walls, cpus = cli_runs(hour)
+    load_after = os.getloadavg()[0]
+    wall = min(walls)
     print("# labtool estimate speed\n")
     print(
-        f"One-hour session (72 000 poses, 60 000 encoder rows), `labtool estimate --json`, wall, best of 3: "
-        f"**{wall:.2f} s** (target < 3 s: {'PASS' if wall < 3 else 'FAIL'})\n"
+        f"One-hour session (72 000 poses, 60 000 encoder rows), `labtool estimate --json`, wall, best of "
+        f"{len(walls)}: **{wall:.2f} s** (median {statistics.median(walls):.2f} s; CPU "
+        f"{min(cpus):.2f}-{max(cpus):.2f} s; load average {load_before:.1f} before, {load_after:.1f} after) "
+        f"(target < 1 s: {'PASS' if wall < 1 else 'FAIL'})\n"
     )
+    print("| stage (in-process, CPU) | s |\n|---|---|")
+    for name, seconds in stages(hour):
+        print(f"| {name} | {seconds:.3f} |")
+    print()
     sizes = [("10k", 500.0), ("100k", 5000.0)] + ([] if args.quick else [("1M", 50000.0)])
     print(
         "| camera samples | load s | estimate_session s | paper s | ml s | rls s | four_param s "

@@ -35,6 +35,14 @@ def test_estimate_json_follows_the_contract_and_is_results_json(folder: Path, ca
     assert rc == 0
     obj = json.loads(out)
     assert obj["session"] == folder.name and obj["ok"] is True and obj["default"] == "ml"
+    assert obj["default_reason"].startswith("ml: ") and "validation error" in obj["default_reason"]
+    for key in (
+        "heading_flips_corrected",
+        "heading_flips_dropped",
+        "outlier_poses_dropped",
+        "encoder_glitches",
+    ):
+        assert obj["checks"][key] == 0
     for name in ("ml", "paper", "rls"):
         m = obj["methods"][name]
         assert all(isinstance(m[k], float) for k in (*PARAMS, "alpha_right", "alpha_left"))
@@ -69,6 +77,7 @@ def test_estimate_table_is_short_and_readable(folder: Path, capsys) -> None:
     assert any(line.startswith("nominal") for line in lines)
     assert any(line.startswith("ml ") and "±" in line for line in lines)
     assert any(line.startswith("CRLB") for line in lines)
+    assert any(line.startswith("default ml: ") for line in lines)  # why ml is the default
     assert "estimated in" in err
 
 

@@ -128,6 +128,31 @@ def test_foreign_session_loads(foreign_session):
     assert data.truth is not None and data.truth.wheelbase == pytest.approx(0.054)
 
 
+def test_the_fast_reader_and_the_row_by_row_reader_agree(tmp_path, monkeypatch):
+    """Plain CSV goes through numpy's C reader; what it returns is what the strict row parser returns."""
+    from labtool.session import reader
+    from labtool.simulation.sessions import SimulationConfig, simulate_session
+
+    folder = simulate_session(tmp_path / "s", SimulationConfig(duration=20, validation=5, missing=0.05))
+    (folder / "poses.csv").write_text((folder / "poses.csv").read_text() + "99.0,0.1,")  # cut short
+    fast = load(folder)
+    assert np.isnan(fast.poses.x[fast.poses.status == "missing"]).all()
+    monkeypatch.setattr(reader, "_fast_columns", lambda *a, **k: None)
+    slow = load(folder)
+    assert fast.warnings == slow.warnings and len(fast.warnings) == 1
+    for a, b in (
+        (fast.poses.t, slow.poses.t),
+        (fast.poses.x, slow.poses.x),
+        (fast.poses.theta, slow.poses.theta),
+        (fast.poses.status, slow.poses.status),
+        (fast.encoders.t, slow.encoders.t),
+        (fast.encoders.left, slow.encoders.left),
+        (fast.encoders.rtt, slow.encoders.rtt),
+        (fast.commands.right, slow.commands.right),
+    ):
+        assert a.dtype == b.dtype and np.array_equal(a, b, equal_nan=a.dtype.kind == "f")
+
+
 def test_cut_short_last_line_is_ignored_and_reported(tmp_path):
     _write_small(tmp_path / "s")
     enc = tmp_path / "s" / "encoders.csv"
