@@ -29,6 +29,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+# As labtool.cli does before numpy is imported: the in-process figures must be of the same code path.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from labtool.estimation import estimate_session  # noqa: E402
 from labtool.estimation.methods import four_param, ml, paper, rls  # noqa: E402

@@ -102,12 +102,22 @@ def screen_encoders(t: np.ndarray, left: np.ndarray, right: np.ndarray) -> Encod
     dt = np.maximum(np.diff(t), 1e-3)
     d = np.diff(counts, axis=0)
     rate = d / dt[:, None]
-    local = np.column_stack([moving_median(rate[:, k], GLITCH_WINDOW) for k in range(2)])
     moving = np.abs(d) > 2.0
     typical = float(np.median(np.abs(rate[moving]))) if moving.sum() >= MIN_MOVING_INTERVALS else 0.0
     floor = MIN_GLITCH_TICKS / float(np.median(dt))
+    # |rate - local| > 3 max(|local|, typical) + floor needs |rate| > 2 typical + floor: only such
+    # intervals (and their neighbours, for the spike test) need the running median.
+    local = np.zeros_like(rate)
+    near = np.flatnonzero((np.abs(rate) > 2.0 * typical + floor).any(axis=1))
+    near = np.unique(np.clip(np.concatenate([near - 1, near, near + 1]), 0, n - 2))
+    if near.size:
+        half = GLITCH_WINDOW // 2
+        padded = np.concatenate([np.repeat(rate[:1], half, axis=0), rate, np.repeat(rate[-1:], half, axis=0)])
+        windows = np.stack([padded[near + k] for k in range(GLITCH_WINDOW)], axis=1)
+        local[near] = np.median(windows, axis=1)
     limit = GLITCH_FACTOR * np.maximum(np.abs(local), typical) + floor
     bad_wheel = np.abs(rate - local) > limit
+    bad_wheel[np.setdiff1d(np.arange(n - 1), near)] = False
     bad = bad_wheel.any(axis=1)
     if not bad.any():
         return EncoderScreen(no.keep, no.breaks, (), float(np.median(limit)))

@@ -183,6 +183,9 @@ class TrackSet:
     # the encoder glitches. For tests and benchmarks that check them against what was spoilt.
     screened: dict[str, np.ndarray] = field(default_factory=dict)
     glitches: tuple[Glitch, ...] = ()
+    # Results that several methods compute alike on these tracks (paper's step 1 and projections for
+    # paper and four_param); never carried over to a subset.
+    cache: dict[object, object] = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def n_poses(self) -> int:

@@ -26,10 +26,8 @@ from labtool.estimation.tracks import TrackSet
 
 
 def estimate(trackset: TrackSet) -> FourParamEstimate:
-    tracks = trackset.tracks
     lag = trackset.instrument_lag
-    row2 = paper.step1(tracks, lag)
-    proj = [paper.project(t, row2.coef) for t in tracks]
+    row2, proj = paper.shared(trackset, lag)
     # Path-length increment ds = c11 dphi_R + c12 dphi_L, seen as the projected chord ds sinc(dtheta/2).
     X = [np.column_stack([p.sr, p.sl]) for p in proj]
     row1 = fit_increments(X, [p.y for p in proj], [p.U for p in proj], lag=lag)

@@ -37,9 +37,12 @@ CORRELATED = 0.3  # lag-1 autocorrelation of position residuals above which whit
 SLIP_WINDOW = 3.0  # s; windows of the refit when the residuals are serially correlated over long lags
 LONG_LAG = 1.0  # s; residuals still correlated (> LONG_RANGE) this far apart: slip or a camera error
 LONG_RANGE = 0.1
-STEP_TOLERANCE = 0.1  # standard deviations: a step smaller than this ends the iteration
-REFRESH = 10.0  # standard deviations: after a step smaller than this the next reuses the Jacobian
-PROBE_POSES = 4000  # camera samples the starts are compared on (every k-th sample of a long session)
+STEP_TOLERANCE = 0.1  # standard deviations: a step smaller than this ends the iteration ...
+SIGMA_TOLERANCE = 0.002  # ... if the noise levels also changed by less than this fraction
+SIGMA_AFTER = 10.0  # standard deviations: the noise levels are re-estimated after steps smaller than this
+REFRESH = 0.01  # after a step that moved no parameter by this fraction, the next reuses the Jacobian
+FINAL_REFRESH = 0.001  # a Jacobian from further than this (relative) is evaluated again at the end
+PROBE_POSES = 2000  # camera samples the starts are compared on (every k-th sample of a long session)
 DISTINCT = 3.0  # starts whose minima differ by more than this many standard deviations are reported
 
 
@@ -160,28 +163,30 @@ def _fit(
     """Damped Gauss-Newton, reweighted for the Huber loss, with the noise levels re-estimated as it goes.
 
     A good start (paper) makes this converge in a handful of steps; each costs
-    a Schur-reduced solve and, while the steps are large, one Jacobian, which
+    a Schur-reduced solve and, while the steps move a parameter by more than 1 %,
+    one Jacobian (otherwise the last one serves, with fresh residuals), which
     is what lets an hour of data fit in a fraction of a second. After each
     accepted step the noise levels are re-estimated from the residuals (the
     weights only set the balance of positions and headings). Iteration stops
     when no global parameter moved by more than 10 % of its standard deviation
     in the last step (Gauss-Newton converging fast, what is left is far
-    smaller) and the noise levels by less than 1 %. Returns the parameters, the
+    smaller) and the noise levels by less than 0.2 % (the reported standard
+    deviations are proportional to them). Returns the parameters, the
     noise levels, the iterations and the blocks at the end (their Jacobian
-    from at most one step before).
+    from parameters within 0.1 % of the end).
     """
     heading = model.heading_mask
     r = model.residuals(z, sigma)
     cost = _cost(r, robust)
     lam = 0.0
     blocks: list[TrackBlock] = []
-    j_sigma = sigma
+    j_sigma, z_j = sigma, z
     fresh = True
     it = 0
     while it < max_iter:
         it += 1
         if fresh:
-            blocks, j_sigma = model.blocks(z, sigma), sigma
+            blocks, j_sigma, z_j = model.blocks(z, sigma), sigma, z
         else:
             blocks, j_sigma = _with_residuals(blocks, r, j_sigma, sigma), sigma
         weights = _weights(blocks, robust)
@@ -203,8 +208,12 @@ def _fit(
             continue
         lam = 0.0 if lam <= 1e-6 else lam / 10.0
         z, r, cost = z_new, r_new, cost_new
-        change = 0.0
-        if update_sigma:
+        std = np.sqrt(np.clip(np.diag(np.linalg.pinv(normal.S)), 0.0, None))
+        moved = np.abs(dg) / np.maximum(std, 1e-300)
+        # The noise levels are re-estimated only near the optimum: residuals far from it hold the
+        # parameters' error, and weights changed on them send the next steps astray.
+        change = 0.0 if not update_sigma else math.inf
+        if update_sigma and np.all(moved <= SIGMA_AFTER):
             new = (
                 max(sigma[0] * _robust_sigma(r[~heading]), 1e-7),
                 max(sigma[1] * _robust_sigma(r[heading]), 1e-6),
@@ -213,11 +222,13 @@ def _fit(
             r = _rescale(r, heading, sigma, new)
             cost = _cost(r, robust)
             sigma = new
-        std = np.sqrt(np.clip(np.diag(np.linalg.pinv(normal.S)), 0.0, None))
-        moved = np.abs(dg) / np.maximum(std, 1e-300)
-        if np.all(moved <= STEP_TOLERANCE) and change < 0.01:
+        if np.all(moved <= STEP_TOLERANCE) and change < SIGMA_TOLERANCE:
+            # The covariance and the cross-validation refits want the Jacobian at the optimum.
+            if np.any(np.abs(z[:3] - z_j[:3]) > FINAL_REFRESH * np.abs(z[:3])):
+                return z, sigma, it, model.blocks(z, sigma)
             return z, sigma, it, _with_residuals(blocks, r, j_sigma, sigma)
-        fresh = bool(np.any(moved > REFRESH))
+        # The Jacobian changes with the parameters in proportion to them, not to their std.
+        fresh = bool(np.any(np.abs(dg[:3]) > REFRESH * np.abs(z[:3])))
     return z, sigma, max_iter, _with_residuals(blocks, r, j_sigma, sigma)
 
 
@@ -350,9 +361,13 @@ class Refit:
             for i0, i1 in zip(edges[::2], edges[1::2], strict=True):
                 if i1 - i0 < 3:
                     continue
-                rows = np.concatenate([np.arange(i0, i1) + k * n for k in range(3)])
-                H = wj[rows].T @ b.J[rows]
-                g = wj[rows].T @ b.r[rows]
+                # The x, y and heading rows of the stretch: three contiguous slices (views, no copy).
+                H = np.zeros((wj.shape[1], wj.shape[1]))
+                g = np.zeros(wj.shape[1])
+                for k in range(3):
+                    rows = slice(k * n + i0, k * n + i1)
+                    H += wj[rows].T @ b.J[rows]
+                    g += wj[rows].T @ b.r[rows]
                 A = H[:ng, ng:] @ np.linalg.inv(H[ng:, ng:])
                 S += H[:ng, :ng] - A @ H[ng:, :ng]
                 rhs += g[:ng] - A @ g[ng:]
@@ -459,7 +474,10 @@ def _start(
             len(t) for t in model.tracks
         ):
             return best.z, best.sigma, 0, None  # the probe was the whole model: nothing to polish
-        params, sigma = Params(*(float(v) for v in best.z[:3])), best.sigma
+        # Polished from the winning start itself, with its noise levels: the probe's coarse arcs
+        # (constant wheel speed between decimated samples) bias its optimum by a few percent, far more
+        # than paper is off, and inflate its noise levels.
+        params = best.params
     z = model.pack(params, model.initial_poses(params), 0.0)
     return _fit(model, z, sigma, robust, options.max_iter)
 

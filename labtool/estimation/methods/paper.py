@@ -90,7 +90,18 @@ def project(track: Track, alpha: np.ndarray) -> Projection:
     return Projection(y, np.column_stack([c, s]), np.diff(track.phi_r) * sinc, np.diff(track.phi_l) * sinc)
 
 
-def step2(tracks: list[Track], step1_fit: IncrementFit, lag: int) -> tuple[IncrementFit, np.ndarray]:
+def shared(trackset: TrackSet, lag: int) -> tuple[IncrementFit, list[Projection]]:
+    """Step 1 and the projections on its heading, computed once per track set (paper and four_param)."""
+    key = ("paper.step1", lag)
+    if key not in trackset.cache:
+        s1 = step1(trackset.tracks, lag)
+        trackset.cache[key] = (s1, [project(t, s1.coef) for t in trackset.tracks])
+    return trackset.cache[key]  # type: ignore[return-value]
+
+
+def step2(
+    tracks: list[Track], step1_fit: IncrementFit, lag: int, proj: list[Projection] | None = None
+) -> tuple[IncrementFit, np.ndarray]:
     """rL (eq. 15-18) and its derivative with respect to (alpha_R, alpha_L).
 
     alpha enters the regressor through rho = -alpha_R/alpha_L, which scales
@@ -100,7 +111,7 @@ def step2(tracks: list[Track], step1_fit: IncrementFit, lag: int) -> tuple[Incre
     projection is stationary at the true heading), so that part is left out.
     """
     alpha = step1_fit.coef
-    proj = [project(t, alpha) for t in tracks]
+    proj = proj if proj is not None else [project(t, alpha) for t in tracks]
     rho = -alpha[0] / alpha[1]
     X = [(0.5 * (rho * p.sr + p.sl))[:, None] for p in proj]
     fit = fit_increments(X, [p.y for p in proj], [p.U for p in proj], lag=lag)
@@ -119,8 +130,8 @@ def estimate(trackset: TrackSet, method: str = "paper", *, instruments: bool = T
     """The paper's two steps; `instruments=False` gives the plain least squares of the paper."""
     tracks = trackset.tracks
     lag = trackset.instrument_lag if instruments else 0
-    s1 = step1(tracks, lag)
-    s2, grad = step2(tracks, s1, lag)
+    s1, proj = shared(trackset, lag)
+    s2, grad = step2(tracks, s1, lag, proj)
     ar, al = (float(v) for v in s1.coef)
     rl = float(s2.coef[0])
     cov3 = stack_step_covariance(s1.cov, grad, float(s2.cov[0, 0]))

@@ -75,8 +75,12 @@ class RlsResult:
 
 def _params_cov(
     alpha: np.ndarray, r_left: np.ndarray, cov1: np.ndarray, var2: np.ndarray, g: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Vectorised eq. 19-21 with the step-1 -> step-2 propagation: (n, 3) values, (n, 3, 3) covariances."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Vectorised eq. 19-21 with the step-1 -> step-2 propagation.
+
+    Returns the (n, 3) values, their (n, 3) standard deviations and the full
+    3x3 covariance of the last row (the series needs only the diagonals).
+    """
     ar, al, rl = alpha[:, 0], alpha[:, 1], r_left
     n = ar.size
     cov3 = np.zeros((n, 3, 3))
@@ -90,7 +94,9 @@ def _params_cov(
     J[:, 1, 2] = 1.0
     J[:, 2] = np.column_stack([np.zeros(n), rl / al**2, -1.0 / al])
     values = np.column_stack([-ar / al * rl, rl, -rl / al])
-    return values, J @ cov3 @ J.transpose(0, 2, 1)
+    var = np.sum((J @ cov3) * J, axis=2)
+    last = J[-1] @ cov3[-1] @ J[-1].T
+    return values, np.sqrt(np.clip(var, 0.0, None)), last
 
 
 def _inv2(m: np.ndarray) -> np.ndarray:
@@ -256,13 +262,12 @@ def estimate(trackset: TrackSet, options: RlsOptions | None = None) -> RlsResult
     drho = -r_left * s_zsr / Szx
     alpha2, cov12 = alpha[at], cov1[at]
     g = drho[:, None] * _rho_gradient(alpha2)
-    values, cov = _params_cov(alpha2, r_left, cov12, var2, g)
-    std = np.sqrt(np.clip(np.diagonal(cov, axis1=1, axis2=2), 0.0, None))
+    values, std, cov_last = _params_cov(alpha2, r_left, cov12, var2, g)
     series = RlsSeries(T[v], values, std)
     final = Estimate(
         "rls",
         Params.from_array(values[-1]),
-        0.5 * (cov[-1] + cov[-1].T),
+        0.5 * (cov_last + cov_last.T),
         {
             "forgetting": lam,
             "memory_increments": 1.0 / (1.0 - lam) if lam < 1 else math.inf,
@@ -325,10 +330,7 @@ def _step2_rows(tr: Track, alpha: np.ndarray) -> tuple[np.ndarray, np.ndarray, n
     n = len(tr) - 1
     lam_h = HEADING_FORGETTING
     th, pr, pl = tr.theta, tr.phi_r, tr.phi_l
-    s1 = _ew(np.ones(n + 1), lam_h)
-    st = _ew(th, lam_h)
-    sr_ = _ew(pr, lam_h)
-    sl_ = _ew(pl, lam_h)
+    s1, st, sr_, sl_ = _ew(np.column_stack([np.ones(n + 1), th, pr, pl]), lam_h).T
     ar, al = alpha[:, 0], alpha[:, 1]
     offset = (st[1:] - ar * sr_[1:] - al * sl_[1:]) / s1[1:]
     hm = offset + ar * 0.5 * (pr[:-1] + pr[1:]) + al * 0.5 * (pl[:-1] + pl[1:])
@@ -561,10 +563,10 @@ class RecursiveEstimator:
         var2 = (max(rss2, 0.0) / (2.0 * self._w2)) * (self._M2p + float((W2 @ W2.T)[0, 0])) / szx**2
         drho = -r_left * self._Szsr / szx
         g = drho * _rho_gradient(self._alpha[None, :])
-        values, cov = _params_cov(
+        values, _, cov = _params_cov(
             self._alpha[None, :], np.array([r_left]), self._cov1[None], np.array([var2]), g
         )
-        snap = RlsSnapshot(t, Params.from_array(values[0]), 0.5 * (cov[0] + cov[0].T))
+        snap = RlsSnapshot(t, Params.from_array(values[0]), 0.5 * (cov + cov.T))
         self._snapshot = snap
         if self.keep_history:
             self.history.append(snap)
