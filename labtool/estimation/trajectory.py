@@ -334,6 +334,22 @@ class Normal:
         return dg, dp
 
 
+CHUNK_ROWS = 1 << 16  # rows per pass: temporaries stay in cache however long the track
+
+
+def _moments(J: np.ndarray, r: np.ndarray, w: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """J' W J and J' W r, summed over chunks of rows (an hour's J is 200 000 x 6; a day's, 3 M)."""
+    m = J.shape[1]
+    H = np.zeros((m, m))
+    g = np.zeros(m)
+    for a in range(0, J.shape[0], CHUNK_ROWS):
+        Jc = J[a : a + CHUNK_ROWS]
+        WJ = Jc if w is None else Jc * w[a : a + CHUNK_ROWS, None]
+        H += WJ.T @ Jc
+        g += WJ.T @ r[a : a + CHUNK_ROWS]
+    return H, g
+
+
 def normal_equations(
     blocks: list[TrackBlock], weights: list[np.ndarray] | None = None, lam: float = 0.0
 ) -> Normal:
@@ -343,9 +359,7 @@ def normal_equations(
     rhs = np.zeros(ng)
     Hgp_all, Hinv_all, gp_all = [], [], []
     for k, b in enumerate(blocks):
-        WJ = b.J if weights is None else b.J * weights[k][:, None]
-        H = WJ.T @ b.J
-        g = WJ.T @ b.r
+        H, g = _moments(b.J, b.r, None if weights is None else weights[k])
         Hgg, Hgp, Hpp = H[:ng, :ng], H[:ng, ng:], H[ng:, ng:]
         if lam:
             Hpp = Hpp + lam * np.diag(np.diag(Hpp))

@@ -382,6 +382,7 @@ class _Start:
     z: np.ndarray | None = None
     sigma: tuple[float, float] = (0.0, 0.0)
     cost: float = math.inf
+    iterations: int = 0
 
 
 def _decimated(tracks: list, stride: int) -> list:
@@ -420,7 +421,7 @@ def _best_start(
     for st in starts:
         try:
             z0 = probe.pack(st.params, probe.initial_poses(st.params), 0.0)
-            st.z, st.sigma, _, _ = _fit(probe, z0, sigma, robust, max_iter)
+            st.z, st.sigma, st.iterations, _ = _fit(probe, z0, sigma, robust, max_iter)
         except (ValueError, np.linalg.LinAlgError, FloatingPointError):
             st.z = None
     done = [st for st in starts if st.z is not None and np.all(np.isfinite(st.z))]
@@ -473,7 +474,7 @@ def _start(
         if len(probe.tracks) == len(model.tracks) and sum(len(t) for t in probe.tracks) == sum(
             len(t) for t in model.tracks
         ):
-            return best.z, best.sigma, 0, None  # the probe was the whole model: nothing to polish
+            return best.z, best.sigma, best.iterations, None  # the probe was the whole model
         # Polished from the winning start itself, with its noise levels: the probe's coarse arcs
         # (constant wheel speed between decimated samples) bias its optimum by a few percent, far more
         # than paper is off, and inflate its noise levels.
