@@ -12,9 +12,15 @@ docs/benchmarks.md):
    scatter, and 95 % interval coverage (targets: ml RMSE <= 1.5 CRLB, ml and paper |bias| <= 2 SE,
    coverage 90-98 %);
 3. validation with the truth 2 % off nominal: max position error, nominal / calibrated (target >= 10x);
-4. the noisy table again with wheel slip, to show how each method degrades.
+4. the noisy table again with wheel slip, to show how each method degrades;
+5. the spoilt tracker: the noisy sessions spoilt by labtool.simulation.spoil (1 % of the frames flipped
+   in runs of 1-30, 0.5 % thrown 5-500 mm, an encoder glitch in a third of them) through the whole
+   estimate_session (targets: every flip run and glitch found, ml RMSE <= 1.3 clean CRLB, paper
+   |bias| <= 2 SE, no exit 0 with an estimate > 5 sigma off);
+6. the default choice, clean and with slip: its validation error against the best method's, chosen
+   with the validation phase and, hiding it, by cross-validation (target: within 10 % in >= 95 %).
 
---quick runs 20 sessions per table instead of 100.
+--quick runs 20 sessions per table instead of 100; --only classic runs tables 1-4, --only spoilt 5-6.
 """
 
 from __future__ import annotations
