@@ -2,7 +2,8 @@
 
 Each edit rewrites a CSV of a simulated session the way a faulty driver,
 tracker or wiring would have written it, so the tests exercise the same
-reader and checks as a real folder.
+reader and checks as a real folder (`labtool.simulation.spoil` holds the
+tracker's and link's faults, and the CSV rewriting both use).
 """
 
 from __future__ import annotations
@@ -16,17 +17,9 @@ import numpy as np
 from labtool.kinematics.params import Params
 from labtool.planning.paths import SpeedSchedule
 from labtool.simulation.segments import Segment, SyntheticConfig, simulate_segments
+from labtool.simulation.spoil import rewrite_csv
 
 Rows = list[list[str]]
-
-
-def rewrite_csv(folder: Path, name: str, edit: Callable[[list[str], Rows], tuple[list[str], Rows]]) -> None:
-    path = folder / name
-    lines = path.read_text(encoding="utf-8").splitlines()
-    header = lines[0].split(",")
-    rows = [line.split(",") for line in lines[1:]]
-    header, rows = edit(header, rows)
-    path.write_text("\n".join([",".join(header), *(",".join(r) for r in rows)]) + "\n", encoding="utf-8")
 
 
 def swap_wheel_columns(folder: Path) -> None:
