@@ -52,3 +52,23 @@ def test_umbmark_needs_both_directions(tmp_path: Path) -> None:
     only_cw = type(data)(**{**data.__dict__, "phases": tuple(p for p in data.phases if "ccw" not in p.name)})
     with pytest.raises(NotIdentifiable, match="both clockwise and counter-clockwise"):
         umbmark.estimate(only_cw, angles_from_counts(data.encoders, data.ticks_per_rev))
+
+
+def test_the_exact_correction_is_shown_and_borensteins_first_order_one_kept(tmp_path: Path) -> None:
+    """0.4 m squares, 0.5 % diameter ratio, wheelbase right: the first-order formulas are visibly off."""
+    from labtool.estimation.methods import umbmark
+    from labtool.estimation.tracks import angles_from_counts
+    from labtool.kinematics.params import Params
+
+    true = Params(0.00802, 0.00798, 0.053)
+    cfg = SyntheticConfig(true=true, seed=3, sigma_xy=0.0, sigma_theta=0.0)
+    data = load(umbmark_session(tmp_path / "sq", cfg, runs=1, side=0.4))
+    est = umbmark.estimate(data, angles_from_counts(data.encoders, data.ticks_per_rev))
+    e_d = (true.r_right / true.r_left) / (data.nominal.r_right / data.nominal.r_left)
+    first = est.extra["first_order"]
+    assert est.diagnostics["correction"] == "exact (iterated)"
+    assert est.extra["E_d"] == pytest.approx(e_d, abs=2e-5)
+    assert est.extra["E_b"] == pytest.approx(1.0, abs=1e-4)
+    assert abs(first["E_d"] - e_d) > 5e-4 and abs(first["E_b"] - 1.0) > 1e-3
+    assert est.params.wheelbase == pytest.approx(true.wheelbase, rel=1e-4)
+    assert first["wheelbase"] == pytest.approx(data.nominal.wheelbase * first["E_b"])
