@@ -469,5 +469,9 @@ def test_commands_from_two_threads_never_interleave(pty_robot) -> None:
             k.set_speed(i % 10, -(i % 10))
         thread.join()
     assert errors == []
-    assert k.stats.retries == 0 and k.stats.exchanges == 1 + 40 + 40 + 1
-    assert robot.received().count("H") == 40
+    # Interleaved commands would show as garbled, out-of-step or stray replies; a timeout on a busy
+    # machine (retried) is not interleaving.
+    s = k.stats
+    assert (s.garbled, s.out_of_step, s.stray, s.rejected) == (0, 0, 0, 0)
+    assert s.exchanges == 1 + 40 + 40 + 1
+    assert 40 <= robot.received().count("H") <= 40 + s.retries

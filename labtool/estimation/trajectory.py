@@ -264,6 +264,24 @@ class TrajectoryModel:
         scale = np.array([sigma[0], sigma[0], sigma[1]])
         return np.concatenate([(r / scale).T.ravel() for r in self.raw_residuals(z)])
 
+    def offset_columns(self, z: np.ndarray, sigma: tuple[float, float]) -> list[np.ndarray]:
+        """Per track, the column `blocks` would add for a time offset: d(scaled residual)/d(offset).
+
+        The pose stamped t is the dead-reckoned one at t - offset, so the
+        derivative is minus the velocity; residuals are camera minus model.
+        """
+        params, delta, poses = self.unpack(z)
+        rr, rl, b = params.r_right, params.r_left, params.wheelbase
+        out = []
+        for i in range(len(self.tracks)):
+            g = self._grid(i, delta)
+            _, _, th = self._dead_reckon(i, g, params, poses[i], delta)
+            v = 0.5 * (rr * g.rate_r + rl * g.rate_l)
+            w = (rr * g.rate_r - rl * g.rate_l) / b
+            tc = th[g.cam]
+            out.append(np.concatenate([v * np.cos(tc) / sigma[0], v * np.sin(tc) / sigma[0], w / sigma[1]]))
+        return out
+
     def blocks(self, z: np.ndarray, sigma: tuple[float, float]) -> list[TrackBlock]:
         params, delta, poses = self.unpack(z)
         out = []
@@ -316,6 +334,22 @@ class Normal:
         return dg, dp
 
 
+CHUNK_ROWS = 1 << 16  # rows per pass: temporaries stay in cache however long the track
+
+
+def _moments(J: np.ndarray, r: np.ndarray, w: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """J' W J and J' W r, summed over chunks of rows (an hour's J is 200 000 x 6; a day's, 3 M)."""
+    m = J.shape[1]
+    H = np.zeros((m, m))
+    g = np.zeros(m)
+    for a in range(0, J.shape[0], CHUNK_ROWS):
+        Jc = J[a : a + CHUNK_ROWS]
+        WJ = Jc if w is None else Jc * w[a : a + CHUNK_ROWS, None]
+        H += WJ.T @ Jc
+        g += WJ.T @ r[a : a + CHUNK_ROWS]
+    return H, g
+
+
 def normal_equations(
     blocks: list[TrackBlock], weights: list[np.ndarray] | None = None, lam: float = 0.0
 ) -> Normal:
@@ -325,9 +359,7 @@ def normal_equations(
     rhs = np.zeros(ng)
     Hgp_all, Hinv_all, gp_all = [], [], []
     for k, b in enumerate(blocks):
-        WJ = b.J if weights is None else b.J * weights[k][:, None]
-        H = WJ.T @ b.J
-        g = WJ.T @ b.r
+        H, g = _moments(b.J, b.r, None if weights is None else weights[k])
         Hgg, Hgp, Hpp = H[:ng, :ng], H[:ng, ng:], H[ng:, ng:]
         if lam:
             Hpp = Hpp + lam * np.diag(np.diag(Hpp))

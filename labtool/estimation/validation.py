@@ -17,6 +17,7 @@ optimistic next to a separate validation run.
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -32,13 +33,14 @@ from labtool.estimation.tracks import (
     build_tracks,
     wrap_angle,
 )
-from labtool.estimation.trajectory import make_grid
+from labtool.estimation.trajectory import Grid, make_grid
 from labtool.kinematics.odometry import increments, integrate
 from labtool.kinematics.params import Params
 from labtool.session.data import Phase, SessionData
 
 ALIGN_SECONDS = 2.0
 CV_BLOCKS = 4
+NOISE_BLOCK = 5.0  # s; the held-out error's noise is estimated from means over blocks this long
 
 # Odometry to validate: physical parameters, or the 2x2 C matrix of the 4-parameter model.
 Odometry = Params | np.ndarray
@@ -86,10 +88,13 @@ def _increments(model: Odometry, phi_r: np.ndarray, phi_l: np.ndarray) -> tuple[
 
 
 def validate_track(
-    track: Track, model: Odometry, nominal: Params, align: float = ALIGN_SECONDS
+    track: Track, model: Odometry, nominal: Params, align: float = ALIGN_SECONDS, grid: Grid | None = None
 ) -> ValidationResult:
-    """Dead-reckon one track from its first pose (aligned on the first `align` seconds)."""
-    grid = make_grid(track.enc_t, track.enc_r, track.enc_l, track.t)
+    """Dead-reckon one track from its first pose (aligned on the first `align` seconds).
+
+    `grid` is the track's `make_grid`, when the caller validates several models on it.
+    """
+    grid = grid or make_grid(track.enc_t, track.enc_r, track.enc_l, track.t)
     ds, dth = _increments(model, grid.phi_r, grid.phi_l)
     x, y, th = integrate(ds, dth, (0.0, 0.0, 0.0))
     c = grid.cam
@@ -109,8 +114,13 @@ def validate_track(
     return ValidationResult(track.t, pos, head, float(np.sum(np.abs(nominal_ds))))
 
 
-def validate_tracks(tracks: list[Track], model: Odometry, nominal: Params) -> ValidationResult:
-    return ValidationResult.combine([validate_track(t, model, nominal) for t in tracks])
+def validate_tracks(
+    tracks: list[Track], model: Odometry, nominal: Params, grids: list[Grid] | None = None
+) -> ValidationResult:
+    grids = grids or [make_grid(t.enc_t, t.enc_r, t.enc_l, t.t) for t in tracks]
+    return ValidationResult.combine(
+        [validate_track(t, model, nominal, grid=g) for t, g in zip(tracks, grids, strict=True)]
+    )
 
 
 def validation_phase(data: SessionData, name: str | None = None) -> Phase:
@@ -141,10 +151,30 @@ def validate(
     """Each odometry on the validation phase; `nominal` is always included, first."""
     ph = validation_phase(data, phase)
     tracks = validation_tracks(data, ph)
-    out = {"nominal": validate_tracks(tracks, data.nominal, data.nominal)}
+    grids = [make_grid(t.enc_t, t.enc_r, t.enc_l, t.t) for t in tracks]
+    out = {"nominal": validate_tracks(tracks, data.nominal, data.nominal, grids)}
     for name, model in models.items():
-        out[name] = validate_tracks(tracks, model, data.nominal)
+        out[name] = validate_tracks(tracks, model, data.nominal, grids)
     return out
+
+
+def mean_square_difference(a: ValidationResult, b: ValidationResult) -> tuple[float, float]:
+    """pos_rms(a)^2 - pos_rms(b)^2 over the same samples, and its standard error.
+
+    The error series are serially correlated, so the standard error comes from
+    means over blocks of NOISE_BLOCK seconds (inf with fewer than 3 blocks).
+    """
+    if a.t.size != b.t.size or a.t.size == 0:
+        return math.nan, math.inf
+    d = a.pos_err**2 - b.pos_err**2
+    block = np.floor((a.t - a.t[0]) / NOISE_BLOCK).astype(int)
+    _, index, counts = np.unique(block, return_inverse=True, return_counts=True)
+    if counts.size < 3:
+        return float(d.mean()), math.inf
+    means = np.bincount(index, weights=d) / counts
+    m = float(d.mean())
+    se = math.sqrt(float(np.sum(counts**2 * (means - m) ** 2)) / d.size**2 * counts.size / (counts.size - 1))
+    return m, se
 
 
 def cross_validate(
@@ -153,6 +183,15 @@ def cross_validate(
     blocks: int = CV_BLOCKS,
 ) -> dict[str, Any]:
     """Time-blocked cross-validation: each block validated with parameters fitted on the others."""
+    return cross_validation(trackset, fitters, blocks)[0]
+
+
+def cross_validation(
+    trackset: TrackSet,
+    fitters: Mapping[str, Callable[[TrackSet], Odometry]],
+    blocks: int = CV_BLOCKS,
+) -> tuple[dict[str, Any], dict[str, ValidationResult]]:
+    """`cross_validate`'s summary, and each method's held-out errors (all blocks, time order)."""
     tracks = trackset.tracks
     t0 = min(t.t[0] for t in tracks)
     t1 = max(t.t[-1] for t in tracks)
@@ -170,15 +209,16 @@ def cross_validate(
         except Exception:  # a fold whose training data cannot be fitted is left out
             continue
         used += 1
-        results["nominal"].append(validate_tracks(test, trackset.nominal, trackset.nominal))
+        grids = [make_grid(t.enc_t, t.enc_r, t.enc_l, t.t) for t in test]
+        results["nominal"].append(validate_tracks(test, trackset.nominal, trackset.nominal, grids))
         for name, model in fitted.items():
-            results[name].append(validate_tracks(test, model, trackset.nominal))
+            results[name].append(validate_tracks(test, model, trackset.nominal, grids))
     out: dict[str, Any] = {
         "kind": "time-blocked cross-validation",
         "note": "no validation phase: each time block is validated with parameters fitted on the others",
         "blocks": used,
     }
-    for name, parts in results.items():
-        if parts:
-            out[name] = ValidationResult.combine(parts).summary()
-    return out
+    series = {name: ValidationResult.combine(parts) for name, parts in results.items() if parts}
+    for name, v in series.items():
+        out[name] = v.summary()
+    return out, series

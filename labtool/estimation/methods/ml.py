@@ -2,16 +2,20 @@
 
 Joint nonlinear least squares over (r_right, r_left, wheelbase), the initial
 pose of every track (nuisance) and, optionally, a camera-encoder time offset,
-weighted by noise levels estimated from the residuals, started from `paper`.
-For white pose noise and exact encoders this is the maximum-likelihood
-estimate, and it reaches the Cramér-Rao bound (the notes measure 1.1-1.6 x).
+weighted by noise levels estimated from the residuals, started from `paper`
+and from the other starts the caller gives (nominal, endpoints): the lowest
+cost wins, and starts that end in different minima are reported. For white
+pose noise and exact encoders this is the maximum-likelihood estimate, and it
+reaches the Cramér-Rao bound (RMSE/CRLB 0.9-1.1 in the Monte Carlo of
+docs/benchmarks.md).
 
 Robustness: a Huber loss at 3 sigma keeps the odd outlier (a reflection, a
 slipping wheel) from pulling the fit; heading residuals are wrapped, so no
 unwrapping decision enters the fit. When the residuals are serially
-correlated (wheel slip, a time offset, camera calibration error), the
-white-noise covariance is optimistic, so it is replaced by a batch-means
-sandwich and a warning says why.
+correlated (wheel slip, camera calibration error), the white-noise covariance
+is optimistic: the fit is redone on short windows with their own start pose,
+which are independent, and the covariance is a jackknife over them, with a
+warning that says why.
 """
 
 from __future__ import annotations
@@ -22,23 +26,37 @@ from dataclasses import dataclass
 import numpy as np
 
 from labtool.estimation.result import Estimate
-from labtool.estimation.stats import symmetric
-from labtool.estimation.tracks import TrackSet, windows
+from labtool.estimation.stats import Z95, symmetric
+from labtool.estimation.tracks import Track, TrackSet, windows
 from labtool.estimation.trajectory import Normal, TrackBlock, TrajectoryModel, normal_equations
+from labtool.kinematics.params import Params
 
 HUBER_SCALE = 3.0
 MAX_OFFSET = 0.2  # s; a larger camera-encoder offset is a synchronisation failure, not something to fit
 CORRELATED = 0.3  # lag-1 autocorrelation of position residuals above which white-noise errors are not trusted
+SLIP_WINDOW = 3.0  # s; windows of the refit when the residuals are serially correlated over long lags
+LONG_LAG = 1.0  # s; residuals still correlated (> LONG_RANGE) this far apart: slip or a camera error
+LONG_RANGE = 0.1
+STEP_TOLERANCE = 0.1  # standard deviations: a step smaller than this ends the iteration ...
+SIGMA_TOLERANCE = 0.002  # ... if the noise levels also changed by less than this fraction
+SIGMA_AFTER = 10.0  # standard deviations: the noise levels are re-estimated after steps smaller than this
+REFRESH = 0.01  # after a step that moved no parameter by this fraction, the next reuses the Jacobian
+FINAL_REFRESH = 0.001  # a Jacobian from further than this (relative) is evaluated again at the end
+PROBE_POSES = 2000  # camera samples the starts are compared on (every k-th sample of a long session)
+DISTINCT = 3.0  # starts whose minima differ by more than this many standard deviations are reported
 
 
 @dataclass
 class MLOptions:
     time_offset: bool | None = None  # None: fit it and keep it only if significant
     robust: bool = True  # Huber loss at 3 sigma
-    window: float | None = None  # s; cut tracks into windows with their own initial pose (None: whole tracks)
+    # s; cut tracks into windows with their own initial pose (None: whole tracks), and take the
+    # covariance as a jackknife over the windows
+    window: float | None = None
     max_iter: int = 40  # Gauss-Newton steps per pass
     covariance: bool = True  # False: the point estimate only (cross-validation folds)
     one_step: bool = False  # a single Gauss-Newton step from the start, unchecked (start already near)
+    starts: tuple[tuple[str, Params], ...] = ()  # further starts (name, params): the lowest cost is kept
 
 
 def _robust_sigma(r: np.ndarray) -> float:
@@ -55,13 +73,29 @@ def _noise(raw: list[np.ndarray]) -> tuple[float, float]:
     return _robust_sigma(allr[:, :2].ravel()), _robust_sigma(allr[:, 2])
 
 
-def _lag1(raw: list[np.ndarray], col: slice) -> float:
+def _lag1(raw: list[np.ndarray], col: slice, scale: float = math.inf, lag: int = 1) -> float:
+    """Autocorrelation at `lag` of residuals clipped at HUBER_SCALE * scale (so two wild frames cannot)."""
     num = den = 0.0
     for r in raw:
-        v = r[:, col]
-        num += float(np.sum(v[:-1] * v[1:]))
+        v = np.clip(r[:, col], -HUBER_SCALE * scale, HUBER_SCALE * scale)
+        num += float(np.sum(v[:-lag] * v[lag:])) if v.shape[0] > lag else 0.0
         den += float(np.sum(v * v))
     return num / den if den > 0 else 0.0
+
+
+def _correlation(
+    raw: list[np.ndarray], sigma: tuple[float, float], tracks: list
+) -> tuple[float, float, float]:
+    """Lag-1 autocorrelation of the position and heading residuals, and the larger one at 1 s."""
+    rho_xy = 0.5 * (_lag1(raw, slice(0, 1), sigma[0]) + _lag1(raw, slice(1, 2), sigma[0]))
+    rho_th = _lag1(raw, slice(2, 3), sigma[1])
+    dt = float(np.median(np.concatenate([np.diff(t.t) for t in tracks if len(t) > 1])))
+    k = max(2, round(LONG_LAG / dt)) if dt > 0 else 20
+    far = max(
+        0.5 * (_lag1(raw, slice(0, 1), sigma[0], k) + _lag1(raw, slice(1, 2), sigma[0], k)),
+        _lag1(raw, slice(2, 3), sigma[1], k),
+    )
+    return rho_xy, rho_th, far
 
 
 def _huber(r: np.ndarray) -> tuple[float, np.ndarray]:
@@ -95,6 +129,29 @@ def _rescale(
     return np.where(heading, r * (old[1] / new[1]), r * (old[0] / new[0]))
 
 
+def _with_residuals(
+    blocks: list[TrackBlock], r: np.ndarray, j_sigma: tuple[float, float], sigma: tuple[float, float]
+) -> list[TrackBlock]:
+    """The blocks with the residuals `r` (stacked, scaled by `sigma`) and their Jacobians rescaled to it.
+
+    Near the optimum the Jacobian hardly changes from one step to the next, so a
+    step may reuse the last one with fresh residuals: the cost of an iteration
+    is then one dead reckoning instead of a Jacobian.
+    """
+    out, start = [], 0
+    fx, ft = j_sigma[0] / sigma[0], j_sigma[1] / sigma[1]
+    for b in blocks:
+        n = b.t.size
+        J = b.J
+        if fx != 1.0 or ft != 1.0:
+            J = J.copy()
+            J[: 2 * n] *= fx
+            J[2 * n :] *= ft
+        out.append(TrackBlock(r[start : start + 3 * n], J, b.n_global, b.t))
+        start += 3 * n
+    return out
+
+
 def _fit(
     model: TrajectoryModel,
     z: np.ndarray,
@@ -102,23 +159,36 @@ def _fit(
     robust: bool,
     max_iter: int = 40,
     update_sigma: bool = True,
-) -> tuple[np.ndarray, tuple[float, float], int]:
+) -> tuple[np.ndarray, tuple[float, float], int, list[TrackBlock]]:
     """Damped Gauss-Newton, reweighted for the Huber loss, with the noise levels re-estimated as it goes.
 
     A good start (paper) makes this converge in a handful of steps; each costs
-    one Jacobian and a Schur-reduced solve, which is what lets an hour of data
-    fit in a fraction of a second. After each accepted step the noise levels
-    are re-estimated from the residuals (the weights only set the balance of
-    positions and headings). Iteration stops when no global parameter moves
-    by more than 1 % of its standard deviation and the noise levels by less
-    than 1 %.
+    a Schur-reduced solve and, while the steps move a parameter by more than 1 %,
+    one Jacobian (otherwise the last one serves, with fresh residuals), which
+    is what lets an hour of data fit in a fraction of a second. After each
+    accepted step the noise levels are re-estimated from the residuals (the
+    weights only set the balance of positions and headings). Iteration stops
+    when no global parameter moved by more than 10 % of its standard deviation
+    in the last step (Gauss-Newton converging fast, what is left is far
+    smaller) and the noise levels by less than 0.2 % (the reported standard
+    deviations are proportional to them). Returns the parameters, the
+    noise levels, the iterations and the blocks at the end (their Jacobian
+    from parameters within 0.1 % of the end).
     """
     heading = model.heading_mask
     r = model.residuals(z, sigma)
     cost = _cost(r, robust)
     lam = 0.0
-    for it in range(1, max_iter + 1):
-        blocks = model.blocks(z, sigma)
+    blocks: list[TrackBlock] = []
+    j_sigma, z_j = sigma, z
+    fresh = True
+    it = 0
+    while it < max_iter:
+        it += 1
+        if fresh:
+            blocks, j_sigma, z_j = model.blocks(z, sigma), sigma, z
+        else:
+            blocks, j_sigma = _with_residuals(blocks, r, j_sigma, sigma), sigma
         weights = _weights(blocks, robust)
         while True:
             normal = normal_equations(blocks, weights, lam)
@@ -128,13 +198,22 @@ def _fit(
             cost_new = _cost(r_new, robust)
             if np.isfinite(cost_new) and cost_new <= cost * (1 + 1e-12) and np.all(z_new[:3] > 0):
                 break
+            if not fresh:  # a stale Jacobian failed: take a fresh one before damping
+                break
             lam = max(10.0 * lam, 1e-6)
             if lam > 1e8:
-                return z, sigma, it
+                return z, sigma, it, _with_residuals(blocks, r, j_sigma, sigma)
+        if not fresh and not (np.isfinite(cost_new) and cost_new <= cost * (1 + 1e-12)):
+            fresh = True
+            continue
         lam = 0.0 if lam <= 1e-6 else lam / 10.0
         z, r, cost = z_new, r_new, cost_new
-        change = 0.0
-        if update_sigma:
+        std = np.sqrt(np.clip(np.diag(np.linalg.pinv(normal.S)), 0.0, None))
+        moved = np.abs(dg) / np.maximum(std, 1e-300)
+        # The noise levels are re-estimated only near the optimum: residuals far from it hold the
+        # parameters' error, and weights changed on them send the next steps astray.
+        change = 0.0 if not update_sigma else math.inf
+        if update_sigma and np.all(moved <= SIGMA_AFTER):
             new = (
                 max(sigma[0] * _robust_sigma(r[~heading]), 1e-7),
                 max(sigma[1] * _robust_sigma(r[heading]), 1e-6),
@@ -143,16 +222,64 @@ def _fit(
             r = _rescale(r, heading, sigma, new)
             cost = _cost(r, robust)
             sigma = new
-        std = np.sqrt(np.clip(np.diag(np.linalg.pinv(normal.S)), 0.0, None))
-        if np.all(np.abs(dg) <= 1e-2 * std) and change < 0.01:
-            return z, sigma, it
-    return z, sigma, max_iter
+        if np.all(moved <= STEP_TOLERANCE) and change < SIGMA_TOLERANCE:
+            # The covariance and the cross-validation refits want the Jacobian at the optimum.
+            if np.any(np.abs(z[:3] - z_j[:3]) > FINAL_REFRESH * np.abs(z[:3])):
+                return z, sigma, it, model.blocks(z, sigma)
+            return z, sigma, it, _with_residuals(blocks, r, j_sigma, sigma)
+        # The Jacobian changes with the parameters in proportion to them, not to their std.
+        fresh = bool(np.any(np.abs(dg[:3]) > REFRESH * np.abs(z[:3])))
+    return z, sigma, max_iter, _with_residuals(blocks, r, j_sigma, sigma)
+
+
+def _window_jackknife(blocks: list[TrackBlock], weights: list[np.ndarray], normal: Normal) -> np.ndarray:
+    """Covariance of the global parameters from the spread of leave-one-window-out estimates.
+
+    With wheel slip the pose error is a random walk: residuals are correlated
+    over a whole track, and no white-noise or short-block formula holds. Cut
+    into windows that each have their own start pose, a window's residuals
+    depend only on the slip inside it, so the windows are independent and the
+    leave-one-out estimates (to first order, d_w = (A - I_w)^-1 s_w, from the
+    window's profiled information I_w and score s_w) give an honest covariance
+    (the cluster jackknife, CR3). It is widened by the Student t quantile of
+    the number of windows over the normal one, because the variance comes from
+    a finite number of them. (A batch-means sandwich over 5 s blocks of whole
+    tracks covered the truth only 75-82 % of the time with slip; this covers it
+    95-96 % in the Monte Carlo of docs/benchmarks.md.)
+    """
+    info, score = [], []
+    for b, w, Hgp, Hinv, gp in zip(blocks, weights, normal.Hgp, normal.Hpp_inv, normal.gp, strict=True):
+        WJ = b.Jg * w[:, None]
+        Hgg = WJ.T @ b.Jg
+        gg = WJ.T @ b.r
+        info.append(Hgg - Hgp @ Hinv @ Hgp.T)
+        score.append(gg - Hgp @ Hinv @ gp)
+    A = normal.S
+    g = len(info)
+    d = np.array([np.linalg.lstsq(A - i_w, s_w, rcond=None)[0] for i_w, s_w in zip(info, score, strict=True)])
+    d -= d.mean(axis=0)
+    cov = (g - 1) / g * (d.T @ d)
+    return cov * (_t975(g - 1) / Z95) ** 2
+
+
+def _t975(dof: int) -> float:
+    """Two-sided 95 % Student t quantile (Cornish-Fisher expansion: within 1 % from 3 degrees of freedom)."""
+    if dof <= 0:
+        return math.inf
+    z = Z95
+    v = float(dof)
+    return (
+        z
+        + (z**3 + z) / (4 * v)
+        + (5 * z**5 + 16 * z**3 + 3 * z) / (96 * v**2)
+        + (3 * z**7 + 19 * z**5 + 17 * z**3 - 15 * z) / (384 * v**3)
+    )
 
 
 def _batch_means_covariance(
     blocks: list[TrackBlock], weights: list[np.ndarray], normal: Normal, cov: np.ndarray, block_s: float = 5.0
 ) -> np.ndarray:
-    """Sandwich covariance with scores summed over blocks of `block_s` seconds (serially correlated noise).
+    """Sandwich covariance with scores summed over blocks of `block_s` seconds (short-range correlation).
 
     Each sample's score on the global parameters is profiled against its
     track's pose parameters, so the nuisance poses do not absorb it twice.
@@ -164,9 +291,9 @@ def _batch_means_covariance(
         wr = w * b.r
         sg = b.Jg * wr[:, None]
         sp = b.Jp * wr[:, None]
-        per_sample_g = sg[:n] + sg[n : 2 * n] + sg[2 * n :]
-        per_sample_p = sp[:n] + sp[n : 2 * n] + sp[2 * n :]
-        profiled = per_sample_g - per_sample_p @ (Hgp @ Hinv).T
+        profiled = (sg[:n] + sg[n : 2 * n] + sg[2 * n :]) - (sp[:n] + sp[n : 2 * n] + sp[2 * n :]) @ (
+            Hgp @ Hinv
+        ).T
         block = np.floor((b.t - b.t[0]) / block_s).astype(int)
         sums = np.zeros((int(block.max()) + 1, ng))
         np.add.at(sums, block, profiled)
@@ -175,19 +302,222 @@ def _batch_means_covariance(
 
 
 def _offset_test(
-    tracks: list, z: np.ndarray, sigma: tuple[float, float], robust: bool
+    model: TrajectoryModel,
+    z: np.ndarray,
+    sigma: tuple[float, float],
+    blocks: list[TrackBlock],
+    robust: bool,
+    jackknife: bool = False,
 ) -> tuple[float, float]:
-    """One Gauss-Newton step in the time offset from the fit without it: (offset, its std)."""
-    probe = TrajectoryModel(tracks, offset=True)
-    zo = np.insert(z, 3, 0.0)
-    blocks = probe.blocks(zo, sigma)
-    normal = normal_equations(blocks, _weights(blocks, robust))
+    """One Gauss-Newton step in the time offset from the fit without it: (offset, its std).
+
+    The fit's own blocks at z gain the offset column, so the test costs one
+    dead reckoning, not a Jacobian. With `jackknife` (tracks cut in windows)
+    the std is the windows' jackknife: the white-noise one makes slip look like
+    a significant offset.
+    """
+    columns = model.offset_columns(z, sigma)
+    probe = [
+        TrackBlock(b.r, np.insert(b.J, 3, col, axis=1), b.n_global + 1, b.t)
+        for b, col in zip(blocks, columns, strict=True)
+    ]
+    weights = _weights(probe, robust)
+    normal = normal_equations(probe, weights)
     dg, _ = normal.step()
     cov = np.linalg.pinv(normal.S)
+    if jackknife and len(probe) > probe[0].n_global + 1:
+        cov = np.maximum(cov, _window_jackknife(probe, weights, normal))
     return float(dg[3]), float(math.sqrt(max(cov[3, 3], 0.0)))
 
 
+class Refit:
+    """One Gauss-Newton step from the fit to a subset of its samples, each stretch with its own start pose.
+
+    Cross-validation refits ml on all but one time block. Profiled against
+    the start pose of each stretch, a sample's information and score do not
+    depend on where its stretch starts (moving the start is a rigid motion,
+    which the pose columns span), so the information of any stretch comes
+    from the fit's own Jacobian rows: a refit costs a few milliseconds instead
+    of a new Jacobian, and to first order it is the one-step estimate a new
+    fit from the optimum would give.
+    """
+
+    def __init__(self, z: np.ndarray, blocks: list[TrackBlock], weights: list[np.ndarray]) -> None:
+        self.z = z
+        self._blocks = blocks
+        self._wj = [b.J * w[:, None] for b, w in zip(blocks, weights, strict=True)]
+
+    def on(self, times: np.ndarray) -> Params:
+        """The parameters refitted on the samples at `times` (runs of them within a track are stretches)."""
+        ng = self._blocks[0].n_global
+        S = np.zeros((ng, ng))
+        rhs = np.zeros(ng)
+        for b, wj in zip(self._blocks, self._wj, strict=True):
+            n = b.t.size
+            member = np.isin(b.t, times)
+            if not member.any():
+                continue
+            edges = np.flatnonzero(np.diff(np.concatenate(([0], member.astype(np.int8), [0]))))
+            for i0, i1 in zip(edges[::2], edges[1::2], strict=True):
+                if i1 - i0 < 3:
+                    continue
+                # The x, y and heading rows of the stretch: three contiguous slices (views, no copy).
+                H = np.zeros((wj.shape[1], wj.shape[1]))
+                g = np.zeros(wj.shape[1])
+                for k in range(3):
+                    rows = slice(k * n + i0, k * n + i1)
+                    H += wj[rows].T @ b.J[rows]
+                    g += wj[rows].T @ b.r[rows]
+                A = H[:ng, ng:] @ np.linalg.inv(H[ng:, ng:])
+                S += H[:ng, :ng] - A @ H[ng:, :ng]
+                rhs += g[:ng] - A @ g[ng:]
+        dg = -np.linalg.solve(S, rhs)
+        return Params(*(float(v) for v in self.z[:3] + dg[:3]))
+
+
+@dataclass
+class _Start:
+    name: str
+    params: Params
+    z: np.ndarray | None = None
+    sigma: tuple[float, float] = (0.0, 0.0)
+    cost: float = math.inf
+    iterations: int = 0
+
+
+def _decimated(tracks: list, stride: int) -> list:
+    """Every `stride`-th camera sample, with the wheel angles at those samples as the only encoder grid.
+
+    Dead-reckoning arcs between decimated samples are coarser than the encoder
+    grid, which is good enough to tell which minimum a start falls into and
+    makes the probe cost proportional to its samples, not to the encoder rows.
+    """
+    if stride <= 1:
+        return tracks
+    out = []
+    for t in tracks:
+        keep = np.zeros(len(t), dtype=bool)
+        keep[::stride] = True
+        keep[-1] = True
+        c = t.cut(keep)
+        out.append(Track(c.phase, c.t, c.phi_r, c.phi_l, c.t, c.x, c.y, c.theta, c.phi_r, c.phi_l))
+    return out
+
+
+def _best_start(
+    tracks: list, starts: list[_Start], sigma: tuple[float, float], robust: bool, max_iter: int
+) -> tuple[_Start, TrajectoryModel, list[str]]:
+    """Each start fitted on every k-th camera sample; the lowest robust cost at a common noise level wins.
+
+    Gauss-Newton from one start can end in a wrong minimum (a start spoilt by bad
+    frames went to r_right = 2 mm from paper while nominal reached the truth), and
+    nothing in one run shows it. Minima are compared on a decimated model so that
+    an hour of data costs no more than a hundred seconds; the winner is then
+    polished on all the data. Returns the winner, the probe model and warnings.
+    """
+    n = sum(len(t) for t in tracks)
+    stride = max(1, math.ceil(n / PROBE_POSES))
+    probe = TrajectoryModel(_decimated(tracks, stride))
+    for st in starts:
+        try:
+            z0 = probe.pack(st.params, probe.initial_poses(st.params), 0.0)
+            st.z, st.sigma, st.iterations, _ = _fit(probe, z0, sigma, robust, max_iter)
+        except (ValueError, np.linalg.LinAlgError, FloatingPointError):
+            st.z = None
+    done = [st for st in starts if st.z is not None and np.all(np.isfinite(st.z))]
+    if not done:
+        raise ValueError("no start of the joint fit converged")
+    common = (min(st.sigma[0] for st in done), min(st.sigma[1] for st in done))
+    for st in done:
+        st.cost = _cost(probe.residuals(st.z, common), robust)
+    best = min(done, key=lambda st: st.cost)
+    assert best.z is not None
+    blocks = probe.blocks(best.z, common)
+    std = np.sqrt(
+        np.clip(np.diag(np.linalg.pinv(normal_equations(blocks, _weights(blocks, robust)).S))[:3], 0, None)
+    )
+    warnings = []
+    for st in done:
+        assert st.z is not None
+        gap = np.abs(st.z[:3] - best.z[:3]) / np.maximum(std, 1e-300)
+        if st is not best and gap.max() > DISTINCT:
+            warnings.append(
+                f"ml started from {st.name} ends in another minimum ({_mm(st.z[:3])}, {gap.max():.0f} sigma "
+                f"away, a higher cost) than from {best.name} ({_mm(best.z[:3])}); the lowest cost was kept: "
+                "look for wild frames or a start far from the truth"
+            )
+    return best, probe, warnings
+
+
+def _mm(v: np.ndarray) -> str:
+    return ", ".join(f"{x * 1000:.3f}" for x in v) + " mm"
+
+
+def _start(
+    model: TrajectoryModel,
+    tracks: list,
+    start: Estimate,
+    options: MLOptions,
+    sigma: tuple[float, float],
+    warnings: list[str],
+) -> tuple[np.ndarray, tuple[float, float], int, list[TrackBlock] | None]:
+    """The fit from the best of the starts (see `_best_start`); (z, sigma, iterations, blocks at z)."""
+    robust = options.robust
+    starts = [_Start(start.method, start.params)]
+    for name, params in options.starts:
+        if params.is_physical() and all(np.any(params.as_array() != st.params.as_array()) for st in starts):
+            starts.append(_Start(name, params))
+    params = start.params
+    if len(starts) > 1 and not model.offset:
+        best, probe, notes = _best_start(tracks, starts, sigma, robust, options.max_iter)
+        warnings.extend(notes)
+        if len(probe.tracks) == len(model.tracks) and sum(len(t) for t in probe.tracks) == sum(
+            len(t) for t in model.tracks
+        ):
+            return best.z, best.sigma, best.iterations, None  # the probe was the whole model
+        # Polished from the winning start itself, with its noise levels: the probe's coarse arcs
+        # (constant wheel speed between decimated samples) bias its optimum by a few percent, far more
+        # than paper is off, and inflate its noise levels.
+        params = best.params
+    z = model.pack(params, model.initial_poses(params), 0.0)
+    return _fit(model, z, sigma, robust, options.max_iter)
+
+
+@dataclass
+class _Fit:
+    """Where the fit ended: the model, the parameter vector, noise levels, iterations, blocks at z."""
+
+    model: TrajectoryModel
+    z: np.ndarray
+    sigma: tuple[float, float]
+    iterations: int
+    offset: dict[str, float | bool | None]
+    blocks: list[TrackBlock] | None = None
+
+
+def _time_offset(fit: _Fit, tracks: list, options: MLOptions) -> _Fit:
+    """Is there a camera-encoder time offset? One Gauss-Newton step in it tells, for one Jacobian."""
+    fit.offset = {"fitted": bool(options.time_offset), "value": 0.0, "std": None}
+    if options.time_offset is not None:
+        return fit
+    if fit.blocks is None:
+        fit.blocks = fit.model.blocks(fit.z, fit.sigma)
+    delta, delta_std = _offset_test(
+        fit.model, fit.z, fit.sigma, fit.blocks, options.robust, jackknife=bool(options.window)
+    )
+    fit.offset.update(value=delta, std=delta_std)
+    if abs(delta) > 3.0 * delta_std and abs(delta) > 0.002:
+        model = TrajectoryModel(tracks, offset=True, max_offset=MAX_OFFSET)
+        params, _, _poses = TrajectoryModel(tracks).unpack(fit.z)
+        z = model.pack(params, model.initial_poses(params, delta), delta)
+        z, sigma, it, blocks = _fit(model, z, fit.sigma, options.robust, options.max_iter)
+        fit.offset["fitted"] = True
+        return _Fit(model, z, sigma, fit.iterations + it, fit.offset, blocks)
+    return fit
+
+
 def estimate(trackset: TrackSet, start: Estimate, options: MLOptions | None = None) -> Estimate:
+    """The joint fit from `start` (and `options.starts`), with its covariance and the CRLB at the optimum."""
     options = options or MLOptions()
     robust = options.robust
     warnings: list[str] = []
@@ -201,60 +531,98 @@ def estimate(trackset: TrackSet, start: Estimate, options: MLOptions | None = No
         model = TrajectoryModel(tracks, offset=True, max_offset=MAX_OFFSET)
     if not model.tracks:
         raise ValueError("no track is long enough for the joint fit")
-    z = model.pack(start.params, model.initial_poses(start.params), 0.0)
     if options.one_step:
         # One Newton step from a consistent start is as good as the optimum to first order.
+        z = model.pack(start.params, model.initial_poses(start.params), 0.0)
         blocks = model.blocks(z, sigma)
         dg, dp = normal_equations(blocks, _weights(blocks, robust)).step()
         params, _, _ = model.unpack(_apply(model, z, dg, dp))
         return Estimate("ml", params, np.full((3, 3), np.nan), {"iterations": 1})
-    z, sigma, iterations = _fit(model, z, sigma, robust, options.max_iter)
+    z, sigma, iterations, blocks = _start(model, tracks, start, options, sigma, warnings)
     if not options.covariance:
         params, _, _ = model.unpack(z)
         return Estimate("ml", params, np.full((3, 3), np.nan), {"iterations": iterations})
-    offset_info: dict[str, float | bool | None] = {
-        "fitted": bool(options.time_offset),
-        "value": 0.0,
-        "std": None,
-    }
-    if options.time_offset is None:
-        # Is there a camera-encoder time offset? One Gauss-Newton step in it tells, for one Jacobian.
-        delta, delta_std = _offset_test(model.tracks, z, sigma, robust)
-        offset_info.update(value=delta, std=delta_std)
-        if abs(delta) > 3.0 * delta_std and abs(delta) > 0.002:
-            model = TrajectoryModel(tracks, offset=True, max_offset=MAX_OFFSET)
-            params, _, _poses = TrajectoryModel(tracks).unpack(z)
-            z = model.pack(params, model.initial_poses(params, delta), delta)
-            z, sigma, it = _fit(model, z, sigma, robust, options.max_iter)
-            iterations += it
-            offset_info["fitted"] = True
-    blocks = model.blocks(z, sigma)
+    fit = _time_offset(_Fit(model, z, sigma, iterations, {}, blocks), tracks, options)
+    est = _result(fit, robust, warnings, windowed=options.window)
+    if est.diagnostics["slip_like"] and options.window is None:
+        return _refit_in_windows(trackset, est, options, warnings)
+    return est
+
+
+def _refit_in_windows(
+    trackset: TrackSet, white: Estimate, options: MLOptions, warnings: list[str]
+) -> Estimate:
+    """Serially correlated residuals (slip, a camera error): the fit again on short windows.
+
+    Each window gets its own start pose, so slip accumulated before it does not
+    enter it: the windows are independent, the estimate loses little (with slip
+    it is better: RMSE of the radii 0.08 % against 0.45 % for whole tracks and
+    0.11 % for paper in the Monte Carlo) and its covariance is an honest
+    jackknife over the windows (`_window_jackknife`).
+    """
+    rho = max(white.diagnostics["lag1_xy"], white.diagnostics["lag1_theta"])
+    note = (
+        f"the ml residuals are serially correlated (lag-1 {rho:.2f}: wheel slip or a camera calibration "
+        f"error): ml was refitted on {SLIP_WINDOW:.0f} s windows, each with its own start pose, and its "
+        "uncertainty is a jackknife over them"
+    )
+    # A time offset judged with white-noise errors is spurious under slip: the windows judge it again.
+    lag = "the camera timestamps lag"
+    windowed = MLOptions(
+        time_offset=options.time_offset, robust=options.robust, window=SLIP_WINDOW, max_iter=options.max_iter
+    )
+    try:
+        est = estimate(trackset, white, windowed)
+    except (ValueError, np.linalg.LinAlgError):
+        warnings.append(note.split(": ml was")[0] + ": its white-noise uncertainty is optimistic")
+        return white
+    est.diagnostics["warnings"] = [
+        *(w for w in warnings if not w.startswith(lag)),
+        *(w for w in est.diagnostics["warnings"] if w.startswith(lag)),
+        note,
+    ]
+    est.diagnostics["serially_correlated"] = True
+    est.diagnostics["whole_track_lag1"] = rho
+    est.diagnostics["crlb_cov"] = white.diagnostics["crlb_cov"]
+    return est
+
+
+def _result(fit: _Fit, robust: bool, warnings: list[str], *, windowed: float | None = None) -> Estimate:
+    """Covariance (a jackknife over the windows when fitted in windows), CRLB and diagnostics at z."""
+    model, z, sigma, iterations, offset_info = fit.model, fit.z, fit.sigma, fit.iterations, fit.offset
+    blocks = fit.blocks if fit.blocks is not None else model.blocks(z, sigma)
     weights = _weights(blocks, robust)
     normal = normal_equations(blocks, weights)
     cov_g = symmetric(np.linalg.pinv(normal.S))
+    if windowed and len(blocks) > model.n_global + 1:
+        # Never narrower than the white-noise covariance: the jackknife only widens it.
+        jack = _window_jackknife(blocks, weights, normal)
+        d = np.sqrt(np.maximum(np.diag(jack) / np.diag(cov_g), 1.0))
+        cov_g = cov_g * np.outer(d, d)
     if model.offset:
-        offset_info.update(value=float(z[3]), std=float(math.sqrt(max(cov_g[3, 3], 0.0))))
+        std = math.sqrt(max(cov_g[3, 3], 0.0))
+        offset_info.update(value=float(z[3]), std=std)
         if offset_info["fitted"]:
             warnings.append(
                 f"the camera timestamps lag the encoders by {z[3] * 1000:.0f} ms "
-                f"(± {math.sqrt(max(cov_g[3, 3], 0.0)) * 1000:.1f} ms); ml corrects for it, but check the "
-                "clock synchronisation"
+                f"(± {std * 1000:.1f} ms); ml corrects for it, but check the clock synchronisation"
             )
     # The Cramér-Rao bound at this estimate and noise: the same blocks without the Huber weights.
     crlb = np.linalg.pinv(normal_equations(blocks).S)[:3, :3]
     raw = model.raw_residuals(z)
-    rho_xy = 0.5 * (_lag1(raw, slice(0, 1)) + _lag1(raw, slice(1, 2)))
-    rho_th = _lag1(raw, slice(2, 3))
-    cov = cov_g[:3, :3]
+    rho_xy, rho_th, far = _correlation(raw, sigma, model.tracks)
     serial = max(rho_xy, rho_th) > CORRELATED
-    if serial:
+    if serial and not windowed and far <= LONG_RANGE:
+        # Correlated over a few samples only (encoder quantisation against a very precise camera):
+        # scores summed over 5 s blocks are independent, and widen the white-noise covariance.
         sandwich = _batch_means_covariance(blocks, weights, normal, cov_g)
-        d = np.sqrt(np.maximum(np.diag(sandwich)[:3] / np.diag(cov_g)[:3], 1.0))
-        cov = cov * np.outer(d, d)
+        d = np.sqrt(np.maximum(np.diag(sandwich) / np.diag(cov_g), 1.0))
+        cov_g = cov_g * np.outer(d, d)
         warnings.append(
-            f"the ml residuals are serially correlated (lag-1 {max(rho_xy, rho_th):.2f}; wheel slip, "
-            "a time offset or camera calibration error): its uncertainty is widened from 5 s batch means"
+            f"the ml residuals are serially correlated over a few samples (lag-1 {max(rho_xy, rho_th):.2f}): "
+            "its uncertainty is widened from 5 s batch means"
         )
+    cov = cov_g[:3, :3]
     params, _, _ = model.unpack(z)
     outliers = float(np.mean(np.concatenate(weights) < 1.0))
     if outliers > 0.05:
@@ -273,6 +641,10 @@ def estimate(trackset: TrackSet, start: Estimate, options: MLOptions | None = No
         "lag1_xy": rho_xy,
         "lag1_theta": rho_th,
         "serially_correlated": serial,
+        "long_range_correlation": far,
+        "slip_like": bool(serial and far > LONG_RANGE),
+        "window": windowed,
+        "covariance": "window jackknife" if windowed else "inverse information",
         "residual_rms_xy": float(np.sqrt(np.mean(allraw[:, :2] ** 2))),
         "residual_rms_theta": float(np.sqrt(np.mean(allraw[:, 2] ** 2))),
         "robust_loss": "huber" if robust else "none",
@@ -287,4 +659,4 @@ def estimate(trackset: TrackSet, start: Estimate, options: MLOptions | None = No
         "time_offset_probe": offset_info["value"],
         "time_offset_std": offset_info["std"],
     }
-    return Estimate("ml", params, symmetric(cov), diagnostics, extra)
+    return Estimate("ml", params, symmetric(cov), diagnostics, extra, Refit(z, blocks, weights))

@@ -3,8 +3,10 @@
 Step 1 (eq. 8-13) regresses heading increments between successive camera
 samples on wheel-angle increments and gives alpha_R, alpha_L exactly (no
 discretisation). Step 2 (eq. 14-18) needs the path-length increment of each
-interval, which a camera does not measure. Summing |dp| from noisy positions
-is biased upward by about N sigma^2 / L (trap 1: +40 % on rL for a Khepera at
+interval, which a camera does not measure. Summing |dp| of N noisy positions
+(sigma per axis) over a path of length L is biased upward by about
+N^2 sigma^2 / L: each step of length L/N gains about sigma^2 / (L/N) (trap 1:
+2.2 m on an 8 m path at N = 2000, sigma = 2 mm; +40 % on rL for a Khepera at
 20 Hz); instead the *signed displacement projected on the heading* is used:
 
     (p[k+1] - p[k]) . (cos h_k, sin h_k) = rL u_k sinc(dtheta_k / 2),
@@ -88,7 +90,18 @@ def project(track: Track, alpha: np.ndarray) -> Projection:
     return Projection(y, np.column_stack([c, s]), np.diff(track.phi_r) * sinc, np.diff(track.phi_l) * sinc)
 
 
-def step2(tracks: list[Track], step1_fit: IncrementFit, lag: int) -> tuple[IncrementFit, np.ndarray]:
+def shared(trackset: TrackSet, lag: int) -> tuple[IncrementFit, list[Projection]]:
+    """Step 1 and the projections on its heading, computed once per track set (paper and four_param)."""
+    key = ("paper.step1", lag)
+    if key not in trackset.cache:
+        s1 = step1(trackset.tracks, lag)
+        trackset.cache[key] = (s1, [project(t, s1.coef) for t in trackset.tracks])
+    return trackset.cache[key]  # type: ignore[return-value]
+
+
+def step2(
+    tracks: list[Track], step1_fit: IncrementFit, lag: int, proj: list[Projection] | None = None
+) -> tuple[IncrementFit, np.ndarray]:
     """rL (eq. 15-18) and its derivative with respect to (alpha_R, alpha_L).
 
     alpha enters the regressor through rho = -alpha_R/alpha_L, which scales
@@ -98,7 +111,7 @@ def step2(tracks: list[Track], step1_fit: IncrementFit, lag: int) -> tuple[Incre
     projection is stationary at the true heading), so that part is left out.
     """
     alpha = step1_fit.coef
-    proj = [project(t, alpha) for t in tracks]
+    proj = proj if proj is not None else [project(t, alpha) for t in tracks]
     rho = -alpha[0] / alpha[1]
     X = [(0.5 * (rho * p.sr + p.sl))[:, None] for p in proj]
     fit = fit_increments(X, [p.y for p in proj], [p.U for p in proj], lag=lag)
@@ -117,8 +130,8 @@ def estimate(trackset: TrackSet, method: str = "paper", *, instruments: bool = T
     """The paper's two steps; `instruments=False` gives the plain least squares of the paper."""
     tracks = trackset.tracks
     lag = trackset.instrument_lag if instruments else 0
-    s1 = step1(tracks, lag)
-    s2, grad = step2(tracks, s1, lag)
+    s1, proj = shared(trackset, lag)
+    s2, grad = step2(tracks, s1, lag, proj)
     ar, al = (float(v) for v in s1.coef)
     rl = float(s2.coef[0])
     cov3 = stack_step_covariance(s1.cov, grad, float(s2.cov[0, 0]))

@@ -75,22 +75,39 @@ class RlsResult:
 
 def _params_cov(
     alpha: np.ndarray, r_left: np.ndarray, cov1: np.ndarray, var2: np.ndarray, g: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Vectorised eq. 19-21 with the step-1 -> step-2 propagation: (n, 3) values, (n, 3, 3) covariances."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Vectorised eq. 19-21 with the step-1 -> step-2 propagation.
+
+    Returns the (n, 3) values, their (n, 3) standard deviations and the full
+    3x3 covariance of the last row (the series needs only the diagonals).
+    """
     ar, al, rl = alpha[:, 0], alpha[:, 1], r_left
     n = ar.size
     cov3 = np.zeros((n, 3, 3))
     cov3[:, :2, :2] = cov1
-    cg = np.einsum("nij,nj->ni", cov1, g)
+    cg = (cov1 @ g[:, :, None])[:, :, 0]
     cov3[:, :2, 2] = cg
     cov3[:, 2, :2] = cg
-    cov3[:, 2, 2] = np.einsum("ni,ni->n", g, cg) + var2
+    cov3[:, 2, 2] = np.sum(g * cg, axis=1) + var2
     J = np.zeros((n, 3, 3))
     J[:, 0] = np.column_stack([-rl / al, ar * rl / al**2, -ar / al])
     J[:, 1, 2] = 1.0
     J[:, 2] = np.column_stack([np.zeros(n), rl / al**2, -1.0 / al])
     values = np.column_stack([-ar / al * rl, rl, -rl / al])
-    return values, np.einsum("nij,njk,nlk->nil", J, cov3, J)
+    var = np.sum((J @ cov3) * J, axis=2)
+    last = J[-1] @ cov3[-1] @ J[-1].T
+    return values, np.sqrt(np.clip(var, 0.0, None)), last
+
+
+def _inv2(m: np.ndarray) -> np.ndarray:
+    """Inverses of a stack of 2x2 matrices (n, 2, 2), in closed form (np.linalg.inv is 10x slower here)."""
+    det = m[:, 0, 0] * m[:, 1, 1] - m[:, 0, 1] * m[:, 1, 0]
+    out = np.empty_like(m)
+    out[:, 0, 0] = m[:, 1, 1] / det
+    out[:, 1, 1] = m[:, 0, 0] / det
+    out[:, 0, 1] = -m[:, 0, 1] / det
+    out[:, 1, 0] = -m[:, 1, 0] / det
+    return out
 
 
 def _rho_gradient(alpha: np.ndarray) -> np.ndarray:
@@ -143,21 +160,38 @@ def estimate(trackset: TrackSet, options: RlsOptions | None = None) -> RlsResult
     k = np.arange(1, u.size + 1)
     decay = lam**k
     alpha0 = np.array([nominal.alpha_right, nominal.alpha_left])
-    Sza = _ew(np.einsum("ni,nj->nij", Zu, Au).reshape(-1, 4), lam).reshape(-1, 2, 2)
-    Sza += PRIOR_WEIGHT * decay[:, None, None] * np.eye(2)
-    Szy = _ew(Zu * Yu[:, None], lam) + PRIOR_WEIGHT * decay[:, None] * alpha0
-    alpha = np.linalg.solve(Sza, Szy[:, :, None])[:, :, 0]
-    weight = _ew(np.ones(u.size), lam)
+    # All running sums of step 1 in one pass (each _ew call costs a pass over the rows).
+    sums = _ew(
+        np.column_stack(
+            [
+                (Zu[:, :, None] * Au[:, None, :]).reshape(-1, 4),
+                Zu * Yu[:, None],
+                np.ones(u.size),
+                (Au[:, :, None] * Au[:, None, :]).reshape(-1, 4),
+                Au * Yu[:, None],
+                Yu**2,
+            ]
+        ),
+        lam,
+    )
+    Sza = sums[:, 0:4].reshape(-1, 2, 2) + PRIOR_WEIGHT * decay[:, None, None] * np.eye(2)
+    Szy = sums[:, 4:6] + PRIOR_WEIGHT * decay[:, None] * alpha0
+    Sinv = _inv2(Sza)
+    alpha = (Sinv @ Szy[:, :, None])[:, :, 0]
+    weight = sums[:, 6]
     # Residual sum of squares of all rows at the *current* estimate, from running sums (the residuals
     # of early rows at their early estimates would inflate the noise for as long as they are remembered).
-    Saa = _ew(np.einsum("ni,nj->nij", Au, Au).reshape(-1, 4), lam).reshape(-1, 2, 2)
-    Say = _ew(Au * Yu[:, None], lam)
-    Syy = _ew(Yu**2, lam)
-    rss1 = Syy - 2 * np.einsum("ni,ni->n", alpha, Say) + np.einsum("ni,nij,nj->n", alpha, Saa, alpha)
+    Saa = sums[:, 7:11].reshape(-1, 2, 2)
+    Say = sums[:, 11:13]
+    Syy = sums[:, 13]
+    rss1 = (
+        Syy
+        - 2 * np.sum(alpha * Say, axis=1)
+        + np.sum(alpha[:, :, None] * Saa * alpha[:, None, :], axis=(1, 2))
+    )
     sig1 = np.clip(rss1, 0.0, None) / (2.0 * weight)
     M1 = _noise_structure(Zu[:, :, None], first[u], lam)
-    Sinv = np.linalg.inv(Sza)
-    cov1 = sig1[:, None, None] * np.einsum("nij,njk,nlk->nil", Sinv, M1, Sinv)
+    cov1 = sig1[:, None, None] * (Sinv @ M1 @ Sinv.transpose(0, 2, 1))
     # The alpha in force at every row (latest update at or before it; nominal before the first).
     pos = np.searchsorted(u, np.arange(A.shape[0]), side="right") - 1
     alpha_all = np.where(pos[:, None] >= 0, alpha[np.clip(pos, 0, None)], alpha0)
@@ -197,30 +231,43 @@ def estimate(trackset: TrackSet, options: RlsOptions | None = None) -> RlsResult
     # The regressor is linear in rho, x = (rho sr + sl)/2: keeping the two sums apart lets every row
     # use the newest rho instead of the one in force when it arrived (which would bias rL early on).
     rho = -alpha[at, 0] / alpha[at, 1]
-    s_zsr = _ew(z2u * 0.5 * sru, lam)
-    Szx = rho * s_zsr + _ew(z2u * (x2u - 0.5 * rho_row[v] * sru), lam) + PRIOR_WEIGHT * decay2
-    Szy2 = _ew(z2u * y2u, lam) + PRIOR_WEIGHT * decay2 * r0
+    pp, qq = 0.5 * sru, x2u - 0.5 * rho_row[v] * sru
+    s_zsr, s_zq, s_zy, s_pp, s_qq, s_pq, s_yp, s_yq, s_yy, s_one = _ew(
+        np.column_stack(
+            [
+                z2u * pp,
+                z2u * qq,
+                z2u * y2u,
+                pp * pp,
+                qq * qq,
+                pp * qq,
+                y2u * pp,
+                y2u * qq,
+                y2u**2,
+                np.ones(v.size),
+            ]
+        ),
+        lam,
+    ).T
+    Szx = rho * s_zsr + s_zq + PRIOR_WEIGHT * decay2
+    Szy2 = s_zy + PRIOR_WEIGHT * decay2 * r0
     r_left = Szy2 / Szx
     # RSS at the current (rho, rL): y - rL (rho p + q) with p = sr/2, q = sl/2.
-    pp, qq = 0.5 * sru, x2u - 0.5 * rho_row[v] * sru
-    s_pp, s_qq, s_pq = _ew(pp * pp, lam), _ew(qq * qq, lam), _ew(pp * qq, lam)
-    s_yp, s_yq, s_yy = _ew(y2u * pp, lam), _ew(y2u * qq, lam), _ew(y2u**2, lam)
     b1, b2 = r_left * rho, r_left
     rss2 = s_yy - 2 * (b1 * s_yp + b2 * s_yq) + b1 * b1 * s_pp + 2 * b1 * b2 * s_pq + b2 * b2 * s_qq
-    sig2 = np.clip(rss2, 0.0, None) / (2.0 * _ew(np.ones(v.size), lam))
+    sig2 = np.clip(rss2, 0.0, None) / (2.0 * s_one)
     M2 = _noise_structure((z2u[:, None] * U2u)[:, None, :], first2, lam)[:, 0, 0]
     var2 = sig2 * M2 / Szx**2
     # d rL / d rho: the regressor is (rho sr + sl)/2, so d rL/d rho = -rL sum(z sr/2)/sum(z x).
     drho = -r_left * s_zsr / Szx
     alpha2, cov12 = alpha[at], cov1[at]
     g = drho[:, None] * _rho_gradient(alpha2)
-    values, cov = _params_cov(alpha2, r_left, cov12, var2, g)
-    std = np.sqrt(np.clip(np.diagonal(cov, axis1=1, axis2=2), 0.0, None))
+    values, std, cov_last = _params_cov(alpha2, r_left, cov12, var2, g)
     series = RlsSeries(T[v], values, std)
     final = Estimate(
         "rls",
         Params.from_array(values[-1]),
-        0.5 * (cov[-1] + cov[-1].T),
+        0.5 * (cov_last + cov_last.T),
         {
             "forgetting": lam,
             "memory_increments": 1.0 / (1.0 - lam) if lam < 1 else math.inf,
@@ -236,7 +283,7 @@ def estimate(trackset: TrackSet, options: RlsOptions | None = None) -> RlsResult
 
 def _rho_relative_std(alpha: np.ndarray, cov1: np.ndarray) -> np.ndarray:
     g = _rho_gradient(alpha)
-    var = np.einsum("ni,nij,nj->n", g, cov1, g)
+    var = np.sum(g[:, :, None] * cov1 * g[:, None, :], axis=(1, 2))
     return np.sqrt(np.clip(var, 0.0, None)) / np.abs(alpha[:, 0] / alpha[:, 1])
 
 
@@ -265,12 +312,12 @@ def _noise_structure(W: np.ndarray, first: np.ndarray, lam: float) -> np.ndarray
     """
     prev = np.concatenate([np.zeros((1, *W.shape[1:])), W[:-1]])
     d = np.where(first[:, None, None], -W, lam * prev - W)
-    D = np.einsum("nid,njd->nij", d, d)
+    D = d @ d.transpose(0, 2, 1)
     # A track's last pose, closed when the next track starts.
     close = lam * prev
-    D += np.where(first[:, None, None], np.einsum("nid,njd->nij", close, close), 0.0)
+    D += np.where(first[:, None, None], close @ close.transpose(0, 2, 1), 0.0)
     Mp = _ew(D.reshape(D.shape[0], -1), lam * lam).reshape(D.shape)
-    return Mp + np.einsum("nid,njd->nij", W, W)
+    return Mp + W @ W.transpose(0, 2, 1)
 
 
 def _step2_rows(tr: Track, alpha: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -283,10 +330,7 @@ def _step2_rows(tr: Track, alpha: np.ndarray) -> tuple[np.ndarray, np.ndarray, n
     n = len(tr) - 1
     lam_h = HEADING_FORGETTING
     th, pr, pl = tr.theta, tr.phi_r, tr.phi_l
-    s1 = _ew(np.ones(n + 1), lam_h)
-    st = _ew(th, lam_h)
-    sr_ = _ew(pr, lam_h)
-    sl_ = _ew(pl, lam_h)
+    s1, st, sr_, sl_ = _ew(np.column_stack([np.ones(n + 1), th, pr, pl]), lam_h).T
     ar, al = alpha[:, 0], alpha[:, 1]
     offset = (st[1:] - ar * sr_[1:] - al * sl_[1:]) / s1[1:]
     hm = offset + ar * 0.5 * (pr[:-1] + pr[1:]) + al * 0.5 * (pl[:-1] + pl[1:])
@@ -519,10 +563,10 @@ class RecursiveEstimator:
         var2 = (max(rss2, 0.0) / (2.0 * self._w2)) * (self._M2p + float((W2 @ W2.T)[0, 0])) / szx**2
         drho = -r_left * self._Szsr / szx
         g = drho * _rho_gradient(self._alpha[None, :])
-        values, cov = _params_cov(
+        values, _, cov = _params_cov(
             self._alpha[None, :], np.array([r_left]), self._cov1[None], np.array([var2]), g
         )
-        snap = RlsSnapshot(t, Params.from_array(values[0]), 0.5 * (cov[0] + cov[0].T))
+        snap = RlsSnapshot(t, Params.from_array(values[0]), 0.5 * (cov + cov.T))
         self._snapshot = snap
         if self.keep_history:
             self.history.append(snap)
