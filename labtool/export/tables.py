@@ -201,7 +201,7 @@ def note_lines(results: dict[str, Any]) -> list[str]:
             text += f" ({relative * 100:+.2f} %" + (f", {abs(z):.1f} sigma)" if z is not None else ")")
         lines.append(text + "; four_param shows its row 1")
     if results.get("default_reason"):
-        lines.append(f"default {results.get('default')}: {results['default_reason']}")
+        lines.append(f"default {results['default_reason']}")
     lines.extend(f"warning: {w}" for w in results.get("warnings") or [])
     return lines
 
