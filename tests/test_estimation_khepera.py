@@ -17,6 +17,7 @@ import pytest
 from estimation_cases import KHEPERA_TABLE1
 
 from labtool.estimation import estimate_session
+from labtool.kinematics.marker import MarkerMount
 from labtool.kinematics.profiles import load_profile
 from labtool.planning.paths import make_path
 from labtool.session.reader import load
@@ -62,7 +63,7 @@ def test_four_param_consistency_is_zero_when_the_model_holds(table1) -> None:
 
 
 def test_four_param_consistency_flags_a_marker_off_the_axle(tmp_path: Path) -> None:
-    res = estimate_session(load(_khepera(tmp_path, "offset", marker_offset=0.005)))
+    res = estimate_session(load(_khepera(tmp_path, "offset", marker=MarkerMount(left=0.005))))
     four = res.four
     assert abs(four.consistency) > 6 * four.consistency_std
     # c11 c22 + c12 c21 = 2 d rR rL / b^2 for a lateral offset d: positive, and of that size.

@@ -15,7 +15,10 @@ from typing import Any
 import numpy as np
 
 from labtool.estimation.stats import Z95
+from labtool.kinematics.marker import MarkerMount
 from labtool.kinematics.params import PARAM_NAMES, Params
+
+MARKER_NAMES = ("forward", "left", "yaw")
 
 
 def jsonable(value: Any) -> Any:
@@ -37,6 +40,75 @@ def jsonable(value: Any) -> Any:
 
 
 @dataclass
+class MarkerEstimate:
+    """The marker's pose on the robot as a method found it, or the one it assumed.
+
+    `correction` is what the fit estimated: the camera's point relative to the axle as the
+    tracker was configured (forward, left in the vehicle frame, metres; yaw, radians), zero
+    when the configured marker is right. The marker's pose on the robot is the configured
+    mount composed with it (`mount`). Without an estimate (`estimated` false) the method
+    assumed the configured marker, and `note` says why.
+    """
+
+    configured: MarkerMount
+    correction: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    cov: np.ndarray | None = None  # 3x3 over the correction (forward, left, yaw)
+    crlb: np.ndarray | None = None
+    estimated: bool = False
+    note: str = ""
+
+    @property
+    def mount(self) -> MarkerMount:
+        """The configured mount moved by the correction: where the marker really sits."""
+        df, dl, dyaw = self.correction
+        c = self.configured
+        cs, sn = math.cos(dyaw), math.sin(dyaw)
+        forward = df + cs * c.forward - sn * c.left
+        left = dl + sn * c.forward + cs * c.left
+        yaw = math.remainder(c.yaw + dyaw, 2 * math.pi)
+        return MarkerMount(c.separation, forward, left, yaw)
+
+    def _mount_cov(self, cov: np.ndarray) -> np.ndarray:
+        """The covariance of `mount`'s (forward, left, yaw) from that of the correction."""
+        _, _, dyaw = self.correction
+        c = self.configured
+        cs, sn = math.cos(dyaw), math.sin(dyaw)
+        g = np.eye(3)
+        g[0, 2] = -sn * c.forward - cs * c.left
+        g[1, 2] = cs * c.forward - sn * c.left
+        return g @ cov @ g.T
+
+    @property
+    def std(self) -> np.ndarray | None:
+        if self.cov is None:
+            return None
+        return np.sqrt(np.clip(np.diag(self._mount_cov(self.cov)), 0.0, None))
+
+    def to_json(self) -> dict[str, Any]:
+        m = self.mount if self.estimated else self.configured
+        out: dict[str, Any] = {
+            "estimated": self.estimated,
+            "forward": m.forward,
+            "left": m.left,
+            "yaw": m.yaw,
+            "std": None,
+            "crlb": None,
+            "configured": {k: v for k, v in self.configured.as_dict().items() if k != "separation"},
+        }
+        if self.estimated and self.cov is not None:
+            out["std"] = dict(zip(MARKER_NAMES, self._std_list(self.cov), strict=True))
+            out["correction"] = dict(zip(MARKER_NAMES, self.correction, strict=True))
+        if self.estimated and self.crlb is not None:
+            out["crlb"] = dict(zip(MARKER_NAMES, self._std_list(self.crlb), strict=True))
+        if self.note:
+            out["note"] = self.note
+        return jsonable(out)
+
+    def _std_list(self, cov: np.ndarray) -> list[float]:
+        return np.sqrt(np.clip(np.diag(self._mount_cov(cov)), 0.0, None)).tolist()
+
+
+@dataclass
 class Estimate:
     """Physical parameters from one method, with their covariance."""
 
@@ -47,6 +119,8 @@ class Estimate:
     extra: dict[str, Any] = field(default_factory=dict)  # method-specific top-level JSON fields
     # What the fit leaves for cheap refits on part of its data (ml: `ml.Refit`); never written out.
     refit: Any = field(default=None, repr=False, compare=False)
+    # The marker's pose the method estimated, or assumed (methods that fit camera poses).
+    marker: MarkerEstimate | None = None
 
     @property
     def std(self) -> np.ndarray:
@@ -77,6 +151,8 @@ class Estimate:
                 for n, s, c in zip(PARAM_NAMES, self.std, crlb_std, strict=True)
             }
         out.update(self.extra)
+        if self.marker is not None:
+            out["marker"] = self.marker.to_json()
         out["diagnostics"] = self.diagnostics
         return jsonable(out)
 

@@ -31,6 +31,7 @@ import numpy as np
 from labtool.estimation.screening import Glitch, PoseScreen, Stretch, screen_encoders, screen_poses
 from labtool.estimation.stats import wrap_angle
 from labtool.estimation.sync import interpolate_counts
+from labtool.kinematics.marker import MarkerMount
 from labtool.kinematics.odometry import wheel_angles
 from labtool.kinematics.params import Params
 from labtool.session.data import EncoderData, Phase, SessionData
@@ -186,6 +187,8 @@ class TrackSet:
     # Results that several methods compute alike on these tracks (paper's step 1 and projections for
     # paper and four_param); never carried over to a subset.
     cache: dict[object, object] = field(default_factory=dict, repr=False, compare=False)
+    # The marker the tracker was told about: the camera poses are of the point it put at the axle.
+    marker: MarkerMount = field(default_factory=MarkerMount)
 
     @property
     def n_poses(self) -> int:
@@ -208,6 +211,7 @@ class TrackSet:
             dict(self.stats),
             self.screened,
             self.glitches,
+            marker=self.marker,
         )
 
     @property
@@ -322,7 +326,15 @@ def build_tracks(
                 "the marker if this is more than a few percent"
             )
     screened = {k: np.concatenate(v) if v else np.empty(0) for k, v in found.items()}
-    return TrackSet(tracks, data.nominal, wheels.source, warnings, stats, screened, glitches)
+    return TrackSet(
+        tracks, data.nominal, wheels.source, warnings, stats, screened, glitches, marker=session_marker(data)
+    )
+
+
+def session_marker(data: SessionData) -> MarkerMount:
+    """The marker the session's tracker assumed (camera.marker in session.json); for a session
+    without one (imported poses of the robot's base), the axle itself."""
+    return MarkerMount.from_record((data.manifest.get("camera") or {}).get("marker")) or MarkerMount()
 
 
 def _collect_runs(

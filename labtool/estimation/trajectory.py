@@ -10,6 +10,19 @@ vectorised (cumulative sums of the derivatives of every arc), so an hour of
 data costs milliseconds per evaluation. The initial pose of each track is a
 nuisance parameter; so is, optionally, a camera-encoder time offset: the pose
 stamped t by the camera is the dead-reckoned pose at t - offset.
+
+Optionally, too, the marker's pose on the robot (Censi et al. 2013 calibrate
+the sensor pose jointly in the same way): the camera reports the point the
+tracker was told is the axle midpoint, which is off it by (forward, left) in
+the vehicle frame when the marker was measured wrong (or not at all), and a
+heading off by `yaw`. The model's camera pose is then
+
+    x_c = x + cos(theta) f - sin(theta) l,   y_c = y + sin(theta) f + cos(theta) l,   theta_c = theta + yaw,
+
+three more global columns whose derivatives are closed-form, so the cost stays
+linear in the samples. A constant offset is hidden by the start pose while the
+heading stays put; turning makes it visible (`labtool.estimation.methods.ml` fits
+it only where the data identify it).
 """
 
 from __future__ import annotations
@@ -149,6 +162,33 @@ def align_pose0(
     return x0, y0, th0
 
 
+Marker = tuple[float, float, float]  # (forward, left, yaw) of the camera's point off the axle
+NO_MARKER: Marker = (0.0, 0.0, 0.0)
+
+
+def marker_point(
+    x: np.ndarray, y: np.ndarray, th: np.ndarray, marker: Marker
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The pose the camera reports for axle poses (x, y, th) when its point is `marker` off the axle."""
+    f, lt, yaw = marker
+    if f == 0.0 and lt == 0.0 and yaw == 0.0:
+        return x, y, th
+    c, s = np.cos(th), np.sin(th)
+    return x + c * f - s * lt, y + s * f + c * lt, th + yaw
+
+
+def axle_from_marker(track: Track, marker: Marker) -> Track:
+    """The track's camera poses moved from the marker's point to the axle (the inverse of `marker_point`)."""
+    f, lt, yaw = marker
+    if f == 0.0 and lt == 0.0 and yaw == 0.0:
+        return track
+    th = track.theta - yaw
+    c, s = np.cos(th), np.sin(th)
+    x, y = track.x - (c * f - s * lt), track.y - (s * f + c * lt)
+    t = track
+    return Track(t.phase, t.enc_t, t.enc_r, t.enc_l, t.t, x, y, th, t.phi_r, t.phi_l)
+
+
 @dataclass
 class TrackBlock:
     """One track's scaled residuals and Jacobian: global columns and its own three pose columns."""
@@ -168,18 +208,22 @@ class TrackBlock:
 
 
 class TrajectoryModel:
-    """Residuals and Jacobian of the camera poses given (params, [offset], pose0 of each track).
+    """Residuals and Jacobian of the camera poses given (params, [offset], [marker], pose0 of each track).
 
     Parameter vector: r_right, r_left, wheelbase, then the time offset if
-    `offset`, then x0, y0, theta0 for each track. Residuals are stacked per
+    `offset`, then the marker's forward, left and yaw if `marker`, then x0,
+    y0, theta0 for each track. Residuals are stacked per
     track as [x..., y..., theta...], each divided by its noise level. The
     Jacobian is returned per track (`blocks`): the pose columns of different
     tracks never overlap, so normal equations are solved by a Schur
     complement and memory stays linear in the number of samples.
     """
 
-    def __init__(self, tracks: list[Track], *, offset: bool = False, max_offset: float = 0.0) -> None:
+    def __init__(
+        self, tracks: list[Track], *, offset: bool = False, max_offset: float = 0.0, marker: bool = False
+    ) -> None:
         self.offset = offset
+        self.marker = marker
         self.tracks: list[Track] = []
         for t in tracks:
             if max_offset > 0:
@@ -187,7 +231,7 @@ class TrajectoryModel:
                 t = t.cut(keep)
             if len(t) >= 3:
                 self.tracks.append(t)
-        self.n_global = 3 + (1 if offset else 0)
+        self.n_global = 3 + (1 if offset else 0) + (3 if marker else 0)
         self.n_params = self.n_global + 3 * len(self.tracks)
         self._grids: dict[int, tuple[float, Grid]] = {}
         self._dr: dict[int, tuple[tuple[Params, float], tuple[np.ndarray, np.ndarray, np.ndarray]]] = {}
@@ -196,6 +240,18 @@ class TrajectoryModel:
     def heading_mask(self) -> np.ndarray:
         """Which entries of the stacked residual vector are headings (the others are positions)."""
         return np.concatenate([np.repeat([False, False, True], len(t)) for t in self.tracks])
+
+    @property
+    def marker_slice(self) -> slice:
+        """Where (forward, left, yaw) sit in the parameter vector (empty without `marker`)."""
+        start = 4 if self.offset else 3
+        return slice(start, start + 3) if self.marker else slice(start, start)
+
+    def marker_of(self, z: np.ndarray) -> Marker:
+        if not self.marker:
+            return NO_MARKER
+        f, lt, yaw = (float(v) for v in z[self.marker_slice])
+        return f, lt, yaw
 
     def pose_slice(self, i: int) -> slice:
         start = self.n_global + 3 * i
@@ -227,10 +283,18 @@ class TrajectoryModel:
         c, s = np.cos(th0), np.sin(th0)
         return x0 + c * xr - s * yr, y0 + s * xr + c * yr, th0 + thr
 
-    def pack(self, params: Params, poses: list[tuple[float, float, float]], delta: float = 0.0) -> np.ndarray:
+    def pack(
+        self,
+        params: Params,
+        poses: list[tuple[float, float, float]],
+        delta: float = 0.0,
+        marker: Marker = NO_MARKER,
+    ) -> np.ndarray:
         z = [params.r_right, params.r_left, params.wheelbase]
         if self.offset:
             z.append(delta)
+        if self.marker:
+            z.extend(marker)
         for p in poses:
             z.extend(p)
         return np.array(z, dtype=float)
@@ -241,23 +305,29 @@ class TrajectoryModel:
         poses = [tuple(float(v) for v in z[self.pose_slice(i)]) for i in range(len(self.tracks))]
         return params, delta, poses  # type: ignore[return-value]
 
-    def initial_poses(self, params: Params, delta: float = 0.0) -> list[tuple[float, float, float]]:
+    def initial_poses(
+        self, params: Params, delta: float = 0.0, marker: Marker = NO_MARKER
+    ) -> list[tuple[float, float, float]]:
         out = []
         for i, t in enumerate(self.tracks):
             g = self._grid(i, delta)
             x, y, th = self._dead_reckon(i, g, params, (0.0, 0.0, 0.0), delta)
-            out.append(align_pose0(x[g.cam], y[g.cam], th[g.cam], t))
+            c = g.cam
+            # The marker's point rotates with the trajectory: the rigid alignment lays it on the camera.
+            out.append(align_pose0(*marker_point(x[c], y[c], th[c], marker), t))
         return out
 
     def raw_residuals(self, z: np.ndarray) -> list[np.ndarray]:
         """Per track an (n, 3) array of camera minus model (x, y, wrapped heading), unscaled."""
         params, delta, poses = self.unpack(z)
+        marker = self.marker_of(z)
         out = []
         for i, t in enumerate(self.tracks):
             g = self._grid(i, delta)
             x, y, th = self._dead_reckon(i, g, params, poses[i], delta)
             c = g.cam
-            out.append(np.column_stack([t.x - x[c], t.y - y[c], wrap_angle(t.theta - th[c])]))
+            xc, yc, thc = marker_point(x[c], y[c], th[c], marker)
+            out.append(np.column_stack([t.x - xc, t.y - yc, wrap_angle(t.theta - thc)]))
         return out
 
     def residuals(self, z: np.ndarray, sigma: tuple[float, float]) -> np.ndarray:
@@ -271,48 +341,67 @@ class TrajectoryModel:
         derivative is minus the velocity; residuals are camera minus model.
         """
         params, delta, poses = self.unpack(z)
-        rr, rl, b = params.r_right, params.r_left, params.wheelbase
+        marker = self.marker_of(z)
         out = []
         for i in range(len(self.tracks)):
             g = self._grid(i, delta)
             _, _, th = self._dead_reckon(i, g, params, poses[i], delta)
-            v = 0.5 * (rr * g.rate_r + rl * g.rate_l)
-            w = (rr * g.rate_r - rl * g.rate_l) / b
-            tc = th[g.cam]
-            out.append(np.concatenate([v * np.cos(tc) / sigma[0], v * np.sin(tc) / sigma[0], w / sigma[1]]))
+            vx, vy, w = _point_velocity(g, params, th[g.cam], marker)
+            out.append(np.concatenate([vx / sigma[0], vy / sigma[0], w / sigma[1]]))
         return out
 
     def blocks(self, z: np.ndarray, sigma: tuple[float, float]) -> list[TrackBlock]:
         params, delta, poses = self.unpack(z)
+        marker = self.marker_of(z)
+        ms = self.marker_slice
         out = []
         for i, t in enumerate(self.tracks):
             g = self._grid(i, delta)
             x, y, th = self._dead_reckon(i, g, params, poses[i], delta)
             n = len(t)
             c = g.cam
+            tc = th[c]
             jx, jy, jt = param_jacobian(g, params, th)
+            xc, yc, thc = marker_point(x[c], y[c], tc, marker)
             ng = self.n_global
             J = np.zeros((3 * n, ng + 3))
+            if self.marker:
+                # The offset turns with the heading: d(offset vector)/d theta = (-(y_c - y), x_c - x).
+                jx -= (yc - y[c])[:, None] * jt
+                jy += (xc - x[c])[:, None] * jt
+                cs, sn = np.cos(tc), np.sin(tc)
+                J[:n, ms.start], J[n : 2 * n, ms.start] = cs, sn
+                J[:n, ms.start + 1], J[n : 2 * n, ms.start + 1] = -sn, cs
+                J[2 * n :, ms.start + 2] = 1.0
             J[:n, :3], J[n : 2 * n, :3], J[2 * n :, :3] = jx, jy, jt
             if self.offset:
-                rr, rl, b = params.r_right, params.r_left, params.wheelbase
-                v = 0.5 * (rr * g.rate_r + rl * g.rate_l)
-                w = (rr * g.rate_r - rl * g.rate_l) / b
-                J[:n, 3] = -v * np.cos(th[c])
-                J[n : 2 * n, 3] = -v * np.sin(th[c])
-                J[2 * n :, 3] = -w
+                vx, vy, w = _point_velocity(g, params, tc, marker)
+                J[:n, 3], J[n : 2 * n, 3], J[2 * n :, 3] = -vx, -vy, -w
             x0, y0, _ = poses[i]
             J[:n, ng] = 1.0
             J[n : 2 * n, ng + 1] = 1.0
-            J[:n, ng + 2] = -(y[c] - y0)
-            J[n : 2 * n, ng + 2] = x[c] - x0
+            J[:n, ng + 2] = -(yc - y0)
+            J[n : 2 * n, ng + 2] = xc - x0
             J[2 * n :, ng + 2] = 1.0
             scale = np.concatenate([np.full(2 * n, sigma[0]), np.full(n, sigma[1])])
-            r = np.concatenate([t.x - x[c], t.y - y[c], wrap_angle(t.theta - th[c])]) / scale
+            r = np.concatenate([t.x - xc, t.y - yc, wrap_angle(t.theta - thc)]) / scale
             # Residuals are camera minus model: their derivative is minus the model's.
             J /= -scale[:, None]
             out.append(TrackBlock(r, J, ng, t.t))
         return out
+
+
+def _point_velocity(
+    g: Grid, params: Params, th: np.ndarray, marker: Marker
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Velocity (x, y, heading) of the camera's point at the camera samples: the axle's, plus the offset's
+    turn."""
+    rr, rl, b = params.r_right, params.r_left, params.wheelbase
+    v = 0.5 * (rr * g.rate_r + rl * g.rate_l)
+    w = (rr * g.rate_r - rl * g.rate_l) / b
+    c, s = np.cos(th), np.sin(th)
+    f, lt, _ = marker
+    return v * c - w * (s * f + c * lt), v * s + w * (c * f - s * lt), w
 
 
 @dataclass

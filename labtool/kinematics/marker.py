@@ -48,8 +48,58 @@ class MarkerMount:
         """The vector from the LED midpoint to the axle midpoint, in the vehicle frame (the tracker's)."""
         return (-self.forward, -self.left)
 
+    @property
+    def heading_offset(self) -> float:
+        """The vehicle heading minus the back-to-front LED direction (the tracker's)."""
+        return -self.yaw
+
+    @property
+    def offsets(self) -> tuple[float, float, float]:
+        """(forward, left, yaw): the three a calibration can estimate."""
+        return (self.forward, self.left, self.yaw)
+
     def as_dict(self) -> dict[str, float]:
         return {"separation": self.separation, "forward": self.forward, "left": self.left, "yaw": self.yaw}
+
+    def record(self) -> dict[str, Any]:
+        """As a session manifest records it (camera.marker): the mount, and the tracker's view of it
+        (axle_offset, heading_offset), which `labtool replay --retrack` re-maps pixels with."""
+        return {
+            "separation": self.separation,
+            "forward": self.forward,
+            "left": self.left,
+            "yaw": self.yaw,
+            "axle_offset": list(self.axle_offset),
+            "heading_offset": self.heading_offset,
+        }
+
+    def describe(self) -> str:
+        """'forward 5.0 mm, left -2.0 mm, yaw 1.50 deg': how messages name it."""
+        return (
+            f"forward {self.forward * 1000:.1f} mm, left {self.left * 1000:.1f} mm, "
+            f"yaw {math.degrees(self.yaw):.2f} deg"
+        )
+
+    @classmethod
+    def from_record(cls, info: object) -> MarkerMount | None:
+        """From a session manifest's camera.marker (docs/session-format.md); None if it has none.
+
+        Newer sessions record forward, left and yaw; older ones only the tracker's axle_offset and
+        heading_offset, which say the same. A record that cannot be read is None, as none.
+        """
+        if not isinstance(info, dict):
+            return None
+        try:
+            separation = float(info.get("separation", 0.04))
+            if "forward" in info or "left" in info or "yaw" in info:
+                forward, left = float(info.get("forward", 0.0)), float(info.get("left", 0.0))
+                yaw = float(info.get("yaw", 0.0))
+            else:
+                ax, ay = (float(v) for v in info.get("axle_offset", (0.0, 0.0)))
+                forward, left, yaw = -ax, -ay, -float(info.get("heading_offset", 0.0))
+            return cls(separation, forward, left, yaw)
+        except (TypeError, ValueError, BadInput):
+            return None
 
     @classmethod
     def from_dict(cls, data: object, *, where: str) -> MarkerMount:

@@ -32,6 +32,7 @@ import numpy as np
 from drivers.counters import Int32Unwrapper
 from drivers.sim.world import World, WorldParams
 from labtool.errors import BadInput
+from labtool.kinematics.marker import MarkerMount
 from labtool.kinematics.params import Params
 from labtool.kinematics.profiles import RobotProfile, load_profile
 from labtool.planning.paths import SpeedSchedule
@@ -61,7 +62,9 @@ class LabConfig:
     missing: float = 0.0  # fraction of camera frames without a pose
     rtt: float = 0.008  # s, the request-to-reply time recorded with each encoder poll
     camera_delay: float = 0.0  # s by which camera timestamps lag the moment the image shows
-    marker_offset: float = 0.0  # m, tracked point to the left of the axle midpoint (violates the model)
+    # The marker as it really sits on the simulated robot (None: where the profile says, so the tracker,
+    # which is told the profile's, is right). Another mount makes a session whose marker pose is unknown.
+    marker: MarkerMount | None = None
     wheel_speeds: bool = False  # add speed_left, speed_right (ticks/s) to encoders.csv
     speed_noise: float = 0.0  # ticks/s, on the recorded speeds
     zero_counts: bool = False  # record constant counts (a robot that reports only speeds)
@@ -104,10 +107,10 @@ class LabConfig:
                     "camera_period": self.camera_period,
                     "camera_jitter": self.camera_jitter,
                     "camera_delay": self.camera_delay,
-                    "marker_offset": self.marker_offset,
                 },
                 "pose0": list(self.pose0),
                 "counts0": list(self.counts0),
+                **({"marker": self.marker.record()} if self.marker is not None else {}),
             },
             **self.extra_manifest,
         }
@@ -175,12 +178,15 @@ def simulate_segments(
         + [(float(s), _BOUNDARY) for s in starts[1:-1]]
     )
     out = Path(out)
+    manifest = config.manifest(component)
+    # The tracker is told the profile's marker: its poses are the point it believes is the axle.
+    manifest.setdefault("camera", {"source": "simulated", "marker": profile.marker.record()})
     writer = Writer(
         out,
         session_id=out.name,
         robot=_robot(profile),
         created=datetime.now(UTC),
-        manifest=config.manifest(component),
+        manifest=manifest,
     )
     run = _Run(world, writer, segments, starts, profile)
     speeds: list[tuple[float, float]] = []
@@ -203,7 +209,7 @@ def simulate_segments(
                     speeds.append((w_l * k + noise[0], w_r * k + noise[1]))
                 run.command(t)
             else:
-                _camera_frame(writer, world, config, rng, t, t_end, segments[run.index].poses)
+                _camera_frame(writer, world, config, rng, t, t_end, segments[run.index].poses, profile.marker)
         world.advance_to(t_end)
         writer.command(t_end, 0, 0)  # the final stop, as a live run ends
         run.leave()
@@ -279,8 +285,13 @@ def _camera_frame(
     t: float,
     t_end: float,
     poses: bool,
+    told: MarkerMount,
 ) -> None:
-    """One camera frame: the marker's pose with noise, stamped late by the camera's delay, or lost."""
+    """One camera frame: the tracker's pose with noise, stamped late by the camera's delay, or lost.
+
+    The tracker maps the marker it sees to the axle with the mount it was `told`; where the
+    marker really sits (`config.marker`) elsewhere, its pose is off the axle by the difference.
+    """
     stamp = t + config.camera_delay
     if not poses or not 0 <= stamp < t_end:
         return
@@ -288,11 +299,25 @@ def _camera_frame(
         writer.pose(stamp, None, None, None, "missing")
         return
     x, y, theta = world.observe_pose(config.sigma_xy, config.sigma_theta)
-    if config.marker_offset:
-        heading = world.pose()[2]  # the marker sits off the axle at the true heading
-        x -= config.marker_offset * math.sin(heading)
-        y += config.marker_offset * math.cos(heading)
+    if config.marker is not None and config.marker.offsets != told.offsets:
+        dx, dy, dyaw = tracked_point(world.pose()[2], config.marker, told)
+        x, y, theta = x + dx, y + dy, theta + dyaw
     writer.pose(stamp, x, y, theta, "ok")
+
+
+def tracked_point(heading: float, true: MarkerMount, told: MarkerMount) -> tuple[float, float, float]:
+    """Where a tracker told `told` puts the axle, minus where it is (floor frame), for the true mount.
+
+    The LED midpoint is the axle plus R(heading) (forward, left) of the `true` mount, the LED
+    direction the heading plus its yaw; the tracker turns the LED direction back by the yaw it was
+    told and steps back from the midpoint by the offset it was told, along that heading.
+    """
+    c, s = math.cos(heading), math.sin(heading)
+    reported = heading + true.yaw - told.yaw
+    cr, sr = math.cos(reported), math.sin(reported)
+    dx = c * true.forward - s * true.left - (cr * told.forward - sr * told.left)
+    dy = s * true.forward + c * true.left - (sr * told.forward + cr * told.left)
+    return dx, dy, true.yaw - told.yaw
 
 
 def _add_speed_columns(path: Path, speeds: list[tuple[float, float]]) -> None:

@@ -9,6 +9,14 @@ pose noise and exact encoders this is the maximum-likelihood estimate, and it
 reaches the Cramér-Rao bound (RMSE/CRLB 0.9-1.1 in the Monte Carlo of
 docs/benchmarks.md).
 
+The marker's pose on the robot (its forward and lateral offset from the axle
+and its yaw) is fitted jointly, as Censi et al. (2013) calibrate the sensor
+pose: three more global columns of the same Jacobian
+(`labtool.estimation.trajectory`). They are fitted whenever the path turns
+enough to identify them -- judged before the fit from the information of a
+decimated model -- and otherwise left at the configured marker, with a
+sentence that says so.
+
 Robustness: a Huber loss at 3 sigma keeps the odd outlier (a reflection, a
 slipping wheel) from pulling the fit; heading residuals are wrapped, so no
 unwrapping decision enters the fit. When the residuals are serially
@@ -25,10 +33,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from labtool.estimation.result import Estimate
+from labtool.estimation.result import Estimate, MarkerEstimate
 from labtool.estimation.stats import Z95, symmetric
 from labtool.estimation.tracks import Track, TrackSet, windows
-from labtool.estimation.trajectory import Normal, TrackBlock, TrajectoryModel, normal_equations
+from labtool.estimation.trajectory import (
+    NO_MARKER,
+    Normal,
+    TrackBlock,
+    TrajectoryModel,
+    normal_equations,
+)
+from labtool.kinematics.marker import MarkerMount
 from labtool.kinematics.params import Params
 
 HUBER_SCALE = 3.0
@@ -44,6 +59,12 @@ REFRESH = 0.01  # after a step that moved no parameter by this fraction, the nex
 FINAL_REFRESH = 0.001  # a Jacobian from further than this (relative) is evaluated again at the end
 PROBE_POSES = 2000  # camera samples the starts are compared on (every k-th sample of a long session)
 DISTINCT = 3.0  # starts whose minima differ by more than this many standard deviations are reported
+# The marker's pose is fitted when the data pin it down this well (predicted std; a 1 mm lateral offset
+# moves the radii by about 0.2 %); the std of an offset is typically 0.05 mm on a generic path of 100 s.
+MARKER_OFFSET_STD = 0.001  # m
+MARKER_YAW_STD = math.radians(0.5)
+MARKER_REFRESH = 1e-3  # m or rad: a marker step larger than this asks for a fresh Jacobian ...
+MARKER_FINAL_REFRESH = 1e-4  # ... and a Jacobian from further than this is evaluated again at the end
 
 
 @dataclass
@@ -57,6 +78,7 @@ class MLOptions:
     covariance: bool = True  # False: the point estimate only (cross-validation folds)
     one_step: bool = False  # a single Gauss-Newton step from the start, unchecked (start already near)
     starts: tuple[tuple[str, Params], ...] = ()  # further starts (name, params): the lowest cost is kept
+    marker: bool | None = None  # fit the marker's pose: None, where the data identify it
 
 
 def _robust_sigma(r: np.ndarray) -> float:
@@ -224,12 +246,19 @@ def _fit(
             sigma = new
         if np.all(moved <= STEP_TOLERANCE) and change < SIGMA_TOLERANCE:
             # The covariance and the cross-validation refits want the Jacobian at the optimum.
-            if np.any(np.abs(z[:3] - z_j[:3]) > FINAL_REFRESH * np.abs(z[:3])):
+            if _stale(model, z - z_j, z, FINAL_REFRESH, MARKER_FINAL_REFRESH):
                 return z, sigma, it, model.blocks(z, sigma)
             return z, sigma, it, _with_residuals(blocks, r, j_sigma, sigma)
         # The Jacobian changes with the parameters in proportion to them, not to their std.
-        fresh = bool(np.any(np.abs(dg[:3]) > REFRESH * np.abs(z[:3])))
+        fresh = _stale(model, dg, z, REFRESH, MARKER_REFRESH)
     return z, sigma, max_iter, _with_residuals(blocks, r, j_sigma, sigma)
+
+
+def _stale(model: TrajectoryModel, dz: np.ndarray, z: np.ndarray, relative: float, marker: float) -> bool:
+    """Has the Jacobian moved? The radii and wheelbase by `relative` of themselves, the marker by `marker`."""
+    if np.any(np.abs(dz[:3]) > relative * np.abs(z[:3])):
+        return True
+    return bool(model.marker and np.any(np.abs(dz[model.marker_slice]) > marker))
 
 
 def _window_jackknife(blocks: list[TrackBlock], weights: list[np.ndarray], normal: Normal) -> np.ndarray:
@@ -405,7 +434,12 @@ def _decimated(tracks: list, stride: int) -> list:
 
 
 def _best_start(
-    tracks: list, starts: list[_Start], sigma: tuple[float, float], robust: bool, max_iter: int
+    tracks: list,
+    starts: list[_Start],
+    sigma: tuple[float, float],
+    robust: bool,
+    max_iter: int,
+    marker: bool = False,
 ) -> tuple[_Start, TrajectoryModel, list[str]]:
     """Each start fitted on every k-th camera sample; the lowest robust cost at a common noise level wins.
 
@@ -417,7 +451,7 @@ def _best_start(
     """
     n = sum(len(t) for t in tracks)
     stride = max(1, math.ceil(n / PROBE_POSES))
-    probe = TrajectoryModel(_decimated(tracks, stride))
+    probe = TrajectoryModel(_decimated(tracks, stride), marker=marker)
     for st in starts:
         try:
             z0 = probe.pack(st.params, probe.initial_poses(st.params), 0.0)
@@ -469,7 +503,7 @@ def _start(
             starts.append(_Start(name, params))
     params = start.params
     if len(starts) > 1 and not model.offset:
-        best, probe, notes = _best_start(tracks, starts, sigma, robust, options.max_iter)
+        best, probe, notes = _best_start(tracks, starts, sigma, robust, options.max_iter, model.marker)
         warnings.extend(notes)
         if len(probe.tracks) == len(model.tracks) and sum(len(t) for t in probe.tracks) == sum(
             len(t) for t in model.tracks
@@ -507,9 +541,10 @@ def _time_offset(fit: _Fit, tracks: list, options: MLOptions) -> _Fit:
     )
     fit.offset.update(value=delta, std=delta_std)
     if abs(delta) > 3.0 * delta_std and abs(delta) > 0.002:
-        model = TrajectoryModel(tracks, offset=True, max_offset=MAX_OFFSET)
-        params, _, _poses = TrajectoryModel(tracks).unpack(fit.z)
-        z = model.pack(params, model.initial_poses(params, delta), delta)
+        model = TrajectoryModel(tracks, offset=True, max_offset=MAX_OFFSET, marker=fit.model.marker)
+        params, _, _poses = fit.model.unpack(fit.z)
+        marker = fit.model.marker_of(fit.z)
+        z = model.pack(params, model.initial_poses(params, delta, marker), delta, marker)
         z, sigma, it, blocks = _fit(model, z, fit.sigma, options.robust, options.max_iter)
         fit.offset["fitted"] = True
         return _Fit(model, z, sigma, fit.iterations + it, fit.offset, blocks)
@@ -526,27 +561,82 @@ def estimate(trackset: TrackSet, start: Estimate, options: MLOptions | None = No
         max(float(start.diagnostics.get("sigma_theta") or 0.02), 1e-5),
     )
     tracks = windows(trackset.tracks, options.window)
-    model = TrajectoryModel(tracks, offset=bool(options.time_offset))
+    if options.one_step:
+        return _one_step(tracks, start, options, sigma)
+    marker, note = _marker_choice(tracks, start.params, sigma, options, trackset.marker)
+    model = TrajectoryModel(tracks, offset=bool(options.time_offset), marker=marker)
     if options.time_offset:
-        model = TrajectoryModel(tracks, offset=True, max_offset=MAX_OFFSET)
+        model = TrajectoryModel(tracks, offset=True, max_offset=MAX_OFFSET, marker=marker)
     if not model.tracks:
         raise ValueError("no track is long enough for the joint fit")
-    if options.one_step:
-        # One Newton step from a consistent start is as good as the optimum to first order.
-        z = model.pack(start.params, model.initial_poses(start.params), 0.0)
-        blocks = model.blocks(z, sigma)
-        dg, dp = normal_equations(blocks, _weights(blocks, robust)).step()
-        params, _, _ = model.unpack(_apply(model, z, dg, dp))
-        return Estimate("ml", params, np.full((3, 3), np.nan), {"iterations": 1})
     z, sigma, iterations, blocks = _start(model, tracks, start, options, sigma, warnings)
     if not options.covariance:
         params, _, _ = model.unpack(z)
-        return Estimate("ml", params, np.full((3, 3), np.nan), {"iterations": iterations})
+        est = Estimate("ml", params, np.full((3, 3), np.nan), {"iterations": iterations})
+        est.marker = MarkerEstimate(trackset.marker, model.marker_of(z), estimated=marker, note=note)
+        return est
     fit = _time_offset(_Fit(model, z, sigma, iterations, {}, blocks), tracks, options)
-    est = _result(fit, robust, warnings, windowed=options.window)
+    est = _result(fit, robust, warnings, windowed=options.window, configured=trackset.marker, note=note)
     if est.diagnostics["slip_like"] and options.window is None:
         return _refit_in_windows(trackset, est, options, warnings)
     return est
+
+
+def _one_step(
+    tracks: list[Track], start: Estimate, options: MLOptions, sigma: tuple[float, float]
+) -> Estimate:
+    """One Newton step from a consistent start (its marker too): as good as the optimum to first order."""
+    started = start.marker is not None and start.marker.estimated
+    marker = options.marker if options.marker is not None else started
+    model = TrajectoryModel(tracks, marker=marker)
+    if not model.tracks:
+        raise ValueError("no track is long enough for the joint fit")
+    m0 = start.marker.correction if (marker and started and start.marker is not None) else NO_MARKER
+    z = model.pack(start.params, model.initial_poses(start.params, 0.0, m0), 0.0, m0)
+    blocks = model.blocks(z, sigma)
+    dg, dp = normal_equations(blocks, _weights(blocks, options.robust)).step()
+    params, _, _ = model.unpack(_apply(model, z, dg, dp))
+    return Estimate("ml", params, np.full((3, 3), np.nan), {"iterations": 1})
+
+
+def _marker_choice(
+    tracks: list[Track],
+    params: Params,
+    sigma: tuple[float, float],
+    options: MLOptions,
+    configured: MarkerMount,
+) -> tuple[bool, str]:
+    """Fit the marker's pose? As asked, else where the data pin it down; and the sentence when not.
+
+    The marker's information is that of a decimated model at the start, scaled to all the
+    samples (information grows with them): a few milliseconds whatever the session's length.
+    A path that does not turn leaves the offset to the start pose, and one curvature leaves
+    the lateral offset to the radii.
+    """
+    if options.marker is not None:
+        assumed = f"ml assumes the configured marker ({configured.describe()}), as asked"
+        return options.marker, "" if options.marker else assumed
+    n = sum(len(t) for t in tracks)
+    probe = TrajectoryModel(_decimated(tracks, max(1, math.ceil(n / PROBE_POSES))), marker=True)
+    if len(probe.tracks) < len(tracks):  # short windows: decimating them would drop them
+        probe = TrajectoryModel(tracks, marker=True)
+    if not probe.tracks:
+        return False, ""
+    try:
+        z = probe.pack(params, probe.initial_poses(params))
+        info = normal_equations(probe.blocks(z, sigma)).S
+        cov = np.linalg.pinv(info) * sum(len(t) for t in probe.tracks) / n
+    except (ValueError, np.linalg.LinAlgError):
+        return False, ""
+    std = np.sqrt(np.clip(np.diag(cov)[probe.marker_slice], 0.0, None))
+    if std[0] <= MARKER_OFFSET_STD and std[1] <= MARKER_OFFSET_STD and std[2] <= MARKER_YAW_STD:
+        return True, ""
+    offset = max(std[0], std[1])
+    return False, (
+        "the path does not turn enough to tell the marker's offset from the axle from the wheel radii "
+        f"(it would be known to ± {offset * 1000:.1f} mm): ml assumes the configured marker "
+        f"({configured.describe()}); turns both ways, as on the generic or figure8 path, identify it"
+    )
 
 
 def _refit_in_windows(
@@ -568,8 +658,13 @@ def _refit_in_windows(
     )
     # A time offset judged with white-noise errors is spurious under slip: the windows judge it again.
     lag = "the camera timestamps lag"
+    fitted = white.marker is not None and white.marker.estimated
     windowed = MLOptions(
-        time_offset=options.time_offset, robust=options.robust, window=SLIP_WINDOW, max_iter=options.max_iter
+        time_offset=options.time_offset,
+        robust=options.robust,
+        window=SLIP_WINDOW,
+        max_iter=options.max_iter,
+        marker=fitted,
     )
     try:
         est = estimate(trackset, white, windowed)
@@ -584,10 +679,20 @@ def _refit_in_windows(
     est.diagnostics["serially_correlated"] = True
     est.diagnostics["whole_track_lag1"] = rho
     est.diagnostics["crlb_cov"] = white.diagnostics["crlb_cov"]
+    if est.marker is not None and white.marker is not None:
+        est.marker.crlb, est.marker.note = white.marker.crlb, white.marker.note
     return est
 
 
-def _result(fit: _Fit, robust: bool, warnings: list[str], *, windowed: float | None = None) -> Estimate:
+def _result(
+    fit: _Fit,
+    robust: bool,
+    warnings: list[str],
+    *,
+    windowed: float | None = None,
+    configured: MarkerMount | None = None,
+    note: str = "",
+) -> Estimate:
     """Covariance (a jackknife over the windows when fitted in windows), CRLB and diagnostics at z."""
     model, z, sigma, iterations, offset_info = fit.model, fit.z, fit.sigma, fit.iterations, fit.offset
     blocks = fit.blocks if fit.blocks is not None else model.blocks(z, sigma)
@@ -608,7 +713,8 @@ def _result(fit: _Fit, robust: bool, warnings: list[str], *, windowed: float | N
                 f"(± {std * 1000:.1f} ms); ml corrects for it, but check the clock synchronisation"
             )
     # The Cramér-Rao bound at this estimate and noise: the same blocks without the Huber weights.
-    crlb = np.linalg.pinv(normal_equations(blocks).S)[:3, :3]
+    crlb_all = np.linalg.pinv(normal_equations(blocks).S)
+    crlb = crlb_all[:3, :3]
     raw = model.raw_residuals(z)
     rho_xy, rho_th, far = _correlation(raw, sigma, model.tracks)
     serial = max(rho_xy, rho_th) > CORRELATED
@@ -624,6 +730,15 @@ def _result(fit: _Fit, robust: bool, warnings: list[str], *, windowed: float | N
         )
     cov = cov_g[:3, :3]
     params, _, _ = model.unpack(z)
+    ms = model.marker_slice
+    marker = MarkerEstimate(
+        configured or MarkerMount(),
+        model.marker_of(z),
+        symmetric(cov_g[ms, ms]) if model.marker else None,
+        symmetric(crlb_all[ms, ms]) if model.marker else None,
+        estimated=model.marker,
+        note=note,
+    )
     outliers = float(np.mean(np.concatenate(weights) < 1.0))
     if outliers > 0.05:
         warnings.append(
@@ -649,6 +764,7 @@ def _result(fit: _Fit, robust: bool, warnings: list[str], *, windowed: float | N
         "residual_rms_theta": float(np.sqrt(np.mean(allraw[:, 2] ** 2))),
         "robust_loss": "huber" if robust else "none",
         "crlb_cov": symmetric(crlb).tolist(),
+        "marker_fitted": model.marker,
         "warnings": warnings,
     }
     extra = {
@@ -659,4 +775,4 @@ def _result(fit: _Fit, robust: bool, warnings: list[str], *, windowed: float | N
         "time_offset_probe": offset_info["value"],
         "time_offset_std": offset_info["std"],
     }
-    return Estimate("ml", params, symmetric(cov), diagnostics, extra, Refit(z, blocks, weights))
+    return Estimate("ml", params, symmetric(cov), diagnostics, extra, Refit(z, blocks, weights), marker)
