@@ -186,9 +186,12 @@ def test_step2_carries_step1_uncertainty(tmp_path: Path) -> None:
     lag = ts.instrument_lag
     s1 = paper.step1(ts.tracks, lag)
     s2, grad = paper.step2(ts.tracks, s1, lag)
-    est = paper.estimate(ts)
+    est = paper.estimate(ts, marker=False)
     carried = float(s2.cov[0, 0]) + float(grad @ s1.cov @ grad)
     assert est.cov[1, 1] == pytest.approx(carried, rel=1e-9)
+    # With the marker's pose in step 2, the same carrying, through the gradient of its rL.
+    m = paper.step2_marker(ts.tracks, s1, lag, [paper.project(t, s1.coef) for t in ts.tracks])
+    assert paper.estimate(ts).cov[1, 1] == pytest.approx(m.var + float(m.grad @ s1.cov @ m.grad), rel=1e-9)
     # The naive covariance: step 1 taken as exact.
     naive_cov3 = np.zeros((3, 3))
     naive_cov3[2, 2] = float(s2.cov[0, 0])

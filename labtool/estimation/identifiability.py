@@ -26,6 +26,10 @@ CONDITION_LIMIT = 75.0
 CONDITION_WARN = 30.0
 MIN_INCREMENTS = 40
 MIN_TURN_SHARE = 0.1  # turning the other way below this share of all turning draws a warning
+# The marker's pose on the robot is estimated where the data pin it down this well (predicted std; a
+# 1 mm lateral offset moves the radii by about 0.2 %); on a generic path of 100 s it is about 0.05 mm.
+MARKER_OFFSET_STD = 0.001  # m
+MARKER_YAW_STD = math.radians(0.5)
 
 
 @dataclass

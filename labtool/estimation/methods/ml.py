@@ -33,6 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from labtool.estimation.identifiability import MARKER_OFFSET_STD, MARKER_YAW_STD
 from labtool.estimation.result import Estimate, MarkerEstimate
 from labtool.estimation.stats import Z95, symmetric
 from labtool.estimation.tracks import Track, TrackSet, windows
@@ -59,10 +60,6 @@ REFRESH = 0.01  # after a step that moved no parameter by this fraction, the nex
 FINAL_REFRESH = 0.001  # a Jacobian from further than this (relative) is evaluated again at the end
 PROBE_POSES = 2000  # camera samples the starts are compared on (every k-th sample of a long session)
 DISTINCT = 3.0  # starts whose minima differ by more than this many standard deviations are reported
-# The marker's pose is fitted when the data pin it down this well (predicted std; a 1 mm lateral offset
-# moves the radii by about 0.2 %); the std of an offset is typically 0.05 mm on a generic path of 100 s.
-MARKER_OFFSET_STD = 0.001  # m
-MARKER_YAW_STD = math.radians(0.5)
 MARKER_REFRESH = 1e-3  # m or rad: a marker step larger than this asks for a fresh Jacobian ...
 MARKER_FINAL_REFRESH = 1e-4  # ... and a Jacobian from further than this is evaluated again at the end
 

@@ -19,15 +19,26 @@ estimate is unbiased at any sampling rate. Then eq. 19-21.
 
 Step 2 reuses step-1 estimates (trap 2): the covariance carries step-1's
 uncertainty through the numerical derivative of rL with respect to alpha.
+
+The marker's pose on the robot is linear too. A camera point (f, l) off the
+axle and a heading yaw off the travel direction add, to each displacement
+seen in the frame of the step-1 heading, R(-yaw) (2 sin(dtheta/2)) (-l, f),
+and turn the chord by -yaw. So step 2 becomes two regressions on the same
+two columns, the chord u sinc and g = 2 sin(dtheta/2): the displacement along
+the heading gives rL cos(yaw) and m1, the one across it -rL sin(yaw) and m2,
+and rL, yaw, f and l follow in closed form (`step2_marker`). Where the path
+does not turn enough for that, paper assumes the configured marker and says so.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from labtool.estimation.result import Estimate
+from labtool.estimation.identifiability import MARKER_OFFSET_STD, MARKER_YAW_STD
+from labtool.estimation.result import Estimate, MarkerEstimate
 from labtool.estimation.stats import (
     IncrementFit,
     fit_increments,
@@ -78,6 +89,10 @@ class Projection:
     U: np.ndarray  # (n, 2) unit heading vectors
     sr: np.ndarray  # dphi_R * sinc(dtheta/2)
     sl: np.ndarray  # dphi_L * sinc(dtheta/2)
+    cross: np.ndarray  # (p[k+1]-p[k]) . (-sin h, cos h)
+    g: np.ndarray  # 2 sin(dtheta/2): how far a marker offset of 1 m moves in the increment
+    dh: np.ndarray  # (n, 2): d(mid-interval heading)/d(alpha_R, alpha_L)
+    dg: np.ndarray  # (n, 2): dg/d(alpha_R, alpha_L)
 
 
 def project(track: Track, alpha: np.ndarray) -> Projection:
@@ -85,9 +100,23 @@ def project(track: Track, alpha: np.ndarray) -> Projection:
     hm = 0.5 * (h[:-1] + h[1:])
     dth = np.diff(h)
     c, s = np.cos(hm), np.sin(hm)
-    y = np.diff(track.x) * c + np.diff(track.y) * s
+    dx, dy = np.diff(track.x), np.diff(track.y)
     sinc = sinc_half(0.5 * dth)
-    return Projection(y, np.column_stack([c, s]), np.diff(track.phi_r) * sinc, np.diff(track.phi_l) * sinc)
+    # The step-1 heading moves with alpha by phi less its moving average (the offset absorbs the rest).
+    size = min(HEADING_WINDOW, len(track))
+    moved = [phi - moving_average(phi, size) for phi in (track.phi_r, track.phi_l)]
+    dh = np.column_stack([0.5 * (m[:-1] + m[1:]) for m in moved])
+    dg = np.cos(0.5 * dth)[:, None] * np.column_stack([np.diff(m) for m in moved])
+    return Projection(
+        dx * c + dy * s,
+        np.column_stack([c, s]),
+        np.diff(track.phi_r) * sinc,
+        np.diff(track.phi_l) * sinc,
+        dy * c - dx * s,
+        2.0 * np.sin(0.5 * dth),
+        dh,
+        dg,
+    )
 
 
 def shared(trackset: TrackSet, lag: int) -> tuple[IncrementFit, list[Projection]]:
@@ -126,28 +155,138 @@ def step2(
     return fit, grad
 
 
-def estimate(trackset: TrackSet, method: str = "paper", *, instruments: bool = True) -> Estimate:
-    """The paper's two steps; `instruments=False` gives the plain least squares of the paper."""
+@dataclass
+class MarkerStep2:
+    """Step 2 with the marker's pose: rL, its variance and alpha-gradient, and the marker correction."""
+
+    rl: float
+    var: float  # of rL from step 2's own noise
+    grad: np.ndarray  # d rL / d(alpha_R, alpha_L)
+    correction: tuple[float, float, float]  # forward, left, yaw of the camera's point off the axle
+    cov: np.ndarray  # 3x3 of the correction, step 1's uncertainty included
+    sigma: float
+    fits: tuple[IncrementFit, IncrementFit]
+
+
+def _coef_gradient(
+    fit: IncrementFit, X: list[np.ndarray], dX: list[np.ndarray], dy: list[np.ndarray], lag: int
+) -> np.ndarray:
+    """d coef / d alpha (k x 2) of an instrumental-variables fit whose regressor X and response y move
+    with alpha by dX (n, k, 2) and dy (n, 2); the instruments' own movement meets only the residuals,
+    which average out."""
+    Z = [np.nan_to_num(lagged_instruments(x, lag)) for x in X]
+    ZtX = sum(z.T @ x for z, x in zip(Z, X, strict=True))
+    out = np.zeros((fit.coef.size, 2))
+    for i in range(2):
+        v = sum(
+            z.T @ (d[:, i] - dx[:, :, i] @ fit.coef) for z, dx, d in zip(Z, dX, dy, strict=True)
+        )
+        out[:, i] = np.linalg.solve(ZtX, v)
+    return out
+
+
+def step2_marker(
+    tracks: list[Track], step1_fit: IncrementFit, lag: int, proj: list[Projection]
+) -> MarkerStep2:
+    """rL and the marker's pose from the displacements along and across the step-1 heading.
+
+    Along: y = A u sinc + m1 g, across: c = B u sinc + m2 g, with A = rL cos(yaw),
+    B = -rL sin(yaw) and (m1, m2) = R(-yaw) (-l, f); both are fitted like step 2 (instruments,
+    the pose-noise covariance), and step 1's uncertainty enters through their alpha-gradients.
+    """
+    alpha = step1_fit.coef
+    rho = -alpha[0] / alpha[1]
+    drho = np.array([-1.0 / alpha[1], alpha[0] / alpha[1] ** 2])
+    X = [np.column_stack([0.5 * (rho * p.sr + p.sl), p.g]) for p in proj]
+    # d X / d alpha: the chord through rho, g through the heading increments.
+    dX = [np.stack([np.outer(0.5 * p.sr, drho), p.dg], axis=1) for p in proj]
+    along = fit_increments(X, [p.y for p in proj], [p.U for p in proj], lag=lag)
+    perp = [np.column_stack([-p.U[:, 1], p.U[:, 0]]) for p in proj]
+    across = fit_increments(X, [p.cross for p in proj], perp, lag=lag)
+    # A heading error turns the along projection into the across one and back.
+    g_along = _coef_gradient(along, X, dX, [p.cross[:, None] * p.dh for p in proj], lag)
+    g_across = _coef_gradient(across, X, dX, [-p.y[:, None] * p.dh for p in proj], lag)
+    (a, m1), (b, m2) = along.coef, across.coef
+    rl = math.hypot(a, b)
+    yaw = math.atan2(-b, a)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    forward = sy * m1 + cy * m2
+    left = -(cy * m1 - sy * m2)
+    # (rL, forward, left, yaw) against (A, m1, B, m2).
+    dyaw = np.array([b / rl**2, 0.0, -a / rl**2, 0.0])
+    J = np.array(
+        [
+            [a / rl, 0.0, b / rl, 0.0],
+            [0.0, sy, 0.0, cy],
+            [0.0, -cy, 0.0, sy],
+            dyaw,
+        ]
+    )
+    J[1] += -left * dyaw
+    J[2] += forward * dyaw
+    cov_fit = np.zeros((4, 4))
+    cov_fit[:2, :2], cov_fit[2:, 2:] = along.cov, across.cov
+    G = J @ np.vstack([g_along, g_across])  # (4, 2): d(rL, f, l, yaw)/d alpha
+    cov = J @ cov_fit @ J.T + G @ step1_fit.cov @ G.T
+    return MarkerStep2(
+        rl,
+        float((J @ cov_fit @ J.T)[0, 0]),
+        G[0],
+        (forward, left, yaw),
+        cov[1:, 1:],
+        math.hypot(along.sigma, across.sigma) / math.sqrt(2.0),
+        (along, across),
+    )
+
+
+def _marker_identified(m: MarkerStep2) -> bool:
+    std = np.sqrt(np.clip(np.diag(m.cov), 0.0, None))
+    return bool(std[0] <= MARKER_OFFSET_STD and std[1] <= MARKER_OFFSET_STD and std[2] <= MARKER_YAW_STD)
+
+
+def estimate(
+    trackset: TrackSet, method: str = "paper", *, instruments: bool = True, marker: bool | None = None
+) -> Estimate:
+    """The paper's two steps; `instruments=False` gives the plain least squares of the paper.
+
+    `marker`: fit the marker's pose in step 2 (None: where the data identify it).
+    """
     tracks = trackset.tracks
     lag = trackset.instrument_lag if instruments else 0
     s1, proj = shared(trackset, lag)
     s2, grad = step2(tracks, s1, lag, proj)
     ar, al = (float(v) for v in s1.coef)
-    rl = float(s2.coef[0])
-    cov3 = stack_step_covariance(s1.cov, grad, float(s2.cov[0, 0]))
+    rl, var2, sigma_xy, slip_xy, lag1_xy = float(s2.coef[0]), float(s2.cov[0, 0]), s2.sigma, s2.slip, s2.lag1
+    mount = MarkerEstimate(trackset.marker, note=_ASSUMED.format(trackset.marker.describe()))
+    if marker is not False:
+        try:
+            m = step2_marker(tracks, s1, lag, proj)
+        except np.linalg.LinAlgError:
+            m = None
+        if m is not None and (marker or _marker_identified(m)):
+            rl, var2, grad, sigma_xy = m.rl, m.var, m.grad, m.sigma
+            mount = MarkerEstimate(trackset.marker, m.correction, m.cov, estimated=True)
+    cov3 = stack_step_covariance(s1.cov, grad, var2)
     params, cov = params_from_alphas(ar, al, rl, cov3)
     diagnostics = {
         "n_poses": trackset.n_poses,
         "n_increments": trackset.n_increments,
         "tracks": len(tracks),
         "sigma_theta": s1.sigma,
-        "sigma_xy": s2.sigma,
+        "sigma_xy": sigma_xy,
         "slip_theta": s1.slip,
-        "slip_xy": s2.slip,
+        "slip_xy": slip_xy,
         "lag1_theta": s1.lag1,
-        "lag1_xy": s2.lag1,
+        "lag1_xy": lag1_xy,
+        "marker_fitted": mount.estimated,
         "path_length_measure": PATH_LENGTH_MEASURE,
         "wheel_source": trackset.source,
         "instrument_lag": lag,
     }
-    return Estimate(method, params, cov, diagnostics)
+    return Estimate(method, params, cov, diagnostics, marker=mount)
+
+
+_ASSUMED = (
+    "the path does not turn enough to tell the marker's offset from the axle from the wheel radii: paper "
+    "assumes the configured marker ({})"
+)
