@@ -40,6 +40,8 @@ class Identifiability:
     condition_full: float | None = None
     motion: dict[str, float] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
+    # Was the marker's pose on the robot estimated (None: no method that could ran)?
+    marker: bool | None = None
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -49,7 +51,14 @@ class Identifiability:
             "message": self.message,
             "limit": CONDITION_LIMIT,
             "motion": self.motion,
+            "marker": self.marker,
         }
+
+    def marker_not_identified(self, sentence: str) -> None:
+        """The parameters are identified but the marker's pose is not: the sentence says so."""
+        self.marker = False
+        if self.ok and not self.message and sentence:
+            self.message = sentence[0].upper() + sentence[1:] + "."
 
 
 def normalised_condition(A: np.ndarray) -> float:

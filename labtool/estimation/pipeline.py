@@ -39,6 +39,7 @@ from labtool.estimation.tracks import (
     build_tracks,
     has_speeds,
 )
+from labtool.estimation.trajectory import NO_MARKER
 from labtool.estimation.validation import (
     ValidationResult,
     cross_validation,
@@ -251,6 +252,7 @@ def estimate_session(
             res.identifiability = Identifiability(base.condition, False, str(stop), motion=base.motion)
         return res
     res.estimates = {name: estimates[name] for name in METHODS if name in estimates}
+    _marker_verdict(res)
     _bound(plan, res)
     if validation:
         _validate(data, plan, res)
@@ -420,6 +422,39 @@ def _judge(est: dict[str, Estimate], nominal: Params, res: SessionResults) -> No
             res.warnings.append(warning)
 
 
+def _marker_verdict(res: SessionResults) -> None:
+    """Whether the marker's pose was estimated (ml's say, else paper's), in the identifiability object."""
+    est = res.estimates.get("ml") or res.estimates.get("paper")
+    if est is None or est.marker is None or res.identifiability is None:
+        return
+    if not est.marker.estimated:
+        res.identifiability.marker_not_identified(est.marker.note)
+        return
+    res.identifiability.marker = True
+    std = est.marker.std
+    df, dl, _ = est.marker.correction
+    if std is None or math.hypot(df, dl) < max(3.0 * math.hypot(std[0], std[1]), 0.0005):
+        return
+    # The 4-parameter model has no marker: its consistency residual sees the offset that ml fitted.
+    mount = est.marker.mount
+    for i, w in enumerate(res.warnings):
+        if w.startswith("the 4-parameter fit violates") and "is the marker centred" in w:
+            res.warnings[i] = w.split(": is the marker centred")[0] + (
+                f": the marker is off the wheel axle ({est.method} finds {mount.describe()}), which "
+                f"{est.method} estimates and the 4-parameter model does not; if it is not, do the wheels "
+                "slip in turns?"
+            )
+
+
+def marker_correction(res: SessionResults) -> tuple[float, float, float]:
+    """The camera's point off the axle as the best estimate found it (ml's, else paper's), or none."""
+    for name in ("ml", "paper"):
+        est = res.estimates.get(name)
+        if est is not None and est.marker is not None and est.marker.estimated:
+            return est.marker.correction
+    return NO_MARKER
+
+
 def _choose_default(res: SessionResults) -> None:
     """The default by out-of-sample evidence: the lowest held-out error, ties going to ml.
 
@@ -498,12 +533,17 @@ def _sigma_hint(est: dict[str, Estimate]) -> float | None:
 
 
 def _validate(data: SessionData, plan: _Plan, res: SessionResults) -> None:
+    """Each method on data its fit never saw; the camera poses there moved to the axle with the marker's
+    estimated pose (the same for every method), so that what is compared is the odometry."""
     models: dict[str, Params | np.ndarray] = {name: e.params for name, e in res.estimates.items()}
     if res.four is not None:
         models["four_param"] = res.four.c
+    marker = marker_correction(res)
+    if marker != NO_MARKER:
+        res.checks["validation_marker"] = "ml" if "ml" in res.estimates else "paper"
     if data.has_phase("validation"):
         try:
-            res.validation = validate(data, models)
+            res.validation = validate(data, models, marker=marker)
             res.held_out = dict(res.validation)
         except BadInput as exc:
             res.warnings.append(f"no validation: {exc}")
@@ -517,7 +557,7 @@ def _validate(data: SessionData, plan: _Plan, res: SessionResults) -> None:
     if refit is not None:
         fitters["ml"] = lambda ts: refit.on(np.concatenate([t.t for t in ts.tracks]))
     if fitters:
-        res.cross_validation, res.held_out = cross_validation(plan.counts, fitters)
+        res.cross_validation, res.held_out = cross_validation(plan.counts, fitters, marker=marker)
 
 
 def _data_summary(data: SessionData, plan: _Plan) -> dict[str, Any]:

@@ -33,7 +33,7 @@ from labtool.estimation.tracks import (
     build_tracks,
     wrap_angle,
 )
-from labtool.estimation.trajectory import Grid, make_grid
+from labtool.estimation.trajectory import NO_MARKER, Grid, Marker, axle_from_marker, make_grid
 from labtool.kinematics.odometry import increments, integrate
 from labtool.kinematics.params import Params
 from labtool.session.data import Phase, SessionData
@@ -146,11 +146,14 @@ def validation_tracks(data: SessionData, phase: Phase, max_gap: float = DEFAULT_
 
 
 def validate(
-    data: SessionData, models: Mapping[str, Odometry], phase: str | None = None
+    data: SessionData, models: Mapping[str, Odometry], phase: str | None = None, *, marker: Marker = NO_MARKER
 ) -> dict[str, ValidationResult]:
-    """Each odometry on the validation phase; `nominal` is always included, first."""
+    """Each odometry on the validation phase; `nominal` is always included, first.
+
+    `marker`: the camera's point off the axle (an estimate's), by which the poses are moved first.
+    """
     ph = validation_phase(data, phase)
-    tracks = validation_tracks(data, ph)
+    tracks = [axle_from_marker(t, marker) for t in validation_tracks(data, ph)]
     grids = [make_grid(t.enc_t, t.enc_r, t.enc_l, t.t) for t in tracks]
     out = {"nominal": validate_tracks(tracks, data.nominal, data.nominal, grids)}
     for name, model in models.items():
@@ -190,8 +193,13 @@ def cross_validation(
     trackset: TrackSet,
     fitters: Mapping[str, Callable[[TrackSet], Odometry]],
     blocks: int = CV_BLOCKS,
+    *,
+    marker: Marker = NO_MARKER,
 ) -> tuple[dict[str, Any], dict[str, ValidationResult]]:
-    """`cross_validate`'s summary, and each method's held-out errors (all blocks, time order)."""
+    """`cross_validate`'s summary, and each method's held-out errors (all blocks, time order).
+
+    The held-out block's poses are moved to the axle by `marker` (the fits see them as recorded).
+    """
     tracks = trackset.tracks
     t0 = min(t.t[0] for t in tracks)
     t1 = max(t.t[-1] for t in tracks)
@@ -209,6 +217,7 @@ def cross_validation(
         except Exception:  # a fold whose training data cannot be fitted is left out
             continue
         used += 1
+        test = [axle_from_marker(t, marker) for t in test]
         grids = [make_grid(t.enc_t, t.enc_r, t.enc_l, t.t) for t in test]
         results["nominal"].append(validate_tracks(test, trackset.nominal, trackset.nominal, grids))
         for name, model in fitted.items():

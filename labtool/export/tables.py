@@ -200,10 +200,37 @@ def note_lines(results: dict[str, Any]) -> list[str]:
         if relative is not None:
             text += f" ({relative * 100:+.2f} %" + (f", {abs(z):.1f} sigma)" if z is not None else ")")
         lines.append(text + "; four_param shows its row 1")
+    marker = marker_line(results)
+    if marker:
+        lines.append(marker)
     if results.get("default_reason"):
         lines.append(f"default {results['default_reason']}")
     lines.extend(f"warning: {w}" for w in results.get("warnings") or [])
     return lines
+
+
+def marker_line(results: dict[str, Any]) -> str | None:
+    """The marker's pose on the robot as the default method (else ml, else paper) estimated it."""
+    methods = results.get("methods") or {}
+    for name in (results.get("default"), "ml", "paper"):
+        marker = (methods.get(name) or {}).get("marker") if name else None
+        if isinstance(marker, dict) and marker.get("estimated") and "forward" in marker:
+            std = marker.get("std") or {}
+            yaw, yaw_std = _number(marker.get("yaw")), _number(std.get("yaw"))
+            forward = with_std(marker.get("forward"), std.get("forward"), 2)
+            left = with_std(marker.get("left"), std.get("left"), 2)
+            text = f"marker on the robot ({name}): forward {forward} mm, left {left} mm"
+            if yaw is not None:
+                text += f", yaw {math.degrees(yaw):.2f}" + (
+                    f" ± {math.degrees(yaw_std):.2f}" if yaw_std is not None else ""
+                )
+                text += " deg"
+            conf = marker.get("configured") or {}
+            if any(_number(conf.get(k)) for k in ("forward", "left", "yaw")):
+                text += f" (the tracker was told {mm(conf.get('forward'), 1)}, {mm(conf.get('left'), 1)} mm"
+                text += f", {math.degrees(_number(conf.get('yaw')) or 0.0):.2f} deg)"
+            return text
+    return None
 
 
 def text_table(header: list[str], rows: list[list[str]]) -> list[str]:
