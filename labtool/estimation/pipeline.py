@@ -87,6 +87,9 @@ class SessionResults:
     held_out: dict[str, ValidationResult] = field(default_factory=dict)
     # Camera times and glitches the screen found (screening.py), for tests and benchmarks.
     screened: dict[str, Any] = field(default_factory=dict)
+    # A pooled estimate (labtool.estimation.pooling): the sessions' ids, and each one's validation.
+    sessions: list[str] | None = None
+    validation_by_session: dict[str, dict[str, ValidationResult]] | None = None
 
     @property
     def message(self) -> str:
@@ -106,6 +109,11 @@ class SessionResults:
         out.default_reason = f"{method}: the only method asked for" if out.default else ""
         if self.validation is not None:
             out.validation = {k: v for k, v in self.validation.items() if k in ("nominal", method)}
+        if self.validation_by_session is not None:
+            out.validation_by_session = {
+                sid: {k: v for k, v in val.items() if k in ("nominal", method)}
+                for sid, val in self.validation_by_session.items()
+            }
         if self.cross_validation is not None:
             cv = self.cross_validation
             out.cross_validation = {
@@ -125,6 +133,7 @@ class SessionResults:
             methods["four_param"] = self.four.to_json()
         out: dict[str, Any] = {
             "session": self.session,
+            **({"sessions": list(self.sessions)} if self.sessions is not None else {}),
             "ok": self.ok,
             "default": self.default,
             "default_reason": self.default_reason,
@@ -147,6 +156,11 @@ class SessionResults:
         )
         if self.validation is not None:
             out["validation"] = {name: v.summary() for name, v in self.validation.items()}
+        if self.validation_by_session is not None:
+            out["validation"] = {
+                sid: {name: v.summary() for name, v in val.items()}
+                for sid, val in self.validation_by_session.items()
+            }
         if self.cross_validation is not None:
             out["cross_validation"] = self.cross_validation
         out["checks"] = self.checks
@@ -235,6 +249,17 @@ def estimate_session(
     parameters and that the wiring is right (nothing is fitted before), fit, judge each result,
     choose the default, put the Cramér-Rao bound beside it, validate on data the fit never saw.
     """
+    return estimate_session_tracks(data, methods, time_offset=time_offset, validation=validation)[0]
+
+
+def estimate_session_tracks(
+    data: SessionData,
+    methods: Sequence[str] | None = None,
+    *,
+    time_offset: bool | None = None,
+    validation: bool = True,
+) -> tuple[SessionResults, TrackSet | None]:
+    """`estimate_session`, and the dense tracks it fitted (None without them): what pooling needs."""
     res = SessionResults(data.id, data.nominal)
     res.warnings.extend(data.warnings)
     plan = _plan(data)
@@ -250,14 +275,14 @@ def estimate_session(
         base = res.identifiability or Identifiability(math.inf, False, "")
         if base.ok or base.message != str(stop):
             res.identifiability = Identifiability(base.condition, False, str(stop), motion=base.motion)
-        return res
+        return res, plan.counts
     res.estimates = {name: estimates[name] for name in METHODS if name in estimates}
     _marker_verdict(res)
     _bound(plan, res)
     if validation:
         _validate(data, plan, res)
-    _choose_default(res)
-    return res
+    choose_default(res)
+    return res, plan.counts
 
 
 def _wanted(data: SessionData, plan: _Plan, methods: Sequence[str] | None) -> list[str]:
@@ -455,7 +480,7 @@ def marker_correction(res: SessionResults) -> tuple[float, float, float]:
     return NO_MARKER
 
 
-def _choose_default(res: SessionResults) -> None:
+def choose_default(res: SessionResults) -> None:
     """The default by out-of-sample evidence: the lowest held-out error, ties going to ml.
 
     Held out is the validation phase where there is one, else the time-blocked
@@ -469,7 +494,8 @@ def _choose_default(res: SessionResults) -> None:
         res.default = "four_param" if res.four is not None else None
         res.default_reason = "four_param: no physical method could run" if res.default else ""
         return
-    kind = "validation" if res.validation is not None else "cross-validation"
+    validated = res.validation is not None or res.validation_by_session is not None
+    kind = "validation" if validated else "cross-validation"
     scored = [m for m in candidates if m in res.held_out]
     if not scored:
         res.default = candidates[0]

@@ -419,8 +419,18 @@ class Normal:
         d = np.sqrt(np.clip(np.diag(self.S), 1e-300, None))
         Ss = self.S / np.outer(d, d) + lam * np.eye(self.S.shape[0])
         dg = -np.linalg.solve(Ss, self.rhs / d) / d
-        dp = [-Hinv @ (g + Hgp.T @ dg) for Hinv, g, Hgp in zip(self.Hpp_inv, self.gp, self.Hgp, strict=True)]
-        return dg, dp
+        return dg, self.back(dg)
+
+    def back(self, dg: np.ndarray) -> list[np.ndarray]:
+        """Each track's pose step for the global step `dg` (back-substitution)."""
+        parts = zip(self.Hpp_inv, self.gp, self.Hgp, strict=True)
+        return [-Hinv @ (g + Hgp.T @ dg) for Hinv, g, Hgp in parts]
+
+    def split(self, shared: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(S_ss, S_sn, S_nn, rhs_s, rhs_n): the first `shared` global parameters against the others
+        (a pooled fit shares the radii and wheelbase; each session keeps its own marker and offset)."""
+        k = shared
+        return self.S[:k, :k], self.S[:k, k:], self.S[k:, k:], self.rhs[:k], self.rhs[k:]
 
 
 CHUNK_ROWS = 1 << 16  # rows per pass: temporaries stay in cache however long the track

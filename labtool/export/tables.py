@@ -126,11 +126,28 @@ VALIDATION_HEADER = ["method", "RMS mm", "max", "end", "θ RMS °"]
 
 
 def _errors(results: dict[str, Any]) -> dict[str, Any]:
-    """The validation phase's errors per method, or (without one) the cross-validation's."""
+    """The validation phase's errors per method, or (without one) the cross-validation's.
+
+    A pooled estimate's are per session (validation keyed by session id, then method): labelled
+    'method (session)'.
+    """
     errors = results.get("validation")
+    if isinstance(errors, dict) and errors and results.get("sessions"):
+        return {
+            f"{name} ({sid})": v
+            for sid, per in errors.items()
+            if isinstance(per, dict)
+            for name, v in _ordered(per).items()
+            if isinstance(v, dict) or v is None
+        }
     if not isinstance(errors, dict) or not errors:
         errors = results.get("cross_validation") or {}
     return {name: v for name, v in errors.items() if isinstance(v, dict) or v is None}
+
+
+def _ordered(errors: dict[str, Any]) -> dict[str, Any]:
+    names = [m for m in VALIDATION_ORDER if m in errors]
+    return {m: errors[m] for m in names + [m for m in errors if m not in names]}
 
 
 def validation_rows(results: dict[str, Any]) -> Table:
@@ -140,8 +157,7 @@ def validation_rows(results: dict[str, Any]) -> Table:
     (`validation_caption` says which).
     """
     errors = _errors(results)
-    names = [m for m in VALIDATION_ORDER if m in errors]
-    names += [m for m in errors if m not in names]
+    names = list(errors) if results.get("sessions") else list(_ordered(errors))
     rows = []
     for m in names:
         v = errors[m] or {}
@@ -163,6 +179,8 @@ def validation_caption(results: dict[str, Any]) -> str | None:
     if not _errors(results):
         return None
     if isinstance(results.get("validation"), dict) and results["validation"]:
+        if results.get("sessions"):
+            return "validation error on each session's validation phase, with the pooled estimate"
         return "validation error on the validation phase (never used for the fit)"
     cv = results.get("cross_validation") or {}
     kind = cv.get("kind", "cross-validation")
@@ -200,37 +218,48 @@ def note_lines(results: dict[str, Any]) -> list[str]:
         if relative is not None:
             text += f" ({relative * 100:+.2f} %" + (f", {abs(z):.1f} sigma)" if z is not None else ")")
         lines.append(text + "; four_param shows its row 1")
-    marker = marker_line(results)
-    if marker:
-        lines.append(marker)
+    lines.extend(marker_lines(results))
     if results.get("default_reason"):
         lines.append(f"default {results['default_reason']}")
     lines.extend(f"warning: {w}" for w in results.get("warnings") or [])
     return lines
 
 
-def marker_line(results: dict[str, Any]) -> str | None:
-    """The marker's pose on the robot as the default method (else ml, else paper) estimated it."""
+def marker_lines(results: dict[str, Any]) -> list[str]:
+    """The marker's pose on the robot as the default method (else ml, else paper) estimated it; one
+    line per session for a pooled estimate (each session's marker is its own)."""
     methods = results.get("methods") or {}
     for name in (results.get("default"), "ml", "paper"):
         marker = (methods.get(name) or {}).get("marker") if name else None
-        if isinstance(marker, dict) and marker.get("estimated") and "forward" in marker:
-            std = marker.get("std") or {}
-            yaw, yaw_std = _number(marker.get("yaw")), _number(std.get("yaw"))
-            forward = with_std(marker.get("forward"), std.get("forward"), 2)
-            left = with_std(marker.get("left"), std.get("left"), 2)
-            text = f"marker on the robot ({name}): forward {forward} mm, left {left} mm"
-            if yaw is not None:
-                text += f", yaw {math.degrees(yaw):.2f}" + (
-                    f" ± {math.degrees(yaw_std):.2f}" if yaw_std is not None else ""
-                )
-                text += " deg"
-            conf = marker.get("configured") or {}
-            if any(_number(conf.get(k)) for k in ("forward", "left", "yaw")):
-                text += f" (the tracker was told {mm(conf.get('forward'), 1)}, {mm(conf.get('left'), 1)} mm"
-                text += f", {math.degrees(_number(conf.get('yaw')) or 0.0):.2f} deg)"
-            return text
-    return None
+        if not isinstance(marker, dict):
+            continue
+        if "forward" in marker:
+            estimated = bool(marker.get("estimated"))
+            return [f"marker on the robot ({name}): {_marker_text(marker)}"] if estimated else []
+        lines = [
+            f"marker in session {sid} ({name}): {_marker_text(m)}"
+            for sid, m in marker.items()
+            if isinstance(m, dict) and m.get("estimated")
+        ]
+        if lines:
+            return lines
+    return []
+
+
+def _marker_text(marker: dict[str, Any]) -> str:
+    std = marker.get("std") or {}
+    forward = with_std(marker.get("forward"), std.get("forward"), 2)
+    left = with_std(marker.get("left"), std.get("left"), 2)
+    text = f"forward {forward} mm, left {left} mm"
+    yaw, yaw_std = _number(marker.get("yaw")), _number(std.get("yaw"))
+    if yaw is not None:
+        text += f", yaw {math.degrees(yaw):.2f}"
+        text += (f" ± {math.degrees(yaw_std):.2f}" if yaw_std is not None else "") + " deg"
+    conf = marker.get("configured") or {}
+    if any(_number(conf.get(k)) for k in ("forward", "left", "yaw")):
+        text += f" (the tracker was told {mm(conf.get('forward'), 1)}, {mm(conf.get('left'), 1)} mm"
+        text += f", {math.degrees(_number(conf.get('yaw')) or 0.0):.2f} deg)"
+    return text
 
 
 def text_table(header: list[str], rows: list[list[str]]) -> list[str]:

@@ -1,0 +1,204 @@
+"""Several sessions of one robot pooled into one estimate of its three parameters (docs/estimation.md).
+
+Each session is first estimated on its own (`pipeline.estimate_session_tracks`:
+its checks, its noise, its marker, its time offset), so a session that could
+not be trusted alone names itself and stops the pooling. The pooled ml is then
+the joint fit of all the camera poses (`ml.estimate_pooled`): the radii and
+wheelbase are shared, every session keeps its own start poses, time base,
+camera noise and marker. Every other method that ran in every session is
+pooled as the inverse-covariance weighted mean of its sessions' estimates
+(with the full covariance: the three parameters are 0.96-0.99 correlated).
+The bound is the Cramér-Rao bound of all the data. Each session's validation
+phase is validated with the pooled parameters, its poses moved to the axle by
+that session's own marker; the default is chosen on those held-out errors
+together. Nothing is written into the sessions.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from labtool.errors import BadInput
+from labtool.estimation.crlb import Bound
+from labtool.estimation.identifiability import Identifiability, assess
+from labtool.estimation.methods import ml, paper
+from labtool.estimation.pipeline import (
+    METHODS,
+    SessionResults,
+    choose_default,
+    estimate_session,
+    estimate_session_tracks,
+)
+from labtool.estimation.result import Estimate, MarkerEstimate
+from labtool.estimation.stats import symmetric
+from labtool.estimation.tracks import TrackSet
+from labtool.estimation.trajectory import NO_MARKER, Marker
+from labtool.estimation.validation import ValidationResult, validate
+from labtool.kinematics.params import Params
+from labtool.session.data import SessionData
+
+# Methods whose sessions' estimates are pooled by their inverse-covariance mean (ml is fitted jointly;
+# four_param is not a physical model).
+MEANS = ("paper", "rls", "velocity", "endpoints", "umbmark")
+SAME_NOMINAL = 1e-9  # m: sessions of one robot share its nominal parameters
+
+Single = tuple[SessionData, SessionResults, TrackSet | None]  # a session, its own results, its dense tracks
+
+
+def estimate_sessions(
+    datas: Sequence[SessionData], methods: Sequence[str] | None = None, *, time_offset: bool | None = None
+) -> SessionResults:
+    """One estimate from several sessions of one robot; a single session is `estimate_session`'s."""
+    if len(datas) == 1:
+        return estimate_session(datas[0], methods, time_offset=time_offset)
+    _check_one_robot(datas)
+    if methods and "four_param" in methods:
+        raise BadInput(
+            "four_param cannot be pooled (it is not a physical model): estimate each session alone"
+        )
+    ids = [d.id for d in datas]
+    res = SessionResults("+".join(ids), datas[0].nominal, sessions=ids)
+    singles: list[Single] = []
+    for data in datas:
+        single, counts = estimate_session_tracks(data, methods, time_offset=time_offset, validation=False)
+        singles.append((data, single, counts))
+        res.warnings.extend(f"session {data.id}: {w}" for w in single.warnings)
+        res.checks[data.id] = single.checks
+        res.data[data.id] = single.data
+        if not single.ok:
+            res.ok = False
+            base = single.identifiability or Identifiability(math.inf, False, "")
+            message = f"Session {data.id} cannot be pooled: {single.message}"
+            res.identifiability = Identifiability(base.condition, False, message, motion=base.motion)
+            return res
+    res.identifiability = _identifiability(singles)
+    common = [m for m in METHODS if all(m in s.estimates for _, s, _ in singles)]
+    _pool_ml(singles, common, res, time_offset)
+    for name in MEANS:
+        if name in common:
+            each = [(d.id, s.estimates[name]) for d, s, _ in singles]
+            res.estimates[name] = inverse_covariance_mean(name, each)
+    skipped = [m for m in METHODS if m not in common and any(m in s.estimates for _, s, _ in singles)]
+    if skipped:
+        res.warnings.append(
+            f"{', '.join(skipped)} ran in only some of the sessions and is not pooled; estimate those alone"
+        )
+    res.estimates = {name: res.estimates[name] for name in METHODS if name in res.estimates}
+    _validate(singles, res)
+    choose_default(res)
+    return res
+
+
+def _check_one_robot(datas: Sequence[SessionData]) -> None:
+    seen: set[str] = set()
+    for d in datas:
+        if d.id in seen:
+            raise BadInput(f"session {d.id} is given twice: pool different sessions")
+        seen.add(d.id)
+    first = datas[0]
+    for d in datas[1:]:
+        if np.any(np.abs(d.nominal.as_array() - first.nominal.as_array()) > SAME_NOMINAL):
+            raise BadInput(
+                f"sessions {first.id} and {d.id} have different nominal parameters, so they are not of one "
+                "robot: pool only sessions of the same robot"
+            )
+
+
+def _identifiability(singles: list[Single]) -> Identifiability:
+    """The step-1 condition of all the sessions' increments together."""
+    tracksets = [ts for _, _, ts in singles if ts is not None and ts.tracks]
+    rows = [np.vstack(paper.heading_increments(ts.tracks)[0]) for ts in tracksets]
+    if not rows:
+        first = singles[0][1].identifiability
+        return first or Identifiability(1.0, True, "")
+    return assess(np.vstack(rows), singles[0][0].nominal)
+
+
+def _pool_ml(
+    singles: list[Single],
+    common: list[str],
+    res: SessionResults,
+    time_offset: bool | None,
+) -> None:
+    if "ml" not in common:
+        return
+    parts = [(d.id, ts, s.estimates["ml"]) for d, s, ts in singles if ts is not None]
+    if len(parts) < len(singles):
+        return
+    try:
+        est = ml.estimate_pooled(parts, ml.MLOptions(time_offset=time_offset))
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        res.warnings.append(
+            f"the pooled ml could not run ({exc}); the sessions' estimates are averaged instead"
+        )
+        est = inverse_covariance_mean("ml", [(d.id, s.estimates["ml"]) for d, s, _ in singles])
+        est.diagnostics["crlb_cov"] = None
+    res.estimates["ml"] = est
+    crlb = est.diagnostics.pop("crlb_cov", None)
+    if crlb is not None:
+        res.crlb = Bound.from_cov(np.array(crlb))
+        if res.identifiability is not None:
+            res.identifiability.condition_full = res.crlb.condition
+    if res.identifiability is not None:
+        res.identifiability.marker = all(
+            bool(m.get("estimated")) for m in (est.extra.get("marker") or {}).values()
+        )
+
+
+def inverse_covariance_mean(name: str, estimates: list[tuple[str, Estimate]]) -> Estimate:
+    """Independent estimates of the same parameters combined: (sum C^-1)^-1 sum C^-1 p."""
+    infos = [np.linalg.pinv(e.cov) for _, e in estimates]
+    cov = symmetric(np.linalg.pinv(sum(infos)))
+    mean = cov @ sum(i @ e.params.as_array() for i, (_, e) in zip(infos, estimates, strict=True))
+    diagnostics = {
+        "pooled": "inverse-covariance weighted mean of the sessions' estimates",
+        "sessions": {sid: e.params.as_dict() for sid, e in estimates},
+    }
+    extra = {}
+    markers = {sid: e.marker for sid, e in estimates if e.marker is not None}
+    if markers:
+        extra["marker"] = {sid: m.to_json() for sid, m in markers.items()}
+    return Estimate(name, Params(*(float(v) for v in mean)), cov, diagnostics, extra)
+
+
+def _marker_of(res: SessionResults, single: SessionResults, sid: str) -> Marker:
+    """The session's marker correction as the pooled ml found it, else as its own estimate did."""
+    pooled = (res.estimates.get("ml") or Estimate("", Params(1, 1, 1), np.eye(3))).extra.get("marker") or {}
+    m = pooled.get(sid)
+    if isinstance(m, dict) and m.get("estimated") and isinstance(m.get("correction"), dict):
+        c = m["correction"]
+        return float(c["forward"]), float(c["left"]), float(c["yaw"])
+    for name in ("ml", "paper"):
+        own: MarkerEstimate | None = getattr(single.estimates.get(name), "marker", None)
+        if own is not None and own.estimated:
+            return own.correction
+    return NO_MARKER
+
+
+def _validate(singles: list[Single], res: SessionResults) -> None:
+    """Each session's validation phase with the pooled parameters; the held-out errors of all together."""
+    models = {name: e.params for name, e in res.estimates.items()}
+    by_session: dict[str, dict[str, ValidationResult]] = {}
+    for data, single, _ in singles:
+        if not data.has_phase("validation"):
+            continue
+        try:
+            by_session[data.id] = validate(data, models, marker=_marker_of(res, single, data.id))
+        except BadInput as exc:
+            res.warnings.append(f"session {data.id}: no validation: {exc}")
+    if not by_session:
+        res.warnings.append("no session has a validation phase: the pooled estimate is not validated")
+        return
+    res.validation_by_session = by_session
+    # Held out, all sessions together: each session's times after the previous one's, so that the
+    # blocks of the error's noise estimate (`validation.mean_square_difference`) never straddle two.
+    for name in ["nominal", *models]:
+        parts, shift = [], 0.0
+        for val in by_session.values():
+            v = val[name]
+            parts.append(ValidationResult(v.t - v.t[0] + shift, v.pos_err, v.heading_err, v.distance))
+            shift += float(v.t[-1] - v.t[0]) + 60.0
+        res.held_out[name] = ValidationResult.combine(parts)
