@@ -157,7 +157,7 @@ class KheperaII:
         reply_timeout: float = 0.2,
         retries: int = 3,
         clock: Clock | None = None,
-        ticks_per_rev: int = DEFAULT_TICKS_PER_REV,
+        ticks_per_rev: float = DEFAULT_TICKS_PER_REV,
         quiet: float = 0.02,
         max_drain: float = 1.0,
         reconnect_timeout: float = 2.0,
@@ -172,7 +172,9 @@ class KheperaII:
             raise ValueError("reply_timeout and quiet must be positive, retries >= 0, max_drain >= quiet")
         self.url = url
         self.baud = baud
-        self.ticks_per_rev = int(ticks_per_rev)
+        # Any positive number: a gearbox makes it 2796.8 as readily as 600.
+        ticks = float(ticks_per_rev)
+        self.ticks_per_rev: float = int(ticks) if ticks.is_integer() else ticks
         self.speed_unit = PULSES_PER_S_PER_UNIT * 2.0 * math.pi / self.ticks_per_rev
         self.stats = LinkStats()
         self.firmware: Version | None = None

@@ -43,7 +43,7 @@ class Robot(Protocol):
         max_speed: the largest |unit| `set_speed` accepts.
     """
 
-    ticks_per_rev: int
+    ticks_per_rev: float  # any positive number (a gearbox gives 2796.8)
     speed_unit: float
     max_speed: int
 

@@ -466,13 +466,15 @@ class LedMarker:
     """The two-LED marker on the simulated robot.
 
     `axle_offset` is the vector from the LED midpoint to the wheel-axle midpoint
-    in the vehicle frame (forward, left), metres; the LEDs lie on the vehicle's
-    x axis, the front one ahead. Colours are BGR amplitudes added to the scene.
+    in the vehicle frame (forward, left), metres; the LEDs lie on a line `yaw`
+    radians left of the vehicle's x axis (0: on it), the front one ahead.
+    Colours are BGR amplitudes added to the scene.
     """
 
     led_height: float = 0.035
     separation: float = 0.04
     axle_offset: tuple[float, float] = (0.0, 0.0)
+    yaw: float = 0.0
     front_bgr: tuple[float, float, float] = (20.0, 30.0, 215.0)
     back_bgr: tuple[float, float, float] = (30.0, 210.0, 20.0)
     led_sigma: float = 0.0025
@@ -486,8 +488,9 @@ class LedMarker:
         ox, oy = self.axle_offset
         mx, my = x - (c * ox - s * oy), y - (s * ox + c * oy)
         half = self.separation / 2
-        front = np.array([mx + c * half, my + s * half, self.led_height])
-        back = np.array([mx - c * half, my - s * half, self.led_height])
+        cl, sl = math.cos(th + self.yaw), math.sin(th + self.yaw)
+        front = np.array([mx + cl * half, my + sl * half, self.led_height])
+        back = np.array([mx - cl * half, my - sl * half, self.led_height])
         return front, back
 
 

@@ -46,7 +46,7 @@ class WorldParams:
     r_right: float = 0.00795
     r_left: float = 0.00803
     wheelbase: float = 0.0542
-    ticks_per_rev: int = 600
+    ticks_per_rev: float = 600  # any positive number: a gearbox makes it 2796.8
     tau: float = 0.03
     max_accel: float = 60.0
     slip: float = 0.0

@@ -29,6 +29,7 @@ from drivers.sim.world import World, WorldParams
 from labtool.capture.link_log import LinkLog
 from labtool.capture.pose_feed import PoseFeed, SteppedFeed, ThreadedFeed
 from labtool.errors import BadInput, device_errors
+from labtool.kinematics.marker import MarkerMount
 from labtool.kinematics.params import Params
 from labtool.kinematics.profiles import RobotProfile
 from labtool.planning.arena import Arena
@@ -47,6 +48,7 @@ class SimulatedLab:
     truth: Params
     seed: int | None
     server: Any = None  # PtyServer in real time
+    marker: MarkerMount | None = None  # where the marker really sits on the simulated robot
 
     def close(self) -> None:
         if self.server is not None:
@@ -83,7 +85,10 @@ class Rig:
     def simulation_manifest(self) -> dict[str, Any] | None:
         if self.sim is None:
             return None
-        return {"true": self.sim.truth.as_dict(), "seed": self.sim.seed, "source": "labtool run --robot mock"}
+        out = {"true": self.sim.truth.as_dict(), "seed": self.sim.seed, "source": "labtool run --robot mock"}
+        if self.sim.marker is not None:
+            out["marker"] = self.sim.marker.record()
+        return out
 
 
 def sim_pinhole(size: tuple[int, int] = (1024, 768)) -> PinholeCamera:
@@ -113,12 +118,12 @@ def camera_model_of(pinhole: PinholeCamera, marker_height: float) -> CameraModel
 
 
 def marker_info(geometry: MarkerGeometry, height: float) -> dict[str, Any]:
-    """The marker as the session manifest records it, so a replay re-maps pixels the same way."""
+    """The marker as the session manifest records it, so a replay re-maps pixels the same way and the
+    estimation knows which point the poses are of: the mount (forward, left, yaw), the tracker's
+    axle_offset and heading_offset, the height and the LED colours."""
     return {
-        "separation": geometry.separation,
+        **geometry.mount.record(),
         "height": height,
-        "axle_offset": list(geometry.axle_offset),
-        "heading_offset": geometry.heading_offset,
         "front": geometry.front.name,
         "back": geometry.back.name,
     }
@@ -130,7 +135,9 @@ class RigSpec:
 
     `true`, `slip` and `fault_rate` shape the simulated robot, `image_size` and `fps` the
     simulated camera; `calibration` is required for a real camera and, for the simulated one,
-    replaces its true model (so that a calibration's errors reach the estimates).
+    replaces its true model (so that a calibration's errors reach the estimates). `marker` is
+    the marker as measured on the robot, which the tracker uses (None: the profile's);
+    `true_marker` is where it really sits on the simulated robot (None: where `marker` says).
     """
 
     robot: str = "mock"
@@ -142,17 +149,30 @@ class RigSpec:
     fault_rate: float = 0.0
     baud: int = 38400
     calibration: Path | None = None
-    marker: MarkerGeometry | None = None
+    marker: MarkerMount | None = None
+    true_marker: MarkerMount | None = None
     image_size: tuple[int, int] = (1024, 768)
     fps: float = 20.0
 
 
 def open_rig(spec: RigSpec, profile: RobotProfile) -> Rig:
     """Connect the robot and the camera the operator named; raises a `LabtoolError` that says what to fix."""
+    if spec.robot != "mock" and not profile.has_driver:
+        raise BadInput(
+            f"labtool has no driver for the {profile.name} ({profile.source or profile.model} says driver = "
+            "\"none\"): it serves simulate, estimate and imported data; a real robot needs a profile whose "
+            "driver labtool has (khepera2)"
+        )
     if spec.camera == "sim" and spec.robot != "mock":
         raise BadInput("--camera sim renders the simulated robot: use it with --robot mock")
     if spec.robot == "mock" and spec.camera != "sim":
         raise BadInput("a real camera cannot see the simulated robot: use --camera sim with --robot mock")
+    marker = spec.marker or profile.marker
+    if spec.robot == "mock" and profile.driver != "khepera2":
+        raise BadInput(
+            f"the mock robot is a simulated Khepera II and cannot stand in for the {profile.name}: "
+            "'labtool simulate --profile' simulates any profile"
+        )
     if spec.robot == "mock":
         return _simulated_rig(
             profile,
@@ -165,9 +185,11 @@ def open_rig(spec: RigSpec, profile: RobotProfile) -> Rig:
             image_size=spec.image_size,
             fps=spec.fps,
             calibration=spec.calibration,
+            marker=marker,
+            true_marker=spec.true_marker or marker,
         )
     return _real_rig(
-        spec.robot, spec.camera, profile, baud=spec.baud, calibration=spec.calibration, marker=spec.marker
+        spec.robot, spec.camera, profile, baud=spec.baud, calibration=spec.calibration, marker=marker
     )
 
 
@@ -183,13 +205,20 @@ def _simulated_rig(
     image_size: tuple[int, int],
     fps: float,
     calibration: Path | None = None,
+    marker: MarkerMount | None = None,
+    true_marker: MarkerMount | None = None,
 ) -> Rig:
     """The simulated lab. The tracker maps pixels with the camera's true model, or with
     `calibration` when one is given: then a calibration's errors reach the estimates, as in a lab.
+    The tracker is told `marker`; the simulated robot carries `true_marker`.
     """
     from drivers.sim.khepera import LinkModel
 
-    led = LedMarker()
+    marker = marker or MarkerMount()
+    true_marker = true_marker or marker
+    led = LedMarker(
+        separation=true_marker.separation, axle_offset=true_marker.axle_offset, yaw=true_marker.yaw
+    )
     pinhole = sim_pinhole(image_size)
     model = camera_model_of(pinhole, led.led_height) if calibration is None else _calibrated(calibration)
     if model.image_size != pinhole.image_size:
@@ -225,7 +254,7 @@ def _simulated_rig(
 
         url = attach(sim_robot)
     sim_cam = SimCamera(pinhole, sim_robot.pose_at, led, clock=clock, fps=fps, t0=clock.now(), seed=seed)
-    lab = SimulatedLab(world, sim_robot, sim_cam, true, seed, server)
+    lab = SimulatedLab(world, sim_robot, sim_cam, true, seed, server, true_marker)
     link = LinkLog(clock)
     try:
         with device_errors():
@@ -235,7 +264,7 @@ def _simulated_rig(
     except BaseException:
         lab.close()
         raise
-    geometry = MarkerGeometry(separation=led.separation, height=led.led_height, axle_offset=led.axle_offset)
+    geometry = MarkerGeometry.of(marker, height=led.led_height)
     tracker = Tracker(model, geometry)
     feed: PoseFeed = (
         ThreadedFeed(sim_cam, tracker, clock) if realtime else SteppedFeed(sim_cam, tracker, clock)
@@ -277,7 +306,7 @@ def _real_rig(
     *,
     baud: int,
     calibration: Path | None,
-    marker: MarkerGeometry | None,
+    marker: MarkerMount,
 ) -> Rig:
     if calibration is None:
         raise BadInput(
@@ -285,7 +314,7 @@ def _real_rig(
             "(made by 'labtool camera calibrate' and 'labtool camera floor')"
         )
     model = _calibrated(calibration)
-    geometry = marker or MarkerGeometry(separation=0.04)
+    geometry = MarkerGeometry.of(marker)
     tracker = Tracker(model, geometry)
     clock = MonotonicClock()
     link = LinkLog(clock)

@@ -1,10 +1,15 @@
-"""`labtool estimate SESSION [--method NAME] [--json]`: the parameters, their uncertainty and validation.
+"""`labtool estimate SESSION... [--method NAME] [--json] [--out FILE]`: the parameters, their uncertainty
+and validation.
 
 stdout: the results tables (labtool/export/tables.py, the same the app shows), or
 with --json the object of docs/cli.md, which is also written to the session's
 results.json; stderr: progress and warnings. Exit 5
 with the identifiability sentence when the data cannot identify the
 parameters (with --json the object is still printed, "ok": false).
+
+Several sessions of one robot are pooled into one estimate
+(labtool/estimation/pooling.py); nothing is then written into them, and --out FILE
+saves the object.
 """
 
 from __future__ import annotations
@@ -30,11 +35,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         "support (or one, with --method), with covariance, the Cramér-Rao bound of the session and the "
         "validation error of each. Lengths in metres in JSON, millimetres in the table.",
     )
-    p.add_argument("session", type=Path, help="session folder")
+    p.add_argument(
+        "session", type=Path, nargs="+", help="session folder; several of one robot are pooled into one"
+    )
     p.add_argument(
         "--method", help="only this method (ml, paper, four_param, rls, velocity, endpoints, umbmark)"
     )
     p.add_argument("--json", action="store_true", help="print the results object (docs/cli.md) on stdout")
+    p.add_argument("--out", type=Path, metavar="FILE", help="also write the results object to FILE")
     p.add_argument(
         "--time-offset",
         choices=tuple(TIME_OFFSET),
@@ -45,43 +53,54 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from labtool.estimation import estimate_session
+    from labtool.estimation.pooling import estimate_sessions
     from labtool.session.reader import load
 
     started = time.perf_counter()
-    data = load(args.session)
+    folders = list(dict.fromkeys(args.session))
+    datas = [load(folder) for folder in folders]
     methods = [args.method] if args.method else None
-    results = estimate_session(data, methods, time_offset=TIME_OFFSET[args.time_offset])
+    results = estimate_sessions(datas, methods, time_offset=TIME_OFFSET[args.time_offset])
     if args.method:
         results = results.restricted(args.method)
-    print(f"estimated in {time.perf_counter() - started:.2f} s", file=sys.stderr)
-    return publish(results, args.session, as_json=args.json, truth=data.truth)
+    what = f"{len(datas)} sessions pooled" if len(datas) > 1 else "estimated"
+    print(f"{what} in {time.perf_counter() - started:.2f} s", file=sys.stderr)
+    truths = {d.truth for d in datas}
+    truth = truths.pop() if len(truths) == 1 else None
+    folder = folders[0] if len(datas) == 1 else None
+    return publish(results, folder, as_json=args.json, truth=truth, out=args.out)
 
 
 def publish(
     results: Any,
-    folder: Path,
+    folder: Path | None,
     *,
     as_json: bool,
     extra: dict[str, Any] | None = None,
     truth: Params | None = None,
+    out: Path | None = None,
 ) -> int:
-    """Write results.json, print the tables (or the JSON object), exit 5 when not identifiable.
+    """Write results.json (into `folder`; none for a pooled estimate) and `out`, print the tables (or
+    the JSON object), exit 5 when not identifiable.
 
     Shared by `estimate`, `replay` and `run`, so that all three print and save the same thing;
     the tables are labtool/export/tables.py's, the app's own. `truth` (a simulated session's)
     adds its row.
     """
     from labtool.export.tables import render_text
+    from labtool.files.writing import write_atomic
     from labtool.session.writer import write_results
 
     obj = results.to_json()
     if extra:
         obj.update(extra)
-    try:
-        write_results(folder, obj)
-    except SessionWriteError as exc:
-        print(f"labtool: results.json not written ({exc})", file=sys.stderr)
+    if folder is not None:
+        try:
+            write_results(folder, obj)
+        except SessionWriteError as exc:
+            print(f"labtool: results.json not written ({exc})", file=sys.stderr)
+    if out is not None:
+        write_atomic(out, json.dumps(obj, indent=2) + "\n")
     if as_json:
         print(json.dumps(obj, indent=2))
     elif results.ok:

@@ -1,8 +1,11 @@
-"""The path options of `labtool run`, `labtool plan` and `labtool simulate`, declared once.
+"""The path and robot options of `labtool run`, `labtool plan` and `labtool simulate`, declared once.
 
-The options, their help and defaults come from `labtool.planning.choice`
+The path options, their help and defaults come from `labtool.planning.choice`
 (`PathPlan`, `PATH_NUMBERS`), the same description the app's Path form is
-built from, so the same words give the same path in every front end.
+built from, so the same words give the same path in every front end. The robot
+options are `--profile NAME|FILE` (docs/profiles.md) and `--marker
+SEP,FORWARD,LEFT[,YAW_DEG]` (the marker as mounted; `run` and `replay --retrack`
+tell the tracker, `simulate` moves the true one).
 """
 
 from __future__ import annotations
@@ -10,6 +13,9 @@ from __future__ import annotations
 import argparse
 from dataclasses import fields
 
+from labtool.errors import BadInput
+from labtool.kinematics.marker import MarkerMount
+from labtool.kinematics.profiles import RobotProfile, load_profile, shipped_profiles
 from labtool.planning.choice import DIRECTION_WORDS, PATH_NUMBERS, PathPlan
 from labtool.planning.paths import PATH_KINDS, SQUARE_DIRECTIONS
 
@@ -78,3 +84,31 @@ def path_plan_from(args: argparse.Namespace, kind: str | None = None) -> PathPla
     plan = PathPlan(**given)
     plan.check()
     return plan
+
+
+def add_profile_option(parser: argparse.ArgumentParser) -> None:
+    """--profile NAME|FILE: a shipped robot profile or a user's TOML (docs/profiles.md)."""
+    parser.add_argument(
+        "--profile",
+        default="khepera2",
+        metavar="NAME|FILE",
+        help=f"robot profile: {', '.join(shipped_profiles())}, or a .toml file (docs/profiles.md; "
+        "default khepera2)",
+    )
+
+
+def add_marker_option(parser: argparse.ArgumentParser, help_text: str) -> None:
+    parser.add_argument("--marker", type=marker_option, metavar="SEP,FORWARD,LEFT[,YAW_DEG]", help=help_text)
+
+
+def marker_option(text: str) -> MarkerMount:
+    """`--marker`'s value: the LED separation, the LED midpoint's offset from the axle midpoint
+    (forward, left; metres) and the marker's yaw (degrees)."""
+    try:
+        return MarkerMount.parse(text)
+    except BadInput as exc:
+        raise BadInput(f"--marker: {exc}") from None
+
+
+def profile_from(args: argparse.Namespace) -> RobotProfile:
+    return load_profile(getattr(args, "profile", None) or "khepera2")

@@ -19,9 +19,8 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from labtool.commands.path_options import add_path_options, path_plan_from
+from labtool.commands.path_options import add_path_options, add_profile_option, path_plan_from, profile_from
 from labtool.errors import BadInput, CheckFailed
-from labtool.kinematics.profiles import load_profile
 from labtool.planning.arena import Arena
 from labtool.planning.bound import DEFAULT_SIGMA_THETA, DEFAULT_SIGMA_XY, planned_bound
 from labtool.planning.paths import PATH_KINDS, PathRejected, check_path
@@ -34,6 +33,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         description=__doc__.splitlines()[0].split(": ", 1)[1],
     )
     add_path_options(p, validation=False, every_kind=True)
+    add_profile_option(p)
     p.add_argument("--calibration", type=Path, help="camera.json whose floor view is the arena")
     p.add_argument("--start", default="0,0,0", metavar="X,Y,THETA", help="start pose (m, m, rad)")
     p.add_argument(
@@ -71,7 +71,7 @@ def _floats(text: str, n: int, what: str) -> list[float]:
 
 
 def run(args: argparse.Namespace) -> int:
-    profile = load_profile("khepera2")
+    profile = profile_from(args)
     arena, arena_source = _arena(args.calibration)
     x0, y0, th0 = _floats(args.start, 3, "--start")
     sigma_xy, sigma_deg = _floats(args.noise, 2, "--noise")
@@ -106,10 +106,14 @@ def run(args: argparse.Namespace) -> int:
         )
         rows.append(row)
     if args.json:
-        print(json.dumps({"arena": arena_source, "noise": [sigma_xy, sigma_deg], "paths": rows}, indent=2))
+        obj = {"profile": profile.model, "arena": arena_source, "noise": [sigma_xy, sigma_deg], "paths": rows}
+        print(json.dumps(obj, indent=2))
     else:
         w, h = arena.size
-        print(f"arena: {arena_source}, {w:.2f} x {h:.2f} m; noise {sigma_xy * 1000:g} mm, {sigma_deg:g} deg")
+        print(
+            f"arena: {arena_source}, {w:.2f} x {h:.2f} m; noise {sigma_xy * 1000:g} mm, {sigma_deg:g} deg; "
+            f"robot: {profile.name}"
+        )
         crlb_head = "CRLB r_right / r_left / b  um"
         print(f"{'path':<14} {'s':>6} {'m':>6} {'closes mm':>9}  {crlb_head:>30}  condition")
         for r in rows:

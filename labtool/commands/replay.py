@@ -14,6 +14,7 @@ import sys
 import time
 from pathlib import Path
 
+from labtool.commands.path_options import add_marker_option
 from labtool.errors import BadInput
 
 
@@ -27,6 +28,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("session", type=Path, help="session folder")
     p.add_argument("--retrack", action="store_true", help="re-derive the poses through a calibration")
     p.add_argument("--calibration", type=Path, help="camera.json to re-track with (default: the session's)")
+    add_marker_option(
+        p,
+        "re-track with the marker as mounted (LED separation, offset forward and left of the axle in metres, "
+        "yaw in degrees; default: the one the session recorded)",
+    )
     p.add_argument("--json", action="store_true", help="print the results object (docs/cli.md) on stdout")
     p.set_defaults(func=run)
 
@@ -39,12 +45,14 @@ def run(args: argparse.Namespace) -> int:
 
     if args.calibration is not None and not args.retrack:
         raise BadInput("--calibration is for re-tracking: add --retrack")
+    if args.marker is not None and not args.retrack:
+        raise BadInput("--marker is for re-tracking (the poses are re-derived with it): add --retrack")
     started = time.perf_counter()
     data = load(args.session)
     extra = {"replay": {"retracked": False}}
     if args.retrack:
         camera, source = load_calibration(data, args.calibration)
-        data, note = retrack(data, camera)
+        data, note = retrack(data, camera, args.marker)
         extra["replay"] = {"retracked": True, "calibration": source, **note}
         print(
             f"labtool: re-tracked from {note['source']} through {source}: "

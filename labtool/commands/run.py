@@ -15,10 +15,15 @@ from typing import Any
 from labtool.capture.engine import DRIVE_MODES, RunOptions
 from labtool.capture.rig import RigSpec
 from labtool.capture.run import LabRun, RunRequest
-from labtool.commands.path_options import add_path_options, path_plan_from
+from labtool.commands.path_options import (
+    add_marker_option,
+    add_path_options,
+    add_profile_option,
+    path_plan_from,
+    profile_from,
+)
 from labtool.errors import BadInput, Interrupted, LabtoolError, Terminated
 from labtool.kinematics.params import Params
-from labtool.kinematics.profiles import load_profile
 from labtool.session.events import Finished, Notice, PhaseStarted, Progress
 
 
@@ -32,6 +37,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--robot", default="mock", help="serial device, pyserial URL, or 'mock' (the default)")
     p.add_argument("--camera", default="sim", help="V4L2 index or path, video file, image folder, or 'sim'")
     p.add_argument("--calibration", type=Path, help="camera.json of a real camera")
+    add_profile_option(p)
+    add_marker_option(
+        p,
+        "the marker as mounted on the robot: LED separation, the LED midpoint's offset from the wheel-axle "
+        "midpoint forward and left (metres), its yaw (degrees); the tracker uses it (default: the profile's)",
+    )
     add_path_options(p)
     p.add_argument("--out", type=Path, help="session folder to create (default sessions/<id>)")
     mode = p.add_mutually_exclusive_group()
@@ -186,7 +197,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace, guard: SignalGuard) -> int:
-    profile = load_profile("khepera2")
+    profile = profile_from(args)
     if args.realtime and args.robot != "mock":
         raise BadInput(
             "--realtime and --fast choose how the simulated robot runs: use them with --robot mock"
@@ -205,6 +216,7 @@ def _run(args: argparse.Namespace, guard: SignalGuard) -> int:
             fault_rate=args.fault_rate,
             baud=args.baud,
             calibration=args.calibration,
+            marker=args.marker,
             image_size=_image_size(args.image_size),
         ),
         options=RunOptions(drive=args.drive, horizon=args.horizon, marker_timeout=args.marker_timeout),

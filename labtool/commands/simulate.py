@@ -8,27 +8,40 @@ import sys
 import time
 from pathlib import Path
 
-from labtool.commands.path_options import add_path_options, path_plan_from
+from labtool.commands.path_options import (
+    add_marker_option,
+    add_path_options,
+    add_profile_option,
+    path_plan_from,
+    profile_from,
+)
 from labtool.errors import BadInput
 from labtool.kinematics.params import Params
-from labtool.simulation.sessions import DEFAULT_TRUE, SimulationConfig, simulate_session
+from labtool.simulation.core import default_truth
+from labtool.simulation.sessions import SimulationConfig, simulate_session
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "simulate",
         help="write a complete simulated session (no real-time loop; seconds to run)",
-        description="Simulate a Khepera II driven along a path, observed by an overhead camera, "
-        "and save the session. The true parameters are stored in the manifest.",
+        description="Simulate a robot (a Khepera II, or any --profile) driven along a path, observed by "
+        "an overhead camera, and save the session. The true parameters are stored in the manifest.",
     )
     p.add_argument("--out", required=True, type=Path, help="session folder to create")
     add_path_options(p)
+    add_profile_option(p)
+    add_marker_option(
+        p,
+        "where the marker really sits on the simulated robot (metres, degrees); the simulated tracker is "
+        "told the profile's, so the poses are off the axle by the difference (default: the profile's)",
+    )
     p.add_argument(
         "--true",
         type=Params.parse,
-        default=DEFAULT_TRUE,
         metavar="R_RIGHT,R_LEFT,WHEELBASE",
-        help="true parameters in metres (default 0.00795,0.00803,0.0542)",
+        help="true parameters in metres (default: the profile's nominal -0.6 %%, +0.4 %%, +2.3 %%; for the "
+        "Khepera II 0.00795,0.00803,0.0542)",
     )
     p.add_argument(
         "--noise",
@@ -56,9 +69,12 @@ def _noise(text: str) -> tuple[float, float]:
 
 def run(args: argparse.Namespace) -> int:
     sigma_xy, sigma_theta = (0.0, 0.0) if args.noise_free else _noise(args.noise)
+    profile = profile_from(args)  # a profile that cannot be read: one sentence before anything is simulated
     config = SimulationConfig.from_plan(
         path_plan_from(args),
-        true=args.true,
+        profile=args.profile,
+        marker=args.marker,
+        true=args.true or default_truth(profile),
         sigma_xy=sigma_xy,
         sigma_theta=sigma_theta,
         slip=args.slip,

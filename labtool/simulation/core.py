@@ -40,6 +40,14 @@ from labtool.session.format import ENCODERS
 from labtool.session.writer import Writer
 
 DEFAULT_TRUE = Params(0.00795, 0.00803, 0.0542)  # the truth used in docs/background/estimation.md
+KHEPERA_NOMINAL = Params(0.008, 0.008, 0.053)
+
+
+def default_truth(profile: RobotProfile) -> Params:
+    """A robot as built, for any profile: its nominal values off by DEFAULT_TRUE's fractions of the
+    Khepera II's (-0.6 %, +0.4 %, +2.3 %), so that every profile's simulation has something to find."""
+    scale = DEFAULT_TRUE.as_array() / KHEPERA_NOMINAL.as_array()
+    return Params.from_array(profile.nominal.as_array() * scale)
 
 
 @dataclass

@@ -20,6 +20,7 @@ import numpy as np
 
 from drivers.camera import VideoFileSource
 from labtool.errors import BadInput, CameraFailure, device_errors
+from labtool.kinematics.marker import MarkerMount
 from labtool.session.data import PoseData, SessionData
 from labtool.session.format import CAMERA, FRAMES
 from labtool.vision.camera_model import CameraModel
@@ -55,9 +56,18 @@ def load_calibration(data: SessionData, calibration: Path | None) -> tuple[Camer
     return CameraModel.from_dict(data.camera, source=str(data.folder / CAMERA)), str(data.folder / CAMERA)
 
 
-def retrack(data: SessionData, camera: CameraModel) -> tuple[SessionData, dict[str, Any]]:
-    """The session with its poses re-derived through `camera`, and a note of what was done."""
+def retrack(
+    data: SessionData, camera: CameraModel, marker: MarkerMount | None = None
+) -> tuple[SessionData, dict[str, Any]]:
+    """The session with its poses re-derived through `camera` -- and `marker`, when given, instead of
+    the marker it recorded -- and a note of what was done. The session in memory then records the
+    marker its new poses assume (camera.marker), which is what the estimation reads."""
     geometry = marker_geometry(data, camera)
+    if marker is not None:
+        recorded = geometry
+        geometry = replace(
+            MarkerGeometry.of(marker, geometry.height), front=recorded.front, back=recorded.back
+        )
     poses = data.poses
     if poses.pixels is not None and np.isfinite(poses.pixels).any():
         px = poses.pixels
@@ -69,8 +79,13 @@ def retrack(data: SessionData, camera: CameraModel) -> tuple[SessionData, dict[s
         new = _retrack_video(data, camera, geometry)
         source = "video"
     ok_before, ok_after = int(poses.is_ok.sum()), int(new.is_ok.sum())
-    note = {"source": source, "poses_ok_before": ok_before, "poses_ok_after": ok_after}
-    return replace(data, poses=new, camera=camera.to_dict()), note
+    note: dict[str, Any] = {"source": source, "poses_ok_before": ok_before, "poses_ok_after": ok_after}
+    manifest = data.manifest
+    if marker is not None:
+        note["marker"] = marker.as_dict()
+        info = {**((manifest.get("camera") or {}).get("marker") or {}), **marker.record()}
+        manifest = {**manifest, "camera": {**(manifest.get("camera") or {}), "marker": info}}
+    return replace(data, poses=new, camera=camera.to_dict(), manifest=manifest), note
 
 
 def _retrack_video(data: SessionData, camera: CameraModel, geometry: MarkerGeometry) -> PoseData:

@@ -24,6 +24,7 @@ import cv2
 import numpy as np
 
 from labtool.errors import BadInput
+from labtool.kinematics.marker import MarkerMount
 from labtool.vision.camera_model import CameraModel
 
 STATUSES = ("ok", "missing", "rejected")
@@ -76,6 +77,22 @@ class MarkerGeometry:
     separation_tolerance: float = 0.006
     front: LedColour = RED
     back: LedColour = GREEN
+
+    @classmethod
+    def of(cls, mount: MarkerMount, height: float | None = None) -> MarkerGeometry:
+        """The tracker's view of a marker mounted as measured on the robot (a profile's, `--marker`)."""
+        return cls(
+            separation=mount.separation,
+            height=height,
+            axle_offset=mount.axle_offset,
+            heading_offset=mount.heading_offset,
+        )
+
+    @property
+    def mount(self) -> MarkerMount:
+        """The mount as measured on the robot (the inverse of `of`)."""
+        ax, ay = self.axle_offset
+        return MarkerMount(self.separation, -ax, -ay, -self.heading_offset)
 
 
 @dataclass(frozen=True)
