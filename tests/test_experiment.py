@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from full_disk import InjectedDisk, can_mount_tmpfs, mount_and_run, run_until_full
 
 from labtool.capture.engine import RunOptions
 from labtool.capture.rig import RigSpec
@@ -29,6 +30,7 @@ from labtool.planning.choice import PhasePlan, phase_plans
 from labtool.planning.paths import make_path
 from labtool.session.events import Progress
 from labtool.session.reader import load
+from labtool.session.writer import RESERVE_FILE
 
 PROFILE = load_profile("khepera2")
 SMALL = (640, 480)
@@ -278,27 +280,32 @@ def test_an_exception_in_a_subscriber_at_the_stop_still_finalises_the_session(tm
     _assert_stopped(lab, data)
 
 
-def test_a_full_disk_aborts_the_run_and_stops_the_robot(tmp_path):
-    if not Path("/dev/full").exists():
-        pytest.skip("no /dev/full on this system")
-    lab = LabRun(_request(tmp_path, _circle()))
+def test_a_full_disk_aborts_the_run_and_keeps_its_ending(tmp_path):
+    """The disk fills a fifth into a run: the robot is stopped, and the folder still ends `aborted` with
+    its reason, the final 0,0 and robot_stop, in the space the writer set aside when it started.
 
-    def fill_disk():
-        stream = lab.recorder.writer._streams["poses.csv"]
-        stream.fh.flush()
-        stream.fh.close()
-        stream.fh = open("/dev/full", "a", encoding="utf-8")  # noqa: SIM115 - every write fails from now
-
-    lab.subscribe(_after(0.2, fill_disk))
-    outcome = lab.run()
-    assert outcome.status == "aborted" and outcome.exit_code == 2
-    assert "free disk space" in outcome.reason
-    data = load(lab.folder)
-    assert data.status == "aborted" and data.manifest["reason"] == outcome.reason
-    sim = lab.rig.sim
-    assert sim.robot.received()[-1] == "D,0,0"
-    lab.rig.clock.sleep(1.0)
-    assert sim.robot.truth().wheel_speeds == pytest.approx((0.0, 0.0), abs=1e-6)
+    On a real size-limited tmpfs where this machine lets the test mount one (root, or unprivileged user
+    namespaces); elsewhere, as on most CI runners, on a disk injected under the writer's os.write.
+    """
+    if can_mount_tmpfs():
+        result = mount_and_run(tmp_path)
+    else:
+        with InjectedDisk(tmp_path) as disk:
+            result = run_until_full(tmp_path, disk.fill)
+    assert result["status"] == "aborted" and result["exit_code"] == 2, result
+    assert "No space left on device" in result["reason"] and "free disk space" in result["reason"]
+    assert result["last_command"] == "D,0,0" and result["wheel_speeds"] == pytest.approx([0, 0], abs=1e-6)
+    folder = tmp_path / "s"
+    data = load(folder)
+    assert data.status == "aborted" and data.manifest["reason"] == result["reason"]
+    assert data.warnings == ()  # no line cut short: what was written, was written whole
+    assert (data.commands.left[-1], data.commands.right[-1]) == (0, 0)
+    kinds = [e["kind"] for e in data.events]
+    assert kinds[-2:] == ["robot_stop", "error"] and data.events[-1]["message"] == result["reason"]
+    # Nothing lost: the rows the run sent after the disk filled are there too, up to its stop.
+    assert data.encoders.t[-1] > result["filled_at"]
+    assert data.commands.t[-1] >= data.encoders.t[-1] - 0.2
+    assert not (folder / RESERVE_FILE).exists()
 
 
 def test_a_session_that_never_ran_is_ended_aborted(tmp_path):

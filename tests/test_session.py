@@ -14,12 +14,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from full_disk import InjectedDisk
 
 from labtool.cli import main
 from labtool.errors import SessionError, SessionWriteError
 from labtool.session.listing import list_sessions
 from labtool.session.reader import load, read_manifest
-from labtool.session.writer import Writer
+from labtool.session.writer import RESERVE_FILE, Writer
 
 ROBOT = {
     "model": "khepera2",
@@ -156,8 +157,7 @@ def test_recording_status_while_writer_alive_and_interrupted_after(tmp_path):
     # Simulate a writer that died: release its files and lock without finishing.
     w._stop_flusher.set()
     for stream in w._streams.values():
-        if stream.fh:
-            stream.fh.close()
+        stream.close()
     data = load(tmp_path / "live")
     assert data.status == "interrupted"
     assert data.phase("identification").t1 == pytest.approx(0.4)
@@ -176,25 +176,38 @@ def test_aborted_by_exception_records_the_reason(tmp_path):
     assert data.phase("identification").t1 == pytest.approx(1.0)
 
 
-def test_full_disk_is_a_typed_error_and_keeps_what_was_written(tmp_path):
-    if not Path("/dev/full").exists():
-        pytest.skip("no /dev/full on this system")
-    w = Writer(tmp_path / "full", robot=ROBOT)
-    w.begin_phase("identification", 0.0, {"kind": "circle"})
-    w.encoder(0.0, 0, 0)
-    w.encoder(0.1, 1, 1)
-    w._flush_all()
-    # From now on every pose write lands on a device that is always full.
-    stream = w._streams["poses.csv"]
-    stream.fh.close()
-    stream.fh = open("/dev/full", "a", encoding="utf-8")  # noqa: SIM115
-    with pytest.raises(SessionWriteError, match="free disk space"):
-        for k in range(100000):
-            w.pose(0.01 * k, 0.0, 0.0, 0.0)
+def test_full_disk_is_a_typed_error_and_the_ending_still_reaches_the_disk(tmp_path):
+    with InjectedDisk(tmp_path) as disk:
+        w = Writer(tmp_path / "full", robot=ROBOT)
+        w.begin_phase("identification", 0.0, {"kind": "circle"})
+        w.encoder(0.0, 0, 0)
+        w.encoder(0.1, 1, 1)
+        w.command(0.1, 100, 100)
         w._flush_all()
-    with pytest.raises(SessionWriteError):
-        w.encoder(0.2, 2, 2)  # the writer stays failed: the caller must stop
-    assert len(load(tmp_path / "full").encoders) == 2
+        disk.fill()  # from now on not a byte more fits
+        with pytest.raises(SessionWriteError, match="No space left on device; free disk space"):
+            for k in range(100000):
+                w.pose(0.2 + 0.01 * k, 0.0, 0.0, 0.0)
+        with pytest.raises(SessionWriteError):
+            w.encoder(0.3, 2, 2)  # the writer stays failed: the caller must stop ...
+        with pytest.raises(SessionWriteError):
+            w.command(0.3, 0, 0)  # ... and the rows of its stop are kept for the ending
+        with pytest.raises(SessionWriteError):
+            w.event(0.3, "robot_stop")
+        w.finish("aborted", reason="the disk is full")
+    data = load(tmp_path / "full")
+    assert data.status == "aborted" and data.manifest["reason"] == "the disk is full"
+    assert list(data.encoders.left) == [0, 1, 2]
+    assert (data.commands.t[-1], data.commands.left[-1]) == (0.3, 0)
+    assert data.events[-1]["kind"] == "robot_stop"
+    assert data.warnings == ()
+    assert not (tmp_path / "full" / RESERVE_FILE).exists()
+
+
+def test_a_session_cannot_start_without_room_for_its_ending(tmp_path):
+    with InjectedDisk(tmp_path, capacity=1000), pytest.raises(SessionWriteError, match="free some disk"):
+        Writer(tmp_path / "s", robot=ROBOT)
+    assert not (tmp_path / "s").exists()
 
 
 KILL_SCRIPT = textwrap.dedent(

@@ -9,10 +9,11 @@ folder must hold its data, not point at someone else's.
 from __future__ import annotations
 
 import fcntl
+import json
 import os
 import stat
 from pathlib import Path
-from typing import BinaryIO
+from typing import Any, BinaryIO
 
 from labtool.errors import BadInput
 
@@ -101,3 +102,58 @@ def read_text(path: Path | str, *, limit: int, what: str = "file", inside: Path 
         line = data[: exc.start].count(b"\n") + 1
         raise BadInput(f"{path}: line {line}: not UTF-8 text; is this really a {what}?") from None
     return text.removeprefix("\ufeff")
+
+
+# --------------------------------------------------------------------------- JSON
+
+# Deeper than any file labtool reads (a manifest is 4 levels deep, results.json 5): a deeper one
+# is not ours, and would exhaust the recursion of whoever walks it next (json.dumps, a printer).
+MAX_JSON_DEPTH = 64
+
+
+def json_depth(value: object) -> int:
+    """How deeply lists and objects nest in `value` (a scalar is 0), without recursing."""
+    deepest = 0
+    stack: list[tuple[object, int]] = [(value, 0)]
+    while stack:
+        item, depth = stack.pop()
+        if isinstance(item, dict):
+            item = list(item.values())
+        if isinstance(item, list):
+            depth += 1
+            deepest = max(deepest, depth)
+            stack.extend((v, depth) for v in item if isinstance(v, dict | list))
+    return deepest
+
+
+def parse_json(text: str, where: str, *, max_depth: int = MAX_JSON_DEPTH) -> Any:
+    """JSON text from someone else's file; `where` ("path" or "path: line 3") starts every message.
+
+    NaN and Infinity are refused (they are not JSON, and no labtool file holds them), and so is
+    nesting deeper than `max_depth`, which no labtool file has.
+    """
+
+    def refuse_constant(name: str) -> Any:
+        raise ValueError(f"{name} is not a JSON number")
+
+    try:
+        value = json.loads(text, parse_constant=refuse_constant)
+    except json.JSONDecodeError as exc:
+        line = f"line {exc.lineno}: " if ": line " not in where else ""
+        raise BadInput(f"{where}: {line}not valid JSON ({exc.msg})") from None
+    except RecursionError:
+        raise BadInput(
+            f"{where}: lists or objects nested too deeply (more than {max_depth} levels)"
+        ) from None
+    except ValueError as exc:  # refuse_constant, or an integer of thousands of digits
+        raise BadInput(f"{where}: not valid JSON ({exc})") from None
+    if json_depth(value) > max_depth:
+        raise BadInput(f"{where}: lists or objects nested too deeply (more than {max_depth} levels)")
+    return value
+
+
+def read_json(
+    path: Path | str, *, limit: int, what: str = "JSON file", inside: Path | str | None = None
+) -> Any:
+    """A JSON file read with `read_text`'s guarantees and parsed with `parse_json`'s."""
+    return parse_json(read_text(path, limit=limit, what=what, inside=inside), str(path))

@@ -10,6 +10,7 @@ and, given `inside`, a path that resolves outside that folder is refused.
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import stat
 from pathlib import Path
@@ -37,6 +38,14 @@ def check_target(path: Path, *, inside: Path | None = None) -> None:
         raise BadInput(f"refusing to write {path}: it exists and is not a regular file")
 
 
+def write_all(fd: int, data: bytes | bytearray | memoryview) -> None:
+    """os.write until every byte is written; an OSError (ENOSPC) leaves the rest unwritten."""
+    view = memoryview(data)
+    while view:
+        n = os.write(fd, view)
+        view = view[n:]
+
+
 def write_atomic(path: Path | str, data: str | bytes, *, inside: Path | str | None = None) -> Path:
     """Replace `path` with `data` (str is written as UTF-8): temporary file, fsync, rename."""
     path = Path(path)
@@ -55,10 +64,11 @@ def write_atomic(path: Path | str, data: str | bytes, *, inside: Path | str | No
             f"could not write {path}: {exc.strerror or exc}; check the folder and its permissions"
         ) from None
     try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(raw)
-            fh.flush()
-            os.fsync(fh.fileno())
+        try:
+            write_all(fd, raw)
+            os.fsync(fd)
+        finally:
+            os.close(fd)
         os.replace(tmp, path)
     except OSError as exc:
         with contextlib.suppress(OSError):
@@ -68,3 +78,62 @@ def write_atomic(path: Path | str, data: str | bytes, *, inside: Path | str | No
             "(nothing else was changed)"
         ) from None
     return path
+
+
+def make_folder(path: Path | str, *, inside: Path | str | None = None) -> Path:
+    """`path` as a folder of its own to write into: made if missing, refused if it is a link or a file.
+
+    An export folder planted as a link to ~/somewhere would otherwise receive the export; a folder
+    that exists already (an earlier export) is written into again.
+    """
+    path = Path(path)
+    if inside is not None and not within(path.parent, Path(inside)):
+        raise BadInput(f"refusing to write into {path}: it lies outside {inside}")
+    try:
+        os.mkdir(path, 0o755)
+    except FileExistsError:
+        pass
+    except OSError as exc:
+        raise WriteFailed(f"could not create the folder {path}: {exc.strerror or exc}") from None
+    info = os.lstat(path)
+    if stat.S_ISLNK(info.st_mode):
+        raise BadInput(
+            f"refusing to write into {path}: it is a symbolic link (to {os.readlink(path)}); remove the "
+            "link or write elsewhere with --out"
+        )
+    if not stat.S_ISDIR(info.st_mode):
+        raise BadInput(f"refusing to write into {path}: it exists and is not a folder")
+    return path
+
+
+def create_new(path: Path | str, *, append: bool = True) -> int:
+    """A descriptor on a file that did not exist (O_EXCL, O_NOFOLLOW): a planted file or link is refused.
+
+    For the files a session writer streams into its new folder; raises `OSError` as os.open does,
+    `FileExistsError` when anything is in the way.
+    """
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW | os.O_CLOEXEC
+    return os.open(path, flags | (os.O_APPEND if append else 0), 0o644)
+
+
+def reserve_space(path: Path | str, size: int) -> None:
+    """A new file of `size` bytes allocated on the disk, to be deleted when the space is needed.
+
+    posix_fallocate where the file system has it (the blocks are then really taken), else zeros
+    written out. Raises `OSError` (ENOSPC) when the disk cannot hold it.
+    """
+    fd = create_new(path, append=False)
+    try:
+        try:
+            os.posix_fallocate(fd, 0, size)
+        except OSError as exc:
+            if exc.errno not in (errno.EOPNOTSUPP, errno.ENOSYS, errno.EINVAL):
+                raise
+            write_all(fd, bytes(size))
+        os.fsync(fd)
+    except BaseException:
+        os.close(fd)
+        with contextlib.suppress(OSError):
+            os.unlink(path)
+        raise
+    os.close(fd)

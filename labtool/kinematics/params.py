@@ -60,13 +60,23 @@ class Params:
         return cls(r_right, r_left, wheelbase)
 
     @classmethod
-    def from_dict(cls, data: dict, *, where: str = "parameters") -> Params:
-        try:
-            return cls(*(float(data[name]) for name in PARAM_NAMES))
-        except (KeyError, TypeError, ValueError) as exc:
-            raise BadInput(
-                f"{where}: expected numbers r_right, r_left, wheelbase in metres ({exc})"
-            ) from None
+    def from_dict(cls, data: object, *, where: str = "parameters") -> Params:
+        """From JSON or TOML numbers; a string ("0.008") or a bool is refused, not converted."""
+        if not isinstance(data, dict):
+            raise BadInput(f"{where}: expected an object with r_right, r_left, wheelbase in metres")
+        values = []
+        for name in PARAM_NAMES:
+            value = data.get(name)
+            try:
+                if isinstance(value, bool) or not isinstance(value, int | float):
+                    raise TypeError
+                values.append(float(value))
+            except (TypeError, OverflowError):
+                shown = "missing" if name not in data else f"{value!r}"[:40]
+                raise BadInput(
+                    f"{where}: {name} is {shown}; expected numbers r_right, r_left, wheelbase in metres"
+                ) from None
+        return cls(*values)
 
     @classmethod
     def parse(cls, text: str) -> Params:

@@ -126,7 +126,7 @@ class SessionData:
     manifest: dict[str, Any]
     id: str
     status: str
-    ticks_per_rev: int
+    ticks_per_rev: float  # encoder counts per wheel revolution; a real number (a gearbox of 43.7:1)
     nominal: Params
     phases: tuple[Phase, ...]
     encoders: EncoderData

@@ -10,13 +10,14 @@ import re
 from datetime import UTC, datetime
 
 from labtool.errors import SessionError
+from labtool.files.reading import MiB
 
 FORMAT = "labtool-session"
 VERSION = 1
 STATUSES = ("recording", "complete", "aborted", "interrupted")
 POSE_STATUSES = ("ok", "missing", "rejected")
 PIXEL_COLUMNS = ("u_front", "v_front", "u_back", "v_back")
-_ID_RE = re.compile(r"^[A-Za-z0-9._-]+$")
+_ID_RE = re.compile(r"[A-Za-z0-9._-]+")
 
 MANIFEST = "session.json"
 ENCODERS = "encoders.csv"
@@ -27,6 +28,20 @@ CAMERA = "camera.json"
 FRAMES = "frames.csv"
 RESULTS = "results.json"
 
+# The most a reader takes of each file (docs/session-format.md, "Limits"): a day of recording
+# fits with room to spare (encoders at 100 Hz, about 300 MB a day; poses with pixels at 50 Hz,
+# about 400 MB), and a link to /dev/zero or a file of another kind is refused at once.
+LIMITS = {
+    MANIFEST: 16 * MiB,
+    ENCODERS: 1024 * MiB,
+    POSES: 1024 * MiB,
+    COMMANDS: 1024 * MiB,
+    FRAMES: 1024 * MiB,
+    EVENTS: 256 * MiB,
+    CAMERA: 1 * MiB,
+    RESULTS: 64 * MiB,
+}
+
 
 # --------------------------------------------------------------------------- ids and small helpers
 
@@ -35,7 +50,7 @@ def check_session_id(session_id: object, where: str = MANIFEST) -> str:
     """An id is a folder name: letters, digits, '-', '_', '.', and never a path."""
     if (
         not isinstance(session_id, str)
-        or not _ID_RE.match(session_id)
+        or not _ID_RE.fullmatch(session_id)
         or ".." in session_id
         or session_id.startswith(".")
     ):

@@ -2,27 +2,29 @@
 
 Reading is tolerant of exactly one thing, a last line cut short by a crash
 (it is dropped, with a warning), and strict about everything else: each
-problem is a `SessionError` naming the file and line and saying what is wrong.
-A session that says `recording` while no writer holds its lock reads as
-`interrupted`, without touching the folder: a read never modifies what the
-user wrote. The reader relies only on the format, so it loads folders written
-by other tools.
+problem is a `SessionError` naming the file and line (or key) and saying what
+is wrong. Every file is read through `labtool.files.reading` (a regular file
+inside the folder, not a link, within its size in `format.LIMITS`), so a
+folder from someone else can neither block a read nor fill memory. A session
+that says `recording` while no writer holds its lock reads as `interrupted`,
+without touching the folder: a read never modifies what the user wrote. The
+reader relies only on the format, so it loads folders written by other tools.
 """
 
 from __future__ import annotations
 
-import csv
 import fcntl
-import json
 import math
-from collections.abc import Iterable
+import os
+import stat
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from labtool.errors import SessionError
-from labtool.kinematics.params import Params
+from labtool.errors import BadInput, SessionError
+from labtool.files.reading import parse_json, read_json, read_text
+from labtool.kinematics.params import PARAM_NAMES, Params
 from labtool.session.data import CommandData, EncoderData, Phase, PoseData, SessionData
 from labtool.session.format import (
     CAMERA,
@@ -31,6 +33,7 @@ from labtool.session.format import (
     EVENTS,
     FORMAT,
     FRAMES,
+    LIMITS,
     MANIFEST,
     PIXEL_COLUMNS,
     POSE_STATUSES,
@@ -39,6 +42,21 @@ from labtool.session.format import (
     VERSION,
     check_session_id,
 )
+from labtool.session.table import Column, Table, read_table
+
+MAX_TICKS_PER_REV = 1e9
+# Optional manifest keys labtool uses, and the JSON type each must have when present.
+_OPTIONAL_KEYS: dict[str, type | tuple[type, ...]] = {
+    "created": str,
+    "reason": str,
+    "operator": str,
+    "notes": str,
+    "camera": dict,
+    "simulation": dict,
+    "software": dict,
+    "summary": dict,
+}
+_JSON_TYPES = {str: "a string", dict: "an object", list: "a list"}
 
 # --------------------------------------------------------------------------- reader
 
@@ -49,39 +67,50 @@ def read_manifest(folder: Path | str) -> dict[str, Any]:
     path = folder / MANIFEST
     if not folder.is_dir():
         raise SessionError(f"{folder} is not a session folder (no such directory)")
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
+    if not os.path.lexists(path):
         raise SessionError(
             f"{path}: missing; a session folder needs a session.json manifest (is this a session folder?)"
-        ) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise SessionError(f"{path}: cannot be read ({exc})") from None
-    try:
-        manifest = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise SessionError(f"{path}: line {exc.lineno}: not valid JSON ({exc.msg})") from None
+        )
+    manifest = _session_file(lambda: read_json(path, limit=LIMITS[MANIFEST], what="manifest", inside=folder))
     if not isinstance(manifest, dict):
         raise SessionError(f"{path}: must hold a JSON object")
     _check_manifest(manifest, path)
     return manifest
 
 
-def writer_alive(folder: Path | str) -> bool:
-    """True while a process holds the writer's lock on this folder's encoders.csv."""
+def _session_file(read: Any) -> Any:
+    """A `BadInput` from labtool.files (a FIFO, a link, too large, not JSON) as the `SessionError` it is."""
     try:
-        fh = open(Path(folder) / ENCODERS, "rb")  # noqa: SIM115 - the lock needs the raw descriptor
+        return read()
+    except SessionError:
+        raise
+    except BadInput as exc:
+        raise SessionError(str(exc)) from None
+
+
+def writer_alive(folder: Path | str) -> bool:
+    """True while a process holds the writer's lock on this folder's encoders.csv.
+
+    Opened without blocking and without following a link: a FIFO or a link named encoders.csv
+    holds no writer's lock (and the read that follows refuses it with its reason).
+    """
+    try:
+        fd = os.open(Path(folder) / ENCODERS, os.O_RDONLY | os.O_NONBLOCK | os.O_NOFOLLOW | os.O_CLOEXEC)
     except OSError:
         return False
-    with fh:
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            return False
         try:
-            fcntl.flock(fh.fileno(), fcntl.LOCK_SH | fcntl.LOCK_NB)
+            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
         except BlockingIOError:
             return True
         except OSError:
             return False
-        fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+        fcntl.flock(fd, fcntl.LOCK_UN)
         return False
+    finally:
+        os.close(fd)
 
 
 def effective_status(folder: Path | str, manifest: dict[str, Any]) -> str:
@@ -103,28 +132,28 @@ def load(folder: Path | str) -> SessionData:
             "its data up to the interruption is used"
         )
 
-    encoders = _read_encoders(folder / ENCODERS, warnings)
-    poses_path = folder / POSES
-    if poses_path.exists():
-        poses = _read_poses(poses_path, warnings)
+    encoders = _read_encoders(folder, warnings)
+    if _present(folder / POSES):
+        poses = _read_poses(folder, warnings)
     else:
         empty = np.empty(0)
         poses = PoseData(empty, empty, empty, empty, np.empty(0, dtype="<U8"))
     commands = None
-    if (folder / COMMANDS).exists():
-        table = _read_csv(folder / COMMANDS, {"t": float, "left": int, "right": int}, warnings)
-        commands = CommandData(table["t"], table["left"], table["right"])
+    if _present(folder / COMMANDS):
+        table = _table(folder, COMMANDS, {"t": float, "left": int, "right": int}, warnings)
+        commands = CommandData(table.columns["t"], table.columns["left"], table.columns["right"])
     frames = None
-    if (folder / FRAMES).exists():
-        table = _read_csv(folder / FRAMES, {"frame": int, "t": float}, warnings, time_column="t")
-        frames = np.column_stack([table["frame"], table["t"]]) if len(table["t"]) else np.empty((0, 2))
-    events = _read_events(folder / EVENTS, warnings) if (folder / EVENTS).exists() else ()
+    if _present(folder / FRAMES):
+        table = _table(folder, FRAMES, {"frame": int, "t": float}, warnings)
+        frames = (
+            np.column_stack([table.columns["frame"], table.columns["t"]]) if len(table) else np.empty((0, 2))
+        )
+    events = _read_events(folder, warnings) if _present(folder / EVENTS) else ()
     camera = None
-    if (folder / CAMERA).exists():
-        try:
-            camera = json.loads((folder / CAMERA).read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise SessionError(f"{folder / CAMERA}: not valid JSON ({exc})") from None
+    if _present(folder / CAMERA):
+        camera = _session_file(
+            lambda: read_json(folder / CAMERA, limit=LIMITS[CAMERA], what="camera file", inside=folder)
+        )
         if not isinstance(camera, dict):
             raise SessionError(f"{folder / CAMERA}: must hold a JSON object")
 
@@ -135,7 +164,7 @@ def load(folder: Path | str) -> SessionData:
         manifest=manifest,
         id=manifest["id"],
         status=status,
-        ticks_per_rev=int(robot["ticks_per_rev"]),
+        ticks_per_rev=robot["ticks_per_rev"],
         nominal=Params.from_dict(robot["nominal"], where=f"{folder / MANIFEST} robot.nominal"),
         phases=phases,
         encoders=encoders,
@@ -148,42 +177,71 @@ def load(folder: Path | str) -> SessionData:
     )
 
 
+def _present(path: Path) -> bool:
+    """Whether anything is there, a dangling link included (the read then refuses it with its reason)."""
+    return os.path.lexists(path)
+
+
+# --------------------------------------------------------------------------- the manifest
+
+
 def _check_manifest(m: dict[str, Any], path: Path) -> None:
     for key in ("format", "version", "id", "status", "robot", "phases"):
         if key not in m:
             raise SessionError(f"{path}: required key '{key}' is missing (see the session format, version 1)")
     if m["format"] != FORMAT:
         raise SessionError(
-            f"{path}: format is {m['format']!r}, expected '{FORMAT}': this is not a labtool session"
+            f"{path}: format is {_show(m['format'])}, expected '{FORMAT}': this is not a labtool session"
         )
-    if m["version"] != VERSION:
+    if not _is_int(m["version"]) or m["version"] != VERSION:
         raise SessionError(
-            f"{path}: format version {m['version']!r} is not supported (this labtool reads version "
+            f"{path}: format version {_show(m['version'])} is not supported (this labtool reads version "
             f"{VERSION}); upgrade labtool"
         )
     check_session_id(m["id"], where=str(path))
-    if m["status"] not in STATUSES:
+    if not isinstance(m["status"], str) or m["status"] not in STATUSES:
         raise SessionError(
-            f"{path}: status {m['status']!r} is unknown; expected one of {', '.join(STATUSES)}"
+            f"{path}: status {_show(m['status'])} is unknown; expected one of {', '.join(STATUSES)}"
         )
+    for key, kind in _OPTIONAL_KEYS.items():
+        if key in m and not isinstance(m[key], kind):
+            raise SessionError(f"{path}: '{key}' must be {_JSON_TYPES[kind]}, not {_json_type(m[key])}")
     _check_robot(m["robot"], path)
     _check_phases(m["phases"], m["status"], path)
+    simulation = m.get("simulation") or {}
+    if "true" in simulation:
+        _check_params(simulation["true"], f"{path}: simulation.true")
+    camera = m.get("camera") or {}
+    if "marker" in camera and not isinstance(camera["marker"], dict):
+        raise SessionError(f"{path}: camera.marker must be an object, not {_json_type(camera['marker'])}")
 
 
 def _check_robot(robot: object, path: Path) -> None:
     if not isinstance(robot, dict):
-        raise SessionError(f"{path}: 'robot' must be an object")
-    ticks = robot.get("ticks_per_rev")
-    if isinstance(ticks, bool) or not isinstance(ticks, int) or ticks <= 0:
+        raise SessionError(f"{path}: 'robot' must be an object, not {_json_type(robot)}")
+    if "ticks_per_rev" not in robot:
+        raise SessionError(f"{path}: robot.ticks_per_rev is missing (encoder counts per wheel revolution)")
+    ticks = robot["ticks_per_rev"]
+    if not _is_number(ticks) or not 0 < ticks <= MAX_TICKS_PER_REV:
         raise SessionError(
-            f"{path}: robot.ticks_per_rev must be a positive integer (pulses per wheel revolution)"
+            f"{path}: robot.ticks_per_rev is {_show(ticks)}; it must be a positive number of encoder "
+            f"counts per wheel revolution, at most {MAX_TICKS_PER_REV:g}"
         )
-    nominal = robot.get("nominal")
-    if not isinstance(nominal, dict):
+    if not isinstance(robot.get("nominal"), dict):
         raise SessionError(f"{path}: robot.nominal is missing; give r_right, r_left and wheelbase in metres")
-    params = Params.from_dict(nominal, where=f"{path} robot.nominal")
-    if not params.is_physical():
-        raise SessionError(f"{path}: robot.nominal values must be positive, finite lengths in metres")
+    _check_params(robot["nominal"], f"{path}: robot.nominal")
+
+
+def _check_params(params: object, where: str) -> None:
+    """r_right, r_left, wheelbase: positive, finite JSON numbers of metres (not strings, not bools)."""
+    if not isinstance(params, dict):
+        raise SessionError(f"{where} must be an object with r_right, r_left and wheelbase in metres")
+    for name in PARAM_NAMES:
+        if name not in params:
+            raise SessionError(f"{where}.{name} is missing; give r_right, r_left and wheelbase in metres")
+        value = params[name]
+        if not _is_number(value) or value <= 0:
+            raise SessionError(f"{where}.{name} is {_show(value)}; it must be a positive number of metres")
 
 
 def _check_phases(phases: object, status: str, path: Path) -> None:
@@ -194,8 +252,8 @@ def _check_phases(phases: object, status: str, path: Path) -> None:
     for i, ph in enumerate(phases):
         where = f"{path}: phases[{i}]"
         if not isinstance(ph, dict) or not isinstance(ph.get("name"), str) or not ph["name"]:
-            raise SessionError(f"{where} needs a 'name'")
-        where = f"{where} ('{ph['name']}')"
+            raise SessionError(f"{where} needs a 'name' (a string)")
+        where = f"{where} ({ph['name']!r})"
         t0 = ph.get("t0")
         if not _is_number(t0):
             raise SessionError(f"{where}: t0 must be a number of session seconds")
@@ -208,12 +266,43 @@ def _check_phases(phases: object, status: str, path: Path) -> None:
         if t0 < previous_t1:
             raise SessionError(f"{where} overlaps the phase before it")
         previous_t1 = ph.get("t1", t0)
-        if "path" in ph and not isinstance(ph["path"], dict):
-            raise SessionError(f"{where}: 'path' must be an object")
+        if "path" in ph:
+            if not isinstance(ph["path"], dict):
+                raise SessionError(f"{where}: 'path' must be an object, not {_json_type(ph['path'])}")
+            if "kind" in ph["path"] and not isinstance(ph["path"]["kind"], str):
+                raise SessionError(
+                    f"{where}: path.kind must be a string, not {_json_type(ph['path']['kind'])}"
+                )
 
 
 def _is_number(value: object) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+    """A finite JSON number: not a bool, and not an integer too large for a float."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return False
+    try:
+        return math.isfinite(value)
+    except OverflowError:  # an int of hundreds of digits
+        return False
+
+
+def _is_int(value: object) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _json_type(value: object) -> str:
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return "true/false"
+    if isinstance(value, int | float):
+        return "a number"
+    return _JSON_TYPES.get(type(value), type(value).__name__)
+
+
+def _show(value: object) -> str:
+    """A value quoted in a message: short, and escaped (repr) so that no control character gets out."""
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
 
 
 def _build_phases(
@@ -228,18 +317,18 @@ def _build_phases(
         else:  # the phase that was being recorded: it ends with the data
             t1 = end_of_data
             if t1 <= t0:
-                warnings.append(f"phase '{raw['name']}' was started but holds no data; it is left out")
+                warnings.append(f"phase {raw['name']!r} was started but holds no data; it is left out")
                 continue
         inside = int(np.count_nonzero((encoders.t >= t0) & (encoders.t <= t1)))
         if inside < 2 and status != "complete":
             # A run stopped (or killed) right after a phase began: the phase is real but empty.
             warnings.append(
-                f"phase '{raw['name']}' holds no data (the run ended as it began); it is left out"
+                f"phase {raw['name']!r} holds no data (the run ended as it began); it is left out"
             )
             continue
         if inside < 2:
             raise SessionError(
-                f"{path}: phase '{raw['name']}' ({t0:g} s to {t1:g} s) lies outside the data in "
+                f"{path}: phase {raw['name']!r} ({t0:g} s to {t1:g} s) lies outside the data in "
                 f"{ENCODERS} ({_span(encoders.t)}); fix the phase times or the data"
             )
         info = {k: v for k, v in raw.items() if k not in ("name", "t0", "t1", "path")}
@@ -253,183 +342,133 @@ def _span(t: np.ndarray) -> str:
     return "no rows" if t.size == 0 else f"{t[0]:g} s to {t[-1]:g} s"
 
 
-def _read_encoders(path: Path, warnings: list[str]) -> EncoderData:
-    if not path.exists():
-        raise SessionError(f"{path}: missing; every session needs its raw encoder readings")
-    table = _read_csv(path, {"t": float, "left": int, "right": int}, warnings, optional={"rtt": float})
-    known = {"t", "left", "right", "rtt"}
-    extra = {k: v for k, v in table.items() if k not in known}
-    return EncoderData(table["t"], table["left"], table["right"], table.get("rtt"), extra)
+# --------------------------------------------------------------------------- the tables
 
 
-def _read_poses(path: Path, warnings: list[str]) -> PoseData:
-    optional: dict[str, type] = dict.fromkeys(PIXEL_COLUMNS, float)
-    table = _read_csv(
-        path,
-        {"t": float, "x": float, "y": float, "theta": float, "status": str},
-        warnings,
-        optional=optional,
-        pose_rows=True,
-    )
-    pixels = None
-    if all(c in table for c in PIXEL_COLUMNS):
-        pixels = np.column_stack([table[c] for c in PIXEL_COLUMNS])
-    known = {"t", "x", "y", "theta", "status", *PIXEL_COLUMNS}
-    extra = {k: v for k, v in table.items() if k not in known}
-    return PoseData(table["t"], table["x"], table["y"], table["theta"], table["status"], pixels, extra)
-
-
-def _read_events(path: Path, warnings: list[str]) -> tuple[dict[str, Any], ...]:
-    lines = _read_lines(path, warnings)
-    events = []
-    for lineno, line in lines:
-        if not line.strip():
-            continue
-        try:
-            record = json.loads(line)
-        except json.JSONDecodeError as exc:
-            raise SessionError(f"{path}: line {lineno}: not valid JSON ({exc.msg})") from None
-        if not isinstance(record, dict) or "kind" not in record:
-            raise SessionError(f"{path}: line {lineno}: an event is an object with 'kind' and 't'")
-        events.append(record)
-    return tuple(events)
-
-
-def _read_lines(path: Path, warnings: list[str]) -> list[tuple[int, str]]:
-    """Numbered lines of a text file, without a last line cut short by a crash."""
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise SessionError(f"{path}: cannot be read ({exc.strerror or exc})") from None
-    try:
-        text = data.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        line = data[: exc.start].count(b"\n") + 1
-        raise SessionError(f"{path}: line {line}: not UTF-8 text") from None
-    if text.startswith("\ufeff"):
-        text = text[1:]
-    lines = text.split("\n")
-    if lines and lines[-1] == "":
-        lines.pop()
-    elif lines:
-        warnings.append(
-            f"{path.name}: ignored its last line (line {len(lines)}), cut short by an interrupted write"
-        )
-        lines.pop()
-    return [(i + 1, line.rstrip("\r")) for i, line in enumerate(lines)]
-
-
-def _read_csv(
-    path: Path,
+def _table(
+    folder: Path,
+    name: str,
     required: dict[str, type],
     warnings: list[str],
     *,
     optional: dict[str, type] | None = None,
-    time_column: str = "t",
-    pose_rows: bool = False,
-) -> dict[str, np.ndarray]:
-    """Parse one CSV file into columns; every malformed row is an error naming file and line."""
-    optional = optional or {}
-    lines = _read_lines(path, warnings)
-    if not lines:
-        raise SessionError(f"{path}: empty; it needs a header line ({','.join(required)})")
-    header = _header(path, *lines[0], required)
-    body = [(n, line) for n, line in lines[1:] if line.strip()]
-    numbers = [n for n, _ in body]
-    if any('"' in line for _, line in body):
-        rows = [next(csv.reader([line])) for _, line in body]
-    else:
-        rows = [line.split(",") for _, line in body]
-    width = len(header)
-    for (lineno, _), row in zip(body, rows, strict=True):
-        if len(row) != width:
-            raise SessionError(f"{path}: line {lineno}: {len(row)} fields where the header has {width}")
-    columns = list(zip(*rows, strict=True)) if rows else [() for _ in header]
-    types = {**{h: float for h in header}, **optional, **required}
-    out: dict[str, np.ndarray] = {}
-    status = None
-    if pose_rows:
-        status = np.array([s.strip() for s in columns[header.index("status")]], dtype="<U8")
-        bad = ~np.isin(status, POSE_STATUSES)
-        if bad.any():
-            i = int(np.argmax(bad))
-            raise SessionError(
-                f"{path}: line {numbers[i]}: status {str(status[i])!r} is not one of ok, missing, rejected"
-            )
-    for name, col in zip(header, columns, strict=True):
-        kind = types[name]
-        if kind is str:
-            out[name] = status if (pose_rows and name == "status") else np.array(col, dtype=str)
-            continue
-        may_be_empty = name not in required or (pose_rows and name in ("x", "y", "theta"))
-        out[name] = _convert(path, name, col, numbers, kind, may_be_empty)
-    if pose_rows and status is not None:
-        _check_pose_values(path, out, status == "ok", numbers)
-    _check_time_order(path, out[time_column], numbers)
-    return out
-
-
-def _header(path: Path, lineno: int, line: str, required: dict[str, type]) -> list[str]:
-    header = [h.strip() for h in next(csv.reader([line]))]
-    missing = [c for c in required if c not in header]
-    if missing:
-        raise SessionError(
-            f"{path}: line {lineno}: header lacks column(s) {', '.join(missing)} "
-            f"(expected {','.join(required)})"
+    may_be_empty: tuple[str, ...] = (),
+    choices: dict[str, tuple[str, ...]] | None = None,
+) -> Table:
+    """One CSV file of the folder, parsed and checked: rows in time order (column `t`)."""
+    spec = {c: Column(kind, may_be_empty=True) for c, kind in (optional or {}).items()}
+    for c, kind in required.items():
+        spec[c] = Column(
+            kind, required=True, may_be_empty=c in may_be_empty, choices=(choices or {}).get(c, ())
         )
-    if len(set(header)) != len(header):
-        raise SessionError(f"{path}: line {lineno}: a column name appears twice in the header")
-    return header
+    path = folder / name
+    if name != ENCODERS and _header_never_written(path):
+        # A writer creates a stream's file before its header reaches the disk: a crash (or a full
+        # disk) in between leaves it without even that, and the file has no rows to read.
+        warnings.append(
+            f"{name}: holds not even its header (cut short by an interrupted write); no rows read"
+        )
+        spec = {c: col for c, col in spec.items() if col.required}
+        return Table(path, {c: _empty(col.kind) for c, col in spec.items()})
+    table = _session_file(lambda: read_table(path, spec, warnings, limit=LIMITS[name], inside=folder))
+    _check_time_order(table, table.columns["t"])
+    return table
 
 
-def _check_pose_values(path: Path, out: dict[str, np.ndarray], ok: np.ndarray, numbers: list[int]) -> None:
+def _header_never_written(path: Path) -> bool:
+    try:
+        info = os.lstat(path)
+    except OSError:
+        return False
+    return stat.S_ISREG(info.st_mode) and info.st_size == 0
+
+
+def _empty(kind: type) -> np.ndarray:
+    return np.empty(0, dtype=np.int64 if kind is int else "<U8" if kind is str else np.float64)
+
+
+def _read_encoders(folder: Path, warnings: list[str]) -> EncoderData:
+    if not _present(folder / ENCODERS):
+        raise SessionError(f"{folder / ENCODERS}: missing; every session needs its raw encoder readings")
+    table = _table(
+        folder, ENCODERS, {"t": float, "left": int, "right": int}, warnings, optional={"rtt": float}
+    )
+    c = table.columns
+    extra = {k: v for k, v in c.items() if k not in {"t", "left", "right", "rtt"}}
+    return EncoderData(c["t"], c["left"], c["right"], c.get("rtt"), extra)
+
+
+def _read_poses(folder: Path, warnings: list[str]) -> PoseData:
+    table = _table(
+        folder,
+        POSES,
+        {"t": float, "x": float, "y": float, "theta": float, "status": str},
+        warnings,
+        optional=dict.fromkeys(PIXEL_COLUMNS, float),
+        may_be_empty=("x", "y", "theta"),
+        choices={"status": POSE_STATUSES},
+    )
+    c = table.columns
+    _check_pose_values(table, c["status"] == "ok")
+    pixels = None
+    if all(name in c for name in PIXEL_COLUMNS):
+        pixels = np.column_stack([c[name] for name in PIXEL_COLUMNS])
+    known = {"t", "x", "y", "theta", "status", *PIXEL_COLUMNS}
+    extra = {k: v for k, v in c.items() if k not in known}
+    return PoseData(c["t"], c["x"], c["y"], c["theta"], c["status"], pixels, extra)
+
+
+def _check_pose_values(table: Table, ok: np.ndarray) -> None:
     """An ok pose has finite x, y, theta; the others are NaN whatever the file held."""
     for name in ("x", "y", "theta"):
-        values = out[name]
+        values = table.columns[name]
         bad = ok & ~np.isfinite(values)
         if bad.any():
-            i = int(np.argmax(bad))
-            raise SessionError(f"{path}: line {numbers[i]}: an 'ok' pose needs a finite {name}")
+            row = int(np.argmax(bad))
+            raise SessionError(f"{table.path}: line {table.line(row)}: an 'ok' pose needs a finite {name}")
         values[~ok] = np.nan
 
 
-def _check_time_order(path: Path, t: np.ndarray, numbers: list[int]) -> None:
+def _check_time_order(table: Table, t: np.ndarray) -> None:
     if t.size > 1:
         back = np.diff(t) < 0
         if back.any():
             i = int(np.argmax(back)) + 1
             raise SessionError(
-                f"{path}: line {numbers[i]}: time goes backwards ({t[i - 1]:g} s, then {t[i]:g} s); "
+                f"{table.path}: line {table.line(i)}: time goes backwards ({t[i - 1]:g} s, then {t[i]:g} s); "
                 "rows must be in time order"
             )
 
 
-def _convert(
-    path: Path, name: str, col: Iterable[str], numbers: list[int], kind: type, may_be_empty: bool
-) -> np.ndarray:
-    """One column to numbers; empty cells become NaN only where the format allows them."""
-    values = [c.strip() for c in col]
-    empty = np.array([v == "" for v in values], dtype=bool)
-    if may_be_empty and empty.any():
-        values = [v if v else "nan" for v in values]
-    try:
-        if kind is int:
-            arr = np.array(values, dtype=np.int64) if values else np.empty(0, dtype=np.int64)
-        else:
-            arr = np.array(values, dtype=float) if values else np.empty(0)
-    except (ValueError, OverflowError):
-        for lineno, v in zip(numbers, values, strict=True):
-            try:
-                int(v) if kind is int else float(v)
-            except (ValueError, OverflowError):
-                what = "an integer count" if kind is int else "a number"
-                raise SessionError(f"{path}: line {lineno}: {name} {v!r} is not {what}") from None
-        raise SessionError(f"{path}: column {name} cannot be read") from None
-    if kind is float:
-        bad = ~np.isfinite(arr) & ~(empty if may_be_empty else np.zeros_like(empty))
-        if bad.any():
-            i = int(np.argmax(bad))
-            raise SessionError(
-                f"{path}: line {numbers[i]}: {name} is {str(values[i])!r}, not a finite number"
-            )
-    return arr
+# --------------------------------------------------------------------------- events
+
+
+def _read_events(folder: Path, warnings: list[str]) -> tuple[dict[str, Any], ...]:
+    """One JSON object per line, each with a `kind` (a string) and a `t` (a number of seconds)."""
+    path = folder / EVENTS
+    text = _session_file(lambda: read_text(path, limit=LIMITS[EVENTS], what="event log", inside=folder))
+    if "\n" not in text and "\r" in text:
+        raise SessionError(
+            f"{path}: its lines end in a carriage return alone (CR); save it with LF (or CR LF) line ends"
+        )
+    lines = text.split("\n")
+    if lines[-1] == "":
+        lines.pop()
+    else:
+        warnings.append(
+            f"{path.name}: ignored its last line (line {len(lines)}), cut short by an interrupted write"
+        )
+        lines.pop()
+    events = []
+    for lineno, line in enumerate(lines, start=1):
+        line = line.removesuffix("\r")
+        if not line.strip():
+            continue
+        where = f"{path}: line {lineno}"
+        record = _session_file(lambda line=line, where=where: parse_json(line, where))
+        if not isinstance(record, dict) or not isinstance(record.get("kind"), str) or not record["kind"]:
+            raise SessionError(f"{where}: an event is an object with a 'kind' (a string) and 't'")
+        if not _is_number(record.get("t")):
+            raise SessionError(f"{where}: the event's t is {_show(record.get('t'))}, not a number of seconds")
+        events.append(record)
+    return tuple(events)

@@ -6,13 +6,18 @@ timestamped rows and a stop with an exit status: the manifest says
 background thread at least twice a second, and the manifest is only ever
 replaced atomically. While a `Writer` is alive it holds an advisory lock on
 `encoders.csv`, so that a reader can tell a live session from an interrupted one.
+
+Every file is created new in a new folder (`labtool.files.writing`: O_EXCL, O_NOFOLLOW), and
+the space the ending needs is set aside when the session starts: a full disk stops the run,
+but the rows written up to then, the final stop and the manifest saying `aborted` and why still
+reach the disk.
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import fcntl
-import io
 import json
 import math
 import os
@@ -21,7 +26,8 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from labtool.errors import SessionWriteError
+from labtool.errors import LabtoolError, SessionWriteError
+from labtool.files.writing import create_new, reserve_space, write_atomic
 from labtool.session.format import (
     CAMERA,
     COMMANDS,
@@ -40,24 +46,22 @@ from labtool.session.format import (
     make_session_id,
 )
 
+# Set aside on the disk when a session starts, and given back to write its ending: the rows
+# still buffered (a stream flushes at STREAM_BUFFER), those that came after a write failed (up
+# to LATE_ROWS), and the final manifest twice over (the new one is written before the old goes).
+RESERVE_FILE = ".labtool-reserve"
+RESERVE = 256 * 1024
+STREAM_BUFFER = 16 * 1024
+LATE_ROWS = 64 * 1024
+
 
 def write_json_atomic(path: Path, data: dict[str, Any]) -> None:
-    """Write a temporary file beside `path`, fsync it, rename it over `path`."""
-    tmp = path.with_name(f".{path.name}.tmp")
+    """JSON into `path` inside its folder, atomically and never through a planted link."""
+    text = json.dumps(data, indent=2, allow_nan=False) + "\n"
     try:
-        with open(tmp, "w", encoding="utf-8", newline="\n") as fh:
-            json.dump(data, fh, indent=2, allow_nan=False)
-            fh.write("\n")
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except OSError as exc:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        raise SessionWriteError(
-            f"could not write {path}: {exc.strerror or exc}; free disk space or check permissions "
-            f"(the data recorded so far is kept in {path.parent})"
-        ) from None
+        write_atomic(path, text, inside=path.parent)
+    except LabtoolError as exc:
+        raise SessionWriteError(f"{exc} (the data recorded so far is kept in {path.parent})") from None
 
 
 def _fmt(value: float, digits: int) -> str:
@@ -70,19 +74,43 @@ def _fmt(value: float, digits: int) -> str:
 
 
 class _Stream:
-    """One append-only CSV or JSONL file, opened lazily, written under the writer's lock."""
+    """One append-only CSV or JSONL file of the new folder, with its own buffer, under the writer's lock.
+
+    A failed write keeps what it could not write in the buffer, so that once space is given back
+    the file goes on exactly where it stopped (no row lost, none written twice).
+    """
 
     def __init__(self, path: Path, header: str | None) -> None:
         self.path = path
         self.header = header
-        self.fh: io.TextIOWrapper | None = None
+        self.fd: int | None = None
+        self.buffer = bytearray()
 
-    def open(self) -> io.TextIOWrapper:
-        if self.fh is None:
-            self.fh = open(self.path, "a", encoding="utf-8", newline="\n", buffering=64 * 1024)  # noqa: SIM115 - kept open for the run
-            if self.header is not None and self.fh.tell() == 0:
-                self.fh.write(self.header + "\n")
-        return self.fh
+    def open(self) -> int:
+        if self.fd is None:
+            self.fd = create_new(self.path)
+            if self.header is not None:
+                self.buffer += (self.header + "\n").encode()
+        return self.fd
+
+    def write(self, row: str) -> None:
+        self.open()
+        self.buffer += row.encode("utf-8") + b"\n"
+
+    def flush(self, sync: bool = False) -> None:
+        if self.fd is None:
+            return
+        while self.buffer:
+            n = os.write(self.fd, self.buffer)
+            del self.buffer[:n]
+        if sync:
+            os.fsync(self.fd)
+
+    def close(self) -> None:
+        if self.fd is not None:
+            with contextlib.suppress(OSError):
+                os.close(self.fd)
+            self.fd = None
 
 
 class Writer:
@@ -91,8 +119,11 @@ class Writer:
     Rows are appended as they come (from any thread); a flusher thread pushes
     them to the operating system every `flush_interval` seconds, and phase
     boundaries and `finish` flush and fsync. A failed write (a full disk, a
-    removed folder) raises `SessionWriteError` on that call or the next one;
-    the rows already on disk stay readable.
+    removed folder) raises `SessionWriteError` on that call and on every row
+    after it, so that the caller stops; those rows (the final stop) are kept
+    all the same, and `finish` writes them and the ending into the space set
+    aside at the start (`RESERVE` bytes in `RESERVE_FILE`, deleted then). The
+    rows already on disk stay readable whatever happens.
     """
 
     def __init__(
@@ -123,6 +154,16 @@ class Writer:
             raise SessionWriteError(
                 f"could not create {self.folder}: {exc.strerror or exc}; check the path and permissions"
             ) from None
+        self._reserve = self.folder / RESERVE_FILE
+        try:
+            reserve_space(self._reserve, RESERVE)
+        except OSError as exc:
+            with contextlib.suppress(OSError):
+                os.rmdir(self.folder)
+            raise SessionWriteError(
+                f"could not start a session in {self.folder}: {exc.strerror or exc}"
+                + ("; free some disk space first" if exc.errno in (errno.ENOSPC, errno.EDQUOT) else "")
+            ) from None
         self._manifest: dict[str, Any] = {
             "format": FORMAT,
             "version": VERSION,
@@ -139,6 +180,7 @@ class Writer:
         self._first_t: float | None = None
         self._phase_encoders = 0  # encoder rows since the open phase began
         self._error: SessionWriteError | None = None
+        self._late = 0  # bytes of rows kept since a write failed, for the ending to write
         self._finished = False
         self._pose_pixels = pose_pixels
         self._encoder_rtt = encoder_rtt
@@ -152,10 +194,10 @@ class Writer:
             EVENTS: _Stream(self.folder / EVENTS, None),
             FRAMES: _Stream(self.folder / FRAMES, "frame,t"),
         }
-        self._guard(lambda: self._streams[ENCODERS].open())
-        self._guard(lambda: self._streams[POSES].open())
+        self._guard(self._streams[ENCODERS].open)
+        self._guard(self._streams[POSES].open)
         # The lock tells readers a process is still writing (released by the kernel on any death).
-        fcntl.flock(self._streams[ENCODERS].open().fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        fcntl.flock(self._streams[ENCODERS].open(), fcntl.LOCK_EX | fcntl.LOCK_NB)
         self._guard(self._flush_all)
         self._write_manifest()
         self._stop_flusher = threading.Event()
@@ -275,7 +317,7 @@ class Writer:
             self._write_manifest()
 
     def write_camera(self, camera: dict[str, Any]) -> None:
-        self._guard(lambda: write_json_atomic(self.folder / CAMERA, camera))
+        write_json_atomic(self.folder / CAMERA, camera)
 
     def finish(
         self,
@@ -318,22 +360,37 @@ class Writer:
                 self._manifest["reason"] = reason
             if summary:
                 self._manifest["summary"] = summary
-            errors: list[SessionWriteError] = []
-            try:
-                self._flush_all(sync=True)
-            except SessionWriteError as exc:
-                errors.append(exc)
-            for stream in self._streams.values():
-                if stream.fh is not None:
-                    with contextlib.suppress(OSError):
-                        stream.fh.close()
-                    stream.fh = None
-            try:
-                self._write_manifest()
-            except SessionWriteError as exc:
-                errors.append(exc)
+            errors = self._write_ending()
             if errors:
                 raise errors[0]
+
+    def _write_ending(self) -> list[SessionWriteError]:
+        """Give back the reserved space, then write what is left: after a failed write (a full
+        disk) the final command and events first, then the manifest, then the other rows."""
+        with contextlib.suppress(OSError):
+            os.unlink(self._reserve)
+        errors: list[SessionWriteError] = []
+
+        def attempt(action: Any) -> None:
+            try:
+                self._guard(action)
+            except SessionWriteError as exc:
+                errors.append(exc)
+
+        failed = self._error is not None
+        first = [COMMANDS, EVENTS] if failed else list(self._streams)
+        for name in first:
+            attempt(lambda stream=self._streams[name]: stream.flush(sync=True))
+        try:
+            self._write_manifest()
+        except SessionWriteError as exc:
+            errors.append(exc)
+        for name in self._streams:
+            if name not in first:
+                attempt(lambda stream=self._streams[name]: stream.flush(sync=True))
+        for stream in self._streams.values():
+            stream.close()
+        return errors
 
     # -- internals
     def _open_phase(self) -> dict[str, Any] | None:
@@ -342,14 +399,25 @@ class Writer:
 
     def _append(self, name: str, row: str, t: float) -> None:
         with self._lock:
-            if self._error is not None:
-                raise self._error
             if self._finished:
                 raise ValueError(f"session {self.id} is finished; no more rows can be written")
+            stream = self._streams[name]
+            if self._error is not None:
+                # The run is stopping: the rows it still sends (the final 0,0, robot_stop, the error)
+                # are kept for the ending, which writes them into the space set aside.
+                with contextlib.suppress(OSError):
+                    stream.open()
+                if self._late + len(row) < LATE_ROWS and stream.fd is not None:
+                    stream.write(row)
+                    self._late += len(row) + 1
+                    self._last_t = max(self._last_t, t)
+                raise self._error
             self._last_t = max(self._last_t, t)
             if self._first_t is None:
                 self._first_t = t
-            self._guard(lambda: self._streams[name].open().write(row + "\n"))
+            self._guard(lambda: stream.write(row))
+            if len(stream.buffer) >= STREAM_BUFFER:
+                self._guard(stream.flush)
 
     def _guard(self, action: Any) -> Any:
         try:
@@ -363,11 +431,7 @@ class Writer:
 
     def _flush_all(self, sync: bool = False) -> None:
         for stream in self._streams.values():
-            if stream.fh is not None:
-                fh = stream.fh
-                self._guard(fh.flush)
-                if sync:
-                    self._guard(lambda fh=fh: os.fsync(fh.fileno()))
+            self._guard(lambda stream=stream: stream.flush(sync))
 
     def _boundary(self) -> None:
         self._flush_all(sync=True)
@@ -390,7 +454,12 @@ class Writer:
 
 
 def write_results(folder: Path | str, results: dict[str, Any]) -> Path:
-    """results.json is derived: replaced atomically, never appended."""
-    path = Path(folder) / RESULTS
-    write_json_atomic(path, results)
+    """results.json is derived: replaced atomically, never appended, never through a planted link.
+
+    Raises `WriteFailed` (a full disk, a read-only folder) or `BadInput` (a link or a folder in
+    the way), naming the file.
+    """
+    folder = Path(folder)
+    path = folder / RESULTS
+    write_atomic(path, json.dumps(results, indent=2, allow_nan=False) + "\n", inside=folder)
     return path
