@@ -20,6 +20,7 @@ from typing import Any
 
 from labtool import __version__
 from labtool.errors import Interrupted, LabtoolError, Terminated
+from labtool.files.text import printable
 
 # labtool's linear algebra is many small problems: a multithreaded BLAS only fights the robot
 # loop and other jobs for the cores (measured: a one-hour estimate 2.5-4.7 s with threads, 2.5-3.1 s
@@ -75,7 +76,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except LabtoolError as exc:
         if isinstance(exc, Interrupted) and argv is None:
             _ignore_further_signals()
-        print(f"labtool: {exc}", file=sys.stderr)
+        print(f"labtool: {printable(exc)}", file=sys.stderr)  # it may quote a file's content
         return exc.exit_code
     except KeyboardInterrupt:
         if argv is None:

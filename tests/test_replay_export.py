@@ -61,17 +61,16 @@ def _json_out(capsys, *args: str) -> dict:
     return json.loads(capsys.readouterr().out)
 
 
-def test_replay_reestimates_and_rewrites_results(run_session, tmp_path, capsys):
+def test_replay_reestimates_and_leaves_the_session_as_it_was(run_session, tmp_path, capsys):
     folder = _copy(run_session, tmp_path)
+    est = _json_out(capsys, "estimate", str(folder))  # the estimate of record: results.json
     before = {p.name: p.read_bytes() for p in folder.iterdir()}
-    est = _json_out(capsys, "estimate", str(folder))
+    assert "results.json" in before
     rep = _json_out(capsys, "replay", str(folder))
     assert rep["replay"] == {"retracked": False}
     for k in ("r_right", "r_left", "wheelbase"):
         assert rep["methods"]["ml"][k] == pytest.approx(est["methods"]["ml"][k], rel=1e-12)
-    assert json.loads((folder / "results.json").read_text())["replay"] == {"retracked": False}
-    after = {p.name: p.read_bytes() for p in folder.iterdir() if p.name != "results.json"}
-    assert after == {k: v for k, v in before.items() if k != "results.json"}  # raw files untouched
+    assert {p.name: p.read_bytes() for p in folder.iterdir()} == before  # results.json included
 
 
 def test_retrack_with_the_same_calibration_reproduces_the_poses(run_session, tmp_path, capsys):

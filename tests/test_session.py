@@ -361,18 +361,25 @@ def test_sessions_listing(tmp_path, capsys):
     _write_small(tmp_path / "20261213T101500Z-figure8")
     shutil.copytree(tmp_path / "20261213T101500Z-figure8", tmp_path / "broken")
     (tmp_path / "broken" / "session.json").write_text("{}")
+    shutil.copytree(tmp_path / "20261213T101500Z-figure8", tmp_path / "no-wheelbase")
+    _edit_manifest(tmp_path / "no-wheelbase", robot={"ticks_per_rev": 600, "nominal": {"r_right": 1, "r_left": 1}})
     results = {
         "session": "20261213T101500Z-figure8",
         "default": "ml",
         "methods": {"ml": {"r_right": 0.00795, "r_left": 0.00803, "wheelbase": 0.0542}},
+        "nominal": {"r_right": 0.008, "r_left": 0.008, "wheelbase": 0.053},
         "validation": {"ml": {"pos_rms": 0.004}},
     }
     (tmp_path / "20261213T101500Z-figure8" / "results.json").write_text(json.dumps(results))
     assert main(["sessions", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert "20261213T101500Z-figure8" in out and "complete" in out and "7.950" in out and "54.200" in out
-    assert "unreadable" in out
+    # Each unreadable session is a row and a line with its whole reason; neither hides the others.
+    reasons = [line for line in out.splitlines() if line.startswith("unreadable: ")]
+    assert len(reasons) == 2
+    assert any("broken/session.json: required key 'format' is missing" in line for line in reasons)
+    assert any("robot.nominal.wheelbase is missing" in line for line in reasons)
     assert main(["sessions", str(tmp_path), "--json"]) == 0
     rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
-    assert {r["id"] for r in rows} == {"20261213T101500Z-figure8", "broken"}
+    assert {r["id"] for r in rows} == {"20261213T101500Z-figure8", "broken", "no-wheelbase"}
     assert os.path.isdir(rows[0]["folder"])

@@ -1,10 +1,13 @@
-"""`labtool estimate SESSION [--method NAME] [--json]`: the parameters, their uncertainty and validation.
+"""`labtool estimate SESSION [--method NAME] [--json] [--no-write]`: the parameters, uncertainty, validation.
 
 stdout: the results tables (labtool/export/tables.py, the same the app shows), or
-with --json the object of docs/cli.md, which is also written to the session's
-results.json; stderr: progress and warnings. Exit 5
+with --json the object of docs/cli.md; stderr: progress and warnings. Exit 5
 with the identifiability sentence when the data cannot identify the
 parameters (with --json the object is still printed, "ok": false).
+
+Only a full estimate (every method) is written to the session's results.json, so that what
+`labtool sessions` and the exports read is always the whole answer: `--method` prints without
+writing, and `--no-write` prints a full estimate without writing (read-only data, scripts).
 """
 
 from __future__ import annotations
@@ -16,7 +19,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from labtool.errors import NotIdentifiable, SessionWriteError
+from labtool.errors import BadInput, NotIdentifiable, WriteFailed
+from labtool.files.text import printable
 from labtool.kinematics.params import Params
 
 TIME_OFFSET = {"auto": None, "on": True, "off": False}
@@ -26,6 +30,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "estimate",
         help="estimate wheel radii and wheelbase from a saved session; writes results.json",
+        epilog="results.json is written for a full estimate only: not with --method, not with --no-write.",
         description="Estimate r_right, r_left and wheelbase from a session with every method the data "
         "support (or one, with --method), with covariance, the Cramér-Rao bound of the session and the "
         "validation error of each. Lengths in metres in JSON, millimetres in the table.",
@@ -35,6 +40,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--method", help="only this method (ml, paper, four_param, rls, velocity, endpoints, umbmark)"
     )
     p.add_argument("--json", action="store_true", help="print the results object (docs/cli.md) on stdout")
+    p.add_argument(
+        "--no-write",
+        action="store_true",
+        help="print only: leave the session folder as it is (no results.json)",
+    )
     p.add_argument(
         "--time-offset",
         choices=tuple(TIME_OFFSET),
@@ -55,7 +65,8 @@ def run(args: argparse.Namespace) -> int:
     if args.method:
         results = results.restricted(args.method)
     print(f"estimated in {time.perf_counter() - started:.2f} s", file=sys.stderr)
-    return publish(results, args.session, as_json=args.json, truth=data.truth)
+    write = not (args.method or args.no_write)
+    return publish(results, args.session, as_json=args.json, truth=data.truth, write=write)
 
 
 def publish(
@@ -65,12 +76,14 @@ def publish(
     as_json: bool,
     extra: dict[str, Any] | None = None,
     truth: Params | None = None,
+    write: bool = True,
 ) -> int:
-    """Write results.json, print the tables (or the JSON object), exit 5 when not identifiable.
+    """Print the tables (or the JSON object), write results.json if `write`, exit 5 when not identifiable.
 
-    Shared by `estimate`, `replay` and `run`, so that all three print and save the same thing;
-    the tables are labtool/export/tables.py's, the app's own. `truth` (a simulated session's)
-    adds its row.
+    Shared by `estimate`, `replay` and `run`, so that all three print the same thing; the tables
+    are labtool/export/tables.py's, the app's own. `truth` (a simulated session's) adds its row.
+    A results.json that cannot be written (a full disk, a read-only folder, a link planted in its
+    place) is a warning: the results are printed all the same.
     """
     from labtool.export.tables import render_text
     from labtool.session.writer import write_results
@@ -78,14 +91,15 @@ def publish(
     obj = results.to_json()
     if extra:
         obj.update(extra)
-    try:
-        write_results(folder, obj)
-    except SessionWriteError as exc:
-        print(f"labtool: results.json not written ({exc})", file=sys.stderr)
+    if write:
+        try:
+            write_results(folder, obj)
+        except (WriteFailed, BadInput) as exc:
+            print(f"labtool: results.json not written ({printable(exc)})", file=sys.stderr)
     if as_json:
         print(json.dumps(obj, indent=2))
-    elif results.ok:
-        print(render_text(obj, truth=truth))
+    elif results.ok:  # warnings quote the manifest's phase names: each line escaped
+        print("\n".join(printable(line) for line in render_text(obj, truth=truth).split("\n")))
     if not results.ok:
         raise NotIdentifiable(results.message)
     return 0

@@ -11,6 +11,7 @@ from pathlib import Path
 
 from labtool.errors import BadInput
 from labtool.export.formats import FORMATS, export, load_results, ros_yaml_text
+from labtool.files.text import printable
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -35,5 +36,5 @@ def run(args: argparse.Namespace) -> int:
             raise BadInput(f"--out - (stdout) works for text formats only, not {args.format}")
         sys.stdout.write(ros_yaml_text(load_results(args.session), args.method))
         return 0
-    print(export(args.session, args.format, args.out, args.method))
+    print(printable(export(args.session, args.format, args.out, args.method)))
     return 0

@@ -11,6 +11,7 @@ import argparse
 import json
 from pathlib import Path
 
+from labtool.files.text import printable
 from labtool.session.reader import load
 
 
@@ -52,18 +53,20 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(summary, indent=2))
         return 0
-    print(f"session   {data.id}  ({data.status}{', ' + summary['reason'] if summary['reason'] else ''})")
+    # The manifest's text (reason, phase names, path kinds) is the folder author's: escaped.
+    reason = f", {printable(summary['reason'])}" if summary["reason"] else ""
+    print(f"session   {data.id}  ({data.status}{reason})")
     print(
-        f"robot     {data.ticks_per_rev} ticks/rev, nominal "
+        f"robot     {data.ticks_per_rev:g} ticks/rev, nominal "
         + ", ".join(f"{k} {v * 1000:.3f} mm" for k, v in summary["nominal"].items())
     )
     for p in summary["phases"]:
         print(
-            f"phase     {p['name']:<15} {p['t0']:8.2f} s to {p['t1']:8.2f} s  "
-            f"{p['path'].get('kind', '-'):<14} {p['encoders']} encoder rows, {p['poses_ok']} poses"
+            f"phase     {printable(p['name']):<15} {p['t0']:8.2f} s to {p['t1']:8.2f} s  "
+            f"{printable(p['path'].get('kind', '-')):<14} {p['encoders']} encoder rows, {p['poses_ok']} poses"
         )
     if summary["truth"]:
         print("truth     " + ", ".join(f"{k} {v * 1000:.3f} mm" for k, v in summary["truth"].items()))
     for w in data.warnings:
-        print(f"warning   {w}")
+        print(f"warning   {printable(w)}")
     return 0

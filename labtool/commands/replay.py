@@ -3,8 +3,9 @@
 With --retrack the poses are first re-derived from the stored LED pixels (or
 the stored video) through a camera calibration -- the session's own
 camera.json, or a new one given with --calibration. The session folder is
-never modified; only the derived results.json is rewritten, and it says what
-was re-tracked.
+never modified, results.json included (a replay is a look at the session, not
+a new estimate of record: `labtool estimate` writes that); with --json the
+object printed says what was re-tracked.
 """
 
 from __future__ import annotations
@@ -53,4 +54,4 @@ def run(args: argparse.Namespace) -> int:
         )
     results = estimate_session(data)
     print(f"replayed in {time.perf_counter() - started:.2f} s", file=sys.stderr)
-    return publish(results, args.session, as_json=args.json, extra=extra, truth=data.truth)
+    return publish(results, args.session, as_json=args.json, extra=extra, truth=data.truth, write=False)

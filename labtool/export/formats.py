@@ -3,22 +3,27 @@
 Formats are entries of `FORMATS`; adding one is writing a function that takes
 the results object (as in results.json), the output path, the method and the
 session folder, and registering it with its default file name. Exports use the
-session's results.json when there is one, else estimate first (and write
-results.json). `labtool export` and the TUI both call `export()`.
+session's results.json when there is one (checked: `labtool.session.results`),
+else estimate first, without writing results.json: an export writes its own output
+and nothing else. `labtool export` and the TUI both call `export()`.
+
+A format's function writes by name wherever it is told to; `export()` tells it a path
+in a private folder (`labtool.files.writing.staged`) and moves the result into the
+session folder or to --out, so no format can be made to write through a link planted
+in a folder from someone else.
 """
 
 from __future__ import annotations
 
-import json
 import math
-import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from labtool import __version__
-from labtool.errors import BadInput, NotIdentifiable, SessionWriteError
+from labtool.errors import BadInput, NotIdentifiable
+from labtool.files.writing import staged
 
 
 @dataclass(frozen=True)
@@ -116,7 +121,7 @@ def _write_mat(results: dict[str, Any], path: Path, method: str, session: Path) 
         "r_right": m["r_right"],
         "r_left": m["r_left"],
         "wheelbase": m["wheelbase"],
-        "cov": m["cov"],
+        "cov": m.get("cov"),
         "nominal": results["nominal"],
         "results": results,
     }
@@ -156,30 +161,24 @@ FORMATS: dict[str, ExportFormat] = {
 
 
 def load_results(folder: Path) -> dict[str, Any]:
-    """The session's results.json, or fresh results when it is missing or unreadable."""
-    from labtool.session.format import RESULTS
-    from labtool.session.reader import load
-    from labtool.session.writer import write_results
+    """The session's results.json (checked), or a fresh estimate when there is none; nothing is written.
 
-    path = folder / RESULTS
-    if path.exists():
-        try:
-            obj = json.loads(path.read_text(encoding="utf-8"))
-            if isinstance(obj, dict) and obj.get("methods") and obj.get("ok", True):
-                return obj
-        except (OSError, ValueError):
-            pass
+    A results.json that is there but damaged is an error naming its key, not silently replaced.
+    """
+    from labtool.session.reader import load
+    from labtool.session.results import read_results
+
+    if not folder.is_dir():
+        raise BadInput(f"{folder} is not a session folder (no such directory)")
+    obj = read_results(folder)
+    if obj is not None:
+        return obj
     from labtool.estimation import estimate_session
 
     results = estimate_session(load(folder))
-    obj = results.to_json()
     if not results.ok:
         raise NotIdentifiable(results.message)
-    try:
-        write_results(folder, obj)
-    except SessionWriteError as exc:
-        print(f"labtool: results.json not written ({exc})", file=sys.stderr)
-    return obj
+    return results.to_json()
 
 
 def export(folder: Path, fmt: str, out: Path | None = None, method: str | None = None) -> Path:
@@ -189,8 +188,9 @@ def export(folder: Path, fmt: str, out: Path | None = None, method: str | None =
     spec = FORMATS[fmt]
     results = load_results(folder)
     path = out or folder / spec.default_name
-    try:
-        spec.write(results, path, method, folder)
-    except OSError as exc:
-        raise BadInput(f"could not write {path}: {exc.strerror or exc}; choose another --out") from None
+    with staged(path, inside=None if out else folder) as work:
+        try:
+            spec.write(results, work, method, folder)
+        except OSError as exc:
+            raise BadInput(f"could not write {path}: {exc.strerror or exc}; choose another --out") from None
     return path

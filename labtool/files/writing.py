@@ -12,7 +12,10 @@ from __future__ import annotations
 import contextlib
 import errno
 import os
+import shutil
 import stat
+import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 
 from labtool.errors import BadInput, WriteFailed
@@ -137,3 +140,64 @@ def reserve_space(path: Path | str, size: int) -> None:
             os.unlink(path)
         raise
     os.close(fd)
+
+
+@contextlib.contextmanager
+def staged(target: Path | str, *, inside: Path | str | None = None) -> Iterator[Path]:
+    """A private path to write `target`'s new content at (a file or a folder of files), moved into place.
+
+    For writers that write by name (scipy's savemat, matplotlib, a csv.writer, an export format
+    added later): the path given to them lies in a fresh folder only this process made (mkdtemp,
+    beside `target`), so whatever they do there follows no planted link. When the block ends,
+    a file replaces `target` by a rename (which replaces a link, never writes through it); a
+    folder has each of its files renamed into `target`, made with `make_folder`. `target` is
+    checked first (`check_target`, or `make_folder`'s checks for a folder) and nothing of it is
+    changed if the block fails.
+    """
+    target = Path(target)
+    folder = Path(inside) if inside is not None else None
+    if folder is not None and not within(target.parent, folder):
+        raise BadInput(f"refusing to write {target}: it lies outside {folder}")
+    try:
+        work = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))
+    except OSError as exc:
+        raise WriteFailed(
+            f"could not write {target}: {exc.strerror or exc}; check the folder and its permissions"
+        ) from None
+    try:
+        staging = work / target.name
+        yield staging
+        try:
+            if staging.is_dir() and not staging.is_symlink():
+                _publish_folder(staging, target, folder)
+            elif staging.is_file() and not staging.is_symlink():
+                check_target(target, inside=folder)
+                _sync(staging)
+                os.replace(staging, target)
+            else:
+                raise WriteFailed(f"could not write {target}: nothing was written")
+        except OSError as exc:
+            raise WriteFailed(
+                f"could not write {target}: {exc.strerror or exc}; free disk space or check permissions"
+            ) from None
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+def _publish_folder(staging: Path, target: Path, inside: Path | None) -> None:
+    make_folder(target, inside=inside)
+    for item in sorted(staging.iterdir()):
+        if item.is_symlink() or not item.is_file():
+            raise WriteFailed(f"could not write {target}: {item.name} is not a regular file")
+        check_target(target / item.name, inside=target)
+    for item in sorted(staging.iterdir()):
+        _sync(item)
+        os.replace(item, target / item.name)
+
+
+def _sync(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_CLOEXEC)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)

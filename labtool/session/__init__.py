@@ -1,5 +1,5 @@
-"""The session folder (docs/session-format.md): data, reader, writer, listing, playback as events.
+"""The session folder (docs/session-format.md): data, reader, writer, listing, results.json, playback.
 
-Imports `labtool.kinematics` and `labtool.errors`; the playback module imports the
-capture engine's event types (which carry no behaviour) so that a replay looks like a run.
+Imports `labtool.kinematics`, `labtool.files` and `labtool.errors`; the playback module imports
+the capture engine's event types (which carry no behaviour) so that a replay looks like a run.
 """

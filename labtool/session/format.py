@@ -39,7 +39,7 @@ LIMITS = {
     FRAMES: 1024 * MiB,
     EVENTS: 256 * MiB,
     CAMERA: 1 * MiB,
-    RESULTS: 64 * MiB,
+    RESULTS: 256 * MiB,  # rls keeps its series: about 1.7 kB per second of identification
 }
 
 

@@ -9,6 +9,8 @@ folder of images) mean what they mean to `labtool run`.
 from __future__ import annotations
 
 import contextlib
+import os
+import threading
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -275,25 +277,53 @@ def run_experiment(
         component="tui",
         root=sessions_root,
     )
-    return run_session(request, subscribers=subscribers, on_start=on_start)
+    outcome = run_session(request, subscribers=subscribers, on_start=on_start)
+    with _RECORDED_LOCK:
+        _RECORDED.add(_key(outcome.folder))
+    return outcome
+
+
+# The sessions this process recorded (run_experiment): the only ones whose analysis writes
+# results.json without being asked (analyse_session).
+_RECORDED: set[str] = set()
+_RECORDED_LOCK = threading.Lock()
+
+
+def _key(folder: Path) -> str:
+    return os.path.realpath(folder)
+
+
+def _just_recorded(folder: Path) -> bool:
+    with _RECORDED_LOCK:
+        return _key(folder) in _RECORDED
 
 
 # --------------------------------------------------------------------------- after the run
 
 
-def analyse_session(folder: Path) -> tuple[dict[str, Any], dict[str, Any] | None, Params | None]:
-    """Estimate and validate a saved session as `labtool estimate` does, and write its results.json.
+def analyse_session(
+    folder: Path, *, save: bool | None = None
+) -> tuple[dict[str, Any], dict[str, Any] | None, Params | None]:
+    """Estimate and validate a saved session as `labtool estimate` does.
 
     Returns the `estimate --json` object, the validation error over time of
     each method (seconds since the validation start, metres: the paper's
     Fig. 10) and the simulator's truth when the session has one.
+
+    results.json is written (`save`) only for a session this app has just recorded, as
+    `labtool run` writes it after a run; a session opened or replayed from disk is never
+    modified (docs/session-format.md) -- the operator's "Save results" writes it on request.
+    `save=None` decides by that rule; True or False overrides it.
     """
     from labtool.estimation import estimate_session  # scipy: not at start-up (bench/tui_startup.py)
 
     data = load(folder)
     results = estimate_session(data)
     payload = results.to_json()
-    write_results(folder, payload)
+    if save is None:
+        save = _just_recorded(folder)
+    if save:
+        write_results(folder, payload)
     series = None
     if results.validation:
         series = {}
