@@ -362,7 +362,8 @@ def test_sessions_listing(tmp_path, capsys):
     shutil.copytree(tmp_path / "20261213T101500Z-figure8", tmp_path / "broken")
     (tmp_path / "broken" / "session.json").write_text("{}")
     shutil.copytree(tmp_path / "20261213T101500Z-figure8", tmp_path / "no-wheelbase")
-    _edit_manifest(tmp_path / "no-wheelbase", robot={"ticks_per_rev": 600, "nominal": {"r_right": 1, "r_left": 1}})
+    lacking = {"ticks_per_rev": 600, "nominal": {"r_right": 1, "r_left": 1}}
+    _edit_manifest(tmp_path / "no-wheelbase", robot=lacking)
     results = {
         "session": "20261213T101500Z-figure8",
         "default": "ml",

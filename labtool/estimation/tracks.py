@@ -62,7 +62,7 @@ class WheelAngles:
         return bool(self.t.size > 1 and (np.ptp(self.right) > 0 or np.ptp(self.left) > 0))
 
 
-def angles_from_counts(encoders: EncoderData, ticks_per_rev: int) -> WheelAngles:
+def angles_from_counts(encoders: EncoderData, ticks_per_rev: float) -> WheelAngles:
     return WheelAngles(
         encoders.t,
         wheel_angles(encoders.right, ticks_per_rev),
@@ -76,7 +76,7 @@ def has_speeds(encoders: EncoderData) -> bool:
 
 
 def angles_from_speeds(
-    encoders: EncoderData, ticks_per_rev: int, max_gap: float = DEFAULT_MAX_GAP
+    encoders: EncoderData, ticks_per_rev: float, max_gap: float = DEFAULT_MAX_GAP
 ) -> WheelAngles:
     """Wheel speeds (ticks/s) integrated to angles with the trapezoid rule (paper Sect. 3.3).
 
@@ -233,10 +233,21 @@ def build_tracks(
     }
     tracks: list[Track] = []
     poses = data.poses
+    # An ok pose stamped at the time of the ok pose before it adds no increment (and a zero time
+    # step breaks the fits): the first pose at each time is used, the repeats are left out.
+    usable = poses.is_ok.copy()
+    ok_rows = np.flatnonzero(usable)
+    repeats = ok_rows[1:][np.diff(poses.t[ok_rows]) <= 0]
+    usable[repeats] = False
+    if repeats.size:
+        warnings.append(
+            f"{repeats.size} camera poses repeat the time of the one before them and were left out; "
+            "check the camera's timestamps"
+        )
     for phase in phases:
         in_phase = (poses.t >= phase.t0) & (poses.t <= phase.t1)
         stats["poses"] += int(in_phase.sum())
-        ok = in_phase & poses.is_ok
+        ok = in_phase & usable
         stats["poses_ok"] += int(ok.sum())
         w = wheels.window(phase.t0, phase.t1)
         runs = _runs(w.t, max_gap)

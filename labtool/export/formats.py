@@ -165,13 +165,17 @@ def load_results(folder: Path) -> dict[str, Any]:
 
     A results.json that is there but damaged is an error naming its key, not silently replaced.
     """
-    from labtool.session.reader import load
+    from labtool.session.reader import load, read_manifest
     from labtool.session.results import read_results
 
-    if not folder.is_dir():
-        raise BadInput(f"{folder} is not a session folder (no such directory)")
+    manifest = read_manifest(folder)  # the folder must be a session, whatever results.json says
     obj = read_results(folder)
     if obj is not None:
+        if obj["session"] != manifest["id"]:
+            raise BadInput(
+                f"{folder / 'results.json'}: holds the results of session {obj['session']}, not of "
+                f"{manifest['id']}; delete it or run `labtool estimate` to write it again"
+            )
         return obj
     from labtool.estimation import estimate_session
 

@@ -20,7 +20,7 @@ import numpy as np
 from labtool.kinematics.params import Params
 
 
-def wheel_angles(counts: np.ndarray, ticks_per_rev: int) -> np.ndarray:
+def wheel_angles(counts: np.ndarray, ticks_per_rev: float) -> np.ndarray:
     """Continuous encoder counts -> wheel angles in radians (DESIGN: theta = counts*2pi/ticks)."""
     return np.asarray(counts, dtype=float) * (2.0 * math.pi / ticks_per_rev)
 
@@ -69,7 +69,7 @@ def dead_reckon_counts(
     right: np.ndarray,
     left: np.ndarray,
     params: Params,
-    ticks_per_rev: int,
+    ticks_per_rev: float,
     pose0: tuple[float, float, float] = (0.0, 0.0, 0.0),
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """`dead_reckon` on raw continuous counts."""

@@ -332,7 +332,7 @@ class RecursiveEstimator:
     def __init__(
         self,
         *,
-        ticks_per_rev: int,
+        ticks_per_rev: float,
         nominal: Params,
         forgetting: float = DEFAULT_FORGETTING,
         lag: int = 5,
