@@ -11,6 +11,8 @@ import argparse
 import json
 from pathlib import Path
 
+import numpy as np
+
 from labtool.files.text import printable
 from labtool.session.reader import load
 
@@ -20,6 +22,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("session", type=Path, help="session folder")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     p.set_defaults(func=run)
+
+
+def _count(t: np.ndarray, t0: float, t1: float) -> int:
+    """Rows with t0 <= t <= t1 (t is in time order: the reader checked)."""
+    return int(np.searchsorted(t, t1, side="right") - np.searchsorted(t, t0, side="left"))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -37,8 +44,8 @@ def run(args: argparse.Namespace) -> int:
                 "t0": p.t0,
                 "t1": p.t1,
                 "path": p.path,
-                "encoders": len(data.encoders.window(p.t0, p.t1)),
-                "poses_ok": int(ok[(data.poses.t >= p.t0) & (data.poses.t <= p.t1)].sum()),
+                "encoders": _count(data.encoders.t, p.t0, p.t1),  # no copy of a day's columns
+                "poses_ok": _count(data.poses.t[ok], p.t0, p.t1),
             }
             for p in data.phases
         ],

@@ -6,12 +6,13 @@ FIFO or a link is refused first). The first pass counts the lines, so that every
 allocated once at its final size; the second parses chunks of a few megabytes straight into
 those columns. Peak memory is the columns plus one chunk (bench/session_read.py).
 
-A chunk in the format's plain form (numbers without spaces or quotes, LF or CR LF line ends) is
+A chunk in the format's plain form (numbers, without quotes, LF or CR LF line ends) is
 parsed by numpy alone: the separators are found as bytes, each column's fields are gathered
-into a fixed-width byte array and converted at once, after a check that they hold nothing but
-the characters of a decimal number. Anything else in a chunk -- a quoted field, a space, an
-empty cell where none may be, a letter -- sends that chunk to the line-by-line parser, which
-accepts what the format allows and names the file and line of anything it does not.
+into a fixed-width byte array and converted at once, after a check that the chunk holds
+nothing but the characters of decimal numbers, pose statuses and spaces. Anything else -- a
+quoted field, a blank line of spaces, an empty cell where none may be, a letter, a conversion
+that fails -- sends that chunk to the line-by-line parser, which accepts what the format
+allows and names the file and line of anything it does not.
 """
 
 from __future__ import annotations
@@ -41,9 +42,10 @@ def _lut(chars: bytes) -> np.ndarray:
 
 
 # Every byte of a chunk the vectorised parser takes: the characters of a decimal number, the
-# lower-case letters of a pose status, the separators. A letter or a '.' in a count, or a word
-# in a number, is then refused by the conversion; 'nan' and 'inf' by the finiteness check.
-_PLAIN = _lut(b"0123456789+-.eE,\n" + bytes(range(ord("a"), ord("z") + 1)))
+# lower-case letters of a pose status, spaces, the separators. A letter or a '.' in a count, a
+# word or a space inside a number, a cell of spaces alone, is then refused by the conversion
+# (and left to the line parser); 'nan' and 'inf' by the finiteness check.
+_PLAIN = _lut(b"0123456789+-.eE,\n \t" + bytes(range(ord("a"), ord("z") + 1)))
 
 
 @dataclass(frozen=True)
