@@ -285,26 +285,36 @@ def _slow_chunk(
     except UnicodeDecodeError as exc:
         line = line0 + buf[: exc.start].count(b"\n")
         raise SessionError(f"{path}: line {line}: not UTF-8 text; is this really a CSV file?") from None
+    lines = text.split("\n")[:-1]
+    if "\r" in text:
+        lines = [line.removesuffix("\r") for line in lines]
+        for i, line in enumerate(lines):
+            if "\r" in line:
+                raise SessionError(
+                    f"{path}: line {line0 + i}: a carriage return inside the line; save it with LF line ends"
+                )
+    if '"' in text:
+        for i, line in enumerate(lines):  # a quoted cell ends on its line: a row never spans two
+            if line.count('"') % 2:
+                raise SessionError(f"{path}: line {line0 + i}: a quoted cell is not closed on its line")
+        rows = csv.reader(lines)
+    else:
+        rows = (line.split(",") for line in lines)
     width = len(kinds)
-    cells: list[list[str]] = [[] for _ in kinds]
-    numbers: list[int] = []
-    blank: list[int] = []
-    for i, line in enumerate(text.split("\n")[:-1]):
-        lineno = line0 + i
-        line = line.removesuffix("\r")
-        if "\r" in line:
-            raise SessionError(
-                f"{path}: line {lineno}: a carriage return inside the line; save it with LF line ends"
-            )
-        if not line.strip():
-            blank.append(i)
-            continue
-        row = next(csv.reader([line])) if '"' in line else line.split(",")
-        if len(row) != width:
-            raise SessionError(f"{path}: line {lineno}: {len(row)} fields where the header has {width}")
-        for column, cell in zip(cells, row, strict=True):
-            column.append(cell.strip())
-        numbers.append(lineno)
+    table = list(rows)
+    blank = [i for i, line in enumerate(lines) if not line.strip()]
+    if blank:
+        gone = set(blank)
+        table = [row for i, row in enumerate(table) if i not in gone]
+        numbers = [line0 + i for i in range(len(lines)) if i not in gone]
+    else:
+        numbers = list(range(line0, line0 + len(lines)))
+    if any(len(row) != width for row in table):
+        k = next(k for k, row in enumerate(table) if len(row) != width)
+        raise SessionError(f"{path}: line {numbers[k]}: {len(table[k])} fields where the header has {width}")
+    columns = list(zip(*table, strict=True)) if table else [() for _ in kinds]
+    spaced = " " in text or "\t" in text
+    cells = [[c.strip() for c in column] if spaced else list(column) for column in columns]
     values = [
         _slow_column(path, name, column, numbers, col)
         for name, column, col in zip(header, cells, kinds, strict=True)
@@ -320,18 +330,30 @@ def _slow_column(path: Path, name: str, cells: list[str], numbers: list[int], co
                     f"{path}: line {lineno}: {name} {v!r} is not one of {', '.join(col.choices)}"
                 )
         return np.array(cells, dtype="S8") if cells else np.empty(0, dtype="S8")
-    out = np.empty(len(cells), dtype=np.int64 if col.kind is int else np.float64)
+    dtype = np.int64 if col.kind is int else np.float64
+    may_be_empty = col.may_be_empty and col.kind is float
+    values = [v or "nan" for v in cells] if may_be_empty else cells
+    joined = "".join(values)
+    if values and "_" not in joined and joined.isascii():  # what Python reads and the format does not
+        try:
+            out = np.array(values, dtype=dtype)
+        except (ValueError, OverflowError):
+            pass
+        else:
+            written = np.array([v != "" for v in cells]) if may_be_empty else np.ones(out.size, dtype=bool)
+            if col.kind is int and np.abs(out).max(initial=0) <= MAX_COUNT:
+                return out
+            if col.kind is float and np.isfinite(out[written]).all():
+                return out
+    out = np.empty(len(cells), dtype=dtype)  # one by one, to name the line at fault
     for k, (lineno, v) in enumerate(zip(numbers, cells, strict=True)):
-        if v == "" and col.may_be_empty:
-            out[k] = np.nan
-            continue
-        out[k] = _number(path, lineno, name, v, col.kind)
+        out[k] = np.nan if (v == "" and may_be_empty) else _number(path, lineno, name, v, col.kind)
     return out
 
 
 def _number(path: Path, lineno: int, name: str, v: str, kind: type) -> float:
     try:
-        if "_" in v:  # Python reads 1_000; the format does not
+        if "_" in v or not v.isascii():  # Python reads 1_000 and Arabic-Indic digits; the format does not
             raise ValueError(v)
         if kind is int:
             count = int(v)

@@ -26,6 +26,7 @@ import cv2
 import numpy as np
 
 from labtool.errors import BadInput
+from labtool.files.reading import read_json
 
 FORMAT = "labtool-camera"
 VERSION = 1
@@ -258,14 +259,8 @@ class CameraModel:
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> CameraModel:
         path = Path(path)
-        try:
-            text = path.read_text(encoding="utf-8")
-        except OSError as exc:
-            raise BadInput(f"cannot read camera file {path}: {exc.strerror or exc}.") from exc
-        try:
-            data = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise BadInput(f"{path}: not valid JSON (line {exc.lineno}): {exc.msg}.") from exc
+        # A regular file of at most 1 MiB (a FIFO or /dev/zero given as --calibration is refused).
+        data = read_json(path, limit=1 << 20, what="camera file")
         return cls.from_dict(data, str(path))
 
 
