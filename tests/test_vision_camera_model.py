@@ -144,10 +144,10 @@ def test_bad_camera_files_name_the_file_and_the_key(tmp_path, change, message):
 
 
 def test_unreadable_camera_file(tmp_path):
-    with pytest.raises(BadInput, match="missing.json: no such camera file"):
+    with pytest.raises(BadInput, match=r"missing\.json: no such camera file"):
         CameraModel.load(tmp_path / "missing.json")
     os.mkfifo(tmp_path / "pipe.json")  # refused at once, not waited on
-    with pytest.raises(BadInput, match="pipe.json: is a named pipe, not a camera file"):
+    with pytest.raises(BadInput, match=r"pipe\.json: is a named pipe, not a camera file"):
         CameraModel.load(tmp_path / "pipe.json")
     bad = tmp_path / "broken.json"
     bad.write_text("{not json")
