@@ -44,7 +44,8 @@ def write_session(folder: Path, megabytes: float, messy: bool) -> tuple[int, int
             left = 12_000_000 + np.cumsum(rng.integers(0, 30, n)) + start * 15
             right = -left
             rtt = rng.uniform(0.005, 0.02, n)
-            fh.write("".join(f"{a:.6f}{sep}{b}{sep}{c}{sep}{d:.6f}\n" for a, b, c, d in zip(t, left, right, rtt)))
+            rows_text = zip(t, left, right, rtt, strict=True)
+            fh.write("".join(f"{a:.6f}{sep}{b}{sep}{c}{sep}{d:.6f}\n" for a, b, c, d in rows_text))
     (folder / "poses.csv").write_text("t,x,y,theta,status\n0.0,0,0,0,ok\n")
     manifest = {
         "format": "labtool-session",
