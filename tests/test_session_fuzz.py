@@ -11,7 +11,9 @@ nothing a terminal would act on and writing nothing outside the session folder; 
 that exits 0 must lie within its reported uncertainty of the truth, or carry a warning.
 
 The examples are derandomised (the same ones on every run) and few per kind, so that the whole
-module runs in seconds; raise FUZZ_EXAMPLES to search longer.
+module runs in seconds; raise FUZZ_EXAMPLES to search longer. The report draws its figures for
+the first few examples of each kind only (FIGURES_PER_KIND): matplotlib takes half a second a
+report, and the rest of the report (its data, its HTML) is still made for every example.
 """
 
 from __future__ import annotations
@@ -29,11 +31,12 @@ from untrusted import EXPORT_FORMATS, make_base, run_cli, snapshot
 
 from labtool.kinematics.params import PARAM_NAMES
 
-EXAMPLES = int(os.environ.get("FUZZ_EXAMPLES", "12"))
+EXAMPLES = int(os.environ.get("FUZZ_EXAMPLES", "15"))
 CSV_FILES = ("encoders.csv", "poses.csv", "commands.csv")
 JSON_FILES = ("session.json", "camera.json", "results.json")
 ALL_FILES = (*CSV_FILES, *JSON_FILES, "events.jsonl")
 SIGMAS = 5.0  # "within its uncertainty": the estimate's own std, with room for a damaged sample
+FIGURES_PER_KIND = 2  # examples of each kind whose report draws its figures (matplotlib) for real
 
 
 @pytest.fixture(scope="module")
@@ -428,7 +431,7 @@ KINDS = {
 # --------------------------------------------------------------------------- the commands on each
 
 
-def _exercise(base: Path, root: Path, damage: Damage) -> None:
+def _exercise(base: Path, root: Path, damage: Damage, truth: dict[str, float]) -> None:
     if root.exists():
         shutil.rmtree(root)
     outside = root / "outside"
@@ -441,54 +444,55 @@ def _exercise(base: Path, root: Path, damage: Damage) -> None:
     around = snapshot(root, skip=(folder,))
 
     before = snapshot(folder)
-    for args in (["info", str(folder)], ["replay", str(folder)], ["sessions", str(root / "sessions")]):
+    for args in (
+        ["info", str(folder)],
+        ["replay", str(folder)],
+        ["replay", str(folder), "--retrack"],  # reads camera.json (the base has no pixels to re-map)
+        ["validate", str(folder), "--params", "0.008,0.008,0.053"],
+        ["sessions", str(root / "sessions")],
+    ):
         outcome = run_cli(args)
         outcome.check()
-        assert snapshot(folder) == before, f"labtool {args[0]} modified the session"
+        assert snapshot(folder) == before, f"labtool {' '.join(args[:1] + args[2:])} modified the session"
     listing = run_cli(["sessions", str(root / "sessions"), "--json"])
-    assert any(
-        json.loads(line)["folder"].endswith("good") for line in listing.out.splitlines()
-    )  # never hidden
+    assert any(json.loads(line)["folder"].endswith("good") for line in listing.out.splitlines())  # not hidden
 
-    # ros-yaml and mat take results.json as it is (estimate would replace it), report and csv estimate.
+    # ros-yaml and mat take results.json as it is (estimate would replace it); report and csv estimate.
     run_cli(["export", str(folder), "--format", "ros-yaml", "--out", str(root / "out.yaml")]).check()
     run_cli(["export", str(folder), "--format", "mat"]).check()
     estimate = run_cli(["estimate", str(folder), "--json"])
     estimate.check()
     if estimate.code == 0:
-        _check_accuracy(json.loads(estimate.out))
+        _check_accuracy(json.loads(estimate.out), truth)
     for fmt in EXPORT_FORMATS:
         run_cli(["export", str(folder), "--format", fmt]).check()
-    assert snapshot(root, skip=(folder,)) == {**around, **_only(snapshot(root, skip=(folder,)), "out.yaml")}
+
+    after = snapshot(root, skip=(folder,))
+    after.pop("out.yaml", None)
+    assert after == around, "a command wrote outside the session folder"
+    left = {p.name for p in folder.iterdir()} - {n.split("/")[0] for n in before} - set(OUTPUTS)
+    assert not left, f"left behind in the session: {left}"
 
 
-def _only(entries: dict, name: str) -> dict:
-    return {k: v for k, v in entries.items() if k == name}
+OUTPUTS = ("results.json", "report.html", "odometry.ros.yaml", "results.mat", "export")
 
 
-def _check_accuracy(results: dict) -> None:
+def _check_accuracy(results: dict, truth: dict[str, float]) -> None:
     """Within its reported uncertainty of the simulator's truth, or it says why it may not be."""
     estimate = results["methods"][results["default"]]
     if results.get("warnings") or "r_right" not in estimate:
         return
-    truth = _BASE_TRUTH
     for name in PARAM_NAMES:
         std = estimate["std"][name]
-        assert abs(estimate[name] - truth[name]) <= SIGMAS * std + 1e-9, (
-            name,
-            estimate[name],
-            truth[name],
-            std,
-        )
-
-
-_BASE_TRUTH: dict[str, float] = {}
+        error = abs(estimate[name] - truth[name])
+        assert error <= SIGMAS * std + 1e-9, (name, estimate[name], truth[name], std)
 
 
 @pytest.mark.timeout(300)
 @pytest.mark.parametrize("kind", list(KINDS))
-def test_every_command_survives_a_damaged_session(base, tmp_path, kind):
-    _BASE_TRUTH.update(json.loads((base / "session.json").read_text())["simulation"]["true"])
+def test_every_command_survives_a_damaged_session(base, tmp_path, kind, monkeypatch):
+    truth = json.loads((base / "session.json").read_text())["simulation"]["true"]
+    drawn = []
 
     @settings(
         max_examples=EXAMPLES,
@@ -499,6 +503,10 @@ def test_every_command_survives_a_damaged_session(base, tmp_path, kind):
     )
     @given(KINDS[kind])
     def case(damage: Damage) -> None:
-        _exercise(base, tmp_path / "case", damage)
+        drawn.append(damage)
+        with monkeypatch.context() as m:
+            if len(drawn) > FIGURES_PER_KIND:  # the report's figures cost half a second each
+                m.setattr("labtool.export.report._figures", lambda *args: [])
+            _exercise(base, tmp_path / "case", damage, truth)
 
     case()

@@ -11,6 +11,7 @@ from __future__ import annotations
 import fcntl
 import json
 import os
+import re
 import stat
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -149,7 +150,32 @@ def parse_json(text: str, where: str, *, max_depth: int = MAX_JSON_DEPTH) -> Any
         raise BadInput(f"{where}: not valid JSON ({exc})") from None
     if json_depth(value) > max_depth:
         raise BadInput(f"{where}: lists or objects nested too deeply (more than {max_depth} levels)")
+    if _SURROGATE_ESCAPE.search(text) and _has_lone_surrogate(value):
+        raise BadInput(
+            f"{where}: a string holds half of a UTF-16 surrogate pair (\\ud800-\\udfff alone), which is "
+            "not text; it cannot be printed or written"
+        )
     return value
+
+
+_SURROGATE_ESCAPE = re.compile(r"\\u[dD][89a-fA-F][0-9a-fA-F]{2}")
+_SURROGATE = re.compile("[\ud800-\udfff]")
+
+
+def _has_lone_surrogate(value: object) -> bool:
+    """A pair of escapes decodes to one character; only a lone half is left as a surrogate."""
+    stack = [value]
+    while stack:
+        item = stack.pop()
+        if isinstance(item, str):
+            if _SURROGATE.search(item):
+                return True
+        elif isinstance(item, dict):
+            stack.extend(item.keys())
+            stack.extend(item.values())
+        elif isinstance(item, list):
+            stack.extend(item)
+    return False
 
 
 def read_json(
