@@ -1,0 +1,91 @@
+"""The CSV table parser: the vectorised and the line-by-line paths agree, and line numbers cross chunks."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from labtool.errors import SessionError
+from labtool.session import table
+from labtool.session.table import Column, read_table
+
+SPEC = {
+    "t": Column(float, required=True),
+    "left": Column(int, required=True),
+    "x": Column(float, required=True, may_be_empty=True),
+    "status": Column(str, required=True, choices=("ok", "missing", "rejected")),
+}
+
+
+def _rows(n: int) -> list[str]:
+    rng = np.random.default_rng(1)
+    rows = []
+    for k in range(n):
+        status = ("ok", "missing", "rejected")[k % 3]
+        x = "" if status != "ok" else f"{rng.normal():.7f}"
+        rows.append(f"{k * 0.05:.6f},{int(rng.integers(-(2**40), 2**40))},{x},{status},{rng.uniform():.3e}")
+    return rows
+
+
+def _read(path: Path, **kw) -> table.Table:
+    return read_table(path, SPEC, [], limit=1 << 30, inside=None, **kw)
+
+
+@pytest.mark.parametrize("chunk", [64, 1000, 1 << 22])
+def test_the_vectorised_and_the_line_parser_read_the_same_columns(tmp_path, monkeypatch, chunk):
+    monkeypatch.setattr(table, "CHUNK", chunk)
+    rows = _rows(500)
+    (tmp_path / "plain.csv").write_text("t,left,x,status,extra\n" + "\n".join(rows) + "\n")
+    # The same data in the forms only the line parser reads: quotes, blank lines of spaces.
+    messy = [
+        f'"{r.split(",")[0]}",{",".join(r.split(",")[1:])}' if k % 7 == 0 else r for k, r in enumerate(rows)
+    ]
+    messy.insert(250, "   ")
+    (tmp_path / "messy.csv").write_text("\ufefft,left,x,status,extra\r\n" + "\r\n".join(messy) + "\r\n")
+    plain, other = _read(tmp_path / "plain.csv"), _read(tmp_path / "messy.csv")
+    assert list(plain.columns) == ["t", "left", "x", "status", "extra"]
+    for name, values in plain.columns.items():
+        assert values.dtype == other.columns[name].dtype
+        assert np.array_equal(values, other.columns[name], equal_nan=values.dtype.kind == "f"), name
+    assert plain.columns["left"].dtype == np.int64 and plain.columns["status"][:3].tolist() == [
+        "ok",
+        "missing",
+        "rejected",
+    ]
+    assert other.blank_lines == [252] and other.line(250) == 253  # rows after the blank line shift by one
+
+
+@pytest.mark.parametrize("chunk", [64, 1 << 22])
+@pytest.mark.parametrize(
+    ("cell", "message"),
+    [
+        ("10.5", "left '10.5' is not an integer count"),
+        ("1e3", "left '1e3' is not an integer count"),
+        ("1_000", "left '1_000' is not an integer count"),
+        ("\u0661\u0662", "left '\u0661\u0662' is not an integer count"),
+        ("", "left '' is not an integer count"),
+    ],
+)
+def test_an_error_names_its_line_wherever_the_chunks_fall(tmp_path, monkeypatch, chunk, cell, message):
+    monkeypatch.setattr(table, "CHUNK", chunk)
+    rows = _rows(300)
+    cells = rows[200].split(",")
+    cells[1] = cell
+    rows[200] = ",".join(cells)
+    (tmp_path / "bad.csv").write_text(
+        "t,left,x,status\n" + "\n".join(r.rsplit(",", 1)[0] for r in rows) + "\n"
+    )
+    with pytest.raises(SessionError, match=re.escape(f"bad.csv: line 202: {message}")):
+        _read(tmp_path / "bad.csv")
+
+
+def test_a_cut_short_last_line_is_left_out_with_a_warning(tmp_path):
+    (tmp_path / "a.csv").write_text("t,left,x,status\n0.1,1,0.5,ok\n0.2,2,0.")
+    warnings: list[str] = []
+    t = read_table(tmp_path / "a.csv", SPEC, warnings, limit=1 << 20, inside=None)
+    assert len(t) == 1 and warnings == [
+        "a.csv: ignored its last line (line 3), cut short by an interrupted write"
+    ]
