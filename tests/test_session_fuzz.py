@@ -12,7 +12,7 @@ that exits 0 must lie within its reported uncertainty of the truth, or carry a w
 
 The examples are derandomised (the same ones on every run) and few per kind, so that the whole
 module runs in seconds; raise FUZZ_EXAMPLES to search longer. The report draws its figures for
-the first few examples of each kind only (FIGURES_PER_KIND): matplotlib takes half a second a
+the first example of each kind only (FIGURES_PER_KIND): matplotlib takes half a second a
 report, and the rest of the report (its data, its HTML) is still made for every example.
 """
 
@@ -36,7 +36,7 @@ CSV_FILES = ("encoders.csv", "poses.csv", "commands.csv")
 JSON_FILES = ("session.json", "camera.json", "results.json")
 ALL_FILES = (*CSV_FILES, *JSON_FILES, "events.jsonl")
 SIGMAS = 5.0  # "within its uncertainty": the estimate's own std, with room for a damaged sample
-FIGURES_PER_KIND = 2  # examples of each kind whose report draws its figures (matplotlib) for real
+FIGURES_PER_KIND = 1  # examples of each kind whose report draws its figures (matplotlib) for real
 
 
 @pytest.fixture(scope="module")

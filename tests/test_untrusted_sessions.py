@@ -63,7 +63,7 @@ def _results(folder: Path, edit) -> None:
 PLANTED = {
     # what a command writes, the command
     "results.json": ["estimate"],
-    f".results.json.{os.getpid()}.tmp": ["estimate"],
+    ".results.json.PID.tmp": ["estimate"],  # the temporary name of this process's write
     "report.html": ["export", "--format", "report"],
     "odometry.ros.yaml": ["export", "--format", "ros-yaml"],
     "results.mat": ["export", "--format", "mat"],
@@ -73,11 +73,12 @@ PLANTED = {
 
 @pytest.mark.parametrize("name", list(PLANTED))
 def test_a_link_planted_where_a_command_writes_is_refused(session, victim, name):
+    command = PLANTED[name]
+    name = name.replace("PID", str(os.getpid()))
     target = victim.parent if name == "export" else victim
     (session / name).unlink(missing_ok=True)
     (session / name).symlink_to(target)
     around = snapshot(victim.parent)
-    command = PLANTED[name]
     outcome = run_cli([command[0], str(session), *command[1:]])
     outcome.check()
     assert snapshot(victim.parent) == around  # the link's target is as it was

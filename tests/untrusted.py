@@ -11,6 +11,7 @@ every file (type, bytes, link target), to prove that nothing was written.
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import io
 import json
@@ -21,8 +22,8 @@ import stat
 from dataclasses import dataclass
 from pathlib import Path
 
+from labtool import cli
 from labtool.capture.rig import camera_model_of, sim_pinhole
-from labtool.cli import main
 from labtool.simulation.sessions import SimulationConfig, simulate_session
 
 # Session and camera of the base: 10 s of identification, 5 s of validation.
@@ -41,7 +42,7 @@ def make_base(folder: Path) -> Path:
     camera = camera_model_of(sim_pinhole((640, 480)), 0.03).to_dict()
     (folder / "camera.json").write_text(json.dumps(camera, indent=2) + "\n")
     with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
-        assert main(["estimate", str(folder)]) == 0
+        assert cli.main(["estimate", str(folder)]) == 0
     return folder
 
 
@@ -72,13 +73,19 @@ def run_cli(args: list[str], timeout: float = 20.0) -> Outcome:
     out, err = io.StringIO(), io.StringIO()
     previous = signal.signal(signal.SIGALRM, hung)
     signal.setitimer(signal.ITIMER_REAL, timeout)
+    building = cli.build_parser
+    cli.build_parser = _parser  # the same parser every time: building it costs 10 ms a command
     try:
         with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-            code = main(args)
+            code = cli.main(args)
     finally:
+        cli.build_parser = building
         signal.setitimer(signal.ITIMER_REAL, 0)
         signal.signal(signal.SIGALRM, previous)
     return Outcome(args, code, out.getvalue(), err.getvalue())
+
+
+_parser = functools.cache(cli.build_parser)
 
 
 def snapshot(root: Path, *, skip: tuple[Path, ...] = ()) -> dict[str, tuple]:
