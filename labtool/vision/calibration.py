@@ -26,6 +26,7 @@ import cv2
 import numpy as np
 
 from labtool.errors import BadInput
+from labtool.files.reading import read_text
 from labtool.vision.camera_model import CameraModel, PaperCamera
 
 MIN_VIEWS = 3
@@ -689,10 +690,7 @@ def _as_points3(points: np.ndarray) -> np.ndarray:
 def load_floor_points(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray]:
     """Surveyed floor points from a CSV with columns x,y,u,v (and optionally z): metres, pixels."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise BadInput(f"cannot read floor points {p}: {exc.strerror or exc}.") from exc
+    text = read_text(p, limit=16 << 20, what="floor points file")  # a FIFO is refused, not waited on
     reader = csv.reader(text.splitlines())
     try:
         header = [h.strip().lower() for h in next(reader)]
