@@ -166,6 +166,16 @@ def test_a_link_to_a_device_is_refused_without_reading_it(session, name, device)
     assert outcome.code == 2 and f"{name}: is a symbolic link" in outcome.err
 
 
+@pytest.mark.timeout(60)
+def test_a_fifo_named_as_the_video_is_refused_before_opencv_opens_it(session):
+    _manifest(session, camera={"marker": {"separation": 0.03}})
+    (session / "frames.csv").write_text("frame,t\n0,0.0\n")
+    os.mkfifo(session / "video.avi")
+    outcome = run_cli(["replay", str(session), "--retrack"], timeout=10)
+    outcome.check()
+    assert outcome.code == 2 and "video.avi: is a named pipe, not a video" in outcome.err
+
+
 def test_a_file_past_its_limit_is_refused_before_it_is_read(session, monkeypatch):
     from labtool.files.reading import MiB
     from labtool.session import format as session_format

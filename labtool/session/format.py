@@ -41,6 +41,7 @@ LIMITS = {
     CAMERA: 1 * MiB,
     RESULTS: 256 * MiB,  # rls keeps its series: about 1.7 kB per second of identification
 }
+VIDEO_LIMIT = 64 * 1024 * MiB  # video.*, raw frames kept for re-tracking
 
 
 # --------------------------------------------------------------------------- ids and small helpers

@@ -20,8 +20,9 @@ import numpy as np
 
 from drivers.camera import VideoFileSource
 from labtool.errors import BadInput, CameraFailure, device_errors
+from labtool.files.reading import open_regular
 from labtool.session.data import PoseData, SessionData
-from labtool.session.format import CAMERA, FRAMES
+from labtool.session.format import CAMERA, FRAMES, VIDEO_LIMIT
 from labtool.vision.camera_model import CameraModel
 from labtool.vision.tracker import MarkerGeometry, Tracker, poses_from_pixels
 
@@ -81,6 +82,8 @@ def _retrack_video(data: SessionData, camera: CameraModel, geometry: MarkerGeome
             f"session {data.id} keeps neither LED pixel columns in poses.csv nor a video with frames.csv; "
             "it cannot be re-tracked"
         )
+    # OpenCV opens by name and would wait on a FIFO or follow a link: the file is checked first.
+    open_regular(videos[0], limit=VIDEO_LIMIT, what="video", inside=folder).close()
     with device_errors():
         source = VideoFileSource(videos[0], frames_csv=folder / FRAMES)
     tracker = Tracker(camera, geometry)
