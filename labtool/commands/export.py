@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 from labtool.export.formats import FORMATS, export, export_text
+from labtool.files.text import printable
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -32,5 +33,5 @@ def run(args: argparse.Namespace) -> int:
     if args.out is not None and str(args.out) == "-":
         sys.stdout.write(export_text(args.session, args.format, args.method))
         return 0
-    print(export(args.session, args.format, args.out, args.method))
+    print(printable(export(args.session, args.format, args.out, args.method)))
     return 0

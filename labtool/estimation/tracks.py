@@ -69,7 +69,7 @@ class WheelAngles:
         return bool(self.t.size > 1 and (np.ptp(self.right) > 0 or np.ptp(self.left) > 0))
 
 
-def angles_from_counts(encoders: EncoderData, ticks_per_rev: int) -> WheelAngles:
+def angles_from_counts(encoders: EncoderData, ticks_per_rev: float) -> WheelAngles:
     """Wheel angles from the counts, encoder glitches left out (`screening.screen_encoders`)."""
     screen = screen_encoders(encoders.t, encoders.left, encoders.right)
     keep = screen.keep
@@ -88,7 +88,7 @@ def has_speeds(encoders: EncoderData) -> bool:
 
 
 def angles_from_speeds(
-    encoders: EncoderData, ticks_per_rev: int, max_gap: float = DEFAULT_MAX_GAP
+    encoders: EncoderData, ticks_per_rev: float, max_gap: float = DEFAULT_MAX_GAP
 ) -> WheelAngles:
     """Wheel speeds (ticks/s) integrated to angles with the trapezoid rule (paper Sect. 3.3).
 
@@ -264,6 +264,7 @@ STATS = (
     "outlier_poses_dropped",
     "hidden_turns",
     "heading_splits",
+    "repeated_times",
 )
 
 
@@ -332,10 +333,11 @@ def _collect_runs(
     poses = data.poses
     runs: list[_Run] = []
     glitches: list[Glitch] = []
+    usable = _first_at_each_time(poses.t, poses.is_ok, stats)
     for phase in phases:
         in_phase = (poses.t >= phase.t0) & (poses.t <= phase.t1)
         stats["poses"] += int(in_phase.sum())
-        ok = in_phase & poses.is_ok
+        ok = in_phase & usable
         stats["poses_ok"] += int(ok.sum())
         w = wheels.window(phase.t0, phase.t1)
         glitches.extend(w.glitches)
@@ -357,6 +359,20 @@ def _collect_runs(
             )
             runs.append(_Run(phase.name, et, er, el, stretch))
     return runs, tuple(glitches)
+
+
+def _first_at_each_time(t: np.ndarray, ok: np.ndarray, stats: dict[str, float]) -> np.ndarray:
+    """The ok poses, without those stamped at the time of the ok pose before them.
+
+    A repeated time adds no increment, and a zero time step breaks the fits (a tracker that
+    stamps frames with a coarse clock does this); the first pose at each time is used.
+    """
+    usable = ok.copy()
+    rows = np.flatnonzero(usable)
+    repeats = rows[1:][np.diff(t[rows]) <= 0]
+    usable[repeats] = False
+    stats["repeated_times"] += int(repeats.size)
+    return usable
 
 
 def _count(t: np.ndarray, v: PoseScreen, stats: dict[str, float], found: dict[str, list[np.ndarray]]) -> None:
@@ -381,6 +397,12 @@ def _screen_warnings(stats: dict[str, float]) -> list[str]:
             f"{corrected + dropped} camera heading(s) were 180 degrees off (the tracker swapped the marker's "
             f"front and back LEDs): {corrected} corrected, {dropped} dropped because the position was wrong "
             "too"
+        )
+    repeats = int(stats["repeated_times"])
+    if repeats:
+        out.append(
+            f"{repeats} camera pose(s) repeat the time of the one before them and were left out; "
+            "check the camera's timestamps"
         )
     wild = int(stats["outlier_poses_dropped"])
     if wild:
