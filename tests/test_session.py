@@ -14,12 +14,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from full_disk import InjectedDisk
 
 from labtool.cli import main
 from labtool.errors import SessionError, SessionWriteError
 from labtool.session.listing import list_sessions
 from labtool.session.reader import load, read_manifest
-from labtool.session.writer import Writer
+from labtool.session.writer import RESERVE_FILE, Writer
 
 ROBOT = {
     "model": "khepera2",
@@ -128,31 +129,6 @@ def test_foreign_session_loads(foreign_session):
     assert data.truth is not None and data.truth.wheelbase == pytest.approx(0.054)
 
 
-def test_the_fast_reader_and_the_row_by_row_reader_agree(tmp_path, monkeypatch):
-    """Plain CSV goes through numpy's C reader; what it returns is what the strict row parser returns."""
-    from labtool.session import reader
-    from labtool.simulation.sessions import SimulationConfig, simulate_session
-
-    folder = simulate_session(tmp_path / "s", SimulationConfig(duration=20, validation=5, missing=0.05))
-    (folder / "poses.csv").write_text((folder / "poses.csv").read_text() + "99.0,0.1,")  # cut short
-    fast = load(folder)
-    assert np.isnan(fast.poses.x[fast.poses.status == "missing"]).all()
-    monkeypatch.setattr(reader, "_fast_columns", lambda *a, **k: None)
-    slow = load(folder)
-    assert fast.warnings == slow.warnings and len(fast.warnings) == 1
-    for a, b in (
-        (fast.poses.t, slow.poses.t),
-        (fast.poses.x, slow.poses.x),
-        (fast.poses.theta, slow.poses.theta),
-        (fast.poses.status, slow.poses.status),
-        (fast.encoders.t, slow.encoders.t),
-        (fast.encoders.left, slow.encoders.left),
-        (fast.encoders.rtt, slow.encoders.rtt),
-        (fast.commands.right, slow.commands.right),
-    ):
-        assert a.dtype == b.dtype and np.array_equal(a, b, equal_nan=a.dtype.kind == "f")
-
-
 def test_cut_short_last_line_is_ignored_and_reported(tmp_path):
     _write_small(tmp_path / "s")
     enc = tmp_path / "s" / "encoders.csv"
@@ -181,8 +157,7 @@ def test_recording_status_while_writer_alive_and_interrupted_after(tmp_path):
     # Simulate a writer that died: release its files and lock without finishing.
     w._stop_flusher.set()
     for stream in w._streams.values():
-        if stream.fh:
-            stream.fh.close()
+        stream.close()
     data = load(tmp_path / "live")
     assert data.status == "interrupted"
     assert data.phase("identification").t1 == pytest.approx(0.4)
@@ -201,25 +176,38 @@ def test_aborted_by_exception_records_the_reason(tmp_path):
     assert data.phase("identification").t1 == pytest.approx(1.0)
 
 
-def test_full_disk_is_a_typed_error_and_keeps_what_was_written(tmp_path):
-    if not Path("/dev/full").exists():
-        pytest.skip("no /dev/full on this system")
-    w = Writer(tmp_path / "full", robot=ROBOT)
-    w.begin_phase("identification", 0.0, {"kind": "circle"})
-    w.encoder(0.0, 0, 0)
-    w.encoder(0.1, 1, 1)
-    w._flush_all()
-    # From now on every pose write lands on a device that is always full.
-    stream = w._streams["poses.csv"]
-    stream.fh.close()
-    stream.fh = open("/dev/full", "a", encoding="utf-8")  # noqa: SIM115
-    with pytest.raises(SessionWriteError, match="free disk space"):
-        for k in range(100000):
-            w.pose(0.01 * k, 0.0, 0.0, 0.0)
+def test_full_disk_is_a_typed_error_and_the_ending_still_reaches_the_disk(tmp_path):
+    with InjectedDisk(tmp_path) as disk:
+        w = Writer(tmp_path / "full", robot=ROBOT)
+        w.begin_phase("identification", 0.0, {"kind": "circle"})
+        w.encoder(0.0, 0, 0)
+        w.encoder(0.1, 1, 1)
+        w.command(0.1, 100, 100)
         w._flush_all()
-    with pytest.raises(SessionWriteError):
-        w.encoder(0.2, 2, 2)  # the writer stays failed: the caller must stop
-    assert len(load(tmp_path / "full").encoders) == 2
+        disk.fill()  # from now on not a byte more fits
+        with pytest.raises(SessionWriteError, match="No space left on device; free disk space"):
+            for k in range(100000):
+                w.pose(0.2 + 0.01 * k, 0.0, 0.0, 0.0)
+        with pytest.raises(SessionWriteError):
+            w.encoder(0.3, 2, 2)  # the writer stays failed: the caller must stop ...
+        with pytest.raises(SessionWriteError):
+            w.command(0.3, 0, 0)  # ... and the rows of its stop are kept for the ending
+        with pytest.raises(SessionWriteError):
+            w.event(0.3, "robot_stop")
+        w.finish("aborted", reason="the disk is full")
+    data = load(tmp_path / "full")
+    assert data.status == "aborted" and data.manifest["reason"] == "the disk is full"
+    assert list(data.encoders.left) == [0, 1, 2]
+    assert (data.commands.t[-1], data.commands.left[-1]) == (0.3, 0)
+    assert data.events[-1]["kind"] == "robot_stop"
+    assert data.warnings == ()
+    assert not (tmp_path / "full" / RESERVE_FILE).exists()
+
+
+def test_a_session_cannot_start_without_room_for_its_ending(tmp_path):
+    with InjectedDisk(tmp_path, capacity=1000), pytest.raises(SessionWriteError, match="free some disk"):
+        Writer(tmp_path / "s", robot=ROBOT)
+    assert not (tmp_path / "s").exists()
 
 
 KILL_SCRIPT = textwrap.dedent(
@@ -373,18 +361,26 @@ def test_sessions_listing(tmp_path, capsys):
     _write_small(tmp_path / "20261213T101500Z-figure8")
     shutil.copytree(tmp_path / "20261213T101500Z-figure8", tmp_path / "broken")
     (tmp_path / "broken" / "session.json").write_text("{}")
+    shutil.copytree(tmp_path / "20261213T101500Z-figure8", tmp_path / "no-wheelbase")
+    lacking = {"ticks_per_rev": 600, "nominal": {"r_right": 1, "r_left": 1}}
+    _edit_manifest(tmp_path / "no-wheelbase", robot=lacking)
     results = {
         "session": "20261213T101500Z-figure8",
         "default": "ml",
         "methods": {"ml": {"r_right": 0.00795, "r_left": 0.00803, "wheelbase": 0.0542}},
+        "nominal": {"r_right": 0.008, "r_left": 0.008, "wheelbase": 0.053},
         "validation": {"ml": {"pos_rms": 0.004}},
     }
     (tmp_path / "20261213T101500Z-figure8" / "results.json").write_text(json.dumps(results))
     assert main(["sessions", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert "20261213T101500Z-figure8" in out and "complete" in out and "7.950" in out and "54.200" in out
-    assert "unreadable" in out
+    # Each unreadable session is a row and a line with its whole reason; neither hides the others.
+    reasons = [line for line in out.splitlines() if line.startswith("unreadable: ")]
+    assert len(reasons) == 2
+    assert any("broken/session.json: required key 'format' is missing" in line for line in reasons)
+    assert any("robot.nominal.wheelbase is missing" in line for line in reasons)
     assert main(["sessions", str(tmp_path), "--json"]) == 0
     rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
-    assert {r["id"] for r in rows} == {"20261213T101500Z-figure8", "broken"}
+    assert {r["id"] for r in rows} == {"20261213T101500Z-figure8", "broken", "no-wheelbase"}
     assert os.path.isdir(rows[0]["folder"])

@@ -1,15 +1,18 @@
-"""`labtool estimate SESSION... [--method NAME] [--json] [--out FILE]`: the parameters, their uncertainty
-and validation.
+"""`labtool estimate SESSION... [--method NAME] [--json] [--no-write] [--out FILE]`: the parameters,
+uncertainty, validation.
 
 stdout: the results tables (labtool/export/tables.py, the same the app shows), or
-with --json the object of docs/cli.md, which is also written to the session's
-results.json; stderr: progress and warnings. Exit 5
+with --json the object of docs/cli.md; stderr: progress and warnings. Exit 5
 with the identifiability sentence when the data cannot identify the
 parameters (with --json the object is still printed, "ok": false).
 
+Only a full estimate (every method) is written to the session's results.json, so that what
+`labtool sessions` and the exports read is always the whole answer: `--method` prints without
+writing, and `--no-write` prints a full estimate without writing (read-only data, scripts).
+
 Several sessions of one robot are pooled into one estimate
 (labtool/estimation/pooling.py); nothing is then written into them, and --out FILE
-saves the object.
+saves the object (for one session too).
 """
 
 from __future__ import annotations
@@ -21,7 +24,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from labtool.errors import NotIdentifiable, SessionWriteError
+from labtool.errors import BadInput, NotIdentifiable, WriteFailed
+from labtool.files.text import printable
 from labtool.kinematics.params import Params
 
 TIME_OFFSET = {"auto": None, "on": True, "off": False}
@@ -31,6 +35,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "estimate",
         help="estimate wheel radii and wheelbase from a saved session; writes results.json",
+        epilog="results.json is written for a full estimate of one session only: not with --method, not "
+        "with --no-write, never for several sessions pooled.",
         description="Estimate r_right, r_left and wheelbase from a session with every method the data "
         "support (or one, with --method), with covariance, the Cramér-Rao bound of the session and the "
         "validation error of each. Lengths in metres in JSON, millimetres in the table.",
@@ -43,6 +49,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--json", action="store_true", help="print the results object (docs/cli.md) on stdout")
     p.add_argument("--out", type=Path, metavar="FILE", help="also write the results object to FILE")
+    p.add_argument(
+        "--no-write",
+        action="store_true",
+        help="print only: leave the session folder as it is (no results.json)",
+    )
     p.add_argument(
         "--time-offset",
         choices=tuple(TIME_OFFSET),
@@ -67,8 +78,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"{what} in {time.perf_counter() - started:.2f} s", file=sys.stderr)
     truths = {d.truth for d in datas}
     truth = truths.pop() if len(truths) == 1 else None
-    folder = folders[0] if len(datas) == 1 else None
-    return publish(results, folder, as_json=args.json, truth=truth, out=args.out)
+    write = len(datas) == 1 and not (args.method or args.no_write)
+    return publish(results, folders[0], as_json=args.json, truth=truth, write=write, out=args.out)
 
 
 def publish(
@@ -78,14 +89,16 @@ def publish(
     as_json: bool,
     extra: dict[str, Any] | None = None,
     truth: Params | None = None,
+    write: bool = True,
     out: Path | None = None,
 ) -> int:
-    """Write results.json (into `folder`; none for a pooled estimate) and `out`, print the tables (or
-    the JSON object), exit 5 when not identifiable.
+    """Print the tables (or the JSON object), write results.json if `write` and the object to `out`
+    if given, exit 5 when not identifiable.
 
-    Shared by `estimate`, `replay` and `run`, so that all three print and save the same thing;
-    the tables are labtool/export/tables.py's, the app's own. `truth` (a simulated session's)
-    adds its row.
+    Shared by `estimate`, `replay` and `run`, so that all three print the same thing; the tables
+    are labtool/export/tables.py's, the app's own. `truth` (a simulated session's) adds its row.
+    A results.json that cannot be written (a full disk, a read-only folder, a link planted in its
+    place) is a warning: the results are printed all the same.
     """
     from labtool.export.tables import render_text
     from labtool.files.writing import write_atomic
@@ -94,17 +107,17 @@ def publish(
     obj = results.to_json()
     if extra:
         obj.update(extra)
-    if folder is not None:
+    if write:
         try:
             write_results(folder, obj)
-        except SessionWriteError as exc:
-            print(f"labtool: results.json not written ({exc})", file=sys.stderr)
+        except (WriteFailed, BadInput) as exc:
+            print(f"labtool: results.json not written ({printable(exc)})", file=sys.stderr)
     if out is not None:
         write_atomic(out, json.dumps(obj, indent=2) + "\n")
     if as_json:
         print(json.dumps(obj, indent=2))
-    elif results.ok:
-        print(render_text(obj, truth=truth))
+    elif results.ok:  # warnings quote the manifest's phase names: each line escaped
+        print("\n".join(printable(line) for line in render_text(obj, truth=truth).split("\n")))
     if not results.ok:
         raise NotIdentifiable(results.message)
     return 0

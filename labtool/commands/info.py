@@ -11,6 +11,9 @@ import argparse
 import json
 from pathlib import Path
 
+import numpy as np
+
+from labtool.files.text import printable
 from labtool.session.reader import load
 
 
@@ -19,6 +22,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("session", type=Path, help="session folder")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     p.set_defaults(func=run)
+
+
+def _count(t: np.ndarray, t0: float, t1: float) -> int:
+    """Rows with t0 <= t <= t1 (t is in time order: the reader checked)."""
+    return int(np.searchsorted(t, t1, side="right") - np.searchsorted(t, t0, side="left"))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -36,8 +44,8 @@ def run(args: argparse.Namespace) -> int:
                 "t0": p.t0,
                 "t1": p.t1,
                 "path": p.path,
-                "encoders": len(data.encoders.window(p.t0, p.t1)),
-                "poses_ok": int(ok[(data.poses.t >= p.t0) & (data.poses.t <= p.t1)].sum()),
+                "encoders": _count(data.encoders.t, p.t0, p.t1),  # no copy of a day's columns
+                "poses_ok": _count(data.poses.t[ok], p.t0, p.t1),
             }
             for p in data.phases
         ],
@@ -52,18 +60,20 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(summary, indent=2))
         return 0
-    print(f"session   {data.id}  ({data.status}{', ' + summary['reason'] if summary['reason'] else ''})")
+    # The manifest's text (reason, phase names, path kinds) is the folder author's: escaped.
+    reason = f", {printable(summary['reason'])}" if summary["reason"] else ""
+    print(f"session   {data.id}  ({data.status}{reason})")
     print(
-        f"robot     {data.ticks_per_rev} ticks/rev, nominal "
+        f"robot     {data.ticks_per_rev:g} ticks/rev, nominal "
         + ", ".join(f"{k} {v * 1000:.3f} mm" for k, v in summary["nominal"].items())
     )
     for p in summary["phases"]:
         print(
-            f"phase     {p['name']:<15} {p['t0']:8.2f} s to {p['t1']:8.2f} s  "
-            f"{p['path'].get('kind', '-'):<14} {p['encoders']} encoder rows, {p['poses_ok']} poses"
+            f"phase     {printable(p['name']):<15} {p['t0']:8.2f} s to {p['t1']:8.2f} s  "
+            f"{printable(p['path'].get('kind', '-')):<14} {p['encoders']} encoder rows, {p['poses_ok']} poses"
         )
     if summary["truth"]:
         print("truth     " + ", ".join(f"{k} {v * 1000:.3f} mm" for k, v in summary["truth"].items()))
     for w in data.warnings:
-        print(f"warning   {w}")
+        print(f"warning   {printable(w)}")
     return 0
