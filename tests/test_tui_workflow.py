@@ -130,7 +130,9 @@ async def test_whole_workflow_saves_a_session_and_shows_estimates_near_the_truth
         text = ros.read_text()
         assert "diff_drive_controller" in text
         radius = 0.5 * (PROFILE_NOMINAL.r_right + PROFILE_NOMINAL.r_left)
-        assert f"right_wheel_radius_multiplier: {shown[0] / radius:.4f}" in text
+        # The table shows 4 decimals in mm, the file 6 in the multiplier: compare the numbers, not digits.
+        written = float(text.split("right_wheel_radius_multiplier:")[1].split()[0])
+        assert written == pytest.approx(shown[0] / radius, abs=1e-5)
 
 
 @pytest.mark.timeout(90)

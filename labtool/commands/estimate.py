@@ -64,14 +64,18 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from labtool.estimation.pooling import estimate_sessions
+    from labtool import estimation
     from labtool.session.reader import load
 
     started = time.perf_counter()
     folders = list(dict.fromkeys(args.session))
     datas = [load(folder) for folder in folders]
     methods = [args.method] if args.method else None
-    results = estimate_sessions(datas, methods, time_offset=TIME_OFFSET[args.time_offset])
+    offset = TIME_OFFSET[args.time_offset]
+    if len(datas) == 1:
+        results = estimation.estimate_session(datas[0], methods, time_offset=offset)
+    else:
+        results = estimation.estimate_sessions(datas, methods, time_offset=offset)
     if args.method:
         results = results.restricted(args.method)
     what = f"{len(datas)} sessions pooled" if len(datas) > 1 else "estimated"

@@ -13,7 +13,14 @@ from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["METHODS", "Estimate", "FourParamEstimate", "SessionResults", "estimate_session"]
+__all__ = [
+    "METHODS",
+    "Estimate",
+    "FourParamEstimate",
+    "SessionResults",
+    "estimate_session",
+    "estimate_sessions",
+]
 
 
 def __getattr__(name: str) -> Any:
@@ -21,6 +28,10 @@ def __getattr__(name: str) -> Any:
         from labtool.estimation import pipeline
 
         return getattr(pipeline, name)
+    if name == "estimate_sessions":
+        from labtool.estimation import pooling
+
+        return pooling.estimate_sessions
     if name in ("Estimate", "FourParamEstimate"):
         from labtool.estimation import result
 
