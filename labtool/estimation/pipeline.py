@@ -387,6 +387,7 @@ def _fit(
     if "endpoints" in wanted:
         try:
             est["endpoints"] = endpoints.estimate(data, plan.wheels, plan.trajectory)
+            res.warnings.extend(est["endpoints"].diagnostics.get("warnings", []))
         except NotIdentifiable as exc:
             if plan.primary is None:
                 raise _Unidentifiable(str(exc)) from None

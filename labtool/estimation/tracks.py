@@ -332,6 +332,34 @@ def build_tracks(
     )
 
 
+def printed_step(t: np.ndarray) -> float:
+    """The last printed digit of times read from a CSV file: 1e-4 for '159.1000', 0 for full floats.
+
+    Another tool may print its times to four decimals while its manifest holds the phase boundaries
+    as full floats (159.100000000002): read as written, the pose printed at the boundary would lie
+    outside the phase.
+    """
+    t = np.asarray(t, dtype=float)
+    t = t[np.isfinite(t)]
+    if t.size == 0:
+        return 0.0
+    top = float(np.max(np.abs(t)))
+    for decimals in range(10):
+        scale = 10.0**decimals
+        if top * scale > 1e12:  # beyond this a float cannot tell the digits apart
+            break
+        s = t * scale
+        if np.all(np.abs(s - np.round(s)) <= 1e-6):
+            return 1.0 / scale
+    return 0.0
+
+
+def boundary_tolerance(data: SessionData) -> float:
+    """How far a sample may lie outside a phase boundary and still count as at it: half the last
+    printed digit of the session's times (of poses and encoders, the coarser)."""
+    return 0.5 * max(printed_step(data.poses.t), printed_step(data.encoders.t))
+
+
 def session_marker(data: SessionData) -> MarkerMount:
     """The marker the session's tracker assumed (camera.marker in session.json); for a session
     without one (imported poses of the robot's base), the axle itself."""
@@ -346,12 +374,13 @@ def _collect_runs(
     runs: list[_Run] = []
     glitches: list[Glitch] = []
     usable = _first_at_each_time(poses.t, poses.is_ok, stats)
+    tol = boundary_tolerance(data)
     for phase in phases:
-        in_phase = (poses.t >= phase.t0) & (poses.t <= phase.t1)
+        in_phase = (poses.t >= phase.t0 - tol) & (poses.t <= phase.t1 + tol)
         stats["poses"] += int(in_phase.sum())
         ok = in_phase & usable
         stats["poses_ok"] += int(ok.sum())
-        w = wheels.window(phase.t0, phase.t1)
+        w = wheels.window(phase.t0 - tol, phase.t1 + tol)
         glitches.extend(w.glitches)
         stats["encoder_gaps"] += int(np.count_nonzero(np.diff(w.t) > max_gap))
         for a, b in _runs(w.t, max_gap, w.breaks):

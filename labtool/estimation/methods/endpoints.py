@@ -19,6 +19,14 @@ variance by n, and their scatter measures the camera noise directly. The
 covariance follows from which pose samples each row uses (a pose between two
 motions serves both), with the noise pooled from that scatter and the fit
 residuals.
+
+Sessions from other tools are read as their users expect: a pose within half
+the files' last printed digit of a boundary is at it (159.1000 in poses.csv
+against 159.100000000002 in the manifest); the encoders may not be read while
+the robot rests or is carried back, which is rest when their counts are the
+same on both sides of the gap; and rest samples that disagree beyond the
+camera noise (the robot lifted, the wheels still) keep the group nearest the
+motion. Each of these is said in a warning.
 """
 
 from __future__ import annotations
@@ -31,13 +39,18 @@ import numpy as np
 from labtool.errors import NotIdentifiable
 from labtool.estimation.result import Estimate
 from labtool.estimation.stats import params_from_alphas, stack_step_covariance
-from labtool.estimation.tracks import DEFAULT_MAX_GAP, WheelAngles, wrap_angle
+from labtool.estimation.tracks import DEFAULT_MAX_GAP, WheelAngles, boundary_tolerance, wrap_angle
 from labtool.estimation.trajectory import sinc_half
 from labtool.kinematics.params import Params
 from labtool.session.data import Phase, SessionData
 
 REST_WINDOW = 1.0  # s either side of a motion in which poses at rest are averaged
 NEAREST_LIMIT = 2.0  # s; a boundary pose farther than this from its motion is not the motion's
+# Successive rest samples further apart than this many times their median step (and than the floor)
+# are not camera noise: the robot moved while its wheels did not.
+REST_JUMP = 8.0
+REST_JUMP_FLOOR = 0.005  # m
+REST_TURN_FLOOR = math.radians(3.0)
 
 
 @dataclass(frozen=True)
@@ -53,6 +66,7 @@ class RestPose:
     rows: np.ndarray  # indices into poses.csv of the samples averaged
     ss_theta: float  # sum of squared deviations of the samples (for the noise estimate)
     ss_xy: float
+    notes: tuple[str, ...] = ()  # what was read generously (a gap taken as rest, a lifted robot)
 
     @property
     def n(self) -> int:
@@ -60,9 +74,14 @@ class RestPose:
 
 
 def _angles_at(
-    wheels: WheelAngles, t: np.ndarray, max_gap: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Wheel angles at times t; clamped to the nearest reading within NEAREST_LIMIT outside the stream."""
+    wheels: WheelAngles, t: np.ndarray, max_gap: float, tick: float = 0.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Wheel angles at times t; clamped to the nearest reading within NEAREST_LIMIT outside the stream.
+
+    Inside a gap in the readings longer than NEAREST_LIMIT the angles are known only if the wheels
+    did not turn across it (the same counts, within `tick`, on both sides): that is rest, and the
+    last array says which samples it bridged.
+    """
     et = wheels.t
     r = np.interp(t, et, wheels.right)
     lft = np.interp(t, et, wheels.left)
@@ -70,32 +89,87 @@ def _angles_at(
     gap = et[idx] - et[idx - 1]
     inside = (t >= et[0]) & (t <= et[-1])
     near = np.minimum(np.abs(t - et[0]), np.abs(t - et[-1])) <= NEAREST_LIMIT
-    valid = np.where(inside, gap <= max(max_gap, NEAREST_LIMIT), near)
-    return r, lft, valid
+    short = gap <= max(max_gap, NEAREST_LIMIT)
+    still = (np.abs(wheels.right[idx] - wheels.right[idx - 1]) < 0.5 * tick) & (
+        np.abs(wheels.left[idx] - wheels.left[idx - 1]) < 0.5 * tick
+    )
+    valid = np.where(inside, short | still, near)
+    return r, lft, valid, inside & ~short & still
+
+
+def _nearest_group(rows: np.ndarray, data: SessionData, side: str) -> tuple[np.ndarray, str]:
+    """The rest samples nearest the motion, if they fall into groups further apart than camera noise.
+
+    With the wheels still the camera should see one pose; a jump between successive samples many
+    times their usual step is the robot moved by hand (lifted, carried, pushed), and only the
+    samples on the motion's side of the last such jump belong to it.
+    """
+    if rows.size < 2:
+        return rows, ""
+    poses = data.poses
+    x, y, th = poses.x[rows], poses.y[rows], poses.theta[rows]
+    step = np.hypot(np.diff(x), np.diff(y))
+    turn = np.abs(wrap_angle(np.diff(th)))
+    jump = (step > max(REST_JUMP * float(np.median(step)), REST_JUMP_FLOOR)) | (
+        turn > max(REST_JUMP * float(np.median(turn)), REST_TURN_FLOOR)
+    )
+    if not jump.any():
+        return rows, ""
+    cut = np.flatnonzero(jump)
+    keep = rows[cut[-1] + 1 :] if side == "before" else rows[: cut[0] + 1]
+    other = np.setdiff1d(rows, keep)
+    moved = math.hypot(
+        float(np.mean(poses.x[keep]) - np.mean(poses.x[other])),
+        float(np.mean(poses.y[keep]) - np.mean(poses.y[other])),
+    )
+    turned = abs(float(wrap_angle(_circular_mean(poses.theta[keep]) - _circular_mean(poses.theta[other]))))
+    at = float(poses.t[rows[cut[-1] if side == "before" else cut[0]]])
+    return keep, (
+        f"the camera saw the robot move {moved:.3f} m and turn {math.degrees(turned):.0f} degrees at t = "
+        f"{at:.1f} s while its wheels stood still (lifted or pushed?): the {keep.size} rest pose(s) nearest "
+        f"the motion were kept, {other.size} left out"
+    )
+
+
+def _circular_mean(th: np.ndarray) -> float:
+    return float(np.arctan2(np.mean(np.sin(th)), np.mean(np.cos(th))))
 
 
 def rest_pose(
-    data: SessionData, wheels: WheelAngles, t: float, side: str, *, max_gap: float = DEFAULT_MAX_GAP
+    data: SessionData,
+    wheels: WheelAngles,
+    t: float,
+    side: str,
+    *,
+    max_gap: float = DEFAULT_MAX_GAP,
+    tol: float | None = None,
 ) -> RestPose:
-    """The pose at a motion boundary: samples at rest within REST_WINDOW, else the nearest ok sample."""
+    """The pose at a motion boundary: samples at rest within REST_WINDOW, else the nearest ok sample.
+
+    `tol`: how far outside the boundary a sample still counts as at it (default: half the last
+    printed digit of the session's times, `tracks.boundary_tolerance`).
+    """
     poses = data.poses
     ok = poses.is_ok
-    lo, hi = (t - REST_WINDOW, t) if side == "before" else (t, t + REST_WINDOW)
+    tol = boundary_tolerance(data) if tol is None else tol
+    lo, hi = (t - REST_WINDOW, t + tol) if side == "before" else (t - tol, t + REST_WINDOW)
     cand = np.flatnonzero(ok & (poses.t >= lo) & (poses.t <= hi))
     tick = 2.0 * math.pi / data.ticks_per_rev
     # The wheel angles at rest: the last reading before the motion starts, or once it has settled after.
-    ref_t = t if side == "before" else t + REST_WINDOW
+    ref_t = t + tol if side == "before" else t + REST_WINDOW
     j = int(np.searchsorted(wheels.t, ref_t, side="right")) - 1
     rows = np.empty(0, dtype=int)
+    notes: list[str] = []
     if cand.size and j >= 0 and ref_t - wheels.t[j] <= REST_WINDOW:
-        r, lft, valid = _angles_at(wheels, poses.t[cand], max_gap)
+        r, lft, valid, _ = _angles_at(wheels, poses.t[cand], max_gap, tick)
         still = (
             valid & (np.abs(r - wheels.right[j]) < 0.5 * tick) & (np.abs(lft - wheels.left[j]) < 0.5 * tick)
         )
-        rows = cand[still]
+        rows, note = _nearest_group(cand[still], data, side)
+        notes += [note] if note else []
     if rows.size == 0:
         # No rest: the nearest ok pose on the right side of the boundary, with its own wheel angles.
-        pick = np.flatnonzero(ok & ((poses.t <= t) if side == "before" else (poses.t >= t)))
+        pick = np.flatnonzero(ok & ((poses.t <= t + tol) if side == "before" else (poses.t >= t - tol)))
         if pick.size:
             j = pick[-1] if side == "before" else pick[0]
             if abs(poses.t[j] - t) <= NEAREST_LIMIT:
@@ -105,14 +179,20 @@ def rest_pose(
             f"no camera pose {side} the motion at t = {t:.1f} s: an endpoint session needs a pose at rest "
             "before and after every motion; check that the camera saw the robot there"
         )
-    r, lft, valid = _angles_at(wheels, poses.t[rows], max_gap)
+    r, lft, valid, bridged = _angles_at(wheels, poses.t[rows], max_gap, tick)
     if not valid.all():
         raise NotIdentifiable(
             f"the encoders do not cover the pose at t = {poses.t[rows[0]]:.1f} s: record encoders from "
             "before the first motion to after the last"
         )
+    if bridged.any():
+        k = int(np.clip(np.searchsorted(wheels.t, poses.t[rows][bridged][0]), 1, wheels.t.size - 1))
+        notes.append(
+            f"the encoders were not read for {wheels.t[k] - wheels.t[k - 1]:.1f} s from t = "
+            f"{wheels.t[k - 1]:.1f} s, but their counts stood still across the gap: taken as rest"
+        )
     th = poses.theta[rows]
-    th_mean = float(np.arctan2(np.mean(np.sin(th)), np.mean(np.cos(th))))
+    th_mean = _circular_mean(th)
     dev = wrap_angle(th - th_mean)
     x, y = poses.x[rows], poses.y[rows]
     return RestPose(
@@ -125,6 +205,7 @@ def rest_pose(
         rows,
         float(np.sum(dev**2)),
         float(np.sum((x - x.mean()) ** 2 + (y - y.mean()) ** 2)),
+        tuple(notes),
     )
 
 
@@ -139,9 +220,10 @@ class Motion:
 
 def motions(data: SessionData, wheels: WheelAngles, phases: list[Phase]) -> list[Motion]:
     out = []
+    tol = boundary_tolerance(data)
     for ph in phases:
-        before = rest_pose(data, wheels, ph.t0, "before")
-        after = rest_pose(data, wheels, ph.t1, "after")
+        before = rest_pose(data, wheels, ph.t0, "before", tol=tol)
+        after = rest_pose(data, wheels, ph.t1, "after", tol=tol)
         inside = (wheels.t > before.t) & (wheels.t < after.t)
         phi_r = np.concatenate(([before.phi_r], wheels.right[inside], [after.phi_r]))
         phi_l = np.concatenate(([before.phi_l], wheels.left[inside], [after.phi_l]))
@@ -260,5 +342,6 @@ def estimate(data: SessionData, wheels: WheelAngles, phases: list[Phase]) -> Est
         "step1_residual_rms": float(np.sqrt(np.mean(e**2))),
         "step2_residual_rms": float(np.sqrt(np.mean(E**2))),
         "travel": float(np.sum(np.linalg.norm(D, axis=1))),
+        "warnings": list(dict.fromkeys(n for m in ms for p in (m.before, m.after) for n in p.notes)),
     }
     return Estimate("endpoints", params, cov, diagnostics)
