@@ -198,6 +198,7 @@ def test_export_ros_yaml_gives_the_multipliers_on_nominal(folder: Path, capsys) 
 def test_export_mat_is_read_back_by_scipy(folder: Path, tmp_path: Path, capsys) -> None:
     from scipy.io import loadmat
 
+    assert run(capsys, "estimate", str(folder), "--json")[0] == 0  # results.json, whichever test ran first
     out_path = tmp_path / "cal.mat"
     rc, out, _ = run(
         capsys, "export", str(folder), "--format", "mat", "--out", str(out_path), "--method", "paper"

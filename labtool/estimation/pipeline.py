@@ -39,7 +39,7 @@ from labtool.estimation.tracks import (
     build_tracks,
     has_speeds,
 )
-from labtool.estimation.trajectory import NO_MARKER
+from labtool.estimation.trajectory import NO_MARKER, axle_from_marker
 from labtool.estimation.validation import (
     ValidationResult,
     cross_validation,
@@ -579,12 +579,28 @@ def _validate(data: SessionData, plan: _Plan, res: SessionResults) -> None:
         return
     fitters: dict[str, Any] = {}
     if "paper" in res.estimates or "ml" in res.estimates:
-        fitters["paper"] = lambda ts: paper.estimate(ts).params
+        fitters["paper"] = _paper_refit(res.estimates.get("paper"))
     refit = res.estimates["ml"].refit if "ml" in res.estimates else None
     if refit is not None:
         fitters["ml"] = lambda ts: refit.on(np.concatenate([t.t for t in ts.tracks]))
     if fitters:
         res.cross_validation, res.held_out = cross_validation(plan.counts, fitters, marker=marker)
+
+
+def _paper_refit(est: Estimate | None) -> Any:
+    """paper on a cross-validation fold: with the marker the whole session's paper found, held (a
+    nuisance of the fold's fit, as ml's `Refit` holds it to first order), so that a fold costs the
+    plain step 2."""
+    found = est is not None and est.marker is not None and est.marker.estimated
+    marker = est.marker.correction if found and est is not None and est.marker is not None else None
+    if marker is None:
+        return lambda ts: paper.estimate(ts).params
+
+    def fit(ts: TrackSet) -> Params:
+        moved = ts.subset([axle_from_marker(t, marker) for t in ts.tracks])
+        return paper.estimate(moved, marker=False).params
+
+    return fit
 
 
 def _data_summary(data: SessionData, plan: _Plan) -> dict[str, Any]:

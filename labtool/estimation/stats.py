@@ -79,6 +79,7 @@ def fit_increments(
     U: Sequence[np.ndarray] | None = None,
     *,
     lag: int = 0,
+    instruments: Sequence[np.ndarray] | None = None,
 ) -> IncrementFit:
     """Least squares of stacked increments y ~ X coef, tracks kept apart for the noise model.
 
@@ -94,7 +95,8 @@ def fit_increments(
     encoder reading, so their errors are independent while the motion, which
     is smooth, keeps them strongly correlated with the regressor.
     """
-    Zs = [lagged_instruments(Xi, lag) for Xi in X]
+    # `instruments`: lagged_instruments(X, lag), when the caller fits several responses on one X.
+    Zs = list(instruments) if instruments is not None else [lagged_instruments(Xi, lag) for Xi in X]
     keep = [np.all(np.isfinite(Zi), axis=1) for Zi in Zs]
     Xk = [Xi[m] for Xi, m in zip(X, keep, strict=True)]
     Zk = [Zi[m] for Zi, m in zip(Zs, keep, strict=True)]

@@ -27,7 +27,7 @@ it only where the data identify it).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -413,6 +413,9 @@ class Normal:
     Hgp: list[np.ndarray]
     Hpp_inv: list[np.ndarray]
     gp: list[np.ndarray]
+    # Each block's own J' W J and J' W r (undamped): what a column added later, or other weights, need.
+    H: list[np.ndarray] = field(default_factory=list)
+    g: list[np.ndarray] = field(default_factory=list)
 
     def step(self, lam: float = 0.0) -> tuple[np.ndarray, list[np.ndarray]]:
         """Gauss-Newton (lam = 0) or damped step: global part, then each track's pose part."""
@@ -433,7 +436,7 @@ class Normal:
         return self.S[:k, :k], self.S[:k, k:], self.S[k:, k:], self.rhs[:k], self.rhs[k:]
 
 
-CHUNK_ROWS = 1 << 16  # rows per pass: temporaries stay in cache however long the track
+CHUNK_ROWS = 1 << 12  # rows per pass: the weighted rows (300 kB at 9 columns) stay in cache (twice 1 << 16)
 
 
 def _moments(J: np.ndarray, r: np.ndarray, w: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
@@ -453,12 +456,16 @@ def normal_equations(
     blocks: list[TrackBlock], weights: list[np.ndarray] | None = None, lam: float = 0.0
 ) -> Normal:
     """Schur-reduced normal equations; `lam` damps the pose blocks (Levenberg) before the reduction."""
-    ng = blocks[0].n_global
+    moments = [_moments(b.J, b.r, None if weights is None else weights[k]) for k, b in enumerate(blocks)]
+    return reduce_blocks([m[0] for m in moments], [m[1] for m in moments], blocks[0].n_global, lam)
+
+
+def reduce_blocks(Hs: list[np.ndarray], gs: list[np.ndarray], ng: int, lam: float = 0.0) -> Normal:
+    """The Schur reduction of each block's J' W J and J' W r to the `ng` global parameters."""
     S = np.zeros((ng, ng))
     rhs = np.zeros(ng)
     Hgp_all, Hinv_all, gp_all = [], [], []
-    for k, b in enumerate(blocks):
-        H, g = _moments(b.J, b.r, None if weights is None else weights[k])
+    for H, g in zip(Hs, gs, strict=True):
         Hgg, Hgp, Hpp = H[:ng, :ng], H[:ng, ng:], H[ng:, ng:]
         if lam:
             Hpp = Hpp + lam * np.diag(np.diag(Hpp))
@@ -469,4 +476,34 @@ def normal_equations(
         Hgp_all.append(Hgp)
         Hinv_all.append(Hinv)
         gp_all.append(gp)
-    return Normal(S, rhs, Hgp_all, Hinv_all, gp_all)
+    return Normal(S, rhs, Hgp_all, Hinv_all, gp_all, list(Hs), list(gs))
+
+
+def unweighted(normal: Normal, blocks: list[TrackBlock], weights: list[np.ndarray]) -> Normal:
+    """The normal equations without the robust weights, from the weighted ones: only the rows a
+    weight turned down are added back (a few in a thousand), not the whole J' J again."""
+    Hs, gs = [], []
+    for H, g, b, w in zip(normal.H, normal.g, blocks, weights, strict=True):
+        rows = np.flatnonzero(w < 1.0)
+        if rows.size:
+            J = b.J[rows]
+            dJ = J * (1.0 - w[rows])[:, None]
+            H, g = H + dJ.T @ J, g + dJ.T @ b.r[rows]
+        Hs.append(H)
+        gs.append(g)
+    return reduce_blocks(Hs, gs, blocks[0].n_global)
+
+
+def with_column(
+    normal: Normal, blocks: list[TrackBlock], weights: list[np.ndarray], columns: list[np.ndarray], at: int
+) -> Normal:
+    """The normal equations with one more global column (`columns`: one per block) inserted at `at`,
+    from the ones without it: J' W c, c' W c and c' W r are matrix-vector products, not a new J' W J."""
+    Hs, gs = [], []
+    for H, g, b, w, c in zip(normal.H, normal.g, blocks, weights, columns, strict=True):
+        wc = w * c
+        jc = b.J.T @ wc
+        Hn = np.insert(np.insert(H, at, jc, axis=0), at, np.insert(jc, at, float(c @ wc)), axis=1)
+        Hs.append(Hn)
+        gs.append(np.insert(g, at, float(wc @ b.r)))
+    return reduce_blocks(Hs, gs, blocks[0].n_global + 1)

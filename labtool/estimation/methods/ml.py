@@ -43,6 +43,8 @@ from labtool.estimation.trajectory import (
     TrackBlock,
     TrajectoryModel,
     normal_equations,
+    unweighted,
+    with_column,
 )
 from labtool.kinematics.marker import MarkerMount
 from labtool.kinematics.params import Params
@@ -60,8 +62,10 @@ REFRESH = 0.01  # after a step that moved no parameter by this fraction, the nex
 FINAL_REFRESH = 0.001  # a Jacobian from further than this (relative) is evaluated again at the end
 PROBE_POSES = 2000  # camera samples the starts are compared on (every k-th sample of a long session)
 DISTINCT = 3.0  # starts whose minima differ by more than this many standard deviations are reported
-MARKER_REFRESH = 1e-3  # m or rad: a marker step larger than this asks for a fresh Jacobian ...
-MARKER_FINAL_REFRESH = 1e-4  # ... and a Jacobian from further than this is evaluated again at the end
+# The Jacobian moves with the marker's offset as offset x turn / travel (about 1.5 per metre on a lab
+# path), and not at all with its yaw: an offset step larger than this asks for a fresh Jacobian ...
+MARKER_REFRESH = 0.005  # m
+MARKER_FINAL_REFRESH = 0.0005  # m: ... and one from further than this is evaluated again at the end
 
 
 @dataclass
@@ -252,10 +256,12 @@ def _fit(
 
 
 def _stale(model: TrajectoryModel, dz: np.ndarray, z: np.ndarray, relative: float, marker: float) -> bool:
-    """Has the Jacobian moved? The radii and wheelbase by `relative` of themselves, the marker by `marker`."""
+    """Has the Jacobian moved? The radii and wheelbase by `relative` of themselves, the marker's offset
+    by `marker` metres (its yaw shifts the headings only, which the Jacobian does not see)."""
     if np.any(np.abs(dz[:3]) > relative * np.abs(z[:3])):
         return True
-    return bool(model.marker and np.any(np.abs(dz[model.marker_slice]) > marker))
+    offset = dz[model.marker_slice][:2]
+    return bool(model.marker and np.any(np.abs(offset) > marker))
 
 
 def _window_jackknife(blocks: list[TrackBlock], weights: list[np.ndarray], normal: Normal) -> np.ndarray:
@@ -334,15 +340,22 @@ def _offset_test(
     blocks: list[TrackBlock],
     robust: bool,
     jackknife: bool = False,
+    normal: Normal | None = None,
 ) -> tuple[float, float]:
     """One Gauss-Newton step in the time offset from the fit without it: (offset, its std).
 
     The fit's own blocks at z gain the offset column, so the test costs one
-    dead reckoning, not a Jacobian. With `jackknife` (tracks cut in windows)
+    dead reckoning, not a Jacobian; given the fit's weighted normal equations
+    (`normal`), not even a J' W J. With `jackknife` (tracks cut in windows)
     the std is the windows' jackknife: the white-noise one makes slip look like
     a significant offset.
     """
     columns = model.offset_columns(z, sigma)
+    if normal is not None and not jackknife:
+        augmented = with_column(normal, blocks, _weights(blocks, robust), columns, 3)
+        dg, _ = augmented.step()
+        cov = np.linalg.pinv(augmented.S)
+        return float(dg[3]), float(math.sqrt(max(cov[3, 3], 0.0)))
     probe = [
         TrackBlock(b.r, np.insert(b.J, 3, col, axis=1), b.n_global + 1, b.t)
         for b, col in zip(blocks, columns, strict=True)
@@ -448,7 +461,9 @@ def _best_start(
     """
     n = sum(len(t) for t in tracks)
     stride = max(1, math.ceil(n / PROBE_POSES))
-    probe = TrajectoryModel(_decimated(tracks, stride), marker=marker)
+    # Which minimum a start falls into does not hang on a marker a few millimetres off: the probe fits
+    # the marker only when it is the whole model (its optimum is then the answer).
+    probe = TrajectoryModel(_decimated(tracks, stride), marker=marker and stride == 1)
     for st in starts:
         try:
             z0 = probe.pack(st.params, probe.initial_poses(st.params), 0.0)
@@ -510,7 +525,11 @@ def _start(
         # (constant wheel speed between decimated samples) bias its optimum by a few percent, far more
         # than paper is off, and inflate its noise levels.
         params = best.params
-    z = model.pack(params, model.initial_poses(params), 0.0)
+    # The marker from where paper's linear step 2 put it, when the polish starts from paper.
+    m0 = NO_MARKER
+    if model.marker and start.marker is not None and start.marker.estimated and params == start.params:
+        m0 = start.marker.correction
+    z = model.pack(params, model.initial_poses(params, 0.0, m0), 0.0, m0)
     return _fit(model, z, sigma, robust, options.max_iter)
 
 
@@ -524,6 +543,7 @@ class _Fit:
     iterations: int
     offset: dict[str, float | bool | None]
     blocks: list[TrackBlock] | None = None
+    normal: Normal | None = None  # the weighted normal equations of `blocks`, once computed
 
 
 def _time_offset(fit: _Fit, tracks: list, options: MLOptions) -> _Fit:
@@ -533,8 +553,16 @@ def _time_offset(fit: _Fit, tracks: list, options: MLOptions) -> _Fit:
         return fit
     if fit.blocks is None:
         fit.blocks = fit.model.blocks(fit.z, fit.sigma)
+    if not options.window:
+        fit.normal = normal_equations(fit.blocks, _weights(fit.blocks, options.robust))
     delta, delta_std = _offset_test(
-        fit.model, fit.z, fit.sigma, fit.blocks, options.robust, jackknife=bool(options.window)
+        fit.model,
+        fit.z,
+        fit.sigma,
+        fit.blocks,
+        options.robust,
+        jackknife=bool(options.window),
+        normal=fit.normal,
     )
     fit.offset.update(value=delta, std=delta_std)
     if abs(delta) > 3.0 * delta_std and abs(delta) > 0.002:
@@ -694,7 +722,7 @@ def _result(
     model, z, sigma, iterations, offset_info = fit.model, fit.z, fit.sigma, fit.iterations, fit.offset
     blocks = fit.blocks if fit.blocks is not None else model.blocks(z, sigma)
     weights = _weights(blocks, robust)
-    normal = normal_equations(blocks, weights)
+    normal = fit.normal if fit.normal is not None else normal_equations(blocks, weights)
     cov_g = symmetric(np.linalg.pinv(normal.S))
     if windowed and len(blocks) > model.n_global + 1:
         # Never narrower than the white-noise covariance: the jackknife only widens it.
@@ -710,7 +738,7 @@ def _result(
                 f"(± {std * 1000:.1f} ms); ml corrects for it, but check the clock synchronisation"
             )
     # The Cramér-Rao bound at this estimate and noise: the same blocks without the Huber weights.
-    crlb_all = np.linalg.pinv(normal_equations(blocks).S)
+    crlb_all = np.linalg.pinv(unweighted(normal, blocks, weights).S)
     crlb = crlb_all[:3, :3]
     raw = model.raw_residuals(z)
     rho_xy, rho_th, far = _correlation(raw, sigma, model.tracks)

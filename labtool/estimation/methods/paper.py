@@ -90,33 +90,28 @@ class Projection:
     sr: np.ndarray  # dphi_R * sinc(dtheta/2)
     sl: np.ndarray  # dphi_L * sinc(dtheta/2)
     cross: np.ndarray  # (p[k+1]-p[k]) . (-sin h, cos h)
-    g: np.ndarray  # 2 sin(dtheta/2): how far a marker offset of 1 m moves in the increment
-    dh: np.ndarray  # (n, 2): d(mid-interval heading)/d(alpha_R, alpha_L)
-    dg: np.ndarray  # (n, 2): dg/d(alpha_R, alpha_L)
+    half: np.ndarray  # dtheta/2 of the step-1 heading
 
 
 def project(track: Track, alpha: np.ndarray) -> Projection:
     h = model_heading(track, alpha)
     hm = 0.5 * (h[:-1] + h[1:])
-    dth = np.diff(h)
+    half = 0.5 * np.diff(h)
     c, s = np.cos(hm), np.sin(hm)
     dx, dy = np.diff(track.x), np.diff(track.y)
-    sinc = sinc_half(0.5 * dth)
-    # The step-1 heading moves with alpha by phi less its moving average (the offset absorbs the rest).
+    sinc = sinc_half(half)
+    sr, sl = np.diff(track.phi_r) * sinc, np.diff(track.phi_l) * sinc
+    return Projection(dx * c + dy * s, np.column_stack([c, s]), sr, sl, dy * c - dx * s, half)
+
+
+def _alpha_moves(track: Track, p: Projection) -> tuple[np.ndarray, np.ndarray]:
+    """How the step-1 heading at mid-interval and g = 2 sin(dtheta/2) move with (alpha_R, alpha_L):
+    by phi less its moving average (the heading offset absorbs the rest); each (n, 2)."""
     size = min(HEADING_WINDOW, len(track))
     moved = [phi - moving_average(phi, size) for phi in (track.phi_r, track.phi_l)]
     dh = np.column_stack([0.5 * (m[:-1] + m[1:]) for m in moved])
-    dg = np.cos(0.5 * dth)[:, None] * np.column_stack([np.diff(m) for m in moved])
-    return Projection(
-        dx * c + dy * s,
-        np.column_stack([c, s]),
-        np.diff(track.phi_r) * sinc,
-        np.diff(track.phi_l) * sinc,
-        dy * c - dx * s,
-        2.0 * np.sin(0.5 * dth),
-        dh,
-        dg,
-    )
+    dg = np.cos(p.half)[:, None] * np.column_stack([np.diff(m) for m in moved])
+    return dh, dg
 
 
 def shared(trackset: TrackSet, lag: int) -> tuple[IncrementFit, list[Projection]]:
@@ -169,12 +164,12 @@ class MarkerStep2:
 
 
 def _coef_gradient(
-    fit: IncrementFit, X: list[np.ndarray], dX: list[np.ndarray], dy: list[np.ndarray], lag: int
+    fit: IncrementFit, X: list[np.ndarray], dX: list[np.ndarray], dy: list[np.ndarray], Z: list[np.ndarray]
 ) -> np.ndarray:
     """d coef / d alpha (k x 2) of an instrumental-variables fit whose regressor X and response y move
-    with alpha by dX (n, k, 2) and dy (n, 2); the instruments' own movement meets only the residuals,
-    which average out."""
-    Z = [np.nan_to_num(lagged_instruments(x, lag)) for x in X]
+    with alpha by dX (n, k, 2) and dy (n, 2), for the instruments Z (NaN: none); the instruments' own
+    movement meets only the residuals, which average out."""
+    Z = [np.nan_to_num(z) for z in Z]
     ZtX = sum(z.T @ x for z, x in zip(Z, X, strict=True))
     out = np.zeros((fit.coef.size, 2))
     for i in range(2):
@@ -197,15 +192,18 @@ def step2_marker(
     alpha = step1_fit.coef
     rho = -alpha[0] / alpha[1]
     drho = np.array([-1.0 / alpha[1], alpha[0] / alpha[1] ** 2])
-    X = [np.column_stack([0.5 * (rho * p.sr + p.sl), p.g]) for p in proj]
+    X = [np.column_stack([0.5 * (rho * p.sr + p.sl), 2.0 * np.sin(p.half)]) for p in proj]
+    moves = [_alpha_moves(t, p) for t, p in zip(tracks, proj, strict=True)]
     # d X / d alpha: the chord through rho, g through the heading increments.
-    dX = [np.stack([np.outer(0.5 * p.sr, drho), p.dg], axis=1) for p in proj]
-    along = fit_increments(X, [p.y for p in proj], [p.U for p in proj], lag=lag)
+    dX = [np.stack([np.outer(0.5 * p.sr, drho), dg], axis=1) for p, (_, dg) in zip(proj, moves, strict=True)]
+    Z = [lagged_instruments(x, lag) for x in X]
+    along = fit_increments(X, [p.y for p in proj], [p.U for p in proj], lag=lag, instruments=Z)
     perp = [np.column_stack([-p.U[:, 1], p.U[:, 0]]) for p in proj]
-    across = fit_increments(X, [p.cross for p in proj], perp, lag=lag)
+    across = fit_increments(X, [p.cross for p in proj], perp, lag=lag, instruments=Z)
     # A heading error turns the along projection into the across one and back.
-    g_along = _coef_gradient(along, X, dX, [p.cross[:, None] * p.dh for p in proj], lag)
-    g_across = _coef_gradient(across, X, dX, [-p.y[:, None] * p.dh for p in proj], lag)
+    dh = [m[0] for m in moves]
+    g_along = _coef_gradient(along, X, dX, [p.cross[:, None] * d for p, d in zip(proj, dh, strict=True)], Z)
+    g_across = _coef_gradient(across, X, dX, [-p.y[:, None] * d for p, d in zip(proj, dh, strict=True)], Z)
     (a, m1), (b, m2) = along.coef, across.coef
     rl = math.hypot(a, b)
     yaw = math.atan2(-b, a)
@@ -254,18 +252,25 @@ def estimate(
     tracks = trackset.tracks
     lag = trackset.instrument_lag if instruments else 0
     s1, proj = shared(trackset, lag)
-    s2, grad = step2(tracks, s1, lag, proj)
     ar, al = (float(v) for v in s1.coef)
-    rl, var2, sigma_xy, slip_xy, lag1_xy = float(s2.coef[0]), float(s2.cov[0, 0]), s2.sigma, s2.slip, s2.lag1
-    mount = MarkerEstimate(trackset.marker, note=_ASSUMED.format(trackset.marker.describe()))
+    m = None
     if marker is not False:
         try:
             m = step2_marker(tracks, s1, lag, proj)
         except np.linalg.LinAlgError:
             m = None
-        if m is not None and (marker or _marker_identified(m)):
-            rl, var2, grad, sigma_xy = m.rl, m.var, m.grad, m.sigma
-            mount = MarkerEstimate(trackset.marker, m.correction, m.cov, estimated=True)
+        if m is not None and not (marker or _marker_identified(m)):
+            m = None
+    if m is not None:
+        rl, var2, grad = m.rl, m.var, m.grad
+        along = m.fits[0]
+        sigma_xy, slip_xy, lag1_xy = m.sigma, along.slip, along.lag1
+        mount = MarkerEstimate(trackset.marker, m.correction, m.cov, estimated=True)
+    else:
+        s2, grad = step2(tracks, s1, lag, proj)
+        rl, var2 = float(s2.coef[0]), float(s2.cov[0, 0])
+        sigma_xy, slip_xy, lag1_xy = s2.sigma, s2.slip, s2.lag1
+        mount = MarkerEstimate(trackset.marker, note=_ASSUMED.format(trackset.marker.describe()))
     cov3 = stack_step_covariance(s1.cov, grad, var2)
     params, cov = params_from_alphas(ar, al, rl, cov3)
     diagnostics = {
