@@ -18,9 +18,17 @@ docs/benchmarks.md):
    estimate_session (targets: every flip run and glitch found, ml RMSE <= 1.3 clean CRLB, paper
    |bias| <= 2 SE, no exit 0 with an estimate > 5 sigma off);
 6. the default choice, clean and with slip: its validation error against the best method's, chosen
-   with the validation phase and, hiding it, by cross-validation (target: within 10 % in >= 95 %).
+   with the validation phase and, hiding it, by cross-validation (target: within 10 % in >= 95 %);
+7. the marker off the axle, unknown to labtool: 5-10 mm forward and sideways (random signs), 1-3 deg
+   of yaw, the tracker told it is centred (targets: ml RMSE <= 1.3 x the CRLB of the model with the
+   marker's pose, 95 % coverage 90-98 %, the marker's offsets back within 1 mm and 0.3 deg);
+8. several sessions pooled: n equal sessions (other seeds and markers) shrink ml's std by sqrt(n)
+   (target: within 15 %), and the pooled estimate's scatter and coverage;
+9. 2796.8 ticks per revolution against 2797: the same counts give the radii scaled by 2796.8/2797
+   and the same wheelbase (target: to 1e-6).
 
---quick runs 20 sessions per table instead of 100; --only classic runs tables 1-4, --only spoilt 5-6.
+--quick runs 20 sessions per table instead of 100; --only classic runs tables 1-4, --only spoilt 5-6,
+--only marker 7-9.
 """
 
 from __future__ import annotations
@@ -45,8 +53,10 @@ from labtool.estimation import estimate_session  # noqa: E402
 from labtool.estimation.crlb import cramer_rao  # noqa: E402
 from labtool.estimation.identifiability import motion_summary  # noqa: E402
 from labtool.estimation.methods import endpoints, four_param, ml, paper, rls, velocity  # noqa: E402
+from labtool.estimation.pooling import estimate_sessions  # noqa: E402
 from labtool.estimation.tracks import angles_from_counts, angles_from_speeds, build_tracks  # noqa: E402
 from labtool.estimation.validation import validate  # noqa: E402
+from labtool.kinematics.marker import MarkerMount  # noqa: E402
 from labtool.kinematics.params import Params  # noqa: E402
 from labtool.kinematics.profiles import load_profile  # noqa: E402
 from labtool.planning.paths import make_path  # noqa: E402
@@ -108,8 +118,12 @@ def dense_run(job: tuple[int, bool, float]) -> dict[str, Any]:
         "err": (f.implied()[0].as_array() / truth - 1).tolist(),
         "z": f.consistency / f.consistency_std,
     }
+    out["marker_fitted"] = bool(m.marker is not None and m.marker.estimated)
     if noisy:
-        out["crlb"] = (cramer_rao(ts.tracks, true, SIGMA_XY, SIGMA_TH).std / truth).tolist()
+        # The yardstick is the bound of the model ml fits: with the marker's pose where it fits it.
+        marker = (0.0, 0.0, 0.0) if out["marker_fitted"] else None
+        out["crlb"] = (cramer_rao(ts.tracks, true, SIGMA_XY, SIGMA_TH, marker=marker).std / truth).tolist()
+        out["crlb_no_marker"] = (cramer_rao(ts.tracks, true, SIGMA_XY, SIGMA_TH).std / truth).tolist()
     return out
 
 
@@ -544,14 +558,17 @@ def main() -> int:
     ap.add_argument("--slip", type=float, default=0.001, help="wheel slip of the last table (m per sqrt(m))")
     ap.add_argument(
         "--only",
-        choices=("all", "classic", "spoilt"),
+        choices=("all", "classic", "spoilt", "marker"),
         default="all",
-        help="classic: the four tables above; spoilt: the spoilt-tracker and default-choice tables",
+        help="classic: tables 1-4; spoilt: the spoilt-tracker and default-choice tables; marker: the "
+        "marker off the axle, pooling and real ticks",
     )
     args = ap.parse_args()
     n = args.runs or (20 if args.quick else 100)
     if args.only == "spoilt":
         return spoilt_main(n, args.workers, args.slip)
+    if args.only == "marker":
+        return marker_main(n, args.workers)
     started = time.perf_counter()
     with mp.Pool(args.workers) as pool:
         clean = pool.map(dense_run, [(s, False, 0.0) for s in range(n)])
@@ -583,7 +600,7 @@ def main() -> int:
         json.dumps({"runs": n, "noisy": noisy_sum, "slip": slip_sum, "validation": val_sum}, indent=1)
     )
     if args.only == "all":
-        return spoilt_main(n, args.workers, args.slip)
+        return spoilt_main(n, args.workers, args.slip) or marker_main(n, args.workers)
     return 0
 
 
@@ -615,6 +632,231 @@ def spoilt_main(n: int, workers: int, slip: float) -> int:
         json.dumps(
             {"runs": n, "spoilt": sp_sum, "default_clean": clean_sum, "default_slip": slip_sum}, indent=1
         )
+    )
+    return 0
+
+
+# --------------------------------------------------------------------------- the marker, pooling, ticks
+
+
+def marker_for(seed: int) -> MarkerMount:
+    """5-10 mm forward and sideways, 1-3 degrees of yaw, random signs."""
+    rng = np.random.default_rng(30_000 + seed)
+    forward, left = rng.choice([-1.0, 1.0], 2) * rng.uniform(0.005, 0.010, 2)
+    yaw = float(rng.choice([-1.0, 1.0]) * math.radians(rng.uniform(1.0, 3.0)))
+    return MarkerMount(0.04, float(forward), float(left), yaw)
+
+
+def marker_run(seed: int) -> dict[str, Any]:
+    """ml and paper on a noisy session whose marker sits off the axle, the tracker told it is centred."""
+    true = truth_for(seed)
+    mount = marker_for(seed)
+    truth = true.as_array()
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg = SimulationConfig(duration=100, validation=0, seed=seed, true=true, marker=mount)
+        data = load(simulate_session(Path(tmp) / "s", cfg))
+    ts = _tracks(data)
+    out: dict[str, Any] = {"one_way": _one_way(ts)}
+    p = paper.estimate(ts)
+    m = ml.estimate(ts, p)
+    _record(out, "paper", p, truth)
+    _record(out, "ml", m, truth)
+    _record(out, "paper_assuming", paper.estimate(ts, marker=False), truth)
+    bound = cramer_rao(ts.tracks, true, SIGMA_XY, SIGMA_TH, marker=mount.offsets)
+    out["crlb"] = (bound.std / truth).tolist()
+    for name, est in (("ml", m), ("paper", p)):
+        if est.marker is None or not est.marker.estimated:
+            out[f"{name}_marker"] = None
+            continue
+        got = est.marker.mount
+        std = est.marker.std
+        out[f"{name}_marker"] = {
+            "err": [got.forward - mount.forward, got.left - mount.left, got.yaw - mount.yaw],
+            "std": None if std is None else std.tolist(),
+        }
+    return out
+
+
+def marker_table(rows: list[dict[str, Any]]) -> tuple[str, dict[str, Any]]:
+    crlb = np.array([r["crlb"] for r in rows])
+    crlb_rms = np.sqrt(np.mean(crlb**2, axis=0))
+    lines = [
+        "| method | runs | bias ± SE r_right % | r_left % | wheelbase % | RMSE / CRLB with the marker "
+        "| reported std / scatter | 95 % coverage |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    summary: dict[str, Any] = {}
+    for m, label in (("ml", "ml"), ("paper", "paper"), ("paper_assuming", "paper, marker assumed centred")):
+        err = np.array([r[m]["err"] for r in rows])
+        std = np.array([r[m]["std"] for r in rows])
+        n = len(err)
+        bias, se = err.mean(axis=0), err.std(axis=0, ddof=1) / math.sqrt(n)
+        rmse = np.sqrt(np.mean(err**2, axis=0))
+        calib = std.mean(axis=0) / err.std(axis=0, ddof=1)
+        cover = (np.abs(err) <= 1.96 * std).mean(axis=0)
+        summary[m] = {
+            "rmse_over_crlb": (rmse / crlb_rms).tolist(),
+            "coverage": cover.tolist(),
+            "bias_in_se": (np.abs(bias) / se).tolist(),
+            "rmse": rmse.tolist(),
+        }
+        cells = [f"{bias[k] * 100:+.4f} ± {se[k] * 100:.4f}" for k in range(3)]
+        lines.append(
+            f"| {label} | {n} | {cells[0]} | {cells[1]} | {cells[2]} | "
+            f"{', '.join(f'{v:.2f}' for v in rmse / crlb_rms)} | {', '.join(f'{v:.2f}' for v in calib)} | "
+            f"{', '.join(f'{v * 100:.0f} %' for v in cover)} |"
+        )
+    lines.append(
+        f"| CRLB with the marker (rms over runs) | | {_pct(crlb_rms[0])} | {_pct(crlb_rms[1])} "
+        f"| {_pct(crlb_rms[2])} | | | |"
+    )
+    lines += [
+        "",
+        "| marker's pose | runs estimated | max error forward mm | left mm | yaw deg | RMSE forward mm | "
+        "left mm | yaw deg | 95 % coverage |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for m in ("ml", "paper"):
+        got = [r[f"{m}_marker"] for r in rows if r[f"{m}_marker"] is not None]
+        if not got:
+            continue
+        err = np.array([g["err"] for g in got])
+        std = np.array([g["std"] for g in got])
+        scale = np.array([1000.0, 1000.0, math.degrees(1.0)])
+        worst = np.abs(err).max(axis=0) * scale
+        rmse = np.sqrt(np.mean(err**2, axis=0)) * scale
+        cover = (np.abs(err) <= 1.96 * std).mean(axis=0)
+        summary[f"{m}_marker"] = {"max": worst.tolist(), "estimated": len(got), "coverage": cover.tolist()}
+        lines.append(
+            f"| {m} | {len(got)} of {len(rows)} | {worst[0]:.3f} | {worst[1]:.3f} | {worst[2]:.3f} | "
+            f"{rmse[0]:.3f} | {rmse[1]:.3f} | {rmse[2]:.3f} | "
+            f"{', '.join(f'{v * 100:.0f} %' for v in cover)} |"
+        )
+    return "\n".join(lines), summary
+
+
+POOL_SIZES = (2, 4)
+
+
+def pooled_run(seed: int) -> dict[str, Any]:
+    """Four equal sessions of one robot (100 s, other seeds, each its own marker): each alone, the
+    first two pooled, all four pooled."""
+    true = truth_for(seed)
+    truth = true.as_array()
+    with tempfile.TemporaryDirectory() as tmp:
+        datas = []
+        for k in range(max(POOL_SIZES)):
+            s = 1000 * (seed + 1) + k
+            cfg = SimulationConfig(duration=100, validation=0, seed=s, true=true, marker=marker_for(s))
+            datas.append(load(simulate_session(Path(tmp) / f"s{k}", cfg)))
+    out: dict[str, Any] = {"single": []}
+    for d in datas:
+        res = estimate_session(d, ["ml", "paper"], validation=False)
+        out["single"].append({"std": (res.estimates["ml"].std / truth).tolist()})
+    for n in POOL_SIZES:
+        res = estimate_sessions(datas[:n], ["ml", "paper"])
+        _record(out, f"pooled{n}", res.estimates["ml"], truth)
+    return out
+
+
+def pooled_table(rows: list[dict[str, Any]]) -> tuple[str, dict[str, Any]]:
+    single = np.array([[s["std"] for s in r["single"]] for r in rows])  # runs x sessions x 3
+    lines = [
+        "| sessions pooled | sets | std of one session / pooled std, over sqrt(n) (rR, rL, b) "
+        "| RMSE pooled % (rR, rL, b) | reported std / scatter | 95 % coverage |",
+        "|---|---|---|---|---|---|",
+    ]
+    summary: dict[str, Any] = {}
+    for n in POOL_SIZES:
+        err = np.array([r[f"pooled{n}"]["err"] for r in rows])
+        std = np.array([r[f"pooled{n}"]["std"] for r in rows])
+        # The std a session alone reports, over the pooled one, against sqrt(n): 1 is the sqrt(n) law.
+        shrink = (single[:, :n, :].mean(axis=1) / std).mean(axis=0) / math.sqrt(n)
+        rmse = np.sqrt(np.mean(err**2, axis=0))
+        calib = std.mean(axis=0) / err.std(axis=0, ddof=1)
+        cover = (np.abs(err) <= 1.96 * std).mean(axis=0)
+        summary[n] = {"shrink": shrink.tolist(), "coverage": cover.tolist()}
+        lines.append(
+            f"| {n} | {len(rows)} | {', '.join(f'{v:.3f}' for v in shrink)} | "
+            f"{', '.join(f'{v * 100:.4f}' for v in rmse)} | {', '.join(f'{v:.2f}' for v in calib)} | "
+            f"{', '.join(f'{v * 100:.0f} %' for v in cover)} |"
+        )
+    return "\n".join(lines), summary
+
+
+def ticks_run(seed: int) -> dict[str, Any]:
+    """One session read at 2797 and at 2796.8 ticks per revolution: the same counts."""
+    import dataclasses
+    import shutil
+
+    from labtool.kinematics.profiles import profile_toml
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "geared.toml"
+        profile = dataclasses.replace(load_profile("khepera2"), ticks_per_rev=2797, model="geared")
+        path.write_text(profile_toml(profile))
+        cfg = SimulationConfig(duration=100, validation=0, seed=seed, profile=str(path))
+        folder = simulate_session(Path(tmp) / "a", cfg)
+        other = Path(tmp) / "b"
+        shutil.copytree(folder, other)
+        manifest = json.loads((other / "session.json").read_text())
+        manifest["robot"]["ticks_per_rev"] = 2796.8
+        (other / "session.json").write_text(json.dumps(manifest))
+        a = estimate_session(load(folder), ["ml", "paper"], validation=False)
+        b = estimate_session(load(other), ["ml", "paper"], validation=False)
+    scale = np.array([2796.8 / 2797, 2796.8 / 2797, 1.0])
+    return {
+        m: (b.estimates[m].params.as_array() / (a.estimates[m].params.as_array() * scale) - 1).tolist()
+        for m in ("ml", "paper")
+    }
+
+
+def marker_main(n: int, workers: int) -> int:
+    """Tables 7-9: the marker unknown to labtool, several sessions pooled, real ticks per revolution."""
+    started = time.perf_counter()
+    sets = max(10, n // 5)
+    with mp.Pool(workers) as pool:
+        marker_rows = pool.map(marker_run, range(n))
+        pooled_rows = pool.map(pooled_run, range(sets))
+        ticks_rows = pool.map(ticks_run, range(10))
+    mk_md, mk_sum = marker_table(marker_rows)
+    pool_md, pool_sum = pooled_table(pooled_rows)
+    dev = {m: float(np.abs(np.array([r[m] for r in ticks_rows])).max()) for m in ("ml", "paper")}
+    print(f"# The marker, pooling and real ticks, {n} runs ({time.perf_counter() - started:.0f} s)\n")
+    print("## The marker off the axle, unknown to labtool (5-10 mm forward and sideways, 1-3 deg)\n")
+    print(mk_md)
+    print(f"\n## Several sessions pooled ({sets} sets of four 100 s sessions, each its own marker)\n")
+    print(pool_md)
+    print("\n## 2796.8 ticks per revolution against 2797 (10 sessions, the same counts)\n")
+    print(
+        "largest deviation from radii x 2796.8/2797 and the same wheelbase: "
+        + ", ".join(f"{m} {v:.1e}" for m, v in dev.items())
+    )
+    ml_s, ml_m = mk_sum["ml"], mk_sum["ml_marker"]
+    checks = [
+        f"ml RMSE <= 1.3 CRLB (with the marker): {'PASS' if max(ml_s['rmse_over_crlb']) <= 1.3 else 'FAIL'} "
+        f"({', '.join(f'{v:.2f}' for v in ml_s['rmse_over_crlb'])})",
+        "ml 95 % coverage in 90-98 %: "
+        + ("PASS" if all(0.9 <= c <= 0.98 for c in ml_s["coverage"]) else "FAIL"),
+        f"marker back within 1 mm and 0.3 deg (every run): "
+        f"{'PASS' if max(ml_m['max'][:2]) <= 1.0 and ml_m['max'][2] <= 0.3 else 'FAIL'} "
+        f"({ml_m['max'][0]:.2f}, {ml_m['max'][1]:.2f} mm, {ml_m['max'][2]:.2f} deg; "
+        f"estimated in {ml_m['estimated']} of {n})",
+    ]
+    for k, v in pool_sum.items():
+        ok = all(0.85 <= x <= 1.15 for x in v["shrink"])
+        checks.append(
+            f"pooling {k} sessions shrinks ml's std by sqrt({k}) within 15 %: {'PASS' if ok else 'FAIL'} "
+            f"({', '.join(f'{x:.3f}' for x in v['shrink'])})"
+        )
+    checks.append(f"2796.8 ticks = 2797 scaled, to 1e-6: {'PASS' if max(dev.values()) <= 1e-6 else 'FAIL'}")
+    print("\n## Targets\n")
+    for line in checks:
+        print(f"- {line}")
+    out = ROOT / "bench" / "out"
+    out.mkdir(exist_ok=True)
+    (out / "accuracy_marker.json").write_text(
+        json.dumps({"runs": n, "marker": mk_sum, "pooled": pool_sum, "ticks": dev}, indent=1)
     )
     return 0
 

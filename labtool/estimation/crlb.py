@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from labtool.estimation.tracks import Track
-from labtool.estimation.trajectory import TrajectoryModel, normal_equations
+from labtool.estimation.trajectory import NO_MARKER, Marker, TrajectoryModel, normal_equations
 from labtool.kinematics.params import Params
 
 
@@ -36,8 +36,19 @@ class Bound:
         return cls(0.5 * (cov + cov.T), float(np.linalg.cond(profiled * np.outer(d, d))))
 
 
-def cramer_rao(tracks: list[Track], params: Params, sigma_xy: float, sigma_theta: float) -> Bound:
-    model = TrajectoryModel(tracks, offset=False)
-    z = model.pack(params, model.initial_poses(params))
+def cramer_rao(
+    tracks: list[Track],
+    params: Params,
+    sigma_xy: float,
+    sigma_theta: float,
+    *,
+    marker: Marker | None = None,
+) -> Bound:
+    """The bound on (r_right, r_left, wheelbase); with `marker` (the camera's point off the axle, as
+    ml fits it), the bound of the model that estimates the marker's pose too: wider, by what the
+    marker's three unknowns take from the data."""
+    model = TrajectoryModel(tracks, offset=False, marker=marker is not None)
+    m = marker or NO_MARKER
+    z = model.pack(params, model.initial_poses(params, 0.0, m), 0.0, m)
     profiled = normal_equations(model.blocks(z, (sigma_xy, sigma_theta))).S
     return Bound.from_cov(np.linalg.pinv(profiled)[:3, :3])

@@ -542,7 +542,8 @@ def _bound(plan: _Plan, res: SessionResults) -> None:
     if "crlb_cov" in ref.diagnostics:  # ml computed it at its estimate already
         res.crlb = Bound.from_cov(np.array(ref.diagnostics.pop("crlb_cov")))
     else:
-        res.crlb = cramer_rao(plan.counts.tracks, ref.params, sxy, sth)
+        fitted = ref.marker.correction if ref.marker is not None and ref.marker.estimated else None
+        res.crlb = cramer_rao(plan.counts.tracks, ref.params, sxy, sth, marker=fitted)
     res.crlb_noise = (sxy, sth)
     if res.identifiability is not None:
         res.identifiability.condition_full = res.crlb.condition
