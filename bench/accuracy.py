@@ -739,15 +739,17 @@ POOL_SIZES = (2, 4)
 
 
 def pooled_run(seed: int) -> dict[str, Any]:
-    """Four equal sessions of one robot (100 s, other seeds, each its own marker): each alone, the
-    first two pooled, all four pooled."""
+    """Four equal sessions of one robot -- the same 100 s figure-8, other noise, each its own marker --
+    each alone, the first two pooled, all four pooled."""
     true = truth_for(seed)
     truth = true.as_array()
     with tempfile.TemporaryDirectory() as tmp:
         datas = []
         for k in range(max(POOL_SIZES)):
             s = 1000 * (seed + 1) + k
-            cfg = SimulationConfig(duration=100, validation=0, seed=s, true=true, marker=marker_for(s))
+            cfg = SimulationConfig(
+                kind="figure8", duration=100, validation=0, seed=s, true=true, marker=marker_for(s)
+            )
             datas.append(load(simulate_session(Path(tmp) / f"s{k}", cfg)))
     out: dict[str, Any] = {"single": []}
     for d in datas:
@@ -825,7 +827,7 @@ def marker_main(n: int, workers: int) -> int:
     print(f"# The marker, pooling and real ticks, {n} runs ({time.perf_counter() - started:.0f} s)\n")
     print("## The marker off the axle, unknown to labtool (5-10 mm forward and sideways, 1-3 deg)\n")
     print(mk_md)
-    print(f"\n## Several sessions pooled ({sets} sets of four 100 s sessions, each its own marker)\n")
+    print(f"\n## Several sessions pooled ({sets} sets of four 100 s figure-8s, each its own marker)\n")
     print(pool_md)
     print("\n## 2796.8 ticks per revolution against 2797 (10 sessions, the same counts)\n")
     print(
