@@ -816,7 +816,7 @@ def ticks_run(seed: int) -> dict[str, Any]:
 def marker_main(n: int, workers: int) -> int:
     """Tables 7-9: the marker unknown to labtool, several sessions pooled, real ticks per revolution."""
     started = time.perf_counter()
-    sets = max(10, n // 5)
+    sets = max(10, n // 2)
     with mp.Pool(workers) as pool:
         marker_rows = pool.map(marker_run, range(n))
         pooled_rows = pool.map(pooled_run, range(sets))
