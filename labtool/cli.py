@@ -16,10 +16,10 @@ import signal
 import sys
 from collections.abc import Sequence
 from types import FrameType
-from typing import Any
+from typing import Any, NoReturn
 
 from labtool import __version__
-from labtool.errors import Interrupted, LabtoolError, Terminated
+from labtool.errors import BadInput, Interrupted, LabtoolError, Terminated
 
 # labtool's linear algebra is many small problems: a multithreaded BLAS only fights the robot
 # loop and other jobs for the cores (measured: a one-hour estimate 2.5-4.7 s with threads, 2.5-3.1 s
@@ -44,8 +44,22 @@ COMMAND_MODULES = (
 )
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse, with a mistake told in one line: what is wrong, the valid choices, where help is.
+
+    argparse prints the whole usage (19 lines for `labtool run`) before the one useful line; the
+    subcommands' parsers are of this class too (`add_subparsers` makes them of the parent's).
+    """
+
+    def error(self, message: str) -> NoReturn:
+        message = message.replace("(choose from ", "(valid: ")
+        command = self.prog.removeprefix("labtool").strip()
+        where = f"{command}: " if command else ""
+        raise BadInput(f"{where}{message}; '{self.prog} --help' lists the options")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="labtool",
         description="Calibrate the odometry (wheel radii, wheelbase) of a differential-drive robot.",
     )

@@ -182,9 +182,9 @@ def test_a_sub_grid_of_a_larger_board_is_recognised(lens):
 def test_unreadable_and_missing_images_name_the_file(tmp_path, board_images):
     garbage = tmp_path / "garbage.png"
     garbage.write_bytes(b"this is not a png")
-    with pytest.raises(BadInput, match=r"cannot read image .*garbage\.png"):
+    with pytest.raises(BadInput, match=r"garbage\.png: not an image OpenCV can decode"):
         detect_views([board_images[0], garbage], SPEC)
-    with pytest.raises(BadInput, match=r"nothere\.png does not exist"):
+    with pytest.raises(BadInput, match=r"nothere\.png: no such image"):
         read_image(tmp_path / "nothere.png")
 
 

@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import json
 import math
+import os
+from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
@@ -142,13 +145,47 @@ def test_bad_camera_files_name_the_file_and_the_key(tmp_path, change, message):
     assert str(path) in str(info.value)
 
 
-def test_unreadable_camera_file(tmp_path):
-    with pytest.raises(BadInput, match="cannot read camera file"):
-        CameraModel.load(tmp_path / "missing.json")
-    bad = tmp_path / "broken.json"
-    bad.write_text("{not json")
-    with pytest.raises(BadInput, match="not valid JSON"):
-        CameraModel.load(bad)
+def _not_a_camera_file(kind: str, folder: Path) -> Path:
+    """A path named like a camera profile that holds something else (or nothing)."""
+    path = folder / ("fig0.png" if kind == "image" else "camera.json")
+    if kind == "image":
+        cv2.imwrite(str(path), np.full((48, 64), 200, np.uint8))
+    elif kind == "folder":
+        path.mkdir()
+    elif kind == "fifo":
+        os.mkfifo(path)  # nobody writes to it: a read would wait for ever
+    elif kind == "huge":
+        with open(path, "wb") as fh:
+            fh.truncate(8 << 20)  # sparse: 8 MiB of zeros that cost no disk
+    elif kind == "not json":
+        path.write_text("{not json")
+    elif kind == "deep":
+        path.write_text("[" * 100_000)
+    elif kind == "array":
+        path.write_text("[1, 2, 3]")
+    return path
+
+
+@pytest.mark.parametrize(
+    ("kind", "said"),
+    [
+        ("missing", "no such camera file"),
+        ("image", "not UTF-8 text; is this really a camera file"),
+        ("folder", "is a folder, not a camera file"),
+        ("fifo", "is a named pipe, not a camera file"),
+        ("huge", "more than the 1 MiB a camera file"),
+        ("not json", "not valid JSON"),
+        ("deep", "not a camera file"),
+        ("array", "not a camera file"),
+    ],
+)
+@pytest.mark.timeout(10)
+def test_anything_but_a_camera_file_is_one_sentence_naming_it(tmp_path, kind, said):
+    path = _not_a_camera_file(kind, tmp_path)
+    with pytest.raises(BadInput, match=said) as info:
+        CameraModel.load(path)
+    message = str(info.value)
+    assert message.startswith(str(path)) and "\n" not in message
 
 
 def test_paper_parameters_round_trip_and_mean_what_they_say():

@@ -316,3 +316,36 @@ def _real_rig(
             "marker": marker_info(geometry, height),
         },
     )
+
+
+@dataclass(frozen=True)
+class RobotProbe:
+    """What a real robot said before a run: its firmware, and whether it takes position targets."""
+
+    firmware: str
+    position_targets: bool
+
+    @property
+    def drive(self) -> str:
+        """The drive mode to use by default: `horizon` (the robot stops by itself if the host dies)
+        when the firmware takes C targets, else `speed`."""
+        return "horizon" if self.position_targets else "speed"
+
+
+def probe_robot(port: str, *, baud: int, profile: RobotProfile) -> RobotProbe:
+    """Open the robot's port, read its firmware and try one C target where the wheels already are.
+
+    A target at the current counts moves nothing (and stops a robot a crashed host left driving);
+    a firmware without C answers `Command not found`. The port is closed again (D,0,0 first), so
+    that the run opens it afresh. Raises `RobotFailure` naming the port when it cannot be opened.
+    """
+    from drivers.robot import RobotRejected
+
+    with device_errors(), KheperaII(port, baud=baud, ticks_per_rev=profile.ticks_per_rev) as robot:
+        firmware = robot.version()
+        reading = robot.read_encoders()
+        try:
+            robot.set_position_targets(reading.left, reading.right)
+        except RobotRejected:
+            return RobotProbe(firmware, position_targets=False)
+        return RobotProbe(firmware, position_targets=True)

@@ -21,8 +21,8 @@ from types import FrameType
 from drivers.sim.khepera import RECOVERABLE_FAULTS, LinkModel, SimulatedKhepera
 from drivers.sim.khepera_servers import PtyServer, TcpServer
 from drivers.sim.world import World, WorldParams
+from labtool.commands.numbers import baud, number, seed, true_params
 from labtool.errors import BadInput, RobotFailure
-from labtool.kinematics.params import Params
 from protocols.khepera import BAUD_RATES
 
 MAX_TCP_PORT = 65535
@@ -45,24 +45,41 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="PATH",
         help="with --pty: also create a symbolic link PATH to the device (a stable name)",
     )
-    p.add_argument("--seed", type=int, default=None, help="random seed (noise, faults)")
+    p.add_argument("--seed", type=seed, default=None, help="random seed (noise, faults)")
     p.add_argument(
         "--true",
-        type=Params.parse,
+        type=true_params,
         default=None,
         metavar="R_RIGHT,R_LEFT,WHEELBASE",
-        help="true parameters in metres (default 0.00795,0.00803,0.0542)",
+        help="true parameters, metres or with a unit (default 0.00795,0.00803,0.0542)",
     )
-    p.add_argument("--baud", type=int, default=38400, help=f"line speed, one of {BAUD_RATES} (default 38400)")
-    p.add_argument("--latency", type=float, default=0.002, help="robot processing time, s (default 0.002)")
-    p.add_argument("--jitter", type=float, default=0.001, help="extra random processing time, s")
+    p.add_argument(
+        "--baud", type=baud, default=38400, help=f"line speed, one of {BAUD_RATES} (default 38400)"
+    )
+    p.add_argument(
+        "--latency",
+        type=number("--latency", unit="s", minimum=0.0, maximum=1.0, example="0.002"),
+        default=0.002,
+        help="robot processing time, s (default 0.002)",
+    )
+    p.add_argument(
+        "--jitter",
+        type=number("--jitter", unit="s", minimum=0.0, maximum=1.0, example="0.001"),
+        default=0.001,
+        help="extra random processing time, s",
+    )
     p.add_argument(
         "--fault-rate",
-        type=float,
+        type=number("--fault-rate", unit="(a probability)", minimum=0.0, maximum=1.0, example="0.01"),
         default=0.0,
         help="probability per command of a dropped reply, garbled bytes, a garbled command or a stall",
     )
-    p.add_argument("--slip", type=float, default=0.0, help="wheel slip, m per sqrt(m) rolled (default 0)")
+    p.add_argument(
+        "--slip",
+        type=number("--slip", unit="m per sqrt(m)", minimum=0.0, maximum=0.1, example="0.0005"),
+        default=0.0,
+        help="wheel slip, m per sqrt(m) rolled (default 0)",
+    )
     p.set_defaults(func=run)
 
 

@@ -14,6 +14,7 @@ import sys
 from serial.tools import list_ports
 
 from drivers.khepera import DEFAULT_BAUD, KheperaII
+from labtool.commands.numbers import baud
 from labtool.errors import BadInput, device_errors
 from protocols.khepera import BAUD_RATES
 
@@ -28,7 +29,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="one JSON object per port on stdout")
     p.add_argument("--all", action="store_true", help="include symbolic links (/dev/serial/by-id/...)")
     p.add_argument("--check", metavar="PORT", help="device path or URL to check for a Khepera II")
-    p.add_argument("--baud", type=int, default=DEFAULT_BAUD, help="baud rate for --check (default 38400)")
+    p.add_argument("--baud", type=baud, default=DEFAULT_BAUD, help="baud rate for --check (default 38400)")
     p.set_defaults(func=run)
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import math
 import signal
 import sys
 import time
@@ -13,12 +14,12 @@ from types import FrameType
 from typing import Any
 
 from labtool.capture.engine import DRIVE_MODES, RunOptions
-from labtool.capture.rig import RigSpec
+from labtool.capture.rig import RigSpec, probe_robot
 from labtool.capture.run import LabRun, RunRequest
+from labtool.commands.numbers import baud, image_size, number, true_params
 from labtool.commands.path_options import add_path_options, path_plan_from
 from labtool.errors import BadInput, Interrupted, LabtoolError, Terminated
-from labtool.kinematics.params import Params
-from labtool.kinematics.profiles import load_profile
+from labtool.kinematics.profiles import RobotProfile, load_profile
 from labtool.session.events import Finished, Notice, PhaseStarted, Progress
 
 
@@ -30,7 +31,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         "encoders and the camera are recorded, save the session, and print the estimates.",
     )
     p.add_argument("--robot", default="mock", help="serial device, pyserial URL, or 'mock' (the default)")
-    p.add_argument("--camera", default="sim", help="V4L2 index or path, video file, image folder, or 'sim'")
+    p.add_argument(
+        "--camera",
+        help="V4L2 index or path, video file, image folder, or 'sim' (the default with --robot mock)",
+    )
     p.add_argument("--calibration", type=Path, help="camera.json of a real camera")
     add_path_options(p)
     p.add_argument("--out", type=Path, help="session folder to create (default sessions/<id>)")
@@ -53,22 +57,46 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--drive",
         choices=DRIVE_MODES,
-        default="speed",
-        help="speed: D commands; horizon: C targets a short horizon ahead (stops by itself)",
+        help="horizon: C targets a short horizon ahead, the robot stops by itself if the host dies "
+        "(the default on a real robot whose firmware takes C); speed: D commands (the simulated "
+        "robot's default: it lives and dies with labtool's process)",
     )
-    p.add_argument("--horizon", type=float, default=0.5, help="horizon of --drive horizon, s (default 0.5)")
-    p.add_argument("--baud", type=int, default=38400)
+    p.add_argument(
+        "--horizon",
+        type=number("--horizon", unit="s", above=0.0, maximum=10.0, example="0.5"),
+        default=0.5,
+        help="horizon of --drive horizon, s (default 0.5)",
+    )
+    p.add_argument("--baud", type=baud, default=38400, help="the robot's line speed (default 38400)")
     p.add_argument(
         "--true",
-        type=Params.parse,
+        type=true_params,
         metavar="R_RIGHT,R_LEFT,WHEELBASE",
-        help="mock robot: true parameters in metres",
+        help="mock robot: true parameters, metres or with a unit (7.95mm,8.03mm,54.2mm)",
     )
-    p.add_argument("--slip", type=float, default=0.0, help="mock robot: wheel slip, m per sqrt(m)")
-    p.add_argument("--fault-rate", type=float, default=0.0, help="mock robot: link faults per command")
-    p.add_argument("--image-size", default="1024x768", help="simulated camera resolution (default 1024x768)")
     p.add_argument(
-        "--marker-timeout", type=float, default=2.0, help="stop when the marker is lost this long, s"
+        "--slip",
+        type=number("--slip", unit="m per sqrt(m)", minimum=0.0, maximum=0.1, example="0.0005"),
+        default=0.0,
+        help="mock robot: wheel slip, m per sqrt(m)",
+    )
+    p.add_argument(
+        "--fault-rate",
+        type=number("--fault-rate", unit="(a probability)", minimum=0.0, maximum=1.0, example="0.01"),
+        default=0.0,
+        help="mock robot: link faults per command",
+    )
+    p.add_argument(
+        "--image-size",
+        type=image_size,
+        default="1024x768",
+        help="simulated camera resolution (default 1024x768)",
+    )
+    p.add_argument(
+        "--marker-timeout",
+        type=number("--marker-timeout", unit="s", above=0.0, maximum=3600.0, example="2"),
+        default=2.0,
+        help="stop when the marker is lost this long, s",
     )
     p.add_argument("--json", action="store_true", help="print the estimate --json object on stdout")
     p.set_defaults(func=run)
@@ -136,48 +164,81 @@ class SignalGuard:
 
 
 class ProgressPrinter:
-    """A one-line bar on a terminal, plain lines every few seconds otherwise (logs, CI)."""
+    """A progress bar on a terminal (rich.progress), plain lines every few seconds otherwise (logs, CI).
+
+    Called on the engine's thread; the bar is redrawn at each `Progress` event (about once a
+    second), never from a thread of its own, so nothing is left running when the run ends.
+    """
 
     def __init__(self, stream: Any = None, every: float = 5.0) -> None:
         self.stream = sys.stderr if stream is None else stream  # at call time: stderr may be replaced
-        self.tty = hasattr(stream, "isatty") and stream.isatty()
+        isatty = getattr(self.stream, "isatty", None)
+        self.tty = bool(isatty and isatty())
         self.every = every
         self._next = 0.0
+        self._bar: Any = None  # a rich.progress.Progress while a phase is drawn
+        self._task: Any = None
 
     def __call__(self, event: Any) -> None:
         if isinstance(event, PhaseStarted):
-            self._line(f"phase {event.name}: {event.path.get('kind', '?')}, {event.duration:.0f} s")
+            self._line(f"phase {event.name}: {event.path.get('kind', '?')}, {_duration(event.duration)}")
+            if self.tty:
+                self._start_bar(event.name, event.duration)
         elif isinstance(event, Notice):
             self._line(f"{event.level}: {event.message}")
         elif isinstance(event, Progress):
-            text = (
-                f"{event.phase:<14} {event.phase_fraction * 100:5.1f}%  t={event.t:6.1f} s  "
-                f"enc {event.encoder_rate:4.1f} Hz  cam {event.camera_rate:4.1f} Hz  "
-                f"missing {event.missing_poses}  late {event.late_ticks}  link faults {event.link_faults}  "
-                f"marker {event.marker}"
-            )
-            if self.tty:
-                bar = "#" * int(20 * event.phase_fraction)
-                print(f"\r[{bar:<20}] {text}", end="", file=self.stream, flush=True)
-            elif event.t >= self._next:
-                self._next = event.t + self.every
-                print(text, file=self.stream, flush=True)
+            self._progress(event)
         elif isinstance(event, Finished):
+            self.close()
             self._line(f"session {event.status}" + (f": {event.reason}" if event.reason else ""))
 
+    def _progress(self, event: Progress) -> None:
+        rates = (
+            f"t={event.t:6.1f} s  enc {event.encoder_rate:4.1f} Hz  cam {event.camera_rate:4.1f} Hz  "
+            f"missing {event.missing_poses}  late {event.late_ticks}  link faults {event.link_faults}  "
+            f"marker {event.marker}"
+        )
+        if self._bar is not None:
+            self._bar.update(self._task, completed=event.phase_fraction, rates=rates, refresh=True)
+        elif not self.tty and event.t >= self._next:
+            self._next = event.t + self.every
+            line = f"{event.phase:<14} {event.phase_fraction * 100:5.1f}%  {rates}"
+            print(line, file=self.stream, flush=True)
+
+    def _start_bar(self, phase: str, duration: float) -> None:
+        from rich.console import Console
+        from rich.progress import BarColumn, Progress, TaskProgressColumn, TextColumn
+
+        self.close()
+        console = Console(file=self.stream, force_terminal=True, highlight=False)
+        self._bar = Progress(
+            TextColumn("{task.description:<14}"),
+            BarColumn(bar_width=24),
+            TaskProgressColumn(),
+            TextColumn("{task.fields[rates]}"),
+            console=console,
+            auto_refresh=False,
+        )
+        total = 1.0 if math.isfinite(duration) and duration > 0 else None  # an operator phase: no end
+        self._task = self._bar.add_task(phase, total=total, rates="")
+        self._bar.start()
+
+    def close(self) -> None:
+        """Leave the bar's last state on the terminal and stop drawing it."""
+        if self._bar is not None:
+            self._bar.refresh()
+            self._bar.stop()
+            self._bar = None
+
     def _line(self, text: str) -> None:
-        prefix = "\r\x1b[K" if self.tty else ""
-        print(f"{prefix}labtool: {text}", file=self.stream, flush=True)
+        if self._bar is not None:
+            self._bar.console.print(f"labtool: {text}", markup=False, highlight=False)
+        else:
+            print(f"labtool: {text}", file=self.stream, flush=True)
 
 
-def _image_size(text: str) -> tuple[int, int]:
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise BadInput(f"--image-size '{text}' is not WIDTHxHEIGHT, e.g. 1024x768") from None
-    if w < 160 or h < 120:
-        raise BadInput("--image-size must be at least 160x120")
-    return w, h
+def _duration(seconds: float) -> str:
+    return f"{seconds:.0f} s" if math.isfinite(seconds) else "until the operator ends it"
 
 
 def run(args: argparse.Namespace) -> int:
@@ -187,17 +248,19 @@ def run(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace, guard: SignalGuard) -> int:
     profile = load_profile("khepera2")
-    if args.realtime and args.robot != "mock":
+    simulated = args.robot == "mock"
+    if args.realtime and not simulated:
         raise BadInput(
             "--realtime and --fast choose how the simulated robot runs: use them with --robot mock"
         )
     plans = path_plan_from(args).plans(profile)  # the shared path options, checked
+    drive, camera = _robot_first(args, profile, simulated)
     request = RunRequest(
         plans=plans,
         profile=profile,
         rig=RigSpec(
             robot=args.robot,
-            camera=args.camera,
+            camera=camera,
             realtime=args.realtime,
             seed=args.seed,
             true=args.true,
@@ -205,17 +268,21 @@ def _run(args: argparse.Namespace, guard: SignalGuard) -> int:
             fault_rate=args.fault_rate,
             baud=args.baud,
             calibration=args.calibration,
-            image_size=_image_size(args.image_size),
+            image_size=args.image_size,
         ),
-        options=RunOptions(drive=args.drive, horizon=args.horizon, marker_timeout=args.marker_timeout),
+        options=RunOptions(drive=drive, horizon=args.horizon, marker_timeout=args.marker_timeout),
         path_kind=args.path,
         component="run",
         out=args.out,
     )
-    with LabRun(request) as lab, guard.running(lab):
-        lab.subscribe(ProgressPrinter())
-        started = time.perf_counter()
-        outcome = lab.run()
+    printer = ProgressPrinter()
+    try:
+        with LabRun(request) as lab, guard.running(lab):
+            lab.subscribe(printer)
+            started = time.perf_counter()
+            outcome = lab.run()
+    finally:
+        printer.close()
     print(
         f"labtool: saved {outcome.folder} ({outcome.status}) in {time.perf_counter() - started:.1f} s wall",
         file=sys.stderr,
@@ -226,6 +293,30 @@ def _run(args: argparse.Namespace, guard: SignalGuard) -> int:
     if guard.received is not None:  # came as the run was ending: saved complete, no estimate
         raise guard.received[1]
     return _report(outcome.folder, args.json)
+
+
+def _robot_first(args: argparse.Namespace, profile: RobotProfile, simulated: bool) -> tuple[str, str]:
+    """The drive mode and the camera, with a real robot's port looked at before anything else.
+
+    A port that does not answer is what the operator must fix first -- not the camera the
+    simulated lab would have used -- and the same look at the robot tells whether its firmware
+    takes the position targets of `--drive horizon`, the default on a real robot.
+    """
+    if simulated:
+        return args.drive or "speed", args.camera or "sim"
+    probe = probe_robot(args.robot, baud=args.baud, profile=profile)
+    if args.drive is None and not probe.position_targets:
+        print(
+            f"labtool: {args.robot}: the firmware refuses position targets (C): driving with "
+            "--drive speed, which cannot stop the robot if this computer dies",
+            file=sys.stderr,
+        )
+    if args.camera in (None, "sim"):
+        raise BadInput(
+            f"{args.robot} answers ({probe.firmware}), but a real robot needs the real camera: give "
+            "--camera (0, /dev/video0, a video file or an image folder) and --calibration camera.json"
+        )
+    return args.drive or probe.drive, args.camera
 
 
 def _report(folder: Path, as_json: bool) -> int:

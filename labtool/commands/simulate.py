@@ -8,9 +8,9 @@ import sys
 import time
 from pathlib import Path
 
+from labtool.commands.numbers import number, true_params
 from labtool.commands.path_options import add_path_options, path_plan_from
 from labtool.errors import BadInput
-from labtool.kinematics.params import Params
 from labtool.simulation.sessions import DEFAULT_TRUE, SimulationConfig, simulate_session
 
 
@@ -25,10 +25,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_path_options(p)
     p.add_argument(
         "--true",
-        type=Params.parse,
+        type=true_params,
         default=DEFAULT_TRUE,
         metavar="R_RIGHT,R_LEFT,WHEELBASE",
-        help="true parameters in metres (default 0.00795,0.00803,0.0542)",
+        help="true parameters, metres or with a unit (default 0.00795,0.00803,0.0542 = 7.95mm,8.03mm,54.2mm)",
     )
     p.add_argument(
         "--noise",
@@ -37,10 +37,30 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="camera pose noise: position std in metres, heading std in degrees (default 0.002,1.5)",
     )
     p.add_argument("--noise-free", action="store_true", help="no pose noise and no jitter")
-    p.add_argument("--slip", type=float, default=0.0, help="wheel slip, m per sqrt(m) rolled (default 0)")
-    p.add_argument("--missing", type=float, default=0.0, help="fraction of camera frames lost (default 0)")
-    p.add_argument("--encoder-period", type=float, default=0.060)
-    p.add_argument("--camera-period", type=float, default=0.050)
+    p.add_argument(
+        "--slip",
+        type=number("--slip", unit="m per sqrt(m)", minimum=0.0, maximum=0.1, example="0.0005"),
+        default=0.0,
+        help="wheel slip, m per sqrt(m) rolled (default 0)",
+    )
+    p.add_argument(
+        "--missing",
+        type=number("--missing", unit="(a fraction of the camera frames)", minimum=0.0, maximum=0.99),
+        default=0.0,
+        help="fraction of camera frames lost (default 0)",
+    )
+    p.add_argument(
+        "--encoder-period",
+        type=number("--encoder-period", unit="s", minimum=0.001, maximum=1.0, example="0.06"),
+        default=0.060,
+        help="time between encoder readings, s (default 0.06)",
+    )
+    p.add_argument(
+        "--camera-period",
+        type=number("--camera-period", unit="s", minimum=0.001, maximum=1.0, example="0.05"),
+        default=0.050,
+        help="time between camera frames, s (default 0.05)",
+    )
     p.set_defaults(func=run)
 
 

@@ -24,7 +24,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("session", type=Path, help="session folder")
     p.add_argument(
-        "--params", required=True, type=Params.parse, metavar="R_RIGHT,R_LEFT,WHEELBASE", help="metres"
+        "--params",
+        required=True,
+        metavar="R_RIGHT,R_LEFT,WHEELBASE",
+        help="metres, or with a unit: 7.95mm,8.03mm,54.2mm",
     )
     p.add_argument("--phase", help="validate on this phase instead of 'validation'")
     p.add_argument("--json", action="store_true", help="print the result object on stdout")
@@ -35,13 +38,15 @@ def run(args: argparse.Namespace) -> int:
     from labtool.estimation.validation import validate, validation_phase
     from labtool.session.reader import load
 
+    params = Params.parse(args.params)  # before the session is read: a typing mistake first
     data = load(args.session)
+    params = params.near(data.nominal, given=args.params, what="--params", robot="session")
     phase = validation_phase(data, args.phase)
-    results = validate(data, {"given": args.params}, phase.name)
+    results = validate(data, {"given": params}, phase.name)
     obj: dict[str, Any] = {
         "session": data.id,
         "phase": phase.name,
-        "params": args.params.as_dict(),
+        "params": params.as_dict(),
         "validation": {name: results[name].summary() for name in ("given", "nominal")},
     }
     if args.json:

@@ -10,13 +10,32 @@ convention (alpha_L negative, y toward the left wheel) is written down once.
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
+from decimal import Decimal
 
 import numpy as np
 
 from labtool.errors import BadInput
 
 PARAM_NAMES = ("r_right", "r_left", "wheelbase")
+UNITS = {"m": 1, "cm": 100, "mm": 1000, "um": 1_000_000, "µm": 1_000_000}  # how many make a metre
+UNIT_NAMES = {"m": "metres", "cm": "centimetres", "mm": "millimetres", "um": "micrometres"}
+_LENGTH = re.compile(r"^([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*([a-zµ]*)$")
+
+
+def _length(text: str) -> float | None:
+    """'7.95mm' -> 0.00795, '0.00795' -> 0.00795 (metres); None when it is not a length."""
+    match = _LENGTH.match(text.strip())
+    if match is None or match.group(2) not in ("", *UNITS):
+        return None
+    # In decimal: 8.03 mm is the float nearest 0.00803 m, as if it had been typed in metres.
+    return float(Decimal(match.group(1)) / UNITS[match.group(2) or "m"])
+
+
+def _with_unit(params: Params, unit: str) -> str:
+    """The values as the user typed them, with `unit` written after each (the metres read as `unit`)."""
+    return ",".join(f"{v:g}{unit}" for v in params.as_array())
 
 
 @dataclass(frozen=True)
@@ -70,18 +89,41 @@ class Params:
 
     @classmethod
     def parse(cls, text: str) -> Params:
-        """Parse 'R_RIGHT,R_LEFT,WHEELBASE' in metres, as the command line takes them."""
+        """Parse 'R_RIGHT,R_LEFT,WHEELBASE' as the command line takes them: metres, or with a unit.
+
+        Each value may carry its unit (`7.95mm,8.03mm,54.2mm`, `0.795cm`, `0.00795m`); a bare number
+        is in metres, as it always was. Whether the values are plausible for the robot is
+        `near` 's to say, against the profile's nominal ones.
+        """
         parts = [p.strip() for p in text.split(",")]
-        try:
-            values = [float(p) for p in parts]
-        except ValueError:
-            values = []
-        if len(values) != 3 or not all(math.isfinite(v) and v > 0 for v in values):
+        values = [_length(p) for p in parts]
+        if len(values) != 3 or not all(v is not None and math.isfinite(v) and v > 0 for v in values):
             raise BadInput(
-                f"'{text}' is not R_RIGHT,R_LEFT,WHEELBASE: give three positive numbers in metres, "
-                "e.g. 0.008,0.008,0.053"
+                f"'{text}' is not R_RIGHT,R_LEFT,WHEELBASE: give three positive lengths, in metres "
+                "(0.008,0.008,0.053) or with a unit (8mm,8mm,53mm)"
             )
-        return cls.from_array(values)
+        return cls.from_array([v for v in values if v is not None])
+
+    def near(self, nominal: Params, *, given: str, what: str, robot: str, tolerance: float = 0.5) -> Params:
+        """These parameters, if each is within `tolerance` (50 %) of `nominal`; else one sentence.
+
+        A value a thousand times off is a unit slip (millimetres given as metres), which would
+        otherwise simulate metre-sized wheels or validate with a 200 m error and exit 0.
+        """
+        for name in PARAM_NAMES:
+            value, reference = getattr(self, name), getattr(nominal, name)
+            if abs(value / reference - 1.0) <= tolerance:
+                continue
+            hint = ""
+            for unit in ("mm", "cm"):
+                if abs(value / UNITS[unit] / reference - 1.0) <= tolerance:
+                    hint = f"; for {UNIT_NAMES[unit]} write the unit: {_with_unit(self, unit)}"
+                    break
+            raise BadInput(
+                f"{what} {given}: {name} {value:g} m is more than {tolerance:.0%} off the {robot}'s "
+                f"nominal {reference * 1000:g} mm; a number without a unit is in metres{hint}"
+            )
+        return self
 
     @classmethod
     def from_alphas(cls, alpha_right: float, alpha_left: float, r_left: float) -> Params:

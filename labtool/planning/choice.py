@@ -98,6 +98,8 @@ class PathPlan:
         for kind in (self.kind, self.validation_path):
             if kind not in (*PATH_KINDS, OPERATOR):
                 raise BadInput(f"unknown path '{kind}'; choose one of {', '.join(PATH_KINDS)}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or not 0 <= self.seed < 2**63:
+            raise BadInput(f"the seed is a whole number from 0 (not {self.seed})")
         if self.direction not in SQUARE_DIRECTIONS:
             raise BadInput(f"the direction is one of {', '.join(SQUARE_DIRECTIONS)}, not '{self.direction}'")
 

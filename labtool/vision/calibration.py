@@ -25,10 +25,15 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from drivers.camera import IMAGE_SUFFIXES
 from labtool.errors import BadInput
+from labtool.files.reading import read_bytes, read_text
 from labtool.vision.camera_model import CameraModel, PaperCamera
 
 MIN_VIEWS = 3
+MAX_CORNERS = 100  # inner corners along one side of a printed board, generously
+MAX_IMAGE_BYTES = 256 << 20  # a camera frame, even an uncompressed 8K one, is far smaller
+MAX_POINTS_BYTES = 16 << 20  # a CSV of surveyed floor points
 GOOD_RMS_PX = 0.2
 BAD_RMS_PX = 1.0
 _CALIB_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
@@ -99,30 +104,57 @@ class BoardView:
     ambiguous_origin: bool = False
 
 
-def parse_board_size(text: str) -> tuple[int, int]:
-    """'9x6' -> (9, 6): inner corners, as OpenCV counts them."""
+def parse_board_size(text: str, what: str = "--board") -> tuple[int, int]:
+    """'9x6' -> (9, 6): inner corners, as OpenCV counts them. `what` names the field in the message."""
     parts = text.lower().replace("×", "x").split("x")
     try:
         cols, rows = (int(p) for p in parts)
     except ValueError:
-        raise BadInput(
-            f"--board {text!r}: give the inner corners as COLSxROWS, e.g. 9x6."
-        ) from None
+        raise BadInput(f"{what} {text!r}: give the inner corners as COLSxROWS, e.g. 9x6.") from None
     if cols < 2 or rows < 2:
-        raise BadInput(f"--board {text!r}: a board needs at least 2x2 inner corners.")
+        raise BadInput(f"{what} {text!r}: a board needs at least 2x2 inner corners.")
+    if cols > MAX_CORNERS or rows > MAX_CORNERS:
+        raise BadInput(f"{what} {text!r}: at most {MAX_CORNERS} inner corners a side; count them again.")
     return cols, rows
 
 
 def read_image(path: str | os.PathLike[str]) -> np.ndarray:
-    """An image file as 8-bit grey; a clear error naming the file when it cannot be read."""
+    """An image file as 8-bit grey; one sentence naming the file when it is not one.
+
+    The file is opened as a regular file without blocking (a FIFO, a device or a folder named
+    like an image is refused, never waited on) and read up to `MAX_IMAGE_BYTES`.
+    """
     p = Path(path)
-    if not p.is_file():
-        raise BadInput(f"image {p} does not exist.")
-    data = np.fromfile(str(p), dtype=np.uint8)
+    raw = read_bytes(p, limit=MAX_IMAGE_BYTES, what="image")
+    data = np.frombuffer(raw, dtype=np.uint8)
     image = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE) if data.size else None
     if image is None:
-        raise BadInput(f"cannot read image {p}: not an image file OpenCV can decode.")
+        raise BadInput(f"{p}: not an image OpenCV can decode (PNG, JPEG, BMP, TIFF, PPM/PGM).")
     return image
+
+
+def image_files(paths: Sequence[str | os.PathLike[str]]) -> list[Path]:
+    """The images named: files as given, folders replaced by the images in them (sorted).
+
+    A folder without images, a name that does not exist or a folder that cannot be listed is
+    one sentence; whether each file really is an image is `read_image`'s to say.
+    """
+    out: list[Path] = []
+    for given in paths:
+        p = Path(given)
+        if not p.is_dir():
+            if not os.path.lexists(p):
+                raise BadInput(f"{p}: no such image or folder.")
+            out.append(p)
+            continue
+        try:
+            found = sorted(q for q in p.iterdir() if q.suffix.lower() in IMAGE_SUFFIXES)
+        except OSError as exc:
+            raise BadInput(f"{p}: the folder cannot be listed ({exc.strerror or exc}).") from None
+        if not found:
+            raise BadInput(f"{p}: no images in this folder (looked for {', '.join(IMAGE_SUFFIXES)}).")
+        out.extend(found)
+    return out
 
 
 def detect_board(image: np.ndarray, board: Board, name: str) -> BoardView:
@@ -689,10 +721,7 @@ def _as_points3(points: np.ndarray) -> np.ndarray:
 def load_floor_points(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray]:
     """Surveyed floor points from a CSV with columns x,y,u,v (and optionally z): metres, pixels."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise BadInput(f"cannot read floor points {p}: {exc.strerror or exc}.") from exc
+    text = read_text(p, limit=MAX_POINTS_BYTES, what="CSV of floor points")
     reader = csv.reader(text.splitlines())
     try:
         header = [h.strip().lower() for h in next(reader)]

@@ -17,7 +17,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -25,11 +24,14 @@ from typing import Any
 import cv2
 import numpy as np
 
-from labtool.errors import BadInput
+from labtool.errors import BadInput, WriteFailed
+from labtool.files.reading import read_text
+from labtool.files.writing import write_atomic
 
 FORMAT = "labtool-camera"
 VERSION = 1
 MODELS = ("paper", "full")
+MAX_FILE_BYTES = 1 << 20  # a camera.json is about 1 kB; anything this large is something else
 _KNOWN_KEYS = {
     "format", "version", "image_size", "K", "dist", "model", "R", "t",
     "marker_height", "rms_px", "floor_error_m",
@@ -243,29 +245,29 @@ class CameraModel:
         )
 
     def save(self, path: str | os.PathLike[str]) -> None:
-        """Write camera.json atomically (temporary file renamed over the old one)."""
+        """Write camera.json atomically (a temporary file renamed over the old one, never through a link)."""
         path = Path(path)
         text = json.dumps(self.to_dict(), indent=2) + "\n"
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(prefix=".camera-", suffix=".json", dir=path.parent)
-            with os.fdopen(fd, "w", encoding="utf-8") as f:
-                f.write(text)
-            os.replace(tmp, path)
         except OSError as exc:
-            raise BadInput(f"cannot write {path}: {exc.strerror or exc}.") from exc
+            raise WriteFailed(f"cannot write {path}: {exc.strerror or exc}.") from None
+        write_atomic(path, text)
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> CameraModel:
+        """A camera.json: one sentence (`BadInput`) for anything that is not one -- an image, a folder,
+        a FIFO (refused without blocking), a missing or a huge file."""
         path = Path(path)
-        try:
-            text = path.read_text(encoding="utf-8")
-        except OSError as exc:
-            raise BadInput(f"cannot read camera file {path}: {exc.strerror or exc}.") from exc
+        text = read_text(path, limit=MAX_FILE_BYTES, what="camera file (camera.json)")
         try:
             data = json.loads(text)
         except json.JSONDecodeError as exc:
-            raise BadInput(f"{path}: not valid JSON (line {exc.lineno}): {exc.msg}.") from exc
+            raise BadInput(
+                f"{path}: not a camera file: not valid JSON (line {exc.lineno}): {exc.msg}."
+            ) from None
+        except RecursionError:
+            raise BadInput(f"{path}: not a camera file: nested too deeply to be one.") from None
         return cls.from_dict(data, str(path))
 
 
