@@ -18,11 +18,13 @@ labtool maps it to its own `CameraFailure` (drivers never import labtool).
 from __future__ import annotations
 
 import csv
+import os
 import re
 import sys
 import threading
 import time
 from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Protocol, runtime_checkable
 
@@ -205,17 +207,49 @@ class OpenCVCamera(_Source):
             self._cond.notify_all()
 
 
+def _v4l2_index(device: int | str) -> int | str:
+    """/dev/video2 (or a /dev/v4l/by-id/... link to it) as the index 2.
+
+    OpenCV's V4L2 backend opens cameras by index only ("can't be used to capture by name"):
+    a path given as a string would never open, however well the camera works.
+    """
+    if isinstance(device, int):
+        return device
+    resolved = os.path.realpath(device) if device.startswith("/dev/") else device
+    match = re.fullmatch(r"/dev/video(\d+)", resolved)
+    return int(match.group(1)) if match else device
+
+
 def _open_capture(device: int | str) -> cv2.VideoCapture:
-    is_v4l2 = isinstance(device, int) or str(device).startswith("/dev/video")
+    target = _v4l2_index(device)
+    is_v4l2 = isinstance(target, int) or str(target).startswith("/dev/")
     backend = cv2.CAP_V4L2 if is_v4l2 and sys.platform.startswith("linux") else cv2.CAP_ANY
-    cap = cv2.VideoCapture(device, backend)
-    if not cap.isOpened():
+    with quiet_opencv():  # the sentence below says what OpenCV's warnings would
+        cap = cv2.VideoCapture(target, backend)
+        opened = cap.isOpened()
+    if not opened:
         cap.release()
         raise CameraError(
             f"cannot open camera {device}: check that it is plugged in, that you may read it "
             "(group 'video') and that no other program is using it."
         )
     return cap
+
+
+@contextmanager
+def quiet_opencv(level: int = cv2.utils.logging.LOG_LEVEL_ERROR) -> Iterator[None]:
+    """OpenCV's own log below `level` silenced for the block: a probe that fails is our message to say.
+
+    OpenCV writes its log straight to the process's stderr, where an app's screen is; the app
+    also sends that file descriptor to its log (labtool/tui/terminal.py), this only keeps the
+    expected warnings of a failed probe out of a command's output.
+    """
+    previous = cv2.utils.logging.getLogLevel()
+    cv2.utils.logging.setLogLevel(min(previous, level))  # lower is quieter (0 is silent)
+    try:
+        yield
+    finally:
+        cv2.utils.logging.setLogLevel(previous)
 
 
 class VideoFileSource(_Source):

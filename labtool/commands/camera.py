@@ -1,10 +1,11 @@
-"""`labtool camera calibrate` and `labtool camera floor`: the two steps of camera calibration.
+"""`labtool camera capture`, `calibrate` and `floor`: camera calibration without the app.
 
-`calibrate` finds the intrinsics from board images; `floor` adds the floor
-pose from a board lying on the floor or from surveyed floor points (or, with
-`--fit paper`, fits all of the paper's 11 parameters to that one view). Each
-prints a report on stdout (RMS, floor error in mm, standard deviations,
-coverage) and writes camera.json; progress goes to stderr.
+`capture` saves frames of a camera (or board views of the simulated one) as the images
+the other two read; `calibrate` finds the intrinsics from board images; `floor` adds the
+floor pose from a board lying on the floor or from surveyed floor points (or, with
+`--fit paper`, fits all of the paper's 11 parameters to that one view). Each prints a
+report on stdout (the images written; RMS, floor error in mm, standard deviations,
+coverage) and `calibrate`/`floor` write camera.json; progress goes to stderr.
 """
 
 from __future__ import annotations
@@ -13,10 +14,19 @@ import argparse
 import json
 import math
 import sys
+import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from labtool.errors import BadInput
+import cv2
+import numpy as np
+
+from drivers.camera import open_source
+from labtool.capture.sim_boards import SimBoards
+from labtool.commands.numbers import image_size, number, seed, whole
+from labtool.errors import BadInput, CameraFailure, Interrupted, WriteFailed, device_errors
+from labtool.files.writing import write_atomic
 from labtool.vision.calibration import (
     Board,
     BoardView,
@@ -28,19 +38,57 @@ from labtool.vision.calibration import (
     fit_paper_single_view,
     floor_from_points,
     floor_from_view,
+    image_files,
     load_floor_points,
     parse_board_size,
     read_image,
 )
 from labtool.vision.camera_model import CameraModel
 
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pgm")
-
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("camera", help="calibrate the overhead camera (intrinsics, then the floor)")
+    p = sub.add_parser("camera", help="calibrate the overhead camera (capture, intrinsics, then the floor)")
     steps = p.add_subparsers(dest="camera_command", metavar="STEP")
     steps.required = True
+
+    cap = steps.add_parser(
+        "capture",
+        help="save frames of the camera as images: board views, the floor view",
+        description="Save frames of a camera into a folder, as the images 'camera calibrate' and "
+        "'camera floor' read. With --camera sim, the simulated camera renders a board held in "
+        "front of it (a new tilted view each frame), or lying on the floor with --floor.",
+    )
+    cap.add_argument(
+        "--camera",
+        required=True,
+        metavar="SOURCE",
+        help="device number, /dev/video path, video file, image folder, or sim",
+    )
+    cap.add_argument("--out", type=Path, required=True, help="folder to save the images in (created)")
+    cap.add_argument(
+        "--count",
+        type=whole("--count", minimum=1, maximum=10_000, what="the number of images"),
+        help="how many images (default 1; with --interval, until Ctrl-C)",
+    )
+    cap.add_argument(
+        "--interval",
+        type=number("--interval", unit="s", minimum=0.0, maximum=3600.0, example="3"),
+        help="seconds between images, to move the board meanwhile",
+    )
+    cap.add_argument("--name", default=None, help="file name prefix (default view, or floor with --floor)")
+    sim = cap.add_argument_group("the simulated camera (--camera sim)")
+    sim.add_argument("--board", default="9x6", metavar="COLSxROWS", help="inner corners (default 9x6)")
+    sim.add_argument(
+        "--square",
+        type=float,
+        default=None,
+        metavar="METRES",
+        help="square side (default 0.025; 0.06 on the floor)",
+    )
+    sim.add_argument("--floor", action="store_true", help="the board lying on the floor, for 'camera floor'")
+    sim.add_argument("--image-size", type=image_size, default="1024x768", help="default 1024x768, as 'run'")
+    sim.add_argument("--seed", type=seed, default=0, help="which board poses (default 0)")
+    cap.set_defaults(func=run_capture)
 
     cal = steps.add_parser("calibrate", help="intrinsics from 10-20 tilted board images")
     cal.add_argument("images", nargs="+", type=Path, help="board images, or folders of them")
@@ -102,19 +150,6 @@ def _check_length(option: str, value: float) -> None:
         raise BadInput(f"{option} {value:g}: give the length in metres, e.g. 0.03 for 30 mm.")
 
 
-def _expand(paths: list[Path]) -> list[Path]:
-    out: list[Path] = []
-    for p in paths:
-        if p.is_dir():
-            found = sorted(q for q in p.iterdir() if q.suffix.lower() in IMAGE_SUFFIXES)
-            if not found:
-                raise BadInput(f"no images in folder {p}.")
-            out.extend(found)
-        else:
-            out.append(p)
-    return out
-
-
 def _progress(message: str) -> None:
     print(message, file=sys.stderr)
 
@@ -125,7 +160,7 @@ def _emit(report: str, data: dict[str, Any], as_json: bool) -> None:
 
 def run_calibrate(args: argparse.Namespace) -> int:
     board = _board(args)
-    paths = _expand(args.images)
+    paths = image_files(args.images)
     views, skipped = detect_views(paths, board, progress=_progress)
     result = calibrate_intrinsics(views, args.model, skipped=skipped)
     result.camera.save(args.out)
@@ -218,3 +253,94 @@ def run_floor(args: argparse.Namespace) -> int:
         report += "\n" + warnings_line
     _emit(report + f"\nwrote {args.out}", data, args.json)
     return 0
+
+
+# --------------------------------------------------------------------------- capture
+
+SIM_SQUARE = {False: 0.025, True: 0.06}  # the app's default boards: held in front, on the floor
+
+
+def run_capture(args: argparse.Namespace) -> int:
+    """Save `--count` frames, `--interval` s apart; Ctrl-C keeps what was saved and exits 130."""
+    name = args.name or ("floor" if args.floor else "view")
+    if not name or "/" in name or name.startswith("."):
+        raise BadInput(f"--name {name!r}: give a plain file name prefix, e.g. view")
+    count = args.count if args.count is not None else (None if args.interval is not None else 1)
+    frames = _frames(args)
+    out = _out_folder(args.out)
+    written: list[Path] = []
+    index = _next_index(out, name)
+    try:
+        while count is None or len(written) < count:
+            if written and args.interval:
+                time.sleep(args.interval)
+            image = next(frames, None)
+            if image is None:
+                _progress(f"labtool: {args.camera} has no more frames")
+                break
+            path = out / f"{name}-{index:03d}.png"
+            ok, encoded = cv2.imencode(".png", image)
+            if not ok:
+                raise CameraFailure(f"{args.camera}: a frame could not be encoded as PNG")
+            write_atomic(path, encoded.tobytes())
+            written.append(path)
+            index += 1
+            print(path, flush=True)
+    except KeyboardInterrupt:
+        raise Interrupted(f"interrupted: {len(written)} image(s) saved in {out}") from None
+    finally:
+        close = getattr(frames, "close", None)
+        if close is not None:
+            close()
+    if not written:
+        raise CameraFailure(f"{args.camera} gave no frame: check the cable, the device number or the file")
+    _progress(f"labtool: saved {len(written)} image(s) in {out}")
+    return 0
+
+
+def _frames(args: argparse.Namespace) -> Iterator[np.ndarray]:
+    """The camera's frames: the simulated camera's board views, or what `open_source` delivers."""
+    if args.camera.strip() == "sim":
+        square = args.square if args.square is not None else SIM_SQUARE[args.floor]
+        _check_length("--square", square)
+        board = Chessboard(*parse_board_size(args.board), square)
+        return _sim_frames(SimBoards(args.image_size, board, seed=args.seed), board, args.floor)
+    if args.floor or args.square is not None:
+        raise BadInput("--floor and --square shape the simulated camera's board: use them with --camera sim")
+    return _source_frames(args.camera)
+
+
+def _sim_frames(boards: SimBoards, board: Chessboard, floor: bool) -> Iterator[np.ndarray]:
+    while True:
+        yield boards.floor_view(board) if floor else boards.next_view()[1]
+
+
+def _source_frames(spec: str) -> Iterator[np.ndarray]:
+    with device_errors():
+        source = open_source(spec)
+    try:
+        while True:
+            with device_errors():
+                item = source.read()
+            if item is None:
+                return
+            yield item[1]
+    finally:
+        source.close()
+
+
+def _out_folder(folder: Path) -> Path:
+    if folder.exists() and not folder.is_dir():
+        raise BadInput(f"--out {folder}: is not a folder; give the folder to save the images in")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise WriteFailed(f"cannot create {folder}: {exc.strerror or exc}") from None
+    return folder
+
+
+def _next_index(folder: Path, name: str) -> int:
+    """The number after the highest `name-NNN.png` already there: a second capture never overwrites."""
+    taken = [p.stem.removeprefix(f"{name}-") for p in folder.glob(f"{name}-*.png")]
+    numbers = [int(k) for k in taken if k.isdigit()]
+    return max(numbers, default=-1) + 1

@@ -193,15 +193,15 @@ class ProgressPrinter:
             self._line(f"session {event.status}" + (f": {event.reason}" if event.reason else ""))
 
     def _progress(self, event: Progress) -> None:
-        rates = (
-            f"t={event.t:6.1f} s  enc {event.encoder_rate:4.1f} Hz  cam {event.camera_rate:4.1f} Hz  "
-            f"missing {event.missing_poses}  late {event.late_ticks}  link faults {event.link_faults}  "
-            f"marker {event.marker}"
-        )
-        if self._bar is not None:
-            self._bar.update(self._task, completed=event.phase_fraction, rates=rates, refresh=True)
+        if self._bar is not None:  # one line of 80 columns: the bar, then what can go wrong
+            self._bar.update(self._task, completed=event.phase_fraction, rates=_short(event), refresh=True)
         elif not self.tty and event.t >= self._next:
             self._next = event.t + self.every
+            rates = (
+                f"t={event.t:6.1f} s  enc {event.encoder_rate:4.1f} Hz  cam {event.camera_rate:4.1f} Hz  "
+                f"missing {event.missing_poses}  late {event.late_ticks}  link faults {event.link_faults}  "
+                f"marker {event.marker}"
+            )
             line = f"{event.phase:<14} {event.phase_fraction * 100:5.1f}%  {rates}"
             print(line, file=self.stream, flush=True)
 
@@ -213,9 +213,9 @@ class ProgressPrinter:
         console = Console(file=self.stream, force_terminal=True, highlight=False)
         self._bar = Progress(
             TextColumn("{task.description:<14}"),
-            BarColumn(bar_width=24),
+            BarColumn(bar_width=20),
             TaskProgressColumn(),
-            TextColumn("{task.fields[rates]}"),
+            TextColumn("{task.fields[rates]}", markup=False),
             console=console,
             auto_refresh=False,
         )
@@ -235,6 +235,19 @@ class ProgressPrinter:
             self._bar.console.print(f"labtool: {text}", markup=False, highlight=False)
         else:
             print(f"labtool: {text}", file=self.stream, flush=True)
+
+
+def _short(event: Progress) -> str:
+    """The rates beside the bar; drops, late ticks and link faults only once there are some."""
+    text = f"t {event.t:.0f} s  enc {event.encoder_rate:.0f} Hz  cam {event.camera_rate:.0f} Hz"
+    for count, what in (
+        (event.missing_poses, "missing"),
+        (event.late_ticks, "late"),
+        (event.link_faults, "faults"),
+    ):
+        if count:
+            text += f"  {what} {count}"
+    return text + f"  marker {event.marker}"
 
 
 def _duration(seconds: float) -> str:

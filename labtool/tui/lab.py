@@ -17,14 +17,7 @@ import numpy as np
 
 from drivers.camera import IMAGE_SUFFIXES, open_source
 from drivers.khepera import KheperaII
-from drivers.sim.camera import (
-    CheckerBoard,
-    LedMarker,
-    PinholeCamera,
-    PlanePose,
-    calibration_poses,
-    render_plane,
-)
+from drivers.sim.camera import LedMarker
 from labtool.capture.engine import RunOptions, RunOutcome
 from labtool.capture.rig import Rig, RigSpec, camera_model_of, open_rig, sim_pinhole
 from labtool.capture.run import LabRun, RunRequest, run_session
@@ -39,7 +32,6 @@ from labtool.session.writer import write_results
 from labtool.tui.choices import CalibrationWork, CameraChoice, RobotChoice
 from labtool.vision.calibration import (
     BoardView,
-    Chessboard,
     FloorCalibration,
     IntrinsicCalibration,
     calibrate_intrinsics,
@@ -99,27 +91,6 @@ def grab_frame(source: str) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- camera calibration
-
-
-class SimBoards:
-    """Board views of the simulated camera: what holding a printed board in front of it would give."""
-
-    def __init__(self, image_size: tuple[int, int], board: Chessboard, *, seed: int = 0, n: int = 12) -> None:
-        self.pinhole: PinholeCamera = sim_pinhole(image_size)
-        self.board = CheckerBoard(board.cols, board.rows, board.square)
-        self._poses = calibration_poses(self.pinhole, self.board, n, seed=seed)
-        self._rng = np.random.default_rng(seed)
-        self._next = 0
-
-    def next_view(self) -> tuple[str, np.ndarray]:
-        R, t = self._poses[self._next % len(self._poses)]
-        self._next += 1
-        image = render_plane(self.pinhole, PlanePose.from_rt(R, t), self.board, rng=self._rng)
-        return f"sim view {self._next:02d}", image
-
-    def floor_view(self, floor_board: Chessboard) -> np.ndarray:
-        board = CheckerBoard(floor_board.cols, floor_board.rows, floor_board.square)
-        return render_plane(self.pinhole, PlanePose.world_plane(self.pinhole, 0.0), board, rng=self._rng)
 
 
 def marker_height(work: CalibrationWork) -> float:

@@ -13,9 +13,9 @@ from textual.containers import Horizontal, Vertical
 from textual.widgets import Button, DataTable, Input, Label, Select, Static
 from textual.worker import get_current_worker
 
+from labtool.capture.sim_boards import SimBoards
 from labtool.errors import BadInput, LabtoolError
 from labtool.tui.lab import (
-    SimBoards,
     add_view,
     arena_for,
     calibrate,
