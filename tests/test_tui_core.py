@@ -17,7 +17,14 @@ from tui_pilot import RESULTS
 from drivers.clock import SimulatedClock
 from labtool.errors import BadInput, CameraFailure
 from labtool.estimation import estimate_session
-from labtool.export.tables import parameter_rows, render_text, validation_caption, validation_rows
+from labtool.export.tables import (
+    legend_lines,
+    note_lines,
+    parameter_rows,
+    render_text,
+    validation_caption,
+    validation_rows,
+)
 from labtool.kinematics.odometry import dead_reckon_counts
 from labtool.kinematics.params import Params
 from labtool.kinematics.profiles import load_profile
@@ -237,6 +244,48 @@ def test_the_text_rendering_is_the_rows_in_columns():
     assert lines[-1] == "warning: " + RESULTS["warnings"][0]
     widths = {len(line) for line in lines[1 : 1 + len(rows) + 1]}
     assert max(widths) - min(widths) < 20  # columns, not ragged text
+
+
+def test_a_bound_that_does_not_exist_is_a_dash_never_a_zero():
+    # The Fisher information of a circle is singular: its pseudo-inverse gives 0.0 for the wheelbase.
+    circle = {**RESULTS, "crlb": {"r_right": 1.0e-7, "r_left": 1.0e-7, "wheelbase": 0.0}}
+    rows = {r[0]: r for r in parameter_rows(circle)[1]}
+    assert rows["CRLB"] == ["CRLB", "± 0.0001", "± 0.0001", "—", ""]
+    assert rows["paper"][4] == "11.2 13.9 —" and rows["ml *"][4] == "1.0 1.0 —"
+    assert "—: no bound, the data cannot identify that parameter" in render_text(circle)
+    # Data that identify nothing: no bound at all, whatever numbers the pseudo-inverse gave.
+    unidentified = {**RESULTS, "identifiability": {"ok": False, "condition": 150.0, "message": "arcs"}}
+    rows = {r[0]: r for r in parameter_rows(unidentified)[1]}
+    assert rows["CRLB"][1:4] == ["—", "—", "—"] and rows["ml *"][4] == "— — —"
+    assert "± 0.0000" not in render_text(unidentified) and "0.0 0.0" not in render_text(unidentified)
+
+
+def test_under_the_table_what_the_star_and_the_bound_mean_and_why_the_default():
+    reason = "ml: lowest validation error, 0.2 mm RMS (paper 17.4 mm)"
+    lines = legend_lines({**RESULTS, "default_reason": reason})
+    assert lines[0] == f"* the default, used for exports: {reason}"
+    assert "± one standard deviation σ" in lines[1] and "Cramér-Rao bound" in lines[1]
+    assert legend_lines(RESULTS)[0] == "* the default, used for exports: ml"  # an older results.json
+    text = render_text({**RESULTS, "default_reason": reason})
+    table_end = text.index("CRLB")
+    assert text.index(reason) > table_end  # under the table, in every front end's text
+
+
+def test_the_serial_correlation_warning_is_said_once():
+    results = {
+        **RESULTS,
+        "default": "paper",
+        "default_reason": "paper: its validation error is within the noise of the lowest",
+        "warnings": [
+            "the ml residuals are serially correlated (lag-1 0.62; wheel slip): its uncertainty is widened",
+            "ml's residuals are serially correlated (wheel slip or a camera error), so paper is the default",
+            "the robot turned almost only counter-clockwise",
+            "the robot turned almost only counter-clockwise",
+        ],
+    }
+    notes = note_lines(results)
+    assert sum("serially correlated" in n for n in notes) == 1
+    assert notes.count("warning: the robot turned almost only counter-clockwise") == 1
 
 
 def test_validation_rows_in_mm_and_degrees_and_missing_values_as_dashes():

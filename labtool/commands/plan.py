@@ -100,7 +100,8 @@ def run(args: argparse.Namespace) -> int:
             refused=None,
             length=prediction.length,
             closure=prediction.closure,
-            crlb=bound.std,
+            # A singular information has no bound: its pseudo-inverse's numbers mean nothing.
+            crlb=bound.std if bound.ok else dict.fromkeys(bound.std),
             condition=bound.condition,
             message=bound.message,
         )
@@ -117,7 +118,10 @@ def run(args: argparse.Namespace) -> int:
                 print(f"{r['path']:<14} {r['duration']:6.1f}  refused: {r['refused']}")
                 continue
             c = r["crlb"]
-            crlb = f"{c['r_right'] * 1e6:.2f} / {c['r_left'] * 1e6:.2f} / {c['wheelbase'] * 1e6:.1f}"
+            crlb = " / ".join(
+                "—" if c[n] is None else f"{c[n] * 1e6:.{2 if n != 'wheelbase' else 1}f}"
+                for n in ("r_right", "r_left", "wheelbase")
+            )
             print(
                 f"{r['path']:<14} {r['duration']:6.1f} {r['length']:6.2f} {r['closure'] * 1000:9.1f}  "
                 f"{crlb:>30}  {r['condition']:.2g}{'' if r['ok'] else '  ' + r['message']}"

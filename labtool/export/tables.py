@@ -6,7 +6,11 @@ print `render_text`, the app's Results screen fills its tables with
 `note_lines`, so every front end shows the same numbers the same way.
 Plain functions of the JSON, so a results.json written last year reads the
 same: lengths in millimetres at the edge (SI inside), a method the session
-could not run shown as '-', never as a made-up zero.
+could not run shown as '-', never as a made-up zero, and a Cramér-Rao bound
+that does not exist (data that cannot identify a parameter: its information
+is singular, the bound infinite) shown as '—', never as the 0.0 a
+pseudo-inverse gives. `legend_lines` says under the table what '*', '±' and
+σ/CRLB mean, and why the default method is the default.
 """
 
 from __future__ import annotations
@@ -102,22 +106,47 @@ def parameter_rows(
         values = [with_std(data.get(n), std.get(n), DIGITS[n]) for n in PARAM_NAMES]
         rows.append([label, *values, _crlb_ratios(results, m)])
     crlb = results.get("crlb") or {}
-    if any(_number(crlb.get(n)) is not None for n in PARAM_NAMES):
-        rows.append(["CRLB", *("± " + mm(crlb.get(n), DIGITS[n]) for n in PARAM_NAMES), ""])
+    if crlb:
+        bounds = [_bound(results, n) for n in PARAM_NAMES]
+        rows.append(["CRLB", *(NO_BOUND if b is None else f"± {b * 1000:.{DIGITS[n]}f}"
+                               for b, n in zip(bounds, PARAM_NAMES, strict=True)), ""])
     if truth is not None:
         rows.append(["true (sim)", *(mm(getattr(truth, n), DIGITS[n]) for n in PARAM_NAMES), ""])
     return list(PARAMETER_HEADER), rows
+
+
+NO_BOUND = "—"  # the bound does not exist: the data cannot identify the parameter
+
+
+def bound_exists(results: dict[str, Any]) -> bool:
+    """Whether the session's data identify the parameters, so that a Cramér-Rao bound exists at all."""
+    return bool((results.get("identifiability") or {}).get("ok", True))
+
+
+def _bound(results: dict[str, Any], name: str) -> float | None:
+    """The CRLB of one parameter (m), or None where there is none (singular information: infinite)."""
+    bound = _number((results.get("crlb") or {}).get(name))
+    if bound is None or bound <= 0 or not bound_exists(results):
+        return None
+    return bound
+
+
+def _no_bound(results: dict[str, Any], name: str) -> bool:
+    """Whether the bound of `name` is known not to exist (rather than simply not computed)."""
+    return not bound_exists(results) or (bool(results.get("crlb")) and _bound(results, name) is None)
 
 
 def _crlb_ratios(results: dict[str, Any], method: str) -> str:
     data = (results.get("methods") or {}).get(method) or {}
     ratios = []
     for name in PARAM_NAMES:
+        if _no_bound(results, name):
+            ratios.append(NO_BOUND)
+            continue
         ratio = _number((data.get("crlb_ratio") or {}).get(name))
         if ratio is None:
-            std = _number((data.get("std") or {}).get(name))
-            bound = _number((results.get("crlb") or {}).get(name))
-            ratio = std / bound if std is not None and bound else None
+            std, bound = _number((data.get("std") or {}).get(name)), _bound(results, name)
+            ratio = std / bound if std is not None and bound is not None else None
         ratios.append("-" if ratio is None else f"{ratio:.1f}")
     return " ".join(ratios) if any(r != "-" for r in ratios) else "-"
 
@@ -189,8 +218,32 @@ def title_line(results: dict[str, Any]) -> str:
     return f"session {results.get('session', '?')}: {identifiability_line(results)}"
 
 
+def legend_lines(results: dict[str, Any]) -> list[str]:
+    """What the parameter table's marks mean, said under it: '*' and why, '±', σ/CRLB, '—'."""
+    lines = []
+    best = default_method(results)
+    if best is not None:
+        reason = str(results.get("default_reason") or "").strip()
+        if reason and not reason.startswith(f"{best}:"):
+            reason = f"{best}: {reason}"
+        lines.append(f"* the default, used for exports: {reason or best}")
+    if results.get("methods"):
+        text = (
+            "± one standard deviation σ; σ/CRLB: σ over the Cramér-Rao bound of this session's own "
+            "path and camera noise, per parameter (1.0: all the information the data hold is used)"
+        )
+        if any(_no_bound(results, n) for n in PARAM_NAMES):
+            text += f"; {NO_BOUND}: no bound, the data cannot identify that parameter"
+        lines.append(text)
+    return lines
+
+
 def note_lines(results: dict[str, Any]) -> list[str]:
-    """What the tables need said beside them: the 4-parameter consistency, then each warning."""
+    """What the tables need said beside them: the 4-parameter consistency, then each warning (once).
+
+    A warning that repeats the default's reason, or a second one about serially correlated
+    residuals (ml's own and the default's choice both say it), is not said again.
+    """
     lines = []
     four = (results.get("methods") or {}).get("four_param") or {}
     consistency = _number(four.get("consistency"))
@@ -200,8 +253,16 @@ def note_lines(results: dict[str, Any]) -> list[str]:
         if relative is not None:
             text += f" ({relative * 100:+.2f} %" + (f", {abs(z):.1f} sigma)" if z is not None else ")")
         lines.append(text + "; four_param shows its row 1")
-    lines.extend(f"warning: {w}" for w in results.get("warnings") or [])
+    said = [str(results.get("default_reason") or "")]
+    for warning in dict.fromkeys(str(w) for w in results.get("warnings") or []):
+        if warning in said or (SERIAL in warning and any(SERIAL in s for s in said)):
+            continue
+        said.append(warning)
+        lines.append(f"warning: {warning}")
     return lines
+
+
+SERIAL = "serially correlated"
 
 
 def text_table(header: list[str], rows: list[list[str]]) -> list[str]:
@@ -219,6 +280,7 @@ def text_table(header: list[str], rows: list[list[str]]) -> list[str]:
 def render_text(results: dict[str, Any], *, truth: Params | None = None) -> str:
     """The tables as plain text, for a terminal, a log or a pipe: what the CLI prints on stdout."""
     lines = [title_line(results), *text_table(*parameter_rows(results, truth=truth))]
+    lines += legend_lines(results)
     header, rows = validation_rows(results)
     if rows:
         lines += ["", str(validation_caption(results)), *text_table(header, rows)]
