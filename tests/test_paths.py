@@ -109,6 +109,7 @@ def test_plan_command_compares_paths_before_driving(capsys):
     assert set(rows) == {"generic", "figure8", "circle", "square", "spin-and-line"}
     # A circle turns one way at one curvature: the parameters cannot be separated.
     assert rows["circle"]["ok"] is False and "turns both ways" in rows["circle"]["message"]
+    assert rows["circle"]["crlb"] == dict.fromkeys(("r_right", "r_left", "wheelbase"))  # no bound, not 0.0
     assert rows["generic"]["ok"] and rows["figure8"]["ok"]
     assert rows["figure8"]["closure"] < 0.001  # closed loop
     # More data, smaller bound: the CRLB of a 4x longer generic run is about half.
