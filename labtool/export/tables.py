@@ -229,8 +229,8 @@ def legend_lines(results: dict[str, Any]) -> list[str]:
         lines.append(f"* the default, used for exports: {reason or best}")
     if results.get("methods"):
         text = (
-            "± one standard deviation σ; σ/CRLB: σ over the Cramér-Rao bound of this session's own "
-            "path and camera noise, per parameter (1.0: all the information the data hold is used)"
+            "± one standard deviation σ; σ/CRLB: σ over the Cramér-Rao bound of this session's path "
+            "and camera noise (1.0: the method uses all the information in the data)"
         )
         if any(_no_bound(results, n) for n in PARAM_NAMES):
             text += f"; {NO_BOUND}: no bound, the data cannot identify that parameter"

@@ -8,7 +8,12 @@ that never touch a widget and report back in typed messages
 the app, not to a screen, so the operator can look at any step while the
 robot drives; Space or Escape on the Run step, the command palette, `q`, a
 SIGTERM or a dropped SSH connection (SIGHUP) all stop the robot through one
-`RunHandle` and wait for the engine to finalise the session.
+`RunHandle` and wait for the engine to finalise the session. `q` during a run
+stops the robot at once and then asks whether to leave the app.
+
+A terminal too small for the layout shows a message instead, and then only the
+keys that stop the robot (Space, Escape, `q`) act: a step key and `s` typed
+blind must not start a run (`check_action`).
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ import contextlib
 import importlib
 import os
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterable
@@ -31,7 +37,7 @@ from textual.binding import Binding, BindingType
 from textual.screen import Screen
 
 from labtool.capture.recording import DEFAULT_ROOT
-from labtool.errors import LabtoolError
+from labtool.errors import Interrupted, LabtoolError
 from labtool.kinematics.profiles import RobotProfile, load_profile
 from labtool.planning.choice import DEMO_PLAN
 from labtool.session.reader import load
@@ -44,6 +50,7 @@ from labtool.tui.messages import (
     RunStarted,
     TrackerPreview,
     WorkFailed,
+    app_words,
     failure_text,
 )
 from labtool.tui.run_model import RunModel
@@ -78,6 +85,8 @@ WARM_UP = (
     *(target.split(":")[0] for target in STEP_SCREENS.values()),
 )
 
+# What a key may still do behind the "too small" message: stop the robot (and quit, which stops it).
+ALLOWED_WHEN_TOO_SMALL = frozenset({"stop_robot", "quit"})
 SHUTDOWN_TIMEOUT = 20.0  # s to let the engine stop the robot and finalise before the app gives up waiting
 EXIT_GRACE = 1.0  # s for Textual to restore the terminal after a signal, before the process just ends
 DEMO_PATH: PathChoice = DEMO_PLAN  # the `make demo` experiment, as the headless demo runs it
@@ -93,9 +102,15 @@ class LabtoolApp(App[int]):
     ]
 
     def __init__(
-        self, *, demo: bool = False, sessions_root: Path = DEFAULT_ROOT, profile: RobotProfile | None = None
+        self,
+        *,
+        demo: bool = False,
+        sessions_root: Path = DEFAULT_ROOT,
+        profile: RobotProfile | None = None,
+        log: Path | None = None,
     ) -> None:
         super().__init__()
+        self.log_file = log  # where OpenCV's and the devices' own messages go (labtool/tui/terminal.py)
         self.profile = profile or load_profile("khepera2")
         self.state = LabState(self.profile, Path(sessions_root))
         self.demo = demo
@@ -188,13 +203,45 @@ class LabtoolApp(App[int]):
         self.exit(return_code)
 
     async def action_quit(self) -> None:
-        await self._stop_and_exit("stopped by the operator (quit)")
+        """Leave; during a run, stop the robot at once and ask first (a stray `q` must not end the app)."""
+        if self._handle is None or not self.state.run.active:
+            await self._stop_and_exit("stopped by the operator (quit)")
+            return
+        self._handle.stop("stopped by the operator (quit)")
+        from labtool.tui.screens.quit import QuitScreen
+
+        if not isinstance(self.screen, QuitScreen):
+            self.push_screen(QuitScreen(replay=self.state.run.replay), self._quit_answered)
+
+    def _quit_answered(self, leave: bool | None) -> None:
+        if leave:
+            reason = "stopped by the operator (quit)"
+            self.run_worker(self._stop_and_exit(reason), group="shutdown", exclusive=True)
 
     def on_resize(self, event: events.Resize) -> None:
         self._check_size(event.size.width, event.size.height)
 
+    @property
+    def too_small(self) -> bool:
+        return self.has_class("-too-small")
+
     def _check_size(self, width: int, height: int) -> None:
-        self.set_class(width < MIN_SIZE[0] or height < MIN_SIZE[1], "-too-small")
+        small = width < MIN_SIZE[0] or height < MIN_SIZE[1]
+        if small and not self.too_small:
+            with contextlib.suppress(ScreenStackError):
+                self.screen.set_focus(None)  # a hidden button must not take an Enter typed blind
+        self.set_class(small, "-too-small")
+        self.refresh_bindings()
+
+    def check_action(self, action: str, parameters: tuple[object, ...]) -> bool | None:
+        """Behind the "too small" message only stopping works; driving keys only in an operator phase."""
+        if self.too_small and action not in ALLOWED_WHEN_TOO_SMALL:
+            return False
+        if action in ("drive", "end_phase"):
+            return self.state.run.active and self._operator_drive() is not None
+        if action == "start_run":
+            return not self.state.run.active
+        return True
 
     # -- navigation
     @property
@@ -234,22 +281,43 @@ class LabtoolApp(App[int]):
         self.state.path_ok = False
 
     def get_system_commands(self, screen: Screen) -> Iterable[SystemCommand]:
+        """Every action by name (Ctrl+P), whichever step is shown: the palette goes to the step and acts."""
         yield from super().get_system_commands(screen)
         for k, (name, label) in enumerate(STEPS, 1):
             yield SystemCommand(
                 f"Step {k}: {label}", f"go to the {label} step", lambda n=name: self.action_goto(n)
             )
+        for title, help_, step, method, args in PALETTE_ACTIONS:
+            yield SystemCommand(title, help_, lambda s=step, m=method, a=args: self.on_step(s, m, *a))
         yield SystemCommand("Start run", "drive the planned path and record a session", self.action_start_run)
         yield SystemCommand("Stop the robot", "stop the run (or replay) at once", self.action_stop_robot)
         yield SystemCommand("Save results", "write results.json into the session", self.save_results)
+        for fmt, label in (("ros-yaml", "ROS YAML"), ("mat", "MATLAB .mat"), ("report", "HTML report")):
+            yield SystemCommand(
+                f"Export {label}", f"write the {label} export into the session folder",
+                lambda f=fmt: self.export_results(f),
+            )
         yield SystemCommand("Help", "keys and what each step needs", self.action_help)
+
+    def on_step(self, step: str, method: str, *args: object) -> None:
+        """Go to `step` and call its screen's `method` once the screen is up (it may not exist yet)."""
+        self.action_goto(step)
+
+        def act() -> None:
+            screen = self.steps.get(step)
+            if screen is not None and screen.ready:
+                getattr(screen, method)(*args)
+            else:
+                self.call_after_refresh(act)
+
+        self.call_after_refresh(act)
 
     # -- failures
     def on_work_failed(self, message: WorkFailed) -> None:
         self.report_failure(message)
 
     def report_failure(self, message: WorkFailed) -> None:
-        self.notify(message.message, title=f"{message.what}: failed", severity="error", timeout=10)
+        self.notify(app_words(message.message), title=f"{message.what}: failed", severity="error", timeout=10)
 
     def on_tracker_preview(self, message: TrackerPreview) -> None:
         if message.result is not None and message.result.ok:
@@ -323,6 +391,7 @@ class LabtoolApp(App[int]):
             # A person steers at the pace of the wall clock: the simulated robot must keep it too.
             robot.realtime = True
             self.notify("driving by hand: the simulated robot runs in real time", timeout=4)
+        self.refresh_bindings()
         self._run_worker(handle, plans, robot, replace(state.camera), state.path.kind)
 
     def start_replay(self, folder: Path, speed: float | None) -> None:
@@ -357,6 +426,7 @@ class LabtoolApp(App[int]):
         camera: CameraChoice,
         path_kind: str,
     ) -> None:
+        from labtool.capture.engine import RunOptions
         from labtool.tui.lab import run_experiment
 
         bridge = self._bridge()
@@ -379,6 +449,7 @@ class LabtoolApp(App[int]):
                 path_kind=path_kind,
                 subscribers=[bridge],
                 on_start=started,
+                options=RunOptions(drive=robot.drive),
             )
         except Exception as exc:  # a failure ends the run on screen, with its sentence
             self.post_message(WorkFailed.of("run", exc))
@@ -388,8 +459,8 @@ class LabtoolApp(App[int]):
             bridge.flush()
             handle.finished.set()
         self.post_message(RunEnded(outcome, outcome.folder, outcome.status, outcome.reason))
-        if outcome.error is not None and outcome.reason:
-            self.post_message(WorkFailed("run", outcome.reason))
+        if outcome.error is not None and outcome.reason and not isinstance(outcome.error, Interrupted):
+            self.post_message(WorkFailed("run", outcome.reason))  # a stop asked for is no failure
         self._estimate(outcome.folder)
 
     @work(thread=True, group="run")
@@ -433,17 +504,24 @@ class LabtoolApp(App[int]):
 
     def on_run_batch(self, message: RunBatch) -> None:
         for notice in self.state.run.apply(message):
-            self.notify(notice.message, severity="error" if notice.level == "error" else "warning", timeout=8)
+            severity = "error" if notice.level == "error" else "warning"
+            self.notify(app_words(notice.message), severity=severity, timeout=8)
+        if message.phases or message.finished:
+            self.refresh_bindings()  # the driving keys come and go with operator phases
         self._redraw("run")
 
     def on_run_ended(self, message: RunEnded) -> None:
         run = self.state.run
+        stopped = self._handle is not None and self._handle.stop_reason
+        if stopped and message.status == "aborted" and message.reason == stopped:
+            self.notify(f"{message.reason}; the session is saved", title="stopped", timeout=6)
         if run.active or message.status == "failed":
             run.status = message.status
             run.reason = message.reason
         if message.status != "failed":
             self.state.estimating = True
             self.mark_done("run")
+        self.refresh_bindings()
         self._redraw("run")
         self._redraw("results")
 
@@ -505,7 +583,35 @@ class LabtoolApp(App[int]):
 
 
 def run_app(*, demo: bool = False, sessions_root: Path = DEFAULT_ROOT) -> int:
-    """Run the app on this terminal until the operator quits; the exit code for the shell."""
-    app = LabtoolApp(demo=demo, sessions_root=sessions_root)
-    app.run()
-    return app.return_code or 0
+    """Run the app on this terminal until the operator quits; the exit code for the shell.
+
+    While it runs, what native libraries write to stderr goes to the app's log, not over the
+    screen (labtool/tui/terminal.py).
+    """
+    from labtool.tui.terminal import native_output_to_log
+
+    with native_output_to_log() as log:
+        app = LabtoolApp(demo=demo, sessions_root=sessions_root, log=log)
+        app.run()
+    code = app.return_code or 0
+    if code == 1 and log is not None:
+        print(f"labtool: the app stopped on an unexpected error; the details are in {log}", file=sys.stderr)
+    return code
+
+
+# (title, help, step, the step screen's method, its arguments): the palette's actions on a step.
+PALETTE_ACTIONS: tuple[tuple[str, str, str, str, tuple[object, ...]], ...] = (
+    ("Connect the robot", "step 1: read the robot's firmware version", "setup", "action_connect", ()),
+    ("Check the camera", "read one frame of the camera chosen in step 1", "setup", "action_check_camera", ()),
+    ("Look for serial ports", "list the serial ports again", "setup", "action_refresh_ports", ()),
+    ("Capture a board view", "step 2: one view of the calibration board", "camera", "action_capture", ()),
+    ("Load board images", "step 2: the board images of the folder typed", "camera", "action_load_views", ()),
+    ("Solve the floor pose", "step 2: the board lying on the floor", "camera", "action_floor", ()),
+    ("Save the camera profile", "step 2: write the profile named", "camera", "action_save_profile", ()),
+    ("Load a camera profile", "step 2: read the profile named", "camera", "action_load_profile", ()),
+    ("Tracker preview", "step 2: the marker on the floor map, on or off", "camera", "action_preview", ()),
+    ("Open the chosen session", "step 6: its estimates at once", "sessions", "action_replay", ("at once",)),
+    ("Replay the chosen session", "step 6: in real time", "sessions", "action_replay", ("1x",)),
+    ("Replay the chosen session 10x", "step 6: ten times faster", "sessions", "action_replay", ("10x",)),
+    ("Reload the sessions", "step 6: list the folder again", "sessions", "action_reload", ()),
+)

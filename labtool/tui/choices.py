@@ -31,10 +31,20 @@ class RobotChoice:
     baud: int = DEFAULT_BAUD
     realtime: bool = False  # the simulated robot behind a pseudo-terminal, in real time
     seed: int = 0
+    position_targets: bool | None = None  # whether the connected robot's firmware takes C targets
 
     @property
     def url(self) -> str:
         return "mock" if self.simulated else self.port
+
+    @property
+    def drive(self) -> str:
+        """How the engine drives: `horizon` on a real robot (it stops by itself within the horizon
+        if this computer dies) unless Connect found a firmware without C; `speed` for the simulated
+        robot, which lives in labtool's own process and so stops with it anyway."""
+        if self.simulated or self.position_targets is False:
+            return "speed"
+        return "horizon"
 
     def describe(self) -> str:
         if self.simulated:
@@ -77,6 +87,7 @@ class CalibrationWork:
     floor: FloorCalibration | None = None
     camera: CameraModel | None = None  # with the floor pose: what a run would use
     profile_path: Path | None = None
+    use_on_sim: bool = False  # simulated runs track with the saved profile, not the exact model
 
     def chessboard(self, floor: bool = False) -> Chessboard:
         from labtool.vision.calibration import Chessboard

@@ -9,17 +9,25 @@ folder of images) mean what they mean to `labtool run`.
 from __future__ import annotations
 
 import contextlib
+import stat
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from drivers.camera import IMAGE_SUFFIXES, open_source
-from drivers.khepera import KheperaII
+from drivers.camera import open_source
 from drivers.sim.camera import LedMarker
 from labtool.capture.engine import RunOptions, RunOutcome
-from labtool.capture.rig import Rig, RigSpec, camera_model_of, open_rig, sim_pinhole
+from labtool.capture.rig import (
+    Rig,
+    RigSpec,
+    RobotProbe,
+    camera_model_of,
+    open_rig,
+    probe_robot,
+    sim_pinhole,
+)
 from labtool.capture.run import LabRun, RunRequest, run_session
 from labtool.errors import BadInput, CameraFailure, device_errors
 from labtool.kinematics.params import Params
@@ -38,6 +46,7 @@ from labtool.vision.calibration import (
     detect_board,
     detect_views,
     floor_from_view,
+    image_files,
 )
 from labtool.vision.camera_model import CameraModel
 from labtool.vision.tracker import TrackResult
@@ -55,20 +64,47 @@ def list_serial_ports() -> list[tuple[str, str]]:
     return [(p.device, p.description) for p in sorted(list_ports.comports(), key=lambda p: p.device)]
 
 
-def check_robot(choice: RobotChoice, profile: RobotProfile) -> str:
-    """Open the robot, read its firmware version, and close it again; raises `RobotFailure`/`BadInput`."""
+def check_robot(choice: RobotChoice, profile: RobotProfile) -> RobotProbe:
+    """Open the robot, read its firmware version (and, on a real one, whether it takes C targets),
+    and close it again; raises `RobotFailure`/`BadInput` with the operator's sentence."""
     if choice.simulated:
         rig = open_rig(RigSpec(seed=choice.seed, image_size=(160, 120)), profile)
         try:
             with device_errors():
-                return rig.robot.version()
+                return RobotProbe(rig.robot.version(), position_targets=True)
         finally:
             rig.close()
-    if not choice.port:
-        raise BadInput("choose the robot's serial port first (or the simulated robot)")
-    ticks = profile.ticks_per_rev
-    with device_errors(), KheperaII(choice.port, baud=choice.baud, ticks_per_rev=ticks) as robot:
-        return robot.version()
+    port = choice.port.strip()
+    if not port:
+        raise BadInput(
+            "type the robot's port (a device such as /dev/ttyUSB0, a /dev/serial/by-id/ name, "
+            "socket://HOST:PORT or rfc2217://HOST:PORT), or choose the simulated robot"
+        )
+    check_port(port)
+    return probe_robot(port, baud=choice.baud, profile=profile)
+
+
+def check_port(port: str) -> None:
+    """A device path that cannot be a serial port is one sentence before the driver tries it.
+
+    pyserial opens a regular file or a FIFO as if it were a port (O_NONBLOCK, then a termios
+    error nobody understands); a URL (socket://, rfc2217://, sim://) is pyserial's to judge.
+    """
+    if "://" in port:
+        return
+    path = Path(port).expanduser()
+    try:
+        info = path.stat()
+    except FileNotFoundError:
+        raise BadInput(
+            f"{port}: no such port; plug in the cable or adapter, or press r to list the ports"
+        ) from None
+    except OSError as exc:
+        raise BadInput(f"{port}: cannot be looked at ({exc.strerror or exc})") from None
+    if not stat.S_ISCHR(info.st_mode):
+        kind = "a folder" if stat.S_ISDIR(info.st_mode) else "a file"
+        kind = "a named pipe" if stat.S_ISFIFO(info.st_mode) else kind
+        raise BadInput(f"{port}: is {kind}, not a serial port; type a device such as /dev/ttyUSB0")
 
 
 def check_camera(choice: CameraChoice) -> str:
@@ -111,13 +147,14 @@ def add_view(work: CalibrationWork, name: str, image: np.ndarray) -> BoardView:
 
 
 def load_views(work: CalibrationWork, folder: Path) -> list[BoardView]:
-    """Every image in `folder` with the board found; images without it are listed in `work.skipped`."""
+    """Every image in `folder` with the board found; images without it are listed in `work.skipped`.
+
+    The images are read as `labtool camera calibrate` reads them (regular files, without
+    blocking); one that is not an image, or of another size, is one sentence.
+    """
     if not folder.is_dir():
         raise BadInput(f"{folder} is not a folder of board images")
-    paths = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
-    if not paths:
-        raise BadInput(f"no images in {folder} (looked for {', '.join(IMAGE_SUFFIXES)})")
-    views, skipped = detect_views(paths, work.chessboard())
+    views, skipped = detect_views(image_files([folder]), work.chessboard())
     work.views.extend(views)
     work.skipped.extend(skipped)
     return views
@@ -160,9 +197,29 @@ def load_profile_file(work: CalibrationWork, path: Path) -> CameraModel:
 # --------------------------------------------------------------------------- the arena and the rig
 
 
+def sim_uses_profile(camera: CameraChoice, work: CalibrationWork) -> bool:
+    """Whether a simulated run tracks with the operator's saved profile (to see what it does)."""
+    return camera.simulated and work.use_on_sim and work.profile_path is not None and work.camera is not None
+
+
+def sim_calibration_note(work: CalibrationWork) -> str:
+    """What the simulated camera's calibration step is for, said where it is done."""
+    if work.use_on_sim and work.profile_path is not None:
+        return (
+            f"simulated runs track with {work.profile_path}: its errors reach the estimates, as in a lab "
+            "(untick to track with the simulated camera's exact model again)"
+        )
+    if work.use_on_sim:
+        return "save the profile first: simulated runs track with the saved profile once there is one"
+    return (
+        "simulated runs track with the simulated camera's exact model: this is a rehearsal; to see "
+        "a calibration's effect, save the profile and tick the box below"
+    )
+
+
 def camera_in_use(camera: CameraChoice, work: CalibrationWork) -> CameraModel | None:
     """The calibration a run would use: the simulated camera's own, or the loaded/calibrated profile."""
-    if camera.simulated:
+    if camera.simulated and not sim_uses_profile(camera, work):
         return camera_model_of(sim_pinhole(camera.image_size), SIM_MARKER.led_height)
     return work.camera
 
@@ -176,7 +233,15 @@ def arena_for(camera: CameraChoice, work: CalibrationWork) -> Arena | None:
 
 
 def lab_rig_spec(robot: RobotChoice, camera: CameraChoice, work: CalibrationWork) -> RigSpec:
-    """The rig the operator chose in steps 1 and 2, as `labtool run` would name it."""
+    """The rig the operator chose in steps 1 and 2, as `labtool run` would name it.
+
+    The choices that cannot go together are refused here in the app's words (its steps and
+    fields); the rig would say the same with the command line's options.
+    """
+    if camera.simulated and not robot.simulated:
+        raise BadInput("the simulated camera sees only the simulated robot: choose a real camera in step 1")
+    if robot.simulated and not camera.simulated:
+        raise BadInput("a real camera cannot see the simulated robot: choose the simulated camera in step 1")
     if not robot.simulated and not camera.simulated and work.profile_path is None:
         raise BadInput("a real camera needs its calibration: save or load a camera profile in step 2")
     return RigSpec(
@@ -186,8 +251,9 @@ def lab_rig_spec(robot: RobotChoice, camera: CameraChoice, work: CalibrationWork
         seed=robot.seed,
         baud=robot.baud,
         # The simulated camera's calibration step is a rehearsal (docs/tui.md): the simulated rig
-        # tracks with the camera's true model, so a run shows the estimator, not the rehearsal.
-        calibration=None if camera.simulated else work.profile_path,
+        # tracks with the camera's true model, so a run shows the estimator, not the rehearsal --
+        # unless the operator asks to see what the calibration does (`use_on_sim`).
+        calibration=work.profile_path if not camera.simulated or sim_uses_profile(camera, work) else None,
         image_size=camera.image_size,
     )
 

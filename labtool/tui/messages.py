@@ -19,9 +19,40 @@ if TYPE_CHECKING:  # annotations only: the first screen must not wait for OpenCV
     from labtool.vision.tracker import TrackResult
 
 
+# The command line's words in the core's sentences, as the app names the same things: its fields
+# and keys. Longest first, so that a combined option is replaced before its parts.
+APP_WORDS = (
+    ("use --camera sim with --robot mock", "choose the simulated camera with the simulated robot (step 1)"),
+    ("--camera sim renders the simulated robot: use it with --robot mock",
+     "the simulated camera sees only the simulated robot: choose a real camera in step 1"),
+    ("give --calibration camera.json (made by 'labtool camera calibrate' and 'labtool camera floor')",
+     "calibrate it in step 2 (or load its profile there)"),
+    ("give the new calibration with --calibration FILE", "load a camera profile in step 2"),
+    ("run 'labtool camera floor' first", "solve the floor pose in step 2 (f) first"),
+    ("(--radius/--side/--bound)", "(the radius, side or bound of step 3)"),
+    ("--radius/--side/--bound", "the radius, side or bound of step 3"),
+    ("lower --speed", "lower the speed (step 3)"),
+    ("--model paper", "the paper model (step 2)"),
+    ("check that --board counts", "check that the board size counts"),
+    ("--board must count", "the board size must count"),
+    ("check --board, --charuco", "check the board size"),
+    ("--marker-height", "the LEDs' height (step 2)"),
+    ("use --drive speed", "the simulated robot"),
+    ("or give --image-size", "or calibrate the simulated camera in step 2"),
+)
+
+
+def app_words(text: str) -> str:
+    """A sentence written for the command line, in the app's words (fields and steps, not flags)."""
+    for cli, app in APP_WORDS:
+        text = text.replace(cli, app)
+    return text
+
+
 def failure_text(exc: BaseException) -> str:
     """The operator's sentence of an expected failure; the type and text of an unexpected one."""
-    return str(exc) if isinstance(exc, LabtoolError) else f"unexpected {exc.__class__.__name__}: {exc}"
+    text = str(exc) if isinstance(exc, LabtoolError) else f"unexpected {exc.__class__.__name__}: {exc}"
+    return app_words(text)
 
 
 @dataclass
@@ -44,6 +75,7 @@ class PortsListed(Message):
 @dataclass
 class RobotChecked(Message):
     firmware: str
+    position_targets: bool | None = None  # whether its firmware takes C (None: the simulated robot)
 
 
 @dataclass

@@ -1,7 +1,15 @@
-"""Step 2, Camera: intrinsics from board views, the floor pose, the camera profile, a live tracker check."""
+"""Step 2, Camera: intrinsics from board views, the floor pose, the camera profile, a live tracker check.
+
+Enter in a field does what it is for: in the board's fields it captures a view, in the folder
+field it loads the folder's images, in the floor board's and the LEDs' fields it solves the
+floor pose, in the profile's it loads the profile named (or saves under that name when there is
+none). With the simulated camera the calibration is a rehearsal: runs track with the simulated
+camera's exact model unless "simulated runs track with this profile" is ticked.
+"""
 
 from __future__ import annotations
 
+import math
 import time
 from pathlib import Path
 from typing import ClassVar
@@ -9,7 +17,7 @@ from typing import ClassVar
 from textual import on, work
 from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
-from textual.containers import Horizontal, Vertical
+from textual.containers import Horizontal, VerticalScroll
 from textual.widgets import Button, DataTable, Input, Label, Select, Static
 from textual.worker import get_current_worker
 
@@ -27,6 +35,7 @@ from labtool.tui.lab import (
     open_lab_rig,
     preview_poses,
     save_profile,
+    sim_calibration_note,
     solve_floor,
 )
 from labtool.tui.messages import (
@@ -39,6 +48,7 @@ from labtool.tui.messages import (
 )
 from labtool.tui.screens.base import StepScreen
 from labtool.tui.widgets.plots import FloorPlot
+from labtool.tui.widgets.toggles import Check
 from labtool.vision.calibration import MIN_VIEWS, parse_board_size
 from labtool.vision.tracker import TrackResult
 
@@ -50,9 +60,9 @@ class CalibrationScreen(StepScreen):
     AUTO_FOCUS = "#capture"
     BINDINGS: ClassVar[list[BindingType]] = [
         *StepScreen.BINDINGS,
-        Binding("c", "capture", "Capture view"),
-        Binding("f", "floor", "Floor pose"),
-        Binding("p", "preview", "Tracker preview"),
+        Binding("c", "capture", "Capture"),
+        Binding("f", "floor", "Floor"),
+        Binding("p", "preview", "Preview"),
     ]
 
     def __init__(self) -> None:
@@ -65,7 +75,7 @@ class CalibrationScreen(StepScreen):
     def compose_body(self) -> ComposeResult:
         work_ = self.state.calibration
         with Horizontal(id="camera-columns"):
-            with Vertical(classes="panel", id="intrinsics-panel") as panel:
+            with VerticalScroll(classes="panel", id="intrinsics-panel") as panel:
                 panel.border_title = "Camera calibration"
                 with Horizontal(classes="row"):
                     yield Label("board", classes="label")
@@ -80,7 +90,7 @@ class CalibrationScreen(StepScreen):
                         compact=True,
                     )
                 with Horizontal(classes="row"):
-                    yield Button("Capture view", id="capture", compact=True)
+                    yield Button("Capture (c)", id="capture", compact=True)
                     yield Input(placeholder="or a folder of board images", id="views-folder", compact=True)
                     yield Button("Load", id="load-views", compact=True)
                 yield DataTable(id="views", cursor_type="row", zebra_stripes=True)
@@ -93,18 +103,25 @@ class CalibrationScreen(StepScreen):
                     yield Input(f"{work_.floor_board[2]:g}", id="floor-square", compact=True)
                     yield Label(" LEDs mm", classes="label")
                     yield Input(f"{marker_height(work_) * 1000:g}", id="marker-height", compact=True)
-                    yield Button("Floor pose", id="floor", compact=True)
+                with Horizontal(classes="row"):
+                    yield Button("Floor pose (f)", id="floor", compact=True)
                 yield Static("no floor pose yet", id="floor-status", classes="status", markup=False)
                 with Horizontal(classes="row"):
                     yield Label("profile", classes="label")
                     yield Input("camera.json", id="profile-path", compact=True)
                     yield Button("Save", id="save-profile", compact=True)
                     yield Button("Load", id="load-profile", compact=True)
-            with Vertical(classes="panel", id="preview-panel") as panel:
+                yield Check(
+                    "simulated runs track with this profile",
+                    work_.use_on_sim,
+                    id="use-on-sim",
+                    compact=True,
+                )
+            with VerticalScroll(classes="panel", id="preview-panel") as panel:
                 panel.border_title = "Tracker preview"
                 yield FloorPlot(id="preview-plot")
                 yield Static("press p to see the marker on the floor map", id="preview-status", markup=False)
-                yield Button("Start preview", id="preview", compact=True)
+                yield Button("Start preview (p)", id="preview", compact=True)
         with Horizontal(classes="nav"):
             yield Button("Next: path ›", id="next", compact=True)
 
@@ -118,29 +135,31 @@ class CalibrationScreen(StepScreen):
         self.action_stop_preview()
 
     # -- inputs
-    def _board(self, size_id: str, square_id: str) -> tuple[int, int, float]:
-        cols, rows = parse_board_size(self.query_one(size_id, Input).value)
+    def _board(self, size_id: str, square_id: str, what: str) -> tuple[int, int, float]:
+        cols, rows = parse_board_size(self.query_one(size_id, Input).value, what=f"the {what} size")
+        text = self.query_one(square_id, Input).value.strip()
         try:
-            square = float(self.query_one(square_id, Input).value)
+            square = float(text)
         except ValueError:
-            raise BadInput("the square size is a length in metres, e.g. 0.025") from None
-        if not 0 < square < 1:
-            raise BadInput("the square size is a length in metres, e.g. 0.025")
+            square = math.nan
+        if not 0 < square < 1:  # NaN and inf too
+            raise BadInput(f"the {what}'s square {text!r}: give its side in metres, e.g. 0.025")
         return (cols, rows, square)
 
     def _read_inputs(self) -> None:
         work_ = self.state.calibration
-        board = self._board("#board-size", "#board-square")
+        board = self._board("#board-size", "#board-square", "board")
         if board != work_.board:
             work_.board = board
             work_.reset_views()
-        work_.floor_board = self._board("#floor-size", "#floor-square")
+        work_.floor_board = self._board("#floor-size", "#floor-square", "floor board")
+        text = self.query_one("#marker-height", Input).value.strip()
         try:
-            height = float(self.query_one("#marker-height", Input).value) / 1000.0
+            height = float(text) / 1000.0
         except ValueError:
-            raise BadInput("the LED height is in millimetres above the floor, e.g. 35") from None
-        if not 0 <= height < 1:
-            raise BadInput("the LED height is in millimetres above the floor, e.g. 35")
+            height = math.nan
+        if not 0 <= height < 1:  # NaN and inf too
+            raise BadInput(f"the LEDs' height {text!r}: give it in millimetres above the floor, e.g. 35")
         work_.marker_height = height
         model = self.query_one("#model", Select).value
         if model in ("paper", "full") and model != work_.model:
@@ -171,6 +190,8 @@ class CalibrationScreen(StepScreen):
         return True
 
     # -- actions
+    @on(Input.Submitted, "#board-size")
+    @on(Input.Submitted, "#board-square")
     @on(Button.Pressed, "#capture")
     def action_capture(self) -> None:
         if self._start("calibration"):
@@ -179,41 +200,67 @@ class CalibrationScreen(StepScreen):
                 self._sim_boards() if self.state.camera.simulated else None, self.state.camera.source
             )
 
+    @on(Input.Submitted, "#views-folder")
     @on(Button.Pressed, "#load-views")
-    def _load_views_pressed(self) -> None:
+    def action_load_views(self) -> None:
         folder = self.query_one("#views-folder", Input).value.strip()
         if not folder:
-            self.notify("type the folder of board images first", severity="warning")
+            self.notify("type the folder of board images first (beside Capture)", severity="warning")
             return
         if self._start("calibration"):
             self.query_one("#intrinsics-status", Static).update(f"finding the board in {folder}...")
             self._load(Path(folder).expanduser())
 
+    @on(Input.Submitted, "#floor-size")
+    @on(Input.Submitted, "#floor-square")
+    @on(Input.Submitted, "#marker-height")
     @on(Button.Pressed, "#floor")
     def action_floor(self) -> None:
         if self._start("floor"):
             self.query_one("#floor-status", Static).update("solving the floor pose...")
             self._floor(self._sim_boards() if self.state.camera.simulated else None, self.state.camera.source)
 
+    def _profile_path(self) -> Path:
+        return Path(self.query_one("#profile-path", Input).value.strip() or "camera.json").expanduser()
+
     @on(Button.Pressed, "#save-profile")
-    def _save(self) -> None:
-        path = Path(self.query_one("#profile-path", Input).value.strip() or "camera.json").expanduser()
+    def action_save_profile(self) -> None:
+        path = self._profile_path()
         try:
             save_profile(self.state.calibration, path)
-        except LabtoolError as exc:
-            self.lab.report_failure(WorkFailed("profile", str(exc)))
+        except Exception as exc:  # a file the operator named: a sentence, never the end of the app
+            self._profile_failed(exc)
             return
         self.post_message(ProfileChanged(path, loaded=False))
 
     @on(Button.Pressed, "#load-profile")
-    def _load_profile(self) -> None:
-        path = Path(self.query_one("#profile-path", Input).value.strip()).expanduser()
+    def action_load_profile(self) -> None:
+        path = self._profile_path()
         try:
             load_profile_file(self.state.calibration, path)
-        except LabtoolError as exc:
-            self.lab.report_failure(WorkFailed("profile", str(exc)))
+        except Exception as exc:
+            self._profile_failed(exc)
             return
         self.post_message(ProfileChanged(path, loaded=True))
+
+    @on(Input.Submitted, "#profile-path")
+    def _profile_entered(self) -> None:
+        """Enter: load the profile named if there is one, else save the calibration under that name."""
+        if self._profile_path().exists():
+            self.action_load_profile()
+        else:
+            self.action_save_profile()
+
+    def _profile_failed(self, exc: Exception) -> None:
+        self.query_one("#floor-status", Static).update(failure_text(exc))
+        self.query_one("#floor-status", Static).set_class(True, "-error")
+        self.lab.report_failure(WorkFailed.of("profile", exc))
+
+    @on(Check.Changed, "#use-on-sim")
+    def _use_on_sim(self, event: Check.Changed) -> None:
+        self.state.calibration.use_on_sim = event.value
+        self._show_floor()
+        self.lab.camera_changed()
 
     @on(Button.Pressed, "#preview")
     def action_preview(self) -> None:
@@ -224,7 +271,7 @@ class CalibrationScreen(StepScreen):
             self.notify("a run is using the robot and the camera", severity="warning")
             return
         self._previewing = True
-        self.query_one("#preview", Button).label = "Stop preview"
+        self.query_one("#preview", Button).label = "Stop preview (p)"
         self.query_one("#preview-status", Static).update("opening the camera...")
         self._preview()
 
@@ -236,7 +283,7 @@ class CalibrationScreen(StepScreen):
         if self._previewing:
             self._previewing = False
             self.workers.cancel_group(self, "preview")
-            self.query_one("#preview", Button).label = "Start preview"
+            self.query_one("#preview", Button).label = "Start preview (p)"
 
     # -- workers
     @work(thread=True, group="calibration")
@@ -320,7 +367,7 @@ class CalibrationScreen(StepScreen):
     def on_tracker_preview(self, message: TrackerPreview) -> None:
         if not message.running:
             self._previewing = False
-            self.query_one("#preview", Button).label = "Start preview"
+            self.query_one("#preview", Button).label = "Start preview (p)"
             return
         self.query_one("#preview-status", Static).update(describe_pose(message.result))
         self._draw_preview(message.result)
@@ -378,13 +425,14 @@ class CalibrationScreen(StepScreen):
             cam = work_.camera
             error = "-" if cam.floor_error_m is None else f"{cam.floor_error_m * 1000:.2f} mm"
             text = f"profile {work_.profile_path}: RMS {cam.rms_px or 0:.3f} px, floor error {error}"
-        elif self.state.camera.simulated:
-            text = "no floor pose yet (runs on the simulated camera track with its exact model)"
         else:
             text = "no floor pose yet"
         if work_.profile_path is not None and work_.floor is not None:
             text += f"; saved as {work_.profile_path}"
+        if self.state.camera.simulated:
+            text += "\n" + sim_calibration_note(work_)
         status.update(text)
+        status.set_class(False, "-error")
 
     def _draw_preview(self, result: TrackResult | None) -> None:
         arena = arena_for(self.state.camera, self.state.calibration)

@@ -16,9 +16,9 @@ from dataclasses import replace
 
 from textual import on, work
 from textual.app import ComposeResult
-from textual.containers import Horizontal, Vertical
+from textual.containers import Horizontal, Vertical, VerticalScroll
 from textual.timer import Timer
-from textual.widgets import Button, Checkbox, Input, Label, Select, Static
+from textual.widgets import Button, Input, Label, Select, Static
 
 from labtool.errors import BadInput, LabtoolError
 from labtool.kinematics.profiles import RobotProfile
@@ -28,9 +28,10 @@ from labtool.planning.choice import DIRECTION_WORDS, OPERATOR, PATH_NUMBERS
 from labtool.planning.paths import CLOSED_LOOP_KINDS, PATH_KINDS, SQUARE_DIRECTIONS, PathRejected
 from labtool.tui.choices import PathChoice
 from labtool.tui.lab import arena_for
-from labtool.tui.messages import PathPreviewed
+from labtool.tui.messages import PathPreviewed, app_words
 from labtool.tui.screens.base import StepScreen
 from labtool.tui.widgets.plots import FloorPlot, Series
+from labtool.tui.widgets.toggles import Check
 
 
 def kind_label(kind: str) -> str:
@@ -74,7 +75,7 @@ class PathScreen(StepScreen):
         choice = self.state.path
         kinds = [(kind_label(k), k) for k in PATH_KINDS] + [("operator (arrow keys)", OPERATOR)]
         with Horizontal(id="path-columns"):
-            with Vertical(classes="panel", id="path-form") as panel:
+            with VerticalScroll(classes="panel", id="path-form") as panel:
                 panel.border_title = "Path"
                 with Horizontal(classes="row"):
                     yield Label("identification", classes="label")
@@ -105,11 +106,12 @@ class PathScreen(StepScreen):
                 with Horizontal(classes="row"):
                     yield Label("seed", classes="label")
                     yield Input(str(choice.seed), id="seed", compact=True, type="integer")
-                yield Checkbox("follow with the camera", choice.follow, id="follow", compact=True)
+                yield Check("follow with the camera", choice.follow, id="follow", compact=True)
             with Vertical(classes="panel", id="path-preview") as panel:
                 panel.border_title = "Planned path in the arena"
                 yield FloorPlot(id="path-plot")
-                yield Static("planning...", id="path-verdict", classes="status", markup=False)
+        with VerticalScroll(id="path-verdict-box"):  # the whole verdict, scrolled when it is long
+            yield Static("planning...", id="path-verdict", classes="status", markup=False)
         with Horizontal(classes="nav"):
             yield Button("Next: run ›", id="next", compact=True)
 
@@ -119,9 +121,14 @@ class PathScreen(StepScreen):
 
     @on(Input.Changed)
     @on(Select.Changed)
-    @on(Checkbox.Changed)
+    @on(Check.Changed)
     def _changed(self) -> None:
         self._schedule_preview(0.3)
+
+    @on(Input.Submitted)
+    def _entered(self) -> None:
+        """Enter in a number: plan with it now, without waiting for the pause in typing."""
+        self._schedule_preview(0.0)
 
     @on(Button.Pressed, "#next")
     def _next(self) -> None:
@@ -146,17 +153,18 @@ class PathScreen(StepScreen):
                 values[number.name] = float(text)
             except ValueError:
                 raise BadInput(f"the {number.label}: '{text}' is not a number") from None
+        text = self.query_one("#seed", Input).value.strip()
         try:
-            seed = int(self.query_one("#seed", Input).value or 0)
+            seed = int(text or 0)
         except ValueError:
-            raise BadInput("the seed is a whole number") from None
+            raise BadInput(f"the seed {text!r} is a whole number from 0") from None
         choice = replace(
             self.state.path,
             kind=str(self.query_one("#kind", Select).value),
             validation_kind=str(self.query_one("#validation-kind", Select).value),
             direction=str(self.query_one("#direction", Select).value),
             seed=seed,
-            follow=self.query_one("#follow", Checkbox).value,
+            follow=self.query_one("#follow", Check).value,
             **values,  # type: ignore[arg-type]
         )
         choice.check()
@@ -208,7 +216,7 @@ class PathScreen(StepScreen):
         )
         if message.rejected is not None:
             self.state.path_ok, self.state.path_problem = False, message.rejected
-            self._verdict(f"refused: {message.rejected}", ok=False)
+            self._verdict(f"refused: {app_words(message.rejected)}", ok=False)
             return
         self.state.path_ok, self.state.path_problem = True, None
         parts = []
@@ -223,14 +231,16 @@ class PathScreen(StepScreen):
             )
         ident = message.identifiability or {}
         std = ident.get("std") or {}
-        if std:
+        if std and ident.get("ok", True):
             parts.append(
                 "predicted σ (CRLB, 2 mm/1.5° camera): "
                 f"r_right {std['r_right'] * 1e3:.4f} mm, r_left {std['r_left'] * 1e3:.4f} mm, "
                 f"wheelbase {std['wheelbase'] * 1e3:.4f} mm"
             )
+        elif std:  # singular information: the bound does not exist, whatever a pseudo-inverse says
+            parts.append("predicted σ (CRLB): — for every parameter, the path cannot identify them")
         if not ident.get("ok", True):
-            parts.append(f"warning: {ident.get('message')}")
+            parts.append(f"warning: {app_words(str(ident.get('message')))}")
         if arena is None:
             parts.append("no camera calibration yet: the arena is not known, so it is not checked")
         self._verdict("; ".join(parts), ok=bool(ident.get("ok", True)))

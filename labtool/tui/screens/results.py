@@ -1,27 +1,32 @@
 """Step 5, Results: the parameters per method with their uncertainty, the validation error, exports.
 
-The tables are labtool/export/tables.py's rows, the same `labtool estimate` prints.
+The tables are labtool/export/tables.py's rows, the same `labtool estimate` prints, and so
+are the lines under them: what `*` marks and why that method is the default, what ± and
+σ/CRLB mean, the 4-parameter consistency and every warning. Those lines scroll (Tab to
+them, then the arrows) when a terminal of 80x24 cannot show them all.
 """
 
 from __future__ import annotations
 
-from typing import ClassVar
+from typing import Any, ClassVar
 
 from textual import on
 from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
-from textual.containers import Horizontal
+from textual.containers import Horizontal, VerticalScroll
 from textual.widgets import Button, DataTable, Label, Static
 
 from labtool.export.tables import (
     PARAMETER_HEADER,
     VALIDATION_HEADER,
+    legend_lines,
     note_lines,
     parameter_rows,
     title_line,
     validation_caption,
     validation_rows,
 )
+from labtool.tui.messages import app_words
 from labtool.tui.screens.base import StepScreen
 from labtool.tui.widgets.plots import Series, TimePlot
 
@@ -46,7 +51,8 @@ class ResultsScreen(StepScreen):
         with Horizontal(id="results-lower"):
             yield DataTable(id="validation", cursor_type="none")
             yield TimePlot(id="fig10")
-        yield Static("", id="warnings", classes="status", markup=False)
+        with VerticalScroll(id="notes"):
+            yield Static("", id="warnings", markup=False)
         with Horizontal(classes="nav"):
             yield Button("Save (w)", id="save", compact=True)
             yield Label("export:", classes="label")
@@ -100,12 +106,27 @@ class ResultsScreen(StepScreen):
                 )
             )
         self.query_one("#fig10", TimePlot).draw(
-            title="validation position error (Fig. 10)", series=series, ylabel="mm"
+            title="validation position error (Fig. 10)" if series else self._no_validation(results),
+            series=series,
+            ylabel="mm",
         )
-        notes = note_lines(results)
+        # Most important first, so that a short terminal shows it without scrolling: why the
+        # default, the warnings, then what the table's marks mean.
+        legend, notes = legend_lines(results), note_lines(results)
+        warnings = [line for line in notes if line.startswith("warning:")] or ["no warnings"]
+        lines = [*legend[:1], *warnings, *(n for n in notes if not n.startswith("warning:")), *legend[1:]]
         # Fig. 10 beside the table says it is the validation phase; say so when it is not.
         if not results.get("validation") and validation_caption(results):
-            notes.insert(0, str(validation_caption(results)))
-        if not results.get("warnings"):
-            notes.append("no warnings")
-        self.query_one("#warnings", Static).update("\n".join(notes))
+            lines.insert(0, str(validation_caption(results)))
+        self.query_one("#warnings", Static).update("\n".join(app_words(line) for line in lines))
+
+    def _no_validation(self, results: dict[str, Any]) -> str:
+        """The empty Fig. 10's sentence: why there is no validation error over time to draw."""
+        run = self.state.run
+        if run.folder == self.state.results_folder and run.status == "aborted":
+            text = "no validation: the run stopped before its validation phase"
+        else:
+            text = "no validation phase in this session"
+        if results.get("cross_validation"):
+            text += "; the errors beside are the cross-validation's"
+        return text

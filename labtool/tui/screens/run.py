@@ -1,7 +1,10 @@
 """Step 4, Run: the robot drives while the camera trajectory, the nominal odometry and the live estimate grow.
 
 Space and Escape stop the robot at once (priority bindings: no focused
-widget can swallow them). The same view plays back saved sessions.
+widget can swallow them). During a phase the operator drives, the footer shows
+the arrows and `e` (the app's `check_action` shows them only then), and the
+progress is the time driven, since such a phase has no planned end. The same
+view plays back saved sessions.
 """
 
 from __future__ import annotations
@@ -15,8 +18,12 @@ from textual.binding import Binding, BindingType
 from textual.containers import Horizontal
 from textual.widgets import Button, ProgressBar, Static
 
+from labtool.tui.messages import app_words
 from labtool.tui.screens.base import StepScreen
 from labtool.tui.widgets.plots import FloorPlot, Series, TimePlot, settled_limits
+
+SPEED = Binding.Group("speed", compact=True)  # the footer shows "↑↓ speed ←→ turn e End phase"
+TURN = Binding.Group("turn", compact=True)
 
 
 class RunScreen(StepScreen):
@@ -27,11 +34,11 @@ class RunScreen(StepScreen):
         Binding("escape", "app.stop_robot", "Stop", show=False, priority=True),
         Binding("s", "app.start_run", "Start run"),
         # Driving by hand (an operator phase): the arrows steer, e ends the phase.
-        Binding("up", "app.drive('up')", "Faster", show=False, priority=True),
-        Binding("down", "app.drive('down')", "Slower", show=False, priority=True),
-        Binding("left", "app.drive('left')", "Left", show=False, priority=True),
-        Binding("right", "app.drive('right')", "Right", show=False, priority=True),
-        Binding("e", "app.end_phase", "End phase", show=False),
+        Binding("up", "app.drive('up')", "Faster", key_display="↑", priority=True, group=SPEED),
+        Binding("down", "app.drive('down')", "Slower", key_display="↓", priority=True, group=SPEED),
+        Binding("left", "app.drive('left')", "Left", key_display="←", priority=True, group=TURN),
+        Binding("right", "app.drive('right')", "Right", key_display="→", priority=True, group=TURN),
+        Binding("e", "app.end_phase", "End phase", priority=True),
         *StepScreen.BINDINGS,
     ]
 
@@ -88,7 +95,10 @@ class RunScreen(StepScreen):
             ylabel="%",
             ylim=settled_limits(series, floor=2.0, ceiling=50.0) if series else None,
         )
-        self.query_one("#run-progress", ProgressBar).update(progress=self._fraction())
+        if self._by_hand():
+            self.query_one("#run-progress", ProgressBar).update(total=None)  # no planned end
+        else:
+            self.query_one("#run-progress", ProgressBar).update(total=1.0, progress=self._fraction())
         self.query_one("#run-status", Static).update(self._status_line())
         self.query_one("#run-estimate", Static).update(self._estimate_line())
         self.query_one("#start", Button).disabled = run.active
@@ -98,6 +108,11 @@ class RunScreen(StepScreen):
         p = self.state.run.progress
         return 0.0 if p is None else float(p.phase_fraction)
 
+    def _by_hand(self) -> bool:
+        """Whether the phase going on is one the operator drives (it lasts until `e`)."""
+        run = self.state.run
+        return run.active and run.phase is not None and run.phase.kind == "operator" and run.phase.t1 is None
+
     def _status_line(self) -> str:
         run = self.state.run
         where = "replay of " if run.replay else ""
@@ -105,12 +120,15 @@ class RunScreen(StepScreen):
         if run.status == "idle":
             return "idle: press s (or Start run) to drive the planned path; Space or Escape stops the robot"
         if run.reason and not run.active:
-            head += f" ({run.reason})"
+            head += f" ({app_words(run.reason)})"
         p = run.progress
         if p is None:
             return head
+        done = f"{p.phase_fraction * 100:.0f}%"
+        if self._by_hand() and run.phase is not None:
+            done = f"driven by hand {max(0.0, p.t - run.phase.t0):.0f} s (e ends it)"
         return (
-            f"{head} | {p.phase} {p.phase_fraction * 100:.0f}% t {p.t:.1f} s | enc {p.encoder_rate:.1f} Hz "
+            f"{head} | {p.phase} {done} t {p.t:.1f} s | enc {p.encoder_rate:.1f} Hz "
             f"cam {p.camera_rate:.1f} Hz | missing {p.missing_poses} late {p.late_ticks} "
             f"faults {p.link_faults} | marker {p.marker}"
         )

@@ -1,23 +1,37 @@
-"""Step 1, Setup: which robot (a serial port and baud rate, or the simulated one) and which camera."""
+"""Step 1, Setup: which robot (a port and baud rate, or the simulated one) and which camera.
+
+The port is typed, not only picked: a device (/dev/ttyUSB0), its stable name under
+/dev/serial/by-id/, a `socket://HOST:PORT` or `rfc2217://HOST:PORT` URL, or the
+pseudo-terminal `labtool mock-robot --pty` prints; the ports found are offered as the
+field's completion (→ takes it) and listed under it. Focus starts on the robot choice,
+where the arrows move between the two kinds, so that Down-Enter cannot press Connect by
+accident. Enter in a field does what the field is for: the port connects, the camera
+source is checked.
+"""
 
 from __future__ import annotations
 
+import math
 from typing import ClassVar
 
 from textual import on, work
 from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
-from textual.containers import Horizontal, Vertical
-from textual.widgets import Button, Checkbox, Input, Label, RadioButton, RadioSet, Select, Static
+from textual.containers import Horizontal, VerticalScroll
+from textual.suggester import SuggestFromList
+from textual.widgets import Button, Input, Label, RadioSet, Select, Static
 
 from labtool.tui.messages import CameraChecked, PortsListed, RobotChecked, WorkFailed
 from labtool.tui.screens.base import StepScreen
+from labtool.tui.widgets.toggles import Check, Radio
 from protocols.khepera import BAUD_RATES
+
+PORT_HINT = "/dev/ttyUSB0, /dev/serial/by-id/..., socket://host:port"
 
 
 class SetupScreen(StepScreen):
     STEP = "setup"
-    AUTO_FOCUS = "#connect"
+    AUTO_FOCUS = "#robot-kind"
     BINDINGS: ClassVar[list[BindingType]] = [
         *StepScreen.BINDINGS,
         Binding("c", "connect", "Connect"),
@@ -27,16 +41,15 @@ class SetupScreen(StepScreen):
     def compose_body(self) -> ComposeResult:
         robot, camera = self.state.robot, self.state.camera
         with Horizontal(id="setup-columns"):
-            with Vertical(classes="panel", id="robot-panel") as panel:
+            with VerticalScroll(classes="panel", id="robot-panel") as panel:
                 panel.border_title = "Robot"
-                with RadioSet(id="robot-kind"):
-                    yield RadioButton("Simulated Khepera II", value=robot.simulated, id="robot-sim")
-                    yield RadioButton(
-                        "Khepera II on a serial port", value=not robot.simulated, id="robot-serial"
-                    )
+                with RadioSet(id="robot-kind", compact=True):
+                    yield Radio("Simulated Khepera II", value=robot.simulated, id="robot-sim")
+                    yield Radio("Khepera II on a port", value=not robot.simulated, id="robot-serial")
                 with Horizontal(classes="row"):
                     yield Label("port", classes="label")
-                    yield Select[str]([], prompt="looking for ports...", id="port", compact=True)
+                    yield Input(robot.port, placeholder=PORT_HINT, id="port", compact=True)
+                yield Static("looking for serial ports...", id="ports-found", classes="hint", markup=False)
                 with Horizontal(classes="row"):
                     yield Label("baud", classes="label")
                     yield Select[int](
@@ -46,16 +59,15 @@ class SetupScreen(StepScreen):
                         id="baud",
                         compact=True,
                     )
-                yield Checkbox(
-                    "simulated robot in real time (pty)", robot.realtime, id="realtime", compact=True
-                )
-                yield Button("Connect", id="connect", variant="primary", compact=True)
+                yield Check("simulated robot in real time", robot.realtime, id="realtime", compact=True)
+                yield Button("Connect (c)", id="connect", variant="primary", compact=True)
                 yield Static("not connected", id="robot-status", classes="status", markup=False)
-            with Vertical(classes="panel", id="camera-panel") as panel:
+                yield from self.compose_marker()
+            with VerticalScroll(classes="panel", id="camera-panel") as panel:
                 panel.border_title = "Camera"
-                with RadioSet(id="camera-kind"):
-                    yield RadioButton("Simulated camera", value=camera.simulated, id="camera-sim")
-                    yield RadioButton(
+                with RadioSet(id="camera-kind", compact=True):
+                    yield Radio("Simulated camera", value=camera.simulated, id="camera-sim")
+                    yield Radio(
                         "Device, video file or folder", value=not camera.simulated, id="camera-device"
                     )
                 yield Input(
@@ -79,6 +91,24 @@ class SetupScreen(StepScreen):
         with Horizontal(classes="nav"):
             yield Button("Next: camera ›", id="next", compact=True)
 
+    def compose_marker(self) -> ComposeResult:
+        """The marker on the robot (LED separation, offset from the axle, yaw), as the run will use it.
+
+        Shown from the robot profile for now; its fields, saved with the profile, come here once
+        the rig and the tracker take the marker geometry from the profile (issue 12).
+        """
+        mount = self.lab.profile.marker
+        where = "over the axle"
+        if mount.forward or mount.left:
+            where = f"{mount.forward * 1000:+g} mm ahead, {mount.left * 1000:+g} mm left of the axle"
+        yaw = f", yaw {math.degrees(mount.yaw):+g}°" if mount.yaw else ""
+        yield Static(
+            f"marker (robot profile): LEDs {mount.separation * 1000:g} mm apart, {where}{yaw}",
+            id="marker-info",
+            classes="hint",
+            markup=False,
+        )
+
     def on_mount(self) -> None:
         super().on_mount()
         self._sync_enabled()
@@ -91,9 +121,10 @@ class SetupScreen(StepScreen):
         if self.state.robot.simulated != self.state.camera.simulated:
             # The simulated camera only sees the simulated robot (and a real camera the real one).
             self.query_one(
-                "#camera-sim" if self.state.robot.simulated else "#camera-device", RadioButton
+                "#camera-sim" if self.state.robot.simulated else "#camera-device", Radio
             ).value = True
         self.state.firmware = None
+        self.state.robot.position_targets = None
         self._robot_status("not connected")
         self._sync_enabled()
 
@@ -104,17 +135,20 @@ class SetupScreen(StepScreen):
         self._status("#camera-status", "not checked")
         self._sync_enabled()
 
-    @on(Select.Changed, "#port")
-    def _port(self, event: Select.Changed) -> None:
-        self.state.robot.port = "" if event.value is Select.BLANK else str(event.value)
+    @on(Input.Changed, "#port")
+    def _port(self, event: Input.Changed) -> None:
+        if event.value.strip() != self.state.robot.port:
+            self.state.robot.port = event.value.strip()
+            self.state.firmware = None
+            self.state.robot.position_targets = None
 
     @on(Select.Changed, "#baud")
     def _baud(self, event: Select.Changed) -> None:
         if event.value is not Select.BLANK:
             self.state.robot.baud = int(event.value)  # type: ignore[arg-type]
 
-    @on(Checkbox.Changed, "#realtime")
-    def _realtime(self, event: Checkbox.Changed) -> None:
+    @on(Check.Changed, "#realtime")
+    def _realtime(self, event: Check.Changed) -> None:
         self.state.robot.realtime = event.value
 
     @on(Input.Changed, "#camera-source")
@@ -129,13 +163,15 @@ class SetupScreen(StepScreen):
         self.query_one("#camera-source").disabled = self.state.camera.simulated
 
     # -- actions
+    @on(Input.Submitted, "#port")
     @on(Button.Pressed, "#connect")
     def action_connect(self) -> None:
         self._robot_status(f"connecting to the {self.state.robot.describe()}...")
         self._connect()
 
+    @on(Input.Submitted, "#camera-source")
     @on(Button.Pressed, "#check-camera")
-    def _check_camera_pressed(self) -> None:
+    def action_check_camera(self) -> None:
         self._status("#camera-status", "checking...")
         self._check_camera()
 
@@ -161,9 +197,11 @@ class SetupScreen(StepScreen):
 
         robot = self.state.robot
         try:
-            self.post_message(RobotChecked(check_robot(robot, self.lab.profile)))
+            probe = check_robot(robot, self.lab.profile)
         except Exception as exc:
             self.post_message(WorkFailed.of("connect", exc))
+            return
+        self.post_message(RobotChecked(probe.firmware, None if robot.simulated else probe.position_targets))
 
     @work(thread=True, exclusive=True, group="setup-camera")
     def _check_camera(self) -> None:
@@ -176,17 +214,22 @@ class SetupScreen(StepScreen):
 
     # -- results
     def on_ports_listed(self, message: PortsListed) -> None:
-        select = self.query_one("#port", Select)
-        select.set_options([(f"{device}  {desc}", device) for device, desc in message.ports])
-        select.prompt = "choose a port" if message.ports else "no serial ports found (r: look again)"
-        if self.state.robot.port in {d for d, _ in message.ports}:
-            select.value = self.state.robot.port
+        devices = [device for device, _ in message.ports]
+        self.query_one("#port", Input).suggester = SuggestFromList(devices, case_sensitive=True)
+        found = self.query_one("#ports-found", Static)
+        if message.ports:
+            listed = ", ".join(f"{device} ({desc})" if desc and desc != "n/a" else device
+                               for device, desc in message.ports)
+            found.update(f"found: {listed} (→ completes; r: look again)")
+        else:
+            found.update("no serial port found (r: look again); a URL or a pty works too")
 
     def on_robot_checked(self, message: RobotChecked) -> None:
         self.state.firmware = message.firmware
-        self._robot_status(f"connected: firmware {message.firmware}")
+        self.state.robot.position_targets = message.position_targets
+        self.refresh_view()
         if self.state.camera.simulated and self.state.camera_status is None:
-            self._check_camera_pressed()
+            self.action_check_camera()
         self.lab.mark_done("setup")
         self.update_steps()
 
@@ -199,6 +242,8 @@ class SetupScreen(StepScreen):
             self._robot_status(f"not connected: {message.message}", error=True)
         elif message.what == "camera":
             self._status("#camera-status", message.message, error=True)
+        elif message.what == "ports":
+            self.query_one("#ports-found", Static).update(message.message)
         self.lab.report_failure(message)
 
     def _robot_status(self, text: str, *, error: bool = False) -> None:
@@ -211,4 +256,10 @@ class SetupScreen(StepScreen):
 
     def refresh_view(self) -> None:
         if self.state.firmware:
-            self._robot_status(f"connected: firmware {self.state.firmware}")
+            robot = self.state.robot
+            drive = {
+                "horizon": "drives with position targets: the robot stops by itself if this computer dies",
+                "speed": "drives with wheel speeds"
+                + ("" if robot.simulated else ": its firmware refuses position targets (C)"),
+            }[robot.drive]
+            self._robot_status(f"connected: firmware {self.state.firmware}; {drive}")
