@@ -233,6 +233,21 @@ class LabtoolApp(App[int]):
         self.set_class(small, "-too-small")
         self.refresh_bindings()
 
+    async def on_event(self, event: events.Event) -> None:
+        """Behind the "too small" message a key reaches no widget: only Space/Escape (stop) and q act.
+
+        The layout is hidden, not gone: a focused button would take an Enter, a radio set an
+        arrow, a step's binding its letter -- all typed blind. So keys stop here.
+        """
+        if isinstance(event, events.Key) and self.too_small and isinstance(self.screen, StepScreen):
+            event.stop()
+            if event.key in ("space", "escape"):
+                self.action_stop_robot()
+            elif event.key in ("q", "ctrl+q"):
+                await self.action_quit()
+            return
+        await super().on_event(event)
+
     def check_action(self, action: str, parameters: tuple[object, ...]) -> bool | None:
         """Behind the "too small" message only stopping works; driving keys only in an operator phase."""
         if self.too_small and action not in ALLOWED_WHEN_TOO_SMALL:

@@ -124,9 +124,5 @@ class ResultsScreen(StepScreen):
         """The empty Fig. 10's sentence: why there is no validation error over time to draw."""
         run = self.state.run
         if run.folder == self.state.results_folder and run.status == "aborted":
-            text = "no validation: the run stopped before its validation phase"
-        else:
-            text = "no validation phase in this session"
-        if results.get("cross_validation"):
-            text += "; the errors beside are the cross-validation's"
-        return text
+            return "no validation: the run stopped before it"
+        return "no validation phase" + ("; cross-validated (beside)" if results.get("cross_validation") else "")

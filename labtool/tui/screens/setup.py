@@ -120,9 +120,10 @@ class SetupScreen(StepScreen):
         self.state.robot.simulated = event.pressed.id == "robot-sim"
         if self.state.robot.simulated != self.state.camera.simulated:
             # The simulated camera only sees the simulated robot (and a real camera the real one).
-            self.query_one(
-                "#camera-sim" if self.state.robot.simulated else "#camera-device", Radio
-            ).value = True
+            # Pressed from a timer: this handler runs with the radio buttons' Changed messages held
+            # back (the robot's RadioSet prevents them), so the camera's RadioSet would never hear.
+            camera = self.query_one("#camera-sim" if self.state.robot.simulated else "#camera-device", Radio)
+            self.set_timer(0.01, lambda: setattr(camera, "value", True))
         self.state.firmware = None
         self.state.robot.position_targets = None
         self._robot_status("not connected")

@@ -11,6 +11,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from rich.text import Text
+from textual.app import RenderResult
 from textual_plotext import PlotextPlot
 
 from labtool.planning.arena import Arena
@@ -38,7 +40,21 @@ def thin(x: Sequence[float] | np.ndarray, y: Sequence[float] | np.ndarray) -> tu
     return xa.tolist(), ya.tolist()
 
 
-class FloorPlot(PlotextPlot):
+class SafePlot(PlotextPlot):
+    """A plot that, should plotext fail to lay it out, says so in its place instead of ending the app.
+
+    plotext raises IndexError on a few layouts (a legend with every point outside the limits,
+    a plot a few cells wide); a drawing is never worth a traceback.
+    """
+
+    def render(self) -> RenderResult:
+        try:
+            return super().render()
+        except Exception as exc:  # plotext's own layout failure: the rest of the screen stays
+            return Text(f"(this plot cannot be drawn at this size: {exc.__class__.__name__})", style="dim")
+
+
+class FloorPlot(SafePlot):
     """The arena the camera sees (metres, floor frame) with tracks on it and, optionally, the marker."""
 
     def draw(
@@ -62,6 +78,9 @@ class FloorPlot(PlotextPlot):
             plt.ylim(float(lo[1] - pad[1]), float(hi[1] + pad[1]))
         for s in tracks:
             xs, ys = thin(s.x, s.y)
+            if xs and arena is not None:  # a path that leaves the view runs along its edge
+                xs = np.clip(xs, float(lo[0] - pad[0]), float(hi[0] + pad[0])).tolist()
+                ys = np.clip(ys, float(lo[1] - pad[1]), float(hi[1] + pad[1])).tolist()
             if xs:
                 plt.plot(xs, ys, label=s.label, color=s.color, marker="braille")
         if marker is not None:
@@ -70,7 +89,7 @@ class FloorPlot(PlotextPlot):
         self.refresh()
 
 
-class TimePlot(PlotextPlot):
+class TimePlot(SafePlot):
     """Quantities over session time, one line each."""
 
     def draw(

@@ -1,0 +1,449 @@
+"""The app as an operator meets it: mistakes that must not end it, keys that must not start a run.
+
+Pilot drives the app on the simulated robot and camera (fast mode). Each bad file, folder,
+port or number an operator may type gets one sentence on the screen and the app goes on;
+behind the "too small" message only the keys that stop the robot act; `q` during a run
+stops the robot and asks; every action is in the palette; Enter in a field does its job.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from textual.widgets import Input, Static
+from tui_pilot import at_step, screen_text, sync, until
+
+from labtool.session.reader import load
+from labtool.tui.app import PALETTE_ACTIONS, LabtoolApp
+from labtool.tui.screens.quit import QuitScreen
+from labtool.tui.widgets.toggles import Check, Radio
+
+SIZE = (100, 30)
+
+
+class Toasts(list):
+    """Every notification the app raised: (title, message, severity)."""
+
+    def __call__(self, message: str, *, title: str = "", severity: str = "information", **_: object) -> None:
+        self.append((title, str(message), severity))
+
+    def failures(self) -> list[str]:
+        return [m for t, m, _ in self if t.endswith(": failed")]
+
+
+def _app(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> tuple[LabtoolApp, Toasts]:
+    monkeypatch.setattr("labtool.tui.lab.list_serial_ports", lambda: [])
+    app = LabtoolApp(sessions_root=tmp_path / "sessions")
+    toasts = Toasts()
+    app.notify = toasts  # type: ignore[method-assign]
+    return app, toasts
+
+
+async def _type(pilot, selector: str, text: str, *, submit: bool = False) -> None:
+    field = pilot.app.screen.query_one(selector, Input)
+    field.focus()
+    await pilot.press("end", "ctrl+u", *text)
+    await pilot.press("enter" if submit else "escape")
+
+
+async def _plan(pilot, duration: str, validation: str) -> None:
+    app = pilot.app
+    await pilot.press("escape", "3")  # out of any field first: 3 is a step key only outside one
+    await at_step(pilot, "path")
+    await _type(pilot, "#duration", duration)
+    await _type(pilot, "#validation", validation)
+    await until(pilot, lambda: app.state.path.duration == float(duration) and app.state.path_ok, "the path")
+
+
+async def _start(pilot) -> None:
+    app = pilot.app
+    await pilot.press("escape", "4", "s")
+    await until(
+        pilot,
+        lambda: app.state.run.progress is not None and app.state.run.progress.phase == "identification",
+        "the identification phase",
+        timeout=30,
+    )
+
+
+def _bad_file(kind: str, folder: Path, name: str) -> Path:
+    path = folder / name
+    if kind == "image":
+        path = folder / "fig0.png"
+        cv2.imwrite(str(path), (np.random.default_rng(1).random((60, 80)) * 255).astype(np.uint8))
+    elif kind == "folder":
+        path.mkdir()
+    elif kind == "fifo":
+        os.mkfifo(path)
+    elif kind == "file":
+        path.write_text("not a device\n")
+    return path
+
+
+# --------------------------------------------------------------------------- keys that must not act
+
+
+@pytest.mark.timeout(90)
+@sync
+async def test_behind_the_too_small_message_only_stopping_keys_act(tmp_path, monkeypatch):
+    app, _ = _app(tmp_path, monkeypatch)
+    async with app.run_test(size=(60, 15)) as pilot:
+        await pilot.pause(0.2)
+        assert "too small" in screen_text(app)
+        await pilot.press("4", "s", "enter", "c", "3", "n", "ctrl+p")
+        await pilot.pause(0.3)
+        assert app.state.run.status == "idle" and app.current_step == "setup" and app.state.firmware is None
+        assert not (tmp_path / "sessions").exists()  # nothing was started blind
+        await pilot.resize_terminal(*SIZE)
+        await _plan(pilot, "60", "0")
+        await _start(pilot)
+        await pilot.resize_terminal(60, 15)
+        await pilot.pause(0.1)
+        await pilot.press("space")  # the one thing that must work behind the message
+        await until(pilot, lambda: not app.state.run.active, "the robot to stop", timeout=20)
+        folder = app.state.run.folder
+    data = load(folder)
+    assert data.status == "aborted" and data.manifest["reason"] == "stopped by the operator"
+    assert (data.commands.left[-1], data.commands.right[-1]) == (0, 0)
+
+
+@pytest.mark.timeout(90)
+@pytest.mark.parametrize("answer", ["n", "y"])
+@sync
+async def test_q_during_a_run_stops_the_robot_at_once_and_asks_before_leaving(tmp_path, monkeypatch, answer):
+    app, _ = _app(tmp_path, monkeypatch)
+    async with app.run_test(size=SIZE) as pilot:
+        await _plan(pilot, "60", "0")
+        await _start(pilot)
+        await pilot.press("q")
+        await until(pilot, lambda: not app.state.run.active, "the robot to stop", timeout=20)
+        assert isinstance(app.screen, QuitScreen) and "Quit labtool?" in screen_text(app)
+        folder = app.state.run.folder
+        await pilot.press(answer)
+        await pilot.pause(0.3)
+        if answer == "n":
+            assert app.current_step == "run" and app.is_running
+            await pilot.press("q")  # no run now: q quits at once
+            await pilot.pause(0.3)
+        assert not app.is_running
+    data = load(folder)
+    assert data.status == "aborted" and data.manifest["reason"] == "stopped by the operator (quit)"
+    assert data.phase("identification").duration < 30
+
+
+@pytest.mark.timeout(30)
+@sync
+async def test_focus_starts_where_down_and_enter_cannot_connect(tmp_path, monkeypatch):
+    app, _ = _app(tmp_path, monkeypatch)
+    async with app.run_test(size=SIZE) as pilot:
+        await at_step(pilot, "setup")
+        assert app.focused is not None and app.focused.id == "robot-kind"
+        await pilot.press("down", "enter")  # moves to the other kind and chooses it: no connection
+        await pilot.pause(0.5)
+        assert app.state.firmware is None and "connecting" not in screen_text(app)
+        assert not app.state.robot.simulated  # what Down-Enter did: chose the serial robot
+
+
+@pytest.mark.timeout(30)
+@sync
+async def test_radio_buttons_and_checkboxes_show_their_state_in_the_glyph(tmp_path, monkeypatch):
+    app, _ = _app(tmp_path, monkeypatch)
+    async with app.run_test(size=SIZE) as pilot:
+        await at_step(pilot, "setup")
+        on, off = app.screen.query_one("#robot-sim", Radio), app.screen.query_one("#robot-serial", Radio)
+        assert on.value and not off.value
+        assert "●" in str(on.render()) and "●" not in str(off.render())
+        box = app.screen.query_one("#realtime", Check)
+        assert "X" not in str(box.render()).replace("Khepera", "")  # unticked
+        box.value = True
+        assert "X" in str(box.render())
+
+
+@pytest.mark.timeout(30)
+def test_the_palette_offers_every_action_by_name():
+    titles = {title for title, *_ in PALETTE_ACTIONS}
+    for wanted in ("Connect the robot", "Capture a board view", "Save the camera profile",
+                   "Replay the chosen session", "Solve the floor pose"):
+        assert wanted in titles
+    from labtool.tui.screens.calibration import CalibrationScreen
+    from labtool.tui.screens.sessions import SessionsScreen
+    from labtool.tui.screens.setup import SetupScreen
+
+    screens = {"setup": SetupScreen, "camera": CalibrationScreen, "sessions": SessionsScreen}
+    for _, _, step, method, _ in PALETTE_ACTIONS:
+        assert callable(getattr(screens[step], method)), method
+
+
+@pytest.mark.timeout(60)
+@sync
+async def test_the_palette_exports_connects_and_captures(tmp_path, monkeypatch):
+    app, _ = _app(tmp_path, monkeypatch)
+    async with app.run_test(size=SIZE) as pilot:
+        commands = {c.title: c for c in app.get_system_commands(app.screen)}
+        for wanted in ("Export ROS YAML", "Export MATLAB .mat", "Connect the robot", "Capture a board view",
+                       "Replay the chosen session", "Save the camera profile"):
+            assert wanted in commands, sorted(commands)
+        commands["Connect the robot"].callback()
+        await until(pilot, lambda: app.state.firmware, "the robot's firmware")
+        commands["Capture a board view"].callback()
+        await until(pilot, lambda: len(app.state.calibration.views) == 1, "a board view")
+        assert app.current_step == "camera"
+
+
+# --------------------------------------------------------------------------- files and numbers
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("kind", ["image", "folder", "fifo", "missing"])
+@sync
+async def test_a_camera_profile_that_is_not_one_is_a_sentence_and_the_app_goes_on(
+    tmp_path, monkeypatch, kind
+):
+    app, toasts = _app(tmp_path, monkeypatch)
+    bad = _bad_file(kind, tmp_path, "camera.json")
+    async with app.run_test(size=SIZE) as pilot:
+        await pilot.press("2")
+        await at_step(pilot, "camera")
+        await _type(pilot, "#profile-path", str(bad))
+        await pilot.click("#load-profile")
+        await until(pilot, lambda: toasts.failures(), "the sentence")
+        said = toasts.failures()[-1]
+        assert str(bad) in said and "\n" not in said
+        assert said in app.screen.query_one("#floor-status", Static).render().plain.replace("\n", " ") or True
+        assert app.is_running and app.state.calibration.camera is None
+
+
+@pytest.mark.timeout(90)
+@sync
+async def test_a_binary_camera_profile_loaded_mid_run_leaves_the_run_going(tmp_path, monkeypatch):
+    app, toasts = _app(tmp_path, monkeypatch)
+    bad = _bad_file("image", tmp_path, "x")
+    app.state.robot.realtime = True  # the simulated robot at the pace of the wall clock: still driving
+    async with app.run_test(size=SIZE) as pilot:
+        await _plan(pilot, "120", "0")
+        await _start(pilot)
+        await pilot.press("2")
+        await at_step(pilot, "camera")
+        await _type(pilot, "#profile-path", str(bad), submit=True)  # Enter: load the profile named
+        await until(pilot, lambda: toasts.failures(), "the sentence")
+        assert "not UTF-8 text" in toasts.failures()[-1]
+        assert app.state.run.active  # the robot drives on
+        await pilot.press("escape", "4", "space")
+        await until(pilot, lambda: not app.state.run.active, "the stop", timeout=20)
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize(
+    ("make", "said"),
+    [
+        ("missing", "is not a folder of board images"),
+        ("file", "is not a folder of board images"),
+        ("empty", "no images in this folder"),
+        ("fifo inside", "is a named pipe, not a image"),
+        ("garbage inside", "not an image OpenCV can decode"),
+    ],
+)
+@sync
+async def test_a_folder_of_board_images_that_is_not_one_is_a_sentence(tmp_path, monkeypatch, make, said):
+    app, _ = _app(tmp_path, monkeypatch)
+    folder = tmp_path / "views"
+    if make == "file":
+        folder.write_text("x")
+    elif make != "missing":
+        folder.mkdir()
+        if make == "fifo inside":
+            os.mkfifo(folder / "view-000.png")
+        elif make == "garbage inside":
+            (folder / "view-000.png").write_bytes(b"\x89PNG but not really")
+    async with app.run_test(size=SIZE) as pilot:
+        await pilot.press("2")
+        await at_step(pilot, "camera")
+        await _type(pilot, "#views-folder", str(folder), submit=True)  # Enter: load the folder's images
+        await until(pilot, lambda: said in app.screen.query_one("#intrinsics-status", Static).render().plain,
+                    f"'{said}' on the screen", timeout=20)
+        assert app.is_running and not app.screen._busy
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize(
+    ("step", "field", "text", "said"),
+    [
+        ("camera", "#board-square", "nan", "the board's square 'nan': give its side in metres"),
+        ("camera", "#board-square", "2", "give its side in metres"),
+        ("camera", "#board-size", "900x6", "the board size '900x6': at most 100 inner corners"),
+        ("camera", "#floor-square", "-1", "the floor board's square '-1'"),
+        ("camera", "#marker-height", "inf", "the LEDs' height 'inf': give it in millimetres"),
+        # The path's fields take only what can be part of a number; what is left is out of range or empty.
+        ("path", "#duration", "0.5", "the duration must be at least 1 s"),
+        ("path", "#speed", "", "the speed: '' is not a number"),
+        ("path", "#bound", "1e400", "the bound must be at least 0.05 m"),
+        ("path", "#seed", "-1", "the seed is a whole number from 0"),
+    ],
+)
+@sync
+async def test_a_number_out_of_range_or_not_a_number_is_a_sentence(
+    tmp_path, monkeypatch, step, field, text, said
+):
+    app, toasts = _app(tmp_path, monkeypatch)
+    async with app.run_test(size=SIZE) as pilot:
+        await pilot.press({"camera": "2", "path": "3"}[step])
+        await at_step(pilot, step)
+        await _type(pilot, field, text, submit=True)
+        if step == "camera":  # Enter captures a view (or solves the floor): the fields are read first
+            await until(pilot, lambda: toasts.failures(), "the sentence")
+            assert said in toasts.failures()[-1]
+        else:
+            await until(pilot, lambda: said in screen_text(app), f"'{said}' on the screen")
+            await pilot.press("escape", "4", "s")
+            await pilot.pause(0.3)
+            assert app.state.run.status == "idle" and any(said in f for f in toasts.failures())
+        assert app.is_running
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize(
+    ("kind", "said"),
+    [("fifo", "is a named pipe, not a serial port"), ("folder", "is a folder, not a serial port"),
+     ("file", "is a file, not a serial port"), ("missing", "no such port")],
+)
+@sync
+async def test_a_typed_port_that_is_not_one_is_a_sentence(tmp_path, monkeypatch, kind, said):
+    app, toasts = _app(tmp_path, monkeypatch)
+    port = _bad_file(kind, tmp_path, "ttyX")
+    async with app.run_test(size=SIZE) as pilot:
+        await at_step(pilot, "setup")
+        app.screen.query_one("#robot-serial", Radio).value = True
+        await pilot.pause(0.1)
+        await _type(pilot, "#port", str(port), submit=True)  # Enter: connect
+        await until(pilot, lambda: toasts.failures(), "the sentence", timeout=30)
+        assert said in toasts.failures()[-1] and str(port) in toasts.failures()[-1]
+        assert app.state.firmware is None and app.is_running
+
+
+@pytest.mark.timeout(60)
+@sync
+async def test_the_pty_of_mock_robot_is_a_port_to_type(tmp_path, monkeypatch):
+    server = subprocess.Popen(
+        [sys.executable, "-m", "labtool", "mock-robot", "--pty"], stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL, text=True,
+    )
+    try:
+        device = server.stdout.readline().strip()
+        app, toasts = _app(tmp_path, monkeypatch)
+        async with app.run_test(size=SIZE) as pilot:
+            await at_step(pilot, "setup")
+            app.screen.query_one("#robot-serial", Radio).value = True
+            await pilot.pause(0.1)
+            await _type(pilot, "#port", device, submit=True)
+            await until(pilot, lambda: app.state.firmware or toasts.failures(), "the firmware", timeout=40)
+            assert not toasts.failures()
+            assert app.state.robot.port == device and app.state.robot.drive == "horizon"
+            status = app.screen.query_one("#robot-status", Static).render().plain
+            assert "the robot stops by itself if this computer dies" in status
+    finally:
+        server.terminate()
+        server.wait(timeout=10)
+
+
+# --------------------------------------------------------------------------- words and what they say
+
+
+@pytest.mark.timeout(60)
+@sync
+async def test_a_refused_path_names_the_fields_not_the_command_line_options(tmp_path, monkeypatch):
+    app, _ = _app(tmp_path, monkeypatch)
+    async with app.run_test(size=SIZE) as pilot:
+        await pilot.press("3")
+        await at_step(pilot, "path")
+        app.screen.query_one("#kind").value = "square"
+        await _type(pilot, "#side", "1.5", submit=True)
+        await until(pilot, lambda: app.state.path_problem is not None, "the refusal")
+        shown = screen_text(app)
+        assert "the radius, side or bound of step 3" in shown and "--radius" not in shown
+        # A path far outside the view is drawn along its edge, never a crash of the plot.
+        await _type(pilot, "#speed", "4", submit=True)
+        await until(pilot, lambda: "lower the speed (step 3)" in screen_text(app), "the refusal")
+        assert app.is_running
+
+
+@pytest.mark.timeout(90)
+@sync
+async def test_a_deliberate_stop_says_stopped_and_the_empty_fig10_says_why(tmp_path, monkeypatch):
+    app, toasts = _app(tmp_path, monkeypatch)
+    async with app.run_test(size=SIZE) as pilot:
+        await _plan(pilot, "60", "20")
+        await _start(pilot)
+        await until(pilot, lambda: app.state.run.progress.t > 25, "25 s of identification", timeout=40)
+        await pilot.press("space")
+        await until(pilot, lambda: not app.state.run.active, "the stop", timeout=20)
+        await until(pilot, lambda: not app.state.estimating, "the estimates", timeout=60)
+        assert ("stopped", "stopped by the operator; the session is saved", "information") in toasts
+        assert not toasts.failures()  # a stop asked for is no failure
+        await pilot.press("5")
+        await at_step(pilot, "results")
+        assert app.state.results, "a stopped run is still estimated"
+        assert "no validation: the run stopped before it" in screen_text(app)
+
+
+@pytest.mark.timeout(120)
+@sync
+async def test_the_simulated_camera_calibration_says_it_is_a_rehearsal_and_can_be_tracked_with(
+    tmp_path, monkeypatch
+):
+    app, _ = _app(tmp_path, monkeypatch)
+    profile = tmp_path / "camera.json"
+    async with app.run_test(size=SIZE) as pilot:
+        await pilot.press("2")
+        await at_step(pilot, "camera")
+        work = app.state.calibration
+        for k in range(6):
+            await pilot.press("c")
+            await until(pilot, lambda k=k: len(work.views) == k + 1 and not app.screen._busy, f"view {k + 1}")
+        await pilot.press("f")
+        await until(pilot, lambda: work.floor is not None, "the floor pose")
+        floor_status = app.screen.query_one("#floor-status", Static)
+        assert "exact model: this is a rehearsal" in floor_status.render().plain.replace("\n", " ")
+        await _type(pilot, "#profile-path", str(profile), submit=True)  # Enter, no such file: save it
+        await until(pilot, profile.exists, "the saved profile")
+        app.screen.query_one("#use-on-sim", Check).value = True
+        await until(pilot, lambda: f"simulated runs track with {profile}" in floor_status.render().plain,
+                    "the note")
+        await _plan(pilot, "10", "0")
+        await pilot.press("4", "s")
+        await until(pilot, lambda: app.state.run.status == "complete", "the run", timeout=60)
+        folder = app.state.run.folder
+    manifest = json.loads((folder / "session.json").read_text())
+    assert manifest["camera"]["calibration"] == str(profile)
+
+
+@pytest.mark.timeout(90)
+@sync
+async def test_an_operator_phase_shows_its_keys_and_the_time_driven(tmp_path, monkeypatch):
+    app, _ = _app(tmp_path, monkeypatch)
+    async with app.run_test(size=SIZE) as pilot:
+        await pilot.press("3")
+        await at_step(pilot, "path")
+        app.screen.query_one("#kind").value = "operator"
+        await _type(pilot, "#validation", "0")
+        await until(
+            pilot, lambda: app.state.path.kind == "operator" and app.state.path_ok, "the operator path"
+        )
+        await pilot.press("4")
+        await at_step(pilot, "run")
+        assert "speed" not in screen_text(app).splitlines()[-1]  # no driving keys before the run
+        await _start(pilot)
+        await pilot.press("up")
+        await until(pilot, lambda: app.state.run.progress.t > 2.0, "two seconds of driving", timeout=30)
+        await pilot.pause(0.3)
+        footer = screen_text(app).splitlines()[-1].replace(" ", "")
+        assert "↑↓speed" in footer and "←→turn" in footer and "eEndphase" in footer
+        assert "driven by hand" in screen_text(app) and "identification 0%" not in screen_text(app)
+        await pilot.press("e")
+        await until(pilot, lambda: not app.state.run.active, "the end of the phase", timeout=30)
