@@ -47,9 +47,13 @@ def _app(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> tuple[LabtoolApp, T
 
 
 async def _type(pilot, selector: str, text: str, *, submit: bool = False) -> None:
+    """Put `text` in a field and leave it with Enter (`submit`) or Escape, as a person ends typing.
+
+    The value is set, not typed key by key: what is tested is what the field does with it.
+    """
     field = pilot.app.screen.query_one(selector, Input)
     field.focus()
-    await pilot.press("end", "ctrl+u", *text)
+    field.value = text
     await pilot.press("enter" if submit else "escape")
 
 
@@ -200,24 +204,28 @@ async def test_the_palette_exports_connects_and_captures(tmp_path, monkeypatch):
 # --------------------------------------------------------------------------- files and numbers
 
 
+PROFILE_KINDS = ("image", "folder", "fifo", "missing")
+
+
 @pytest.mark.timeout(60)
-@pytest.mark.parametrize("kind", ["image", "folder", "fifo", "missing"])
 @sync
-async def test_a_camera_profile_that_is_not_one_is_a_sentence_and_the_app_goes_on(
-    tmp_path, monkeypatch, kind
-):
+async def test_a_camera_profile_that_is_not_one_is_a_sentence_and_the_app_goes_on(tmp_path, monkeypatch):
+    """Each of PROFILE_KINDS in the profile field, Load pressed: one sentence each, nothing loaded."""
     app, toasts = _app(tmp_path, monkeypatch)
-    bad = _bad_file(kind, tmp_path, "camera.json")
     async with app.run_test(size=SIZE) as pilot:
         await pilot.press("2")
         await at_step(pilot, "camera")
-        await _type(pilot, "#profile-path", str(bad))
-        await pilot.click("#load-profile")
-        await until(pilot, lambda: toasts.failures(), "the sentence")
-        said = toasts.failures()[-1]
-        assert str(bad) in said and "\n" not in said
-        assert said in app.screen.query_one("#floor-status", Static).render().plain.replace("\n", " ") or True
-        assert app.is_running and app.state.calibration.camera is None
+        for kind in PROFILE_KINDS:
+            bad = _bad_file(kind, tmp_path, f"camera-{kind}.json")
+            await _type(pilot, "#profile-path", str(bad))
+            before = len(toasts.failures())
+            await pilot.click("#load-profile")
+            await until(pilot, lambda b=before: len(toasts.failures()) > b, f"the sentence for {kind}")
+            said = toasts.failures()[-1]
+            assert said.startswith(str(bad)) and "\n" not in said, (kind, said)
+            shown = app.screen.query_one("#floor-status", Static).render().plain.replace("\n", " ")
+            assert said in shown, (kind, shown)
+            assert app.is_running and app.state.calibration.camera is None
 
 
 @pytest.mark.timeout(90)
@@ -225,9 +233,8 @@ async def test_a_camera_profile_that_is_not_one_is_a_sentence_and_the_app_goes_o
 async def test_a_binary_camera_profile_loaded_mid_run_leaves_the_run_going(tmp_path, monkeypatch):
     app, toasts = _app(tmp_path, monkeypatch)
     bad = _bad_file("image", tmp_path, "x")
-    app.state.robot.realtime = True  # the simulated robot at the pace of the wall clock: still driving
     async with app.run_test(size=SIZE) as pilot:
-        await _plan(pilot, "120", "0")
+        await _plan(pilot, "1200", "0")  # long enough to be still driving, even simulated fast
         await _start(pilot)
         await pilot.press("2")
         await at_step(pilot, "camera")
@@ -239,92 +246,113 @@ async def test_a_binary_camera_profile_loaded_mid_run_leaves_the_run_going(tmp_p
         await until(pilot, lambda: not app.state.run.active, "the stop", timeout=20)
 
 
-@pytest.mark.timeout(60)
-@pytest.mark.parametrize(
-    ("make", "said"),
-    [
-        ("missing", "is not a folder of board images"),
-        ("file", "is not a folder of board images"),
-        ("empty", "no images in this folder"),
-        ("fifo inside", "is a named pipe, not a image"),
-        ("garbage inside", "not an image OpenCV can decode"),
-    ],
+FOLDERS = (
+    ("missing", "is not a folder of board images"),
+    ("file", "is not a folder of board images"),
+    ("empty", "no images in this folder"),
+    ("fifo inside", "is a named pipe, not a image"),
+    ("garbage inside", "not an image OpenCV can decode"),
 )
+
+
+@pytest.mark.timeout(60)
 @sync
-async def test_a_folder_of_board_images_that_is_not_one_is_a_sentence(tmp_path, monkeypatch, make, said):
+async def test_a_folder_of_board_images_that_is_not_one_is_a_sentence(tmp_path, monkeypatch):
+    """Each of FOLDERS typed in the folder field, Enter pressed (which loads it): its sentence."""
     app, _ = _app(tmp_path, monkeypatch)
-    folder = tmp_path / "views"
-    if make == "file":
-        folder.write_text("x")
-    elif make != "missing":
-        folder.mkdir()
-        if make == "fifo inside":
-            os.mkfifo(folder / "view-000.png")
-        elif make == "garbage inside":
-            (folder / "view-000.png").write_bytes(b"\x89PNG but not really")
     async with app.run_test(size=SIZE) as pilot:
         await pilot.press("2")
         await at_step(pilot, "camera")
-        await _type(pilot, "#views-folder", str(folder), submit=True)  # Enter: load the folder's images
-        await until(pilot, lambda: said in app.screen.query_one("#intrinsics-status", Static).render().plain,
-                    f"'{said}' on the screen", timeout=20)
-        assert app.is_running and not app.screen._busy
+        for make, said in FOLDERS:
+            folder = tmp_path / make.replace(" ", "-")
+            if make == "file":
+                folder.write_text("x")
+            elif make != "missing":
+                folder.mkdir()
+                if make == "fifo inside":
+                    os.mkfifo(folder / "view-000.png")
+                elif make == "garbage inside":
+                    (folder / "view-000.png").write_bytes(b"\x89PNG but not really")
+            await _type(pilot, "#views-folder", str(folder), submit=True)
+            status = app.screen.query_one("#intrinsics-status", Static)
+
+            def shown(said: str = said, status: Static = status) -> bool:
+                return said in status.render().plain.replace("\n", " ")
+
+            await until(pilot, shown, f"'{said}' for {make}", timeout=20)
+            await until(pilot, lambda: not app.screen._busy, "the worker to be free")
+            assert app.is_running and not app.state.calibration.views
+
+
+NUMBERS = {
+    "camera": (  # Enter in these fields captures a view or solves the floor: they are read first
+        ("#board-square", "nan", "the board's square 'nan': give its side in metres"),
+        ("#board-square", "2", "the board's square '2': give its side in metres"),
+        ("#board-size", "900x6", "the board size '900x6': at most 100 inner corners"),
+        ("#floor-square", "-1", "the floor board's square '-1'"),
+        ("#marker-height", "inf", "the LEDs' height 'inf': give it in millimetres"),
+    ),
+    "path": (  # these fields take only what can be part of a number: out of range, or empty
+        ("#duration", "0.5", "the duration must be at least 1 s"),
+        ("#speed", "", "the speed: '' is not a number"),
+        ("#bound", "1e400", "the bound must be at least 0.05 m"),
+        ("#seed", "-1", "the seed is a whole number from 0"),
+    ),
+}
 
 
 @pytest.mark.timeout(60)
-@pytest.mark.parametrize(
-    ("step", "field", "text", "said"),
-    [
-        ("camera", "#board-square", "nan", "the board's square 'nan': give its side in metres"),
-        ("camera", "#board-square", "2", "give its side in metres"),
-        ("camera", "#board-size", "900x6", "the board size '900x6': at most 100 inner corners"),
-        ("camera", "#floor-square", "-1", "the floor board's square '-1'"),
-        ("camera", "#marker-height", "inf", "the LEDs' height 'inf': give it in millimetres"),
-        # The path's fields take only what can be part of a number; what is left is out of range or empty.
-        ("path", "#duration", "0.5", "the duration must be at least 1 s"),
-        ("path", "#speed", "", "the speed: '' is not a number"),
-        ("path", "#bound", "1e400", "the bound must be at least 0.05 m"),
-        ("path", "#seed", "-1", "the seed is a whole number from 0"),
-    ],
-)
+@pytest.mark.parametrize("step", NUMBERS)
 @sync
-async def test_a_number_out_of_range_or_not_a_number_is_a_sentence(
-    tmp_path, monkeypatch, step, field, text, said
-):
+async def test_a_number_out_of_range_or_not_a_number_is_a_sentence(tmp_path, monkeypatch, step):
     app, toasts = _app(tmp_path, monkeypatch)
     async with app.run_test(size=SIZE) as pilot:
-        await pilot.press({"camera": "2", "path": "3"}[step])
-        await at_step(pilot, step)
-        await _type(pilot, field, text, submit=True)
-        if step == "camera":  # Enter captures a view (or solves the floor): the fields are read first
-            await until(pilot, lambda: toasts.failures(), "the sentence")
-            assert said in toasts.failures()[-1]
-        else:
-            await until(pilot, lambda: said in screen_text(app), f"'{said}' on the screen")
-            await pilot.press("escape", "4", "s")
-            await pilot.pause(0.3)
-            assert app.state.run.status == "idle" and any(said in f for f in toasts.failures())
-        assert app.is_running
+        for field, text, said in NUMBERS[step]:
+            await pilot.press("escape", {"camera": "2", "path": "3"}[step])
+            await at_step(pilot, step)
+            good = app.screen.query_one(field, Input).value
+            before = len(toasts.failures())
+            await _type(pilot, field, text, submit=True)
+            if step == "camera":
+                await until(pilot, lambda b=before: len(toasts.failures()) > b, f"the sentence for {field}")
+            else:  # the form says it at once; starting the run says it again and starts nothing
+                await until(pilot, lambda said=said: said in screen_text(app), f"'{said}' on the screen")
+                await pilot.press("escape", "4", "s")
+                await until(pilot, lambda b=before: len(toasts.failures()) > b, f"the refusal of {field}")
+                assert app.state.run.status == "idle"
+            assert said in toasts.failures()[-1], (field, toasts.failures()[-1])
+            await pilot.press("escape", {"camera": "2", "path": "3"}[step])
+            await at_step(pilot, step)
+            await _type(pilot, field, good)  # back to a good value for the next field
+        assert app.is_running and not (tmp_path / "sessions").exists()
+
+
+PORTS = (
+    ("fifo", "is a named pipe, not a serial port"),
+    ("folder", "is a folder, not a serial port"),
+    ("file", "is a file, not a serial port"),
+    ("missing", "no such port"),
+)
 
 
 @pytest.mark.timeout(60)
-@pytest.mark.parametrize(
-    ("kind", "said"),
-    [("fifo", "is a named pipe, not a serial port"), ("folder", "is a folder, not a serial port"),
-     ("file", "is a file, not a serial port"), ("missing", "no such port")],
-)
 @sync
-async def test_a_typed_port_that_is_not_one_is_a_sentence(tmp_path, monkeypatch, kind, said):
+async def test_a_typed_port_that_is_not_one_is_a_sentence(tmp_path, monkeypatch):
+    """Each of PORTS typed as the robot's port, Enter pressed (which connects): its sentence."""
     app, toasts = _app(tmp_path, monkeypatch)
-    port = _bad_file(kind, tmp_path, "ttyX")
     async with app.run_test(size=SIZE) as pilot:
         await at_step(pilot, "setup")
         app.screen.query_one("#robot-serial", Radio).value = True
         await pilot.pause(0.1)
-        await _type(pilot, "#port", str(port), submit=True)  # Enter: connect
-        await until(pilot, lambda: toasts.failures(), "the sentence", timeout=30)
-        assert said in toasts.failures()[-1] and str(port) in toasts.failures()[-1]
-        assert app.state.firmware is None and app.is_running
+        for kind, said in PORTS:
+            port = _bad_file(kind, tmp_path, f"tty-{kind}")
+            before = len(toasts.failures())
+            await _type(pilot, "#port", str(port), submit=True)
+            await until(
+                pilot, lambda b=before: len(toasts.failures()) > b, f"the sentence for {kind}", timeout=30
+            )
+            assert said in toasts.failures()[-1] and str(port) in toasts.failures()[-1], kind
+            assert app.state.firmware is None and app.is_running
 
 
 @pytest.mark.timeout(60)

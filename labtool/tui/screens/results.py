@@ -125,4 +125,5 @@ class ResultsScreen(StepScreen):
         run = self.state.run
         if run.folder == self.state.results_folder and run.status == "aborted":
             return "no validation: the run stopped before it"
-        return "no validation phase" + ("; cross-validated (beside)" if results.get("cross_validation") else "")
+        cross = "; cross-validated (beside)" if results.get("cross_validation") else ""
+        return "no validation phase" + cross
