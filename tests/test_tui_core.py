@@ -343,3 +343,53 @@ def test_calibration_mistakes_end_in_a_sentence(tmp_path):
         grab_frame("  ")
     with pytest.raises(CameraFailure, match="not a device number"):
         grab_frame(str(tmp_path / "no-such-camera.mp4"))
+
+
+# --------------------------------------------------------------------------- the app's log
+
+
+NATIVE = """
+import os, sys
+from pathlib import Path
+from labtool.tui.terminal import native_output_to_log
+
+with native_output_to_log(Path(sys.argv[1])) as log:
+    os.write(2, b"[ WARN:0@4.363] global cap.cpp:212 a native library's line\\n")
+    sys.stderr.write("a stray Python line\\n")
+    sys.stderr.flush()
+    sys.__stderr__.write("DRAWN ON THE TERMINAL\\n")
+    sys.__stderr__.flush()
+    print("log:", log, file=sys.__stderr__, flush=True)
+os.write(2, b"after the app\\n")
+"""
+
+
+@pytest.mark.timeout(30)
+def test_native_stderr_goes_to_the_log_while_the_app_draws_on_the_terminal(tmp_path):
+    """What OpenCV writes to file descriptor 2 lands in the log; Textual's sys.__stderr__ on the screen."""
+    import os
+    import pty
+    import subprocess
+    import sys
+
+    log = tmp_path / "state" / "app.log"
+    master, slave = pty.openpty()
+    proc = subprocess.Popen([sys.executable, "-c", NATIVE, str(log)], stdin=slave, stdout=slave, stderr=slave)
+    os.close(slave)
+    shown = b""
+    while True:
+        try:
+            chunk = os.read(master, 4096)
+        except OSError:
+            break
+        if not chunk:
+            break
+        shown += chunk
+    os.close(master)
+    assert proc.wait(timeout=10) == 0
+    screen = shown.decode()
+    assert "DRAWN ON THE TERMINAL" in screen and f"log: {log}" in screen and "after the app" in screen
+    assert "WARN" not in screen and "stray" not in screen
+    written = log.read_text()
+    assert "--- labtool app, pid" in written
+    assert "global cap.cpp:212 a native library's line" in written and "a stray Python line" in written

@@ -603,8 +603,9 @@ def run_app(*, demo: bool = False, sessions_root: Path = DEFAULT_ROOT) -> int:
     While it runs, what native libraries write to stderr goes to the app's log, not over the
     screen (labtool/tui/terminal.py).
     """
-    from labtool.tui.terminal import native_output_to_log
+    from labtool.tui.terminal import keep_opencv_off_stdout, native_output_to_log
 
+    keep_opencv_off_stdout()
     with native_output_to_log() as log:
         app = LabtoolApp(demo=demo, sessions_root=sessions_root, log=log)
         app.run()

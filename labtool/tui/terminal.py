@@ -22,6 +22,22 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
+QUIET_ENOUGH = ("SILENT", "FATAL", "ERROR", "WARNING")  # OPENCV_LOG_LEVEL values that keep stdout clean
+
+
+def keep_opencv_off_stdout() -> None:
+    """OpenCV writes its INFO and DEBUG lines to stdout, which is the terminal: at most WARNING.
+
+    Warnings and errors go to stderr, which `native_output_to_log` sends to the log. Set before
+    OpenCV is first imported (the app imports it only after its first screen).
+    """
+    if os.environ.get("OPENCV_LOG_LEVEL", "").upper() not in QUIET_ENOUGH:
+        os.environ["OPENCV_LOG_LEVEL"] = "WARNING"
+    cv2 = sys.modules.get("cv2")
+    if cv2 is not None:
+        level = cv2.utils.logging.getLogLevel()
+        cv2.utils.logging.setLogLevel(min(level, cv2.utils.logging.LOG_LEVEL_WARNING))
+
 
 def log_path() -> Path:
     given = os.environ.get("LABTOOL_LOG")
