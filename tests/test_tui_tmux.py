@@ -31,12 +31,14 @@ pytestmark = pytest.mark.skipif(TMUX is None, reason="tmux is not installed")
 class Terminal:
     """One tmux session on a tmux server of its own (no other tmux user is touched)."""
 
-    def __init__(self, name: str) -> None:
+    def __init__(self, name: str, state: str) -> None:
         self.name = name
+        self.state = state
 
     def tmux(self, *args: str, **kwargs: object) -> subprocess.CompletedProcess:
         # pytest exports COLUMNS/LINES; a terminal program must measure its real terminal instead.
         env = {k: v for k, v in os.environ.items() if k not in ("COLUMNS", "LINES", "TMUX")}
+        env["XDG_STATE_HOME"] = self.state  # the app's log (labtool/tui/terminal.py), not the user's
         return subprocess.run([TMUX, "-L", self.name, *args], env=env, **kwargs)  # type: ignore[call-overload]
 
     def keys(self, *keys: str, pause: float = 0.05) -> None:
@@ -45,11 +47,13 @@ class Terminal:
         After Tab a person looks where the focus went; keys sent within a few
         tens of milliseconds can still reach the field left behind. After
         Escape tmux itself waits (escape-time) before it knows that no Alt
-        combination is coming.
+        combination is coming. After C-u a person sees the field empty: a
+        field's key bindings act when the key comes back from the field, so
+        digits typed at once after it can land before it clears the field.
         """
         for key in keys:
             self.tmux("send-keys", "-t", self.name, key, check=True)
-            time.sleep(0.3 if key in ("Tab", "Escape") else pause)
+            time.sleep(0.3 if key in ("Tab", "Escape", "C-u") else pause)
 
     def text(self) -> str:
         out = self.tmux("capture-pane", "-p", "-t", self.name, capture_output=True, text=True)
@@ -85,7 +89,7 @@ def terminal(tmp_path: Path) -> Iterator[Callable[..., Terminal]]:
     started: list[Terminal] = []
 
     def start(*args: str, size: tuple[int, int] = (100, 30)) -> Terminal:
-        term = Terminal(f"labtool-test-{uuid.uuid4().hex[:8]}")
+        term = Terminal(f"labtool-test-{uuid.uuid4().hex[:8]}", str(tmp_path / "state"))
         command = " ".join([str(LABTOOL), *args])
         term.tmux(
             "new-session",
@@ -142,8 +146,9 @@ def test_an_operator_runs_an_experiment_in_a_terminal(terminal, tmp_path):
     term.wait_for("idle: press s")
     term.keys("s")
     term.wait_for("marker ok")
-    text = term.wait_for("ml *", timeout=90)  # the run ends by itself and the app shows the Results step
-    assert "validation position error" in text and "true (sim)" in text
+    # The run ends by itself and the app shows the Results step, its plot drawn a moment after the table.
+    text = term.wait_for(lambda t: "ml *" in t and "validation position error" in t, timeout=90)
+    assert "true (sim)" in text
     folders = list((tmp_path / "sessions").iterdir())
     assert len(folders) == 1
     data = load(folders[0])
@@ -205,3 +210,64 @@ def _processes_mentioning(text: str) -> list[int]:
         if text in cmdline and state != "Z" and int(proc.name) != os.getpid():
             found.append(int(proc.name))
     return found
+
+
+@pytest.mark.timeout(60)
+def test_keys_typed_behind_the_too_small_message_start_nothing(terminal, tmp_path):
+    """At 60x15 the layout is hidden: 4 then s (or Enter, c) must not start a run nor connect."""
+    term = terminal("tui", "--sessions", str(tmp_path / "sessions"), size=(60, 15))
+    term.wait_for("too small for labtool")
+    term.keys("4", "s", "Enter", "c", "3", "Enter", "s")
+    time.sleep(1.0)
+    assert "too small" in term.text() and term.running()
+    assert not (tmp_path / "sessions").exists()
+    term.tmux("resize-window", "-t", term.name, "-x", "80", "-y", "24", check=True)
+    text = term.wait_for(lambda t: "6 Sessions" in t and "not connected" in t)
+    assert "not connected" in text  # c typed blind did not connect either
+    term.keys("q")
+
+
+def _flat(text: str) -> str:
+    """The screen's words with every run of spaces and line breaks as one space (wrapped lines joined)."""
+    return " ".join(text.split())
+
+
+def _go(term: Terminal, key: str, shown: str) -> str:
+    term.keys("Escape", key)
+    return term.wait_for(shown)
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("size", [(80, 24), (160, 45)], ids=["80x24", "160x45"])
+def test_every_step_is_readable_at_80x24_and_160x45(terminal, tmp_path, size):
+    """What used to be cut off: the Floor pose button, the circle's warning, the camera step's footer,
+    the results' reason for the default and their warnings."""
+    from labtool.simulation.sessions import SimulationConfig, simulate_session
+
+    root = tmp_path / "sessions"
+    simulate_session(root / "20261213T101500Z-generic", SimulationConfig(duration=20, validation=10, seed=4))
+    term = terminal("tui", "--sessions", str(root), size=size)
+    text = term.wait_for("1 Setup")
+    assert "Connect (c)" in text and "marker (robot profile)" in text and "q Quit" in text
+    text = _go(term, "2", "Camera calibration")
+    assert "Floor pose (f)" in text and "Capture (c)" in text
+    text = term.wait_for(lambda t: "p Preview" in t)
+    assert "q Quit" in text.rstrip().splitlines()[-1]  # the camera step's footer, whole
+    text = _go(term, "3", "predicted σ")
+    term.keys("Enter")  # open the identification path's list; a person looks at it, then chooses
+    term.wait_for("spin-and-line")
+    term.keys("Down", "Down", pause=0.3)
+    term.keys("Enter")  # circle
+    text = term.wait_for(lambda t: "figure8 path does both)" in _flat(t))  # the circle's warning, to its end
+    assert "the path cannot identify them" in _flat(text) and "0.0000 mm" not in text
+    _go(term, "6", "20261213T101500Z-generic")
+    term.keys("o")
+    text = term.wait_for(
+        lambda t: "ml *" in t and "validation position error" in t and "* the default" in t, timeout=60
+    )
+    assert "* the default, used for exports: ml" in _flat(text)
+    assert "warning:" in text or "no warnings" in text
+    text = _go(term, "4", "camera vs nominal odometry")
+    assert "space Stop robot" in term.wait_for("space Stop robot").rstrip().splitlines()[-1]
+    assert "Traceback" not in term.text()
+    term.keys("q")

@@ -92,7 +92,7 @@ class ResultsScreen(StepScreen):
                 if state.estimating
                 else "no results yet: run an experiment (step 4) or open a saved session (step 6)"
             )
-            self.query_one("#fig10", TimePlot).draw(title="validation error (Fig. 10)", series=[])
+            self._fig10("validation error (Fig. 10)", [])
             self.query_one("#warnings", Static).update("")
             return
         title.update(title_line(results))
@@ -105,11 +105,7 @@ class ResultsScreen(StepScreen):
                     method, data["t"], [1000.0 * v for v in data["pos_error"]], COLOURS.get(method, "blue")
                 )
             )
-        self.query_one("#fig10", TimePlot).draw(
-            title="validation position error (Fig. 10)" if series else self._no_validation(results),
-            series=series,
-            ylabel="mm",
-        )
+        self._fig10("validation position error (Fig. 10)" if series else self._no_validation(results), series)
         # Most important first, so that a short terminal shows it without scrolling: why the
         # default, the warnings, then what the table's marks mean.
         legend, notes = legend_lines(results), note_lines(results)
@@ -119,6 +115,12 @@ class ResultsScreen(StepScreen):
         if not results.get("validation") and validation_caption(results):
             lines.insert(0, str(validation_caption(results)))
         self.query_one("#warnings", Static).update("\n".join(app_words(line) for line in lines))
+
+    def _fig10(self, title: str, series: list[Series]) -> None:
+        """The title goes on the plot's border, which plotext cannot drop when the plot is short."""
+        plot = self.query_one("#fig10", TimePlot)
+        plot.border_title = title
+        plot.draw(title="", series=series, ylabel="mm")
 
     def _no_validation(self, results: dict[str, Any]) -> str:
         """The empty Fig. 10's sentence: why there is no validation error over time to draw."""

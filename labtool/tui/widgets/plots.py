@@ -103,7 +103,8 @@ class TimePlot(SafePlot):
     ) -> None:
         plt = self.plt
         plt.clear_figure()
-        plt.title(title)
+        if title:  # else on the widget's border (it stays when plotext drops a title to fit)
+            plt.title(title)
         for s in series:
             xs, ys = thin(s.x, s.y)
             if ylim is not None:
