@@ -215,7 +215,7 @@ def _v4l2_index(device: int | str) -> int | str:
     """
     if isinstance(device, int):
         return device
-    resolved = os.path.realpath(device) if device.startswith("/dev/") else device
+    resolved = device if "://" in device else os.path.realpath(device)
     match = re.fullmatch(r"/dev/video(\d+)", resolved)
     return int(match.group(1)) if match else device
 

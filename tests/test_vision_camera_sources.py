@@ -146,3 +146,14 @@ def test_grab_thread_keeps_only_the_newest_frame(video):
     stamps = [t for t, _ in seen]
     assert stamps == sorted(stamps)
     assert not cam._thread.is_alive()
+
+
+def test_a_v4l2_camera_given_by_path_is_opened_by_its_index(tmp_path):
+    """OpenCV's V4L2 backend opens by index only: /dev/video2 (or a by-id link to it) is camera 2."""
+    from drivers.camera import _v4l2_index
+
+    link = tmp_path / "usb-Logitech-video-index0"
+    link.symlink_to("/dev/video2")  # as /dev/v4l/by-id/ holds them (dangling here: no camera needed)
+    assert _v4l2_index("/dev/video0") == 0 and _v4l2_index(3) == 3
+    assert _v4l2_index(str(link)) == 2
+    assert _v4l2_index("rtsp://camera/stream") == "rtsp://camera/stream"

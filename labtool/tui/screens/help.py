@@ -20,17 +20,28 @@ HELP = """\
 | `1`…`6` | go to a step (when no text field has the focus) |
 | `n` / `b` | next / previous step |
 | `Tab` / `Shift+Tab` | move between fields and buttons; `Enter` presses a button |
+| `Enter` in a field | does its job: connect, check the camera, load images or a profile, plan |
+| `Esc` in a field | leave it: the step keys work again |
 | `Space` / `Esc` | on the Run step: **stop the robot at once** |
-| `Ctrl+P` | command palette (every action by name) |
+| `↑↓` `←→`, `e` | on the Run step, in a phase you drive: speed, turn, end the phase |
+| `Ctrl+P` | command palette: every action by name (connect, capture, floor, profile, export, replay) |
 | `?` / `F1` | this help; `Esc` closes it |
-| `q` / `Ctrl+Q` | quit (a run in progress is stopped and saved first) |
+| `q` / `Ctrl+Q` | quit; during a run it stops the robot at once, then asks (`y` quit, `n` stay) |
+
+A terminal smaller than 80x24 shows a message instead of the steps; behind it
+only `Space`/`Esc` (stop) and `q` act, so that nothing typed blind starts the
+robot.
 
 **Steps**
 
-1. **Setup** — the robot: a serial port and its baud rate (38400 unless the
-   Khepera's mode switch says otherwise), or the simulated robot. *Connect*
-   reads the firmware version. The camera: a device number or `/dev/video*`,
-   a video file, a folder of images, or the simulated camera.
+1. **Setup** — the robot: its port, typed (`/dev/ttyUSB0`, its stable name
+   under `/dev/serial/by-id/`, `socket://HOST:PORT`, `rfc2217://HOST:PORT`,
+   or the pty `labtool mock-robot --pty` prints; `→` completes a port found)
+   and its baud rate (38400 unless the Khepera's mode switch says otherwise),
+   or the simulated robot. *Connect* reads the firmware version and whether
+   it takes position targets: then the robot drives with them and stops by
+   itself if this computer dies. The camera: a device number or
+   `/dev/video*`, a video file, a folder of images, or the simulated camera.
 2. **Camera** — hold a printed board (9x6 inner corners unless you say
    otherwise) in front of the camera and press `c` for each view: 10–20 tilted
    views covering the whole image. Per-view RMS and coverage show as they
@@ -38,7 +49,9 @@ HELP = """\
    board flat on the floor and press `f` for the floor pose (its error is
    measured on held-out corners, in mm). Save the profile (`camera.json`) to
    reuse it. `p` shows the marker on the floor map: check that both LEDs are
-   seen everywhere the robot will go.
+   seen everywhere the robot will go. With the simulated camera this is a
+   rehearsal (runs track with its exact model) unless *simulated runs track
+   with this profile* is ticked.
 3. **Path** — generic (random turns, stays within a bound) or a closed loop
    (figure8, circle, square, spin-and-line), its duration and speed, and the
    validation path. The preview shows the path in the camera's view and its
@@ -49,12 +62,17 @@ HELP = """\
    progress, sample rates, drops and the marker status. `Space` or `Esc`
    stops the robot at once; the session is saved either way.
 5. **Results** — wheel radii and wheelbase per method with ± one standard
-   deviation and the ratio to the Cramér–Rao bound, the validation error on
+   deviation σ and σ/CRLB, the ratio to the Cramér–Rao bound of the
+   session's own path and noise (1.0: all the information used; `—`: no
+   bound, the data cannot identify that parameter); `*` marks the default
+   method, and the line under the tables says why. The validation error on
    the validation path (Fig. 10), warnings. Save and export.
 6. **Sessions** — every saved session; `o`/`Enter` opens one at once, `r`
    replays it in real time, `f` ten times faster, through the same views.
 
-A dropped SSH connection stops the robot and saves the session.
+A dropped SSH connection stops the robot and saves the session. What
+OpenCV and the devices' drivers print goes to the app's log
+(`~/.local/state/labtool/app.log`, or `$LABTOOL_LOG`), never over the screen.
 """
 
 
