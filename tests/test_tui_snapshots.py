@@ -184,3 +184,19 @@ def test_help_screen(lab, snap_compare):
 @pytest.mark.timeout(60)
 def test_a_terminal_too_small(lab, snap_compare):
     assert snap_compare(_app(), terminal_size=(70, 20))
+
+
+@pytest.mark.timeout(60)
+def test_results_screen_at_160x45(lab, snap_compare):
+    assert snap_compare(_app(), terminal_size=(160, 45), run_before=_replayed)
+
+
+@pytest.mark.timeout(60)
+def test_the_question_q_asks_during_a_run(lab, snap_compare):
+    async def ask(pilot: Pilot) -> None:
+        from labtool.tui.screens.quit import QuitScreen
+
+        await pilot.app.push_screen(QuitScreen())
+        await pilot.pause(0.1)
+
+    assert snap_compare(_app(), terminal_size=(80, 24), run_before=ask)
