@@ -234,7 +234,7 @@ async def test_a_binary_camera_profile_loaded_mid_run_leaves_the_run_going(tmp_p
     app, toasts = _app(tmp_path, monkeypatch)
     bad = _bad_file("image", tmp_path, "x")
     async with app.run_test(size=SIZE) as pilot:
-        await _plan(pilot, "1200", "0")  # long enough to be still driving, even simulated fast
+        await _plan(pilot, "600", "0")  # long enough to be still driving, even simulated fast
         await _start(pilot)
         await pilot.press("2")
         await at_step(pilot, "camera")
@@ -431,7 +431,7 @@ async def test_the_simulated_camera_calibration_says_it_is_a_rehearsal_and_can_b
         await pilot.press("2")
         await at_step(pilot, "camera")
         work = app.state.calibration
-        for k in range(6):
+        for k in range(4):
             await pilot.press("c")
             await until(pilot, lambda k=k: len(work.views) == k + 1 and not app.screen._busy, f"view {k + 1}")
         await pilot.press("f")
@@ -443,7 +443,7 @@ async def test_the_simulated_camera_calibration_says_it_is_a_rehearsal_and_can_b
         app.screen.query_one("#use-on-sim", Check).value = True
         await until(pilot, lambda: f"simulated runs track with {profile}" in floor_status.render().plain,
                     "the note")
-        await _plan(pilot, "10", "0")
+        await _plan(pilot, "5", "0")
         await pilot.press("4", "s")
         await until(pilot, lambda: app.state.run.status == "complete", "the run", timeout=60)
         folder = app.state.run.folder

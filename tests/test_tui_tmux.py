@@ -245,7 +245,9 @@ def test_every_step_is_readable_at_80x24_and_160x45(terminal, tmp_path, size):
     from labtool.simulation.sessions import SimulationConfig, simulate_session
 
     root = tmp_path / "sessions"
-    simulate_session(root / "20261213T101500Z-generic", SimulationConfig(duration=20, validation=10, seed=4))
+    if size == (80, 24):
+        config = SimulationConfig(duration=20, validation=10, seed=4)
+        simulate_session(root / "20261213T101500Z-generic", config)
     term = terminal("tui", "--sessions", str(root), size=size)
     text = term.wait_for("1 Setup")
     assert "Connect (c)" in text and "marker (robot profile)" in text and "q Quit" in text
@@ -260,6 +262,11 @@ def test_every_step_is_readable_at_80x24_and_160x45(terminal, tmp_path, size):
     term.keys("Enter")  # circle
     text = term.wait_for(lambda t: "figure8 path does both)" in _flat(t))  # the circle's warning, to its end
     assert "the path cannot identify them" in _flat(text) and "0.0000 mm" not in text
+    text = _go(term, "4", "camera vs nominal odometry")
+    assert "space Stop robot" in term.wait_for("space Stop robot").rstrip().splitlines()[-1]
+    if size != (80, 24):  # the Results step at 160x45 is pinned by its snapshot; here, the small one
+        term.keys("q")
+        return
     _go(term, "6", "20261213T101500Z-generic")
     term.keys("o")
     text = term.wait_for(
@@ -267,7 +274,5 @@ def test_every_step_is_readable_at_80x24_and_160x45(terminal, tmp_path, size):
     )
     assert "* the default, used for exports: ml" in _flat(text)
     assert "warning:" in text or "no warnings" in text
-    text = _go(term, "4", "camera vs nominal odometry")
-    assert "space Stop robot" in term.wait_for("space Stop robot").rstrip().splitlines()[-1]
     assert "Traceback" not in term.text()
     term.keys("q")
