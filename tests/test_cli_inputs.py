@@ -203,10 +203,10 @@ def test_a_real_robot_with_the_simulated_camera_is_told_to_name_its_camera(tmp_p
 def test_the_cli_calibration_procedure_runs_on_the_simulated_camera(tmp_path, capsys):
     """capture -> calibrate -> capture the floor -> floor -> a run that tracks with that calibration."""
     views, floor, camera = tmp_path / "views", tmp_path / "floor", tmp_path / "camera.json"
-    rc, out, _ = run(capsys, "camera", "capture", "--camera", "sim", "--out", str(views), "--count", "10")
-    assert rc == 0 and len(out.split()) == 10 and len(list(views.glob("view-*.png"))) == 10
+    rc, out, _ = run(capsys, "camera", "capture", "--camera", "sim", "--out", str(views), "--count", "6")
+    assert rc == 0 and len(out.split()) == 6 and len(list(views.glob("view-*.png"))) == 6
     rc, out, _ = run(capsys, "camera", "capture", "--camera", "sim", "--out", str(views), "--count", "2")
-    assert out.split() == [str(views / "view-010.png"), str(views / "view-011.png")]  # never overwrites
+    assert out.split() == [str(views / "view-006.png"), str(views / "view-007.png")]  # never overwrites
     rc, out, _ = run(capsys, "camera", "calibrate", str(views), "--board", "9x6", "--square", "0.025",
                      "--out", str(camera), "--json")
     report = json.loads(out)

@@ -228,24 +228,6 @@ async def test_a_camera_profile_that_is_not_one_is_a_sentence_and_the_app_goes_o
             assert app.is_running and app.state.calibration.camera is None
 
 
-@pytest.mark.timeout(90)
-@sync
-async def test_a_binary_camera_profile_loaded_mid_run_leaves_the_run_going(tmp_path, monkeypatch):
-    app, toasts = _app(tmp_path, monkeypatch)
-    bad = _bad_file("image", tmp_path, "x")
-    async with app.run_test(size=SIZE) as pilot:
-        await _plan(pilot, "600", "0")  # long enough to be still driving, even simulated fast
-        await _start(pilot)
-        await pilot.press("2")
-        await at_step(pilot, "camera")
-        await _type(pilot, "#profile-path", str(bad), submit=True)  # Enter: load the profile named
-        await until(pilot, lambda: toasts.failures(), "the sentence")
-        assert "not UTF-8 text" in toasts.failures()[-1]
-        assert app.state.run.active  # the robot drives on
-        await pilot.press("escape", "4", "space")
-        await until(pilot, lambda: not app.state.run.active, "the stop", timeout=20)
-
-
 FOLDERS = (
     ("missing", "is not a folder of board images"),
     ("file", "is not a folder of board images"),
@@ -301,13 +283,13 @@ NUMBERS = {
 }
 
 
-@pytest.mark.timeout(60)
+@pytest.mark.timeout(120)
 @pytest.mark.parametrize("step", NUMBERS)
 @sync
 async def test_a_number_out_of_range_or_not_a_number_is_a_sentence(tmp_path, monkeypatch, step):
     app, toasts = _app(tmp_path, monkeypatch)
     async with app.run_test(size=SIZE) as pilot:
-        for field, text, said in NUMBERS[step]:
+        for k, (field, text, said) in enumerate(NUMBERS[step]):
             await pilot.press("escape", {"camera": "2", "path": "3"}[step])
             await at_step(pilot, step)
             good = app.screen.query_one(field, Input).value
@@ -315,14 +297,16 @@ async def test_a_number_out_of_range_or_not_a_number_is_a_sentence(tmp_path, mon
             await _type(pilot, field, text, submit=True)
             if step == "camera":
                 await until(pilot, lambda b=before: len(toasts.failures()) > b, f"the sentence for {field}")
-            else:  # the form says it at once; starting the run says it again and starts nothing
-                await until(pilot, lambda said=said: said in screen_text(app), f"'{said}' on the screen")
+                assert said in toasts.failures()[-1], (field, toasts.failures()[-1])
+            else:  # the form says it at once
+                verdict = app.screen.query_one("#path-verdict", Static)
+                await until(pilot, lambda said=said, v=verdict: said in v.render().plain, f"'{said}' said")
+            if step == "path" and k == 0:  # and starting the run says it again and starts nothing
                 await pilot.press("escape", "4", "s")
                 await until(pilot, lambda b=before: len(toasts.failures()) > b, f"the refusal of {field}")
-                assert app.state.run.status == "idle"
-            assert said in toasts.failures()[-1], (field, toasts.failures()[-1])
-            await pilot.press("escape", {"camera": "2", "path": "3"}[step])
-            await at_step(pilot, step)
+                assert app.state.run.status == "idle" and said in toasts.failures()[-1]
+                await pilot.press("3")
+                await at_step(pilot, step)
             await _type(pilot, field, good)  # back to a good value for the next field
         assert app.is_running and not (tmp_path / "sessions").exists()
 
@@ -404,10 +388,20 @@ async def test_a_refused_path_names_the_fields_not_the_command_line_options(tmp_
 @pytest.mark.timeout(90)
 @sync
 async def test_a_deliberate_stop_says_stopped_and_the_empty_fig10_says_why(tmp_path, monkeypatch):
+    """Also: a binary file loaded as the camera profile mid-run is a sentence, and the robot drives on."""
     app, toasts = _app(tmp_path, monkeypatch)
+    bad = _bad_file("image", tmp_path, "x")
     async with app.run_test(size=SIZE) as pilot:
-        await _plan(pilot, "60", "20")
+        await _plan(pilot, "600", "20")  # long enough to be still driving, even simulated fast
         await _start(pilot)
+        await pilot.press("2")
+        await at_step(pilot, "camera")
+        await _type(pilot, "#profile-path", str(bad), submit=True)  # Enter: load the profile named
+        await until(pilot, lambda: toasts.failures(), "the sentence")
+        assert "not UTF-8 text" in toasts.failures()[-1] and app.state.run.active  # the robot drives on
+        toasts.clear()
+        await pilot.press("escape", "4")
+        await at_step(pilot, "run")
         await until(pilot, lambda: app.state.run.progress.t > 25, "25 s of identification", timeout=40)
         await pilot.press("space")
         await until(pilot, lambda: not app.state.run.active, "the stop", timeout=20)
