@@ -16,10 +16,10 @@ import signal
 import sys
 from collections.abc import Sequence
 from types import FrameType
-from typing import Any
+from typing import Any, NoReturn
 
 from labtool import __version__
-from labtool.errors import Interrupted, LabtoolError, Terminated
+from labtool.errors import BadInput, Interrupted, LabtoolError, Terminated
 from labtool.files.text import printable
 
 # labtool's linear algebra is many small problems: a multithreaded BLAS only fights the robot
@@ -46,9 +46,23 @@ COMMAND_MODULES = (
 )
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse, with a mistake told in one line: what is wrong, the valid choices, where help is.
+
+    argparse prints the whole usage (19 lines for `labtool run`) before the one useful line; the
+    subcommands' parsers are of this class too (`add_subparsers` makes them of the parent's).
+    """
+
+    def error(self, message: str) -> NoReturn:
+        message = message.replace("(choose from ", "(valid: ")
+        command = self.prog.removeprefix("labtool").strip()
+        where = f"{command}: " if command else ""
+        raise BadInput(f"{where}{message}; '{self.prog} --help' lists the options")
+
+
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     """The whole parser, or with `only` one subcommand's module (so that running it imports no other)."""
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="labtool",
         description="Calibrate the odometry (wheel radii, wheelbase) of a differential-drive robot.",
     )
