@@ -78,7 +78,7 @@ def test_estimate_table_is_short_and_readable(folder: Path, capsys) -> None:
     assert any(line.startswith("nominal") for line in lines)
     assert any(line.startswith("ml ") and "±" in line for line in lines)
     assert any(line.startswith("CRLB") for line in lines)
-    assert any(line.startswith("default ml: ") for line in lines)  # why ml is the default
+    assert any(line.startswith("* the default, used for exports: ml: ") for line in lines)  # why ml
     assert "estimated in" in err
 
 

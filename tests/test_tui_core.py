@@ -17,7 +17,14 @@ from tui_pilot import RESULTS
 from drivers.clock import SimulatedClock
 from labtool.errors import BadInput, CameraFailure
 from labtool.estimation import estimate_session
-from labtool.export.tables import parameter_rows, render_text, validation_caption, validation_rows
+from labtool.export.tables import (
+    legend_lines,
+    note_lines,
+    parameter_rows,
+    render_text,
+    validation_caption,
+    validation_rows,
+)
 from labtool.kinematics.odometry import dead_reckon_counts
 from labtool.kinematics.params import Params
 from labtool.kinematics.profiles import load_profile
@@ -239,6 +246,48 @@ def test_the_text_rendering_is_the_rows_in_columns():
     assert max(widths) - min(widths) < 20  # columns, not ragged text
 
 
+def test_a_bound_that_does_not_exist_is_a_dash_never_a_zero():
+    # The Fisher information of a circle is singular: its pseudo-inverse gives 0.0 for the wheelbase.
+    circle = {**RESULTS, "crlb": {"r_right": 1.0e-7, "r_left": 1.0e-7, "wheelbase": 0.0}}
+    rows = {r[0]: r for r in parameter_rows(circle)[1]}
+    assert rows["CRLB"] == ["CRLB", "± 0.0001", "± 0.0001", "—", ""]
+    assert rows["paper"][4] == "11.2 13.9 —" and rows["ml *"][4] == "1.0 1.0 —"
+    assert "—: no bound, the data cannot identify that parameter" in render_text(circle)
+    # Data that identify nothing: no bound at all, whatever numbers the pseudo-inverse gave.
+    unidentified = {**RESULTS, "identifiability": {"ok": False, "condition": 150.0, "message": "arcs"}}
+    rows = {r[0]: r for r in parameter_rows(unidentified)[1]}
+    assert rows["CRLB"][1:4] == ["—", "—", "—"] and rows["ml *"][4] == "— — —"
+    assert "± 0.0000" not in render_text(unidentified) and "0.0 0.0" not in render_text(unidentified)
+
+
+def test_under_the_table_what_the_star_and_the_bound_mean_and_why_the_default():
+    reason = "ml: lowest validation error, 0.2 mm RMS (paper 17.4 mm)"
+    lines = legend_lines({**RESULTS, "default_reason": reason})
+    assert lines[0] == f"* the default, used for exports: {reason}"
+    assert "± one standard deviation σ" in lines[1] and "Cramér-Rao bound" in lines[1]
+    assert legend_lines(RESULTS)[0] == "* the default, used for exports: ml"  # an older results.json
+    text = render_text({**RESULTS, "default_reason": reason})
+    table_end = text.index("CRLB")
+    assert text.index(reason) > table_end  # under the table, in every front end's text
+
+
+def test_the_serial_correlation_warning_is_said_once():
+    results = {
+        **RESULTS,
+        "default": "paper",
+        "default_reason": "paper: its validation error is within the noise of the lowest",
+        "warnings": [
+            "the ml residuals are serially correlated (lag-1 0.62; wheel slip): its uncertainty is widened",
+            "ml's residuals are serially correlated (wheel slip or a camera error), so paper is the default",
+            "the robot turned almost only counter-clockwise",
+            "the robot turned almost only counter-clockwise",
+        ],
+    }
+    notes = note_lines(results)
+    assert sum("serially correlated" in n for n in notes) == 1
+    assert notes.count("warning: the robot turned almost only counter-clockwise") == 1
+
+
 def test_validation_rows_in_mm_and_degrees_and_missing_values_as_dashes():
     _, rows = validation_rows(RESULTS)
     assert rows == [["nominal", "76.4", "141.4", "44.7", "14.84"], ["ml", "0.2", "0.4", "0.3", "0.13"]]
@@ -294,3 +343,53 @@ def test_calibration_mistakes_end_in_a_sentence(tmp_path):
         grab_frame("  ")
     with pytest.raises(CameraFailure, match="not a device number"):
         grab_frame(str(tmp_path / "no-such-camera.mp4"))
+
+
+# --------------------------------------------------------------------------- the app's log
+
+
+NATIVE = """
+import os, sys
+from pathlib import Path
+from labtool.tui.terminal import native_output_to_log
+
+with native_output_to_log(Path(sys.argv[1])) as log:
+    os.write(2, b"[ WARN:0@4.363] global cap.cpp:212 a native library's line\\n")
+    sys.stderr.write("a stray Python line\\n")
+    sys.stderr.flush()
+    sys.__stderr__.write("DRAWN ON THE TERMINAL\\n")
+    sys.__stderr__.flush()
+    print("log:", log, file=sys.__stderr__, flush=True)
+os.write(2, b"after the app\\n")
+"""
+
+
+@pytest.mark.timeout(30)
+def test_native_stderr_goes_to_the_log_while_the_app_draws_on_the_terminal(tmp_path):
+    """What OpenCV writes to file descriptor 2 lands in the log; Textual's sys.__stderr__ on the screen."""
+    import os
+    import pty
+    import subprocess
+    import sys
+
+    log = tmp_path / "state" / "app.log"
+    master, slave = pty.openpty()
+    proc = subprocess.Popen([sys.executable, "-c", NATIVE, str(log)], stdin=slave, stdout=slave, stderr=slave)
+    os.close(slave)
+    shown = b""
+    while True:
+        try:
+            chunk = os.read(master, 4096)
+        except OSError:
+            break
+        if not chunk:
+            break
+        shown += chunk
+    os.close(master)
+    assert proc.wait(timeout=10) == 0
+    screen = shown.decode()
+    assert "DRAWN ON THE TERMINAL" in screen and f"log: {log}" in screen and "after the app" in screen
+    assert "WARN" not in screen and "stray" not in screen
+    written = log.read_text()
+    assert "--- labtool app, pid" in written
+    assert "global cap.cpp:212 a native library's line" in written and "a stray Python line" in written

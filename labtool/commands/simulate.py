@@ -8,6 +8,7 @@ import sys
 import time
 from pathlib import Path
 
+from labtool.commands.numbers import number, true_params
 from labtool.commands.path_options import (
     add_marker_option,
     add_path_options,
@@ -16,7 +17,6 @@ from labtool.commands.path_options import (
     profile_from,
 )
 from labtool.errors import BadInput
-from labtool.kinematics.params import Params
 from labtool.simulation.core import default_truth
 from labtool.simulation.sessions import SimulationConfig, simulate_session
 
@@ -38,10 +38,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--true",
-        type=Params.parse,
         metavar="R_RIGHT,R_LEFT,WHEELBASE",
-        help="true parameters in metres (default: the profile's nominal -0.6 %%, +0.4 %%, +2.3 %%; for the "
-        "Khepera II 0.00795,0.00803,0.0542)",
+        help="true parameters, metres or with a unit (default: the profile's nominal -0.6 %%, +0.4 %%, "
+        "+2.3 %%; for the Khepera II 0.00795,0.00803,0.0542 = 7.95mm,8.03mm,54.2mm)",
     )
     p.add_argument(
         "--noise",
@@ -50,10 +49,30 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="camera pose noise: position std in metres, heading std in degrees (default 0.002,1.5)",
     )
     p.add_argument("--noise-free", action="store_true", help="no pose noise and no jitter")
-    p.add_argument("--slip", type=float, default=0.0, help="wheel slip, m per sqrt(m) rolled (default 0)")
-    p.add_argument("--missing", type=float, default=0.0, help="fraction of camera frames lost (default 0)")
-    p.add_argument("--encoder-period", type=float, default=0.060)
-    p.add_argument("--camera-period", type=float, default=0.050)
+    p.add_argument(
+        "--slip",
+        type=number("--slip", unit="m per sqrt(m)", minimum=0.0, maximum=0.1, example="0.0005"),
+        default=0.0,
+        help="wheel slip, m per sqrt(m) rolled (default 0)",
+    )
+    p.add_argument(
+        "--missing",
+        type=number("--missing", unit="(a fraction of the camera frames)", minimum=0.0, maximum=0.99),
+        default=0.0,
+        help="fraction of camera frames lost (default 0)",
+    )
+    p.add_argument(
+        "--encoder-period",
+        type=number("--encoder-period", unit="s", minimum=0.001, maximum=1.0, example="0.06"),
+        default=0.060,
+        help="time between encoder readings, s (default 0.06)",
+    )
+    p.add_argument(
+        "--camera-period",
+        type=number("--camera-period", unit="s", minimum=0.001, maximum=1.0, example="0.05"),
+        default=0.050,
+        help="time between camera frames, s (default 0.05)",
+    )
     p.set_defaults(func=run)
 
 
@@ -70,11 +89,12 @@ def _noise(text: str) -> tuple[float, float]:
 def run(args: argparse.Namespace) -> int:
     sigma_xy, sigma_theta = (0.0, 0.0) if args.noise_free else _noise(args.noise)
     profile = profile_from(args)  # a profile that cannot be read: one sentence before anything is simulated
+    true = true_params(args.true, profile) if args.true is not None else default_truth(profile)
     config = SimulationConfig.from_plan(
         path_plan_from(args),
         profile=args.profile,
         marker=args.marker,
-        true=args.true or default_truth(profile),
+        true=true,
         sigma_xy=sigma_xy,
         sigma_theta=sigma_theta,
         slip=args.slip,
