@@ -14,6 +14,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 from labtool.capture.recording import DEFAULT_ROOT
+from labtool.commands.path_options import add_profile_option, profile_from
 from labtool.errors import BadInput
 from labtool.planning.choice import DEMO_PLAN
 from labtool.session.format import make_session_id
@@ -38,6 +39,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--sessions", type=Path, default=DEFAULT_ROOT, help="folder of sessions (default ./sessions)"
     )
+    add_profile_option(p)
     p.set_defaults(func=run)
 
 
@@ -45,15 +47,16 @@ def has_terminal() -> bool:
     return sys.stdin.isatty() and sys.stdout.isatty()
 
 
-def open_app(*, demo: bool, sessions_root: Path = DEFAULT_ROOT) -> int:
+def open_app(*, demo: bool, sessions_root: Path = DEFAULT_ROOT, profile: str = "khepera2") -> int:
     if not has_terminal():
         raise BadInput(
             "the interactive app needs a terminal; run 'labtool --help' for the headless commands "
             "(or 'labtool tui --demo' for the headless demo)"
         )
+    from labtool.kinematics.profiles import load_profile
     from labtool.tui.app import run_app
 
-    return run_app(demo=demo, sessions_root=sessions_root)
+    return run_app(demo=demo, sessions_root=sessions_root, profile=load_profile(profile))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -63,9 +66,11 @@ def run(args: argparse.Namespace) -> int:
         print("labtool: no terminal: running the simulated demo experiment headless", file=sys.stderr)
         parser = argparse.ArgumentParser(prog="labtool")
         run_command.register(parser.add_subparsers())
-        demo_args = parser.parse_args(["run", *DEMO_RUN, "--out", str(_demo_folder(args.sessions))])
+        argv = ["run", *DEMO_RUN, "--profile", args.profile, "--out", str(_demo_folder(args.sessions))]
+        demo_args = parser.parse_args(argv)
         return int(demo_args.func(demo_args) or 0)
-    return open_app(demo=args.demo, sessions_root=args.sessions)
+    profile_from(args)  # a profile that cannot be read: one sentence, before the terminal is taken
+    return open_app(demo=args.demo, sessions_root=args.sessions, profile=args.profile)
 
 
 def _demo_folder(root: Path) -> Path:

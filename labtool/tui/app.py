@@ -597,7 +597,9 @@ class LabtoolApp(App[int]):
         self.call_from_thread(self.notify, f"exported {path}")
 
 
-def run_app(*, demo: bool = False, sessions_root: Path = DEFAULT_ROOT) -> int:
+def run_app(
+    *, demo: bool = False, sessions_root: Path = DEFAULT_ROOT, profile: RobotProfile | None = None
+) -> int:
     """Run the app on this terminal until the operator quits; the exit code for the shell.
 
     While it runs, what native libraries write to stderr goes to the app's log, not over the
@@ -607,7 +609,7 @@ def run_app(*, demo: bool = False, sessions_root: Path = DEFAULT_ROOT) -> int:
 
     keep_opencv_off_stdout()
     with native_output_to_log() as log:
-        app = LabtoolApp(demo=demo, sessions_root=sessions_root, log=log)
+        app = LabtoolApp(demo=demo, sessions_root=sessions_root, profile=profile, log=log)
         app.run()
     code = app.return_code or 0
     if code == 1 and log is not None:
@@ -620,6 +622,13 @@ PALETTE_ACTIONS: tuple[tuple[str, str, str, str, tuple[object, ...]], ...] = (
     ("Connect the robot", "step 1: read the robot's firmware version", "setup", "action_connect", ()),
     ("Check the camera", "read one frame of the camera chosen in step 1", "setup", "action_check_camera", ()),
     ("Look for serial ports", "list the serial ports again", "setup", "action_refresh_ports", ()),
+    (
+        "Save the robot profile",
+        "step 1: write the robot profile with the marker typed",
+        "setup",
+        "action_save_robot_profile",
+        (),
+    ),
     ("Capture a board view", "step 2: one view of the calibration board", "camera", "action_capture", ()),
     ("Load board images", "step 2: the board images of the folder typed", "camera", "action_load_views", ()),
     ("Solve the floor pose", "step 2: the board lying on the floor", "camera", "action_floor", ()),

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from drivers.khepera import DEFAULT_BAUD
+from labtool.kinematics.marker import MarkerMount
 from labtool.planning.choice import PathPlan
 
 if TYPE_CHECKING:
@@ -32,6 +33,7 @@ class RobotChoice:
     realtime: bool = False  # the simulated robot behind a pseudo-terminal, in real time
     seed: int = 0
     position_targets: bool | None = None  # whether the connected robot's firmware takes C targets
+    marker: MarkerMount | None = None  # the marker as mounted, as the tracker uses it (None: the profile's)
 
     @property
     def url(self) -> str:

@@ -13,6 +13,7 @@ import os
 import stat
 import threading
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -32,8 +33,9 @@ from labtool.capture.rig import (
 )
 from labtool.capture.run import LabRun, RunRequest, run_session
 from labtool.errors import BadInput, CameraFailure, device_errors
+from labtool.kinematics.marker import MarkerMount
 from labtool.kinematics.params import Params
-from labtool.kinematics.profiles import RobotProfile
+from labtool.kinematics.profiles import RobotProfile, profile_toml
 from labtool.planning.arena import Arena
 from labtool.planning.choice import PhasePlan
 from labtool.session.events import Subscriber
@@ -234,6 +236,14 @@ def arena_for(camera: CameraChoice, work: CalibrationWork) -> Arena | None:
     return Arena.from_camera(model, height)
 
 
+def save_robot_profile(profile: RobotProfile, marker: MarkerMount, path: Path) -> Path:
+    """The robot profile with the marker as the operator measured it, as a TOML file that
+    `labtool run --profile` and `labtool tui --profile` read (docs/profiles.md)."""
+    from labtool.files.writing import write_atomic
+
+    return write_atomic(path, profile_toml(replace(profile, marker=marker)))
+
+
 def lab_rig_spec(robot: RobotChoice, camera: CameraChoice, work: CalibrationWork) -> RigSpec:
     """The rig the operator chose in steps 1 and 2, as `labtool run` would name it.
 
@@ -256,6 +266,7 @@ def lab_rig_spec(robot: RobotChoice, camera: CameraChoice, work: CalibrationWork
         # tracks with the camera's true model, so a run shows the estimator, not the rehearsal --
         # unless the operator asks to see what the calibration does (`use_on_sim`).
         calibration=work.profile_path if not camera.simulated or sim_uses_profile(camera, work) else None,
+        marker=robot.marker,
         image_size=camera.image_size,
     )
 

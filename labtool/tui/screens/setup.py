@@ -1,4 +1,4 @@
-"""Step 1, Setup: which robot (a port and baud rate, or the simulated one) and which camera.
+"""Step 1, Setup: which robot (a port and baud rate, or the simulated one), its marker, which camera.
 
 The port is typed, not only picked: a device (/dev/ttyUSB0), its stable name under
 /dev/serial/by-id/, a `socket://HOST:PORT` or `rfc2217://HOST:PORT` URL, or the
@@ -6,12 +6,15 @@ pseudo-terminal `labtool mock-robot --pty` prints; the ports found are offered a
 field's completion (→ takes it) and listed under it. Focus starts on the robot choice,
 where the arrows move between the two kinds, so that Down-Enter cannot press Connect by
 accident. Enter in a field does what the field is for: the port connects, the camera
-source is checked.
+source is checked. The marker's fields (LED separation, the LED midpoint's offset from the
+axle midpoint, its yaw) start from the robot profile; the run's tracker uses what they say,
+and "Save robot profile" writes the profile with them (docs/profiles.md).
 """
 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import ClassVar
 
 from textual import on, work
@@ -21,7 +24,9 @@ from textual.containers import Horizontal, VerticalScroll
 from textual.suggester import SuggestFromList
 from textual.widgets import Button, Input, Label, RadioSet, Select, Static
 
-from labtool.tui.messages import CameraChecked, PortsListed, RobotChecked, WorkFailed
+from labtool.errors import BadInput
+from labtool.kinematics.marker import MarkerMount
+from labtool.tui.messages import CameraChecked, PortsListed, RobotChecked, WorkFailed, failure_text
 from labtool.tui.screens.base import StepScreen
 from labtool.tui.widgets.toggles import Check, Radio
 from protocols.khepera import BAUD_RATES
@@ -92,22 +97,28 @@ class SetupScreen(StepScreen):
             yield Button("Next: camera ›", id="next", compact=True)
 
     def compose_marker(self) -> ComposeResult:
-        """The marker on the robot (LED separation, offset from the axle, yaw), as the run will use it.
+        """The marker on the robot as the run's tracker will use it, measured the way one measures it."""
+        mount = self.state.robot.marker or self.lab.profile.marker
+        # Ahead and left: the LED midpoint from the wheel-axle midpoint; yaw: the LED line against the
+        # heading (docs/camera.md).
+        yield Static("marker (robot profile), mm and °", id="marker-info", classes="hint", markup=False)
+        for key, label, value in (
+            ("sep", "LEDs mm", mount.separation * 1000),
+            ("forward", "ahead mm", mount.forward * 1000),
+            ("left", "left mm", mount.left * 1000),
+            ("yaw", "yaw °", math.degrees(mount.yaw)),
+        ):
+            with Horizontal(classes="row"):
+                yield Label(label, classes="label")
+                yield Input(f"{value:g}", id=f"marker-{key}", compact=True)
+        with Horizontal(classes="row"):
+            yield Input(f"{self.lab.profile.model}.toml", id="robot-profile-path", compact=True)
+            yield Button("Save robot profile", id="save-robot-profile", compact=True)
+        yield Static(self._marker_text(mount), id="marker-status", classes="status", markup=False)
 
-        Shown from the robot profile for now; its fields, saved with the profile, come here once
-        the rig and the tracker take the marker geometry from the profile (issue 12).
-        """
-        mount = self.lab.profile.marker
-        where = "over the axle"
-        if mount.forward or mount.left:
-            where = f"{mount.forward * 1000:+g} mm ahead, {mount.left * 1000:+g} mm left of the axle"
-        yaw = f", yaw {math.degrees(mount.yaw):+g}°" if mount.yaw else ""
-        yield Static(
-            f"marker (robot profile): LEDs {mount.separation * 1000:g} mm apart, {where}{yaw}",
-            id="marker-info",
-            classes="hint",
-            markup=False,
-        )
+    @staticmethod
+    def _marker_text(mount: MarkerMount) -> str:
+        return f"the tracker uses: LEDs {mount.separation * 1000:g} mm apart, {mount.describe()}"
 
     def on_mount(self) -> None:
         super().on_mount()
@@ -155,6 +166,51 @@ class SetupScreen(StepScreen):
     @on(Input.Changed, "#camera-source")
     def _source(self, event: Input.Changed) -> None:
         self.state.camera.source = event.value.strip()
+
+    @on(Input.Changed, "#marker-sep")
+    @on(Input.Changed, "#marker-forward")
+    @on(Input.Changed, "#marker-left")
+    @on(Input.Changed, "#marker-yaw")
+    def _marker(self) -> None:
+        try:
+            mount = self._read_marker()
+        except BadInput as exc:
+            self._status("#marker-status", str(exc), error=True)
+            return
+        self.state.robot.marker = mount
+        self._status("#marker-status", self._marker_text(mount))
+
+    def _read_marker(self) -> MarkerMount:
+        """The four fields as a mount; a field that is not a number, or a mount that is not one, is
+        one sentence."""
+        values = []
+        for key in ("sep", "forward", "left", "yaw"):
+            text = self.query_one(f"#marker-{key}", Input).value.strip()
+            try:
+                values.append(float(text))
+            except ValueError:
+                raise BadInput(
+                    f"marker {key}: '{text}' is not a number (millimetres, the yaw in degrees)"
+                ) from None
+        sep, forward, left, yaw = values
+        return MarkerMount(sep / 1000, forward / 1000, left / 1000, math.radians(yaw))
+
+    @on(Input.Submitted, "#robot-profile-path")
+    @on(Button.Pressed, "#save-robot-profile")
+    def action_save_robot_profile(self) -> None:
+        from labtool.tui.lab import save_robot_profile
+
+        text = self.query_one("#robot-profile-path", Input).value.strip()
+        path = Path(text or f"{self.lab.profile.model}.toml").expanduser()
+        try:
+            mount = self._read_marker()
+            save_robot_profile(self.lab.profile, mount, path)
+        except Exception as exc:  # a file the operator named: a sentence, never the end of the app
+            self._status("#marker-status", failure_text(exc), error=True)
+            self.lab.report_failure(WorkFailed.of("robot profile", exc))
+            return
+        self.state.robot.marker = mount
+        self._status("#marker-status", f"saved {path}: labtool run --profile {path} uses this marker")
 
     def _sync_enabled(self) -> None:
         serial = not self.state.robot.simulated
