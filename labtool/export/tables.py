@@ -35,14 +35,19 @@ def _number(value: Any) -> float | None:
 
 def mm(value: Any, digits: int = 3) -> str:
     v = _number(value)
-    return "-" if v is None else f"{v * 1000:.{digits}f}"
+    return "-" if v is None else _fixed(v * 1000, digits)
+
+
+def _fixed(v: float, digits: int) -> str:
+    """v with `digits` decimals, never '-0.00' (a marker offset of -0.001 mm is no offset)."""
+    return f"{round(v, digits) + 0.0:.{digits}f}"
 
 
 def with_std(value: Any, std: Any, digits: int) -> str:
     v, s = _number(value), _number(std)
     if v is None:
         return "-"
-    return f"{v * 1000:.{digits}f}" + ("" if s is None else f" ± {s * 1000:.{digits}f}")
+    return _fixed(v * 1000, digits) + ("" if s is None else f" ± {s * 1000:.{digits}f}")
 
 
 def four_param_params(method: dict[str, Any]) -> dict[str, float | None]:
