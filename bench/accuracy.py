@@ -754,7 +754,10 @@ def pooled_run(seed: int) -> dict[str, Any]:
     out: dict[str, Any] = {"single": []}
     for d in datas:
         res = estimate_session(d, ["ml", "paper"], validation=False)
-        out["single"].append({"std": (res.estimates["ml"].std / truth).tolist()})
+        est = res.estimates["ml"]
+        out["single"].append(
+            {"std": (est.std / truth).tolist(), "err": (est.params.as_array() / truth - 1).tolist()}
+        )
     for n in POOL_SIZES:
         res = estimate_sessions(datas[:n], ["ml", "paper"])
         _record(out, f"pooled{n}", res.estimates["ml"], truth)
@@ -769,17 +772,23 @@ def pooled_table(rows: list[dict[str, Any]]) -> tuple[str, dict[str, Any]]:
         "|---|---|---|---|---|---|",
     ]
     summary: dict[str, Any] = {}
-    for n in POOL_SIZES:
-        err = np.array([r[f"pooled{n}"]["err"] for r in rows])
-        std = np.array([r[f"pooled{n}"]["std"] for r in rows])
+    for n in (1, *POOL_SIZES):
+        if n == 1:  # each session alone
+            err = np.array([s["err"] for r in rows for s in r["single"]])
+            std = np.array([s["std"] for r in rows for s in r["single"]])
+        else:
+            err = np.array([r[f"pooled{n}"]["err"] for r in rows])
+            std = np.array([r[f"pooled{n}"]["std"] for r in rows])
         # The std a session alone reports, over the pooled one, against sqrt(n): 1 is the sqrt(n) law.
-        shrink = (single[:, :n, :].mean(axis=1) / std).mean(axis=0) / math.sqrt(n)
+        shrink = (single[:, :n, :].mean(axis=1) / std).mean(axis=0) / math.sqrt(n) if n > 1 else None
         rmse = np.sqrt(np.mean(err**2, axis=0))
         calib = std.mean(axis=0) / err.std(axis=0, ddof=1)
         cover = (np.abs(err) <= 1.96 * std).mean(axis=0)
-        summary[n] = {"shrink": shrink.tolist(), "coverage": cover.tolist()}
+        if n > 1:
+            summary[n] = {"shrink": shrink.tolist(), "coverage": cover.tolist()}  # type: ignore[union-attr]
         lines.append(
-            f"| {n} | {len(rows)} | {', '.join(f'{v:.3f}' for v in shrink)} | "
+            f"| {n if n > 1 else '1 (each alone)'} | {len(err)} | "
+            f"{', '.join(f'{v:.3f}' for v in shrink) if shrink is not None else '-'} | "
             f"{', '.join(f'{v * 100:.4f}' for v in rmse)} | {', '.join(f'{v:.2f}' for v in calib)} | "
             f"{', '.join(f'{v * 100:.0f} %' for v in cover)} |"
         )
@@ -816,7 +825,7 @@ def ticks_run(seed: int) -> dict[str, Any]:
 def marker_main(n: int, workers: int) -> int:
     """Tables 7-9: the marker unknown to labtool, several sessions pooled, real ticks per revolution."""
     started = time.perf_counter()
-    sets = max(10, n // 2)
+    sets = max(10, n)
     with mp.Pool(workers) as pool:
         marker_rows = pool.map(marker_run, range(n))
         pooled_rows = pool.map(pooled_run, range(sets))
