@@ -97,13 +97,12 @@ def fit_increments(
     """
     # `instruments`: lagged_instruments(X, lag), when the caller fits several responses on one X.
     Zs = list(instruments) if instruments is not None else [lagged_instruments(Xi, lag) for Xi in X]
-    keep = [np.all(np.isfinite(Zi), axis=1) for Zi in Zs]
-    Xk = [Xi[m] for Xi, m in zip(X, keep, strict=True)]
-    Zk = [Zi[m] for Zi, m in zip(Zs, keep, strict=True)]
-    yk = [yi[m] for yi, m in zip(y, keep, strict=True)]
-    Xs = np.vstack(Xk)
-    Zst = np.vstack(Zk)
-    ys = np.concatenate(yk)
+    # A row without an instrument (NaN: no neighbour `lag` away) is a row of zeros: it adds nothing to
+    # Z'X or Z'y, as if dropped, without copying every array to drop it.
+    Zs = [np.nan_to_num(Zi) for Zi in Zs]
+    Xs = np.vstack(X)
+    Zst = np.vstack(Zs)
+    ys = np.concatenate(y)
     k = Xs.shape[1]
     ZtX = Zst.T @ Xs
     coef = np.linalg.solve(ZtX, Zst.T @ ys)
@@ -116,7 +115,6 @@ def fit_increments(
     sigma2 = max(-gamma1, 0.0) if slip > 0 else 0.5 * gamma0
     meat = np.zeros((k, k))
     for i, Zi in enumerate(Zs):
-        Zi = np.nan_to_num(Zi)
         for Ud in [None] if U is None else U[i].T:
             W = Zi if Ud is None else Zi * Ud[:, None]
             C = np.diff(W, axis=0, prepend=0.0, append=0.0)  # noise of pose j: W[j-1] - W[j]
