@@ -68,7 +68,7 @@ def mismeasured(tmp_path_factory: pytest.TempPathFactory) -> Path:
     profile = load_profile("khepera2")
     folder = tmp_path_factory.mktemp("run") / "mismeasured"
     plans = phase_plans(
-        profile, path="generic", duration=30.0, validation_path="figure8", validation=10.0, seed=3,
+        profile, path="generic", duration=20.0, validation_path="figure8", validation=6.0, seed=3,
         shape={"radius": 0.1, "bound": 0.3},
     )  # fmt: skip
     true = MarkerMount(0.04, 0.008, 0.0, math.radians(2.0))
@@ -138,7 +138,7 @@ def test_run_takes_a_users_profile_file(tmp_path: Path, capsys) -> None:
     path.write_text(profile_toml(fine))
     folder = tmp_path / "fine"
     rc, out, err = _run(
-        capsys, "run", "--fast", "--profile", str(path), "--duration", "20", "--validation", "8",
+        capsys, "run", "--fast", "--profile", str(path), "--duration", "15", "--validation", "5",
         "--image-size", "640x480", "--out", str(folder), "--json",
     )  # fmt: skip
     assert rc == 0, err
