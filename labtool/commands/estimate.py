@@ -1,4 +1,5 @@
-"""`labtool estimate SESSION [--method NAME] [--json] [--no-write]`: the parameters, uncertainty, validation.
+"""`labtool estimate SESSION... [--method NAME] [--json] [--no-write] [--out FILE]`: the parameters,
+uncertainty, validation.
 
 stdout: the results tables (labtool/export/tables.py, the same the app shows), or
 with --json the object of docs/cli.md; stderr: progress and warnings. Exit 5
@@ -8,6 +9,10 @@ parameters (with --json the object is still printed, "ok": false).
 Only a full estimate (every method) is written to the session's results.json, so that what
 `labtool sessions` and the exports read is always the whole answer: `--method` prints without
 writing, and `--no-write` prints a full estimate without writing (read-only data, scripts).
+
+Several sessions of one robot are pooled into one estimate
+(labtool/estimation/pooling.py); nothing is then written into them, and --out FILE
+saves the object (for one session too).
 """
 
 from __future__ import annotations
@@ -30,16 +35,20 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "estimate",
         help="estimate wheel radii and wheelbase from a saved session; writes results.json",
-        epilog="results.json is written for a full estimate only: not with --method, not with --no-write.",
+        epilog="results.json is written for a full estimate of one session only: not with --method, not "
+        "with --no-write, never for several sessions pooled.",
         description="Estimate r_right, r_left and wheelbase from a session with every method the data "
         "support (or one, with --method), with covariance, the Cramér-Rao bound of the session and the "
         "validation error of each. Lengths in metres in JSON, millimetres in the table.",
     )
-    p.add_argument("session", type=Path, help="session folder")
+    p.add_argument(
+        "session", type=Path, nargs="+", help="session folder; several of one robot are pooled into one"
+    )
     p.add_argument(
         "--method", help="only this method (ml, paper, four_param, rls, velocity, endpoints, umbmark)"
     )
     p.add_argument("--json", action="store_true", help="print the results object (docs/cli.md) on stdout")
+    p.add_argument("--out", type=Path, metavar="FILE", help="also write the results object to FILE")
     p.add_argument(
         "--no-write",
         action="store_true",
@@ -55,30 +64,40 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from labtool.estimation import estimate_session
+    from labtool import estimation
     from labtool.session.reader import load
 
     started = time.perf_counter()
-    data = load(args.session)
+    folders = list(dict.fromkeys(args.session))
+    datas = [load(folder) for folder in folders]
     methods = [args.method] if args.method else None
-    results = estimate_session(data, methods, time_offset=TIME_OFFSET[args.time_offset])
+    offset = TIME_OFFSET[args.time_offset]
+    if len(datas) == 1:
+        results = estimation.estimate_session(datas[0], methods, time_offset=offset)
+    else:
+        results = estimation.estimate_sessions(datas, methods, time_offset=offset)
     if args.method:
         results = results.restricted(args.method)
-    print(f"estimated in {time.perf_counter() - started:.2f} s", file=sys.stderr)
-    write = not (args.method or args.no_write)
-    return publish(results, args.session, as_json=args.json, truth=data.truth, write=write)
+    what = f"{len(datas)} sessions pooled" if len(datas) > 1 else "estimated"
+    print(f"{what} in {time.perf_counter() - started:.2f} s", file=sys.stderr)
+    truths = {d.truth for d in datas}
+    truth = truths.pop() if len(truths) == 1 else None
+    write = len(datas) == 1 and not (args.method or args.no_write)
+    return publish(results, folders[0], as_json=args.json, truth=truth, write=write, out=args.out)
 
 
 def publish(
     results: Any,
-    folder: Path,
+    folder: Path | None,
     *,
     as_json: bool,
     extra: dict[str, Any] | None = None,
     truth: Params | None = None,
     write: bool = True,
+    out: Path | None = None,
 ) -> int:
-    """Print the tables (or the JSON object), write results.json if `write`, exit 5 when not identifiable.
+    """Print the tables (or the JSON object), write results.json if `write` and the object to `out`
+    if given, exit 5 when not identifiable.
 
     Shared by `estimate`, `replay` and `run`, so that all three print the same thing; the tables
     are labtool/export/tables.py's, the app's own. `truth` (a simulated session's) adds its row.
@@ -86,6 +105,7 @@ def publish(
     place) is a warning: the results are printed all the same.
     """
     from labtool.export.tables import render_text
+    from labtool.files.writing import write_atomic
     from labtool.session.writer import write_results
 
     obj = results.to_json()
@@ -96,6 +116,8 @@ def publish(
             write_results(folder, obj)
         except (WriteFailed, BadInput) as exc:
             print(f"labtool: results.json not written ({printable(exc)})", file=sys.stderr)
+    if out is not None:
+        write_atomic(out, json.dumps(obj, indent=2) + "\n")
     if as_json:
         print(json.dumps(obj, indent=2))
     elif results.ok:  # warnings quote the manifest's phase names: each line escaped

@@ -13,7 +13,7 @@ from collections.abc import Callable
 
 from labtool.errors import BadInput
 from labtool.kinematics.params import Params
-from labtool.kinematics.profiles import load_profile
+from labtool.kinematics.profiles import RobotProfile, load_profile
 from protocols.khepera import BAUD_RATES
 
 MAX_SEED = 2**63 - 1  # what numpy's generators accept, and more than any user types
@@ -102,7 +102,8 @@ def image_size(text: str, option: str = "--image-size") -> tuple[int, int]:
     return w, h
 
 
-def true_params(text: str) -> Params:
-    """--true of the simulated Khepera II: near its nominal values, in metres or with a unit."""
-    profile = load_profile("khepera2")
+def true_params(text: str, profile: RobotProfile | None = None) -> Params:
+    """--true of the simulated robot (the Khepera II, or `profile`): near its nominal values, in metres
+    or with a unit."""
+    profile = profile or load_profile("khepera2")
     return Params.parse(text).near(profile.nominal, given=text, what="--true", robot=profile.name)

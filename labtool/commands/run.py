@@ -14,12 +14,18 @@ from types import FrameType
 from typing import Any
 
 from labtool.capture.engine import DRIVE_MODES, RunOptions
-from labtool.capture.rig import RigSpec, probe_robot
+from labtool.capture.rig import RigSpec, no_driver, probe_robot
 from labtool.capture.run import LabRun, RunRequest
 from labtool.commands.numbers import baud, image_size, number, true_params
-from labtool.commands.path_options import add_path_options, path_plan_from
+from labtool.commands.path_options import (
+    add_marker_option,
+    add_path_options,
+    add_profile_option,
+    path_plan_from,
+    profile_from,
+)
 from labtool.errors import BadInput, Interrupted, LabtoolError, Terminated
-from labtool.kinematics.profiles import RobotProfile, load_profile
+from labtool.kinematics.profiles import RobotProfile
 from labtool.session.events import Finished, Notice, PhaseStarted, Progress
 
 
@@ -36,6 +42,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="V4L2 index or path, video file, image folder, or 'sim' (the default with --robot mock)",
     )
     p.add_argument("--calibration", type=Path, help="camera.json of a real camera")
+    add_profile_option(p)
+    add_marker_option(
+        p,
+        "the marker as mounted on the robot: LED separation, the LED midpoint's offset from the wheel-axle "
+        "midpoint forward and left (metres), its yaw (degrees); the tracker uses it (default: the profile's)",
+    )
     add_path_options(p)
     p.add_argument("--out", type=Path, help="session folder to create (default sessions/<id>)")
     mode = p.add_mutually_exclusive_group()
@@ -260,8 +272,10 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace, guard: SignalGuard) -> int:
-    profile = load_profile("khepera2")
+    profile = profile_from(args)
     simulated = args.robot == "mock"
+    if not simulated and not profile.has_driver:
+        raise BadInput(no_driver(profile))
     if args.realtime and not simulated:
         raise BadInput(
             "--realtime and --fast choose how the simulated robot runs: use them with --robot mock"
@@ -281,6 +295,7 @@ def _run(args: argparse.Namespace, guard: SignalGuard) -> int:
             fault_rate=args.fault_rate,
             baud=args.baud,
             calibration=args.calibration,
+            marker=args.marker,
             image_size=args.image_size,
         ),
         options=RunOptions(drive=drive, horizon=args.horizon, marker_timeout=args.marker_timeout),

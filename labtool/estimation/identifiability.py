@@ -26,6 +26,10 @@ CONDITION_LIMIT = 75.0
 CONDITION_WARN = 30.0
 MIN_INCREMENTS = 40
 MIN_TURN_SHARE = 0.1  # turning the other way below this share of all turning draws a warning
+# The marker's pose on the robot is estimated where the data pin it down this well (predicted std; a
+# 1 mm lateral offset moves the radii by about 0.2 %); on a generic path of 100 s it is about 0.05 mm.
+MARKER_OFFSET_STD = 0.001  # m
+MARKER_YAW_STD = math.radians(0.5)
 
 
 @dataclass
@@ -36,6 +40,8 @@ class Identifiability:
     condition_full: float | None = None
     motion: dict[str, float] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
+    # Was the marker's pose on the robot estimated (None: no method that could ran)?
+    marker: bool | None = None
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -45,7 +51,14 @@ class Identifiability:
             "message": self.message,
             "limit": CONDITION_LIMIT,
             "motion": self.motion,
+            "marker": self.marker,
         }
+
+    def marker_not_identified(self, sentence: str) -> None:
+        """The parameters are identified but the marker's pose is not: the sentence says so."""
+        self.marker = False
+        if self.ok and not self.message and sentence:
+            self.message = sentence[0].upper() + sentence[1:] + "."
 
 
 def normalised_condition(A: np.ndarray) -> float:

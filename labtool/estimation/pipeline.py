@@ -39,6 +39,7 @@ from labtool.estimation.tracks import (
     build_tracks,
     has_speeds,
 )
+from labtool.estimation.trajectory import NO_MARKER, axle_from_marker
 from labtool.estimation.validation import (
     ValidationResult,
     cross_validation,
@@ -86,6 +87,9 @@ class SessionResults:
     held_out: dict[str, ValidationResult] = field(default_factory=dict)
     # Camera times and glitches the screen found (screening.py), for tests and benchmarks.
     screened: dict[str, Any] = field(default_factory=dict)
+    # A pooled estimate (labtool.estimation.pooling): the sessions' ids, and each one's validation.
+    sessions: list[str] | None = None
+    validation_by_session: dict[str, dict[str, ValidationResult]] | None = None
 
     @property
     def message(self) -> str:
@@ -105,6 +109,11 @@ class SessionResults:
         out.default_reason = f"{method}: the only method asked for" if out.default else ""
         if self.validation is not None:
             out.validation = {k: v for k, v in self.validation.items() if k in ("nominal", method)}
+        if self.validation_by_session is not None:
+            out.validation_by_session = {
+                sid: {k: v for k, v in val.items() if k in ("nominal", method)}
+                for sid, val in self.validation_by_session.items()
+            }
         if self.cross_validation is not None:
             cv = self.cross_validation
             out.cross_validation = {
@@ -124,6 +133,7 @@ class SessionResults:
             methods["four_param"] = self.four.to_json()
         out: dict[str, Any] = {
             "session": self.session,
+            **({"sessions": list(self.sessions)} if self.sessions is not None else {}),
             "ok": self.ok,
             "default": self.default,
             "default_reason": self.default_reason,
@@ -146,6 +156,11 @@ class SessionResults:
         )
         if self.validation is not None:
             out["validation"] = {name: v.summary() for name, v in self.validation.items()}
+        if self.validation_by_session is not None:
+            out["validation"] = {
+                sid: {name: v.summary() for name, v in val.items()}
+                for sid, val in self.validation_by_session.items()
+            }
         if self.cross_validation is not None:
             out["cross_validation"] = self.cross_validation
         out["checks"] = self.checks
@@ -234,6 +249,17 @@ def estimate_session(
     parameters and that the wiring is right (nothing is fitted before), fit, judge each result,
     choose the default, put the Cramér-Rao bound beside it, validate on data the fit never saw.
     """
+    return estimate_session_tracks(data, methods, time_offset=time_offset, validation=validation)[0]
+
+
+def estimate_session_tracks(
+    data: SessionData,
+    methods: Sequence[str] | None = None,
+    *,
+    time_offset: bool | None = None,
+    validation: bool = True,
+) -> tuple[SessionResults, TrackSet | None]:
+    """`estimate_session`, and the dense tracks it fitted (None without them): what pooling needs."""
     res = SessionResults(data.id, data.nominal)
     res.warnings.extend(data.warnings)
     plan = _plan(data)
@@ -249,13 +275,14 @@ def estimate_session(
         base = res.identifiability or Identifiability(math.inf, False, "")
         if base.ok or base.message != str(stop):
             res.identifiability = Identifiability(base.condition, False, str(stop), motion=base.motion)
-        return res
+        return res, plan.counts
     res.estimates = {name: estimates[name] for name in METHODS if name in estimates}
+    _marker_verdict(res)
     _bound(plan, res)
     if validation:
         _validate(data, plan, res)
-    _choose_default(res)
-    return res
+    choose_default(res)
+    return res, plan.counts
 
 
 def _wanted(data: SessionData, plan: _Plan, methods: Sequence[str] | None) -> list[str]:
@@ -360,6 +387,7 @@ def _fit(
     if "endpoints" in wanted:
         try:
             est["endpoints"] = endpoints.estimate(data, plan.wheels, plan.trajectory)
+            res.warnings.extend(est["endpoints"].diagnostics.get("warnings", []))
         except NotIdentifiable as exc:
             if plan.primary is None:
                 raise _Unidentifiable(str(exc)) from None
@@ -420,7 +448,40 @@ def _judge(est: dict[str, Estimate], nominal: Params, res: SessionResults) -> No
             res.warnings.append(warning)
 
 
-def _choose_default(res: SessionResults) -> None:
+def _marker_verdict(res: SessionResults) -> None:
+    """Whether the marker's pose was estimated (ml's say, else paper's), in the identifiability object."""
+    est = res.estimates.get("ml") or res.estimates.get("paper")
+    if est is None or est.marker is None or res.identifiability is None:
+        return
+    if not est.marker.estimated:
+        res.identifiability.marker_not_identified(est.marker.note)
+        return
+    res.identifiability.marker = True
+    std = est.marker.std
+    df, dl, _ = est.marker.correction
+    if std is None or math.hypot(df, dl) < max(3.0 * math.hypot(std[0], std[1]), 0.0005):
+        return
+    # The 4-parameter model has no marker: its consistency residual sees the offset that ml fitted.
+    mount = est.marker.mount
+    for i, w in enumerate(res.warnings):
+        if w.startswith("the 4-parameter fit violates") and "is the marker centred" in w:
+            res.warnings[i] = w.split(": is the marker centred")[0] + (
+                f": the marker is off the wheel axle ({est.method} finds {mount.describe()}), which "
+                f"{est.method} estimates and the 4-parameter model does not; if it is not, do the wheels "
+                "slip in turns?"
+            )
+
+
+def marker_correction(res: SessionResults) -> tuple[float, float, float]:
+    """The camera's point off the axle as the best estimate found it (ml's, else paper's), or none."""
+    for name in ("ml", "paper"):
+        est = res.estimates.get(name)
+        if est is not None and est.marker is not None and est.marker.estimated:
+            return est.marker.correction
+    return NO_MARKER
+
+
+def choose_default(res: SessionResults) -> None:
     """The default by out-of-sample evidence: the lowest held-out error, ties going to ml.
 
     Held out is the validation phase where there is one, else the time-blocked
@@ -434,7 +495,8 @@ def _choose_default(res: SessionResults) -> None:
         res.default = "four_param" if res.four is not None else None
         res.default_reason = "four_param: no physical method could run" if res.default else ""
         return
-    kind = "validation" if res.validation is not None else "cross-validation"
+    validated = res.validation is not None or res.validation_by_session is not None
+    kind = "validation" if validated else "cross-validation"
     scored = [m for m in candidates if m in res.held_out]
     if not scored:
         res.default = candidates[0]
@@ -480,7 +542,8 @@ def _bound(plan: _Plan, res: SessionResults) -> None:
     if "crlb_cov" in ref.diagnostics:  # ml computed it at its estimate already
         res.crlb = Bound.from_cov(np.array(ref.diagnostics.pop("crlb_cov")))
     else:
-        res.crlb = cramer_rao(plan.counts.tracks, ref.params, sxy, sth)
+        fitted = ref.marker.correction if ref.marker is not None and ref.marker.estimated else None
+        res.crlb = cramer_rao(plan.counts.tracks, ref.params, sxy, sth, marker=fitted)
     res.crlb_noise = (sxy, sth)
     if res.identifiability is not None:
         res.identifiability.condition_full = res.crlb.condition
@@ -498,12 +561,17 @@ def _sigma_hint(est: dict[str, Estimate]) -> float | None:
 
 
 def _validate(data: SessionData, plan: _Plan, res: SessionResults) -> None:
+    """Each method on data its fit never saw; the camera poses there moved to the axle with the marker's
+    estimated pose (the same for every method), so that what is compared is the odometry."""
     models: dict[str, Params | np.ndarray] = {name: e.params for name, e in res.estimates.items()}
     if res.four is not None:
         models["four_param"] = res.four.c
+    marker = marker_correction(res)
+    if marker != NO_MARKER:
+        res.checks["validation_marker"] = "ml" if "ml" in res.estimates else "paper"
     if data.has_phase("validation"):
         try:
-            res.validation = validate(data, models)
+            res.validation = validate(data, models, marker=marker)
             res.held_out = dict(res.validation)
         except BadInput as exc:
             res.warnings.append(f"no validation: {exc}")
@@ -512,12 +580,28 @@ def _validate(data: SessionData, plan: _Plan, res: SessionResults) -> None:
         return
     fitters: dict[str, Any] = {}
     if "paper" in res.estimates or "ml" in res.estimates:
-        fitters["paper"] = lambda ts: paper.estimate(ts).params
+        fitters["paper"] = _paper_refit(res.estimates.get("paper"))
     refit = res.estimates["ml"].refit if "ml" in res.estimates else None
     if refit is not None:
         fitters["ml"] = lambda ts: refit.on(np.concatenate([t.t for t in ts.tracks]))
     if fitters:
-        res.cross_validation, res.held_out = cross_validation(plan.counts, fitters)
+        res.cross_validation, res.held_out = cross_validation(plan.counts, fitters, marker=marker)
+
+
+def _paper_refit(est: Estimate | None) -> Any:
+    """paper on a cross-validation fold: with the marker the whole session's paper found, held (a
+    nuisance of the fold's fit, as ml's `Refit` holds it to first order), so that a fold costs the
+    plain step 2."""
+    found = est is not None and est.marker is not None and est.marker.estimated
+    marker = est.marker.correction if found and est is not None and est.marker is not None else None
+    if marker is None:
+        return lambda ts: paper.estimate(ts).params
+
+    def fit(ts: TrackSet) -> Params:
+        moved = ts.subset([axle_from_marker(t, marker) for t in ts.tracks])
+        return paper.estimate(moved, marker=False).params
+
+    return fit
 
 
 def _data_summary(data: SessionData, plan: _Plan) -> dict[str, Any]:

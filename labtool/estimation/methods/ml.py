@@ -9,6 +9,14 @@ pose noise and exact encoders this is the maximum-likelihood estimate, and it
 reaches the Cramér-Rao bound (RMSE/CRLB 0.9-1.1 in the Monte Carlo of
 docs/benchmarks.md).
 
+The marker's pose on the robot (its forward and lateral offset from the axle
+and its yaw) is fitted jointly, as Censi et al. (2013) calibrate the sensor
+pose: three more global columns of the same Jacobian
+(`labtool.estimation.trajectory`). They are fitted whenever the path turns
+enough to identify them -- judged before the fit from the information of a
+decimated model -- and otherwise left at the configured marker, with a
+sentence that says so.
+
 Robustness: a Huber loss at 3 sigma keeps the odd outlier (a reflection, a
 slipping wheel) from pulling the fit; heading residuals are wrapped, so no
 unwrapping decision enters the fit. When the residuals are serially
@@ -25,10 +33,20 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from labtool.estimation.result import Estimate
+from labtool.estimation.identifiability import MARKER_OFFSET_STD, MARKER_YAW_STD
+from labtool.estimation.result import Estimate, MarkerEstimate
 from labtool.estimation.stats import Z95, symmetric
 from labtool.estimation.tracks import Track, TrackSet, windows
-from labtool.estimation.trajectory import Normal, TrackBlock, TrajectoryModel, normal_equations
+from labtool.estimation.trajectory import (
+    NO_MARKER,
+    Normal,
+    TrackBlock,
+    TrajectoryModel,
+    normal_equations,
+    unweighted,
+    with_column,
+)
+from labtool.kinematics.marker import MarkerMount
 from labtool.kinematics.params import Params
 
 HUBER_SCALE = 3.0
@@ -44,6 +62,10 @@ REFRESH = 0.01  # after a step that moved no parameter by this fraction, the nex
 FINAL_REFRESH = 0.001  # a Jacobian from further than this (relative) is evaluated again at the end
 PROBE_POSES = 2000  # camera samples the starts are compared on (every k-th sample of a long session)
 DISTINCT = 3.0  # starts whose minima differ by more than this many standard deviations are reported
+# The Jacobian moves with the marker's offset as offset x turn / travel (about 1.5 per metre on a lab
+# path), and not at all with its yaw: an offset step larger than this asks for a fresh Jacobian ...
+MARKER_REFRESH = 0.005  # m
+MARKER_FINAL_REFRESH = 0.0005  # m: ... and one from further than this is evaluated again at the end
 
 
 @dataclass
@@ -57,6 +79,7 @@ class MLOptions:
     covariance: bool = True  # False: the point estimate only (cross-validation folds)
     one_step: bool = False  # a single Gauss-Newton step from the start, unchecked (start already near)
     starts: tuple[tuple[str, Params], ...] = ()  # further starts (name, params): the lowest cost is kept
+    marker: bool | None = None  # fit the marker's pose: None, where the data identify it
 
 
 def _robust_sigma(r: np.ndarray) -> float:
@@ -224,12 +247,21 @@ def _fit(
             sigma = new
         if np.all(moved <= STEP_TOLERANCE) and change < SIGMA_TOLERANCE:
             # The covariance and the cross-validation refits want the Jacobian at the optimum.
-            if np.any(np.abs(z[:3] - z_j[:3]) > FINAL_REFRESH * np.abs(z[:3])):
+            if _stale(model, z - z_j, z, FINAL_REFRESH, MARKER_FINAL_REFRESH):
                 return z, sigma, it, model.blocks(z, sigma)
             return z, sigma, it, _with_residuals(blocks, r, j_sigma, sigma)
         # The Jacobian changes with the parameters in proportion to them, not to their std.
-        fresh = bool(np.any(np.abs(dg[:3]) > REFRESH * np.abs(z[:3])))
+        fresh = _stale(model, dg, z, REFRESH, MARKER_REFRESH)
     return z, sigma, max_iter, _with_residuals(blocks, r, j_sigma, sigma)
+
+
+def _stale(model: TrajectoryModel, dz: np.ndarray, z: np.ndarray, relative: float, marker: float) -> bool:
+    """Has the Jacobian moved? The radii and wheelbase by `relative` of themselves, the marker's offset
+    by `marker` metres (its yaw shifts the headings only, which the Jacobian does not see)."""
+    if np.any(np.abs(dz[:3]) > relative * np.abs(z[:3])):
+        return True
+    offset = dz[model.marker_slice][:2]
+    return bool(model.marker and np.any(np.abs(offset) > marker))
 
 
 def _window_jackknife(blocks: list[TrackBlock], weights: list[np.ndarray], normal: Normal) -> np.ndarray:
@@ -308,15 +340,22 @@ def _offset_test(
     blocks: list[TrackBlock],
     robust: bool,
     jackknife: bool = False,
+    normal: Normal | None = None,
 ) -> tuple[float, float]:
     """One Gauss-Newton step in the time offset from the fit without it: (offset, its std).
 
     The fit's own blocks at z gain the offset column, so the test costs one
-    dead reckoning, not a Jacobian. With `jackknife` (tracks cut in windows)
+    dead reckoning, not a Jacobian; given the fit's weighted normal equations
+    (`normal`), not even a J' W J. With `jackknife` (tracks cut in windows)
     the std is the windows' jackknife: the white-noise one makes slip look like
     a significant offset.
     """
     columns = model.offset_columns(z, sigma)
+    if normal is not None and not jackknife:
+        augmented = with_column(normal, blocks, _weights(blocks, robust), columns, 3)
+        dg, _ = augmented.step()
+        cov = np.linalg.pinv(augmented.S)
+        return float(dg[3]), float(math.sqrt(max(cov[3, 3], 0.0)))
     probe = [
         TrackBlock(b.r, np.insert(b.J, 3, col, axis=1), b.n_global + 1, b.t)
         for b, col in zip(blocks, columns, strict=True)
@@ -405,7 +444,12 @@ def _decimated(tracks: list, stride: int) -> list:
 
 
 def _best_start(
-    tracks: list, starts: list[_Start], sigma: tuple[float, float], robust: bool, max_iter: int
+    tracks: list,
+    starts: list[_Start],
+    sigma: tuple[float, float],
+    robust: bool,
+    max_iter: int,
+    marker: bool = False,
 ) -> tuple[_Start, TrajectoryModel, list[str]]:
     """Each start fitted on every k-th camera sample; the lowest robust cost at a common noise level wins.
 
@@ -417,7 +461,9 @@ def _best_start(
     """
     n = sum(len(t) for t in tracks)
     stride = max(1, math.ceil(n / PROBE_POSES))
-    probe = TrajectoryModel(_decimated(tracks, stride))
+    # Which minimum a start falls into does not hang on a marker a few millimetres off: the probe fits
+    # the marker only when it is the whole model (its optimum is then the answer).
+    probe = TrajectoryModel(_decimated(tracks, stride), marker=marker and stride == 1)
     for st in starts:
         try:
             z0 = probe.pack(st.params, probe.initial_poses(st.params), 0.0)
@@ -469,7 +515,7 @@ def _start(
             starts.append(_Start(name, params))
     params = start.params
     if len(starts) > 1 and not model.offset:
-        best, probe, notes = _best_start(tracks, starts, sigma, robust, options.max_iter)
+        best, probe, notes = _best_start(tracks, starts, sigma, robust, options.max_iter, model.marker)
         warnings.extend(notes)
         if len(probe.tracks) == len(model.tracks) and sum(len(t) for t in probe.tracks) == sum(
             len(t) for t in model.tracks
@@ -479,7 +525,11 @@ def _start(
         # (constant wheel speed between decimated samples) bias its optimum by a few percent, far more
         # than paper is off, and inflate its noise levels.
         params = best.params
-    z = model.pack(params, model.initial_poses(params), 0.0)
+    # The marker from where paper's linear step 2 put it, when the polish starts from paper.
+    m0 = NO_MARKER
+    if model.marker and start.marker is not None and start.marker.estimated and params == start.params:
+        m0 = start.marker.correction
+    z = model.pack(params, model.initial_poses(params, 0.0, m0), 0.0, m0)
     return _fit(model, z, sigma, robust, options.max_iter)
 
 
@@ -493,6 +543,7 @@ class _Fit:
     iterations: int
     offset: dict[str, float | bool | None]
     blocks: list[TrackBlock] | None = None
+    normal: Normal | None = None  # the weighted normal equations of `blocks`, once computed
 
 
 def _time_offset(fit: _Fit, tracks: list, options: MLOptions) -> _Fit:
@@ -502,14 +553,23 @@ def _time_offset(fit: _Fit, tracks: list, options: MLOptions) -> _Fit:
         return fit
     if fit.blocks is None:
         fit.blocks = fit.model.blocks(fit.z, fit.sigma)
+    if not options.window:
+        fit.normal = normal_equations(fit.blocks, _weights(fit.blocks, options.robust))
     delta, delta_std = _offset_test(
-        fit.model, fit.z, fit.sigma, fit.blocks, options.robust, jackknife=bool(options.window)
+        fit.model,
+        fit.z,
+        fit.sigma,
+        fit.blocks,
+        options.robust,
+        jackknife=bool(options.window),
+        normal=fit.normal,
     )
     fit.offset.update(value=delta, std=delta_std)
     if abs(delta) > 3.0 * delta_std and abs(delta) > 0.002:
-        model = TrajectoryModel(tracks, offset=True, max_offset=MAX_OFFSET)
-        params, _, _poses = TrajectoryModel(tracks).unpack(fit.z)
-        z = model.pack(params, model.initial_poses(params, delta), delta)
+        model = TrajectoryModel(tracks, offset=True, max_offset=MAX_OFFSET, marker=fit.model.marker)
+        params, _, _poses = fit.model.unpack(fit.z)
+        marker = fit.model.marker_of(fit.z)
+        z = model.pack(params, model.initial_poses(params, delta, marker), delta, marker)
         z, sigma, it, blocks = _fit(model, z, fit.sigma, options.robust, options.max_iter)
         fit.offset["fitted"] = True
         return _Fit(model, z, sigma, fit.iterations + it, fit.offset, blocks)
@@ -526,27 +586,82 @@ def estimate(trackset: TrackSet, start: Estimate, options: MLOptions | None = No
         max(float(start.diagnostics.get("sigma_theta") or 0.02), 1e-5),
     )
     tracks = windows(trackset.tracks, options.window)
-    model = TrajectoryModel(tracks, offset=bool(options.time_offset))
+    if options.one_step:
+        return _one_step(tracks, start, options, sigma)
+    marker, note = _marker_choice(tracks, start.params, sigma, options, trackset.marker)
+    model = TrajectoryModel(tracks, offset=bool(options.time_offset), marker=marker)
     if options.time_offset:
-        model = TrajectoryModel(tracks, offset=True, max_offset=MAX_OFFSET)
+        model = TrajectoryModel(tracks, offset=True, max_offset=MAX_OFFSET, marker=marker)
     if not model.tracks:
         raise ValueError("no track is long enough for the joint fit")
-    if options.one_step:
-        # One Newton step from a consistent start is as good as the optimum to first order.
-        z = model.pack(start.params, model.initial_poses(start.params), 0.0)
-        blocks = model.blocks(z, sigma)
-        dg, dp = normal_equations(blocks, _weights(blocks, robust)).step()
-        params, _, _ = model.unpack(_apply(model, z, dg, dp))
-        return Estimate("ml", params, np.full((3, 3), np.nan), {"iterations": 1})
     z, sigma, iterations, blocks = _start(model, tracks, start, options, sigma, warnings)
     if not options.covariance:
         params, _, _ = model.unpack(z)
-        return Estimate("ml", params, np.full((3, 3), np.nan), {"iterations": iterations})
+        est = Estimate("ml", params, np.full((3, 3), np.nan), {"iterations": iterations})
+        est.marker = MarkerEstimate(trackset.marker, model.marker_of(z), estimated=marker, note=note)
+        return est
     fit = _time_offset(_Fit(model, z, sigma, iterations, {}, blocks), tracks, options)
-    est = _result(fit, robust, warnings, windowed=options.window)
+    est = _result(fit, robust, warnings, windowed=options.window, configured=trackset.marker, note=note)
     if est.diagnostics["slip_like"] and options.window is None:
         return _refit_in_windows(trackset, est, options, warnings)
     return est
+
+
+def _one_step(
+    tracks: list[Track], start: Estimate, options: MLOptions, sigma: tuple[float, float]
+) -> Estimate:
+    """One Newton step from a consistent start (its marker too): as good as the optimum to first order."""
+    started = start.marker is not None and start.marker.estimated
+    marker = options.marker if options.marker is not None else started
+    model = TrajectoryModel(tracks, marker=marker)
+    if not model.tracks:
+        raise ValueError("no track is long enough for the joint fit")
+    m0 = start.marker.correction if (marker and started and start.marker is not None) else NO_MARKER
+    z = model.pack(start.params, model.initial_poses(start.params, 0.0, m0), 0.0, m0)
+    blocks = model.blocks(z, sigma)
+    dg, dp = normal_equations(blocks, _weights(blocks, options.robust)).step()
+    params, _, _ = model.unpack(_apply(model, z, dg, dp))
+    return Estimate("ml", params, np.full((3, 3), np.nan), {"iterations": 1})
+
+
+def _marker_choice(
+    tracks: list[Track],
+    params: Params,
+    sigma: tuple[float, float],
+    options: MLOptions,
+    configured: MarkerMount,
+) -> tuple[bool, str]:
+    """Fit the marker's pose? As asked, else where the data pin it down; and the sentence when not.
+
+    The marker's information is that of a decimated model at the start, scaled to all the
+    samples (information grows with them): a few milliseconds whatever the session's length.
+    A path that does not turn leaves the offset to the start pose, and one curvature leaves
+    the lateral offset to the radii.
+    """
+    if options.marker is not None:
+        assumed = f"ml assumes the configured marker ({configured.describe()}), as asked"
+        return options.marker, "" if options.marker else assumed
+    n = sum(len(t) for t in tracks)
+    probe = TrajectoryModel(_decimated(tracks, max(1, math.ceil(n / PROBE_POSES))), marker=True)
+    if len(probe.tracks) < len(tracks):  # short windows: decimating them would drop them
+        probe = TrajectoryModel(tracks, marker=True)
+    if not probe.tracks:
+        return False, ""
+    try:
+        z = probe.pack(params, probe.initial_poses(params))
+        info = normal_equations(probe.blocks(z, sigma)).S
+        cov = np.linalg.pinv(info) * sum(len(t) for t in probe.tracks) / n
+    except (ValueError, np.linalg.LinAlgError):
+        return False, ""
+    std = np.sqrt(np.clip(np.diag(cov)[probe.marker_slice], 0.0, None))
+    if std[0] <= MARKER_OFFSET_STD and std[1] <= MARKER_OFFSET_STD and std[2] <= MARKER_YAW_STD:
+        return True, ""
+    offset = max(std[0], std[1])
+    return False, (
+        "the path does not turn enough to tell the marker's offset from the axle from the wheel radii "
+        f"(it would be known to ± {offset * 1000:.1f} mm): ml assumes the configured marker "
+        f"({configured.describe()}); turns both ways, as on the generic or figure8 path, identify it"
+    )
 
 
 def _refit_in_windows(
@@ -568,8 +683,13 @@ def _refit_in_windows(
     )
     # A time offset judged with white-noise errors is spurious under slip: the windows judge it again.
     lag = "the camera timestamps lag"
+    fitted = white.marker is not None and white.marker.estimated
     windowed = MLOptions(
-        time_offset=options.time_offset, robust=options.robust, window=SLIP_WINDOW, max_iter=options.max_iter
+        time_offset=options.time_offset,
+        robust=options.robust,
+        window=SLIP_WINDOW,
+        max_iter=options.max_iter,
+        marker=fitted,
     )
     try:
         est = estimate(trackset, white, windowed)
@@ -584,15 +704,25 @@ def _refit_in_windows(
     est.diagnostics["serially_correlated"] = True
     est.diagnostics["whole_track_lag1"] = rho
     est.diagnostics["crlb_cov"] = white.diagnostics["crlb_cov"]
+    if est.marker is not None and white.marker is not None:
+        est.marker.crlb, est.marker.note = white.marker.crlb, white.marker.note
     return est
 
 
-def _result(fit: _Fit, robust: bool, warnings: list[str], *, windowed: float | None = None) -> Estimate:
+def _result(
+    fit: _Fit,
+    robust: bool,
+    warnings: list[str],
+    *,
+    windowed: float | None = None,
+    configured: MarkerMount | None = None,
+    note: str = "",
+) -> Estimate:
     """Covariance (a jackknife over the windows when fitted in windows), CRLB and diagnostics at z."""
     model, z, sigma, iterations, offset_info = fit.model, fit.z, fit.sigma, fit.iterations, fit.offset
     blocks = fit.blocks if fit.blocks is not None else model.blocks(z, sigma)
     weights = _weights(blocks, robust)
-    normal = normal_equations(blocks, weights)
+    normal = fit.normal if fit.normal is not None else normal_equations(blocks, weights)
     cov_g = symmetric(np.linalg.pinv(normal.S))
     if windowed and len(blocks) > model.n_global + 1:
         # Never narrower than the white-noise covariance: the jackknife only widens it.
@@ -608,7 +738,8 @@ def _result(fit: _Fit, robust: bool, warnings: list[str], *, windowed: float | N
                 f"(± {std * 1000:.1f} ms); ml corrects for it, but check the clock synchronisation"
             )
     # The Cramér-Rao bound at this estimate and noise: the same blocks without the Huber weights.
-    crlb = np.linalg.pinv(normal_equations(blocks).S)[:3, :3]
+    crlb_all = np.linalg.pinv(unweighted(normal, blocks, weights).S)
+    crlb = crlb_all[:3, :3]
     raw = model.raw_residuals(z)
     rho_xy, rho_th, far = _correlation(raw, sigma, model.tracks)
     serial = max(rho_xy, rho_th) > CORRELATED
@@ -624,6 +755,15 @@ def _result(fit: _Fit, robust: bool, warnings: list[str], *, windowed: float | N
         )
     cov = cov_g[:3, :3]
     params, _, _ = model.unpack(z)
+    ms = model.marker_slice
+    marker = MarkerEstimate(
+        configured or MarkerMount(),
+        model.marker_of(z),
+        symmetric(cov_g[ms, ms]) if model.marker else None,
+        symmetric(crlb_all[ms, ms]) if model.marker else None,
+        estimated=model.marker,
+        note=note,
+    )
     outliers = float(np.mean(np.concatenate(weights) < 1.0))
     if outliers > 0.05:
         warnings.append(
@@ -649,6 +789,7 @@ def _result(fit: _Fit, robust: bool, warnings: list[str], *, windowed: float | N
         "residual_rms_theta": float(np.sqrt(np.mean(allraw[:, 2] ** 2))),
         "robust_loss": "huber" if robust else "none",
         "crlb_cov": symmetric(crlb).tolist(),
+        "marker_fitted": model.marker,
         "warnings": warnings,
     }
     extra = {
@@ -659,4 +800,182 @@ def _result(fit: _Fit, robust: bool, warnings: list[str], *, windowed: float | N
         "time_offset_probe": offset_info["value"],
         "time_offset_std": offset_info["std"],
     }
-    return Estimate("ml", params, symmetric(cov), diagnostics, extra, Refit(z, blocks, weights))
+    return Estimate("ml", params, symmetric(cov), diagnostics, extra, Refit(z, blocks, weights), marker)
+
+
+# --------------------------------------------------------------------------- several sessions, one robot
+
+
+@dataclass
+class _Part:
+    """One session of a pooled fit: its own model (start poses, marker, time offset), noise and fit."""
+
+    name: str
+    model: TrajectoryModel
+    z: np.ndarray
+    sigma: tuple[float, float]
+    own: Estimate
+    configured: MarkerMount
+
+
+def _part(name: str, trackset: TrackSet, own: Estimate, params: Params) -> _Part:
+    """The session's model as its own fit left it (windows, time offset, marker), started at `params`."""
+    offset = bool(own.extra.get("time_offset_fitted"))
+    marker = own.marker is not None and own.marker.estimated
+    model = TrajectoryModel(
+        windows(trackset.tracks, own.diagnostics.get("window")),
+        offset=offset,
+        max_offset=MAX_OFFSET if offset else 0.0,
+        marker=marker,
+    )
+    if not model.tracks:
+        raise ValueError(f"session {name} has no track long enough for the joint fit")
+    delta = float(own.extra.get("time_offset") or 0.0)
+    m0 = own.marker.correction if (marker and own.marker is not None) else NO_MARKER
+    z = model.pack(params, model.initial_poses(params, delta, m0), delta, m0)
+    sigma = (float(own.extra["sigma_xy"]), float(own.extra["sigma_theta"]))
+    return _Part(name, model, z, sigma, own, trackset.marker)
+
+
+def _reduced(normals: list[Normal]) -> tuple[np.ndarray, np.ndarray]:
+    """The sessions' normal equations summed over the shared parameters, each one's own profiled out."""
+    S, rhs = np.zeros((3, 3)), np.zeros(3)
+    for nm in normals:
+        Sss, Ssn, Snn, rs, rn = nm.split(3)
+        if Snn.size:
+            A = Ssn @ np.linalg.inv(Snn)
+            Sss, rs = Sss - A @ Ssn.T, rs - A @ rn
+        S += Sss
+        rhs += rs
+    return S, rhs
+
+
+def _pooled_step(
+    normals: list[Normal], S: np.ndarray, rhs: np.ndarray, lam: float
+) -> tuple[np.ndarray, list[tuple[np.ndarray, list[np.ndarray]]]]:
+    """The shared step, then each session's own global and pose steps by back-substitution."""
+    d = np.sqrt(np.clip(np.diag(S), 1e-300, None))
+    dp = -np.linalg.solve(S / np.outer(d, d) + lam * np.eye(3), rhs / d) / d
+    out = []
+    for nm in normals:
+        _, Ssn, Snn, _, rn = nm.split(3)
+        dn = -np.linalg.solve(Snn, rn + Ssn.T @ dp) if Snn.size else np.empty(0)
+        dg = np.concatenate([dp, dn])
+        out.append((dg, nm.back(dg)))
+    return dp, out
+
+
+def _pooled_cost(parts: list[_Part], zs: list[np.ndarray], robust: bool) -> float:
+    return sum(_cost(p.model.residuals(z, p.sigma), robust) for p, z in zip(parts, zs, strict=True))
+
+
+def _pooled_fit(parts: list[_Part], robust: bool, max_iter: int) -> int:
+    """Damped Gauss-Newton over all the sessions at once, each with its own noise levels (re-estimated
+    near the optimum, as `_fit` does); the parts' z and sigma are updated in place. Returns the iterations.
+    """
+    cost = _pooled_cost(parts, [p.z for p in parts], robust)
+    lam = 0.0
+    for it in range(1, max_iter + 1):
+        blocks = [p.model.blocks(p.z, p.sigma) for p in parts]
+        weights = [_weights(b, robust) for b in blocks]
+        while True:
+            normals = [normal_equations(b, w, lam) for b, w in zip(blocks, weights, strict=True)]
+            S, rhs = _reduced(normals)
+            dp, steps = _pooled_step(normals, S, rhs, lam)
+            z_new = [_apply(p.model, p.z, dg, dpose) for p, (dg, dpose) in zip(parts, steps, strict=True)]
+            cost_new = _pooled_cost(parts, z_new, robust)
+            if math.isfinite(cost_new) and cost_new <= cost * (1 + 1e-12) and np.all(z_new[0][:3] > 0):
+                break
+            lam = max(10.0 * lam, 1e-6)
+            if lam > 1e8:
+                return it
+        lam = 0.0 if lam <= 1e-6 else lam / 10.0
+        for p, z in zip(parts, z_new, strict=True):
+            p.z = z
+        moved = np.abs(dp) / np.maximum(np.sqrt(np.clip(np.diag(np.linalg.pinv(S)), 0.0, None)), 1e-300)
+        change = math.inf
+        if np.all(moved <= SIGMA_AFTER):
+            change = 0.0
+            for p in parts:
+                heading = p.model.heading_mask
+                r = p.model.residuals(p.z, p.sigma)
+                new = (
+                    max(p.sigma[0] * _robust_sigma(r[~heading]), 1e-7),
+                    max(p.sigma[1] * _robust_sigma(r[heading]), 1e-6),
+                )
+                change = max(change, abs(new[0] / p.sigma[0] - 1), abs(new[1] / p.sigma[1] - 1))
+                p.sigma = new
+        cost = _pooled_cost(parts, [p.z for p in parts], robust)
+        if np.all(moved <= STEP_TOLERANCE) and change < SIGMA_TOLERANCE:
+            return it
+    return max_iter
+
+
+def estimate_pooled(
+    sessions: list[tuple[str, TrackSet, Estimate]], options: MLOptions | None = None
+) -> Estimate:
+    """One robot's three parameters from several sessions, each with its own start poses, time base,
+    camera, marker and noise: the joint maximum-likelihood fit, started from the inverse-covariance
+    mean of the sessions' own fits (`sessions`: name, tracks, that session's ml estimate).
+
+    Only the radii and wheelbase are shared; each session's marker pose and time offset are fitted
+    as its own fit chose (a marker may be remounted, a camera moved). The covariance is a sandwich
+    over the sessions -- (sum A)^-1 (sum A C A) (sum A)^-1 with A a session's profiled information
+    and C its own honest covariance -- so a session whose own fit needed a jackknife (slip) keeps it;
+    for white noise it is the inverse of the summed information. The CRLB is that of all the data.
+    """
+    options = options or MLOptions()
+    if not sessions:
+        raise ValueError("no session to pool")
+    infos = [np.linalg.pinv(est.cov) for _, _, est in sessions]
+    start = np.linalg.solve(
+        sum(infos), sum(i @ est.params.as_array() for i, (_, _, est) in zip(infos, sessions, strict=True))
+    )
+    params0 = Params(*(float(v) for v in start))
+    if not params0.is_physical():
+        params0 = sessions[0][2].params
+    parts = [_part(name, ts, est, params0) for name, ts, est in sessions]
+    iterations = _pooled_fit(parts, options.robust, options.max_iter)
+    blocks = [p.model.blocks(p.z, p.sigma) for p in parts]
+    weights = [_weights(b, options.robust) for b in blocks]
+    normals = [normal_equations(b, w) for b, w in zip(blocks, weights, strict=True)]
+    bare = [normal_equations(b) for b in blocks]
+    shares = [_reduced([nm])[0] for nm in normals]
+    A_inv = np.linalg.pinv(sum(shares))
+    omega = sum(a @ p.own.cov @ a for a, p in zip(shares, parts, strict=True))
+    cov = symmetric(A_inv @ omega @ A_inv)
+    crlb = symmetric(np.linalg.pinv(_reduced(bare)[0]))
+    params, _, _ = parts[0].model.unpack(parts[0].z)
+    markers: dict[str, MarkerEstimate] = {}
+    for p, nm, nb in zip(parts, normals, bare, strict=True):
+        markers[p.name] = _pooled_marker(p, nm, nb, cov, crlb)
+    diagnostics = {
+        "sessions": [p.name for p in parts],
+        "iterations": iterations,
+        "sigma_xy": {p.name: p.sigma[0] for p in parts},
+        "sigma_theta": {p.name: p.sigma[1] for p in parts},
+        "tracks": sum(len(p.model.tracks) for p in parts),
+        "n_poses": sum(sum(len(t) for t in p.model.tracks) for p in parts),
+        "covariance": "sandwich of the sessions' own covariances",
+        "crlb_cov": crlb.tolist(),
+        "warnings": [],
+    }
+    extra = {"marker": {name: m.to_json() for name, m in markers.items()}}
+    return Estimate("ml", params, cov, diagnostics, extra)
+
+
+def _pooled_marker(
+    p: _Part, weighted: Normal, bare: Normal, cov: np.ndarray, crlb: np.ndarray
+) -> MarkerEstimate:
+    """A session's marker pose in the pooled fit, its covariance with the shared parameters' carried."""
+    if not p.model.marker:
+        note = p.own.marker.note if p.own.marker is not None else ""
+        return MarkerEstimate(p.configured, note=note)
+    ms = slice(p.model.marker_slice.start - 3, p.model.marker_slice.stop - 3)
+    out = []
+    for nm, c in ((weighted, cov), (bare, crlb)):
+        _, Ssn, Snn, _, _ = nm.split(3)
+        n_inv = np.linalg.inv(Snn)
+        B = n_inv @ Ssn.T
+        out.append(symmetric((n_inv + B @ c @ B.T)[ms, ms]))
+    return MarkerEstimate(p.configured, p.model.marker_of(p.z), out[0], out[1], estimated=True)
