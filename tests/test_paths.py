@@ -3,6 +3,7 @@ import math
 import numpy as np
 import pytest
 
+from labtool.errors import BadInput
 from labtool.kinematics.profiles import load_profile
 from labtool.planning.arena import Arena
 from labtool.planning.paths import (
@@ -148,17 +149,43 @@ def test_run_plan_and_simulate_take_the_same_path_options_as_the_app():
     assert path_plan_from(with_validation).validation == 20.0
 
 
-@pytest.mark.parametrize("option", [("--duration", "0.5"), ("--speed", "0"), ("--radius", "nan")])
-def test_a_path_number_out_of_range_is_refused_alike_by_every_command(option, tmp_path, capsys):
+@pytest.mark.parametrize(
+    ("option", "said"),
+    [
+        (("--duration", "0.5"), "the duration must be at least 1 s"),
+        (("--speed", "0"), "the speed must be at least 0.005 m/s"),
+        (("--radius", "nan"), "the radius must be at least 0.02 m"),
+        # Past the ceiling a typo would plan gigabytes (1e9 s: 149 GiB) or overflow numpy.
+        (("--duration", "1e9"), "the duration must be at most 7200 s"),
+        (("--validation", "inf"), "the validation must be at most 7200 s"),
+        (("--speed", "1e300"), "the speed must be at most 2 m/s"),
+        (("--side", "1e300"), "the side must be at most 10 m"),
+    ],
+)
+def test_a_path_number_out_of_range_is_refused_alike_by_every_command(option, said, tmp_path, capsys):
     from labtool.cli import main
 
     messages = set()
-    for words in (["run"], ["simulate", "--out", str(tmp_path / "s")], ["plan"]):
+    commands = [["run"], ["simulate", "--out", str(tmp_path / "s")]]
+    if option[0] != "--validation":  # plan predicts the identification alone
+        commands.append(["plan"])
+    for words in commands:
         assert main([*words, *option]) == 2
         messages.add(capsys.readouterr().err.strip())
-    (message,) = messages  # one sentence, whichever command
-    assert message.startswith("labtool: the ") and "must be at least" in message
+    assert messages == {f"labtool: {said}"}  # one sentence, whichever command
     assert not (tmp_path / "s").exists()
+
+
+def test_a_closed_path_whose_one_lap_outlasts_a_phase_is_refused_before_it_is_planned():
+    from labtool.planning.paths import MAX_PHASE, make_path
+
+    # Two 10 m circles at 5 mm/s: 25 133 s for one figure-eight, whatever duration is asked.
+    with pytest.raises(BadInput, match=r"one lap of the figure8 path takes 25133 s .* raise the speed"):
+        make_path("figure8", 10.0, PROFILE, speed=0.005, radius=10.0)
+    # A duration at the ceiling is as many whole laps as fit: never past it.
+    square = make_path("square", MAX_PHASE, PROFILE, side=0.3)
+    assert MAX_PHASE - square.duration < square.duration / square.description["laps"]
+    assert square.duration <= MAX_PHASE
 
 
 def test_plan_predicts_the_path_run_drives(capsys):

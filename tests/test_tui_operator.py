@@ -277,7 +277,7 @@ NUMBERS = {
     "path": (  # these fields take only what can be part of a number: out of range, or empty
         ("#duration", "0.5", "the duration must be at least 1 s"),
         ("#speed", "", "the speed: '' is not a number"),
-        ("#bound", "1e400", "the bound must be at least 0.05 m"),
+        ("#bound", "1e400", "the bound must be at most 10 m"),
         ("#seed", "-1", "the seed is a whole number from 0"),
     ),
 }

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from labtool.errors import BadInput
+from labtool.planning.paths import MAX_PHASE
 
 if TYPE_CHECKING:  # the plan is light data; numpy and the paths come in when phases are built
     from labtool.kinematics.profiles import RobotProfile
@@ -47,6 +48,7 @@ class PathNumber:
     label: str
     unit: str
     minimum: float  # the least value either front end accepts
+    maximum: float  # the greatest: past it a schedule would not fit in memory, or no robot drives it
     help: str
 
     def describe(self, default: float) -> str:
@@ -54,12 +56,12 @@ class PathNumber:
 
 
 PATH_NUMBERS = (
-    PathNumber("duration", "duration", "s", 1.0, "identification time"),
-    PathNumber("validation", "validation", "s", 0.0, "validation time, on another path (0: none)"),
-    PathNumber("speed", "speed", "m/s", 0.005, "body speed"),
-    PathNumber("radius", "radius", "m", 0.02, "turn radius of circle and figure8"),
-    PathNumber("side", "side", "m", 0.02, "square side and spin-and-line line length"),
-    PathNumber("bound", "bound", "m", 0.05, "radius around the start the generic path stays within"),
+    PathNumber("duration", "duration", "s", 1.0, MAX_PHASE, "identification time"),
+    PathNumber("validation", "validation", "s", 0.0, MAX_PHASE, "validation time, on another path (0: none)"),
+    PathNumber("speed", "speed", "m/s", 0.005, 2.0, "body speed"),
+    PathNumber("radius", "radius", "m", 0.02, 10.0, "turn radius of circle and figure8"),
+    PathNumber("side", "side", "m", 0.02, 10.0, "square side and spin-and-line line length"),
+    PathNumber("bound", "bound", "m", 0.05, 10.0, "radius around the start the generic path stays within"),
 )
 # The ways round a closed path goes (labtool.planning.paths.SQUARE_DIRECTIONS), in words.
 DIRECTION_WORDS = {"ccw": "counter-clockwise", "cw": "clockwise", "both": "both ways (square only)"}
@@ -93,8 +95,10 @@ class PathPlan:
 
         for number in PATH_NUMBERS:
             value = getattr(self, number.name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value >= number.minimum):
+            if not isinstance(value, int | float) or math.isnan(value) or value < number.minimum:
                 raise BadInput(f"the {number.label} must be at least {number.minimum:g} {number.unit}")
+            if value > number.maximum:
+                raise BadInput(f"the {number.label} must be at most {number.maximum:g} {number.unit}")
         for kind in (self.kind, self.validation_path):
             if kind not in (*PATH_KINDS, OPERATOR):
                 raise BadInput(f"unknown path '{kind}'; choose one of {', '.join(PATH_KINDS)}")

@@ -152,6 +152,11 @@ def wheel_units(v: float, w: float, params: Params, profile: RobotProfile) -> tu
     return w_left / profile.speed_unit, w_right / profile.speed_unit
 
 
+# s: the longest phase a path may last, twice the longest session benchmarked (bench/speed.py);
+# planning costs ~100 kB of memory per second of path, so without a ceiling a typo is gigabytes.
+MAX_PHASE = 2 * 3600.0
+
+
 def make_path(
     kind: str,
     duration: float,
@@ -174,8 +179,8 @@ def make_path(
     Closed-loop paths are stretched to a whole number of laps, so that they end
     where they started: their duration is the nearest whole number of laps.
     """
-    if not duration > 0:
-        raise BadInput(f"a path needs a positive duration, not {duration:g} s")
+    if not 0 < duration <= MAX_PHASE:
+        raise BadInput(f"a path lasts more than 0 and at most {MAX_PHASE:g} s, not {duration:g} s")
     if kind not in PATH_KINDS:
         raise BadInput(f"unknown path '{kind}'; choose one of {', '.join(PATH_KINDS)}")
     if not speed > 0:
@@ -220,7 +225,12 @@ def make_path(
     # or roll a third of a period too far.
     segments = [_whole_periods(seg, period) for seg in segments]
     lap_time = sum(seg[0] for seg in segments)
-    laps = max(1, round(duration / lap_time))
+    if lap_time > MAX_PHASE:
+        raise BadInput(
+            f"one lap of the {kind} path takes {lap_time:.0f} s at {speed:g} m/s, more than the "
+            f"{MAX_PHASE:g} s a phase may last; raise the speed or make the path smaller"
+        )
+    laps = max(1, min(round(duration / lap_time), math.floor(MAX_PHASE / lap_time)))
     knots_t, knots_l, knots_r = [], [], []
     t = 0.0
     for _ in range(laps):
