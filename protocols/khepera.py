@@ -48,6 +48,9 @@ REPLY_END = b"\r\n"
 COMMAND_END = b"\n"
 
 _INT = re.compile(r"-?[0-9]{1,11}")
+# What the firmware's printf("%d") writes: no leading zero, no "-0". A reply spelt otherwise was
+# garbled on the way (a digit lost or changed), so it is refused and the request is retried.
+_CANONICAL_INT = re.compile(r"0|-?[1-9][0-9]{0,10}")
 _VERSION_FIELD = re.compile(r"[0-9A-Za-z.]{1,16}")
 
 
@@ -131,9 +134,9 @@ def _check_int(name: str, value: object, lo: int, hi: int) -> int:
     return value
 
 
-def _parse_int(text: str) -> int:
+def _parse_int(text: str, pattern: re.Pattern[str] = _INT) -> int:
     """Strict signed decimal: Python's int() also takes ' 1', '+1' and '1_0', the robot never sends them."""
-    if not _INT.fullmatch(text):
+    if not pattern.fullmatch(text):
         raise ValueError(text)
     return int(text)
 
@@ -519,7 +522,7 @@ def _values(line: str, letter: str, count: int) -> list[int]:
             f"'{letter}' reply should carry {count} values, got {len(parts) - 1}: {line!r}", line
         )
     try:
-        return [_parse_int(p) for p in parts[1:]]
+        return [_parse_int(p, _CANONICAL_INT) for p in parts[1:]]
     except ValueError:
         raise MalformedReply(
             f"'{letter}' reply with a value that is not an integer: {line!r}", line

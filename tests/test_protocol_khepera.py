@@ -168,6 +168,8 @@ def test_wrong_echo_letter_means_out_of_step() -> None:
         (ReadCounters(), "h,1, 2"),
         (ReadCounters(), "h,+1,2"),
         (ReadCounters(), "h,1_0,2"),
+        (ReadCounters(), "h,00,0"),  # printf("%d") never pads: a digit was garbled on the way
+        (ReadCounters(), "h,0,-0"),
         (ReadCounters(), "h,2147483648,0"),  # past the 32-bit counter
         (ReadCounters(), "h,,"),
         (SetSpeed(0, 0), "d,0"),
