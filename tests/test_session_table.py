@@ -89,3 +89,35 @@ def test_a_cut_short_last_line_is_left_out_with_a_warning(tmp_path):
     assert len(t) == 1 and warnings == [
         "a.csv: ignored its last line (line 3), cut short by an interrupted write"
     ]
+
+
+@pytest.mark.parametrize(
+    ("cell", "column", "message"),
+    [
+        # What numpy's C reader accepts and the format does not: each is refused, with its line.
+        ("nan", 2, "x is 'nan', not a finite number"),
+        ("inf", 0, "t is 'inf', not a finite number"),
+        ("1e999", 2, "x is '1e999', not a finite number"),
+        ("", 0, "t '' is not a number"),
+        ("2.5", 1, "left '2.5' is not an integer count"),
+        ("okay", 3, "status 'okay' is not one of ok, missing, rejected"),
+        ("missingmissingmissing", 3, "status 'missingmissingmissing' is not one of"),
+    ],
+)
+def test_what_the_c_reader_would_take_and_the_format_does_not_is_named(tmp_path, cell, column, message):
+    rows = _rows(300)
+    cells = rows[100].split(",")
+    cells[column] = cell
+    rows[100] = ",".join(cells)
+    (tmp_path / "bad.csv").write_text("t,left,x,status,extra\n" + "\n".join(rows) + "\n")
+    with pytest.raises(SessionError, match=re.escape(f"bad.csv: line 102: {message}")):
+        _read(tmp_path / "bad.csv")
+
+
+def test_a_blank_line_in_a_plain_file_keeps_the_line_numbers(tmp_path):
+    rows = _rows(300)
+    rows.insert(150, "")
+    (tmp_path / "blank.csv").write_text("t,left,x,status,extra\n" + "\n".join(rows) + "\n")
+    read = _read(tmp_path / "blank.csv")
+    assert len(read) == 300 and read.blank_lines == [152] and read.line(150) == 153
+    assert read.columns["t"][150] == pytest.approx(150 * 0.05)

@@ -7,17 +7,24 @@ allocated once at its final size; the second parses chunks of a few megabytes st
 those columns. Peak memory is the columns plus one chunk (bench/session_read.py).
 
 A chunk in the format's plain form (numbers, without quotes, LF or CR LF line ends) is
-parsed by numpy alone: the separators are found as bytes, each column's fields are gathered
-into a fixed-width byte array and converted at once, after a check that the chunk holds
-nothing but the characters of decimal numbers, pose statuses and spaces. Anything else -- a
-quoted field, a blank line of spaces, an empty cell where none may be, a letter, a conversion
-that fails -- sends that chunk to the line-by-line parser, which accepts what the format
-allows and names the file and line of anything it does not.
+parsed by numpy alone, in one of two ways. What labtool itself writes (no spaces, no blank
+lines) goes to numpy's C reader (`np.loadtxt`), four times faster than the other way, once
+the bytes show that whatever it accepts the format accepts too: nothing but the characters
+of decimal numbers and pose statuses, no literal nan or inf, every empty cell spelt out as
+nan so that a NaN in a column marks an empty cell and nothing else. Otherwise the separators
+are found as bytes, each column's fields are gathered into a fixed-width byte array and
+converted at once, after a check that the chunk holds nothing but the characters of decimal
+numbers, pose statuses and spaces. Anything else -- a quoted field, a blank line of spaces,
+an empty cell where none may be, a letter, a conversion that fails -- sends that chunk to the
+line-by-line parser, which accepts what the format allows and names the file and line of
+anything it does not.
 """
 
 from __future__ import annotations
 
 import csv
+import io
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import BinaryIO
@@ -47,6 +54,9 @@ def _lut(chars: bytes) -> np.ndarray:
 # word or a space inside a number, a cell of spaces alone, is then refused by the conversion
 # (and left to the line parser); 'nan' and 'inf' by the finiteness check.
 _PLAIN = _lut(b"0123456789+-.eE,\n \t" + bytes(range(ord("a"), ord("z") + 1)))
+# What numpy's C reader is given: numbers, separators and the lower-case letters of statuses.
+_NUMBER_BYTES = b"0123456789+-.eE,\n"
+_LOWER = bytes(range(ord("a"), ord("z") + 1))
 
 
 @dataclass(frozen=True)
@@ -117,7 +127,10 @@ def read_table(
             buf, carry = buf[:cut], buf[cut:]
             if not buf:
                 continue
-            parsed = _fast_chunk(buf, kinds)
+            newlines = buf.count(b"\n")
+            parsed = _c_chunk(buf, kinds, newlines)
+            if parsed is None:
+                parsed = _fast_chunk(buf, kinds)
             if parsed is None:
                 parsed = _slow_chunk(buf, kinds, header, path, line0)
             values, blank_rel = parsed
@@ -126,7 +139,7 @@ def read_table(
             for column, chunk in zip(columns, values, strict=True):
                 column[filled : filled + n] = chunk
             filled += n
-            line0 += buf.count(b"\n")
+            line0 += newlines
     out: dict[str, np.ndarray] = {}
     for name, col, column in zip(header, kinds, columns, strict=True):
         column = column[:filled]
@@ -204,6 +217,60 @@ def _allocate(col: Column, rows: int) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- the vectorised parser
+
+
+def _c_chunk(buf: bytes, kinds: list[Column], lines: int) -> tuple[list[np.ndarray], np.ndarray] | None:
+    """The chunk's `lines` rows read by numpy's C reader, or None when the bytes do not show it safe to."""
+    if b"\r" in buf:
+        buf = buf.replace(b"\r\n", b"\n")
+    # The C reader takes nan, inf and an overflowing 1e999 as floats, and a status with spaces as it
+    # stands; the format takes none of them. Beside the characters of numbers only the lower-case
+    # letters of statuses may remain, and none that spell nan or inf.
+    letters = buf.translate(None, _NUMBER_BYTES)
+    if letters.translate(None, _LOWER) or b"nan" in letters or b"inf" in letters:
+        return None
+    table = _loadtxt(buf, kinds)
+    if table is None:  # the likeliest cause, an empty cell: spelt nan, so that a NaN marks one and no more
+        spelt = b"nan" + buf if buf.startswith(b",") else buf
+        while b",," in spelt:
+            spelt = spelt.replace(b",,", b",nan,")
+        spelt = spelt.replace(b",\n", b",nan\n").replace(b"\n,", b"\nnan,")
+        table = _loadtxt(spelt, kinds) if spelt != buf else None
+    if table is None or table.size != lines:  # a blank line, which the C reader skips without a word
+        return None
+    out = []
+    for j, col in enumerate(kinds):
+        values = _c_column(table[f"c{j}"], col)
+        if values is None:
+            return None
+        out.append(values)
+    return out, np.empty(0, dtype=np.intp)
+
+
+def _loadtxt(buf: bytes, kinds: list[Column]) -> np.ndarray | None:
+    dtype = [(f"c{j}", _C_DTYPES[col.kind]) for j, col in enumerate(kinds)]
+    with warnings.catch_warnings():
+        # numpy 1.23-1.26 read "2.5" as the integer 2, with a DeprecationWarning; the format refuses it.
+        warnings.simplefilter("error", DeprecationWarning)
+        try:
+            return np.loadtxt(io.BytesIO(buf), delimiter=",", dtype=dtype, comments=None, ndmin=1)
+        except (ValueError, OverflowError, DeprecationWarning):
+            return None
+
+
+_C_DTYPES = {float: np.float64, int: np.int64, str: "S16"}
+
+
+def _c_column(values: np.ndarray, col: Column) -> np.ndarray | None:
+    if col.kind is str:
+        ok = np.isin(values, [c.encode() for c in col.choices]).all()  # a longer cell cut to 16 is none
+        return values.astype("S8") if ok else None
+    if col.kind is int:
+        return np.ascontiguousarray(values) if np.abs(values).max(initial=0) <= MAX_COUNT else None
+    finite = np.isfinite(values)
+    if not finite.all() and not (col.may_be_empty and np.isnan(values[~finite]).all()):
+        return None  # an empty cell where none may be, or an overflow to inf
+    return np.ascontiguousarray(values)
 
 
 def _fast_chunk(buf: bytes, kinds: list[Column]) -> tuple[list[np.ndarray], np.ndarray] | None:
