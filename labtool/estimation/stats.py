@@ -56,20 +56,25 @@ def _slip_component(res: Sequence[np.ndarray], gamma0: float, gamma1: float) -> 
 
 
 def lagged_instruments(X: np.ndarray, lag: int) -> np.ndarray:
-    """Mean of the regressor rows `lag` before and after each row (one side at the ends); NaN if neither."""
-    n = X.shape[0]
-    Z = np.full_like(X, np.nan, dtype=float)
+    """Mean of the regressor rows `lag` before and after each row (one side at the ends); NaN if neither.
+
+    Computed on slices, not masks (paper, rls and every cross-validation fold call it on an hour of
+    rows): the sum starts from 0.0 as a running total would, so a -0.0 comes out as +0.0.
+    """
     if lag <= 0:
         return X.astype(float)
-    total = np.zeros_like(X, dtype=float)
-    count = np.zeros((n, 1))
-    if n > lag:
-        total[lag:] += X[:-lag]
-        count[lag:] += 1
-        total[:-lag] += X[lag:]
-        count[:-lag] += 1
-    has = count[:, 0] > 0
-    Z[has] = total[has] / count[has]
+    X = np.asarray(X, dtype=float)
+    n = X.shape[0]
+    Z = np.full_like(X, np.nan)
+    both_from, both_to = lag, n - lag  # rows with a neighbour on each side
+    if both_to > both_from:
+        Z[both_from:both_to] = (X[: n - 2 * lag] + 0.0 + X[2 * lag :]) / 2.0
+    after = min(lag, n - lag)  # rows [0, after) have only the one after
+    if after > 0:
+        Z[:after] = X[lag : lag + after] + 0.0
+    before = max(lag, n - lag)  # rows [before, n) have only the one before
+    if before < n:
+        Z[before:] = X[before - lag : n - lag] + 0.0
     return Z
 
 

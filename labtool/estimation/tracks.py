@@ -220,7 +220,13 @@ class TrackSet:
 
         Linear interpolation ties a camera sample to the two encoder readings
         around it; three encoder periods of separation leave a margin for jitter.
+        Kept in `cache`: paper, four_param and rls each ask, on every cross-validation fold too.
         """
+        if "instrument_lag" not in self.cache:
+            self.cache["instrument_lag"] = self._instrument_lag()
+        return self.cache["instrument_lag"]  # type: ignore[return-value]
+
+    def _instrument_lag(self) -> int:
         cam = (
             np.concatenate([np.diff(t.t) for t in self.tracks if len(t) > 1]) if self.tracks else np.empty(0)
         )

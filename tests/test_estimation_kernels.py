@@ -1,0 +1,36 @@
+"""The vectorised kernels the estimators share give what their definitions give, row by row.
+
+Each was rewritten for speed (bench/speed.py: an hour of data in under a second), so each is held
+here to a plain loop that says what it computes, on the edge cases the fast form treats apart.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from labtool.estimation.stats import lagged_instruments
+
+
+def _lagged_by_rows(X: np.ndarray, lag: int) -> np.ndarray:
+    n = X.shape[0]
+    Z = np.full(X.shape, np.nan)
+    for i in range(n):
+        sides = [X[j] for j in (i - lag, i + lag) if 0 <= j < n]
+        if sides:
+            Z[i] = sum(sides, 0.0) / len(sides)
+    return Z
+
+
+@pytest.mark.parametrize("lag", [1, 2, 3, 5])
+@pytest.mark.parametrize("n", [0, 1, 2, 3, 4, 5, 6, 7, 9, 10, 11, 40])
+def test_lagged_instruments_are_the_mean_of_the_rows_lag_before_and_after(n, lag):
+    X = np.random.default_rng(n * 10 + lag).normal(size=(n, 2))
+    got = lagged_instruments(X, lag)
+    assert got.shape == X.shape
+    assert np.array_equal(got, _lagged_by_rows(X, lag), equal_nan=True)
+
+
+def test_lagged_instruments_of_lag_zero_are_the_rows_themselves():
+    X = np.arange(6).reshape(3, 2)
+    assert np.array_equal(lagged_instruments(X, 0), X.astype(float))
