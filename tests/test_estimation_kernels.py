@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from labtool.estimation.stats import lagged_instruments
+from labtool.estimation.stats import ew_sum, lagged_instruments
 
 
 def _lagged_by_rows(X: np.ndarray, lag: int) -> np.ndarray:
@@ -34,3 +34,26 @@ def test_lagged_instruments_are_the_mean_of_the_rows_lag_before_and_after(n, lag
 def test_lagged_instruments_of_lag_zero_are_the_rows_themselves():
     X = np.arange(6).reshape(3, 2)
     assert np.array_equal(lagged_instruments(X, 0), X.astype(float))
+
+
+def _ew_by_rows(x: np.ndarray, lam: float) -> np.ndarray:
+    out = np.empty_like(x, dtype=float)
+    s = np.zeros(x.shape[1:])
+    for k in range(x.shape[0]):
+        s = lam * s + x[k]
+        out[k] = s
+    return out
+
+
+@pytest.mark.parametrize("lam", [0.5, 0.99, 0.9995, 1.0])
+@pytest.mark.parametrize("shape", [(0,), (1,), (7,), (3000, 1), (2500, 3), (400, 2, 2)])
+def test_ew_sum_is_the_exponentially_weighted_running_sum(shape, lam):
+    x = np.random.default_rng(len(shape)).normal(size=shape)
+    got = ew_sum(x, lam)
+    assert got.shape == x.shape
+    np.testing.assert_allclose(got, _ew_by_rows(x, lam), rtol=1e-9, atol=1e-9)
+
+
+def test_ew_sum_reads_a_column_major_table_as_a_row_major_one():
+    x = np.random.default_rng(3).normal(size=(5000, 6))
+    assert np.array_equal(ew_sum(np.asfortranarray(x), 0.9995), ew_sum(x, 0.9995))

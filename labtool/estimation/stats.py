@@ -167,27 +167,31 @@ def ew_sum(x: np.ndarray, lam: float) -> np.ndarray:
     """s[k] = lam s[k-1] + x[k] along axis 0, vectorised (scipy.signal.lfilter costs a second to import).
 
     Within blocks short enough that lam^-n stays finite, s[k] = lam^k (c + sum_{i<=k} lam^-i x[i]);
-    the terms of the sum grow toward the newest, so no precision is lost to cancellation.
+    the terms of the sum grow toward the newest, so no precision is lost to cancellation. The sums
+    run along contiguous memory, in place in one copy of `x`: down the columns of a row-major table
+    they stride, three times slower. A caller with several columns (rls sums 14 over an hour's
+    increments) hands them column-major (`np.array(rows).T`), so that even the copy is a plain one.
     """
     x = np.asarray(x, dtype=float)
     n = x.shape[0]
-    out = np.empty_like(x)
     if n == 0:
-        return out
+        return np.empty_like(x)
     if lam >= 1.0:
         return np.cumsum(x, axis=0)
+    out = np.array(x.reshape(n, -1).T, order="C")  # (columns, n)
     log_lam = math.log(lam)
     block = max(1, int(500.0 / -log_lam))
-    carry = np.zeros(x.shape[1:])
-    shape = (-1,) + (1,) * (x.ndim - 1)
+    carry = np.zeros((out.shape[0], 1))
     for start in range(0, n, block):
         stop = min(start + block, n)
         grow = np.exp(np.arange(stop - start, dtype=float) * -log_lam)  # lam^-i, i = 0, 1, ...
-        s = np.cumsum(x[start:stop] * grow.reshape(shape), axis=0)
-        shrink = (1.0 / grow).reshape(shape)  # lam^i
-        out[start:stop] = shrink * (s + lam * carry)
-        carry = out[stop - 1]
-    return out
+        part = out[:, start:stop]
+        part *= grow
+        np.cumsum(part, axis=1, out=part)
+        part += lam * carry
+        part *= 1.0 / grow  # lam^i
+        carry = out[:, stop - 1 : stop]
+    return out.T.reshape(x.shape)
 
 
 def moving_average(x: np.ndarray, size: int) -> np.ndarray:

@@ -160,20 +160,12 @@ def estimate(trackset: TrackSet, options: RlsOptions | None = None) -> RlsResult
     k = np.arange(1, u.size + 1)
     decay = lam**k
     alpha0 = np.array([nominal.alpha_right, nominal.alpha_left])
-    # All running sums of step 1 in one pass (each _ew call costs a pass over the rows).
-    sums = _ew(
-        np.column_stack(
-            [
-                (Zu[:, :, None] * Au[:, None, :]).reshape(-1, 4),
-                Zu * Yu[:, None],
-                np.ones(u.size),
-                (Au[:, :, None] * Au[:, None, :]).reshape(-1, 4),
-                Au * Yu[:, None],
-                Yu**2,
-            ]
-        ),
-        lam,
-    )
+    # All running sums of step 1 in one pass (each _ew call costs a pass over the rows), the columns
+    # column-major (np.array(rows).T), as ew_sum sums them fastest: z a', z y, 1, a a', a y, y^2.
+    z0, z1, a0, a1 = Zu[:, 0], Zu[:, 1], Au[:, 0], Au[:, 1]
+    products = [z0 * a0, z0 * a1, z1 * a0, z1 * a1, z0 * Yu, z1 * Yu, np.ones(u.size)]
+    products += [a0 * a0, a0 * a1, a1 * a0, a1 * a1, a0 * Yu, a1 * Yu, Yu**2]
+    sums = _ew(np.array(products).T, lam)
     Sza = sums[:, 0:4].reshape(-1, 2, 2) + PRIOR_WEIGHT * decay[:, None, None] * np.eye(2)
     Szy = sums[:, 4:6] + PRIOR_WEIGHT * decay[:, None] * alpha0
     Sinv = _inv2(Sza)
@@ -233,7 +225,7 @@ def estimate(trackset: TrackSet, options: RlsOptions | None = None) -> RlsResult
     rho = -alpha[at, 0] / alpha[at, 1]
     pp, qq = 0.5 * sru, x2u - 0.5 * rho_row[v] * sru
     s_zsr, s_zq, s_zy, s_pp, s_qq, s_pq, s_yp, s_yq, s_yy, s_one = _ew(
-        np.column_stack(
+        np.array(
             [
                 z2u * pp,
                 z2u * qq,
@@ -246,7 +238,7 @@ def estimate(trackset: TrackSet, options: RlsOptions | None = None) -> RlsResult
                 y2u**2,
                 np.ones(v.size),
             ]
-        ),
+        ).T,
         lam,
     ).T
     Szx = rho * s_zsr + s_zq + PRIOR_WEIGHT * decay2
@@ -330,7 +322,7 @@ def _step2_rows(tr: Track, alpha: np.ndarray) -> tuple[np.ndarray, np.ndarray, n
     n = len(tr) - 1
     lam_h = HEADING_FORGETTING
     th, pr, pl = tr.theta, tr.phi_r, tr.phi_l
-    s1, st, sr_, sl_ = _ew(np.column_stack([np.ones(n + 1), th, pr, pl]), lam_h).T
+    s1, st, sr_, sl_ = _ew(np.array([np.ones(n + 1), th, pr, pl]).T, lam_h).T
     ar, al = alpha[:, 0], alpha[:, 1]
     offset = (st[1:] - ar * sr_[1:] - al * sl_[1:]) / s1[1:]
     hm = offset + ar * 0.5 * (pr[:-1] + pr[1:]) + al * 0.5 * (pl[:-1] + pl[1:])
