@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from labtool.estimation.methods.ml import HUBER_SCALE, _huber_cost, _huber_weights
 from labtool.estimation.stats import ew_sum, lagged_instruments
 
 
@@ -57,3 +58,13 @@ def test_ew_sum_is_the_exponentially_weighted_running_sum(shape, lam):
 def test_ew_sum_reads_a_column_major_table_as_a_row_major_one():
     x = np.random.default_rng(3).normal(size=(5000, 6))
     assert np.array_equal(ew_sum(np.asfortranarray(x), 0.9995), ew_sum(x, 0.9995))
+
+
+def test_huber_cost_and_weights_on_both_sides_of_the_threshold():
+    at = HUBER_SCALE
+    r = np.array([0.0, -1.5, at, -at, np.nextafter(at, 0.0), np.nextafter(at, 9.0), -7.0, 40.0])
+    a = np.abs(r)
+    cost = np.where(a > at, at * (2.0 * a - at), a * a)
+    assert _huber_cost(r) == float(np.sum(cost))
+    assert np.array_equal(_huber_weights(r), np.where(a > at, at / np.maximum(a, at), 1.0))
+    assert _huber_cost(np.array([1.0, np.inf])) == np.inf

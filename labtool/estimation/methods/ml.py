@@ -123,20 +123,37 @@ def _correlation(
 
 def _huber(r: np.ndarray) -> tuple[float, np.ndarray]:
     """Huber cost (quadratic within HUBER_SCALE) and the IRLS weights psi(r)/r."""
-    a = np.abs(r)
-    big = a > HUBER_SCALE
-    cost = float(np.sum(np.where(big, HUBER_SCALE * (2.0 * a - HUBER_SCALE), a * a)))
+    return _huber_cost(r), _huber_weights(r)
+
+
+def _huber_cost(r: np.ndarray) -> float:
+    """The Huber cost: r^2, and past HUBER_SCALE the linear branch, written over the few that are.
+
+    Past HUBER_SCALE exactly when r^2 is past its square (rounding is monotonic), so one product
+    serves the test and the quadratic branch: the fit asks for a cost at every trial step, over
+    every sample of an hour, and the outliers are a few in a thousand.
+    """
+    q = r * r
+    big = np.flatnonzero(q > HUBER_SCALE * HUBER_SCALE)
+    if big.size:
+        q[big] = HUBER_SCALE * (2.0 * np.abs(r[big]) - HUBER_SCALE)
+    return float(np.sum(q))
+
+
+def _huber_weights(r: np.ndarray) -> np.ndarray:
+    """The IRLS weights psi(r)/r of the Huber loss: 1 within HUBER_SCALE, HUBER_SCALE/|r| past it."""
     w = np.ones_like(r)
-    w[big] = HUBER_SCALE / a[big]
-    return cost, w
+    big = np.flatnonzero(np.abs(r) > HUBER_SCALE)
+    w[big] = HUBER_SCALE / np.abs(r[big])
+    return w
 
 
 def _cost(r: np.ndarray, robust: bool) -> float:
-    return _huber(r)[0] if robust else float(r @ r)
+    return _huber_cost(r) if robust else float(r @ r)
 
 
 def _weights(blocks: list[TrackBlock], robust: bool) -> list[np.ndarray]:
-    return [_huber(b.r)[1] if robust else np.ones_like(b.r) for b in blocks]
+    return [_huber_weights(b.r) if robust else np.ones_like(b.r) for b in blocks]
 
 
 def _apply(model: TrajectoryModel, z: np.ndarray, dg: np.ndarray, dp: list[np.ndarray]) -> np.ndarray:
