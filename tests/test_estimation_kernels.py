@@ -6,11 +6,13 @@ here to a plain loop that says what it computes, on the edge cases the fast form
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
 from labtool.estimation.methods.ml import HUBER_SCALE, _huber_cost, _huber_weights
-from labtool.estimation.stats import ew_sum, lagged_instruments
+from labtool.estimation.stats import ew_sum, lagged_instruments, wrap_angle
 
 
 def _lagged_by_rows(X: np.ndarray, lag: int) -> np.ndarray:
@@ -68,3 +70,14 @@ def test_huber_cost_and_weights_on_both_sides_of_the_threshold():
     assert _huber_cost(r) == float(np.sum(cost))
     assert np.array_equal(_huber_weights(r), np.where(a > at, at / np.maximum(a, at), 1.0))
     assert _huber_cost(np.array([1.0, np.inf])) == np.inf
+
+
+def test_wrap_angle_is_the_remainder_for_every_angle():
+    rng = np.random.default_rng(4)
+    special = [math.pi, -math.pi, 3 * math.pi, -3 * math.pi, 2 * math.pi, -2 * math.pi, 0.0, -0.0]
+    special += [np.nextafter(math.pi, 0.0), np.nextafter(-math.pi, 0.0), 1e300, -1e300, np.nan]
+    for scale in (0.01, 1.0, 4.0, 1e6):
+        a = np.concatenate([special, rng.normal(size=5000) * scale])
+        expected = (a + math.pi) % (2.0 * math.pi) - math.pi
+        assert np.array_equal(wrap_angle(a), expected, equal_nan=True)
+    assert wrap_angle(7.0) == (7.0 + math.pi) % (2.0 * math.pi) - math.pi

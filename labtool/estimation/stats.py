@@ -218,6 +218,25 @@ def moving_median(x: np.ndarray, size: int) -> np.ndarray:
     return windows[:, half]
 
 
+TWO_PI = 2.0 * math.pi
+
+
 def wrap_angle(a: np.ndarray | float) -> np.ndarray:
-    """Angles on [-pi, pi)."""
-    return (np.asarray(a, dtype=float) + math.pi) % (2.0 * math.pi) - math.pi
+    """Angles on [-pi, pi): (a + pi) mod 2 pi - pi.
+
+    The floating-point remainder is slow (every residual of every fit is wrapped), and for
+    |a + pi| < 2 pi, where nearly all angles are, it is a + pi itself, or a + pi + 2 pi below zero:
+    the same numbers as np.remainder's, which the rest (and NaN) still go through.
+    """
+    x = np.asarray(a, dtype=float) + math.pi
+    if x.ndim == 0:
+        return x % TWO_PI - math.pi
+    out = x - math.pi
+    below = np.flatnonzero(x < 0)
+    if below.size:
+        out[below] = (x[below] + TWO_PI) - math.pi
+    near = np.abs(x) < TWO_PI
+    if not near.all():
+        far = np.flatnonzero(~near)
+        out[far] = x[far] % TWO_PI - math.pi
+    return out
