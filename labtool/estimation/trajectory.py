@@ -268,17 +268,26 @@ class TrajectoryModel:
         return grid
 
     def _dead_reckon(
-        self, i: int, g: Grid, params: Params, pose0: tuple[float, float, float], delta: float
+        self,
+        i: int,
+        g: Grid,
+        params: Params,
+        pose0: tuple[float, float, float],
+        delta: float,
+        at: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """dead_reckon_grid from pose0; the trajectory from (0, 0, 0) is remembered per track for the last
         parameters, and moving it rigidly to another start pose costs far less than integrating again
-        (the fit asks for the same parameters with several poses: residuals, blocks, alignment)."""
+        (the fit asks for the same parameters with several poses: residuals, blocks, alignment).
+        `at`: only these grid nodes (the camera samples, about half of them) are moved and returned."""
         key = (params, delta)
         hit = self._dr.get(i)
         if hit is None or hit[0] != key:
             hit = (key, dead_reckon_grid(g, params, (0.0, 0.0, 0.0)))
             self._dr[i] = hit
         xr, yr, thr = hit[1]
+        if at is not None:
+            xr, yr, thr = xr[at], yr[at], thr[at]
         x0, y0, th0 = pose0
         c, s = np.cos(th0), np.sin(th0)
         return x0 + c * xr - s * yr, y0 + s * xr + c * yr, th0 + thr
@@ -311,28 +320,32 @@ class TrajectoryModel:
         out = []
         for i, t in enumerate(self.tracks):
             g = self._grid(i, delta)
-            x, y, th = self._dead_reckon(i, g, params, (0.0, 0.0, 0.0), delta)
-            c = g.cam
+            x, y, th = self._dead_reckon(i, g, params, (0.0, 0.0, 0.0), delta, at=g.cam)
             # The marker's point rotates with the trajectory: the rigid alignment lays it on the camera.
-            out.append(align_pose0(*marker_point(x[c], y[c], th[c], marker), t))
+            out.append(align_pose0(*marker_point(x, y, th, marker), t))
         return out
 
-    def raw_residuals(self, z: np.ndarray) -> list[np.ndarray]:
-        """Per track an (n, 3) array of camera minus model (x, y, wrapped heading), unscaled."""
+    def _camera_minus_model(self, z: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """Per track: camera minus model in x, y and (wrapped) heading, unscaled."""
         params, delta, poses = self.unpack(z)
         marker = self.marker_of(z)
         out = []
         for i, t in enumerate(self.tracks):
             g = self._grid(i, delta)
-            x, y, th = self._dead_reckon(i, g, params, poses[i], delta)
-            c = g.cam
-            xc, yc, thc = marker_point(x[c], y[c], th[c], marker)
-            out.append(np.column_stack([t.x - xc, t.y - yc, wrap_angle(t.theta - thc)]))
+            xc, yc, thc = marker_point(*self._dead_reckon(i, g, params, poses[i], delta, at=g.cam), marker)
+            out.append((t.x - xc, t.y - yc, wrap_angle(t.theta - thc)))
         return out
 
+    def raw_residuals(self, z: np.ndarray) -> list[np.ndarray]:
+        """Per track an (n, 3) array of camera minus model (x, y, wrapped heading), unscaled."""
+        return [np.column_stack(r) for r in self._camera_minus_model(z)]
+
     def residuals(self, z: np.ndarray, sigma: tuple[float, float]) -> np.ndarray:
-        scale = np.array([sigma[0], sigma[0], sigma[1]])
-        return np.concatenate([(r / scale).T.ravel() for r in self.raw_residuals(z)])
+        """The stacked residual vector, [x..., y..., theta...] per track, each over its noise level."""
+        parts = []
+        for dx, dy, dth in self._camera_minus_model(z):
+            parts += [dx / sigma[0], dy / sigma[0], dth / sigma[1]]
+        return np.concatenate(parts)
 
     def offset_columns(self, z: np.ndarray, sigma: tuple[float, float]) -> list[np.ndarray]:
         """Per track, the column `blocks` would add for a time offset: d(scaled residual)/d(offset).
@@ -345,8 +358,8 @@ class TrajectoryModel:
         out = []
         for i in range(len(self.tracks)):
             g = self._grid(i, delta)
-            _, _, th = self._dead_reckon(i, g, params, poses[i], delta)
-            vx, vy, w = _point_velocity(g, params, th[g.cam], marker)
+            _, _, th = self._dead_reckon(i, g, params, poses[i], delta, at=g.cam)
+            vx, vy, w = _point_velocity(g, params, th, marker)
             out.append(np.concatenate([vx / sigma[0], vy / sigma[0], w / sigma[1]]))
         return out
 
