@@ -108,8 +108,11 @@ def screen_encoders(t: np.ndarray, left: np.ndarray, right: np.ndarray) -> Encod
     # |rate - local| > 3 max(|local|, typical) + floor needs |rate| > 2 typical + floor: only such
     # intervals (and their neighbours, for the spike test) need the running median.
     local = np.zeros_like(rate)
-    near = np.flatnonzero((np.abs(rate) > 2.0 * typical + floor).any(axis=1))
-    near = np.unique(np.clip(np.concatenate([near - 1, near, near + 1]), 0, n - 2))
+    fast = (np.abs(rate) > 2.0 * typical + floor).any(axis=1)
+    around = fast.copy()  # the fast intervals and their neighbours (a mask: sorting their indices is slow)
+    around[1:] |= fast[:-1]
+    around[:-1] |= fast[1:]
+    near = np.flatnonzero(around)
     if near.size:
         half = GLITCH_WINDOW // 2
         padded = np.concatenate([np.repeat(rate[:1], half, axis=0), rate, np.repeat(rate[-1:], half, axis=0)])
@@ -117,7 +120,7 @@ def screen_encoders(t: np.ndarray, left: np.ndarray, right: np.ndarray) -> Encod
         local[near] = np.median(windows, axis=1)
     limit = GLITCH_FACTOR * np.maximum(np.abs(local), typical) + floor
     bad_wheel = np.abs(rate - local) > limit
-    bad_wheel[np.setdiff1d(np.arange(n - 1), near)] = False
+    bad_wheel[~around] = False
     bad = bad_wheel.any(axis=1)
     if not bad.any():
         return EncoderScreen(no.keep, no.breaks, (), float(np.median(limit)))
