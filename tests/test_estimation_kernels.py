@@ -11,8 +11,8 @@ import math
 import numpy as np
 import pytest
 
-from labtool.estimation.methods.ml import HUBER_SCALE, _huber_cost, _huber_weights
-from labtool.estimation.stats import ew_sum, lagged_instruments, wrap_angle
+from labtool.estimation.methods.ml import HUBER_SCALE, _huber_cost, _huber_weights, _member
+from labtool.estimation.stats import ew_sum, lagged_instruments, median, wrap_angle
 
 
 def _lagged_by_rows(X: np.ndarray, lag: int) -> np.ndarray:
@@ -81,3 +81,26 @@ def test_wrap_angle_is_the_remainder_for_every_angle():
         expected = (a + math.pi) % (2.0 * math.pi) - math.pi
         assert np.array_equal(wrap_angle(a), expected, equal_nan=True)
     assert wrap_angle(7.0) == (7.0 + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 4, 5, 10, 11, 1001])
+def test_median_is_numpys_to_the_bit(n):
+    rng = np.random.default_rng(n)
+    signed_zeros = np.where(rng.normal(size=n) > 0, -0.0, 1.0)
+    for x in (rng.normal(size=n), np.round(rng.normal(size=n), 1), signed_zeros):
+        got, expected = median(x), np.median(x)
+        assert got == expected and np.signbit(got) == np.signbit(expected)
+    if n > 2:
+        x = rng.normal(size=n)
+        x[n // 2] = np.nan
+        assert np.isnan(median(x))
+    windows = rng.normal(size=(50, n, 2))
+    assert np.array_equal(median(windows, axis=1), np.median(windows, axis=1))
+
+
+def test_member_is_isin_for_sorted_times():
+    rng = np.random.default_rng(6)
+    t = np.sort(rng.uniform(0, 100, 3000))
+    known = np.sort(np.concatenate([rng.choice(t, 1000, replace=False), rng.uniform(0, 100, 50)]))
+    assert np.array_equal(_member(t, known), np.isin(t, known))
+    assert not _member(t, np.empty(0)).any()

@@ -40,7 +40,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from labtool.estimation.stats import moving_median, wrap_angle
+from labtool.estimation.stats import median, moving_median, wrap_angle
 from labtool.kinematics.params import Params
 
 HEADING_WINDOW = 9  # camera samples in the running median of the heading offset
@@ -58,7 +58,7 @@ MIN_MOVING_INTERVALS = 20
 
 
 def _robust_std(v: np.ndarray) -> float:
-    return 1.4826 * float(np.median(np.abs(v))) if v.size else 0.0
+    return 1.4826 * float(median(np.abs(v))) if v.size else 0.0
 
 
 # --------------------------------------------------------------------------- encoders
@@ -103,8 +103,8 @@ def screen_encoders(t: np.ndarray, left: np.ndarray, right: np.ndarray) -> Encod
     d = np.diff(counts, axis=0)
     rate = d / dt[:, None]
     moving = np.abs(d) > 2.0
-    typical = float(np.median(np.abs(rate[moving]))) if moving.sum() >= MIN_MOVING_INTERVALS else 0.0
-    floor = MIN_GLITCH_TICKS / float(np.median(dt))
+    typical = float(median(np.abs(rate[moving]))) if moving.sum() >= MIN_MOVING_INTERVALS else 0.0
+    floor = MIN_GLITCH_TICKS / float(median(dt))
     # |rate - local| > 3 max(|local|, typical) + floor needs |rate| > 2 typical + floor: only such
     # intervals (and their neighbours, for the spike test) need the running median.
     local = np.zeros_like(rate)
@@ -117,13 +117,13 @@ def screen_encoders(t: np.ndarray, left: np.ndarray, right: np.ndarray) -> Encod
         half = GLITCH_WINDOW // 2
         padded = np.concatenate([np.repeat(rate[:1], half, axis=0), rate, np.repeat(rate[-1:], half, axis=0)])
         windows = np.stack([padded[near + k] for k in range(GLITCH_WINDOW)], axis=1)
-        local[near] = np.median(windows, axis=1)
+        local[near] = median(windows, axis=1)
     limit = GLITCH_FACTOR * np.maximum(np.abs(local), typical) + floor
     bad_wheel = np.abs(rate - local) > limit
     bad_wheel[~around] = False
     bad = bad_wheel.any(axis=1)
     if not bad.any():
-        return EncoderScreen(no.keep, no.breaks, (), float(np.median(limit)))
+        return EncoderScreen(no.keep, no.breaks, (), float(median(limit)))
     keep = np.ones(n, dtype=bool)
     step = np.zeros(n - 1, dtype=bool)
     glitches: list[Glitch] = []
@@ -152,7 +152,7 @@ def screen_encoders(t: np.ndarray, left: np.ndarray, right: np.ndarray) -> Encod
     breaks[:-1] = steps_before[index[1:]] > steps_before[index[:-1]]
     full = np.zeros(n, dtype=bool)
     full[index] = breaks
-    return EncoderScreen(keep, full[keep], tuple(glitches), float(np.median(limit)))
+    return EncoderScreen(keep, full[keep], tuple(glitches), float(median(limit)))
 
 
 def _wheel(which: np.ndarray) -> str:
@@ -278,11 +278,11 @@ def _motion(g: _Segment, s: Stretch, nominal: Params) -> None:
     norm2 = np.sum(inc * inc, axis=1)
     if not np.any(norm2 > 0):
         return
-    sel = norm2 >= np.median(norm2[norm2 > 0])
+    sel = norm2 >= median(norm2[norm2 > 0])
     if sel.sum() < 10:
         return
     ratio = np.sum(dp[sel] * inc[sel], axis=1) / norm2[sel]
-    g.scale = float(np.median(ratio))
+    g.scale = float(median(ratio))
     g.scale_se = 1.25 * _robust_std(ratio - g.scale) / math.sqrt(sel.sum())
 
 

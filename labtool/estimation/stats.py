@@ -194,6 +194,28 @@ def ew_sum(x: np.ndarray, lam: float) -> np.ndarray:
     return out.T.reshape(x.shape)
 
 
+def median(x: np.ndarray, axis: int | None = None) -> np.ndarray:
+    """np.median's number -- the same partition, the middle element or the mean of the middle two,
+    NaN where a NaN was -- without its overhead per call (the fits ask some 50 times) and without
+    numpy.ma, which its NaN check imports (7 ms of a command's start-up)."""
+    a = np.asarray(x)
+    if axis is None:
+        a, axis = a.ravel(), 0
+    n = a.shape[axis]
+    if n == 0 or not np.issubdtype(a.dtype, np.floating):
+        return np.median(a, axis=axis)
+    k = n // 2
+    part = np.partition(a, [k - 1, k, n - 1] if n % 2 == 0 else [k, n - 1], axis=axis)
+    if n % 2:
+        mid = np.take(part, k, axis=axis) + 0.0  # np.mean of one element: its sum starts from 0.0
+    else:
+        mid = np.mean(np.take(part, [k - 1, k], axis=axis), axis=axis)
+    nan = np.isnan(np.take(part, n - 1, axis=axis))  # NaN sorts last
+    if mid.ndim == 0:
+        return np.float64(np.nan) if nan else mid
+    return np.where(nan, np.nan, mid)
+
+
 def moving_average(x: np.ndarray, size: int) -> np.ndarray:
     """Centred moving average of odd `size`, the edges repeating the end values (as 'nearest')."""
     size = max(1, size | 1)

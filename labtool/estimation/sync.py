@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from labtool.errors import NotIdentifiable
+from labtool.estimation.stats import median
 
 
 def interpolate_counts(
@@ -210,7 +211,7 @@ def estimate_time_offset(
     lags = round(max_offset / grid_dt)
     cam_rate = _rate_on_grid(pt, th, grid, max_gap)
     enc_rate = _rate_on_grid(enc_t, enc_heading, grid, max_gap)
-    period = float(np.median(np.diff(pt)))
+    period = float(median(np.diff(pt)))
     width = max(1, round(2 * period / grid_dt))
     cam_rate, enc_rate = _smooth(cam_rate, width), _smooth(enc_rate, width)
     core = slice(lags, grid.size - lags)

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from labtool.estimation.screening import Glitch, PoseScreen, Stretch, screen_encoders, screen_poses
-from labtool.estimation.stats import wrap_angle
+from labtool.estimation.stats import median, wrap_angle
 from labtool.estimation.sync import interpolate_counts
 from labtool.kinematics.marker import MarkerMount
 from labtool.kinematics.odometry import wheel_angles
@@ -235,7 +235,7 @@ class TrackSet:
         )
         if len(cam) == 0 or len(enc) == 0:
             return 2
-        return max(2, math.ceil(3.0 * float(np.median(enc)) / float(np.median(cam))) + 1)
+        return max(2, math.ceil(3.0 * float(median(enc)) / float(median(cam))) + 1)
 
 
 def _runs(t: np.ndarray, max_gap: float, breaks: np.ndarray | None = None) -> list[tuple[int, int]]:

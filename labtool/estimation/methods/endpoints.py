@@ -38,7 +38,7 @@ import numpy as np
 
 from labtool.errors import NotIdentifiable
 from labtool.estimation.result import Estimate
-from labtool.estimation.stats import params_from_alphas, stack_step_covariance
+from labtool.estimation.stats import median, params_from_alphas, stack_step_covariance
 from labtool.estimation.tracks import DEFAULT_MAX_GAP, WheelAngles, boundary_tolerance, wrap_angle
 from labtool.estimation.trajectory import sinc_half
 from labtool.kinematics.params import Params
@@ -110,8 +110,8 @@ def _nearest_group(rows: np.ndarray, data: SessionData, side: str) -> tuple[np.n
     x, y, th = poses.x[rows], poses.y[rows], poses.theta[rows]
     step = np.hypot(np.diff(x), np.diff(y))
     turn = np.abs(wrap_angle(np.diff(th)))
-    jump = (step > max(REST_JUMP * float(np.median(step)), REST_JUMP_FLOOR)) | (
-        turn > max(REST_JUMP * float(np.median(turn)), REST_TURN_FLOOR)
+    jump = (step > max(REST_JUMP * float(median(step)), REST_JUMP_FLOOR)) | (
+        turn > max(REST_JUMP * float(median(turn)), REST_TURN_FLOOR)
     )
     if not jump.any():
         return rows, ""

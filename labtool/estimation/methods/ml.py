@@ -35,7 +35,7 @@ import numpy as np
 
 from labtool.estimation.identifiability import MARKER_OFFSET_STD, MARKER_YAW_STD
 from labtool.estimation.result import Estimate, MarkerEstimate
-from labtool.estimation.stats import Z95, symmetric
+from labtool.estimation.stats import Z95, median, symmetric
 from labtool.estimation.tracks import Track, TrackSet, windows
 from labtool.estimation.trajectory import (
     NO_MARKER,
@@ -86,7 +86,7 @@ def _robust_sigma(r: np.ndarray) -> float:
     """RMS of the residuals within 4 robust standard deviations of zero."""
     if r.size == 0:
         return math.nan
-    mad = 1.4826 * float(np.median(np.abs(r)))
+    mad = 1.4826 * float(median(np.abs(r)))
     inl = np.abs(r) <= 4.0 * mad if mad > 0 else np.ones(r.size, dtype=bool)
     return float(np.sqrt(np.mean(r[inl] ** 2))) if inl.any() else mad
 
@@ -112,7 +112,7 @@ def _correlation(
     """Lag-1 autocorrelation of the position and heading residuals, and the larger one at 1 s."""
     rho_xy = 0.5 * (_lag1(raw, slice(0, 1), sigma[0]) + _lag1(raw, slice(1, 2), sigma[0]))
     rho_th = _lag1(raw, slice(2, 3), sigma[1])
-    dt = float(np.median(np.concatenate([np.diff(t.t) for t in tracks if len(t) > 1])))
+    dt = float(median(np.concatenate([np.diff(t.t) for t in tracks if len(t) > 1])))
     k = max(2, round(LONG_LAG / dt)) if dt > 0 else 20
     far = max(
         0.5 * (_lag1(raw, slice(0, 1), sigma[0], k) + _lag1(raw, slice(1, 2), sigma[0], k)),
@@ -408,9 +408,10 @@ class Refit:
         ng = self._blocks[0].n_global
         S = np.zeros((ng, ng))
         rhs = np.zeros(ng)
+        known = np.sort(times)
         for b, wj in zip(self._blocks, self._wj, strict=True):
             n = b.t.size
-            member = np.isin(b.t, times)
+            member = _member(b.t, known)
             if not member.any():
                 continue
             edges = np.flatnonzero(np.diff(np.concatenate(([0], member.astype(np.int8), [0]))))
@@ -429,6 +430,13 @@ class Refit:
                 rhs += g[:ng] - A @ g[ng:]
         dg = -np.linalg.solve(S, rhs)
         return Params(*(float(v) for v in self.z[:3] + dg[:3]))
+
+
+def _member(t: np.ndarray, known: np.ndarray) -> np.ndarray:
+    """np.isin(t, known) for a sorted `known`, by binary search (np.isin sorts both, and imports numpy.ma)."""
+    if known.size == 0:
+        return np.zeros(t.size, dtype=bool)
+    return known[np.minimum(np.searchsorted(known, t), known.size - 1)] == t
 
 
 @dataclass

@@ -56,7 +56,8 @@ class RlsSeries:
 
     def decimated(self, max_points: int = 400) -> dict[str, list[float]]:
         n = self.t.size
-        idx = np.unique(np.linspace(0, n - 1, min(max_points, n)).astype(int)) if n else np.empty(0, int)
+        idx = np.linspace(0, n - 1, min(max_points, n)).astype(int) if n else np.empty(0, int)
+        idx = idx[np.concatenate(([True], idx[1:] != idx[:-1]))] if n else idx  # np.unique of a sorted run
         out: dict[str, list[float]] = {"t": self.t[idx].tolist()}
         for k, name in enumerate(PARAM_NAMES):
             out[name] = self.values[idx, k].tolist()

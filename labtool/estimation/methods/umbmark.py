@@ -39,6 +39,7 @@ import numpy as np
 from labtool.errors import NotIdentifiable
 from labtool.estimation.methods.endpoints import RestPose, rest_pose
 from labtool.estimation.result import Estimate
+from labtool.estimation.stats import median
 from labtool.estimation.tracks import WheelAngles
 from labtool.kinematics.odometry import dead_reckon
 from labtool.kinematics.params import Params
@@ -183,7 +184,7 @@ def estimate(data: SessionData, wheels: WheelAngles, sigma_xy: float | None = No
                     scatter.append(rp.ss_xy)
                     dof += 2 * (rp.n - 1)
             sides.append(_side(p, data, wheels))
-    side = float(np.median(sides))
+    side = float(median(sides))
     if sigma_xy is None:
         sigma_xy = math.sqrt(sum(scatter) / dof) if dof else 0.002
     x_cw = float(np.mean([e[0] for e in errors["cw"]]))
