@@ -13,6 +13,7 @@ import pytest
 
 from labtool.estimation.methods.ml import HUBER_SCALE, _huber_cost, _huber_weights, _member
 from labtool.estimation.stats import ew_sum, lagged_instruments, median, wrap_angle
+from labtool.estimation.tracks import MIN_TRACK_POSES, Track
 
 
 def _lagged_by_rows(X: np.ndarray, lag: int) -> np.ndarray:
@@ -104,3 +105,23 @@ def test_member_is_isin_for_sorted_times():
     known = np.sort(np.concatenate([rng.choice(t, 1000, replace=False), rng.uniform(0, 100, 50)]))
     assert np.array_equal(_member(t, known), np.isin(t, known))
     assert not _member(t, np.empty(0)).any()
+
+
+def test_between_is_the_samples_inside_and_within_the_encoder_readings():
+    rng = np.random.default_rng(7)
+    for _ in range(500):
+        enc_t = np.sort(np.round(rng.uniform(0, 10, rng.integers(1, 40)), 1))  # ties among the readings
+        t = np.unique(np.round(rng.uniform(-1, 11, rng.integers(1, 60)), 1))
+        track = Track("p", enc_t, enc_t * 2, enc_t * 3, t, t + 1, t + 2, t + 3, t + 4, t + 5)
+        t0, t1 = np.sort(np.round(rng.uniform(-1, 11, 2), 1))
+        enc = (enc_t >= t0) & (enc_t <= t1)
+        cam = (t >= t0) & (t <= t1)
+        if enc.sum() >= 2:
+            cam &= (t >= enc_t[enc][0]) & (t <= enc_t[enc][-1])
+        part = track.between(t0, t1)
+        if enc.sum() < 2 or cam.sum() < MIN_TRACK_POSES:
+            assert part is None
+            continue
+        assert part is not None
+        assert np.array_equal(part.enc_t, enc_t[enc]) and np.array_equal(part.enc_l, enc_t[enc] * 3)
+        assert np.array_equal(part.t, t[cam]) and np.array_equal(part.phi_l, t[cam] + 5)

@@ -147,27 +147,32 @@ class Track:
         )
 
     def between(self, t0: float, t1: float) -> Track | None:
-        """The part of the track inside [t0, t1] (encoders and camera), or None if too short."""
-        cam = (self.t >= t0) & (self.t <= t1)
-        enc = (self.enc_t >= t0) & (self.enc_t <= t1)
-        if cam.sum() < MIN_TRACK_POSES or enc.sum() < 2:
+        """The part of the track inside [t0, t1] (encoders and camera), or None if too short.
+
+        Both time series are in order (as a track is built), so the part is a slice of each, found
+        by binary search: views, not copies (cross-validation and windows cut an hour many times).
+        """
+        e0, e1 = int(np.searchsorted(self.enc_t, t0, "left")), int(np.searchsorted(self.enc_t, t1, "right"))
+        c0, c1 = int(np.searchsorted(self.t, t0, "left")), int(np.searchsorted(self.t, t1, "right"))
+        if c1 - c0 < MIN_TRACK_POSES or e1 - e0 < 2:
             return None
-        sub = self.cut(cam)
-        keep_cam = (sub.t >= self.enc_t[enc][0]) & (sub.t <= self.enc_t[enc][-1])
-        sub = sub.cut(keep_cam)
-        if len(sub) < MIN_TRACK_POSES:
+        # The camera samples within the encoder readings kept (none is extrapolated).
+        c0 = max(c0, int(np.searchsorted(self.t, self.enc_t[e0], "left")))
+        c1 = min(c1, int(np.searchsorted(self.t, self.enc_t[e1 - 1], "right")))
+        if c1 - c0 < MIN_TRACK_POSES:
             return None
+        cam, enc = slice(c0, c1), slice(e0, e1)
         return Track(
             self.phase,
             self.enc_t[enc],
             self.enc_r[enc],
             self.enc_l[enc],
-            sub.t,
-            sub.x,
-            sub.y,
-            sub.theta,
-            sub.phi_r,
-            sub.phi_l,
+            self.t[cam],
+            self.x[cam],
+            self.y[cam],
+            self.theta[cam],
+            self.phi_r[cam],
+            self.phi_l[cam],
         )
 
 
