@@ -14,6 +14,7 @@ import pytest
 from labtool.estimation.methods.ml import HUBER_SCALE, _huber_cost, _huber_weights, _member
 from labtool.estimation.stats import ew_sum, lagged_instruments, median, wrap_angle
 from labtool.estimation.tracks import MIN_TRACK_POSES, Track
+from labtool.estimation.trajectory import TrajectoryModel
 
 
 def _lagged_by_rows(X: np.ndarray, lag: int) -> np.ndarray:
@@ -125,3 +126,17 @@ def test_between_is_the_samples_inside_and_within_the_encoder_readings():
         assert part is not None
         assert np.array_equal(part.enc_t, enc_t[enc]) and np.array_equal(part.enc_l, enc_t[enc] * 3)
         assert np.array_equal(part.t, t[cam]) and np.array_equal(part.phi_l, t[cam] + 5)
+
+
+def test_split_gives_the_positions_and_headings_of_the_stacked_residuals():
+    tracks = []
+    for n in (4, 7, 5):
+        t = np.arange(n, dtype=float)
+        tracks.append(Track("p", t, t, t, t, t, t, t, t, t))
+    model = TrajectoryModel(tracks)
+    heading = np.concatenate([np.repeat([False, False, True], len(t)) for t in tracks])
+    r = np.random.default_rng(8).normal(size=heading.size)
+    positions, headings = model.split(r)
+    assert np.array_equal(positions, r[~heading]) and np.array_equal(headings, r[heading])
+    one = TrajectoryModel(tracks[:1])
+    assert np.shares_memory(one.split(r[:12])[1], r)  # one track: views, no copy

@@ -236,10 +236,22 @@ class TrajectoryModel:
         self._grids: dict[int, tuple[float, Grid]] = {}
         self._dr: dict[int, tuple[tuple[Params, float], tuple[np.ndarray, np.ndarray, np.ndarray]]] = {}
 
-    @property
-    def heading_mask(self) -> np.ndarray:
-        """Which entries of the stacked residual vector are headings (the others are positions)."""
-        return np.concatenate([np.repeat([False, False, True], len(t)) for t in self.tracks])
+    def heading_rows(self) -> list[slice]:
+        """Where each track's headings sit in the stacked residual vector (its positions just before)."""
+        out, start = [], 0
+        for t in self.tracks:
+            n = len(t)
+            out.append(slice(start + 2 * n, start + 3 * n))
+            start += 3 * n
+        return out
+
+    def split(self, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The position and the heading entries of a stacked vector, each in order; views for one track."""
+        heads = self.heading_rows()
+        if len(heads) == 1:
+            return r[: heads[0].start], r[heads[0]]
+        positions = [r[h.start - 2 * (h.stop - h.start) : h.start] for h in heads]
+        return np.concatenate(positions), np.concatenate([r[h] for h in heads])
 
     @property
     def marker_slice(self) -> slice:

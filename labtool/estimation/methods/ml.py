@@ -164,9 +164,19 @@ def _apply(model: TrajectoryModel, z: np.ndarray, dg: np.ndarray, dp: list[np.nd
 
 
 def _rescale(
-    r: np.ndarray, heading: np.ndarray, old: tuple[float, float], new: tuple[float, float]
+    model: TrajectoryModel, r: np.ndarray, old: tuple[float, float], new: tuple[float, float]
 ) -> np.ndarray:
-    return np.where(heading, r * (old[1] / new[1]), r * (old[0] / new[0]))
+    """The stacked residuals scaled by noise levels `old`, scaled by `new` instead."""
+    out = r * (old[0] / new[0])
+    for rows in model.heading_rows():
+        out[rows] = r[rows] * (old[1] / new[1])
+    return out
+
+
+def _noise_levels(model: TrajectoryModel, r: np.ndarray, sigma: tuple[float, float]) -> tuple[float, float]:
+    """The noise levels (position, heading) the residuals `r`, scaled by `sigma`, show."""
+    positions, headings = model.split(r)
+    return max(sigma[0] * _robust_sigma(positions), 1e-7), max(sigma[1] * _robust_sigma(headings), 1e-6)
 
 
 def _with_residuals(
@@ -215,7 +225,6 @@ def _fit(
     noise levels, the iterations and the blocks at the end (their Jacobian
     from parameters within 0.1 % of the end).
     """
-    heading = model.heading_mask
     r = model.residuals(z, sigma)
     cost = _cost(r, robust)
     lam = 0.0
@@ -254,12 +263,9 @@ def _fit(
         # parameters' error, and weights changed on them send the next steps astray.
         change = 0.0 if not update_sigma else math.inf
         if update_sigma and np.all(moved <= SIGMA_AFTER):
-            new = (
-                max(sigma[0] * _robust_sigma(r[~heading]), 1e-7),
-                max(sigma[1] * _robust_sigma(r[heading]), 1e-6),
-            )
+            new = _noise_levels(model, r, sigma)
             change = max(abs(new[0] / sigma[0] - 1), abs(new[1] / sigma[1] - 1))
-            r = _rescale(r, heading, sigma, new)
+            r = _rescale(model, r, sigma, new)
             cost = _cost(r, robust)
             sigma = new
         if np.all(moved <= STEP_TOLERANCE) and change < SIGMA_TOLERANCE:
@@ -922,12 +928,7 @@ def _pooled_fit(parts: list[_Part], robust: bool, max_iter: int) -> int:
         if np.all(moved <= SIGMA_AFTER):
             change = 0.0
             for p in parts:
-                heading = p.model.heading_mask
-                r = p.model.residuals(p.z, p.sigma)
-                new = (
-                    max(p.sigma[0] * _robust_sigma(r[~heading]), 1e-7),
-                    max(p.sigma[1] * _robust_sigma(r[heading]), 1e-6),
-                )
+                new = _noise_levels(p.model, p.model.residuals(p.z, p.sigma), p.sigma)
                 change = max(change, abs(new[0] / p.sigma[0] - 1), abs(new[1] / p.sigma[1] - 1))
                 p.sigma = new
         cost = _pooled_cost(parts, [p.z for p in parts], robust)
