@@ -186,18 +186,17 @@ def _with_residuals(
 
     Near the optimum the Jacobian hardly changes from one step to the next, so a
     step may reuse the last one with fresh residuals: the cost of an iteration
-    is then one dead reckoning instead of a Jacobian.
+    is then one dead reckoning instead of a Jacobian. The Jacobians are rescaled
+    in place (an hour's is 15 MB): `_fit`, the only caller, drops the old blocks.
     """
     out, start = [], 0
     fx, ft = j_sigma[0] / sigma[0], j_sigma[1] / sigma[1]
     for b in blocks:
         n = b.t.size
-        J = b.J
         if fx != 1.0 or ft != 1.0:
-            J = J.copy()
-            J[: 2 * n] *= fx
-            J[2 * n :] *= ft
-        out.append(TrackBlock(r[start : start + 3 * n], J, b.n_global, b.t))
+            b.J[: 2 * n] *= fx
+            b.J[2 * n :] *= ft
+        out.append(TrackBlock(r[start : start + 3 * n], b.J, b.n_global, b.t))
         start += 3 * n
     return out
 
