@@ -221,6 +221,8 @@ def _allocate(col: Column, rows: int) -> np.ndarray:
 
 def _c_chunk(buf: bytes, kinds: list[Column], lines: int) -> tuple[list[np.ndarray], np.ndarray] | None:
     """The chunk's `lines` rows read by numpy's C reader, or None when the bytes do not show it safe to."""
+    if b" " in buf or b"\t" in buf:  # found at memchr speed: a spaced file costs its chunks nothing here
+        return None
     if b"\r" in buf:
         buf = buf.replace(b"\r\n", b"\n")
     # The C reader takes nan, inf and an overflowing 1e999 as floats, and a status with spaces as it
