@@ -13,7 +13,7 @@ import pytest
 
 from labtool.estimation.methods.ml import HUBER_SCALE, _huber_cost, _huber_weights, _member
 from labtool.estimation.stats import ew_sum, lagged_instruments, median, wrap_angle
-from labtool.estimation.tracks import MIN_TRACK_POSES, Track
+from labtool.estimation.tracks import MIN_TRACK_POSES, Track, printed_step
 from labtool.estimation.trajectory import TrajectoryModel
 
 
@@ -140,3 +140,12 @@ def test_split_gives_the_positions_and_headings_of_the_stacked_residuals():
     assert np.array_equal(positions, r[~heading]) and np.array_equal(headings, r[heading])
     one = TrajectoryModel(tracks[:1])
     assert np.shares_memory(one.split(r[:12])[1], r)  # one track: views, no copy
+
+
+def test_printed_step_is_the_last_digit_every_time_needs():
+    t = np.round(np.arange(5000) * 0.05, 2)
+    assert printed_step(t) == 0.01
+    late = t.copy()
+    late[4000] += 0.0001  # printed to four decimals far past the first thousand times
+    assert printed_step(late) == 1e-4
+    assert printed_step(np.random.default_rng(9).uniform(0, 100, 3000)) == 0.0  # full floats

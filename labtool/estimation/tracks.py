@@ -355,14 +355,19 @@ def printed_step(t: np.ndarray) -> float:
     if t.size == 0:
         return 0.0
     top = float(np.max(np.abs(t)))
+    head = t[:1000]  # a digit that the first times already need is needed: only then are all looked at
     for decimals in range(10):
         scale = 10.0**decimals
         if top * scale > 1e12:  # beyond this a float cannot tell the digits apart
             break
-        s = t * scale
-        if np.all(np.abs(s - np.round(s)) <= 1e-6):
+        if _printed_to(head, scale) and _printed_to(t, scale):
             return 1.0 / scale
     return 0.0
+
+
+def _printed_to(t: np.ndarray, scale: float) -> bool:
+    s = t * scale
+    return bool(np.all(np.abs(s - np.round(s)) <= 1e-6))
 
 
 def boundary_tolerance(data: SessionData) -> float:

@@ -408,10 +408,11 @@ class TrajectoryModel:
             J[:n, ng + 2] = -(yc - y0)
             J[n : 2 * n, ng + 2] = xc - x0
             J[2 * n :, ng + 2] = 1.0
-            scale = np.concatenate([np.full(2 * n, sigma[0]), np.full(n, sigma[1])])
-            r = np.concatenate([t.x - xc, t.y - yc, wrap_angle(t.theta - thc)]) / scale
+            dth = wrap_angle(t.theta - thc)
+            r = np.concatenate([(t.x - xc) / sigma[0], (t.y - yc) / sigma[0], dth / sigma[1]])
             # Residuals are camera minus model: their derivative is minus the model's.
-            J /= -scale[:, None]
+            J[: 2 * n] /= -sigma[0]
+            J[2 * n :] /= -sigma[1]
             out.append(TrackBlock(r, J, ng, t.t))
         return out
 
