@@ -56,20 +56,25 @@ def _slip_component(res: Sequence[np.ndarray], gamma0: float, gamma1: float) -> 
 
 
 def lagged_instruments(X: np.ndarray, lag: int) -> np.ndarray:
-    """Mean of the regressor rows `lag` before and after each row (one side at the ends); NaN if neither."""
-    n = X.shape[0]
-    Z = np.full_like(X, np.nan, dtype=float)
+    """Mean of the regressor rows `lag` before and after each row (one side at the ends); NaN if neither.
+
+    Computed on slices, not masks (paper, rls and every cross-validation fold call it on an hour of
+    rows): the sum starts from 0.0 as a running total would, so a -0.0 comes out as +0.0.
+    """
     if lag <= 0:
         return X.astype(float)
-    total = np.zeros_like(X, dtype=float)
-    count = np.zeros((n, 1))
-    if n > lag:
-        total[lag:] += X[:-lag]
-        count[lag:] += 1
-        total[:-lag] += X[lag:]
-        count[:-lag] += 1
-    has = count[:, 0] > 0
-    Z[has] = total[has] / count[has]
+    X = np.asarray(X, dtype=float)
+    n = X.shape[0]
+    Z = np.full_like(X, np.nan)
+    both_from, both_to = lag, n - lag  # rows with a neighbour on each side
+    if both_to > both_from:
+        Z[both_from:both_to] = (X[: n - 2 * lag] + 0.0 + X[2 * lag :]) / 2.0
+    after = min(lag, n - lag)  # rows [0, after) have only the one after
+    if after > 0:
+        Z[:after] = X[lag : lag + after] + 0.0
+    before = max(lag, n - lag)  # rows [before, n) have only the one before
+    if before < n:
+        Z[before:] = X[before - lag : n - lag] + 0.0
     return Z
 
 
@@ -162,27 +167,56 @@ def ew_sum(x: np.ndarray, lam: float) -> np.ndarray:
     """s[k] = lam s[k-1] + x[k] along axis 0, vectorised (scipy.signal.lfilter costs a second to import).
 
     Within blocks short enough that lam^-n stays finite, s[k] = lam^k (c + sum_{i<=k} lam^-i x[i]);
-    the terms of the sum grow toward the newest, so no precision is lost to cancellation.
+    the terms of the sum grow toward the newest, so no precision is lost to cancellation. The sums
+    run along contiguous memory, in place in one copy of `x`: down the columns of a row-major table
+    they stride, three times slower. A caller with several columns (rls sums 14 over an hour's
+    increments) hands them column-major (`np.array(rows).T`), so that even the copy is a plain one.
     """
     x = np.asarray(x, dtype=float)
     n = x.shape[0]
-    out = np.empty_like(x)
     if n == 0:
-        return out
+        return np.empty_like(x)
     if lam >= 1.0:
         return np.cumsum(x, axis=0)
+    out = np.array(x.reshape(n, -1).T, order="C")  # (columns, n)
     log_lam = math.log(lam)
     block = max(1, int(500.0 / -log_lam))
-    carry = np.zeros(x.shape[1:])
-    shape = (-1,) + (1,) * (x.ndim - 1)
+    carry = np.zeros((out.shape[0], 1))
     for start in range(0, n, block):
         stop = min(start + block, n)
         grow = np.exp(np.arange(stop - start, dtype=float) * -log_lam)  # lam^-i, i = 0, 1, ...
-        s = np.cumsum(x[start:stop] * grow.reshape(shape), axis=0)
-        shrink = (1.0 / grow).reshape(shape)  # lam^i
-        out[start:stop] = shrink * (s + lam * carry)
-        carry = out[stop - 1]
-    return out
+        part = out[:, start:stop]
+        part *= grow
+        np.cumsum(part, axis=1, out=part)
+        part += lam * carry
+        part *= 1.0 / grow  # lam^i
+        carry = out[:, stop - 1 : stop]
+    return out.T.reshape(x.shape)
+
+
+def median(x: np.ndarray, axis: int | None = None) -> np.ndarray:
+    """np.median's number -- the middle element, or the mean of the middle two, NaN where a NaN was --
+    six times faster on an hour of residuals, and without numpy.ma, which np.median's NaN check
+    imports (7 ms of a command's start-up).
+
+    np.median partitions at both middle positions (and the last, for the NaN check), which numpy
+    does far more slowly than at one: here one partition at the upper middle, whose lower half's
+    largest element is the lower middle; a NaN sorts into the upper half.
+    """
+    a = np.asarray(x)
+    if axis is None:
+        a, axis = a.ravel(), 0
+    n = a.shape[axis]
+    if n == 0 or not np.issubdtype(a.dtype, np.floating):
+        return np.median(a, axis=axis)
+    k = n // 2
+    part = np.moveaxis(np.partition(a, k, axis=axis), axis, 0)
+    nan = np.isnan(part[k:]).any(axis=0)
+    # The mean of the middle two as np.median takes it; of one, its sum starts from 0.0 as np.mean's does.
+    mid = part[k] + 0.0 if n % 2 else np.mean(np.stack([part[:k].max(axis=0), part[k]]), axis=0)
+    if mid.ndim == 0:
+        return np.float64(np.nan) if nan else mid
+    return np.where(nan, np.nan, mid)
 
 
 def moving_average(x: np.ndarray, size: int) -> np.ndarray:
@@ -209,6 +243,25 @@ def moving_median(x: np.ndarray, size: int) -> np.ndarray:
     return windows[:, half]
 
 
+TWO_PI = 2.0 * math.pi
+
+
 def wrap_angle(a: np.ndarray | float) -> np.ndarray:
-    """Angles on [-pi, pi)."""
-    return (np.asarray(a, dtype=float) + math.pi) % (2.0 * math.pi) - math.pi
+    """Angles on [-pi, pi): (a + pi) mod 2 pi - pi.
+
+    The floating-point remainder is slow (every residual of every fit is wrapped), and for
+    |a + pi| < 2 pi, where nearly all angles are, it is a + pi itself, or a + pi + 2 pi below zero:
+    the same numbers as np.remainder's, which the rest (and NaN) still go through.
+    """
+    x = np.asarray(a, dtype=float) + math.pi
+    if x.ndim == 0:
+        return x % TWO_PI - math.pi
+    out = x - math.pi
+    below = np.flatnonzero(x < 0)
+    if below.size:
+        out[below] = (x[below] + TWO_PI) - math.pi
+    near = np.abs(x) < TWO_PI
+    if not near.all():
+        far = np.flatnonzero(~near)
+        out[far] = x[far] % TWO_PI - math.pi
+    return out

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from labtool.estimation.screening import Glitch, PoseScreen, Stretch, screen_encoders, screen_poses
-from labtool.estimation.stats import wrap_angle
+from labtool.estimation.stats import median, wrap_angle
 from labtool.estimation.sync import interpolate_counts
 from labtool.kinematics.marker import MarkerMount
 from labtool.kinematics.odometry import wheel_angles
@@ -147,27 +147,32 @@ class Track:
         )
 
     def between(self, t0: float, t1: float) -> Track | None:
-        """The part of the track inside [t0, t1] (encoders and camera), or None if too short."""
-        cam = (self.t >= t0) & (self.t <= t1)
-        enc = (self.enc_t >= t0) & (self.enc_t <= t1)
-        if cam.sum() < MIN_TRACK_POSES or enc.sum() < 2:
+        """The part of the track inside [t0, t1] (encoders and camera), or None if too short.
+
+        Both time series are in order (as a track is built), so the part is a slice of each, found
+        by binary search: views, not copies (cross-validation and windows cut an hour many times).
+        """
+        e0, e1 = int(np.searchsorted(self.enc_t, t0, "left")), int(np.searchsorted(self.enc_t, t1, "right"))
+        c0, c1 = int(np.searchsorted(self.t, t0, "left")), int(np.searchsorted(self.t, t1, "right"))
+        if c1 - c0 < MIN_TRACK_POSES or e1 - e0 < 2:
             return None
-        sub = self.cut(cam)
-        keep_cam = (sub.t >= self.enc_t[enc][0]) & (sub.t <= self.enc_t[enc][-1])
-        sub = sub.cut(keep_cam)
-        if len(sub) < MIN_TRACK_POSES:
+        # The camera samples within the encoder readings kept (none is extrapolated).
+        c0 = max(c0, int(np.searchsorted(self.t, self.enc_t[e0], "left")))
+        c1 = min(c1, int(np.searchsorted(self.t, self.enc_t[e1 - 1], "right")))
+        if c1 - c0 < MIN_TRACK_POSES:
             return None
+        cam, enc = slice(c0, c1), slice(e0, e1)
         return Track(
             self.phase,
             self.enc_t[enc],
             self.enc_r[enc],
             self.enc_l[enc],
-            sub.t,
-            sub.x,
-            sub.y,
-            sub.theta,
-            sub.phi_r,
-            sub.phi_l,
+            self.t[cam],
+            self.x[cam],
+            self.y[cam],
+            self.theta[cam],
+            self.phi_r[cam],
+            self.phi_l[cam],
         )
 
 
@@ -220,7 +225,13 @@ class TrackSet:
 
         Linear interpolation ties a camera sample to the two encoder readings
         around it; three encoder periods of separation leave a margin for jitter.
+        Kept in `cache`: paper, four_param and rls each ask, on every cross-validation fold too.
         """
+        if "instrument_lag" not in self.cache:
+            self.cache["instrument_lag"] = self._instrument_lag()
+        return self.cache["instrument_lag"]  # type: ignore[return-value]
+
+    def _instrument_lag(self) -> int:
         cam = (
             np.concatenate([np.diff(t.t) for t in self.tracks if len(t) > 1]) if self.tracks else np.empty(0)
         )
@@ -229,7 +240,7 @@ class TrackSet:
         )
         if len(cam) == 0 or len(enc) == 0:
             return 2
-        return max(2, math.ceil(3.0 * float(np.median(enc)) / float(np.median(cam))) + 1)
+        return max(2, math.ceil(3.0 * float(median(enc)) / float(median(cam))) + 1)
 
 
 def _runs(t: np.ndarray, max_gap: float, breaks: np.ndarray | None = None) -> list[tuple[int, int]]:
@@ -344,14 +355,19 @@ def printed_step(t: np.ndarray) -> float:
     if t.size == 0:
         return 0.0
     top = float(np.max(np.abs(t)))
+    head = t[:1000]  # a digit that the first times already need is needed: only then are all looked at
     for decimals in range(10):
         scale = 10.0**decimals
         if top * scale > 1e12:  # beyond this a float cannot tell the digits apart
             break
-        s = t * scale
-        if np.all(np.abs(s - np.round(s)) <= 1e-6):
+        if _printed_to(head, scale) and _printed_to(t, scale):
             return 1.0 / scale
     return 0.0
+
+
+def _printed_to(t: np.ndarray, scale: float) -> bool:
+    s = t * scale
+    return bool(np.all(np.abs(s - np.round(s)) <= 1e-6))
 
 
 def boundary_tolerance(data: SessionData) -> float:

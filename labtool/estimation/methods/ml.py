@@ -35,7 +35,7 @@ import numpy as np
 
 from labtool.estimation.identifiability import MARKER_OFFSET_STD, MARKER_YAW_STD
 from labtool.estimation.result import Estimate, MarkerEstimate
-from labtool.estimation.stats import Z95, symmetric
+from labtool.estimation.stats import Z95, median, symmetric
 from labtool.estimation.tracks import Track, TrackSet, windows
 from labtool.estimation.trajectory import (
     NO_MARKER,
@@ -86,7 +86,7 @@ def _robust_sigma(r: np.ndarray) -> float:
     """RMS of the residuals within 4 robust standard deviations of zero."""
     if r.size == 0:
         return math.nan
-    mad = 1.4826 * float(np.median(np.abs(r)))
+    mad = 1.4826 * float(median(np.abs(r)))
     inl = np.abs(r) <= 4.0 * mad if mad > 0 else np.ones(r.size, dtype=bool)
     return float(np.sqrt(np.mean(r[inl] ** 2))) if inl.any() else mad
 
@@ -112,7 +112,7 @@ def _correlation(
     """Lag-1 autocorrelation of the position and heading residuals, and the larger one at 1 s."""
     rho_xy = 0.5 * (_lag1(raw, slice(0, 1), sigma[0]) + _lag1(raw, slice(1, 2), sigma[0]))
     rho_th = _lag1(raw, slice(2, 3), sigma[1])
-    dt = float(np.median(np.concatenate([np.diff(t.t) for t in tracks if len(t) > 1])))
+    dt = float(median(np.concatenate([np.diff(t.t) for t in tracks if len(t) > 1])))
     k = max(2, round(LONG_LAG / dt)) if dt > 0 else 20
     far = max(
         0.5 * (_lag1(raw, slice(0, 1), sigma[0], k) + _lag1(raw, slice(1, 2), sigma[0], k)),
@@ -123,20 +123,37 @@ def _correlation(
 
 def _huber(r: np.ndarray) -> tuple[float, np.ndarray]:
     """Huber cost (quadratic within HUBER_SCALE) and the IRLS weights psi(r)/r."""
-    a = np.abs(r)
-    big = a > HUBER_SCALE
-    cost = float(np.sum(np.where(big, HUBER_SCALE * (2.0 * a - HUBER_SCALE), a * a)))
+    return _huber_cost(r), _huber_weights(r)
+
+
+def _huber_cost(r: np.ndarray) -> float:
+    """The Huber cost: r^2, and past HUBER_SCALE the linear branch, written over the few that are.
+
+    Past HUBER_SCALE exactly when r^2 is past its square (rounding is monotonic), so one product
+    serves the test and the quadratic branch: the fit asks for a cost at every trial step, over
+    every sample of an hour, and the outliers are a few in a thousand.
+    """
+    q = r * r
+    big = np.flatnonzero(q > HUBER_SCALE * HUBER_SCALE)
+    if big.size:
+        q[big] = HUBER_SCALE * (2.0 * np.abs(r[big]) - HUBER_SCALE)
+    return float(np.sum(q))
+
+
+def _huber_weights(r: np.ndarray) -> np.ndarray:
+    """The IRLS weights psi(r)/r of the Huber loss: 1 within HUBER_SCALE, HUBER_SCALE/|r| past it."""
     w = np.ones_like(r)
-    w[big] = HUBER_SCALE / a[big]
-    return cost, w
+    big = np.flatnonzero(np.abs(r) > HUBER_SCALE)
+    w[big] = HUBER_SCALE / np.abs(r[big])
+    return w
 
 
 def _cost(r: np.ndarray, robust: bool) -> float:
-    return _huber(r)[0] if robust else float(r @ r)
+    return _huber_cost(r) if robust else float(r @ r)
 
 
 def _weights(blocks: list[TrackBlock], robust: bool) -> list[np.ndarray]:
-    return [_huber(b.r)[1] if robust else np.ones_like(b.r) for b in blocks]
+    return [_huber_weights(b.r) if robust else np.ones_like(b.r) for b in blocks]
 
 
 def _apply(model: TrajectoryModel, z: np.ndarray, dg: np.ndarray, dp: list[np.ndarray]) -> np.ndarray:
@@ -147,9 +164,19 @@ def _apply(model: TrajectoryModel, z: np.ndarray, dg: np.ndarray, dp: list[np.nd
 
 
 def _rescale(
-    r: np.ndarray, heading: np.ndarray, old: tuple[float, float], new: tuple[float, float]
+    model: TrajectoryModel, r: np.ndarray, old: tuple[float, float], new: tuple[float, float]
 ) -> np.ndarray:
-    return np.where(heading, r * (old[1] / new[1]), r * (old[0] / new[0]))
+    """The stacked residuals scaled by noise levels `old`, scaled by `new` instead."""
+    out = r * (old[0] / new[0])
+    for rows in model.heading_rows():
+        out[rows] = r[rows] * (old[1] / new[1])
+    return out
+
+
+def _noise_levels(model: TrajectoryModel, r: np.ndarray, sigma: tuple[float, float]) -> tuple[float, float]:
+    """The noise levels (position, heading) the residuals `r`, scaled by `sigma`, show."""
+    positions, headings = model.split(r)
+    return max(sigma[0] * _robust_sigma(positions), 1e-7), max(sigma[1] * _robust_sigma(headings), 1e-6)
 
 
 def _with_residuals(
@@ -159,18 +186,17 @@ def _with_residuals(
 
     Near the optimum the Jacobian hardly changes from one step to the next, so a
     step may reuse the last one with fresh residuals: the cost of an iteration
-    is then one dead reckoning instead of a Jacobian.
+    is then one dead reckoning instead of a Jacobian. The Jacobians are rescaled
+    in place (an hour's is 15 MB): `_fit`, the only caller, drops the old blocks.
     """
     out, start = [], 0
     fx, ft = j_sigma[0] / sigma[0], j_sigma[1] / sigma[1]
     for b in blocks:
         n = b.t.size
-        J = b.J
         if fx != 1.0 or ft != 1.0:
-            J = J.copy()
-            J[: 2 * n] *= fx
-            J[2 * n :] *= ft
-        out.append(TrackBlock(r[start : start + 3 * n], J, b.n_global, b.t))
+            b.J[: 2 * n] *= fx
+            b.J[2 * n :] *= ft
+        out.append(TrackBlock(r[start : start + 3 * n], b.J, b.n_global, b.t))
         start += 3 * n
     return out
 
@@ -198,7 +224,6 @@ def _fit(
     noise levels, the iterations and the blocks at the end (their Jacobian
     from parameters within 0.1 % of the end).
     """
-    heading = model.heading_mask
     r = model.residuals(z, sigma)
     cost = _cost(r, robust)
     lam = 0.0
@@ -237,12 +262,9 @@ def _fit(
         # parameters' error, and weights changed on them send the next steps astray.
         change = 0.0 if not update_sigma else math.inf
         if update_sigma and np.all(moved <= SIGMA_AFTER):
-            new = (
-                max(sigma[0] * _robust_sigma(r[~heading]), 1e-7),
-                max(sigma[1] * _robust_sigma(r[heading]), 1e-6),
-            )
+            new = _noise_levels(model, r, sigma)
             change = max(abs(new[0] / sigma[0] - 1), abs(new[1] / sigma[1] - 1))
-            r = _rescale(r, heading, sigma, new)
+            r = _rescale(model, r, sigma, new)
             cost = _cost(r, robust)
             sigma = new
         if np.all(moved <= STEP_TOLERANCE) and change < SIGMA_TOLERANCE:
@@ -391,9 +413,10 @@ class Refit:
         ng = self._blocks[0].n_global
         S = np.zeros((ng, ng))
         rhs = np.zeros(ng)
+        known = np.sort(times)
         for b, wj in zip(self._blocks, self._wj, strict=True):
             n = b.t.size
-            member = np.isin(b.t, times)
+            member = _member(b.t, known)
             if not member.any():
                 continue
             edges = np.flatnonzero(np.diff(np.concatenate(([0], member.astype(np.int8), [0]))))
@@ -412,6 +435,13 @@ class Refit:
                 rhs += g[:ng] - A @ g[ng:]
         dg = -np.linalg.solve(S, rhs)
         return Params(*(float(v) for v in self.z[:3] + dg[:3]))
+
+
+def _member(t: np.ndarray, known: np.ndarray) -> np.ndarray:
+    """np.isin(t, known) for a sorted `known`, by binary search (np.isin sorts both, and imports numpy.ma)."""
+    if known.size == 0:
+        return np.zeros(t.size, dtype=bool)
+    return known[np.minimum(np.searchsorted(known, t), known.size - 1)] == t
 
 
 @dataclass
@@ -897,12 +927,7 @@ def _pooled_fit(parts: list[_Part], robust: bool, max_iter: int) -> int:
         if np.all(moved <= SIGMA_AFTER):
             change = 0.0
             for p in parts:
-                heading = p.model.heading_mask
-                r = p.model.residuals(p.z, p.sigma)
-                new = (
-                    max(p.sigma[0] * _robust_sigma(r[~heading]), 1e-7),
-                    max(p.sigma[1] * _robust_sigma(r[heading]), 1e-6),
-                )
+                new = _noise_levels(p.model, p.model.residuals(p.z, p.sigma), p.sigma)
                 change = max(change, abs(new[0] / p.sigma[0] - 1), abs(new[1] / p.sigma[1] - 1))
                 p.sigma = new
         cost = _pooled_cost(parts, [p.z for p in parts], robust)
