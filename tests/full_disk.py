@@ -96,7 +96,7 @@ def fill_with_zeros(root: Path) -> None:
 
 
 def run_until_full(root: Path, fill: Callable[[], None]) -> dict[str, Any]:
-    """A simulated 30 s circle recorded into root/s; the disk fills a fifth into it."""
+    """A simulated 7.9 s lap of a circle recorded into root/s; the disk fills a fifth into it."""
     from labtool.capture.rig import RigSpec
     from labtool.capture.run import LabRun, RunRequest
     from labtool.kinematics.profiles import load_profile
@@ -104,7 +104,7 @@ def run_until_full(root: Path, fill: Callable[[], None]) -> dict[str, Any]:
     from labtool.session.events import Progress
 
     profile = load_profile("khepera2")
-    plans = [phase_plans(profile, path="circle", duration=30.0, validation=0.0, shape={"radius": 0.1})[0]]
+    plans = [phase_plans(profile, path="circle", duration=7.9, validation=0.0, shape={"radius": 0.1})[0]]
     rig = RigSpec(seed=1, image_size=(640, 480), realtime=False)
     request = RunRequest(plans=plans, profile=profile, rig=rig, component="test", out=root / "s")
     done: list[float] = []

@@ -6,6 +6,7 @@ do. Wall-clock figures (fast mode faster than real time, the pty round trip) are
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -50,8 +51,15 @@ def _run(tmp_path, plans, *, subscribe=None, **kw):
     return outcome, lab
 
 
-def _circle(duration: float = 30.0) -> list[PhasePlan]:
+def _circle(duration: float = 7.9) -> list[PhasePlan]:
+    """Laps of a 10 cm circle (7.9 s each, the duration rounded to whole laps): long enough for a test
+    to stop, fail or unplug the run while the robot drives, and to see the run go on when nothing does."""
     return [phase_plans(PROFILE, path="circle", duration=duration, validation=0.0, shape={"radius": 0.1})[0]]
+
+
+def _short(duration: float = 2.0) -> list[PhasePlan]:
+    """A 2 s generic path (not a closed one, so not rounded up to a lap): for a run that only has to end."""
+    return [phase_plans(PROFILE, path="generic", duration=duration, validation=0.0, shape={"bound": 0.3})[0]]
 
 
 def _nonzero_speed_commands(lab) -> list[str]:
@@ -85,11 +93,11 @@ def test_scripted_fast_run_records_a_valid_session(tmp_path):
     plans = phase_plans(
         PROFILE,
         path="generic",
-        duration=20.0,
+        duration=12.0,
         validation_path="figure8",
-        validation=12.0,
+        validation=6.0,
         seed=2,
-        shape={"bound": 0.3, "radius": 0.1},
+        shape={"bound": 0.3, "radius": 0.07},  # one 11 s figure of eight
     )
     outcome, lab = _run(tmp_path, plans)
     assert outcome.status == "complete" and outcome.exit_code == 0, outcome.reason
@@ -149,7 +157,7 @@ def test_marker_lost_stops_the_run(tmp_path):
         original = cam.render
 
         def hidden(pose, **kw):
-            return original(pose, hide=("front", "back")) if cam.clock.now() > 8.0 else original(pose, **kw)
+            return original(pose, hide=("front", "back")) if cam.clock.now() > 3.0 else original(pose, **kw)
 
         cam.render = hidden
         return lambda event: None
@@ -253,7 +261,7 @@ def test_an_exception_in_the_loop_stops_the_robot_before_it_propagates(tmp_path)
 
     def broken():
         calls.append(1)
-        if len(calls) > 150:  # some 9 s into the run, while it drives
+        if len(calls) > 50:  # some 3 s into the run, while it drives
             raise ZeroDivisionError("float division by zero")
         return read()
 
@@ -271,7 +279,7 @@ def test_an_exception_in_a_subscriber_at_the_stop_still_finalises_the_session(tm
         if type(event).__name__ == "Finished":
             raise _Bug("the app's screen was gone")
 
-    lab = LabRun(_request(tmp_path, _circle(3.0)))
+    lab = LabRun(_request(tmp_path, _short()))
     lab.subscribe(on)
     with pytest.raises(_Bug):
         lab.run()
@@ -323,7 +331,7 @@ def test_a_session_that_never_ran_is_ended_aborted(tmp_path):
 
 
 def test_link_faults_are_recorded_one_by_one_with_totals_in_the_summary(tmp_path):
-    outcome, lab = _run(tmp_path, _circle(15.0), fault_rate=0.03, seed=5)
+    outcome, lab = _run(tmp_path, _circle(), fault_rate=0.06, seed=5)
     assert outcome.status == "complete", outcome.reason
     data = load(outcome.folder)
     link = [e for e in data.events if e["kind"] == "link"]
@@ -353,7 +361,7 @@ def test_link_faults_are_recorded_one_by_one_with_totals_in_the_summary(tmp_path
 
 @pytest.mark.timeout(60)
 def test_short_realtime_run_over_a_pseudo_terminal(tmp_path):
-    outcome, lab = _run(tmp_path, _circle(3.0), realtime=True)
+    outcome, lab = _run(tmp_path, _short(), realtime=True)
     assert outcome.status == "complete", outcome.reason
     assert lab.rig.robot_info["port"].startswith("/dev/")
     data = load(outcome.folder)
@@ -392,18 +400,47 @@ def _ended(proc: subprocess.Popen, timeout: float = 30.0) -> str:
     return err
 
 
-def _driving_subprocess(folder: Path) -> subprocess.Popen:
-    """`labtool run` in real time over a pty, once it has started to drive."""
+def _command_times(path: Path) -> list[float]:
+    """The times of the commands.csv rows a running writer has flushed so far (not a row cut short)."""
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        return []
+    times = []
+    for line in text.split("\n")[1:-1]:  # the header, and what follows the last newline
+        with contextlib.suppress(ValueError):
+            times.append(float(line.split(",")[0]))
+    return times
+
+
+def _driving_subprocess(folder: Path, seconds: float) -> subprocess.Popen:
+    """`labtool run` in real time over a pty, once its folder shows it has driven for `seconds`.
+
+    Its first command starts the identification, and the writer flushes encoders before commands:
+    rows on disk that span `seconds` of commands mean as much driving is recorded, however slowly
+    the machine started the process.
+    """
     proc = _labtool("run", "--realtime", "--path", "circle", "--radius", "0.1", "--duration", "60",
                     "--validation", "0", "--image-size", "640x480", "--out", str(folder))  # fmt: skip
-    _wait_for(folder / "commands.csv", proc)
-    return proc
+    path = folder / "commands.csv"
+    deadline = time.monotonic() + 30.0
+    while time.monotonic() < deadline and proc.poll() is None:
+        times = _command_times(path)
+        if times and times[-1] - times[0] >= seconds:
+            return proc
+        time.sleep(0.05)
+    proc.kill()
+    _, err = proc.communicate()
+    raise AssertionError(f"the run did not drive for {seconds} s: {_command_times(path)[-1:]}\n{err}")
 
 
-def _fast_subprocess(folder: Path, *extra: str, script: str | None = None) -> subprocess.Popen:
-    return _labtool("run", "--robot", "mock", "--camera", "sim", "--fast", "--path", "circle",
-                    "--radius", "0.1", "--validation", "0", "--image-size", "640x480",
-                    "--out", str(folder), *extra, script=script)  # fmt: skip
+LONG_CIRCLE = ("--path", "circle", "--radius", "0.1", "--duration", "900")  # never ends by itself in a test
+SHORT_PATH = ("--path", "generic", "--bound", "0.3", "--duration", "2")
+
+
+def _fast_subprocess(folder: Path, *path: str, script: str | None = None) -> subprocess.Popen:
+    return _labtool("run", "--robot", "mock", "--camera", "sim", "--fast", *path, "--validation", "0",
+                    "--image-size", "640x480", "--out", str(folder), script=script)  # fmt: skip
 
 
 def _assert_finalised_by(folder: Path, sig: signal.Signals) -> None:
@@ -421,8 +458,7 @@ EXIT = {signal.SIGTERM: 143, signal.SIGHUP: 130, signal.SIGINT: 130}
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP, signal.SIGINT])
 def test_signals_stop_the_robot_and_finalise_the_session(tmp_path, sig):
     folder = tmp_path / "sig"
-    proc = _driving_subprocess(folder)
-    time.sleep(2.0)
+    proc = _driving_subprocess(folder, 0.5)
     proc.send_signal(sig)
     err = _ended(proc)
     assert proc.returncode == EXIT[sig], err
@@ -434,7 +470,7 @@ def test_signals_stop_the_robot_and_finalise_the_session(tmp_path, sig):
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_a_signal_during_a_fast_run_exits_with_its_code_once_finalised(tmp_path, sig):
     folder = tmp_path / "fast"
-    proc = _fast_subprocess(folder, "--duration", "900")
+    proc = _fast_subprocess(folder, *LONG_CIRCLE)
     _wait_for(folder / "commands.csv", proc)
     proc.send_signal(sig)
     err = _ended(proc)
@@ -446,7 +482,7 @@ def test_a_signal_during_a_fast_run_exits_with_its_code_once_finalised(tmp_path,
 @pytest.mark.timeout(90)
 def test_a_triple_ctrl_c_exits_130_once_finalised(tmp_path):
     folder = tmp_path / "ctrl-c"
-    proc = _fast_subprocess(folder, "--duration", "900")
+    proc = _fast_subprocess(folder, *LONG_CIRCLE)
     _wait_for(folder / "commands.csv", proc)
     for _ in range(3):
         proc.send_signal(signal.SIGINT)
@@ -475,7 +511,7 @@ estimation.estimate_session = _held
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_a_signal_during_the_estimate_after_a_saved_run_exits_with_its_code(tmp_path, sig):
     folder = tmp_path / "estimating"
-    proc = _fast_subprocess(folder, "--duration", "8", script=SLOW_ESTIMATE)
+    proc = _fast_subprocess(folder, *SHORT_PATH, script=SLOW_ESTIMATE)
     lines = []
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
@@ -508,8 +544,7 @@ def test_a_signal_during_any_headless_command_exits_with_its_code(make_session, 
 @pytest.mark.timeout(90)
 def test_sigkill_mid_run_leaves_a_loadable_session(tmp_path):
     folder = tmp_path / "killed"
-    proc = _driving_subprocess(folder)
-    time.sleep(2.5)
+    proc = _driving_subprocess(folder, 1.0)  # the identification began some 0.4 s into the session
     os.kill(proc.pid, signal.SIGKILL)
     _ended(proc)
     data = load(folder)
@@ -530,7 +565,11 @@ def test_what_each_drive_mode_guarantees_when_the_host_dies(tmp_path, drive):
 
         return on
 
-    outcome, lab = _run(tmp_path, _circle(), subscribe=die, options=RunOptions(drive=drive, horizon=0.5))
+    # Four laps, stopped 9 s in: the simulated robot drives both wheels forward there in either mode (with
+    # position targets it runs both wheels at the slower one's J speed, so its path wanders early on).
+    outcome, lab = _run(
+        tmp_path, _circle(30.0), subscribe=die, options=RunOptions(drive=drive, horizon=0.5)
+    )
     assert outcome.status == "aborted"
     received = lab.rig.sim.robot.received()
     if drive == "horizon":
@@ -550,7 +589,7 @@ def test_the_engine_options_reach_the_robot_from_the_cli_and_from_the_app(tmp_pa
     from labtool.tui.choices import CalibrationWork, CameraChoice, RobotChoice
     from labtool.tui.lab import run_experiment
 
-    args = ["run", "--path", "circle", "--radius", "0.1", "--duration", "4", "--validation", "0",
+    args = ["run", "--path", "generic", "--bound", "0.3", "--duration", "2", "--validation", "0",
             "--image-size", "640x480", "--drive", "horizon", "--horizon", "0.4",
             "--marker-timeout", "1.5"]  # fmt: skip
     main([*args, "--out", str(tmp_path / "cli")])
@@ -565,9 +604,9 @@ def test_the_engine_options_reach_the_robot_from_the_cli_and_from_the_app(tmp_pa
         CameraChoice(image_size=SMALL),
         CalibrationWork(),
         PROFILE,
-        _circle(4.0),
+        _short(),
         sessions_root=tmp_path / "app",
-        path_kind="circle",
+        path_kind="generic",
         subscribers=[],
         on_start=started.append,
         options=options,
@@ -604,7 +643,7 @@ def test_a_simulated_run_tracks_through_the_calibration_it_is_given(tmp_path, ca
     d["t"] = (-(np.asarray(d["R"]) @ raised)).tolist()
     wrong = tmp_path / "camera.json"
     wrong.write_text(json.dumps(d))
-    args = ["run", "--duration", "25", "--validation", "0", "--image-size", "640x480", "--json"]
+    args = ["run", "--duration", "12", "--validation", "0", "--image-size", "640x480", "--json"]
     assert main([*args, "--out", str(tmp_path / "wrong"), "--calibration", str(wrong)]) == 0
     ml = json.loads(capsys.readouterr().out)["methods"]["ml"]
     assert ml["r_right"] / 0.00795 == pytest.approx(1.01, abs=0.002)

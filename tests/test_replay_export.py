@@ -30,11 +30,11 @@ def run_session(tmp_path_factory) -> Path:
     plans = phase_plans(
         PROFILE,
         path="generic",
-        duration=25.0,
+        duration=12.0,
         validation_path="figure8",
-        validation=12.0,
+        validation=6.0,
         seed=4,
-        shape={"radius": 0.1, "bound": 0.3},
+        shape={"radius": 0.07, "bound": 0.3},  # one 11 s figure of eight
     )
     request = RunRequest(
         plans=plans,

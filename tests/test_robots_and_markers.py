@@ -64,13 +64,10 @@ def test_simulate_marker_moves_the_true_marker_and_estimate_finds_it(tmp_path: P
 @pytest.fixture(scope="module")
 def mismeasured(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A fast run through the real tracker: the marker sits 8 mm ahead of the axle, turned 2 degrees,
-    and the tracker was told it is centred."""
+    and the tracker was told it is centred. Identification only: the marker is estimated from it."""
     profile = load_profile("khepera2")
     folder = tmp_path_factory.mktemp("run") / "mismeasured"
-    plans = phase_plans(
-        profile, path="generic", duration=20.0, validation_path="figure8", validation=6.0, seed=3,
-        shape={"radius": 0.1, "bound": 0.3},
-    )  # fmt: skip
+    plans = phase_plans(profile, path="generic", duration=12.0, validation=0.0, seed=3, shape={"bound": 0.3})
     true = MarkerMount(0.04, 0.008, 0.0, math.radians(2.0))
     rig = RigSpec(seed=3, image_size=(640, 480), true_marker=true)
     outcome = run_session(RunRequest(plans=plans, profile=profile, rig=rig, component="test", out=folder))
@@ -138,7 +135,7 @@ def test_run_takes_a_users_profile_file(tmp_path: Path, capsys) -> None:
     path.write_text(profile_toml(fine))
     folder = tmp_path / "fine"
     rc, out, err = _run(
-        capsys, "run", "--fast", "--profile", str(path), "--duration", "15", "--validation", "5",
+        capsys, "run", "--fast", "--profile", str(path), "--duration", "10", "--validation", "0",
         "--image-size", "640x480", "--out", str(folder), "--json",
     )  # fmt: skip
     assert rc == 0, err

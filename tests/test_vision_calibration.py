@@ -49,12 +49,18 @@ def lens() -> PinholeCamera:
 
 
 @pytest.fixture(scope="module")
-def board_images(lens, tmp_path_factory) -> list[Path]:
+def board_poses(lens) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Where the board was for each of the views: (R, t) of the board in the camera frame."""
+    return calibration_poses(lens, BOARD, 14, seed=5)
+
+
+@pytest.fixture(scope="module")
+def board_images(lens, board_poses, tmp_path_factory) -> list[Path]:
     """14 tilted views of a 9x6 board spread over a 1024x768 image, saved as PNG."""
     folder = tmp_path_factory.mktemp("views")
     rng = np.random.default_rng(11)
     paths = []
-    for k, (R, t) in enumerate(calibration_poses(lens, BOARD, 14, seed=5)):
+    for k, (R, t) in enumerate(board_poses):
         image = render_plane(lens, PlanePose.from_rt(R, t), BOARD, rng=rng)
         path = folder / f"view{k:02d}.png"
         cv2.imwrite(str(path), image)
@@ -123,12 +129,12 @@ def test_coverage_names_the_empty_regions(views):
     assert {"top-right", "right", "bottom-right"} <= set(sparse)
 
 
-def test_canonical_corner_order_matches_the_board_frame(lens):
-    """The first corner is the one next to the dark outer square, whatever OpenCV returns."""
-    rng = np.random.default_rng(3)
-    for R, t in calibration_poses(lens, BOARD, 4, seed=9):
-        image = render_plane(lens, PlanePose.from_rt(R, t), BOARD, rng=rng)
-        view = detect_board(image, SPEC, "x.png")
+def test_canonical_corner_order_matches_the_board_frame(lens, views, board_poses):
+    """The first corner is the one next to the dark outer square, whatever OpenCV returns.
+
+    On the 14 views the calibration uses, each corner against its true projection."""
+    assert len(views) == len(board_poses) == 14
+    for view, (R, t) in zip(views, board_poses, strict=True):
         truth = lens.project((BOARD.corners() @ R.T + t) @ lens.R + (-lens.R.T @ lens.t))
         assert np.max(np.linalg.norm(view.image_points - truth, axis=1)) < 0.3
         assert not view.ambiguous_origin
@@ -332,7 +338,7 @@ def test_cli_calibrate_then_floor_writes_a_camera_file(board_images, overhead, t
         [
             "camera",
             "calibrate",
-            *map(str, board_images[:9]),
+            *map(str, board_images[:5]),  # five pin f to a pixel here, four to 3 px
             "--board",
             "9x6",
             "--square",
@@ -403,7 +409,7 @@ def test_cli_errors_name_the_file_and_exit_2(board_images, tmp_path, capsys):
         [
             "camera",
             "calibrate",
-            *map(str, board_images[:2]),
+            str(board_images[0]),  # one image: its board is not found, and one is too few anyway
             "--board",
             "8x6",
             "--square",
