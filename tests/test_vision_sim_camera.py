@@ -10,7 +10,14 @@ import pytest
 
 from drivers.camera import CameraSource
 from drivers.clock import SimulatedClock
-from drivers.sim.camera import LedMarker, PinholeCamera, SimCamera
+from drivers.sim.camera import (
+    LedMarker,
+    PinholeCamera,
+    PlanePose,
+    SimCamera,
+    floor_texture,
+    intersect_plane,
+)
 from drivers.sim.world import World
 
 
@@ -123,6 +130,32 @@ def test_a_full_frame_renders_at_the_camera_size_and_changes_with_the_pose():
         return int(np.count_nonzero(np.any(np.abs(x.astype(int) - y) > 60, axis=-1)))
 
     assert changed(a, again) == 0 and changed(a, moved) > 500  # only the LEDs moved
+
+
+def test_cameras_with_the_same_numbers_share_their_rays_and_floor_read_only(lens):
+    """A simulated camera inverts its lens over every pixel once per process, not once per camera (the
+    tests, the benchmarks and the app open many alike): the shared arrays are exactly what the camera
+    would compute for itself, no frame can write into them, and another pose gets its own floor."""
+    same = PinholeCamera(lens.K.copy(), lens.dist.copy(), lens.R.copy(), lens.t.copy(), lens.image_size)
+    a, b = SimCamera(lens, _still, seed=1), SimCamera(same, _still, seed=2)
+    assert b.camera.ray_grid() is a.camera.ray_grid() and b._floor is a._floor
+    w, h = lens.image_size
+    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    assert np.array_equal(a.camera.ray_grid(), np.stack(lens.pixel_rays(u, v), axis=-1))
+    x, y, valid = intersect_plane(*lens.pixel_rays(u, v), PlanePose.world_plane(lens, 0.0))
+    sharp = np.where(valid[..., None], floor_texture(x, y), 0.0).astype(np.float32)
+    assert np.array_equal(a._floor_sharp, sharp)
+    seen = np.clip(np.rint(cv2.GaussianBlur(sharp, (0, 0), a.blur_sigma)), 0, 255).astype(np.uint8)
+    assert np.array_equal(a._floor, seen)
+    a.render((0.0, 0.0, 0.3))
+    assert np.array_equal(b._floor, seen)  # a frame is drawn on a copy
+    for shared in (a.camera.ray_grid(), a._floor, a._floor_sharp):
+        with pytest.raises(ValueError, match="read-only"):
+            shared[0, 0] = 0
+    moved = PinholeCamera(lens.K, lens.dist, lens.R, lens.t + np.array([0.01, 0.0, 0.0]), lens.image_size)
+    other = SimCamera(moved, _still, seed=3)
+    assert other.camera.ray_grid() is a.camera.ray_grid()  # the same lens: the same rays
+    assert not np.array_equal(other._floor_sharp, a._floor_sharp)  # elsewhere: another floor
 
 
 def test_bad_settings_are_refused(lens):

@@ -7,8 +7,9 @@ its images check labtool's camera code against something labtool did not
 write.
 
 Images are rendered by inverse mapping: every pixel centre is turned into a ray
-(cached per camera, since rays do not depend on the scene), the ray is
-intersected with a textured plane, and the texture is evaluated there. Checker
+(cached per lens and shared by the cameras of a process that have the same one, since rays do
+not depend on the scene), the ray is intersected with a textured plane, and the texture is
+evaluated there. Checker
 boards use an analytic box filter (exact edge positions without
 supersampling); arbitrary textures (ChArUco) are supersampled. A robot frame
 only re-renders the robot's bounding box over a pre-rendered floor, so a full
@@ -17,6 +18,7 @@ only re-renders the robot's bounding box over a pre-rendered floor, so a full
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
@@ -160,12 +162,9 @@ class PinholeCamera:
         return self.undistort_normalised(xd, yd)
 
     def ray_grid(self) -> np.ndarray:
-        """(H, W, 2) normalised rays of every pixel centre, computed once per camera."""
+        """(H, W, 2) normalised rays of every pixel centre, computed once per lens (read-only)."""
         if self._rays is None:
-            w, h = self.image_size
-            u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
-            x, y = self.pixel_rays(u, v)
-            self._rays = np.stack([x, y], axis=-1)
+            self._rays = _ray_grid(self.K.tobytes(), self.dist.tobytes(), self.image_size)
         return self._rays
 
     def ray_gradients(self) -> tuple[np.ndarray, np.ndarray]:
@@ -175,6 +174,27 @@ class PinholeCamera:
             d_dv, d_du = np.gradient(grid, axis=(0, 1))
             self._ray_grad = (d_du, d_dv)
         return self._ray_grad
+
+
+# Rays and the floor depend on the camera alone, not on the scene, and the Newton inversion of the
+# lens over every pixel is most of the cost of opening a simulated camera (0.3 s at 640x480). A
+# process opens many with the same camera (tests, the benchmarks, the app's runs one after another),
+# so the last few are kept, keyed by the exact bytes of the camera's numbers, and shared read-only.
+_CACHED_CAMERAS = 4
+
+
+@functools.lru_cache(maxsize=_CACHED_CAMERAS)
+def _ray_grid(k: bytes, dist: bytes, image_size: tuple[int, int]) -> np.ndarray:
+    lens = PinholeCamera(np.frombuffer(k), np.frombuffer(dist), np.eye(3), np.zeros(3), image_size)
+    w, h = image_size
+    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    x, y = lens.pixel_rays(u, v)
+    return _read_only(np.stack([x, y], axis=-1))
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
 
 
 @dataclass(frozen=True)
@@ -517,6 +537,19 @@ def floor_texture(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return grey[..., None] * tint
 
 
+@functools.lru_cache(maxsize=_CACHED_CAMERAS)
+def _floor(
+    camera: tuple[bytes, ...], image_size: tuple[int, int], blur_sigma: float
+) -> tuple[np.ndarray, np.ndarray]:
+    k, dist, r, t = (np.frombuffer(b) for b in camera)
+    lens = PinholeCamera(k, dist, r, t, image_size)
+    rays = lens.ray_grid()
+    a, b, valid = intersect_plane(rays[..., 0], rays[..., 1], PlanePose.world_plane(lens, 0.0))
+    sharp = np.where(valid[..., None], floor_texture(a, b), 0.0).astype(np.float32)
+    blurred = cv2.GaussianBlur(sharp, (0, 0), blur_sigma) if blur_sigma > 0 else sharp
+    return _read_only(sharp), _read_only(np.clip(np.rint(blurred), 0, 255).astype(np.uint8))
+
+
 class SimCamera:
     """An overhead camera over the simulated world: yields (timestamp, BGR frame).
 
@@ -689,11 +722,10 @@ class SimCamera:
         return noisy.astype(np.uint8)
 
     def _render_floor(self) -> tuple[np.ndarray, np.ndarray]:
-        rays = self.camera.ray_grid()
-        a, b, valid = intersect_plane(rays[..., 0], rays[..., 1], PlanePose.world_plane(self.camera, 0.0))
-        sharp = np.where(valid[..., None], floor_texture(a, b), 0.0).astype(np.float32)
-        blurred = cv2.GaussianBlur(sharp, (0, 0), self.blur_sigma) if self.blur_sigma > 0 else sharp
-        return sharp, np.clip(np.rint(blurred), 0, 255).astype(np.uint8)
+        """The empty floor, sharp (float) and as the camera sees it (blurred, 8 bit); read-only."""
+        c = self.camera
+        numbers = (c.K.tobytes(), c.dist.tobytes(), c.R.tobytes(), c.t.tobytes())
+        return _floor(numbers, c.image_size, self.blur_sigma)
 
     def _bbox_of(self, pts: np.ndarray, margin: int) -> tuple[int, int, int, int] | None:
         uv = self.camera.project(pts)
