@@ -237,7 +237,7 @@ def test_sigkill_mid_stream_leaves_a_loadable_interrupted_session(tmp_path):
         [sys.executable, "-c", KILL_SCRIPT, str(folder)], stdout=subprocess.PIPE, text=True
     )
     t0 = float(proc.stdout.readline())
-    time.sleep(2.5)
+    time.sleep(1.5)  # three flushes (every 0.5 s) into the stream
     killed_at = time.monotonic() - t0
     proc.send_signal(signal.SIGKILL)
     proc.wait()

@@ -39,6 +39,7 @@ from labtool.vision.calibration import (
 from labtool.vision.camera_model import CameraModel
 
 TRUE_F, TRUE_K1 = 1100.0, -0.2
+VIEWS = 10  # the fewest of the 10-20 the recipe asks for (docs/background/vision.md)
 BOARD = CheckerBoard(9, 6, 0.025)
 SPEC = Chessboard(9, 6, 0.025)
 
@@ -51,12 +52,12 @@ def lens() -> PinholeCamera:
 @pytest.fixture(scope="module")
 def board_poses(lens) -> list[tuple[np.ndarray, np.ndarray]]:
     """Where the board was for each of the views: (R, t) of the board in the camera frame."""
-    return calibration_poses(lens, BOARD, 14, seed=5)
+    return calibration_poses(lens, BOARD, VIEWS, seed=5)
 
 
 @pytest.fixture(scope="module")
 def board_images(lens, board_poses, tmp_path_factory) -> list[Path]:
-    """14 tilted views of a 9x6 board spread over a 1024x768 image, saved as PNG."""
+    """Tilted views of a 9x6 board spread over a 1024x768 image, saved as PNG."""
     folder = tmp_path_factory.mktemp("views")
     rng = np.random.default_rng(11)
     paths = []
@@ -91,7 +92,7 @@ def test_paper_model_recovers_focal_length_and_k1(paper_calibration):
     assert (cam.K[0, 2], cam.K[1, 2]) == (511.5, 383.5)  # fixed at the centre, OpenCV's pixel centres
     assert paper_calibration.rms_px < 0.2
     assert 0 < paper_calibration.std["fx"] < 2 and 0 < paper_calibration.std["k1"] < 0.002
-    assert len(paper_calibration.view_rms) == 14 and paper_calibration.dropped == []
+    assert len(paper_calibration.view_rms) == VIEWS and paper_calibration.dropped == []
     assert 0.3 < paper_calibration.coverage <= 1
 
 
@@ -132,8 +133,8 @@ def test_coverage_names_the_empty_regions(views):
 def test_canonical_corner_order_matches_the_board_frame(lens, views, board_poses):
     """The first corner is the one next to the dark outer square, whatever OpenCV returns.
 
-    On the 14 views the calibration uses, each corner against its true projection."""
-    assert len(views) == len(board_poses) == 14
+    On the VIEWS views the calibration uses, each corner against its true projection."""
+    assert len(views) == len(board_poses) == VIEWS
     for view, (R, t) in zip(views, board_poses, strict=True):
         truth = lens.project((BOARD.corners() @ R.T + t) @ lens.R + (-lens.R.T @ lens.t))
         assert np.max(np.linalg.norm(view.image_points - truth, axis=1)) < 0.3
