@@ -129,7 +129,7 @@ def test_latency_of_a_rendered_camera_is_recovered_end_to_end():
     model = CameraModel(lens.image_size, lens.K, lens.dist, "paper", R=lens.R, t=lens.t)
     tracker = Tracker(model, MarkerGeometry(0.04, height=0.035))
     enc_t, left, right, pose_t, theta, ok = [], [], [], [], [], []
-    for k in range(int(14.0 / 0.01)):
+    for k in range(int(10.0 / 0.01)):  # 10 s: a quarter-millisecond error here (8 s still do, 6 s too few)
         now = 0.01 * k
         world.set_wheel_speeds(9 - 6 * math.sin(1.1 * now + 0.4), 11 + 6 * math.sin(0.8 * now))
         world.advance_to(now)
