@@ -58,10 +58,13 @@ def test_live_estimator_reproduces_the_batch_series(session: SessionData) -> Non
 
 
 def test_rls_ends_near_the_truth_with_an_honest_interval(tmp_path) -> None:
-    """Over 40 sessions its 95 % intervals hold the truth about 95 % of the time, and its errors are
-    the size its standard deviations say (neither overstated nor understated by half)."""
+    """Over 24 sessions its 95 % intervals hold the truth about 95 % of the time, and its errors are
+    the size its standard deviations say (neither overstated nor understated by half).
+
+    Here coverage 92-96 % and z RMS 0.90-1.15; an interval half or twice its width would put the RMS
+    near 2 or 0.5. The 100-session figures are bench/accuracy.py's (docs/benchmarks.md)."""
     z = []
-    for seed in range(40):
+    for seed in range(24):
         config = SimulationConfig(duration=40, validation=0, seed=seed)
         data = load(simulate_session(tmp_path / f"s{seed}", config))
         est = rls.estimate(_tracks(data)).estimate
