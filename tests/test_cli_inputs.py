@@ -203,10 +203,12 @@ def test_a_real_robot_with_the_simulated_camera_is_told_to_name_its_camera(tmp_p
 def test_the_cli_calibration_procedure_runs_on_the_simulated_camera(tmp_path, capsys):
     """capture -> calibrate -> capture the floor -> floor -> a run that tracks with that calibration."""
     views, floor, camera = tmp_path / "views", tmp_path / "floor", tmp_path / "camera.json"
-    rc, out, _ = run(capsys, "camera", "capture", "--camera", "sim", "--out", str(views), "--count", "6")
-    assert rc == 0 and len(out.split()) == 6 and len(list(views.glob("view-*.png"))) == 6
-    rc, out, _ = run(capsys, "camera", "capture", "--camera", "sim", "--out", str(views), "--count", "2")
-    assert out.split() == [str(views / "view-006.png"), str(views / "view-007.png")]  # never overwrites
+    # Four views: the least `camera calibrate` takes is three; four put fx within 2 px of the truth.
+    rc, out, _ = run(capsys, "camera", "capture", "--camera", "sim", "--out", str(views), "--count", "3")
+    assert rc == 0 and len(out.split()) == 3 and len(list(views.glob("view-*.png"))) == 3
+    rc, out, _ = run(capsys, "camera", "capture", "--camera", "sim", "--out", str(views), "--count", "1")
+    assert out.split() == [str(views / "view-003.png")]  # never overwrites
+    assert len(list(views.glob("view-*.png"))) == 4
     rc, out, _ = run(capsys, "camera", "calibrate", str(views), "--board", "9x6", "--square", "0.025",
                      "--out", str(camera), "--json")
     report = json.loads(out)
@@ -217,9 +219,9 @@ def test_the_cli_calibration_procedure_runs_on_the_simulated_camera(tmp_path, ca
                      "--board", "9x6", "--square", "0.06", "--marker-height", "0.035", "--out", str(camera),
                      "--json")
     assert rc == 0 and json.loads(out)["floor_error_m"] < 0.002
-    rc, _, err = run(capsys, "run", "--calibration", str(camera), "--duration", "5", "--validation", "0",
+    rc, _, err = run(capsys, "run", "--calibration", str(camera), "--duration", "2", "--validation", "0",
                      "--out", str(tmp_path / "s"), "--json")
-    assert rc in (0, 5), err  # 5 s may not identify everything; the run itself must go through
+    assert rc in (0, 5), err  # 2 s may not identify everything; the run itself must go through
     manifest = json.loads((tmp_path / "s" / "session.json").read_text())
     assert manifest["status"] == "complete" and manifest["camera"]["calibration"] == str(camera)
 

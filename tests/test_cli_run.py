@@ -46,7 +46,9 @@ def _read_all(fd: int, proc: subprocess.Popen) -> bytes:
 def test_run_draws_its_progress_bar_on_a_terminal(tmp_path):
     master, slave = pty.openpty()
     proc = subprocess.Popen(
-        [str(LABTOOL), "run", "--duration", "4", "--validation", "2", "--out", str(tmp_path / "s")],
+        # Both phases generic: a figure8 validation would be a whole 24 s lap however short it is asked.
+        [str(LABTOOL), "run", "--duration", "4", "--validation", "2", "--validation-path", "generic",
+         "--out", str(tmp_path / "s")],
         stdin=subprocess.DEVNULL,
         stdout=subprocess.DEVNULL,
         stderr=slave,

@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 import pytest
 from textual.widgets import Input, Static
-from tui_pilot import at_step, screen_text, sync, until
+from tui_pilot import at_step, run_over, screen_text, sync, tap, until
 
 from labtool.session.reader import load
 from labtool.tui.app import PALETTE_ACTIONS, LabtoolApp
@@ -46,15 +46,17 @@ def _app(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> tuple[LabtoolApp, T
     return app, toasts
 
 
-async def _type(pilot, selector: str, text: str, *, submit: bool = False) -> None:
+async def _type(pilot, selector: str, text: str, *, submit: bool = False, busy: bool = False) -> None:
     """Put `text` in a field and leave it with Enter (`submit`) or Escape, as a person ends typing.
 
-    The value is set, not typed key by key: what is tested is what the field does with it.
+    The value is set, not typed key by key: what is tested is what the field does with it. `busy`:
+    a run keeps the process busy, so the key is tapped (tui_pilot.tap) and the caller waits for its effect.
     """
     field = pilot.app.screen.query_one(selector, Input)
     field.focus()
     field.value = text
-    await pilot.press("enter" if submit else "escape")
+    key = "enter" if submit else "escape"
+    await (tap(pilot, key) if busy else pilot.press(key))
 
 
 async def _plan(pilot, duration: str, validation: str) -> None:
@@ -67,8 +69,11 @@ async def _plan(pilot, duration: str, validation: str) -> None:
 
 
 async def _start(pilot) -> None:
+    """Start the run from the Run step; from here on keys are tapped (tui_pilot.tap): the run is busy."""
     app = pilot.app
-    await pilot.press("escape", "4", "s")
+    await pilot.press("escape", "4")
+    await at_step(pilot, "run")
+    await tap(pilot, "s")
     await until(
         pilot,
         lambda: app.state.run.progress is not None and app.state.run.progress.phase == "identification",
@@ -109,9 +114,10 @@ async def test_behind_the_too_small_message_only_stopping_keys_act(tmp_path, mon
         await _plan(pilot, "60", "0")
         await _start(pilot)
         await pilot.resize_terminal(60, 15)
-        await pilot.pause(0.1)
-        await pilot.press("space")  # the one thing that must work behind the message
+        await until(pilot, lambda: app.too_small and "too small" in screen_text(app), "the message again")
+        await tap(pilot, "space")  # the one thing that must work behind the message
         await until(pilot, lambda: not app.state.run.active, "the robot to stop", timeout=20)
+        await run_over(pilot)
         folder = app.state.run.folder
     data = load(folder)
     assert data.status == "aborted" and data.manifest["reason"] == "stopped by the operator"
@@ -126,17 +132,18 @@ async def test_q_during_a_run_stops_the_robot_at_once_and_asks_before_leaving(tm
     async with app.run_test(size=SIZE) as pilot:
         await _plan(pilot, "60", "0")
         await _start(pilot)
-        await pilot.press("q")
+        await tap(pilot, "q")
         await until(pilot, lambda: not app.state.run.active, "the robot to stop", timeout=20)
-        assert isinstance(app.screen, QuitScreen) and "Quit labtool?" in screen_text(app)
+        await until(pilot, lambda: isinstance(app.screen, QuitScreen), "the question")
+        assert "Quit labtool?" in screen_text(app)
+        await run_over(pilot)  # the answer comes once the app has taken in the run's end
         folder = app.state.run.folder
-        await pilot.press(answer)
-        await pilot.pause(0.3)
+        await tap(pilot, answer)
         if answer == "n":
+            await until(pilot, lambda: not isinstance(app.screen, QuitScreen), "the question to go")
             assert app.current_step == "run" and app.is_running
-            await pilot.press("q")  # no run now: q quits at once
-            await pilot.pause(0.3)
-        assert not app.is_running
+            await tap(pilot, "q")  # no run now: q quits at once
+        await until(pilot, lambda: not app.is_running, "the app to end", timeout=20)
     data = load(folder)
     assert data.status == "aborted" and data.manifest["reason"] == "stopped by the operator (quit)"
     assert data.phase("identification").duration < 30
@@ -394,23 +401,26 @@ async def test_a_deliberate_stop_says_stopped_and_the_empty_fig10_says_why(tmp_p
     async with app.run_test(size=SIZE) as pilot:
         await _plan(pilot, "600", "20")  # long enough to be still driving, even simulated fast
         await _start(pilot)
-        await pilot.press("2")
+        await tap(pilot, "2")
         await at_step(pilot, "camera")
-        await _type(pilot, "#profile-path", str(bad), submit=True)  # Enter: load the profile named
+        await _type(pilot, "#profile-path", str(bad), submit=True, busy=True)  # Enter: load the profile named
         await until(pilot, lambda: toasts.failures(), "the sentence")
         assert "not UTF-8 text" in toasts.failures()[-1] and app.state.run.active  # the robot drives on
         toasts.clear()
-        await pilot.press("escape", "4")
+        await tap(pilot, "escape")
+        await until(pilot, lambda: app.focused is None, "the field left")
+        await tap(pilot, "4")
         await at_step(pilot, "run")
-        await until(pilot, lambda: app.state.run.progress.t > 25, "25 s of identification", timeout=40)
-        await pilot.press("space")
+        # 40 pose increments (2 s) are the least the estimators take; 5 s leave a margin.
+        await until(pilot, lambda: app.state.run.progress.t > 5, "5 s of identification", timeout=40)
+        await tap(pilot, "space")
         await until(pilot, lambda: not app.state.run.active, "the stop", timeout=20)
-        await until(pilot, lambda: not app.state.estimating, "the estimates", timeout=60)
+        await run_over(pilot)
         assert ("stopped", "stopped by the operator; the session is saved", "information") in toasts
         assert not toasts.failures()  # a stop asked for is no failure
         await pilot.press("5")
         await at_step(pilot, "results")
-        assert app.state.results, "a stopped run is still estimated"
+        assert app.state.results and app.state.results["methods"], "a stopped run is still estimated"
         assert "no validation: the run stopped before it" in screen_text(app)
 
 
@@ -438,8 +448,11 @@ async def test_the_simulated_camera_calibration_says_it_is_a_rehearsal_and_can_b
         await until(pilot, lambda: f"simulated runs track with {profile}" in floor_status.render().plain,
                     "the note")
         await _plan(pilot, "5", "0")
-        await pilot.press("4", "s")
+        await pilot.press("4")
+        await at_step(pilot, "run")
+        await tap(pilot, "s")
         await until(pilot, lambda: app.state.run.status == "complete", "the run", timeout=60)
+        await run_over(pilot)
         folder = app.state.run.folder
     manifest = json.loads((folder / "session.json").read_text())
     assert manifest["camera"]["calibration"] == str(profile)
@@ -461,11 +474,12 @@ async def test_an_operator_phase_shows_its_keys_and_the_time_driven(tmp_path, mo
         await at_step(pilot, "run")
         assert "speed" not in screen_text(app).splitlines()[-1]  # no driving keys before the run
         await _start(pilot)
-        await pilot.press("up")
+        await tap(pilot, "up")
         await until(pilot, lambda: app.state.run.progress.t > 2.0, "two seconds of driving", timeout=30)
-        await pilot.pause(0.3)
+        await until(pilot, lambda: "driven by hand" in screen_text(app), "the run's status line")
         footer = screen_text(app).splitlines()[-1].replace(" ", "")
         assert "↑↓speed" in footer and "←→turn" in footer and "eEndphase" in footer
-        assert "driven by hand" in screen_text(app) and "identification 0%" not in screen_text(app)
-        await pilot.press("e")
+        assert "identification 0%" not in screen_text(app)
+        await tap(pilot, "e")
         await until(pilot, lambda: not app.state.run.active, "the end of the phase", timeout=30)
+        await run_over(pilot)

@@ -12,6 +12,7 @@ Update after a deliberate change with `pytest tests/test_tui_snapshots.py
 from __future__ import annotations
 
 import math
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -57,20 +58,27 @@ def _fixed_analysis(folder: Path) -> tuple[dict, dict, Params]:
     return RESULTS, series, TRUTH
 
 
+@pytest.fixture(scope="module")
+def saved_sessions(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The two seeded sessions every screen may list, simulated once for the module."""
+    root = tmp_path_factory.mktemp("snapshot-sessions")
+    simulate_session(root / SESSION, SimulationConfig(duration=20.0, validation=10.0, seed=4))
+    simulate_session(
+        root / "20261212T090000Z-figure8",
+        SimulationConfig(kind="figure8", duration=15.0, validation=0.0, seed=5),
+    )
+    return root
+
+
 @pytest.fixture
-def lab(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
-    """A lab folder with two saved sessions; the app runs in it, so every path on screen is relative."""
+def lab(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, saved_sessions: Path) -> Path:
+    """A lab folder with the two saved sessions (a fresh copy for each test); the app runs in it,
+    so every path on screen is relative."""
     monkeypatch.chdir(tmp_path)
     monkeypatch.setattr("labtool.tui.lab.list_serial_ports", lambda: [])
     monkeypatch.setattr("labtool.tui.lab.analyse_session", _fixed_analysis)
     monkeypatch.setattr("labtool.tui.bridge.LiveRls", SteadyEstimate)
-    simulate_session(
-        tmp_path / "sessions" / SESSION, SimulationConfig(duration=20.0, validation=10.0, seed=4)
-    )
-    simulate_session(
-        tmp_path / "sessions" / "20261212T090000Z-figure8",
-        SimulationConfig(kind="figure8", duration=15.0, validation=0.0, seed=5),
-    )
+    shutil.copytree(saved_sessions, tmp_path / "sessions")
     return tmp_path
 
 

@@ -141,7 +141,7 @@ def test_an_operator_runs_an_experiment_in_a_terminal(terminal, tmp_path):
     term.wait_for("1 Setup")
     term.keys("c")
     term.wait_for("connected: firmware K-Team Khepera II")
-    _short_path(term, "15", "10")
+    _short_path(term, "8", "10")  # 8 s identify; the figure8 validation is one lap (24 s)
     term.keys("4")
     term.wait_for("idle: press s")
     term.keys("s")
@@ -169,8 +169,7 @@ def test_a_dropped_connection_stops_the_robot_and_finalises_the_session(terminal
     root = tmp_path / "sessions"
     term = terminal("tui", "--sessions", str(root))
     term.wait_for("1 Setup")
-    _short_path(term, "300", "0")
-    term.keys("4", "s")
+    term.keys("4", "s")  # the default path: 100 s of identification, far more than the 3 s driven here
     term.wait_for("identification", timeout=20)
     term.wait_for(lambda text: _session_time(text) >= 3.0, timeout=20)
     (folder,) = list(root.iterdir())

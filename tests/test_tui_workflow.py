@@ -13,7 +13,7 @@ import re
 
 import pytest
 from textual.widgets import DataTable, Input
-from tui_pilot import at_step, screen_text, sync, until
+from tui_pilot import at_step, run_over, screen_text, sync, tap, until
 
 from labtool.cli import main
 from labtool.export.tables import parameter_rows, title_line, validation_rows
@@ -36,7 +36,7 @@ async def _type(pilot, app: LabtoolApp, selector: str, text: str) -> None:
     await pilot.press("end", "ctrl+u", *text, "escape")
 
 
-async def _plan_short(pilot, app: LabtoolApp, duration: str = "15", validation: str = "10") -> None:
+async def _plan_short(pilot, app: LabtoolApp, duration: str = "8", validation: str = "10") -> None:
     await pilot.press("3")
     await at_step(pilot, "path")
     await _type(pilot, app, "#duration", duration)
@@ -52,6 +52,7 @@ async def _plan_short(pilot, app: LabtoolApp, duration: str = "15", validation: 
 @sync
 async def test_whole_workflow_saves_a_session_and_shows_estimates_near_the_truth(tmp_path, monkeypatch):
     _ports(monkeypatch)
+    monkeypatch.chdir(tmp_path)  # the profile's name is typed relative to where the app runs
     app = LabtoolApp(sessions_root=tmp_path / "sessions")
     async with app.run_test(size=SIZE) as pilot:
         # 1 Setup: the simulated robot is preselected; connect reads its firmware.
@@ -75,24 +76,24 @@ async def test_whole_workflow_saves_a_session_and_shows_estimates_near_the_truth
         assert work.floor.floor_error_m < 0.002
         assert "floor error 0." in screen_text(app)
         profile = tmp_path / "camera.json"
-        await _type(pilot, app, "#profile-path", str(profile))
+        await _type(pilot, app, "#profile-path", "camera.json")
         await pilot.click("#save-profile")
         await until(pilot, profile.exists, "the saved camera profile")
         saved = CameraModel.load(profile)
         assert saved.has_floor and saved.marker_height == pytest.approx(0.035)
         assert abs(saved.K[0, 0] - 687.5) < 5  # the simulated camera: 1100 px at 1024 wide is 687.5 at 640
 
-        # 3 Path: short phases for the test.
+        # 3 Path: short phases (8 s identify within 0.05 %; the figure8 validation is one 24 s lap).
         await _plan_short(pilot, app)
         assert "predicted σ (CRLB" in screen_text(app)
 
         # 4 Run: start with s; the run ends by itself and the app shows the Results step.
         await pilot.press("4")
         await at_step(pilot, "run")
-        await pilot.press("s")
+        await tap(pilot, "s")  # from here the run keeps the CPU busy: keys are tapped
         await until(pilot, lambda: app.state.run.status == "recording", "the run to start", timeout=20)
         await until(pilot, lambda: app.state.run.progress is not None, "a progress report", timeout=20)
-        assert "marker ok" in screen_text(app)
+        await until(pilot, lambda: "marker ok" in screen_text(app), "the marker's status on the Run step")
         await until(pilot, lambda: app.state.results is not None, "the estimates", timeout=100)
         await at_step(pilot, "results")
         run = app.state.run
@@ -105,7 +106,7 @@ async def test_whole_workflow_saves_a_session_and_shows_estimates_near_the_truth
         assert data.status == "complete"
         assert data.phase_names == ("identification", "validation")
         assert data.manifest["software"]["component"] == "tui"
-        assert data.phase("identification").duration == pytest.approx(15.0, abs=1.5)
+        assert data.phase("identification").duration == pytest.approx(8.0, abs=0.8)
         truth = data.truth
         assert truth is not None
 
@@ -143,15 +144,18 @@ async def test_space_or_escape_stops_the_robot_at_once_and_the_session_says_why(
     app = LabtoolApp(sessions_root=tmp_path / "sessions")
     async with app.run_test(size=SIZE) as pilot:
         await _plan_short(pilot, app, duration="60", validation="0")
-        await pilot.press("4", "s")
+        await pilot.press("4")
+        await at_step(pilot, "run")
+        await tap(pilot, "s")  # from here the run keeps the CPU busy: keys are tapped
         await until(
             pilot,
             lambda: app.state.run.progress is not None and app.state.run.progress.phase == "identification",
             "the identification phase",
             timeout=30,
         )
-        await pilot.press(key)
+        await tap(pilot, key)
         await until(pilot, lambda: not app.state.run.active, "the run to stop", timeout=20)
+        await run_over(pilot)
         folder = app.state.run.folder
         assert app.state.run.status == "aborted"
         assert "stopped by the operator" in screen_text(app)
@@ -282,22 +286,26 @@ async def test_the_operator_drives_a_phase_with_the_arrow_keys_and_ends_it(tmp_p
         )
         # The plan is redrawn after the state changes (a moment later on a busy machine).
         await until(pilot, lambda: "e ends the phase" in screen_text(app), "the operator's keys on the plan")
-        await pilot.press("4", "s")
+        await pilot.press("4")
+        await at_step(pilot, "run")
+        await tap(pilot, "s")  # from here the run keeps the CPU busy: keys are tapped
         await until(
             pilot,
             lambda: app.state.run.progress is not None and app.state.run.progress.phase == "identification",
             "the identification phase",
             timeout=30,
         )
-        await pilot.press("up", "up", "left")
+        for key in ("up", "up", "left"):  # the app's own bindings: each acts as it is taken in
+            await tap(pilot, key)
         start = app.state.run.progress.t
         await until(
-            pilot, lambda: app.state.run.progress.t > start + 3.0, "three seconds of driving", timeout=30
+            pilot, lambda: app.state.run.progress.t > start + 1.0, "a second of driving", timeout=30
         )
-        await pilot.press("e")
+        await tap(pilot, "e")
         await until(
             pilot, lambda: not app.state.run.active, "the phase to end and the run to finish", timeout=30
         )
+        await run_over(pilot)
         assert app.state.run.status == "complete"
         folder = app.state.run.folder
     data = load(folder)

@@ -7,9 +7,11 @@ import functools
 import html
 import re
 import time
+import unicodedata
 from collections.abc import Callable, Coroutine
 from typing import Any
 
+from textual import events
 from textual.app import App
 from textual.pilot import Pilot
 
@@ -59,6 +61,45 @@ async def until(pilot: Pilot, condition: Callable[[], object], what: str, timeou
         if time.monotonic() > deadline:
             raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
         await pilot.pause(0.05)
+
+
+async def tap(pilot: Pilot, key: str) -> None:
+    """Press one key while the app is busy (a fast simulated run); the caller waits for its effect.
+
+    `Pilot.press` waits after every key until the whole process's CPU time stops advancing, at
+    most a second, twice a key. A simulated run in fast mode keeps a worker thread on the CPU, so
+    there every key costs two seconds while the robot drives on. This is the same key event
+    through the same path (the app's `on_event`, its bindings, the focused widget), handed over
+    once the app's and the screen's queues are worked off, without that wait. What the key must
+    have done before the next one can follow -- a step shown, a field left, the robot stopped --
+    the test names with `until` or `at_step`; hence one key per call.
+    """
+    if len(key) == 1 and not key.isalnum():
+        raise ValueError(f"tap takes key names ('space'), not the character {key!r}")
+    try:
+        char: str | None = unicodedata.lookup(key) if len(key) > 1 else key
+    except KeyError:
+        char = None  # a key without a character: enter, up, ...
+    pilot.app.post_message(events.Key(key, char))
+    await pilot.pause(0)  # Pilot.pause with a delay: the queues worked off, no wait for idle
+
+
+async def run_over(pilot: Pilot, timeout: float = 60.0) -> None:
+    """Wait until the run has ended and the app has taken in all that follows: the run worker's end
+    message, the estimation after it, and the Results step it may go to.
+
+    The run's status turns final with the engine's last event, which comes before the worker's
+    end message; a test that leaves the app (or quits it) before all that shuts it down under
+    those messages or under a screen still being mounted.
+    """
+    app = pilot.app
+    state = app.state  # type: ignore[attr-defined]
+
+    def over() -> bool:
+        ended = not state.run.active and "run" in state.done and not state.estimating
+        return ended and bool(getattr(app.screen, "ready", True))
+
+    await until(pilot, over, "the run's end, its estimates and the step shown after them", timeout)
 
 
 async def at_step(pilot: Pilot, step: str, timeout: float = 10.0) -> None:
