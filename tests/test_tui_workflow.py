@@ -36,14 +36,24 @@ async def _type(pilot, app: LabtoolApp, selector: str, text: str) -> None:
     await pilot.press("end", "ctrl+u", *text, "escape")
 
 
-async def _plan_short(pilot, app: LabtoolApp, duration: str = "8", validation: str = "10") -> None:
+async def _plan_short(
+    pilot, app: LabtoolApp, duration: str = "8", validation: str = "10", validation_kind: str | None = None
+) -> None:
     await pilot.press("3")
     await at_step(pilot, "path")
     await _type(pilot, app, "#duration", duration)
     await _type(pilot, app, "#validation", validation)
+    if validation_kind is not None:  # after the typing: its re-planning must not land between two keys
+        app.screen.query_one("#validation-kind").value = validation_kind
+    kind = validation_kind or app.state.path.validation_path
     await until(
         pilot,
-        lambda: app.state.path.duration == float(duration) and app.state.path_ok,
+        lambda: (
+            app.state.path.duration == float(duration)
+            and app.state.path.validation == float(validation)
+            and app.state.path.validation_path == kind
+            and app.state.path_ok
+        ),
         "the short path to be planned and accepted",
     )
 
@@ -83,9 +93,10 @@ async def test_whole_workflow_saves_a_session_and_shows_estimates_near_the_truth
         assert saved.has_floor and saved.marker_height == pytest.approx(0.035)
         assert abs(saved.K[0, 0] - 687.5) < 5  # the simulated camera: 1100 px at 1024 wide is 687.5 at 640
 
-        # 3 Path: short phases (8 s identify within 0.05 %; the figure8 validation is one 24 s lap).
-        await _plan_short(pilot, app)
-        assert "predicted σ (CRLB" in screen_text(app)
+        # 3 Path: short phases: 8 s identify within 0.05 %; the validation on another generic path
+        # (a figure8, the default after generic, is one 24 s lap however short it is asked).
+        await _plan_short(pilot, app, validation_kind="generic")
+        await until(pilot, lambda: "predicted σ (CRLB" in screen_text(app), "the predicted σ")
 
         # 4 Run: start with s; the run ends by itself and the app shows the Results step.
         await pilot.press("4")
@@ -97,7 +108,7 @@ async def test_whole_workflow_saves_a_session_and_shows_estimates_near_the_truth
         await until(pilot, lambda: app.state.results is not None, "the estimates", timeout=100)
         await at_step(pilot, "results")
         run = app.state.run
-        assert run.status == "complete" and len(run.camera_x) > 300 and run.estimates
+        assert run.status == "complete" and run.estimates
 
         # The saved session, read back by a fresh reader.
         folder = run.folder
@@ -107,6 +118,9 @@ async def test_whole_workflow_saves_a_session_and_shows_estimates_near_the_truth
         assert data.phase_names == ("identification", "validation")
         assert data.manifest["software"]["component"] == "tui"
         assert data.phase("identification").duration == pytest.approx(8.0, abs=0.8)
+        # The camera tracked all along (20 Hz), and the Run step plotted every pose the session holds.
+        driven = data.phase("identification").duration + data.phase("validation").duration
+        assert len(run.camera_x) == int(data.poses.is_ok.sum()) > 0.9 * 20.0 * driven
         truth = data.truth
         assert truth is not None
 
