@@ -69,7 +69,11 @@ async def _plan(pilot, duration: str, validation: str) -> None:
 
 
 async def _start(pilot) -> None:
-    """Start the run from the Run step; from here on keys are tapped (tui_pilot.tap): the run is busy."""
+    """Start the run from the Run step; from here on keys are tapped (tui_pilot.tap): the run is busy.
+
+    Without a visit to the Path step the run is the default path's (100 s of identification, then
+    60 s of validation), far longer than the tests that stop it let it go.
+    """
     app = pilot.app
     await pilot.press("escape", "4")
     await at_step(pilot, "run")
@@ -111,7 +115,6 @@ async def test_behind_the_too_small_message_only_stopping_keys_act(tmp_path, mon
         assert app.state.run.status == "idle" and app.current_step == "setup" and app.state.firmware is None
         assert not (tmp_path / "sessions").exists()  # nothing was started blind
         await pilot.resize_terminal(*SIZE)
-        await _plan(pilot, "60", "0")
         await _start(pilot)
         await pilot.resize_terminal(60, 15)
         await until(pilot, lambda: app.too_small and "too small" in screen_text(app), "the message again")
@@ -130,7 +133,6 @@ async def test_behind_the_too_small_message_only_stopping_keys_act(tmp_path, mon
 async def test_q_during_a_run_stops_the_robot_at_once_and_asks_before_leaving(tmp_path, monkeypatch, answer):
     app, _ = _app(tmp_path, monkeypatch)
     async with app.run_test(size=SIZE) as pilot:
-        await _plan(pilot, "60", "0")
         await _start(pilot)
         await tap(pilot, "q")
         await until(pilot, lambda: not app.state.run.active, "the robot to stop", timeout=20)
@@ -399,8 +401,7 @@ async def test_a_deliberate_stop_says_stopped_and_the_empty_fig10_says_why(tmp_p
     app, toasts = _app(tmp_path, monkeypatch)
     bad = _bad_file("image", tmp_path, "x")
     async with app.run_test(size=SIZE) as pilot:
-        await _plan(pilot, "600", "20")  # long enough to be still driving, even simulated fast
-        await _start(pilot)
+        await _start(pilot)  # the default path: still driving when stopped, the validation never reached
         await tap(pilot, "2")
         await at_step(pilot, "camera")
         await _type(pilot, "#profile-path", str(bad), submit=True, busy=True)  # Enter: load the profile named

@@ -157,8 +157,7 @@ async def test_space_or_escape_stops_the_robot_at_once_and_the_session_says_why(
     _ports(monkeypatch)
     app = LabtoolApp(sessions_root=tmp_path / "sessions")
     async with app.run_test(size=SIZE) as pilot:
-        await _plan_short(pilot, app, duration="60", validation="0")
-        await pilot.press("4")
+        await pilot.press("4")  # the default path: 100 s of identification, far more than is driven here
         await at_step(pilot, "run")
         await tap(pilot, "s")  # from here the run keeps the CPU busy: keys are tapped
         await until(
@@ -177,7 +176,7 @@ async def test_space_or_escape_stops_the_robot_at_once_and_the_session_says_why(
     assert data.status == "aborted" and data.manifest["reason"] == "stopped by the operator"
     assert any(e["kind"] == "robot_stop" for e in data.events)
     assert (data.commands.left[-1], data.commands.right[-1]) == (0, 0)
-    assert data.phase("identification").duration < 30  # it did not drive the whole minute
+    assert data.phase("identification").duration < 30  # it did not drive the planned 100 s
 
 
 @pytest.mark.timeout(60)
