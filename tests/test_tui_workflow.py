@@ -31,9 +31,25 @@ def _ports(monkeypatch: pytest.MonkeyPatch) -> None:
 
 
 async def _type(pilot, app: LabtoolApp, selector: str, text: str) -> None:
-    """Focus a field, clear it and type, as a person would; Escape leaves it."""
-    app.screen.query_one(selector, Input).focus()
-    await pilot.press("end", "ctrl+u", *text, "escape")
+    """Focus a field, clear it and type, as a person would; Escape leaves it.
+
+    The keys are tapped (tui_pilot.tap): the Path step plans its preview between keys, which
+    would make `Pilot.press` wait up to two seconds a key. A character goes into the field at
+    once, while End, Ctrl+U and Escape act as bindings after bubbling up from it: each of those
+    is waited for before the next key, as a person looks at the field before typing on.
+    """
+    field = app.screen.query_one(selector, Input)
+    field.focus()
+    await until(pilot, lambda: app.focused is field, f"{selector} to take the focus")
+    await tap(pilot, "end")
+    await until(pilot, lambda: field.cursor_position == len(field.value), f"the end of {selector}")
+    await tap(pilot, "ctrl+u")
+    await until(pilot, lambda: field.value == "", f"{selector} cleared")
+    for char in text:
+        await tap(pilot, char)
+    await until(pilot, lambda: field.value == text, f"{text!r} typed in {selector}")
+    await tap(pilot, "escape")
+    await until(pilot, lambda: app.focused is not field, f"{selector} left")
 
 
 async def _plan_short(

@@ -13,6 +13,7 @@ from typing import Any
 
 from textual import events
 from textual.app import App
+from textual.keys import _character_to_key
 from textual.pilot import Pilot
 
 # A results object of the `labtool estimate --json` shape (docs/cli.md), fixed: the screens' tests must not
@@ -64,23 +65,28 @@ async def until(pilot: Pilot, condition: Callable[[], object], what: str, timeou
 
 
 async def tap(pilot: Pilot, key: str) -> None:
-    """Press one key while the app is busy (a fast simulated run); the caller waits for its effect.
+    """Press one key (a name such as 'space', or a character) without `Pilot.press`'s wait for idle.
 
     `Pilot.press` waits after every key until the whole process's CPU time stops advancing, at
-    most a second, twice a key. A simulated run in fast mode keeps a worker thread on the CPU, so
-    there every key costs two seconds while the robot drives on. This is the same key event
-    through the same path (the app's `on_event`, its bindings, the focused widget), handed over
-    once the app's and the screen's queues are worked off, without that wait. What the key must
-    have done before the next one can follow -- a step shown, a field left, the robot stopped --
-    the test names with `until` or `at_step`; hence one key per call.
+    most a second, twice a key. A simulated run in fast mode, or the Path step planning its
+    preview, keeps a worker thread on the CPU: there every key costs up to two seconds (and the
+    robot drives on meanwhile). This is the same key event through the same path (the app's
+    `on_event`, its bindings, the focused widget), handed over once the app's and the screen's
+    queues are worked off. Keys reach the app in order, but not all act at once: a character is
+    taken by the focused field, a key bound higher up (End in a field, Escape, a step key) acts
+    after bubbling up to its binding, so a later key can overtake it. What a key must have done
+    before the next can follow -- a field cleared, a step shown, the robot stopped -- the test
+    names with `until` or `at_step`.
     """
-    if len(key) == 1 and not key.isalnum():
-        raise ValueError(f"tap takes key names ('space'), not the character {key!r}")
-    try:
-        char: str | None = unicodedata.lookup(key) if len(key) > 1 else key
-    except KeyError:
-        char = None  # a key without a character: enter, up, ...
-    pilot.app.post_message(events.Key(key, char))
+    if len(key) == 1:  # a character: named as Pilot.press names it ('.' is full_stop)
+        event = events.Key(key if key.isalnum() else _character_to_key(key), key)
+    else:
+        try:
+            char: str | None = unicodedata.lookup(key)
+        except KeyError:
+            char = None  # a key without a character: enter, up, ctrl+u, ...
+        event = events.Key(key, char)
+    pilot.app.post_message(event)
     await pilot.pause(0)  # Pilot.pause with a delay: the queues worked off, no wait for idle
 
 
