@@ -46,23 +46,43 @@ def _app(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> tuple[LabtoolApp, T
     return app, toasts
 
 
-async def _type(pilot, selector: str, text: str, *, submit: bool = False, busy: bool = False) -> None:
+# Keys are tapped (tui_pilot.tap), not pressed: a run, the Path step's preview and the camera's
+# captures keep a worker on the CPU, and Pilot.press would wait up to two seconds a key. What each
+# key must have done before the next is waited for.
+
+
+async def _type(pilot, selector: str, text: str, *, submit: bool = False) -> None:
     """Put `text` in a field and leave it with Enter (`submit`) or Escape, as a person ends typing.
 
-    The value is set, not typed key by key: what is tested is what the field does with it. `busy`:
-    a run keeps the process busy, so the key is tapped (tui_pilot.tap) and the caller waits for its effect.
+    The value is set, not typed key by key: what is tested is what the field does with it. After
+    Escape the field is left; what Enter does, the caller waits for.
     """
     field = pilot.app.screen.query_one(selector, Input)
     field.focus()
     field.value = text
-    key = "enter" if submit else "escape"
-    await (tap(pilot, key) if busy else pilot.press(key))
+    await tap(pilot, "enter" if submit else "escape")
+    if not submit:
+        await until(pilot, lambda: pilot.app.focused is not field, f"{selector} to be left")
+
+
+async def _go(pilot, key: str, step: str) -> None:
+    """Out of any field first (Escape), then a step key, which is one only outside a field."""
+    await tap(pilot, "escape")
+    await until(pilot, lambda: pilot.app.focused is None, "out of any field")
+    await tap(pilot, key)
+    await at_step(pilot, step)
+
+
+async def _port_field_open(pilot) -> None:
+    """After choosing the robot on a port: the choice taken in and the port field enabled."""
+    app = pilot.app
+    field = app.screen.query_one("#port", Input)
+    await until(pilot, lambda: not app.state.robot.simulated and not field.disabled, "the port field")
 
 
 async def _plan(pilot, duration: str, validation: str) -> None:
     app = pilot.app
-    await pilot.press("escape", "3")  # out of any field first: 3 is a step key only outside one
-    await at_step(pilot, "path")
+    await _go(pilot, "3", "path")
     await _type(pilot, "#duration", duration)
     await _type(pilot, "#validation", validation)
     await until(pilot, lambda: app.state.path.duration == float(duration) and app.state.path_ok, "the path")
@@ -75,8 +95,7 @@ async def _start(pilot) -> None:
     60 s of validation), far longer than the tests that stop it let it go.
     """
     app = pilot.app
-    await pilot.press("escape", "4")
-    await at_step(pilot, "run")
+    await _go(pilot, "4", "run")
     await tap(pilot, "s")
     await until(
         pilot,
@@ -299,8 +318,7 @@ async def test_a_number_out_of_range_or_not_a_number_is_a_sentence(tmp_path, mon
     app, toasts = _app(tmp_path, monkeypatch)
     async with app.run_test(size=SIZE) as pilot:
         for k, (field, text, said) in enumerate(NUMBERS[step]):
-            await pilot.press("escape", {"camera": "2", "path": "3"}[step])
-            await at_step(pilot, step)
+            await _go(pilot, {"camera": "2", "path": "3"}[step], step)
             good = app.screen.query_one(field, Input).value
             before = len(toasts.failures())
             await _type(pilot, field, text, submit=True)
@@ -311,10 +329,11 @@ async def test_a_number_out_of_range_or_not_a_number_is_a_sentence(tmp_path, mon
                 verdict = app.screen.query_one("#path-verdict", Static)
                 await until(pilot, lambda said=said, v=verdict: said in v.render().plain, f"'{said}' said")
             if step == "path" and k == 0:  # and starting the run says it again and starts nothing
-                await pilot.press("escape", "4", "s")
+                await _go(pilot, "4", "run")
+                await tap(pilot, "s")
                 await until(pilot, lambda b=before: len(toasts.failures()) > b, f"the refusal of {field}")
                 assert app.state.run.status == "idle" and said in toasts.failures()[-1]
-                await pilot.press("3")
+                await tap(pilot, "3")
                 await at_step(pilot, step)
             await _type(pilot, field, good)  # back to a good value for the next field
         assert app.is_running and not (tmp_path / "sessions").exists()
@@ -336,7 +355,7 @@ async def test_a_typed_port_that_is_not_one_is_a_sentence(tmp_path, monkeypatch)
     async with app.run_test(size=SIZE) as pilot:
         await at_step(pilot, "setup")
         app.screen.query_one("#robot-serial", Radio).value = True
-        await pilot.pause(0.1)
+        await _port_field_open(pilot)
         for kind, said in PORTS:
             port = _bad_file(kind, tmp_path, f"tty-{kind}")
             before = len(toasts.failures())
@@ -361,7 +380,7 @@ async def test_the_pty_of_mock_robot_is_a_port_to_type(tmp_path, monkeypatch):
         async with app.run_test(size=SIZE) as pilot:
             await at_step(pilot, "setup")
             app.screen.query_one("#robot-serial", Radio).value = True
-            await pilot.pause(0.1)
+            await _port_field_open(pilot)
             await _type(pilot, "#port", device, submit=True)
             await until(pilot, lambda: app.state.firmware or toasts.failures(), "the firmware", timeout=40)
             assert not toasts.failures()
@@ -404,7 +423,7 @@ async def test_a_deliberate_stop_says_stopped_and_the_empty_fig10_says_why(tmp_p
         await _start(pilot)  # the default path: still driving when stopped, the validation never reached
         await tap(pilot, "2")
         await at_step(pilot, "camera")
-        await _type(pilot, "#profile-path", str(bad), submit=True, busy=True)  # Enter: load the profile named
+        await _type(pilot, "#profile-path", str(bad), submit=True)  # Enter: load the profile named
         await until(pilot, lambda: toasts.failures(), "the sentence")
         assert "not UTF-8 text" in toasts.failures()[-1] and app.state.run.active  # the robot drives on
         toasts.clear()
@@ -436,11 +455,11 @@ async def test_the_simulated_camera_calibration_says_it_is_a_rehearsal_and_can_b
         await pilot.press("2")
         await at_step(pilot, "camera")
         work = app.state.calibration
-        for k in range(4):
-            await pilot.press("c")
+        for k in range(4):  # keys that start a worker are tapped, and what they do waited for
+            await tap(pilot, "c")
             await until(pilot, lambda k=k: len(work.views) == k + 1 and not app.screen._busy, f"view {k + 1}")
-        await pilot.press("f")
-        await until(pilot, lambda: work.floor is not None, "the floor pose")
+        await tap(pilot, "f")
+        await until(pilot, lambda: work.floor is not None and not app.screen._busy, "the floor pose")
         floor_status = app.screen.query_one("#floor-status", Static)
         assert "exact model: this is a rehearsal" in floor_status.render().plain.replace("\n", " ")
         await _type(pilot, "#profile-path", str(profile), submit=True)  # Enter, no such file: save it

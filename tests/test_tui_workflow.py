@@ -83,7 +83,7 @@ async def test_whole_workflow_saves_a_session_and_shows_estimates_near_the_truth
     async with app.run_test(size=SIZE) as pilot:
         # 1 Setup: the simulated robot is preselected; connect reads its firmware.
         assert app.current_step == "setup"
-        await pilot.press("c")
+        await tap(pilot, "c")  # keys that start a worker are tapped, and what they do waited for
         await until(pilot, lambda: app.state.firmware, "the robot's firmware version")
         assert "Khepera II" in app.state.firmware
         assert "connected: firmware K-Team Khepera II" in screen_text(app)
@@ -93,12 +93,12 @@ async def test_whole_workflow_saves_a_session_and_shows_estimates_near_the_truth
         await at_step(pilot, "camera")
         work = app.state.calibration
         for k in range(8):
-            await pilot.press("c")
+            await tap(pilot, "c")
             await until(pilot, lambda k=k: len(work.views) == k + 1 and not app.screen._busy, f"view {k + 1}")
         assert work.intrinsics is not None and work.intrinsics.rms_px < 0.3
         assert re.search(r"RMS 0\.\d{3} px, fx 6\d\d\.\d px", screen_text(app))
-        await pilot.press("f")
-        await until(pilot, lambda: work.floor is not None, "the floor pose")
+        await tap(pilot, "f")
+        await until(pilot, lambda: work.floor is not None and not app.screen._busy, "the floor pose")
         assert work.floor.floor_error_m < 0.002
         assert "floor error 0." in screen_text(app)
         profile = tmp_path / "camera.json"
@@ -155,7 +155,7 @@ async def test_whole_workflow_saves_a_session_and_shows_estimates_near_the_truth
         assert max(app.state.series["ml"]["t"]) > 5  # Fig. 10 covers the validation phase
 
         # Export for ROS: the file lands in the session with the shown estimate's multipliers.
-        await pilot.press("e")
+        await tap(pilot, "e")
         ros = folder / "odometry.ros.yaml"
         await until(pilot, ros.exists, "the ROS YAML export")
         text = ros.read_text()
