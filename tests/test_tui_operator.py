@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 import pytest
 from textual.widgets import Input, Static
-from tui_pilot import at_step, screen_text, sync, until
+from tui_pilot import at_step, run_over, screen_text, sync, tap, until
 
 from labtool.session.reader import load
 from labtool.tui.app import PALETTE_ACTIONS, LabtoolApp
@@ -46,29 +46,57 @@ def _app(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> tuple[LabtoolApp, T
     return app, toasts
 
 
+# Keys are tapped (tui_pilot.tap), not pressed: a run, the Path step's preview and the camera's
+# captures keep a worker on the CPU, and Pilot.press would wait up to two seconds a key. What each
+# key must have done before the next is waited for.
+
+
 async def _type(pilot, selector: str, text: str, *, submit: bool = False) -> None:
     """Put `text` in a field and leave it with Enter (`submit`) or Escape, as a person ends typing.
 
-    The value is set, not typed key by key: what is tested is what the field does with it.
+    The value is set, not typed key by key: what is tested is what the field does with it. After
+    Escape the field is left; what Enter does, the caller waits for.
     """
     field = pilot.app.screen.query_one(selector, Input)
     field.focus()
     field.value = text
-    await pilot.press("enter" if submit else "escape")
+    await tap(pilot, "enter" if submit else "escape")
+    if not submit:
+        await until(pilot, lambda: pilot.app.focused is not field, f"{selector} to be left")
+
+
+async def _go(pilot, key: str, step: str) -> None:
+    """Out of any field first (Escape), then a step key, which is one only outside a field."""
+    await tap(pilot, "escape")
+    await until(pilot, lambda: pilot.app.focused is None, "out of any field")
+    await tap(pilot, key)
+    await at_step(pilot, step)
+
+
+async def _port_field_open(pilot) -> None:
+    """After choosing the robot on a port: the choice taken in and the port field enabled."""
+    app = pilot.app
+    field = app.screen.query_one("#port", Input)
+    await until(pilot, lambda: not app.state.robot.simulated and not field.disabled, "the port field")
 
 
 async def _plan(pilot, duration: str, validation: str) -> None:
     app = pilot.app
-    await pilot.press("escape", "3")  # out of any field first: 3 is a step key only outside one
-    await at_step(pilot, "path")
+    await _go(pilot, "3", "path")
     await _type(pilot, "#duration", duration)
     await _type(pilot, "#validation", validation)
     await until(pilot, lambda: app.state.path.duration == float(duration) and app.state.path_ok, "the path")
 
 
 async def _start(pilot) -> None:
+    """Start the run from the Run step; from here on keys are tapped (tui_pilot.tap): the run is busy.
+
+    Without a visit to the Path step the run is the default path's (100 s of identification, then
+    60 s of validation), far longer than the tests that stop it let it go.
+    """
     app = pilot.app
-    await pilot.press("escape", "4", "s")
+    await _go(pilot, "4", "run")
+    await tap(pilot, "s")
     await until(
         pilot,
         lambda: app.state.run.progress is not None and app.state.run.progress.phase == "identification",
@@ -106,12 +134,12 @@ async def test_behind_the_too_small_message_only_stopping_keys_act(tmp_path, mon
         assert app.state.run.status == "idle" and app.current_step == "setup" and app.state.firmware is None
         assert not (tmp_path / "sessions").exists()  # nothing was started blind
         await pilot.resize_terminal(*SIZE)
-        await _plan(pilot, "60", "0")
         await _start(pilot)
         await pilot.resize_terminal(60, 15)
-        await pilot.pause(0.1)
-        await pilot.press("space")  # the one thing that must work behind the message
+        await until(pilot, lambda: app.too_small and "too small" in screen_text(app), "the message again")
+        await tap(pilot, "space")  # the one thing that must work behind the message
         await until(pilot, lambda: not app.state.run.active, "the robot to stop", timeout=20)
+        await run_over(pilot)
         folder = app.state.run.folder
     data = load(folder)
     assert data.status == "aborted" and data.manifest["reason"] == "stopped by the operator"
@@ -124,19 +152,19 @@ async def test_behind_the_too_small_message_only_stopping_keys_act(tmp_path, mon
 async def test_q_during_a_run_stops_the_robot_at_once_and_asks_before_leaving(tmp_path, monkeypatch, answer):
     app, _ = _app(tmp_path, monkeypatch)
     async with app.run_test(size=SIZE) as pilot:
-        await _plan(pilot, "60", "0")
         await _start(pilot)
-        await pilot.press("q")
+        await tap(pilot, "q")
         await until(pilot, lambda: not app.state.run.active, "the robot to stop", timeout=20)
-        assert isinstance(app.screen, QuitScreen) and "Quit labtool?" in screen_text(app)
+        await until(pilot, lambda: isinstance(app.screen, QuitScreen), "the question")
+        assert "Quit labtool?" in screen_text(app)
+        await run_over(pilot)  # the answer comes once the app has taken in the run's end
         folder = app.state.run.folder
-        await pilot.press(answer)
-        await pilot.pause(0.3)
+        await tap(pilot, answer)
         if answer == "n":
+            await until(pilot, lambda: not isinstance(app.screen, QuitScreen), "the question to go")
             assert app.current_step == "run" and app.is_running
-            await pilot.press("q")  # no run now: q quits at once
-            await pilot.pause(0.3)
-        assert not app.is_running
+            await tap(pilot, "q")  # no run now: q quits at once
+        await until(pilot, lambda: not app.is_running, "the app to end", timeout=20)
     data = load(folder)
     assert data.status == "aborted" and data.manifest["reason"] == "stopped by the operator (quit)"
     assert data.phase("identification").duration < 30
@@ -290,8 +318,7 @@ async def test_a_number_out_of_range_or_not_a_number_is_a_sentence(tmp_path, mon
     app, toasts = _app(tmp_path, monkeypatch)
     async with app.run_test(size=SIZE) as pilot:
         for k, (field, text, said) in enumerate(NUMBERS[step]):
-            await pilot.press("escape", {"camera": "2", "path": "3"}[step])
-            await at_step(pilot, step)
+            await _go(pilot, {"camera": "2", "path": "3"}[step], step)
             good = app.screen.query_one(field, Input).value
             before = len(toasts.failures())
             await _type(pilot, field, text, submit=True)
@@ -302,10 +329,11 @@ async def test_a_number_out_of_range_or_not_a_number_is_a_sentence(tmp_path, mon
                 verdict = app.screen.query_one("#path-verdict", Static)
                 await until(pilot, lambda said=said, v=verdict: said in v.render().plain, f"'{said}' said")
             if step == "path" and k == 0:  # and starting the run says it again and starts nothing
-                await pilot.press("escape", "4", "s")
+                await _go(pilot, "4", "run")
+                await tap(pilot, "s")
                 await until(pilot, lambda b=before: len(toasts.failures()) > b, f"the refusal of {field}")
                 assert app.state.run.status == "idle" and said in toasts.failures()[-1]
-                await pilot.press("3")
+                await tap(pilot, "3")
                 await at_step(pilot, step)
             await _type(pilot, field, good)  # back to a good value for the next field
         assert app.is_running and not (tmp_path / "sessions").exists()
@@ -327,7 +355,7 @@ async def test_a_typed_port_that_is_not_one_is_a_sentence(tmp_path, monkeypatch)
     async with app.run_test(size=SIZE) as pilot:
         await at_step(pilot, "setup")
         app.screen.query_one("#robot-serial", Radio).value = True
-        await pilot.pause(0.1)
+        await _port_field_open(pilot)
         for kind, said in PORTS:
             port = _bad_file(kind, tmp_path, f"tty-{kind}")
             before = len(toasts.failures())
@@ -352,7 +380,7 @@ async def test_the_pty_of_mock_robot_is_a_port_to_type(tmp_path, monkeypatch):
         async with app.run_test(size=SIZE) as pilot:
             await at_step(pilot, "setup")
             app.screen.query_one("#robot-serial", Radio).value = True
-            await pilot.pause(0.1)
+            await _port_field_open(pilot)
             await _type(pilot, "#port", device, submit=True)
             await until(pilot, lambda: app.state.firmware or toasts.failures(), "the firmware", timeout=40)
             assert not toasts.failures()
@@ -392,25 +420,27 @@ async def test_a_deliberate_stop_says_stopped_and_the_empty_fig10_says_why(tmp_p
     app, toasts = _app(tmp_path, monkeypatch)
     bad = _bad_file("image", tmp_path, "x")
     async with app.run_test(size=SIZE) as pilot:
-        await _plan(pilot, "600", "20")  # long enough to be still driving, even simulated fast
-        await _start(pilot)
-        await pilot.press("2")
+        await _start(pilot)  # the default path: still driving when stopped, the validation never reached
+        await tap(pilot, "2")
         await at_step(pilot, "camera")
         await _type(pilot, "#profile-path", str(bad), submit=True)  # Enter: load the profile named
         await until(pilot, lambda: toasts.failures(), "the sentence")
         assert "not UTF-8 text" in toasts.failures()[-1] and app.state.run.active  # the robot drives on
         toasts.clear()
-        await pilot.press("escape", "4")
+        await tap(pilot, "escape")
+        await until(pilot, lambda: app.focused is None, "the field left")
+        await tap(pilot, "4")
         await at_step(pilot, "run")
-        await until(pilot, lambda: app.state.run.progress.t > 25, "25 s of identification", timeout=40)
-        await pilot.press("space")
+        # 40 pose increments (2 s) are the least the estimators take; 5 s leave a margin.
+        await until(pilot, lambda: app.state.run.progress.t > 5, "5 s of identification", timeout=40)
+        await tap(pilot, "space")
         await until(pilot, lambda: not app.state.run.active, "the stop", timeout=20)
-        await until(pilot, lambda: not app.state.estimating, "the estimates", timeout=60)
+        await run_over(pilot)
         assert ("stopped", "stopped by the operator; the session is saved", "information") in toasts
         assert not toasts.failures()  # a stop asked for is no failure
         await pilot.press("5")
         await at_step(pilot, "results")
-        assert app.state.results, "a stopped run is still estimated"
+        assert app.state.results and app.state.results["methods"], "a stopped run is still estimated"
         assert "no validation: the run stopped before it" in screen_text(app)
 
 
@@ -425,11 +455,11 @@ async def test_the_simulated_camera_calibration_says_it_is_a_rehearsal_and_can_b
         await pilot.press("2")
         await at_step(pilot, "camera")
         work = app.state.calibration
-        for k in range(4):
-            await pilot.press("c")
+        for k in range(4):  # keys that start a worker are tapped, and what they do waited for
+            await tap(pilot, "c")
             await until(pilot, lambda k=k: len(work.views) == k + 1 and not app.screen._busy, f"view {k + 1}")
-        await pilot.press("f")
-        await until(pilot, lambda: work.floor is not None, "the floor pose")
+        await tap(pilot, "f")
+        await until(pilot, lambda: work.floor is not None and not app.screen._busy, "the floor pose")
         floor_status = app.screen.query_one("#floor-status", Static)
         assert "exact model: this is a rehearsal" in floor_status.render().plain.replace("\n", " ")
         await _type(pilot, "#profile-path", str(profile), submit=True)  # Enter, no such file: save it
@@ -438,8 +468,11 @@ async def test_the_simulated_camera_calibration_says_it_is_a_rehearsal_and_can_b
         await until(pilot, lambda: f"simulated runs track with {profile}" in floor_status.render().plain,
                     "the note")
         await _plan(pilot, "5", "0")
-        await pilot.press("4", "s")
+        await pilot.press("4")
+        await at_step(pilot, "run")
+        await tap(pilot, "s")
         await until(pilot, lambda: app.state.run.status == "complete", "the run", timeout=60)
+        await run_over(pilot)
         folder = app.state.run.folder
     manifest = json.loads((folder / "session.json").read_text())
     assert manifest["camera"]["calibration"] == str(profile)
@@ -461,11 +494,12 @@ async def test_an_operator_phase_shows_its_keys_and_the_time_driven(tmp_path, mo
         await at_step(pilot, "run")
         assert "speed" not in screen_text(app).splitlines()[-1]  # no driving keys before the run
         await _start(pilot)
-        await pilot.press("up")
+        await tap(pilot, "up")
         await until(pilot, lambda: app.state.run.progress.t > 2.0, "two seconds of driving", timeout=30)
-        await pilot.pause(0.3)
+        await until(pilot, lambda: "driven by hand" in screen_text(app), "the run's status line")
         footer = screen_text(app).splitlines()[-1].replace(" ", "")
         assert "↑↓speed" in footer and "←→turn" in footer and "eEndphase" in footer
-        assert "driven by hand" in screen_text(app) and "identification 0%" not in screen_text(app)
-        await pilot.press("e")
+        assert "identification 0%" not in screen_text(app)
+        await tap(pilot, "e")
         await until(pilot, lambda: not app.state.run.active, "the end of the phase", timeout=30)
+        await run_over(pilot)

@@ -13,7 +13,7 @@ import re
 
 import pytest
 from textual.widgets import DataTable, Input
-from tui_pilot import at_step, screen_text, sync, until
+from tui_pilot import at_step, run_over, screen_text, sync, tap, until
 
 from labtool.cli import main
 from labtool.export.tables import parameter_rows, title_line, validation_rows
@@ -31,19 +31,45 @@ def _ports(monkeypatch: pytest.MonkeyPatch) -> None:
 
 
 async def _type(pilot, app: LabtoolApp, selector: str, text: str) -> None:
-    """Focus a field, clear it and type, as a person would; Escape leaves it."""
-    app.screen.query_one(selector, Input).focus()
-    await pilot.press("end", "ctrl+u", *text, "escape")
+    """Focus a field, clear it and type, as a person would; Escape leaves it.
+
+    The keys are tapped (tui_pilot.tap): the Path step plans its preview between keys, which
+    would make `Pilot.press` wait up to two seconds a key. A character goes into the field at
+    once, while End, Ctrl+U and Escape act as bindings after bubbling up from it: each of those
+    is waited for before the next key, as a person looks at the field before typing on.
+    """
+    field = app.screen.query_one(selector, Input)
+    field.focus()
+    await until(pilot, lambda: app.focused is field, f"{selector} to take the focus")
+    await tap(pilot, "end")
+    await until(pilot, lambda: field.cursor_position == len(field.value), f"the end of {selector}")
+    await tap(pilot, "ctrl+u")
+    await until(pilot, lambda: field.value == "", f"{selector} cleared")
+    for char in text:
+        await tap(pilot, char)
+    await until(pilot, lambda: field.value == text, f"{text!r} typed in {selector}")
+    await tap(pilot, "escape")
+    await until(pilot, lambda: app.focused is not field, f"{selector} left")
 
 
-async def _plan_short(pilot, app: LabtoolApp, duration: str = "15", validation: str = "10") -> None:
+async def _plan_short(
+    pilot, app: LabtoolApp, duration: str = "8", validation: str = "10", validation_kind: str | None = None
+) -> None:
     await pilot.press("3")
     await at_step(pilot, "path")
     await _type(pilot, app, "#duration", duration)
     await _type(pilot, app, "#validation", validation)
+    if validation_kind is not None:  # after the typing: its re-planning must not land between two keys
+        app.screen.query_one("#validation-kind").value = validation_kind
+    kind = validation_kind or app.state.path.validation_path
     await until(
         pilot,
-        lambda: app.state.path.duration == float(duration) and app.state.path_ok,
+        lambda: (
+            app.state.path.duration == float(duration)
+            and app.state.path.validation == float(validation)
+            and app.state.path.validation_path == kind
+            and app.state.path_ok
+        ),
         "the short path to be planned and accepted",
     )
 
@@ -52,11 +78,12 @@ async def _plan_short(pilot, app: LabtoolApp, duration: str = "15", validation: 
 @sync
 async def test_whole_workflow_saves_a_session_and_shows_estimates_near_the_truth(tmp_path, monkeypatch):
     _ports(monkeypatch)
+    monkeypatch.chdir(tmp_path)  # the profile's name is typed relative to where the app runs
     app = LabtoolApp(sessions_root=tmp_path / "sessions")
     async with app.run_test(size=SIZE) as pilot:
         # 1 Setup: the simulated robot is preselected; connect reads its firmware.
         assert app.current_step == "setup"
-        await pilot.press("c")
+        await tap(pilot, "c")  # keys that start a worker are tapped, and what they do waited for
         await until(pilot, lambda: app.state.firmware, "the robot's firmware version")
         assert "Khepera II" in app.state.firmware
         assert "connected: firmware K-Team Khepera II" in screen_text(app)
@@ -66,37 +93,38 @@ async def test_whole_workflow_saves_a_session_and_shows_estimates_near_the_truth
         await at_step(pilot, "camera")
         work = app.state.calibration
         for k in range(8):
-            await pilot.press("c")
+            await tap(pilot, "c")
             await until(pilot, lambda k=k: len(work.views) == k + 1 and not app.screen._busy, f"view {k + 1}")
         assert work.intrinsics is not None and work.intrinsics.rms_px < 0.3
         assert re.search(r"RMS 0\.\d{3} px, fx 6\d\d\.\d px", screen_text(app))
-        await pilot.press("f")
-        await until(pilot, lambda: work.floor is not None, "the floor pose")
+        await tap(pilot, "f")
+        await until(pilot, lambda: work.floor is not None and not app.screen._busy, "the floor pose")
         assert work.floor.floor_error_m < 0.002
         assert "floor error 0." in screen_text(app)
         profile = tmp_path / "camera.json"
-        await _type(pilot, app, "#profile-path", str(profile))
+        await _type(pilot, app, "#profile-path", "camera.json")
         await pilot.click("#save-profile")
         await until(pilot, profile.exists, "the saved camera profile")
         saved = CameraModel.load(profile)
         assert saved.has_floor and saved.marker_height == pytest.approx(0.035)
         assert abs(saved.K[0, 0] - 687.5) < 5  # the simulated camera: 1100 px at 1024 wide is 687.5 at 640
 
-        # 3 Path: short phases for the test.
-        await _plan_short(pilot, app)
-        assert "predicted σ (CRLB" in screen_text(app)
+        # 3 Path: short phases: 8 s identify within 0.05 %; the validation on another generic path
+        # (a figure8, the default after generic, is one 24 s lap however short it is asked).
+        await _plan_short(pilot, app, validation_kind="generic")
+        await until(pilot, lambda: "predicted σ (CRLB" in screen_text(app), "the predicted σ")
 
         # 4 Run: start with s; the run ends by itself and the app shows the Results step.
         await pilot.press("4")
         await at_step(pilot, "run")
-        await pilot.press("s")
+        await tap(pilot, "s")  # from here the run keeps the CPU busy: keys are tapped
         await until(pilot, lambda: app.state.run.status == "recording", "the run to start", timeout=20)
         await until(pilot, lambda: app.state.run.progress is not None, "a progress report", timeout=20)
-        assert "marker ok" in screen_text(app)
+        await until(pilot, lambda: "marker ok" in screen_text(app), "the marker's status on the Run step")
         await until(pilot, lambda: app.state.results is not None, "the estimates", timeout=100)
         await at_step(pilot, "results")
         run = app.state.run
-        assert run.status == "complete" and len(run.camera_x) > 300 and run.estimates
+        assert run.status == "complete" and run.estimates
 
         # The saved session, read back by a fresh reader.
         folder = run.folder
@@ -105,7 +133,10 @@ async def test_whole_workflow_saves_a_session_and_shows_estimates_near_the_truth
         assert data.status == "complete"
         assert data.phase_names == ("identification", "validation")
         assert data.manifest["software"]["component"] == "tui"
-        assert data.phase("identification").duration == pytest.approx(15.0, abs=1.5)
+        assert data.phase("identification").duration == pytest.approx(8.0, abs=0.8)
+        # The camera tracked all along (20 Hz), and the Run step plotted every pose the session holds.
+        driven = data.phase("identification").duration + data.phase("validation").duration
+        assert len(run.camera_x) == int(data.poses.is_ok.sum()) > 0.9 * 20.0 * driven
         truth = data.truth
         assert truth is not None
 
@@ -124,7 +155,7 @@ async def test_whole_workflow_saves_a_session_and_shows_estimates_near_the_truth
         assert max(app.state.series["ml"]["t"]) > 5  # Fig. 10 covers the validation phase
 
         # Export for ROS: the file lands in the session with the shown estimate's multipliers.
-        await pilot.press("e")
+        await tap(pilot, "e")
         ros = folder / "odometry.ros.yaml"
         await until(pilot, ros.exists, "the ROS YAML export")
         text = ros.read_text()
@@ -142,16 +173,18 @@ async def test_space_or_escape_stops_the_robot_at_once_and_the_session_says_why(
     _ports(monkeypatch)
     app = LabtoolApp(sessions_root=tmp_path / "sessions")
     async with app.run_test(size=SIZE) as pilot:
-        await _plan_short(pilot, app, duration="60", validation="0")
-        await pilot.press("4", "s")
+        await pilot.press("4")  # the default path: 100 s of identification, far more than is driven here
+        await at_step(pilot, "run")
+        await tap(pilot, "s")  # from here the run keeps the CPU busy: keys are tapped
         await until(
             pilot,
             lambda: app.state.run.progress is not None and app.state.run.progress.phase == "identification",
             "the identification phase",
             timeout=30,
         )
-        await pilot.press(key)
+        await tap(pilot, key)
         await until(pilot, lambda: not app.state.run.active, "the run to stop", timeout=20)
+        await run_over(pilot)
         folder = app.state.run.folder
         assert app.state.run.status == "aborted"
         assert "stopped by the operator" in screen_text(app)
@@ -159,7 +192,7 @@ async def test_space_or_escape_stops_the_robot_at_once_and_the_session_says_why(
     assert data.status == "aborted" and data.manifest["reason"] == "stopped by the operator"
     assert any(e["kind"] == "robot_stop" for e in data.events)
     assert (data.commands.left[-1], data.commands.right[-1]) == (0, 0)
-    assert data.phase("identification").duration < 30  # it did not drive the whole minute
+    assert data.phase("identification").duration < 30  # it did not drive the planned 100 s
 
 
 @pytest.mark.timeout(60)
@@ -282,22 +315,26 @@ async def test_the_operator_drives_a_phase_with_the_arrow_keys_and_ends_it(tmp_p
         )
         # The plan is redrawn after the state changes (a moment later on a busy machine).
         await until(pilot, lambda: "e ends the phase" in screen_text(app), "the operator's keys on the plan")
-        await pilot.press("4", "s")
+        await pilot.press("4")
+        await at_step(pilot, "run")
+        await tap(pilot, "s")  # from here the run keeps the CPU busy: keys are tapped
         await until(
             pilot,
             lambda: app.state.run.progress is not None and app.state.run.progress.phase == "identification",
             "the identification phase",
             timeout=30,
         )
-        await pilot.press("up", "up", "left")
+        for key in ("up", "up", "left"):  # the app's own bindings: each acts as it is taken in
+            await tap(pilot, key)
         start = app.state.run.progress.t
         await until(
-            pilot, lambda: app.state.run.progress.t > start + 3.0, "three seconds of driving", timeout=30
+            pilot, lambda: app.state.run.progress.t > start + 1.0, "a second of driving", timeout=30
         )
-        await pilot.press("e")
+        await tap(pilot, "e")
         await until(
             pilot, lambda: not app.state.run.active, "the phase to end and the run to finish", timeout=30
         )
+        await run_over(pilot)
         assert app.state.run.status == "complete"
         folder = app.state.run.folder
     data = load(folder)

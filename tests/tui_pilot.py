@@ -7,10 +7,13 @@ import functools
 import html
 import re
 import time
+import unicodedata
 from collections.abc import Callable, Coroutine
 from typing import Any
 
+from textual import events
 from textual.app import App
+from textual.keys import _character_to_key
 from textual.pilot import Pilot
 
 # A results object of the `labtool estimate --json` shape (docs/cli.md), fixed: the screens' tests must not
@@ -59,6 +62,50 @@ async def until(pilot: Pilot, condition: Callable[[], object], what: str, timeou
         if time.monotonic() > deadline:
             raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
         await pilot.pause(0.05)
+
+
+async def tap(pilot: Pilot, key: str) -> None:
+    """Press one key (a name such as 'space', or a character) without `Pilot.press`'s wait for idle.
+
+    `Pilot.press` waits after every key until the whole process's CPU time stops advancing, at
+    most a second, twice a key. A simulated run in fast mode, or the Path step planning its
+    preview, keeps a worker thread on the CPU: there every key costs up to two seconds (and the
+    robot drives on meanwhile). This is the same key event through the same path (the app's
+    `on_event`, its bindings, the focused widget), handed over once the app's and the screen's
+    queues are worked off. Keys reach the app in order, but not all act at once: a character is
+    taken by the focused field, a key bound higher up (End in a field, Escape, a step key) acts
+    after bubbling up to its binding, so a later key can overtake it. What a key must have done
+    before the next can follow -- a field cleared, a step shown, the robot stopped -- the test
+    names with `until` or `at_step`.
+    """
+    if len(key) == 1:  # a character: named as Pilot.press names it ('.' is full_stop)
+        event = events.Key(key if key.isalnum() else _character_to_key(key), key)
+    else:
+        try:
+            char: str | None = unicodedata.lookup(key)
+        except KeyError:
+            char = None  # a key without a character: enter, up, ctrl+u, ...
+        event = events.Key(key, char)
+    pilot.app.post_message(event)
+    await pilot.pause(0)  # Pilot.pause with a delay: the queues worked off, no wait for idle
+
+
+async def run_over(pilot: Pilot, timeout: float = 60.0) -> None:
+    """Wait until the run has ended and the app has taken in all that follows: the run worker's end
+    message, the estimation after it, and the Results step it may go to.
+
+    The run's status turns final with the engine's last event, which comes before the worker's
+    end message; a test that leaves the app (or quits it) before all that shuts it down under
+    those messages or under a screen still being mounted.
+    """
+    app = pilot.app
+    state = app.state  # type: ignore[attr-defined]
+
+    def over() -> bool:
+        ended = not state.run.active and "run" in state.done and not state.estimating
+        return ended and bool(getattr(app.screen, "ready", True))
+
+    await until(pilot, over, "the run's end, its estimates and the step shown after them", timeout)
 
 
 async def at_step(pilot: Pilot, step: str, timeout: float = 10.0) -> None:
