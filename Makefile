@@ -19,10 +19,13 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/labtool tui --demo
 
+# Three workers on two cores: the terminal, pty and socket tests wait on a real clock part of the
+# time, and a third worker fills it (221 s instead of 283 s on a 2.0 GHz 2-core EPYC); worksteal
+# keeps the long app tests from ending the run alone.
 test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/lint-imports --no-cache
-	$(BIN)/python -m pytest -q -n 2
+	$(BIN)/python -m pytest -q -n 3 --dist worksteal
 
 bench: $(STAMP)
 	for b in bench/*.py; do $(BIN)/python $$b || exit 1; done

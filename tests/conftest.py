@@ -7,11 +7,12 @@ from pathlib import Path
 
 import pytest
 
-# One thread per BLAS and OpenCV call. `make test` runs two pytest workers on two cores, and each
-# library's own pool of a thread per core had four threads fight over two: the estimation tests took
-# 40-70 % longer under `-n 2`, the vision tests ~10 %. The test problems are small, so one thread is
-# not slower on its own either. Set before numpy or cv2 is first imported (no plugin imports them
-# earlier), and inherited by the xdist workers and by every labtool process a test starts.
+# One thread per BLAS and OpenCV call. `make test` runs pytest workers on two cores, and each
+# library's own pool of a thread per core had four threads fight over two (with two workers): the
+# estimation tests took 40-70 % longer under `-n 2`, the vision tests ~10 %. The test problems are
+# small, so one thread is not slower on its own either. Set before numpy or cv2 is first imported
+# (no plugin imports them earlier), and inherited by the xdist workers and by every labtool process
+# a test starts.
 for _variable in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENCV_FOR_THREADS_NUM"):
     os.environ.setdefault(_variable, "1")
 

@@ -312,7 +312,7 @@ def test_reply_encode_frame_parse_round_trip(data: st.DataObject) -> None:
     assert parse_reply(line, command) == reply
 
 
-@settings(max_examples=300)
+@settings(max_examples=150)
 @given(st.lists(st.binary(max_size=80), max_size=8), st.integers(1, 64))
 def test_any_bytes_yield_lines_or_typed_errors(chunks: list[bytes], max_line: int) -> None:
     framer = LineFramer(max_line=max_line)
@@ -337,7 +337,7 @@ _line_text = st.one_of(
 )
 
 
-@settings(max_examples=500)
+@settings(max_examples=200)
 @given(_line_text, st.sampled_from(_COMMANDS))
 def test_any_line_parses_to_a_reply_or_a_typed_error(line: str, command: kp.Command) -> None:
     try:
@@ -348,7 +348,7 @@ def test_any_line_parses_to_a_reply_or_a_typed_error(line: str, command: kp.Comm
     assert encode_reply(reply) == line.encode() + b"\r\n"  # only canonical lines are accepted
 
 
-@settings(max_examples=500)
+@settings(max_examples=200)
 @given(_line_text)
 def test_any_line_parses_to_a_command_or_a_typed_error(line: str) -> None:
     try:

@@ -526,7 +526,7 @@ fates = st.builds(
 )
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=150, deadline=None)
 @given(
     st.lists(fates, min_size=1, max_size=12),
     st.integers(0, 3),

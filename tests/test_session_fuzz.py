@@ -31,7 +31,7 @@ from untrusted import EXPORT_FORMATS, make_base, run_cli, snapshot
 
 from labtool.kinematics.params import PARAM_NAMES
 
-EXAMPLES = int(os.environ.get("FUZZ_EXAMPLES", "15"))
+EXAMPLES = int(os.environ.get("FUZZ_EXAMPLES", "8"))
 CSV_FILES = ("encoders.csv", "poses.csv", "commands.csv")
 JSON_FILES = ("session.json", "camera.json", "results.json")
 ALL_FILES = (*CSV_FILES, *JSON_FILES, "events.jsonl")

@@ -66,9 +66,13 @@ async def _type(pilot, selector: str, text: str, *, submit: bool = False) -> Non
 
 
 async def _go(pilot, key: str, step: str) -> None:
-    """Out of any field first (Escape), then a step key, which is one only outside a field."""
+    """Out of any field first (Escape), then a step key, which is one only outside a field.
+
+    On the Run step Escape is the stop key, not "leave field", and a button may keep the focus:
+    what is waited for is that no text field holds it.
+    """
     await tap(pilot, "escape")
-    await until(pilot, lambda: pilot.app.focused is None, "out of any field")
+    await until(pilot, lambda: not isinstance(pilot.app.focused, Input), "out of any field")
     await tap(pilot, key)
     await at_step(pilot, step)
 
@@ -408,7 +412,7 @@ async def test_a_refused_path_names_the_fields_not_the_command_line_options(tmp_
         shown = screen_text(app)
         assert "the radius, side or bound of step 3" in shown and "--radius" not in shown
         # A path far outside the view is drawn along its edge, never a crash of the plot.
-        await _type(pilot, "#speed", "4", submit=True)
+        await _type(pilot, "#speed", "1.5", submit=True)
         await until(pilot, lambda: "lower the speed (step 3)" in screen_text(app), "the refusal")
         assert app.is_running
 

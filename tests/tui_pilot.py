@@ -55,7 +55,7 @@ RESULTS["warnings"] = ["the robot turned almost only counter-clockwise (a fixed 
 _TEXT = re.compile(r'<text class="[^"]*" x="([\d.]+)" y="([\d.]+)"[^>]*>(.*?)</text>')
 
 
-async def until(pilot: Pilot, condition: Callable[[], object], what: str, timeout: float = 60.0) -> None:
+async def until(pilot: Pilot, condition: Callable[[], object], what: str, timeout: float = 30.0) -> None:
     """Let the app run until `condition()` holds; fail naming `what` after `timeout` seconds."""
     deadline = time.monotonic() + timeout
     while not condition():
