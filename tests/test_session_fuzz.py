@@ -10,8 +10,8 @@ command must end with exit 0, 2 or 5, without a traceback, within its watchdog, 
 nothing a terminal would act on and writing nothing outside the session folder; an estimate
 that exits 0 must lie within its reported uncertainty of the truth, or carry a warning.
 
-The examples are derandomised (the same ones on every run) and few per kind, so that the whole
-module runs in seconds; raise FUZZ_EXAMPLES to search longer. The report draws its figures for
+The examples are derandomised (the same ones on every run): 18 per kind, 162 damaged folders in
+all (the issue asked for at least 160), about 0.2 s each; raise FUZZ_EXAMPLES to search longer. The report draws its figures for
 the first example of each kind only (FIGURES_PER_KIND): matplotlib takes half a second a
 report, and the rest of the report (its data, its HTML) is still made for every example.
 """
@@ -31,7 +31,7 @@ from untrusted import EXPORT_FORMATS, make_base, run_cli, snapshot
 
 from labtool.kinematics.params import PARAM_NAMES
 
-EXAMPLES = int(os.environ.get("FUZZ_EXAMPLES", "8"))
+EXAMPLES = int(os.environ.get("FUZZ_EXAMPLES", "18"))
 CSV_FILES = ("encoders.csv", "poses.csv", "commands.csv")
 JSON_FILES = ("session.json", "camera.json", "results.json")
 ALL_FILES = (*CSV_FILES, *JSON_FILES, "events.jsonl")
