@@ -11,9 +11,10 @@ nothing a terminal would act on and writing nothing outside the session folder; 
 that exits 0 must lie within its reported uncertainty of the truth, or carry a warning.
 
 The examples are derandomised (the same ones on every run): 18 per kind, 162 damaged folders in
-all (the issue asked for at least 160), about 0.2 s each; raise FUZZ_EXAMPLES to search longer. The report draws its figures for
-the first example of each kind only (FIGURES_PER_KIND): matplotlib takes half a second a
-report, and the rest of the report (its data, its HTML) is still made for every example.
+all (the issue asked for at least 160), about 0.2 s each; raise FUZZ_EXAMPLES to search longer.
+The report draws its figures for the first example of each kind only (FIGURES_PER_KIND):
+matplotlib takes half a second a report, and the rest of the report (its data, its HTML) is
+still made for every example.
 """
 
 from __future__ import annotations
