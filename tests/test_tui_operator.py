@@ -12,6 +12,7 @@ import json
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import cv2
@@ -507,3 +508,32 @@ async def test_an_operator_phase_shows_its_keys_and_the_time_driven(tmp_path, mo
         await tap(pilot, "e")
         await until(pilot, lambda: not app.state.run.active, "the end of the phase", timeout=30)
         await run_over(pilot)
+
+
+@pytest.mark.timeout(60)
+@sync
+async def test_the_run_plots_are_redrawn_once_a_second_while_the_run_goes_on(tmp_path, monkeypatch):
+    """The status line follows every batch; the plots (50 ms a render) once a second, and at once
+    whenever the run is not going on (ended, stopped, idle)."""
+    from labtool.tui.screens.run import PLOT_PERIOD
+
+    app, _ = _app(tmp_path, monkeypatch)
+    async with app.run_test(size=SIZE) as pilot:
+        await _go(pilot, "4", "run")
+        screen = app.screen
+        start = time.monotonic() + 100.0  # the clock the screen drew its first plots by, moved on
+        now = [start]
+        drawn: list[float] = []
+        draw = screen._draw_plots
+        screen._clock = lambda: now[0]
+        screen._draw_plots = lambda: (drawn.append(now[0]), draw())
+        app.state.run.status = "recording"  # as the app sets it once the engine has started
+        for dt in (0.0, 0.3, 0.6, PLOT_PERIOD, 1.2, 2.5):
+            now[0] = start + dt
+            screen.refresh_view()
+        assert [t - start for t in drawn] == [0.0, PLOT_PERIOD, 2.5]
+        app.state.run.status = "aborted"  # the end is drawn at once, however soon after the last
+        now[0] = start + 2.6
+        screen.refresh_view()
+        assert drawn[-1] == start + 2.6
+        assert "aborted" in screen.query_one("#run-status", Static).render().plain

@@ -5,11 +5,20 @@ widget can swallow them). During a phase the operator drives, the footer shows
 the arrows and `e` (the app's `check_action` shows them only then), and the
 progress is the time driven, since such a phase has no planned end. The same
 view plays back saved sessions.
+
+While a run goes on, the two plots are redrawn once a second, the status line
+with every batch (4 a second): a plotext render costs 50 ms, and drawing both
+plots with every batch took 1.3 s of the app's 3.5 s of CPU during 3.5 s of a
+run on a 2 GHz core, for pictures the eye cannot follow (and, over SSH, the
+bytes of both plots each time). Whatever ends or stops the run draws them at
+once.
 """
 
 from __future__ import annotations
 
 import math
+import time
+from collections.abc import Callable
 from typing import ClassVar
 
 from textual import on
@@ -22,6 +31,7 @@ from labtool.tui.messages import app_words
 from labtool.tui.screens.base import StepScreen
 from labtool.tui.widgets.plots import FloorPlot, Series, TimePlot, settled_limits
 
+PLOT_PERIOD = 1.0  # s between redraws of the plots while the run goes on
 SPEED = Binding.Group("speed", compact=True)  # the footer shows "↑↓ speed ←→ turn e End phase"
 TURN = Binding.Group("turn", compact=True)
 
@@ -41,6 +51,11 @@ class RunScreen(StepScreen):
         Binding("e", "app.end_phase", "End phase", priority=True),
         *StepScreen.BINDINGS,
     ]
+
+    def __init__(self, clock: Callable[[], float] = time.monotonic) -> None:
+        super().__init__()
+        self._clock = clock
+        self._plotted_at = -math.inf
 
     def compose_body(self) -> ComposeResult:
         with Horizontal(id="run-plots"):
@@ -72,6 +87,21 @@ class RunScreen(StepScreen):
 
     def refresh_view(self) -> None:
         run = self.state.run
+        now = self._clock()
+        if not run.active or now - self._plotted_at >= PLOT_PERIOD:
+            self._plotted_at = now
+            self._draw_plots()
+        if self._by_hand():
+            self.query_one("#run-progress", ProgressBar).update(total=None)  # no planned end
+        else:
+            self.query_one("#run-progress", ProgressBar).update(total=1.0, progress=self._fraction())
+        self.query_one("#run-status", Static).update(self._status_line())
+        self.query_one("#run-estimate", Static).update(self._estimate_line())
+        self.query_one("#start", Button).disabled = run.active
+        self.query_one("#stop", Button).disabled = not run.active
+
+    def _draw_plots(self) -> None:
+        run = self.state.run
         tracks = [Series("camera", run.camera_x, run.camera_y, "green")]
         for k, (xs, ys) in enumerate(run.odometry):
             tracks.append(Series("odometry (nominal)" if k == 0 else "", xs, ys, "red"))
@@ -95,14 +125,6 @@ class RunScreen(StepScreen):
             ylabel="%",
             ylim=settled_limits(series, floor=2.0, ceiling=50.0) if series else None,
         )
-        if self._by_hand():
-            self.query_one("#run-progress", ProgressBar).update(total=None)  # no planned end
-        else:
-            self.query_one("#run-progress", ProgressBar).update(total=1.0, progress=self._fraction())
-        self.query_one("#run-status", Static).update(self._status_line())
-        self.query_one("#run-estimate", Static).update(self._estimate_line())
-        self.query_one("#start", Button).disabled = run.active
-        self.query_one("#stop", Button).disabled = not run.active
 
     def _fraction(self) -> float:
         p = self.state.run.progress
