@@ -537,3 +537,26 @@ async def test_the_run_plots_are_redrawn_once_a_second_while_the_run_goes_on(tmp
         screen.refresh_view()
         assert drawn[-1] == start + 2.6
         assert "aborted" in screen.query_one("#run-status", Static).render().plain
+
+
+@pytest.mark.timeout(60)
+@sync
+async def test_a_preview_of_an_older_form_does_not_overwrite_a_newer_refusal(tmp_path, monkeypatch):
+    """A good form is being planned when a bad number is typed: the bad number's sentence stays, and
+    the path is not marked ok, whenever the older preview comes back."""
+    app, _ = _app(tmp_path, monkeypatch)
+    async with app.run_test(size=SIZE) as pilot:
+        await _go(pilot, "3", "path")
+        screen = app.screen
+        await until(pilot, lambda: app.state.path_ok, "the default path planned")
+        screen.query_one("#duration", Input).value = "30"
+        screen._plan()  # the good form: its preview is planned on a worker thread
+        screen.query_one("#speed", Input).value = ""
+        screen._plan()  # read again at once, before that preview can come back
+        planned = lambda: all(w.is_finished for w in app.workers if w.group == "path")  # noqa: E731
+        await until(pilot, planned, "the older preview")
+        await pilot.pause()
+        await pilot.pause()
+        verdict = screen.query_one("#path-verdict", Static).render().plain
+        assert "the speed: '' is not a number" in verdict
+        assert not app.state.path_ok

@@ -116,6 +116,7 @@ class PathPreviewed(Message):
     predictions: list[tuple[str, Prediction]]
     rejected: str | None
     identifiability: dict[str, Any] | None = None
+    generation: int = 0  # which reading of the form it answers: a later one makes it stale
 
 
 @dataclass

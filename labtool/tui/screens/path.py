@@ -70,6 +70,10 @@ class PathScreen(StepScreen):
     def __init__(self) -> None:
         super().__init__()
         self._debounce: Timer | None = None
+        # Each reading of the form counts one up. A preview still being planned when the form is
+        # read again (a good number, then at once a bad one) answers an older form: it must not
+        # overwrite the newer verdict, nor mark a path ok that the form no longer holds.
+        self._generation = 0
 
     def compose_body(self) -> ComposeResult:
         choice = self.state.path
@@ -189,25 +193,31 @@ class PathScreen(StepScreen):
         return None
 
     def _plan(self) -> None:
+        self._generation += 1
         try:
             choice = self._read_choice()
         except LabtoolError as exc:
+            self.state.path_ok = False
             self._verdict(str(exc), ok=False)
             return
         self.state.path = choice
         arena = arena_for(self.state.camera, self.state.calibration)
-        self._plan_worker(choice, arena, self.lab.start_pose())
+        self._plan_worker(choice, arena, self.lab.start_pose(), self._generation)
 
     @work(thread=True, exclusive=True, group="path")
     def _plan_worker(
-        self, choice: PathChoice, arena: Arena | None, pose0: tuple[float, float, float]
+        self, choice: PathChoice, arena: Arena | None, pose0: tuple[float, float, float], generation: int
     ) -> None:
         try:
-            self.post_message(preview_path(choice, self.lab.profile, arena, pose0))
+            message = preview_path(choice, self.lab.profile, arena, pose0)
         except Exception as exc:
-            self.post_message(PathPreviewed([], f"could not plan this path: {exc.__class__.__name__}: {exc}"))
+            message = PathPreviewed([], f"could not plan this path: {exc.__class__.__name__}: {exc}")
+        message.generation = generation
+        self.post_message(message)
 
     def on_path_previewed(self, message: PathPreviewed) -> None:
+        if message.generation != self._generation:
+            return  # planned from a form that has been read again since
         arena = arena_for(self.state.camera, self.state.calibration)
         colours = {"identification": "blue", "validation": "orange"}
         tracks = [Series(name, p.x, p.y, colours.get(name, "default")) for name, p in message.predictions]
