@@ -384,3 +384,52 @@ def test_sessions_listing(tmp_path, capsys):
     rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
     assert {r["id"] for r in rows} == {"20261213T101500Z-figure8", "broken", "no-wheelbase"}
     assert os.path.isdir(rows[0]["folder"])
+
+
+@pytest.mark.parametrize("columns", [{}, {"pose_pixels": True, "encoder_rtt": True}], ids=["plain", "wide"])
+def test_rows_written_in_blocks_are_the_bytes_of_rows_written_one_by_one(tmp_path, columns):
+    """An import writes its rows in blocks (Writer.encoders, Writer.poses): the files must be the
+    ones the row-by-row calls write, across block boundaries, with poses that are not ok."""
+    from datetime import UTC, datetime
+
+    from labtool.session.writer import BLOCK_ROWS
+
+    rng = np.random.default_rng(3)
+    n = 2 * BLOCK_ROWS + 17
+    t = np.cumsum(rng.uniform(0.001, 0.05, n)).tolist()
+    left, right = rng.integers(-(2**31), 2**31, (2, n)).tolist()
+    x, y, theta = rng.normal(0, 0.3, (3, n)).tolist()
+    status = rng.choice(["ok", "ok", "ok", "missing", "rejected"], n).tolist()
+    created = datetime(2026, 12, 22, 5, 0, tzinfo=UTC)
+    folders = []
+    for name, blocks in (("rows", False), ("blocks", True)):
+        folder = tmp_path / name
+        with Writer(folder, session_id="20261222T050000Z-x", robot=ROBOT, created=created, **columns) as w:
+            if blocks:
+                w.encoders(t, left, right)
+                w.poses(t, x, y, theta, status)
+            else:
+                for row in zip(t, left, right, strict=True):
+                    w.encoder(*row)
+                for a, b, c, d, s in zip(t, x, y, theta, status, strict=True):
+                    w.pose(a, b, c, d) if s == "ok" else w.pose(a, None, None, None, s)
+            w.begin_phase("trajectory", 0.0)
+            w.end_phase(t[-1])
+            w.finish("complete")
+        folders.append(folder)
+    for file in ("encoders.csv", "poses.csv"):
+        assert (folders[0] / file).read_bytes() == (folders[1] / file).read_bytes()
+    assert read_manifest(folders[0]) == read_manifest(folders[1])
+    data = load(folders[1])
+    assert data.encoders.left.tolist() == left and len(data.poses.t) == n
+
+
+def test_a_block_with_a_value_that_is_not_finite_is_refused(tmp_path):
+    with Writer(tmp_path / "s", robot=ROBOT) as w:
+        with pytest.raises(ValueError, match="non-finite"):
+            w.encoders([0.0, float("nan")], [1, 2], [3, 4])
+        with pytest.raises(ValueError, match="non-finite"):
+            w.poses([0.0], [float("inf")], [0.0], [0.0], ["ok"])
+        with pytest.raises(ValueError, match="status"):
+            w.poses([0.0], [0.0], [0.0], [0.0], ["lost"])
+        w.finish("aborted", reason="test")

@@ -314,16 +314,8 @@ def write_session(
     t_enc = _seconds(wheels.t_ns, origin_ns).tolist()
     t_pose = _seconds(poses.t_ns, origin_ns).tolist()
     with Writer(out, robot=robot_json, created=created, manifest=manifest, encoder_rtt=False) as writer:
-        for t, left, right in zip(t_enc, wheels.left.tolist(), wheels.right.tolist(), strict=True):
-            writer.encoder(t, left, right)
-        status = poses.status.tolist()
-        for t, x, y, theta, s in zip(
-            t_pose, poses.x.tolist(), poses.y.tolist(), poses.theta.tolist(), status, strict=True
-        ):
-            if s == "ok":
-                writer.pose(t, x, y, theta)
-            else:
-                writer.pose(t, None, None, None, s)
+        writer.encoders(t_enc, wheels.left.tolist(), wheels.right.tolist())
+        writer.poses(t_pose, poses.x.tolist(), poses.y.tolist(), poses.theta.tolist(), poses.status.tolist())
         for phase in phases:
             writer.begin_phase(phase.name, phase.t0, phase.path)
             writer.end_phase(phase.t1)
