@@ -42,6 +42,7 @@ from labtool.importers.recording import (
     counts_from_angles,
     write_session,
 )
+from labtool.importers.ros1_chunks import has_index, raw_messages
 from labtool.importers.ros_streams import (
     JOINT_STATE,
     POSE_FIELDS,
@@ -143,7 +144,10 @@ def _raw_messages(reader: Any, connections: list[Any], bag: Path) -> Iterator[tu
     # One bag: its own reader, without AnyReader's merge of several (a microsecond per message).
     source = reader.readers[0] if len(reader.readers) == 1 else reader
     try:
-        yield from source.messages(connections=connections)
+        if has_index(source):  # ROS 1: straight from the chunks, at the offsets of the bag's index
+            yield from raw_messages(source, connections)
+        else:
+            yield from source.messages(connections=connections)
     except Exception as exc:  # the chunk, page or record at fault: the bag is damaged there
         raise BadInput(
             f"{bag}: damaged, a message cannot be read ({_why(exc)}); re-record it or repair it "
