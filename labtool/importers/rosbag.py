@@ -16,7 +16,8 @@ Time is the header stamp by default (when the sensor saw it, not when the record
 or the bag's receive time with `stamps="receive"`. The floor plane is z up: the heading is
 the quaternion's yaw, and a pose stream whose roll or pitch exceed a few degrees is refused
 (ros_streams.MAX_TILT), since its yaw would not be the robot's heading. The messages are kept
-raw while the bag is read and decoded per stream afterwards (ros_streams, ros_wire). Every
+raw while the bag is read (a ROS 1 bag straight from its chunks, ros1_chunks) and decoded per
+stream afterwards (ros_streams, ros_wire). Every
 failure the bag or the options can cause is a `BadInput` that names the topic, field or joint
 at fault.
 """
