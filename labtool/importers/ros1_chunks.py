@@ -19,6 +19,7 @@ attributes this relies on (another rosbags version) is read with its own `messag
 
 from __future__ import annotations
 
+import heapq
 import struct
 from collections.abc import Iterator
 from typing import Any
@@ -43,8 +44,8 @@ def has_index(reader: Any) -> bool:
 def raw_messages(reader: Any, connections: list[Any]) -> Iterator[tuple[Any, int, bytes]]:
     """(connection, receive time ns, raw bytes) of `connections`, in rosbags' order."""
     wanted = list(connections or reader.connections)
-    entries = [(*entry, k) for k, c in enumerate(wanted) for entry in reader.indexes[c.id]]
-    entries.sort()  # (time, chunk, offset): heapq.merge's order of the sorted per-connection lists
+    # (time, chunk, offset) merged as rosbags merges them; plain tuples compare in C
+    entries = heapq.merge(*(_tagged(reader.indexes[c.id], k) for k, c in enumerate(wanted)))
     current_pos, chunk = -1, b""
     unpack = _UINT32.unpack_from
     for time, chunk_pos, offset, k in entries:
@@ -62,6 +63,11 @@ def raw_messages(reader: Any, connections: list[Any]) -> Iterator[tuple[Any, int
             yield wanted[k], time, chunk[end + 4 : end + 4 + length]
         else:
             yield wanted[k], time, _record(chunk, offset)
+
+
+def _tagged(index: list[Any], k: int) -> Iterator[tuple[int, int, int, int]]:
+    for time, chunk_pos, offset in index:
+        yield time, chunk_pos, offset, k
 
 
 def _record(chunk: bytes, offset: int) -> bytes:
