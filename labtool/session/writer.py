@@ -291,7 +291,7 @@ class Writer:
             ts = t[lo : lo + BLOCK_ROWS]
             rows = zip(ts, left[lo : lo + BLOCK_ROWS], right[lo : lo + BLOCK_ROWS], strict=True)
             text = "\n".join([f"{a:.6f},{int(b)},{int(c)}{tail}" for a, b, c in rows])
-            self._append(ENCODERS, text, ts[-1], first=ts[0])
+            self._append(ENCODERS, text, max(ts), first=ts[0])
             self._phase_encoders += len(ts)
 
     def poses(
@@ -317,7 +317,7 @@ class Writer:
                     rows.append(f"{a:.6f},{b:.7f},{c:.7f},{d:.7f},ok{tail}")
                 else:
                     rows.append(f"{a:.6f},,,,{s}{tail}")
-            self._append(POSES, "\n".join(rows), ts[-1], first=ts[0])
+            self._append(POSES, "\n".join(rows), max(ts), first=ts[0])
 
     def command(self, t: float, left: int, right: int) -> None:
         self._append(COMMANDS, f"{_fmt(t, 6)},{int(left)},{int(right)}", t)
