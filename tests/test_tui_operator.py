@@ -560,3 +560,16 @@ async def test_a_preview_of_an_older_form_does_not_overwrite_a_newer_refusal(tmp
         verdict = screen.query_one("#path-verdict", Static).render().plain
         assert "the speed: '' is not a number" in verdict
         assert not app.state.path_ok
+
+
+@sync
+async def test_a_key_that_arrives_while_the_app_closes_is_dropped(tmp_path, monkeypatch):
+    """Keys typed while the app closes (after `q`, `y`) come in when its screens are gone: they
+    must not end it in a ScreenStackError (seen when a tapped key was still bubbling at the end)."""
+    from textual import events
+
+    app, _ = _app(tmp_path, monkeypatch)
+    async with app.run_test(size=SIZE) as pilot:
+        await at_step(pilot, "setup")
+    for key in ("enter", "q", "space", "4"):
+        await app.on_event(events.Key(key, None))  # no screen on the stack any more

@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, ClassVar
 
 from textual import events, work
-from textual.app import App, ScreenStackError, SystemCommand
+from textual.app import App, ScreenStackError, SystemCommand, UnknownModeError
 from textual.binding import Binding, BindingType
 from textual.screen import Screen
 
@@ -237,15 +237,22 @@ class LabtoolApp(App[int]):
         """Behind the "too small" message a key reaches no widget: only Space/Escape (stop) and q act.
 
         The layout is hidden, not gone: a focused button would take an Enter, a radio set an
-        arrow, a step's binding its letter -- all typed blind. So keys stop here.
+        arrow, a step's binding its letter -- all typed blind. So keys stop here. A key that
+        arrives while the app closes (its screens already gone) is dropped: Textual's bindings
+        would look for a screen and end the app in a ScreenStackError.
         """
-        if isinstance(event, events.Key) and self.too_small and isinstance(self.screen, StepScreen):
-            event.stop()
-            if event.key in ("space", "escape"):
-                self.action_stop_robot()
-            elif event.key in ("q", "ctrl+q"):
-                await self.action_quit()
-            return
+        if isinstance(event, events.Key):
+            try:
+                screen = self.screen
+            except (ScreenStackError, UnknownModeError):  # closing: a key typed meanwhile reaches nothing
+                return
+            if self.too_small and isinstance(screen, StepScreen):
+                event.stop()
+                if event.key in ("space", "escape"):
+                    self.action_stop_robot()
+                elif event.key in ("q", "ctrl+q"):
+                    await self.action_quit()
+                return
         await super().on_event(event)
 
     def check_action(self, action: str, parameters: tuple[object, ...]) -> bool | None:
