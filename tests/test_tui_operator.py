@@ -573,3 +573,24 @@ async def test_a_key_that_arrives_while_the_app_closes_is_dropped(tmp_path, monk
         await at_step(pilot, "setup")
     for key in ("enter", "q", "space", "4"):
         await app.on_event(events.Key(key, None))  # no screen on the stack any more
+
+
+@pytest.mark.timeout(60)
+@sync
+async def test_connect_takes_the_port_the_field_shows_before_its_change_is_taken_in(tmp_path, monkeypatch):
+    """Enter (or Connect) can come before the field's last Changed message is handled: the connect
+    must still use what the field shows, not the port typed before it (seen under load)."""
+    app, toasts = _app(tmp_path, monkeypatch)
+    fifo, folder = _bad_file("fifo", tmp_path, "tty-a"), _bad_file("folder", tmp_path, "tty-b")
+    async with app.run_test(size=SIZE) as pilot:
+        await at_step(pilot, "setup")
+        app.screen.query_one("#robot-serial", Radio).value = True
+        await _port_field_open(pilot)
+        field = app.screen.query_one("#port", Input)
+        field.value = str(fifo)
+        await until(pilot, lambda: app.state.robot.port == str(fifo), "the first port taken in")
+        field.value = str(folder)
+        app.screen.action_connect()  # in the same turn: the Changed for the folder is still queued
+        await until(pilot, lambda: toasts.failures(), "the sentence")
+        said = toasts.failures()[-1]
+        assert "is a folder, not a serial port" in said and str(folder) in said

@@ -14,6 +14,7 @@ and "Save robot profile" writes the profile with them (docs/profiles.md).
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 from typing import ClassVar
 
@@ -26,6 +27,7 @@ from textual.widgets import Button, Input, Label, RadioSet, Select, Static
 
 from labtool.errors import BadInput
 from labtool.kinematics.marker import MarkerMount
+from labtool.tui.choices import RobotChoice
 from labtool.tui.messages import CameraChecked, PortsListed, RobotChecked, WorkFailed, failure_text
 from labtool.tui.screens.base import StepScreen
 from labtool.tui.widgets.toggles import Check, Radio
@@ -149,8 +151,11 @@ class SetupScreen(StepScreen):
 
     @on(Input.Changed, "#port")
     def _port(self, event: Input.Changed) -> None:
-        if event.value.strip() != self.state.robot.port:
-            self.state.robot.port = event.value.strip()
+        self._take_port(event.value)
+
+    def _take_port(self, text: str) -> None:
+        if text.strip() != self.state.robot.port:
+            self.state.robot.port = text.strip()
             self.state.firmware = None
             self.state.robot.position_targets = None
 
@@ -223,8 +228,12 @@ class SetupScreen(StepScreen):
     @on(Input.Submitted, "#port")
     @on(Button.Pressed, "#connect")
     def action_connect(self) -> None:
+        # The port as the field shows it now (an Enter may come before the field's last change is
+        # taken in), and a copy of the choice for the worker thread, which must not read the
+        # state the screen goes on changing.
+        self._take_port(self.query_one("#port", Input).value)
         self._robot_status(f"connecting to the {self.state.robot.describe()}...")
-        self._connect()
+        self._connect(replace(self.state.robot))
 
     @on(Input.Submitted, "#camera-source")
     @on(Button.Pressed, "#check-camera")
@@ -249,10 +258,9 @@ class SetupScreen(StepScreen):
             self.post_message(WorkFailed("ports", f"could not list the serial ports: {exc}"))
 
     @work(thread=True, exclusive=True, group="setup-robot")
-    def _connect(self) -> None:
+    def _connect(self, robot: RobotChoice) -> None:
         from labtool.tui.lab import check_robot
 
-        robot = self.state.robot
         try:
             probe = check_robot(robot, self.lab.profile)
         except Exception as exc:
