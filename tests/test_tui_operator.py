@@ -594,3 +594,6 @@ async def test_connect_takes_the_port_the_field_shows_before_its_change_is_taken
         await until(pilot, lambda: toasts.failures(), "the sentence")
         said = toasts.failures()[-1]
         assert "is a folder, not a serial port" in said and str(folder) in said
+        for _ in range(3):  # the message has gone wherever it goes: one notification, not two
+            await pilot.pause()
+        assert len(toasts.failures()) == 1, toasts.failures()

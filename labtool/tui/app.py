@@ -336,6 +336,8 @@ class LabtoolApp(App[int]):
 
     # -- failures
     def on_work_failed(self, message: WorkFailed) -> None:
+        """Every worker's failure, once: a screen may show it in its own status line first, and the
+        message bubbles on to here (a screen that also notified made every failure toast twice)."""
         self.report_failure(message)
 
     def report_failure(self, message: WorkFailed) -> None:

@@ -378,7 +378,7 @@ class CalibrationScreen(StepScreen):
             self.query_one("#floor-status", Static).update(message.message)
         elif message.what == "preview":
             self.query_one("#preview-status", Static).update(message.message)
-        self.lab.report_failure(message)
+        # ... and the message goes on to the app, which raises the one notification
 
     # -- drawing
     def _show_intrinsics(self, note: str = "") -> None:

@@ -309,7 +309,7 @@ class SetupScreen(StepScreen):
             self._status("#camera-status", message.message, error=True)
         elif message.what == "ports":
             self.query_one("#ports-found", Static).update(message.message)
-        self.lab.report_failure(message)
+        # ... and the message goes on to the app, which raises the one notification
 
     def _robot_status(self, text: str, *, error: bool = False) -> None:
         self._status("#robot-status", text, error=error)
