@@ -127,12 +127,20 @@ def _session_time(text: str) -> float:
 
 
 def _short_path(term: Terminal, duration: str, validation: str) -> None:
-    """On the Path step: Tab from the path kind to the duration fields and type over them."""
+    """On the Path step: Tab from the path kind to the duration fields and type over them.
+
+    As a person does, each field is checked on the screen before the next is typed: the
+    identification's new length, then a validation phase planned. Under heavy load a run once
+    had no validation phase after the keys were typed in one go; which key went astray was not
+    seen, so now a missing validation fails here, by name, not 90 s later at the results.
+    """
     term.keys("3")
     term.wait_for("predicted σ")  # planned: the screen is up
     time.sleep(0.5)  # a person reads the screen before typing
-    term.keys("Tab", "Tab", "C-u", *duration, "Tab", "C-u", *validation, "Escape")
-    term.wait_for(f"in {duration} s")
+    term.keys("Tab", "Tab", "C-u", *duration)
+    term.wait_for(f"in {duration} s")  # planned once typing pauses, the field still focused
+    term.keys("Tab", "C-u", *validation, "Escape")
+    term.wait_for(lambda text: re.search(r"validation [\d.]+ m in \d+ s", _flat(text)) is not None)
 
 
 @pytest.mark.timeout(120)
