@@ -80,4 +80,13 @@ def test_a_reader_without_the_index_is_not_taken_for_one():
     class Other:
         indexes, chunks, bio, connections = {}, {}, None, []
 
-    assert not has_index(Other())
+    assert not has_index(Other())  # not rosbags' ROS 1 reader
+
+
+def test_a_rosbags_reader_whose_index_has_another_shape_is_left_to_rosbags(tmp_path):
+    path = _bag(tmp_path / "run.bag", None)
+    with Reader(path) as reader:
+        assert has_index(reader)
+        first = next(iter(reader.indexes))
+        reader.indexes[first] = [(*entry, 0) for entry in reader.indexes[first]]  # a fourth field
+        assert not has_index(reader)

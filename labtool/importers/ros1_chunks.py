@@ -38,7 +38,15 @@ def has_index(reader: Any) -> bool:
     if not type(reader).__module__.startswith("rosbags.rosbag1"):
         return False
     attributes = ("indexes", "chunks", "bio", "connections")
-    return all(hasattr(reader, a) for a in attributes) and isinstance(reader.indexes, dict)
+    if not all(hasattr(reader, a) for a in attributes) or not isinstance(reader.indexes, dict):
+        return False
+    # The shapes read below: an index entry (time, chunk_pos, offset), a chunk's position, size and
+    # decompressor. Another layout (a rosbags version that changed them) is read by rosbags itself,
+    # rather than being reported as a damaged bag.
+    entry = next((index[0] for index in reader.indexes.values() if index), (0, 0, 0))
+    chunk = next(iter(reader.chunks.values()), None)
+    shaped = chunk is None or all(hasattr(chunk, a) for a in ("datapos", "datasize", "decompressor"))
+    return len(entry) == 3 and shaped
 
 
 def raw_messages(reader: Any, connections: list[Any]) -> Iterator[tuple[Any, int, bytes]]:
