@@ -121,3 +121,27 @@ def test_a_blank_line_in_a_plain_file_keeps_the_line_numbers(tmp_path):
     read = _read(tmp_path / "blank.csv")
     assert len(read) == 300 and read.blank_lines == [152] and read.line(150) == 153
     assert read.columns["t"][150] == pytest.approx(150 * 0.05)
+
+
+SEPARATORS = [(";", "semicolons"), ("\t", "tabs"), ("|", "bars"), (" ", "spaces")]
+
+
+@pytest.mark.parametrize(("sep", "name"), SEPARATORS)
+def test_a_spreadsheets_other_separator_is_named(tmp_path, sep, name):
+    path = tmp_path / "poses.csv"
+    rows = [["t", "left", "x", "status"], ["0,5", "3", "0,1", "ok"]]  # a decimal comma, as such files have
+    path.write_text("".join(sep.join(r) + "\n" for r in rows))
+    with pytest.raises(SessionError) as err:
+        _read(path)
+    assert str(err.value) == (
+        f"{path}: line 1: header lacks column(s) t, left, x, status (expected t,left,x,status); its columns "
+        f"are separated by {name}: save it comma-separated, with '.' for decimals"
+    )
+
+
+def test_a_header_that_only_lacks_a_column_gets_no_separator_hint(tmp_path):
+    path = tmp_path / "poses.csv"
+    path.write_text("t;left;status\n0;3;ok\n")
+    with pytest.raises(SessionError, match=r"header lacks column\(s\) t, left, x, status") as err:
+        _read(path)
+    assert "separated by" not in str(err.value)

@@ -40,6 +40,7 @@ from labtool.estimation.tracks import (
     has_speeds,
 )
 from labtool.estimation.trajectory import NO_MARKER, axle_from_marker
+from labtool.estimation.units import units_problem
 from labtool.estimation.validation import (
     ValidationResult,
     cross_validation,
@@ -267,7 +268,7 @@ def estimate_session_tracks(
     res.data = _data_summary(data, plan)
     try:
         _check_identifiable(data, plan, res)
-        _check_wiring(plan, wanted, res)
+        _check_wiring(plan, wanted, res, data.ticks_per_rev)
         estimates = _fit(data, plan, wanted, res, time_offset=time_offset)
         _judge(estimates, data.nominal, res)
     except _Unidentifiable as stop:
@@ -339,6 +340,8 @@ def _check_identifiable(data: SessionData, plan: _Plan, res: SessionResults) -> 
         ident = assess(_step1_rows(primary), data.nominal)
         problem = screening_problem(primary)
         if problem and ident.ok:
+            # Headings in degrees look wild to the screen: the unit, where a scale shows it, is the cause.
+            problem = _unit_error(primary, data.ticks_per_rev, res) or problem
             ident = Identifiability(ident.condition, False, problem, motion=ident.motion)
             res.checks["headings"] = "inconsistent"
     elif plan.trajectory:
@@ -352,19 +355,29 @@ def _check_identifiable(data: SessionData, plan: _Plan, res: SessionResults) -> 
         raise _Unidentifiable(ident.message)
 
 
-def _check_wiring(plan: _Plan, wanted: list[str], res: SessionResults) -> None:
-    """The unconstrained 4-parameter fit shows swapped wheels and reversed encoders before any fit."""
+def _check_wiring(plan: _Plan, wanted: list[str], res: SessionResults, ticks_per_rev: float) -> None:
+    """Before any fit: the unconstrained 4-parameter fit shows swapped wheels and reversed encoders,
+    then the camera's scales against the encoders show a unit error (`labtool.estimation.units`).
+
+    A wiring fault spoils the scales too, so it is named first; only the catch-all verdict (signs
+    that no wiring explains) gives way to a unit error, which can scramble the signs.
+    """
     if plan.primary is None:
         return
     try:
-        four = four_param.estimate(plan.primary)
+        four: FourParamEstimate | None = four_param.estimate(plan.primary)
     except np.linalg.LinAlgError:
-        return
-    problem = wiring_problem(four)
-    res.checks["wheels"] = problem[0] if problem else "ok"
-    if problem:
+        four = None
+    problem = wiring_problem(four) if four is not None else None
+    if four is not None:
+        res.checks["wheels"] = problem[0] if problem else "ok"
+    scrambled = problem is not None and problem[0] == "inconsistent_signs"
+    if problem and not (scrambled and units_problem(plan.primary.scales, ticks_per_rev)):
         raise _Unidentifiable(problem[1])
-    if "four_param" not in wanted:
+    unit_error = _unit_error(plan.primary, ticks_per_rev, res)
+    if unit_error:
+        raise _Unidentifiable(unit_error)
+    if four is None or "four_param" not in wanted:
         return
     res.four = four
     if abs(four.consistency) > 4.0 * four.consistency_std and abs(four.consistency_relative) > 0.002:
@@ -374,6 +387,14 @@ def _check_wiring(plan: _Plan, wanted: list[str], res: SessionResults) -> None:
             f"{four.consistency_relative * 100:+.2f} % of c11 c22, {z:.0f} sigma): is the marker "
             "centred on the wheel axle? do the wheels slip in turns?"
         )
+
+
+def _unit_error(primary: TrackSet, ticks_per_rev: float, res: SessionResults) -> str | None:
+    """The camera's scales against the encoders into `checks`; the sentence when they show a unit error."""
+    units = units_problem(primary.scales, ticks_per_rev)
+    res.checks.update(primary.scales.record())
+    res.checks["units"] = units[0] if units else "ok"
+    return units[1] if units else None
 
 
 def _fit(
@@ -436,13 +457,28 @@ def _fit_dense(
 
 
 def _judge(est: dict[str, Estimate], nominal: Params, res: SessionResults) -> None:
-    """A non-physical result stops everything (wiring); an implausible one is a warning."""
+    """A non-physical result is left out with a warning; an implausible one is a warning.
+
+    The wiring was checked before any fit, so one method's negative radius is that method's
+    failure (rls on a short session with slip), not the robot's: the others are reported. Only
+    when none is physical does the session end without an estimate.
+    """
+    bad = {name: e for name, e in est.items() if not e.params.is_physical()}
+    if bad and len(bad) == len(est):
+        name, e = next(iter(bad.items()))
+        raise _Unidentifiable(
+            f"{name} gives a non-physical result ({_mm_list(e.params)}): the wheel columns may be "
+            "swapped or an encoder may count backwards; check the wiring."
+        )
+    for name, e in bad.items():
+        del est[name]
+        if name == "rls":
+            res.rls = None
+        res.warnings.append(
+            f"{name} gives a non-physical result ({_mm_list(e.params)}) and is left out: the other "
+            "methods are physical and the wiring check passed"
+        )
     for name, e in est.items():
-        if not e.params.is_physical():
-            raise _Unidentifiable(
-                f"{name} gives a non-physical result ({_mm_list(e.params)}): the wheel columns may be "
-                "swapped or an encoder may count backwards; check the wiring."
-            )
         warning = plausibility(e.params, nominal, name)
         if warning:
             res.warnings.append(warning)

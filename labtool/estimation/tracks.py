@@ -31,6 +31,7 @@ import numpy as np
 from labtool.estimation.screening import Glitch, PoseScreen, Stretch, screen_encoders, screen_poses
 from labtool.estimation.stats import median, wrap_angle
 from labtool.estimation.sync import interpolate_counts
+from labtool.estimation.units import Scales, measure_scales
 from labtool.kinematics.marker import MarkerMount
 from labtool.kinematics.odometry import wheel_angles
 from labtool.kinematics.params import Params
@@ -194,6 +195,8 @@ class TrackSet:
     cache: dict[object, object] = field(default_factory=dict, repr=False, compare=False)
     # The marker the tracker was told about: the camera poses are of the point it put at the axle.
     marker: MarkerMount = field(default_factory=MarkerMount)
+    # The camera's heading and position scales against the encoders (`labtool.estimation.units`).
+    scales: Scales = field(default_factory=Scales)
 
     @property
     def n_poses(self) -> int:
@@ -217,6 +220,7 @@ class TrackSet:
             self.screened,
             self.glitches,
             marker=self.marker,
+            scales=self.scales,
         )
 
     @property
@@ -298,6 +302,7 @@ def build_tracks(
     """
     stats: dict[str, float] = dict.fromkeys(STATS, 0)
     runs, glitches = _collect_runs(data, phases, wheels, stats, max_gap)
+    scales = measure_scales([r.cam for r in runs], data.nominal)
     verdicts = screen_poses([r.cam for r in runs], data.nominal)
     warnings: list[str] = []
     tracks: list[Track] = []
@@ -339,7 +344,15 @@ def build_tracks(
             )
     screened = {k: np.concatenate(v) if v else np.empty(0) for k, v in found.items()}
     return TrackSet(
-        tracks, data.nominal, wheels.source, warnings, stats, screened, glitches, marker=session_marker(data)
+        tracks,
+        data.nominal,
+        wheels.source,
+        warnings,
+        stats,
+        screened,
+        glitches,
+        marker=session_marker(data),
+        scales=scales,
     )
 
 

@@ -202,10 +202,20 @@ def _read_header(fh: BinaryIO, path: Path, spec: dict[str, Column], end: int) ->
     if missing:
         raise SessionError(
             f"{path}: line 1: header lacks column(s) {', '.join(missing)} (expected {','.join(required)})"
+            + _separator_hint(text, required)
         )
     if len(set(header)) != len(header):
         raise SessionError(f"{path}: line 1: a column name appears twice in the header")
     return header, k + 1
+
+
+def _separator_hint(text: str, required: list[str]) -> str:
+    """What a spreadsheet's export usually got wrong: the columns are there, split by another character."""
+    for sep, name in ((";", "semicolons"), ("\t", "tabs"), ("|", "bars"), (" ", "spaces")):
+        cells = [c.strip() for c in text.split(sep)]
+        if len(cells) > 1 and all(c in cells for c in required):
+            return f"; its columns are separated by {name}: save it comma-separated, with '.' for decimals"
+    return ""
 
 
 def _allocate(col: Column, rows: int) -> np.ndarray:

@@ -58,7 +58,10 @@ class LabConfig:
     it was made from.
     """
 
-    true: Params = DEFAULT_TRUE
+    # The robot as built; None: the profile's nominal values off as the Khepera II's DEFAULT_TRUE is
+    # (`default_truth`). A fixed Khepera truth under another profile's nominal values would be a robot
+    # four times too small for its encoders, which the estimation's unit check refuses.
+    true: Params | None = None
     seed: int = 0
     sigma_xy: float = 0.002  # m, camera position noise
     sigma_theta: float = math.radians(1.5)  # rad, camera heading noise
@@ -81,6 +84,15 @@ class LabConfig:
     profile: str = "khepera2"
     extra_manifest: dict[str, Any] = field(default_factory=dict)
 
+    def __post_init__(self) -> None:
+        if self.true is None:
+            self.true = default_truth(load_profile(self.profile))
+
+    @property
+    def truth(self) -> Params:
+        assert self.true is not None  # set by __post_init__
+        return self.true
+
     def check(self) -> None:
         """Refuse a lab that cannot be sampled, with the option to change."""
         for name in ("sigma_xy", "sigma_theta", "slip", "missing", "encoder_jitter", "camera_jitter"):
@@ -94,7 +106,7 @@ class LabConfig:
             raise BadInput("sampling periods must be positive")
         if self.encoder_jitter >= self.encoder_period / 2 or self.camera_jitter >= self.camera_period / 2:
             raise BadInput("jitter must stay below half the sampling period")
-        if not self.true.is_physical():
+        if not self.truth.is_physical():
             raise BadInput("--true needs three positive lengths in metres")
         if any(not -(2**31) <= c < 2**31 for c in self.counts0):
             raise BadInput("the start counts are signed 32-bit, as the robot's counters")
@@ -103,7 +115,7 @@ class LabConfig:
         return {
             "software": {"name": "labtool", "component": component},
             "simulation": {
-                "true": self.true.as_dict(),
+                "true": self.truth.as_dict(),
                 "seed": self.seed,
                 "noise": {
                     "sigma_xy": self.sigma_xy,
@@ -165,9 +177,9 @@ def simulate_segments(
     rng = np.random.default_rng(config.seed)
     world = World(
         WorldParams(
-            r_right=config.true.r_right,
-            r_left=config.true.r_left,
-            wheelbase=config.true.wheelbase,
+            r_right=config.truth.r_right,
+            r_left=config.truth.r_left,
+            wheelbase=config.truth.wheelbase,
             ticks_per_rev=profile.ticks_per_rev,
             slip=config.slip,
         ),
