@@ -73,3 +73,15 @@ def test_the_exact_correction_is_shown_and_borensteins_first_order_one_kept(tmp_
     assert abs(first["E_d"] - e_d) > 5e-4 and abs(first["E_b"] - 1.0) > 1e-3
     assert est.params.wheelbase == pytest.approx(true.wheelbase, rel=1e-4)
     assert first["wheelbase"] == pytest.approx(data.nominal.wheelbase * first["E_b"])
+
+
+def test_the_printed_table_says_which_correction_umbmark_shows(squares) -> None:
+    from labtool.export.tables import render_text
+
+    obj = squares.to_json()
+    umb = obj["methods"]["umbmark"]
+    text = render_text(obj)
+    line = next(ln for ln in text.splitlines() if ln.startswith("umbmark shows the"))
+    assert f"exact (iterated) correction: E_d {umb['E_d']:.5f}, E_b {umb['E_b']:.5f}" in line
+    first = umb["first_order"]
+    assert f"Borenstein's first order: E_d {first['E_d']:.5f}, E_b {first['E_b']:.5f}" in line

@@ -68,3 +68,39 @@ def test_errors_grow_from_the_aligned_start(session) -> None:
     early = r.pos_err[r.t < r.t[0] + 2.0].mean()
     assert early < 0.01 and r.pos_err.max() > 3 * early
     assert np.all(np.isfinite(r.heading_err))
+
+
+def test_flips_and_wild_poses_in_the_validation_phase_are_counted_and_said(tmp_path: Path) -> None:
+    """The validation phase is screened as the identification data are; what the screen repaired there
+    is a camera fault the operator hears of, not silently dropped."""
+    import shutil
+
+    from labtool.simulation import spoil
+
+    source, true = _spoilable(tmp_path)
+    clean = estimate_session(load(source), ["paper", "ml"])
+    folder = Path(shutil.copytree(source, tmp_path / "spoilt"))
+    data = load(folder)
+    val = data.phase("validation")
+    ok = [i for i in spoil.ok_rows(folder) if val.t0 + 2.0 < data.poses.t[i] < val.t1 - 2.0]
+    spoil.flip_headings(folder, ok[100:103])
+    thrown = spoil.throw_poses(folder, ok[300:310:2], [0.3] * 5, np.random.default_rng(2))
+    res = estimate_session(load(folder), ["paper", "ml"])
+    assert res.ok
+    assert clean.checks["validation_heading_flips_corrected"] == 0
+    assert res.checks["validation_heading_flips_corrected"] == 3
+    assert res.checks["validation_outlier_poses_dropped"] == len(thrown) == 5
+    assert res.checks["heading_flips_corrected"] == 0 and res.checks["outlier_poses_dropped"] == 0
+    assert any(w.startswith("in the validation phase, 3 camera heading(s)") for w in res.warnings)
+    assert any(w.startswith("in the validation phase, 5 camera pose(s)") for w in res.warnings)
+    # Repaired, the validation error is the clean session's, not a thrown pose's 0.3 m.
+    for method in ("ml", "paper"):
+        spoilt_max = res.validation[method].summary()["pos_max"]
+        assert spoilt_max == pytest.approx(clean.validation[method].summary()["pos_max"], rel=0.05)
+    assert np.all(np.abs(res.estimates["ml"].params.as_array() - true.as_array()) < 4 * res.estimates["ml"].std)
+
+
+def _spoilable(tmp_path: Path) -> tuple[Path, Params]:
+    true = Params(0.008 * 1.01, 0.008 * 0.99, 0.053 * 1.01)
+    cfg = SimulationConfig(duration=40, validation=30, seed=4, true=true)
+    return simulate_session(tmp_path / "s", cfg), true

@@ -45,7 +45,7 @@ from labtool.estimation.validation import (
     ValidationResult,
     cross_validation,
     mean_square_difference,
-    validate,
+    validate_screened,
 )
 from labtool.kinematics.params import PARAM_NAMES, Params
 from labtool.session.data import Phase, SessionData
@@ -607,8 +607,9 @@ def _validate(data: SessionData, plan: _Plan, res: SessionResults) -> None:
         res.checks["validation_marker"] = "ml" if "ml" in res.estimates else "paper"
     if data.has_phase("validation"):
         try:
-            res.validation = validate(data, models, marker=marker)
+            res.validation, screened = validate_screened(data, models, marker=marker)
             res.held_out = dict(res.validation)
+            _record_validation_screen(screened, res)
         except BadInput as exc:
             res.warnings.append(f"no validation: {exc}")
         return
@@ -622,6 +623,16 @@ def _validate(data: SessionData, plan: _Plan, res: SessionResults) -> None:
         fitters["ml"] = lambda ts: refit.on(np.concatenate([t.t for t in ts.tracks]))
     if fitters:
         res.cross_validation, res.held_out = cross_validation(plan.counts, fitters, marker=marker)
+
+
+VALIDATION_CHECKS = ("heading_flips_corrected", "heading_flips_dropped", "outlier_poses_dropped")
+
+
+def _record_validation_screen(screened: TrackSet, res: SessionResults) -> None:
+    """What the screen repaired in the validation phase: as `validation_*` checks, and its warnings."""
+    for key in VALIDATION_CHECKS:
+        res.checks[f"validation_{key}"] = int(screened.stats.get(key, 0))
+    res.warnings.extend(f"in the validation phase, {w}" for w in screened.warnings)
 
 
 def _paper_refit(est: Estimate | None) -> Any:

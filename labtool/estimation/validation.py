@@ -135,14 +135,15 @@ def validation_phase(data: SessionData, name: str | None = None) -> Phase:
     )
 
 
-def validation_tracks(data: SessionData, phase: Phase, max_gap: float = DEFAULT_MAX_GAP) -> list[Track]:
+def validation_tracks(data: SessionData, phase: Phase, max_gap: float = DEFAULT_MAX_GAP) -> TrackSet:
+    """The phase's tracks, screened as the identification data are (flips, wild poses, glitches)."""
     ts = build_tracks(data, [phase], angles_from_counts(data.encoders, data.ticks_per_rev), max_gap=max_gap)
     if not ts.tracks:
         raise SessionError(
             f"the '{phase.name}' phase of session {data.id} has no usable camera poses with encoders; it "
             "cannot be validated"
         )
-    return ts.tracks
+    return ts
 
 
 def validate(
@@ -152,13 +153,22 @@ def validate(
 
     `marker`: the camera's point off the axle (an estimate's), by which the poses are moved first.
     """
+    return validate_screened(data, models, phase, marker=marker)[0]
+
+
+def validate_screened(
+    data: SessionData, models: Mapping[str, Odometry], phase: str | None = None, *, marker: Marker = NO_MARKER
+) -> tuple[dict[str, ValidationResult], TrackSet]:
+    """`validate`, and the validation phase's tracks, whose screen's counts and warnings the caller reports:
+    a flip or a wild pose dropped there is a camera fault too, and the operator should hear of it."""
     ph = validation_phase(data, phase)
-    tracks = [axle_from_marker(t, marker) for t in validation_tracks(data, ph)]
+    screened = validation_tracks(data, ph)
+    tracks = [axle_from_marker(t, marker) for t in screened.tracks]
     grids = [make_grid(t.enc_t, t.enc_r, t.enc_l, t.t) for t in tracks]
     out = {"nominal": validate_tracks(tracks, data.nominal, data.nominal, grids)}
     for name, model in models.items():
         out[name] = validate_tracks(tracks, model, data.nominal, grids)
-    return out
+    return out, screened
 
 
 def mean_square_difference(a: ValidationResult, b: ValidationResult) -> tuple[float, float]:

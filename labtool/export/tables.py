@@ -277,6 +277,7 @@ def note_lines(results: dict[str, Any]) -> list[str]:
             text += f" ({relative * 100:+.2f} %" + (f", {abs(z):.1f} sigma)" if z is not None else ")")
         lines.append(text + "; four_param shows its row 1")
     lines.extend(marker_lines(results))
+    lines.extend(umbmark_lines(results))
     said = [str(results.get("default_reason") or "")]
     for warning in dict.fromkeys(str(w) for w in results.get("warnings") or []):
         if warning in said or (SERIAL in warning and any(SERIAL in s for s in said)):
@@ -308,6 +309,25 @@ def marker_lines(results: dict[str, Any]) -> list[str]:
         if lines:
             return lines
     return []
+
+
+def umbmark_lines(results: dict[str, Any]) -> list[str]:
+    """Which UMBmark correction its row shows, beside Borenstein's first-order one.
+
+    The two differ by tens of percent on E_b for small squares (docs/estimation.md), and a lab
+    comparing with a paper that used the first-order formulas needs to see both.
+    """
+    umb = (results.get("methods") or {}).get("umbmark") or {}
+    shown = (umb.get("diagnostics") or {}).get("correction")
+    e_d, e_b = _number(umb.get("E_d")), _number(umb.get("E_b"))
+    if not shown or e_d is None or e_b is None:
+        return []
+    text = f"umbmark shows the {shown} correction: E_d {e_d:.5f}, E_b {e_b:.5f}"
+    first = umb.get("first_order") or {}
+    fo_d, fo_b = _number(first.get("E_d")), _number(first.get("E_b"))
+    if shown.startswith("exact") and fo_d is not None and fo_b is not None:
+        text += f" (Borenstein's first order: E_d {fo_d:.5f}, E_b {fo_b:.5f})"
+    return [text]
 
 
 def _marker_text(marker: dict[str, Any]) -> str:
