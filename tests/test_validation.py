@@ -97,7 +97,8 @@ def test_flips_and_wild_poses_in_the_validation_phase_are_counted_and_said(tmp_p
     for method in ("ml", "paper"):
         spoilt_max = res.validation[method].summary()["pos_max"]
         assert spoilt_max == pytest.approx(clean.validation[method].summary()["pos_max"], rel=0.05)
-    assert np.all(np.abs(res.estimates["ml"].params.as_array() - true.as_array()) < 4 * res.estimates["ml"].std)
+    est = res.estimates["ml"]
+    assert np.all(np.abs(est.params.as_array() - true.as_array()) < 4 * est.std)
 
 
 def _spoilable(tmp_path: Path) -> tuple[Path, Params]:

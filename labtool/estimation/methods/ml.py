@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -536,20 +537,29 @@ def _start(
     options: MLOptions,
     sigma: tuple[float, float],
     warnings: list[str],
+    tried: list[dict[str, Any]],
 ) -> tuple[np.ndarray, tuple[float, float], int, list[TrackBlock] | None]:
-    """The fit from the best of the starts (see `_best_start`); (z, sigma, iterations, blocks at z)."""
+    """The fit from the best of the starts (see `_best_start`); (z, sigma, iterations, blocks at z).
+
+    `tried` gets each start's name, its probe cost and whether it won (`diagnostics.starts`), so that
+    a reader can see the starts were compared. With the time offset fitted too the probe compares
+    the starts without it (a few milliseconds do not move a minimum), and the polish fits it.
+    """
     robust = options.robust
     starts = [_Start(start.method, start.params)]
     for name, params in options.starts:
         if params.is_physical() and all(np.any(params.as_array() != st.params.as_array()) for st in starts):
             starts.append(_Start(name, params))
     params = start.params
-    if len(starts) > 1 and not model.offset:
+    if len(starts) > 1:
         best, probe, notes = _best_start(tracks, starts, sigma, robust, options.max_iter, model.marker)
         warnings.extend(notes)
-        if len(probe.tracks) == len(model.tracks) and sum(len(t) for t in probe.tracks) == sum(
-            len(t) for t in model.tracks
-        ):
+        tried.extend(
+            {"start": st.name, "cost": st.cost if math.isfinite(st.cost) else None, "won": st is best}
+            for st in starts
+        )
+        whole = not model.offset and len(probe.tracks) == len(model.tracks)
+        if whole and sum(len(t) for t in probe.tracks) == sum(len(t) for t in model.tracks):
             return best.z, best.sigma, best.iterations, None  # the probe was the whole model
         # Polished from the winning start itself, with its noise levels: the probe's coarse arcs
         # (constant wheel speed between decimated samples) bias its optimum by a few percent, far more
@@ -624,16 +634,18 @@ def estimate(trackset: TrackSet, start: Estimate, options: MLOptions | None = No
         model = TrajectoryModel(tracks, offset=True, max_offset=MAX_OFFSET, marker=marker)
     if not model.tracks:
         raise ValueError("no track is long enough for the joint fit")
-    z, sigma, iterations, blocks = _start(model, tracks, start, options, sigma, warnings)
+    tried: list[dict[str, Any]] = []
+    z, sigma, iterations, blocks = _start(model, tracks, start, options, sigma, warnings, tried)
     if not options.covariance:
         params, _, _ = model.unpack(z)
-        est = Estimate("ml", params, np.full((3, 3), np.nan), {"iterations": iterations})
+        est = Estimate("ml", params, np.full((3, 3), np.nan), {"iterations": iterations, "starts": tried})
         est.marker = MarkerEstimate(trackset.marker, model.marker_of(z), estimated=marker, note=note)
         return est
     fit = _time_offset(_Fit(model, z, sigma, iterations, {}, blocks), tracks, options)
     est = _result(fit, robust, warnings, windowed=options.window, configured=trackset.marker, note=note)
     if est.diagnostics["slip_like"] and options.window is None:
-        return _refit_in_windows(trackset, est, options, warnings)
+        est = _refit_in_windows(trackset, est, options, warnings)
+    est.diagnostics["starts"] = tried or est.diagnostics.get("starts") or []
     return est
 
 
