@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -436,21 +437,28 @@ def _fit_dense(
     time_offset: bool | None,
     starts: tuple[tuple[str, Params], ...] = (),
 ) -> dict[str, Estimate]:
-    """paper, then ml started from it and from the other starts, and the recursive estimator."""
+    """paper, then ml started from it and from the other starts, and the recursive estimator.
+
+    rls needs neither paper nor ml, so it runs on a second thread beside ml: their numpy work on
+    whole arrays releases the GIL, and on a machine with a free core an hour's session is 0.1 s
+    sooner (bench/speed.py). The results are the same numbers either way, and in the same order.
+    """
     est = {"paper": paper.estimate(counts)}
-    if "ml" in wanted:
-        try:
-            options = ml.MLOptions(time_offset=time_offset, starts=starts)
-            est["ml"] = ml.estimate(counts, est["paper"], options)
-            res.warnings.extend(est["ml"].diagnostics.get("warnings", []))
-        except (ValueError, np.linalg.LinAlgError) as exc:
-            res.warnings.append(f"ml could not run ({exc}); paper is the default")
-    if "rls" in wanted:
-        try:
-            res.rls = rls.estimate(counts)
-            est["rls"] = res.rls.estimate
-        except (ValueError, np.linalg.LinAlgError) as exc:
-            res.warnings.append(f"rls could not run ({exc})")
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="labtool-rls") as pool:
+        rls_run = pool.submit(rls.estimate, counts) if "rls" in wanted else None
+        if "ml" in wanted:
+            try:
+                options = ml.MLOptions(time_offset=time_offset, starts=starts)
+                est["ml"] = ml.estimate(counts, est["paper"], options)
+                res.warnings.extend(est["ml"].diagnostics.get("warnings", []))
+            except (ValueError, np.linalg.LinAlgError) as exc:
+                res.warnings.append(f"ml could not run ({exc}); paper is the default")
+        if rls_run is not None:
+            try:
+                res.rls = rls_run.result()
+                est["rls"] = res.rls.estimate
+            except (ValueError, np.linalg.LinAlgError) as exc:
+                res.warnings.append(f"rls could not run ({exc})")
     if "paper" not in wanted:
         del est["paper"]
     return est
