@@ -9,7 +9,7 @@ two conversion factors the engine needs to reach SI units travel with the robot.
 Errors: every failure of the link is a `RobotLinkError` whose message is a
 sentence for the operator (what happened, on which port, what to check). They
 live here because drivers cannot import labtool; labtool maps them to its exit
-codes at the edge (labtool/robot_errors.py).
+codes at the edge (`device_error` in labtool/errors.py).
 """
 
 from __future__ import annotations

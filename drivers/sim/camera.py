@@ -555,7 +555,7 @@ class SimCamera:
 
     Frames are exposed at t0 + k/fps on the injected clock and show the true
     pose at that instant; each is delivered, and stamped, `latency` seconds
-    later (a camera whose stamps lag its exposure, which labtool.sync must
+    later (a camera whose stamps lag its exposure, which labtool.estimation.sync must
     recover). With `drop_rate` some frames never arrive. `next_capture()` says
     when the next frame will be delivered, so that an engine on a
     `SimulatedClock` can read it exactly when its loop reaches that time;
