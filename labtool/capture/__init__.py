@@ -1,5 +1,7 @@
 """Capture: the engine that drives the robot and emits events, its subscribers, the rig, the run facade.
 
-The only labtool package that talks to devices (through `drivers`). It may import every core
-package below it; nothing in `estimation`, `vision` or `planning` imports it.
+Where a run meets the devices: imports `drivers` (robot, camera, clock, the simulated lab),
+`labtool.kinematics`, `planning`, `session`, `vision` and `simulation` (the simulated rig); never
+`estimation`, `tui` or `commands`, so that recording a run does not depend on how it is analysed
+or shown. Nothing in `estimation`, `vision` or `planning` imports it.
 """

@@ -5,8 +5,9 @@
 identifiability, checks, sync, validation) sit beside the pipeline. See
 docs/estimation.md for the methods, the choices made and how to read them.
 
-Imports `labtool.kinematics` and `labtool.session`; never `capture`, `tui` or `commands`.
-The names below are loaded on first use, so that importing a helper does not load the pipeline.
+Imports `labtool.kinematics`, `labtool.session` and `labtool.errors`; never `capture`, `tui` or
+`commands`. The names below are loaded on first use, so that importing a helper does not load
+the pipeline.
 """
 
 from __future__ import annotations
