@@ -7,8 +7,12 @@ robot's commands hit by a fault (dropped reply, garbled reply, garbled command,
 0.3 s stall). Each reading is checked against the reply the simulator actually
 sent for the last H it answered, so a reply taken for another would be counted.
 
-    .venv/bin/python bench/robot_link.py            # 2 x 60 s
-    .venv/bin/python bench/robot_link.py --quick    # 2 x 10 s
+Then the same driver over the in-process `sim://` URL on a simulated clock, as
+fast mode and the tests use it: 100 simulated seconds at 5 % faults, whose wall
+time must stay under 10 s (a unit test cannot assert that on a shared machine).
+
+    .venv/bin/python bench/robot_link.py            # 2 x 60 s, then the sim:// run
+    .venv/bin/python bench/robot_link.py --quick    # 2 x 10 s, then the sim:// run
 """
 
 from __future__ import annotations
@@ -22,14 +26,18 @@ from pathlib import Path
 
 import numpy as np
 
-from drivers.clock import MonotonicClock
+from drivers.clock import MonotonicClock, SimulatedClock
 from drivers.khepera import KheperaII
 from drivers.robot import RobotLinkError
 from drivers.sim.khepera import RECOVERABLE_FAULTS, Fault, LinkModel, SimulatedKhepera
 from drivers.sim.khepera_servers import PtyServer
+from drivers.sim.protocol_sim import attach, detach
+from drivers.sim.world import World, WorldParams
 from protocols.khepera import Counters, ProtocolError, ReadCounters, parse_reply
 
 PERIOD = 0.060
+SIM_SECONDS = 100.0
+SIM_WALL_TARGET = 10.0  # s of wall time for SIM_SECONDS: fast mode must stay well ahead of real time
 
 
 def _wrap(v: int) -> int:
@@ -128,6 +136,49 @@ def run(
     }
 
 
+def run_sim_url(duration: float, fault_rate: float, seed: int) -> dict[str, object]:
+    """The driver on `sim://` and a simulated clock: the cost is all CPU, so wall time is the figure."""
+    clock = SimulatedClock()
+    robot = SimulatedKhepera(World(WorldParams(), seed=seed), clock=clock, seed=seed, fault_rate=fault_rate)
+    url = attach(robot)
+    errors: Counter[str] = Counter()
+    readings = mixups = 0
+    wall = time.perf_counter()
+    try:
+        with KheperaII(url, clock=clock) as k:
+            k.reset_counters()
+            faults_before = len(robot.faults)
+            next_t = clock.now()
+            while clock.now() < duration:
+                try:  # a new wheel-speed command every 10 slots, alternating turns every 10 s
+                    k.set_speed(*((15, 5) if int(clock.now() // 10) % 2 else (-8, 12)))
+                except RobotLinkError as exc:
+                    errors[type(exc).__name__] += 1
+                for _ in range(10):
+                    try:
+                        r = k.read_encoders()
+                        readings += 1
+                        mixups += (_wrap(r.left), _wrap(r.right)) != last_h_reply(robot)
+                    except RobotLinkError as exc:
+                        errors[type(exc).__name__] += 1
+                    next_t += PERIOD
+                    clock.advance_to(next_t)
+            k.stop()
+            faults = len(robot.faults) - faults_before
+        stats = k.stats
+    finally:
+        detach(url)
+    return {
+        "wall_s": time.perf_counter() - wall,
+        "readings": readings,
+        "faults": faults,
+        "retries": stats.retries,
+        "failed": sum(errors.values()),
+        "errors": dict(errors),
+        "mixups": mixups,
+    }
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="10 s per run instead of 60 s")
@@ -178,7 +229,17 @@ def main() -> int:
             f"reported errors {r['failed']} {r['errors'] or ''}; "
             f"wall {r['wall_s']:.1f} s"
         )
+
+    print(f"running sim:// for {SIM_SECONDS:g} simulated s ...", file=sys.stderr, flush=True)
+    sim = run_sim_url(SIM_SECONDS, args.fault_rate, args.seed)
+    print(
+        f"\nsim:// on a simulated clock, {args.fault_rate:.0%} faults: {SIM_SECONDS:g} simulated s in "
+        f"{sim['wall_s']:.1f} s of wall time (target < {SIM_WALL_TARGET:g} s); {sim['readings']} readings, "
+        f"faults {sim['faults']}, retries {sim['retries']}, failed {sim['failed']}{sim['errors'] or ''}, "
+        f"mixed up {sim['mixups']}"
+    )
     ok = all(r["mixups"] == 0 for _, r in rows) and rows[0][1]["failed"] == 0
+    ok = ok and sim["mixups"] == 0 and float(sim["wall_s"]) < SIM_WALL_TARGET  # type: ignore[arg-type]
     return 0 if ok else 1
 
 

@@ -258,12 +258,13 @@ def test_tcp_server_refuses_a_port_out_of_range() -> None:
 # ----------------------------------------------------------------------------- in-process, fast
 
 
-def test_sim_url_runs_100_s_in_a_few_seconds_with_faults_all_recovered() -> None:
+def test_sim_url_runs_100_s_on_a_simulated_clock_with_faults_all_recovered() -> None:
+    """The functional half; the wall time per simulated second is bench/robot_link.py's sim:// run,
+    where a loaded machine slows a figure instead of failing the suite."""
     clock = SimulatedClock()
     world = World(WorldParams(), seed=11)
     robot = SimulatedKhepera(world, clock=clock, seed=11, fault_rate=0.05)
     url = attach(robot)
-    wall = time.perf_counter()
     try:
         with KheperaII(url, clock=clock) as k:
             k.reset_counters()
@@ -285,8 +286,6 @@ def test_sim_url_runs_100_s_in_a_few_seconds_with_faults_all_recovered() -> None
             truth = robot.truth()  # the robot is at rest: the world at "now" is the world at the last H
     finally:
         detach(url)
-    wall = time.perf_counter() - wall
-    assert wall < 10.0, f"100 simulated seconds took {wall:.1f} s of wall time"
     assert mixups == 0
     assert len(robot.faults) > 50  # about 5 % of some 1800 commands
     assert k.stats.failures == 0 and k.stats.retries >= len(robot.faults)
