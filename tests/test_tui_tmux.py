@@ -12,10 +12,12 @@ import json
 import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
 import time
 import uuid
+import warnings
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -34,6 +36,7 @@ class Terminal:
     def __init__(self, name: str, state: str) -> None:
         self.name = name
         self.state = state
+        self.pane: tuple[int, str] | None = None  # the program's pid and start time, once it runs
 
     def tmux(self, *args: str, **kwargs: object) -> subprocess.CompletedProcess:
         # pytest exports COLUMNS/LINES; a terminal program must measure its real terminal instead.
@@ -81,7 +84,40 @@ class Terminal:
         self.tmux("kill-session", "-t", self.name, capture_output=True)
 
     def kill(self) -> None:
+        """End the tmux server (a hang-up for the pane) and then the program, if it still runs 5 s later.
+
+        A program that ignores or mishandles SIGHUP would otherwise keep running after the test,
+        holding its session folder and a core; the pid is checked with its start time, so that a
+        pid the system gave to another process since is never hit.
+        """
         self.tmux("kill-server", capture_output=True)
+        deadline = time.monotonic() + 5.0
+        while self._pane_running() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        if self._pane_running():
+            assert self.pane is not None
+            os.kill(self.pane[0], signal.SIGKILL)
+            warnings.warn(f"labtool (pid {self.pane[0]}) outlived its terminal by 5 s; killed", stacklevel=1)
+
+    def remember_pane(self) -> None:
+        out = self.tmux(
+            "display-message", "-p", "-t", self.name, "#{pane_pid}", capture_output=True, text=True
+        )
+        pid = out.stdout.strip()
+        if out.returncode == 0 and pid.isdigit() and (start := _start_time(int(pid))) is not None:
+            self.pane = (int(pid), start)
+
+    def _pane_running(self) -> bool:
+        return self.pane is not None and _start_time(self.pane[0]) == self.pane[1]
+
+
+def _start_time(pid: int) -> str | None:
+    """When the process started (clock ticks since boot), or None when it no longer runs."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return None if fields[0] == "Z" else fields[19]  # state, ..., starttime (field 22 of stat)
 
 
 @pytest.fixture
@@ -111,6 +147,7 @@ def terminal(tmp_path: Path) -> Iterator[Callable[..., Terminal]]:
             cwd=tmp_path,
         )
         started.append(term)
+        term.remember_pane()
         return term
 
     try:
