@@ -1,5 +1,6 @@
 # The two commands a new user needs: `make demo` and `make test`.
-# Both create the virtual environment on first use, so a fresh clone needs nothing else.
+# Both create the virtual environment on first use, so a fresh clone needs nothing else (tmux for
+# the terminal tests, README.md).
 PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin

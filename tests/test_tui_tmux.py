@@ -27,7 +27,10 @@ from labtool.session.reader import load
 
 TMUX = shutil.which("tmux")
 LABTOOL = Path(sys.executable).with_name("labtool")
-pytestmark = pytest.mark.skipif(TMUX is None, reason="tmux is not installed")
+# A developer without tmux skips these; CI has it, so there a missing tmux fails (in the fixture)
+# rather than letting the only tests of the real terminal path go unrun unnoticed.
+ON_CI = bool(os.environ.get("CI"))
+pytestmark = pytest.mark.skipif(TMUX is None and not ON_CI, reason="tmux is not installed")
 
 
 class Terminal:
@@ -122,6 +125,8 @@ def _start_time(pid: int) -> str | None:
 
 @pytest.fixture
 def terminal(tmp_path: Path) -> Iterator[Callable[..., Terminal]]:
+    if TMUX is None:
+        pytest.fail("tmux is not installed, and CI is set: CI must run the terminal tests")
     started: list[Terminal] = []
 
     def start(*args: str, size: tuple[int, int] = (100, 30)) -> Terminal:
