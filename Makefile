@@ -21,8 +21,8 @@ demo: $(STAMP)
 	$(BIN)/labtool tui --demo
 
 # Three workers on two cores: the terminal, pty and socket tests wait on a real clock part of the
-# time, and a third worker fills it (221 s instead of 283 s on a 2.0 GHz 2-core EPYC); worksteal
-# keeps the long app tests from ending the run alone.
+# time, and a third worker fills it; worksteal keeps the long app tests from ending the run alone.
+# On a 2.0 GHz 2-core EPYC at a load below 1: 909 tests in 175-179 s of wall time, 286 s of CPU.
 test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/lint-imports --no-cache
