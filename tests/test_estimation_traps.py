@@ -222,6 +222,22 @@ def test_wheel_slip_refits_ml_in_windows_and_the_default_comes_from_held_out_dat
     assert cv[res.default]["pos_rms"] <= cv[other]["pos_rms"] or res.default == "ml"
 
 
+def test_a_session_too_short_to_show_slip_says_what_mls_interval_assumes(tmp_path: Path) -> None:
+    """30 s with slip: the whole-track fit absorbed the walk, the residuals looked white, and ml was
+    10-36 standard deviations off with nothing said (seeds 10, 13 of `labtool simulate --slip 0.002`)."""
+    folder = _session(tmp_path, "short", duration=30, kind="figure8", seed=10, slip=0.002)
+    short = estimate_session(load(folder))
+    ml = short.estimates["ml"]
+    assert not ml.diagnostics["serially_correlated"]  # nothing in the residuals shows the slip ...
+    said = [w for w in short.warnings if w.startswith("ml's uncertainty assumes the wheels do not slip")]
+    assert len(said) == 1 and "drive a minute or more" in said[0]  # ... so the operator is told
+    # 60 s sessions, with slip or without, need no such words: slip shows in their residuals.
+    for name, slip in (("clean", 0.0), ("slip", 0.002)):
+        res = estimate_session(load(_session(tmp_path, name, slip=slip)), ["ml"], validation=False)
+        assert not any("do not slip" in w for w in res.warnings), name
+        assert res.estimates["ml"].diagnostics["serially_correlated"] == (slip > 0)
+
+
 def test_white_noise_keeps_ml_the_default(tmp_path: Path) -> None:
     res = estimate_session(load(_session(tmp_path)), ["ml", "paper"])
     assert res.default == "ml" and not res.estimates["ml"].diagnostics["serially_correlated"]

@@ -56,6 +56,9 @@ CORRELATED = 0.3  # lag-1 autocorrelation of position residuals above which whit
 SLIP_WINDOW = 3.0  # s; windows of the refit when the residuals are serially correlated over long lags
 LONG_LAG = 1.0  # s; residuals still correlated (> LONG_RANGE) this far apart: slip or a camera error
 LONG_RANGE = 0.1
+# s of camera poses below which the residuals cannot show slip (`_slip_unseen`): 45 s sessions hid it,
+# 60 s ones (59.9 s of poses) never did
+SLIP_VISIBLE = 55.0
 STEP_TOLERANCE = 0.1  # standard deviations: a step smaller than this ends the iteration ...
 SIGMA_TOLERANCE = 0.002  # ... if the noise levels also changed by less than this fraction
 SIGMA_AFTER = 10.0  # standard deviations: the noise levels are re-estimated after steps smaller than this
@@ -645,8 +648,28 @@ def estimate(trackset: TrackSet, start: Estimate, options: MLOptions | None = No
     est = _result(fit, robust, warnings, windowed=options.window, configured=trackset.marker, note=note)
     if est.diagnostics["slip_like"] and options.window is None:
         est = _refit_in_windows(trackset, est, options, warnings)
+    elif options.window is None:
+        _slip_unseen(model.tracks, est)
     est.diagnostics["starts"] = tried or est.diagnostics.get("starts") or []
     return est
+
+
+def _slip_unseen(tracks: list[Track], est: Estimate) -> None:
+    """Say so when the session is too short for the residuals to show wheel slip.
+
+    On a short track the fit absorbs a slip's random walk into the parameters and the start pose,
+    and what is left looks white: simulated at 1-2 mm per root metre rolled, 30 s sessions hid the
+    slip in 13 of 24 runs and 40-45 s ones in 11 of 36, each then 5-35 of its standard deviations
+    off, while 60 s and 100 s sessions showed it in all 48 (docs/estimation.md). Nothing in such a
+    session tells slip from none, so the operator is told what the interval assumes.
+    """
+    seconds = sum(float(t.t[-1] - t.t[0]) for t in tracks if len(t) > 1)
+    if seconds < SLIP_VISIBLE:
+        est.diagnostics["warnings"].append(
+            f"ml's uncertainty assumes the wheels do not slip, and {seconds:.0f} s of camera poses is too "
+            "short for its residuals to show slip (they show it from about a minute): where the wheels "
+            "may slip, drive a minute or more"
+        )
 
 
 def _one_step(
