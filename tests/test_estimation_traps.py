@@ -222,6 +222,16 @@ def test_wheel_slip_refits_ml_in_windows_and_the_default_comes_from_held_out_dat
     assert cv[res.default]["pos_rms"] <= cv[other]["pos_rms"] or res.default == "ml"
 
 
+def test_a_camera_finer_than_an_encoder_tick_names_the_ticks_not_only_slip(tmp_path: Path) -> None:
+    """The demo's rendered lab (0.06 mm poses, 0.08 mm ticks) said "wheel slip" on a robot that did not slip."""
+    fine = _session(tmp_path, "fine", sigma_xy=3e-5, sigma_theta=math.radians(0.05))
+    said = [w for w in estimate_session(load(fine), ["ml"], validation=False).warnings if "serially" in w]
+    assert len(said) == 1 and "more likely the encoders' ticks" in said[0] and "0.08 mm" in said[0]
+    slipping = estimate_session(load(_session(tmp_path, "slip", slip=0.002)), ["ml"], validation=False)
+    said = [w for w in slipping.warnings if "serially" in w]
+    assert len(said) == 1 and "wheel slip" in said[0] and "ticks" not in said[0]  # 2 mm poses: coarser
+
+
 def test_a_session_too_short_to_show_slip_says_what_mls_interval_assumes(tmp_path: Path) -> None:
     """30 s with slip: the whole-track fit absorbed the walk, the residuals looked white, and ml was
     10-36 standard deviations off with nothing said (seeds 10, 13 of `labtool simulate --slip 0.002`)."""

@@ -58,12 +58,15 @@ class WheelAngles:
     source: str  # "counts" or "speeds"
     breaks: np.ndarray | None = None  # per reading: the interval to the next one must not be bridged
     glitches: tuple[Glitch, ...] = ()  # encoder glitches found (and left out) in the readings
+    tick: float = 0.0  # rad: one count of the counters (0 for integrated speeds, which have none)
 
     def window(self, t0: float, t1: float) -> WheelAngles:
         keep = (self.t >= t0) & (self.t <= t1)
         breaks = None if self.breaks is None else self.breaks[keep]
         glitches = tuple(g for g in self.glitches if t0 <= g.t <= t1)
-        return WheelAngles(self.t[keep], self.right[keep], self.left[keep], self.source, breaks, glitches)
+        return WheelAngles(
+            self.t[keep], self.right[keep], self.left[keep], self.source, breaks, glitches, self.tick
+        )
 
     @property
     def moves(self) -> bool:
@@ -82,6 +85,7 @@ def angles_from_counts(encoders: EncoderData, ticks_per_rev: float) -> WheelAngl
         "counts",
         screen.breaks if screen.glitches else None,
         screen.glitches,
+        2.0 * math.pi / ticks_per_rev,
     )
 
 
@@ -197,6 +201,7 @@ class TrackSet:
     marker: MarkerMount = field(default_factory=MarkerMount)
     # The camera's heading and position scales against the encoders (`labtool.estimation.units`).
     scales: Scales = field(default_factory=Scales)
+    tick: float = 0.0  # rad: one count of the encoders (`WheelAngles.tick`)
 
     @property
     def n_poses(self) -> int:
@@ -221,6 +226,7 @@ class TrackSet:
             self.glitches,
             marker=self.marker,
             scales=self.scales,
+            tick=self.tick,
         )
 
     @property
@@ -353,6 +359,7 @@ def build_tracks(
         glitches,
         marker=session_marker(data),
         scales=scales,
+        tick=wheels.tick,
     )
 
 

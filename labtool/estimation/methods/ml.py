@@ -729,6 +729,25 @@ def _marker_choice(
     )
 
 
+def _correlation_causes(trackset: TrackSet, white: Estimate) -> str:
+    """What can correlate the residuals over a second, for the warning: slip or a camera error, and
+    the encoders' own steps when the camera is finer than one tick of wheel travel.
+
+    A camera that precise (a rendered scene, a motion-capture system) sees each wheel angle's
+    quantisation error, which changes only as the wheel turns on by a tick: the demo's simulated
+    lab (0.06 mm poses, 0.08 mm ticks) showed lag-1 0.38 on a robot that did not slip.
+    """
+    causes = "wheel slip or a camera calibration error"
+    tick = trackset.tick * 0.5 * (white.params.r_right + white.params.r_left)  # m of wheel travel
+    sigma_xy = float(white.diagnostics.get("sigma_xy") or math.inf)
+    if sigma_xy < tick:
+        return (
+            f"{causes}, or here more likely the encoders' ticks: the camera's {sigma_xy * 1000:.2f} mm "
+            f"noise is finer than one tick of wheel travel, {tick * 1000:.2f} mm"
+        )
+    return causes
+
+
 def _refit_in_windows(
     trackset: TrackSet, white: Estimate, options: MLOptions, warnings: list[str]
 ) -> Estimate:
@@ -742,8 +761,8 @@ def _refit_in_windows(
     """
     rho = max(white.diagnostics["lag1_xy"], white.diagnostics["lag1_theta"])
     note = (
-        f"the ml residuals are serially correlated (lag-1 {rho:.2f}: wheel slip or a camera calibration "
-        f"error): ml was refitted on {SLIP_WINDOW:.0f} s windows, each with its own start pose, and its "
+        f"the ml residuals are serially correlated (lag-1 {rho:.2f}: {_correlation_causes(trackset, white)}"
+        f"): ml was refitted on {SLIP_WINDOW:.0f} s windows, each with its own start pose, and its "
         "uncertainty is a jackknife over them"
     )
     # A time offset judged with white-noise errors is spurious under slip: the windows judge it again.
