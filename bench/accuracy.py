@@ -13,8 +13,9 @@ docs/benchmarks.md):
    coverage 90-98 %);
 3. validation with the truth 2 % off nominal: max position error, nominal / calibrated (target >= 10x);
 4. the noisy table again with wheel slip, to show how each method degrades;
-5. the spoilt tracker: the noisy sessions spoilt by labtool.simulation.spoil (1 % of the frames flipped
-   in runs of 1-30, 0.5 % thrown 5-500 mm, an encoder glitch in a third of them) through the whole
+5. the spoilt tracker: the noisy sessions spoilt by labtool.simulation.spoil (four camera gaps of 0.5-2 s,
+   two of them cut by a glimpse of 3-15 frames, a flip run right after half of them; 1 % of the frames
+   flipped in runs of 1-30, 0.5 % thrown 5-500 mm, an encoder glitch in a third of them) through the whole
    estimate_session (targets: every flip run and glitch found, ml RMSE <= 1.3 clean CRLB, paper
    |bias| <= 2 SE, no exit 0 with an estimate > 5 sigma off);
 6. the default choice, clean and with slip: its validation error against the best method's, chosen
@@ -335,9 +336,11 @@ GLITCH_KINDS = ("value", "spike", "step")
 def spoilt_run(seed: int) -> dict[str, Any]:
     """A noisy session spoilt as a real tracker and link spoil them, through the whole pipeline.
 
-    1 % of the frames flipped in runs of 1-30, 0.5 % thrown 5-500 mm (log-uniform), and in every
-    third session one encoder glitch (a 9.2e18 count, a one-reading jump or a lasting jump of
-    500-5000 ticks). The CRLB is the clean session's, at the truth.
+    Four camera gaps of 0.5-2 s, two of them cut by a glimpse of 3-15 frames, half of the gaps (and
+    glimpses, whole) followed by a flip run; besides these, 1 % of the frames flipped in runs of 1-30,
+    0.5 % thrown 5-500 mm (log-uniform), and in every third session one encoder glitch (a 9.2e18
+    count, a one-reading jump or a lasting jump of 500-5000 ticks). The CRLB is the clean session's
+    (before the gaps), at the truth.
     """
     true = truth_for(seed)
     truth = true.as_array()
@@ -368,11 +371,14 @@ def _found(res, spoilt) -> dict[str, Any]:
     flagged = np.concatenate([corrected, dropped])
     missed_runs = 0
     missed_frames = 0
-    for run in spoilt.flip_runs:
+    missed_after_gap = 0
+    for run, after in zip(spoilt.flip_runs, spoilt.after_gap, strict=True):
         times = np.array(run)
         entered = np.isin(times, used) & ~np.isin(times, corrected)
         missed_frames += int(entered.sum())
         missed_runs += bool(entered.any())
+        missed_after_gap += bool(entered.any()) and after
+    glimpse_used = sum(bool(np.isin([a, b], used).all()) for a, b in spoilt.glimpses)
     flipped = spoilt.flipped_times
     thrown = np.array([d for _, d in spoilt.thrown])
     thrown_t = spoilt.thrown_times
@@ -383,6 +389,11 @@ def _found(res, spoilt) -> dict[str, Any]:
         "flipped": int(flipped.size),
         "missed_runs": missed_runs,
         "missed_frames": missed_frames,
+        "after_gap": sum(spoilt.after_gap),
+        "missed_after_gap": missed_after_gap,
+        "gaps": len(spoilt.gaps),
+        "glimpses": len(spoilt.glimpses),
+        "glimpses_used": glimpse_used,
         "false_flips": int(np.count_nonzero(~np.isin(flagged, flipped))),
         "corrected": int(corrected.size),
         "flips_dropped": int(dropped.size),
@@ -471,6 +482,11 @@ def spoilt_table(rows: list[dict[str, Any]]) -> tuple[str, dict[str, Any]]:
         "missed_runs": sum(r["missed_runs"] for r in rows),
         "flipped": sum(r["flipped"] for r in rows),
         "missed_frames": sum(r["missed_frames"] for r in rows),
+        "after_gap": sum(r["after_gap"] for r in rows),
+        "missed_after_gap": sum(r["missed_after_gap"] for r in rows),
+        "gaps": sum(r["gaps"] for r in rows),
+        "glimpses": sum(r["glimpses"] for r in rows),
+        "glimpses_used": sum(r["glimpses_used"] for r in rows),
         "false_flips": sum(r["false_flips"] for r in rows),
         "glitches": len(glitches),
         "glitches_missed": sum(not g[1] for g in glitches),
@@ -484,6 +500,9 @@ def spoilt_table(rows: list[dict[str, Any]]) -> tuple[str, dict[str, Any]]:
         f"({f['missed_frames']} frames) reached a fit uncorrected; {sum(r['corrected'] for r in rows)} "
         f"corrected, {sum(r['flips_dropped'] for r in rows)} dropped (position wrong too), "
         f"{f['false_flips']} flagged that were not flipped",
+        f"- camera gaps: {f['gaps']} of 0.5-2 s, {f['glimpses']} pairs of them with a glimpse of 3-15 frames "
+        f"between ({f['glimpses_used']} of the glimpses reached a fit, the others were dropped); "
+        f"{f['after_gap']} of the flip runs start right after a gap, {f['missed_after_gap']} of them missed",
         f"- thrown poses: {thrown.size} ({np.mean(thrown >= 0.01) * 100:.0f} % of them >= 10 mm); dropped "
         f"{dropped.sum()} ({dropped[thrown >= 0.01].mean() * 100:.0f} % of those >= 10 mm, "
         f"{dropped[thrown < 0.01].mean() * 100 if (thrown < 0.01).any() else 0:.0f} % of the 5-10 mm ones); "
@@ -617,7 +636,10 @@ def spoilt_main(n: int, workers: int, slip: float) -> int:
     print(
         f"# Spoilt tracker and default choice, {n} runs per table ({time.perf_counter() - started:.0f} s)\n"
     )
-    print("## Spoilt tracker (1 % flipped in runs of 1-30, 0.5 % thrown 5-500 mm, a glitch in 1/3)\n")
+    print(
+        "## Spoilt tracker (4 camera gaps of 0.5-2 s, 2 cut by a glimpse of 3-15 frames, a flip run after "
+        "half of them; 1 % flipped in runs of 1-30, 0.5 % thrown 5-500 mm, a glitch in 1/3)\n"
+    )
     print(sp_md)
     print("\n## Default choice: validation error of the default against the best of ml and paper\n")
     print("| sessions | chosen by | runs | chosen | within 10 % of the best |\n|---|---|---|---|---|")

@@ -245,7 +245,26 @@ def test_spoil_session_spoils_as_asked_and_says_what_it_did(short: Path, tmp_pat
     after = load(folder)
     n_ok = int(before.poses.is_ok.sum())
     lengths = [len(run) for run in report.flip_runs]
-    assert sum(lengths) == round(0.01 * n_ok) and all(1 <= n <= 30 for n in lengths)
+    assert all(1 <= n <= 30 for n in lengths)
+    assert sum(n for n, g in zip(lengths, report.after_gap, strict=True) if not g) == round(0.01 * n_ok)
+    # Four camera gaps of 0.5-2 s, two of them cut by a glimpse of 3-15 frames; flip runs after some.
+    assert len(report.gaps) == 4 and all(0.5 - 0.06 <= b - a <= 2.0 for a, b in report.gaps)
+    blind = np.zeros(before.poses.t.size, dtype=bool)
+    for a, b in report.gaps:
+        blind |= (before.poses.t >= a) & (before.poses.t <= b)
+    assert not after.poses.is_ok[blind].any() and after.poses.is_ok[~blind].all()
+    assert np.all(np.isnan(after.poses.theta[blind]))
+    ((a, b),) = report.glimpses
+    glimpse = (before.poses.t >= a) & (before.poses.t <= b)
+    assert 3 <= glimpse.sum() <= 15 and after.poses.is_ok[glimpse].all()
+    first, last = np.flatnonzero(glimpse)[[0, -1]]
+    assert blind[first - 1] and blind[last + 1]  # seen between two gaps
+    ok_t = after.poses.t[after.poses.is_ok]
+    for run, g in zip(report.flip_runs, report.after_gap, strict=True):
+        i = int(np.searchsorted(ok_t, run[0]))
+        # A run after a gap starts on the first frame the tracker saw again; the others touch no gap.
+        assert (i > 0 and ok_t[i] - ok_t[i - 1] > 0.4) == g
+    assert any(report.after_gap)
     turned = np.isin(after.poses.t, report.flipped_times)
     d = wrap_angle(after.poses.theta[turned] - before.poses.theta[turned])
     assert np.allclose(np.abs(d), math.pi, atol=1e-5)
@@ -254,7 +273,7 @@ def test_spoil_session_spoils_as_asked_and_says_what_it_did(short: Path, tmp_pat
     assert len(report.thrown) == round(0.005 * n_ok)
     assert np.allclose(moved[thrown], [d for _, d in report.thrown], atol=1e-6)
     assert np.all((moved[thrown] >= 0.005 - 1e-6) & (moved[thrown] <= 0.5 + 1e-6))
-    assert np.all(moved[~thrown] == 0)
+    assert np.all(moved[~thrown & ~blind] == 0)
     ((t, wheel, kind),) = report.glitches
     row = int(np.flatnonzero(after.encoders.t == t)[0])
     assert kind == "value" and getattr(after.encoders, wheel)[row] == spoil.HUGE_COUNT
