@@ -93,6 +93,86 @@ def test_a_flipped_stretch_is_corrected_and_constant_toggling_is_refused(short: 
     assert "wiring" not in res.message
 
 
+def _glimpse(folder: Path, start: int, length: int, gap: int = 26) -> list[int]:
+    """The camera blind for `gap` frames either side of ok frames [start, start + length): their rows."""
+    ok = spoil.ok_rows(folder)
+    spoil.blind_camera(folder, ok[start - gap : start] + ok[start + length : start + length + gap])
+    return ok[start : start + length]
+
+
+@pytest.mark.parametrize("length", [3, 8, 15])
+@pytest.mark.parametrize("start", [150, 600, 1000])
+def test_a_flipped_glimpse_between_camera_gaps_is_found(
+    short: Path, tmp_path: Path, start: int, length: int
+) -> None:
+    """A few frames between two 1.3 s camera gaps, flipped whole: 0 flips counted, paper 9 sigma off.
+
+    Too short for a position check, their majority was the flipped branch; the
+    heading is carried over from the frames around, as the robot cannot have
+    turned by pi/2 more than the encoders say while the camera was blind.
+    """
+    folder = _copy(short, tmp_path)
+    times = spoil.flip_headings(folder, _glimpse(folder, start, length))
+    res = estimate_session(load(folder), ["paper", "ml"], validation=False)
+    assert res.ok and res.checks["undecided_headings_dropped"] == 0
+    assert np.array_equal(np.sort(res.screened["flips_corrected"]), np.sort(times))
+    assert res.checks["heading_flips_dropped"] == 0 and res.checks["heading_flip_runs"] == 1
+    assert _within(res.estimates["paper"]) and _within(res.estimates["ml"])
+
+
+@pytest.mark.parametrize("length", [3, 8, 15])
+def test_an_unflipped_glimpse_between_camera_gaps_is_kept_and_not_flagged(
+    short: Path, tmp_path: Path, length: int
+) -> None:
+    folder = _copy(short, tmp_path)
+    rows = _glimpse(folder, 600, length)
+    times = load(folder).poses.t[rows]
+    res = estimate_session(load(folder), ["paper"], validation=False)
+    assert res.ok and res.checks["heading_flips_corrected"] == res.checks["heading_flips_dropped"] == 0
+    assert res.checks["undecided_headings_dropped"] == 0 and np.isin(times, res.screened["used"]).all()
+    assert _within(res.estimates["paper"])
+
+
+def test_a_glimpse_nothing_can_orient_is_dropped_and_said(short: Path, tmp_path: Path) -> None:
+    """Camera gaps of 5 s, the robot driving on: its heading may have turned too far to carry over."""
+    folder = _copy(short, tmp_path)
+    rows = _glimpse(folder, 600, 8, gap=100)
+    times = spoil.flip_headings(folder, rows)
+    res = estimate_session(load(folder), ["paper", "ml"], validation=False)
+    assert res.ok and res.checks["undecided_headings_dropped"] == 8
+    assert res.checks["heading_flips_corrected"] == res.checks["heading_flips_dropped"] == 0
+    assert not np.isin(times, res.screened["used"]).any()
+    assert np.array_equal(np.sort(res.screened["undecided"]), np.sort(times))
+    assert any("seen only briefly between camera gaps were dropped" in w for w in res.warnings)
+    assert _within(res.estimates["paper"]) and _within(res.estimates["ml"])
+
+
+@pytest.mark.parametrize("share", [0.46, 0.49])
+def test_one_long_flipped_stretch_is_corrected_however_long(
+    short: Path, tmp_path: Path, share: float
+) -> None:
+    """A stretch of 46 % of the frames, one flip that the positions confirm, was refused as a coin toss."""
+    ok = spoil.ok_rows(short)
+    folder = _copy(short, tmp_path)
+    n = int(share * len(ok))
+    times = spoil.flip_headings(folder, ok[100 : 100 + n])
+    res = estimate_session(load(folder), ["paper", "ml"], validation=False)
+    assert res.ok, res.message
+    assert res.checks["heading_flips_corrected"] == n and res.checks["heading_flip_runs"] == 1
+    assert np.array_equal(np.sort(res.screened["flips_corrected"]), np.sort(times))
+    assert _within(res.estimates["paper"]) and _within(res.estimates["ml"])
+
+
+def test_a_tracker_that_swaps_the_leds_every_few_frames_is_refused(short: Path, tmp_path: Path) -> None:
+    """Every fourth frame flipped: a quarter of the headings, but a new flip run every four frames."""
+    ok = spoil.ok_rows(short)
+    folder = _copy(short, tmp_path)
+    spoil.flip_headings(folder, ok[::4])
+    res = estimate_session(load(folder))
+    assert not res.ok and "180 degrees off, in" in res.message and "LEDs" in res.message
+    assert "wiring" not in res.message
+
+
 # --------------------------------------------------------------------------- ml's start
 
 

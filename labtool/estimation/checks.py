@@ -32,7 +32,8 @@ from labtool.kinematics.params import Params
 SIGNIFICANT = 4.0
 PLAUSIBLE = 0.3  # an estimate this far (relative) from nominal is worth a warning about units
 TOO_MANY_WILD = 0.2  # share of camera frames with wild headings or positions beyond which nothing is fitted
-TOO_MANY_FLIPS = 0.45  # share of flipped headings beyond which front and back are almost a coin toss
+TOO_MANY_FLIPS = 0.45  # share of flipped headings whose branch no check confirmed: a coin toss
+TOO_MANY_FLIP_RUNS = 0.2  # flip runs per camera frame beyond which the tracker's front and back mean nothing
 TOO_MANY_GLITCHES = 0.01  # share of encoder readings that may be glitches ...
 MAX_GLITCHES = 5  # ... or this many, whichever is more
 
@@ -88,6 +89,11 @@ def screening_problem(trackset: TrackSet) -> str | None:
     The screen (`labtool.estimation.screening`) corrects the odd flipped heading
     and drops the odd wild frame; beyond these shares the data cannot be told
     apart from the fault, and fitting them would give confident nonsense.
+    Flips are judged by what makes them untrustworthy, not by their number: one
+    long flipped stretch whose branch the positions confirm is corrected
+    whatever its length, while a tracker that swaps the LEDs every few frames
+    (many runs), or flips that only a thin majority of frames oriented, are
+    refused.
     """
     s = trackset.stats
     total = int(s.get("poses_ok", 0))
@@ -95,17 +101,25 @@ def screening_problem(trackset: TrackSet) -> str | None:
         return None
     wild = int(s.get("wild_headings", 0))
     flips = int(s.get("heading_flips_corrected", 0) + s.get("heading_flips_dropped", 0))
+    runs = int(s.get("heading_flip_runs", 0))
+    unconfirmed = int(s.get("heading_flips_unconfirmed", 0))
     outliers = int(s.get("outlier_poses_dropped", 0))
     if wild > TOO_MANY_WILD * total:
         return (
             f"{wild} of {total} camera headings follow neither the turning the encoders show nor its "
             "opposite: check that poses.csv theta is in radians and that the encoders belong to this robot."
         )
-    if flips > TOO_MANY_FLIPS * total:
+    if runs > TOO_MANY_FLIP_RUNS * total:
         return (
-            f"{flips} of {total} camera headings are 180 degrees off: the tracker confuses the marker's "
-            "front and back LEDs too often to tell which is which; fix its LED colours or thresholds, then "
-            "record again."
+            f"{flips} of {total} camera headings are 180 degrees off, in {runs} separate runs: the tracker "
+            "swaps the marker's front and back LEDs so often that which is which means nothing; fix its "
+            "LED colours or thresholds, then record again."
+        )
+    if unconfirmed > TOO_MANY_FLIPS * total:
+        return (
+            f"{unconfirmed} of {total} camera headings are 180 degrees off and neither the positions nor "
+            "the frames around tell which way the marker points: front and back are a coin toss; fix the "
+            "tracker's LED colours or thresholds, then record again."
         )
     if outliers > TOO_MANY_WILD * total:
         return (

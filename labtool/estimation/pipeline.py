@@ -216,7 +216,8 @@ def _plan(data: SessionData) -> _Plan:
         moving = any(wheels.window(p.t0, p.t1).moves for p in dense)
         if moving:
             ts = build_tracks(data, dense, wheels)
-            counts = ts if ts.tracks else None
+            # Poses the screen had to drop (front and back undecidable) are poses too few, not no poses.
+            counts = ts if ts.tracks or ts.stats["undecided_headings_dropped"] else None
         if has_speeds(data.encoders):
             ts = build_tracks(data, dense, angles_from_speeds(data.encoders, data.ticks_per_rev))
             speeds = ts if ts.tracks else None
@@ -332,6 +333,8 @@ def _check_identifiable(data: SessionData, plan: _Plan, res: SessionResults) -> 
                 "headings_unwrapped": int(s.get("headings_wrapped", 0)),
                 "heading_flips_corrected": int(s.get("heading_flips_corrected", 0)),
                 "heading_flips_dropped": int(s.get("heading_flips_dropped", 0)),
+                "heading_flip_runs": int(s.get("heading_flip_runs", 0)),
+                "undecided_headings_dropped": int(s.get("undecided_headings_dropped", 0)),
                 "outlier_poses_dropped": int(s.get("outlier_poses_dropped", 0)),
                 "hidden_turns": int(s.get("hidden_turns", 0)),
                 "encoder_gaps": int(s.get("encoder_gaps", 0)),

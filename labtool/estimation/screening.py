@@ -12,10 +12,17 @@ camera gap that "turned 2.8e17 degrees"):
   median is the slowly varying offset of the true heading, and each frame's
   wrapped residual from it is then near 0 (right), near pi (flipped) or
   neither (a wild heading). A flip of any length at any position is found
-  the same way. Which of the two is "right" is what most frames say, unless
-  the positions say otherwise: the robot moves forward along its heading when
-  the encoders say it drives forward. A flipped frame whose position agrees
-  with the motion is corrected (pi added); otherwise it is dropped.
+  the same way. Which of the two is "right" is decided per segment (a
+  stretch with no long camera gap) by the positions: the robot moves forward
+  along its heading when the encoders say it drives forward. A segment too
+  short (or too still) for that takes the branch of a neighbouring segment
+  across the camera gap, when the encoders say the heading cannot have
+  turned by anything near pi/2 more than predicted while the camera was
+  blind; a long one is otherwise left to what most of its frames say, and a
+  short one is dropped, since a tracker that has just found the LEDs again
+  often takes the front for the back and a few frames can be flipped whole.
+  A flipped frame whose position agrees with the motion is corrected (pi
+  added); otherwise it is dropped.
 - **Wild positions.** A reflection, another robot's marker or a tracker that
   lost the LEDs puts a pose centimetres or metres off. The camera positions
   are compared with the encoder-predicted motion (nominal path length along
@@ -55,6 +62,8 @@ GLITCH_FACTOR = 3.0  # a rate this many wheel speeds away from its neighbours' m
 GLITCH_WINDOW = 5  # encoder intervals in that running median
 MIN_GLITCH_TICKS = 20.0  # ticks per reading below which a change is never called a glitch
 MIN_MOVING_INTERVALS = 20
+MIN_VOTING_FRAMES = 60  # a segment this long, oriented by nothing else, is oriented by most of its frames
+MAX_CARRY_DOUBT = 0.25 * math.pi  # rad: the most a heading offset may be unknown by to be carried over a gap
 
 
 def _robust_std(v: np.ndarray) -> float:
@@ -175,6 +184,8 @@ class PoseScreen:
     flipped: np.ndarray  # headings pi off (corrected where kept)
     wild_heading: np.ndarray  # headings neither right nor pi off
     wild_position: np.ndarray  # positions off the encoder-predicted motion
+    undecided: np.ndarray  # samples of short segments whose front and back nothing could tell: dropped
+    unconfirmed: np.ndarray  # flipped, on a branch only the majority of its segment's frames chose
 
     @property
     def corrected(self) -> np.ndarray:
@@ -186,7 +197,11 @@ class PoseScreen:
 
     @property
     def outliers(self) -> np.ndarray:
-        return ~self.flipped & ~self.keep
+        return ~self.flipped & (self.wild_heading | self.wild_position)
+
+    @property
+    def undecided_dropped(self) -> np.ndarray:
+        return self.undecided & ~self.wild_heading
 
 
 @dataclass
@@ -198,8 +213,12 @@ class _Segment:
     b: int
     heading: np.ndarray  # smoothed heading: turning plus a slowly varying offset (mod pi, then a branch)
     r: np.ndarray  # each camera heading minus it, wrapped: near 0 right, near pi flipped
+    pred: np.ndarray  # the turning the nominal parameters predict
     scale: float = 1.0  # camera displacement over nominal odometric displacement
     scale_se: float = math.inf
+    # What chose the branch: "position", "carried" (from a neighbour), "majority" (most of its frames)
+    # or nothing ("undecided": dropped).
+    how: str = "majority"
 
 
 @dataclass
@@ -229,7 +248,7 @@ def screen_poses(stretches: list[Stretch], nominal: Params) -> list[PoseScreen]:
             raw = s.theta[a:b] - pred[a:b]
             doubled = np.unwrap(2.0 * wrap_angle(raw)) * 0.5
             heading = pred[a:b] + moving_median(doubled, min(HEADING_WINDOW, b - a))
-            segments.append(_Segment(k, a, b, heading, wrap_angle(s.theta[a:b] - heading)))
+            segments.append(_Segment(k, a, b, heading, wrap_angle(s.theta[a:b] - heading), pred[a:b]))
     if not segments:
         return []
     folded = np.concatenate([wrap_angle(2.0 * g.r) * 0.5 for g in segments])
@@ -241,6 +260,7 @@ def screen_poses(stretches: list[Stretch], nominal: Params) -> list[PoseScreen]:
             _turn(g)
         _motion(g, stretches[g.stretch], nominal)
     _orient(segments)
+    _carry(segments, stretches, nominal, tol_theta)
     return _verdicts(stretches, segments, nominal, tol_theta)
 
 
@@ -294,6 +314,8 @@ def _orient(segments: list[_Segment]) -> None:
     is corrected here.
     """
     sure = [g for g in segments if abs(g.scale) > 5.0 * g.scale_se]
+    for g in sure:
+        g.how = "position"
     against = sum(g.b - g.a for g in sure if g.scale < 0)
     if 2 * against > sum(g.b - g.a for g in sure):
         return
@@ -302,25 +324,139 @@ def _orient(segments: list[_Segment]) -> None:
             _turn(g)
 
 
+def _carry(segments: list[_Segment], stretches: list[Stretch], nominal: Params, tol: float) -> None:
+    """Orient the segments the positions could not from their neighbours; drop the short ones left.
+
+    A segment too short for a position check (a few frames between two camera
+    gaps, which a tracker that has just found the LEDs again often reports
+    flipped whole) has no majority worth the name. Its neighbours across the
+    gaps do know their branch, and the encoders ran on while the camera was
+    blind, so the heading offset can be carried over where they say it cannot
+    have changed by anything near pi/2. The positions' segments are carried
+    from first; long segments that nothing else oriented keep their majority,
+    and orient their short neighbours in turn.
+    """
+    ends = [_end_offsets(g) for g in segments]
+    _carry_round(segments, stretches, nominal, tol, ends, {"position"})
+    for g in segments:
+        if g.how == "majority" and g.b - g.a >= MIN_VOTING_FRAMES:
+            g.how = "voted"
+    _carry_round(segments, stretches, nominal, tol, ends, {"position", "carried", "voted"})
+    for g in segments:
+        if g.how == "voted":
+            g.how = "majority"
+        elif g.how == "majority":
+            g.how = "undecided"
+
+
+def _end_offsets(g: _Segment) -> tuple[float, float]:
+    """The heading offset (camera minus nominal turning, on the segment's branch) at its two ends.
+
+    Medians of each frame's offset folded onto the branch, over the first and
+    the last HEADING_WINDOW frames: flips and a wild frame do not move them.
+    """
+    e = (g.heading - g.pred) + 0.5 * wrap_angle(2.0 * g.r)
+    k = min(HEADING_WINDOW, e.size)
+    return float(median(e[:k])), float(median(e[-k:]))
+
+
+def _carry_round(
+    segments: list[_Segment],
+    stretches: list[Stretch],
+    nominal: Params,
+    tol: float,
+    ends: list[tuple[float, float]],
+    anchors: set[str],
+) -> None:
+    """One pass each way along the segments: each not yet oriented takes its neighbours' branch.
+
+    Turning a segment moves its offsets by pi, so the verdicts are kept as
+    "turn or not" and applied once both sides are known; when the two sides
+    disagree, neither is trusted.
+    """
+    n = len(segments)
+    free = [g.how not in anchors for g in segments]
+    left: list[bool | None] = [None] * n
+    right: list[bool | None] = [None] * n
+    for i in range(1, n):
+        h, g = segments[i - 1], segments[i]
+        if free[i] and (not free[i - 1] or left[i - 1] is not None) and _adjacent(h, g):
+            base = ends[i - 1][1] + (math.pi if left[i - 1] else 0.0)
+            left[i] = _branch(ends[i][0] - base, _doubt(h, g, stretches[g.stretch], nominal, tol))
+    for i in range(n - 2, -1, -1):
+        g, h = segments[i], segments[i + 1]
+        if free[i] and (not free[i + 1] or right[i + 1] is not None) and _adjacent(g, h):
+            base = ends[i + 1][0] + (math.pi if right[i + 1] else 0.0)
+            right[i] = _branch(ends[i][1] - base, _doubt(g, h, stretches[g.stretch], nominal, tol))
+    for i, g in enumerate(segments):
+        votes = {v for v in (left[i], right[i]) if v is not None}
+        if not free[i] or len(votes) != 1:
+            continue
+        if votes.pop():
+            _turn(g)
+            ends[i] = (ends[i][0] + math.pi, ends[i][1] + math.pi)
+        g.how = "carried"
+
+
+def _adjacent(h: _Segment, g: _Segment) -> bool:
+    """Successive segments of one stretch: the encoders ran on between them."""
+    return h.stretch == g.stretch and h.b == g.a
+
+
+def _doubt(h: _Segment, g: _Segment, s: Stretch, nominal: Params, tol: float) -> float:
+    """How far the heading offset may have moved from the end of h to the start of g (rad).
+
+    The turning the nominal parameters predict is off by at most
+    NOMINAL_TOLERANCE of each wheel's own contribution (a straight run turns
+    the robot too when the radii differ), between the middles of the two
+    end windows; the heading noise of the two medians is within `tol`.
+    """
+    i = max(h.b - 1 - HEADING_WINDOW // 2, h.a)
+    j = min(g.a + HEADING_WINDOW // 2, g.b - 1)
+    turns = abs(nominal.alpha_right * (s.phi_r[j] - s.phi_r[i])) + abs(
+        nominal.alpha_left * (s.phi_l[j] - s.phi_l[i])
+    )
+    return NOMINAL_TOLERANCE * float(turns) + tol
+
+
+def _branch(d: float, doubt: float) -> bool | None:
+    """Turn (True), keep (False) or cannot tell (None), from the offset step d across a gap.
+
+    Only where the doubt is well under pi/2 can a step near 0 and one near pi
+    not be mistaken for each other; a step near neither breaks what the
+    doubt assumes (a wild end, slip), so nothing is carried.
+    """
+    d = abs(float(wrap_angle(d)))
+    if doubt > MAX_CARRY_DOUBT:
+        return None
+    if d <= doubt:
+        return False
+    if d >= math.pi - doubt:
+        return True
+    return None
+
+
 def _verdicts(
     stretches: list[Stretch], segments: list[_Segment], nominal: Params, tol_theta: float
 ) -> list[PoseScreen]:
-    """Per sample: flipped, wild heading, wild position; then what is kept."""
+    """Per sample: flipped, wild heading, wild position, undecided; then what is kept."""
     out = [
         PoseScreen(
             s.theta.copy(),
-            np.ones(s.t.size, dtype=bool),
-            np.zeros(s.t.size, dtype=bool),
-            np.zeros(s.t.size, dtype=bool),
-            np.zeros(s.t.size, dtype=bool),
+            *(np.zeros(s.t.size, dtype=bool) for _ in range(6)),
         )
         for s in stretches
     ]
     offsets: list[tuple[_Segment, np.ndarray]] = []
     for g in segments:
         s, v = stretches[g.stretch], out[g.stretch]
-        v.flipped[g.a : g.b] = np.abs(wrap_angle(g.r - math.pi)) <= tol_theta
-        v.wild_heading[g.a : g.b] = ~v.flipped[g.a : g.b] & (np.abs(g.r) > tol_theta)
+        near_pi = np.abs(wrap_angle(g.r - math.pi)) <= tol_theta
+        v.wild_heading[g.a : g.b] = ~near_pi & (np.abs(g.r) > tol_theta)
+        if g.how == "undecided":  # dropped; its motion, along a heading of unknown branch, is not checked
+            v.undecided[g.a : g.b] = True
+            continue
+        v.flipped[g.a : g.b] = near_pi
+        v.unconfirmed[g.a : g.b] = near_pi & (g.how == "majority")
         if g.b - g.a < 5:
             continue
         inc = _increments(g, s, nominal) * g.scale
@@ -335,6 +471,6 @@ def _verdicts(
         for g, e in offsets:
             out[g.stretch].wild_position[g.a : g.b] = np.hypot(e[:, 0], e[:, 1]) > tol_xy
     for v in out:
-        v.keep = ~v.wild_heading & ~v.wild_position
+        v.keep = ~v.wild_heading & ~v.wild_position & ~v.undecided
         v.theta[v.flipped] += math.pi
     return out

@@ -186,7 +186,8 @@ class TrackSet:
     source: str
     warnings: list[str] = field(default_factory=list)
     stats: dict[str, float] = field(default_factory=dict)
-    # Camera times of what the screen found: "flips_corrected", "flips_dropped", "outliers"; and
+    # Camera times of what the screen found: "flips_corrected", "flips_dropped", "outliers",
+    # "undecided" (short segments whose front and back nothing could tell); and
     # the encoder glitches. For tests and benchmarks that check them against what was spoilt.
     screened: dict[str, np.ndarray] = field(default_factory=dict)
     glitches: tuple[Glitch, ...] = ()
@@ -279,6 +280,9 @@ STATS = (
     "headings_wrapped",
     "heading_flips_corrected",
     "heading_flips_dropped",
+    "heading_flip_runs",
+    "heading_flips_unconfirmed",
+    "undecided_headings_dropped",
     "wild_headings",
     "outlier_poses_dropped",
     "hidden_turns",
@@ -306,7 +310,12 @@ def build_tracks(
     verdicts = screen_poses([r.cam for r in runs], data.nominal)
     warnings: list[str] = []
     tracks: list[Track] = []
-    found: dict[str, list[np.ndarray]] = {"flips_corrected": [], "flips_dropped": [], "outliers": []}
+    found: dict[str, list[np.ndarray]] = {
+        "flips_corrected": [],
+        "flips_dropped": [],
+        "outliers": [],
+        "undecided": [],
+    }
     for run, v in zip(runs, verdicts, strict=True):
         _count(run.cam.t, v, stats, found)
         c = run.cam
@@ -448,11 +457,16 @@ def _first_at_each_time(t: np.ndarray, ok: np.ndarray, stats: dict[str, float]) 
 def _count(t: np.ndarray, v: PoseScreen, stats: dict[str, float], found: dict[str, list[np.ndarray]]) -> None:
     stats["heading_flips_corrected"] += int(v.corrected.sum())
     stats["heading_flips_dropped"] += int(v.flips_dropped.sum())
+    # How often the tracker swapped the LEDs: runs of flipped frames, not their number.
+    stats["heading_flip_runs"] += int(np.count_nonzero(np.diff(v.flipped.astype(np.int8), prepend=0) == 1))
+    stats["heading_flips_unconfirmed"] += int(v.unconfirmed.sum())
+    stats["undecided_headings_dropped"] += int(v.undecided_dropped.sum())
     stats["wild_headings"] += int((v.wild_heading & ~v.flipped).sum())
     stats["outlier_poses_dropped"] += int(v.outliers.sum())
     found["flips_corrected"].append(t[v.corrected])
     found["flips_dropped"].append(t[v.flips_dropped])
     found["outliers"].append(t[v.outliers])
+    found["undecided"].append(t[v.undecided_dropped])
 
 
 def _screen_warnings(stats: dict[str, float]) -> list[str]:
@@ -467,6 +481,14 @@ def _screen_warnings(stats: dict[str, float]) -> list[str]:
             f"{corrected + dropped} camera heading(s) were 180 degrees off (the tracker swapped the marker's "
             f"front and back LEDs): {corrected} corrected, {dropped} dropped because the position was wrong "
             "too"
+        )
+    undecided = int(stats["undecided_headings_dropped"])
+    if undecided:
+        out.append(
+            f"{undecided} camera pose(s) seen only briefly between camera gaps were dropped: too few frames "
+            "for the positions to tell the marker's front from its back, and the robot turned too much "
+            "while the camera was blind to carry the heading over from the frames around (a tracker that "
+            "has just found the LEDs again often swaps them)"
         )
     repeats = int(stats["repeated_times"])
     if repeats:
