@@ -394,6 +394,7 @@ def _found(res, spoilt) -> dict[str, Any]:
         "gaps": len(spoilt.gaps),
         "glimpses": len(spoilt.glimpses),
         "glimpses_used": glimpse_used,
+        "undecided": int(res.checks.get("undecided_headings_dropped", 0)),
         "false_flips": int(np.count_nonzero(~np.isin(flagged, flipped))),
         "corrected": int(corrected.size),
         "flips_dropped": int(dropped.size),
@@ -487,6 +488,7 @@ def spoilt_table(rows: list[dict[str, Any]]) -> tuple[str, dict[str, Any]]:
         "gaps": sum(r["gaps"] for r in rows),
         "glimpses": sum(r["glimpses"] for r in rows),
         "glimpses_used": sum(r["glimpses_used"] for r in rows),
+        "undecided": sum(r["undecided"] for r in rows),
         "false_flips": sum(r["false_flips"] for r in rows),
         "glitches": len(glitches),
         "glitches_missed": sum(not g[1] for g in glitches),
@@ -501,7 +503,8 @@ def spoilt_table(rows: list[dict[str, Any]]) -> tuple[str, dict[str, Any]]:
         f"corrected, {sum(r['flips_dropped'] for r in rows)} dropped (position wrong too), "
         f"{f['false_flips']} flagged that were not flipped",
         f"- camera gaps: {f['gaps']} of 0.5-2 s, {f['glimpses']} pairs of them with a glimpse of 3-15 frames "
-        f"between ({f['glimpses_used']} of the glimpses reached a fit, the others were dropped); "
+        f"between ({f['glimpses_used']} of the glimpses reached a fit; {f['undecided']} frames dropped whose "
+        "front and back nothing could tell); "
         f"{f['after_gap']} of the flip runs start right after a gap, {f['missed_after_gap']} of them missed",
         f"- thrown poses: {thrown.size} ({np.mean(thrown >= 0.01) * 100:.0f} % of them >= 10 mm); dropped "
         f"{dropped.sum()} ({dropped[thrown >= 0.01].mean() * 100:.0f} % of those >= 10 mm, "
