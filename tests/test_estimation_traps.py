@@ -223,7 +223,8 @@ def test_wheel_slip_refits_ml_in_windows_and_the_default_comes_from_held_out_dat
 
 
 def test_a_camera_finer_than_an_encoder_tick_names_the_ticks_not_only_slip(tmp_path: Path) -> None:
-    """The demo's rendered lab (0.06 mm poses, 0.08 mm ticks) said "wheel slip" on a robot that did not slip."""
+    """The demo's rendered lab (0.06 mm poses, 0.08 mm ticks) said "wheel slip" on a robot that did not
+    slip."""
     fine = _session(tmp_path, "fine", sigma_xy=3e-5, sigma_theta=math.radians(0.05))
     said = [w for w in estimate_session(load(fine), ["ml"], validation=False).warnings if "serially" in w]
     assert len(said) == 1 and "more likely the encoders' ticks" in said[0] and "0.08 mm" in said[0]
