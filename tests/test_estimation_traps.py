@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -102,6 +103,24 @@ def test_a_camera_gap_that_hides_a_turn_is_unwrapped_with_the_encoders(tmp_path:
     assert any("unwrapped with the encoders" in w for w in res.warnings)
     ml = res.estimates["ml"]
     assert np.all(np.abs(ml.params.as_array() - TRUE.as_array()) < 4 * ml.std)
+
+
+def test_camera_gaps_cost_the_increment_methods_little(tmp_path: Path) -> None:
+    """An increment across a gap spans many frames, and as the instrument of the rows `lag` away it
+    weighed their noise that many times: four 1 s gaps in 100 s took paper's and rls's standard
+    deviations from 0.11 % to 1 % (TrackSet.increment_tracks now cuts the tracks there)."""
+    from labtool.simulation import spoil
+
+    clean = _session(tmp_path, "clean", duration=100, seed=0)
+    gaps = Path(shutil.copytree(clean, tmp_path / "gaps"))
+    ok = spoil.ok_rows(gaps)
+    spoil.blind_camera(gaps, [r for start in (300, 700, 1200, 1600) for r in ok[start : start + 20]])
+    before = estimate_session(load(clean), ["paper", "rls", "ml"], validation=False)
+    after = estimate_session(load(gaps), ["paper", "rls", "ml"], validation=False)
+    for method in ("paper", "rls", "ml"):
+        est = after.estimates[method]
+        assert np.all(est.std < 1.6 * before.estimates[method].std), method
+        assert np.all(np.abs(est.params.as_array() - TRUE.as_array()) < 4 * est.std), method
 
 
 def test_headings_in_degrees_are_reported_as_inconsistent(tmp_path: Path) -> None:

@@ -39,6 +39,7 @@ from labtool.session.data import EncoderData, Phase, SessionData
 
 DEFAULT_MAX_GAP = 0.25  # s; the default of interpolate_counts, written down once here
 MIN_TRACK_POSES = 5
+CAMERA_GAP_FRAMES = 3.0  # a camera step longer than this many typical frames is a gap (`increment_tracks`)
 # Columns with wheel speeds (encoder ticks per second) for sessions that carry velocities (Sect. 3.3).
 SPEED_COLUMNS = ("speed_left", "speed_right")
 # The nominal parameters are assumed within this fraction of the truth when unwrapping across gaps.
@@ -136,7 +137,7 @@ class Track:
     def duration(self) -> float:
         return float(self.t[-1] - self.t[0]) if self.t.size else 0.0
 
-    def cut(self, keep: np.ndarray) -> Track:
+    def cut(self, keep: np.ndarray | slice) -> Track:
         """The same track with only some camera samples (the encoder grid is kept whole)."""
         return Track(
             self.phase,
@@ -229,6 +230,37 @@ class TrackSet:
             scales=self.scales,
             tick=self.tick,
         )
+
+    @property
+    def increment_tracks(self) -> list[Track]:
+        """The tracks cut where the camera lost the robot for more than CAMERA_GAP_FRAMES frames: for the
+        methods that regress increments between successive camera samples (paper, four_param, rls).
+
+        An increment across a camera gap spans many frames of motion, so its regressor is many times
+        the others', and as the instrument of the rows `lag` away it weighs their noise that many
+        times: four 1 s gaps in 100 s took paper's standard deviations from 0.11 % to 1 %. Cut
+        there, each side is a stretch of its own (one increment lost per gap); ml, which
+        dead-reckons across a gap, keeps the tracks whole. The camera samples are views, and the
+        encoder grid is kept whole, as `Track.cut` does. Kept in `cache`.
+        """
+        if "increment_tracks" not in self.cache:
+            self.cache["increment_tracks"] = self._increment_tracks()
+        return self.cache["increment_tracks"]  # type: ignore[return-value]
+
+    def _increment_tracks(self) -> list[Track]:
+        steps = [np.diff(t.t) for t in self.tracks if len(t) > 1]
+        if not steps:
+            return list(self.tracks)
+        longest = CAMERA_GAP_FRAMES * float(median(np.concatenate(steps)))
+        out = []
+        for t in self.tracks:
+            cuts = np.flatnonzero(np.diff(t.t) > longest) + 1
+            if cuts.size == 0:
+                out.append(t)
+                continue
+            bounds = [0, *cuts.tolist(), len(t)]
+            out.extend(t.cut(slice(a, b)) for a, b in itertools.pairwise(bounds) if b - a > 1)
+        return out
 
     @property
     def instrument_lag(self) -> int:

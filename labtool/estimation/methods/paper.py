@@ -118,8 +118,8 @@ def shared(trackset: TrackSet, lag: int) -> tuple[IncrementFit, list[Projection]
     """Step 1 and the projections on its heading, computed once per track set (paper and four_param)."""
     key = ("paper.step1", lag)
     if key not in trackset.cache:
-        s1 = step1(trackset.tracks, lag)
-        trackset.cache[key] = (s1, [project(t, s1.coef) for t in trackset.tracks])
+        s1 = step1(trackset.increment_tracks, lag)
+        trackset.cache[key] = (s1, [project(t, s1.coef) for t in trackset.increment_tracks])
     return trackset.cache[key]  # type: ignore[return-value]
 
 
@@ -249,7 +249,7 @@ def estimate(
 
     `marker`: fit the marker's pose in step 2 (None: where the data identify it).
     """
-    tracks = trackset.tracks
+    tracks = trackset.increment_tracks
     lag = trackset.instrument_lag if instruments else 0
     s1, proj = shared(trackset, lag)
     ar, al = (float(v) for v in s1.coef)

@@ -129,7 +129,7 @@ def estimate(trackset: TrackSet, options: RlsOptions | None = None) -> RlsResult
     lam = options.forgetting
     lag = trackset.instrument_lag if options.lag is None else options.lag
     nominal = trackset.nominal
-    tracks = trackset.tracks
+    tracks = trackset.increment_tracks  # cut at camera gaps, as paper's (`TrackSet.increment_tracks`)
     # Step 1 rows (all tracks in time order); a row is used when its instrument exists.
     a_rows, y_rows, z_rows, used_rows, first_rows, t_rows, id_rows = [], [], [], [], [], [], []
     for tr in tracks:
