@@ -269,6 +269,21 @@ def test_ten_wild_poses_are_dropped_and_named_as_wild_frames_not_wiring(clean: P
     assert _within(res.estimates["ml"]) and _within(res.estimates["paper"])
 
 
+def test_a_wild_first_or_last_pose_is_dropped_too(short: Path, tmp_path: Path) -> None:
+    """The first pose of a session, thrown 0.42 m, was judged against a running median of itself repeated
+    (the edges of the reference), kept, and took 4 % off every parameter of paper (8.6 sigma)."""
+    folder = _copy(short, tmp_path)
+    data = load(folder)
+    # The first and last poses a track can hold: those within the encoder readings (none is extrapolated).
+    t0, t1 = data.encoders.t[0], data.encoders.t[-1]
+    inside = [i for i in spoil.ok_rows(folder) if t0 <= data.poses.t[i] <= t1]
+    thrown = spoil.throw_poses(folder, [inside[0], inside[-1]], [0.42, 0.3], np.random.default_rng(4))
+    res = estimate_session(load(folder), ["paper", "ml"], validation=False)
+    assert res.ok and res.checks["outlier_poses_dropped"] == len(thrown) == 2
+    assert np.array_equal(np.sort(res.screened["outliers"]), np.sort([t for t, _ in thrown]))
+    assert _within(res.estimates["paper"]) and _within(res.estimates["ml"])
+
+
 def test_too_many_wild_frames_are_refused_with_the_real_cause(short: Path, tmp_path: Path) -> None:
     folder = _copy(short, tmp_path)
     ok = spoil.ok_rows(folder)

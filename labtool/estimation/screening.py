@@ -463,7 +463,11 @@ def _verdicts(
         odo = np.vstack([np.zeros((1, 2)), np.cumsum(inc, axis=0)])
         diff = np.column_stack([s.x[g.a : g.b], s.y[g.a : g.b]]) - odo
         w = min(POSITION_WINDOW, g.b - g.a)
-        local = np.column_stack([moving_median(diff[:, 0], w), moving_median(diff[:, 1], w)])
+        # On a segment long enough to show it, the edges continue the neighbours' trend: an end pose is
+        # judged against them, not against itself repeated. (A glimpse of a few frames between two
+        # gaps keeps the plain edges: two neighbours are too few to extrapolate its trend.)
+        trend = g.b - g.a >= 2 * POSITION_WINDOW
+        local = np.column_stack([moving_median(diff[:, k], w, trend_edges=trend) for k in (0, 1)])
         offsets.append((g, diff - local))
     if offsets:
         sigma = _robust_std(np.concatenate([e.ravel() for _, e in offsets]))
