@@ -100,7 +100,7 @@ def stages(folder: Path) -> list[tuple[str, float]]:
     t, m = cpu(ml.estimate, ts, p, ml.MLOptions(starts=(("nominal", data.nominal),)))
     out.append(("ml (two starts, time-offset test, covariance)", t))
     t, _ = cpu(rls.estimate, ts)
-    out.append(("rls (the whole series)", t))
+    out.append(("rls (the whole series; in labtool estimate it runs beside ml, on a second thread)", t))
     fitters = {"paper": lambda s: paper.estimate(s).params, "ml": lambda s: m.refit.on(_times(s))}
     t, _ = cpu(cross_validation, ts, fitters)
     out.append(("cross-validation (4 folds of paper and ml, validated)", t))
