@@ -494,14 +494,18 @@ def test_a_triple_ctrl_c_exits_130_once_finalised(tmp_path):
 
 
 # The estimate after a saved run, held until the test has sent its signal: the signal then lands
-# in the estimate, wherever the machine's load puts the rest.
+# in the estimate, wherever the machine's load puts the rest. Held in short sleeps: this script
+# imports numpy before labtool.cli limits OpenBLAS to one thread, and a signal the kernel hands to
+# one of OpenBLAS's threads does not cut the main thread's sleep short, so the handler ran only
+# when a 60 s sleep ended (a fresh-clone CI run under load timed out on it).
 SLOW_ESTIMATE = """
 import sys, time
 import labtool.estimation as estimation
 _estimate = estimation.estimate_session
 def _held(data, *args, **kwargs):
     print("test: estimating", file=sys.stderr, flush=True)
-    time.sleep(60)
+    for _ in range(600):
+        time.sleep(0.1)
     return _estimate(data, *args, **kwargs)
 estimation.estimate_session = _held
 """
