@@ -284,6 +284,28 @@ def test_a_wild_first_or_last_pose_is_dropped_too(short: Path, tmp_path: Path) -
     assert _within(res.estimates["paper"]) and _within(res.estimates["ml"])
 
 
+def test_a_wild_heading_on_the_first_or_last_pose_is_dropped_too(short: Path, tmp_path: Path) -> None:
+    """40 degrees on the first and last headings went in unseen (the running median's edges repeated
+    them) and took paper's wheelbase 14 sigma off."""
+    folder = _copy(short, tmp_path)
+    data = load(folder)
+    t0, t1 = data.encoders.t[0], data.encoders.t[-1]
+    inside = [i for i in spoil.ok_rows(folder) if t0 <= data.poses.t[i] <= t1]
+    ends = (inside[0], inside[-1])
+
+    def turn(h: list[str], rows: list[list[str]]) -> tuple[list[str], list[list[str]]]:
+        for i in ends:
+            rows[i][h.index("theta")] = f"{float(rows[i][h.index('theta')]) + math.radians(40):.7f}"
+        return h, rows
+
+    spoil.rewrite_csv(folder, "poses.csv", turn)
+    res = estimate_session(load(folder), ["paper", "ml"], validation=False)
+    assert res.ok and res.checks["outlier_poses_dropped"] == 2
+    dropped = np.sort(np.concatenate([res.screened["outliers"], res.screened["flips_dropped"]]))
+    assert np.allclose(dropped, np.sort(data.poses.t[list(ends)]))
+    assert _within(res.estimates["paper"]) and _within(res.estimates["ml"])
+
+
 def test_too_many_wild_frames_are_refused_with_the_real_cause(short: Path, tmp_path: Path) -> None:
     folder = _copy(short, tmp_path)
     ok = spoil.ok_rows(folder)

@@ -247,7 +247,10 @@ def screen_poses(stretches: list[Stretch], nominal: Params) -> list[PoseScreen]:
         for a, b in _segment_bounds(s.t, pred):
             raw = s.theta[a:b] - pred[a:b]
             doubled = np.unwrap(2.0 * wrap_angle(raw)) * 0.5
-            heading = pred[a:b] + moving_median(doubled, min(HEADING_WINDOW, b - a))
+            # As for positions (`_verdicts`): on a long segment an end frame is judged against its
+            # neighbours' trend, not against itself repeated.
+            trend = b - a >= 2 * POSITION_WINDOW
+            heading = pred[a:b] + moving_median(doubled, min(HEADING_WINDOW, b - a), trend_edges=trend)
             segments.append(_Segment(k, a, b, heading, wrap_angle(s.theta[a:b] - heading), pred[a:b]))
     if not segments:
         return []
