@@ -98,6 +98,9 @@ def test_the_operator_path_and_a_bad_lab_are_refused(tmp_path: Path) -> None:
         simulate_session(tmp_path / "op", SimulationConfig(kind="operator"))
     with pytest.raises(BadInput, match="jitter"):
         simulate_segments(tmp_path / "j", [Segment("x", 1.0, straight(1.0))], LabConfig(encoder_jitter=0.05))
+    # `labtool simulate --encoder-period 0.01` (100 Hz) against the default ±8 ms: the option and its floor.
+    with pytest.raises(BadInput, match=r"over 0.016 s \(--encoder-period\), not 0.01 s"):
+        simulate_session(tmp_path / "e", SimulationConfig(encoder_period=0.01))
     with pytest.raises(BadInput, match="at least 1 s"):
         simulate_session(tmp_path / "d", SimulationConfig(duration=0.0))
     assert not any(tmp_path.iterdir())  # refused before any folder was made

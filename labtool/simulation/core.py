@@ -104,8 +104,15 @@ class LabConfig:
             raise BadInput("--missing is a fraction of camera frames, between 0 and 1")
         if min(self.encoder_period, self.camera_period) <= 0:
             raise BadInput("sampling periods must be positive")
-        if self.encoder_jitter >= self.encoder_period / 2 or self.camera_jitter >= self.camera_period / 2:
-            raise BadInput("jitter must stay below half the sampling period")
+        for device, period, jitter in (
+            ("encoder", self.encoder_period, self.encoder_jitter),
+            ("camera", self.camera_period, self.camera_jitter),
+        ):
+            if jitter >= period / 2:
+                raise BadInput(
+                    f"the simulated {device} samples jitter by ±{jitter * 1000:g} ms, so its period must be "
+                    f"over {2 * jitter:g} s (--{device}-period), not {period:g} s"
+                )
         if not self.truth.is_physical():
             raise BadInput("--true needs three positive lengths in metres")
         if any(not -(2**31) <= c < 2**31 for c in self.counts0):
