@@ -306,6 +306,17 @@ def test_a_wild_heading_on_the_first_or_last_pose_is_dropped_too(short: Path, tm
     assert _within(res.estimates["paper"]) and _within(res.estimates["ml"])
 
 
+def test_clean_sessions_lose_no_pose_to_the_screen(tmp_path: Path) -> None:
+    """Judging the end frames against their neighbours must not make false drops: an extrapolated
+    heading trend did, on the last frame of the identification phase of one clean session in twelve."""
+    kinds = ("outlier_poses_dropped", "heading_flips_corrected", "heading_flips_dropped")
+    for seed in range(12):
+        cfg = SimulationConfig(duration=30, validation=15, seed=seed)
+        checks = estimate_session(load(simulate_session(tmp_path / f"s{seed}", cfg)), ["paper"]).checks
+        dropped = {k: checks[k] for k in kinds}
+        assert not any(dropped.values()), (seed, dropped)
+
+
 def test_too_many_wild_frames_are_refused_with_the_real_cause(short: Path, tmp_path: Path) -> None:
     folder = _copy(short, tmp_path)
     ok = spoil.ok_rows(folder)

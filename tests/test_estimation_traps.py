@@ -123,6 +123,20 @@ def test_camera_gaps_cost_the_increment_methods_little(tmp_path: Path) -> None:
         assert np.all(np.abs(est.params.as_array() - TRUE.as_array()) < 4 * est.std), method
 
 
+def test_a_camera_faster_than_20_hz_does_not_cost_the_increment_methods_precision(tmp_path: Path) -> None:
+    """At 60 Hz every increment between successive frames carries a third of the motion and the same
+    noise: paper's standard deviations were 4.6 times those at 20 Hz, rls's 5.7 times (the increments
+    now span about 50 ms, every third frame)."""
+    at20 = estimate_session(load(_session(tmp_path, "20hz", seed=4)), ["paper", "rls"], validation=False)
+    at60 = _session(tmp_path, "60hz", seed=4, camera_period=1 / 60, encoder_period=0.02)
+    fast = estimate_session(load(at60), ["paper", "rls"], validation=False)
+    for method in ("paper", "rls"):
+        est = fast.estimates[method]
+        assert np.all(est.std < 1.3 * at20.estimates[method].std), method
+        assert np.all(np.abs(est.params.as_array() - TRUE.as_array()) < 4 * est.std), method
+    assert fast.estimates["paper"].diagnostics["instrument_lag"] == 3  # counted in 50 ms increments
+
+
 def test_headings_in_degrees_are_reported_as_inconsistent(tmp_path: Path) -> None:
     folder = _session(tmp_path)
     edit_headings(folder, lambda th: np.degrees(th))

@@ -248,9 +248,10 @@ def screen_poses(stretches: list[Stretch], nominal: Params) -> list[PoseScreen]:
             raw = s.theta[a:b] - pred[a:b]
             doubled = np.unwrap(2.0 * wrap_angle(raw)) * 0.5
             # As for positions (`_verdicts`): on a long segment an end frame is judged against its
-            # neighbours' trend, not against itself repeated.
-            trend = b - a >= 2 * POSITION_WINDOW
-            heading = pred[a:b] + moving_median(doubled, min(HEADING_WINDOW, b - a), trend_edges=trend)
+            # neighbours, not against itself repeated; the heading offset varies slowly, so mirrored
+            # (an extrapolated trend of 1.5 degree noise made false drops at the end of a phase).
+            edges = "mirror" if b - a >= 2 * POSITION_WINDOW else "nearest"
+            heading = pred[a:b] + moving_median(doubled, min(HEADING_WINDOW, b - a), edges=edges)
             segments.append(_Segment(k, a, b, heading, wrap_angle(s.theta[a:b] - heading), pred[a:b]))
     if not segments:
         return []
@@ -469,8 +470,8 @@ def _verdicts(
         # On a segment long enough to show it, the edges continue the neighbours' trend: an end pose is
         # judged against them, not against itself repeated. (A glimpse of a few frames between two
         # gaps keeps the plain edges: two neighbours are too few to extrapolate its trend.)
-        trend = g.b - g.a >= 2 * POSITION_WINDOW
-        local = np.column_stack([moving_median(diff[:, k], w, trend_edges=trend) for k in (0, 1)])
+        edges = "trend" if g.b - g.a >= 2 * POSITION_WINDOW else "nearest"
+        local = np.column_stack([moving_median(diff[:, k], w, edges=edges) for k in (0, 1)])
         offsets.append((g, diff - local))
     if offsets:
         sigma = _robust_std(np.concatenate([e.ravel() for _, e in offsets]))

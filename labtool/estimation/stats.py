@@ -228,26 +228,29 @@ def moving_average(x: np.ndarray, size: int) -> np.ndarray:
     return (c[size:] - c[:-size]) / size
 
 
-def moving_median(x: np.ndarray, size: int, *, trend_edges: bool = False) -> np.ndarray:
-    """Centred running median of odd `size`, the edges repeating the end values (as 'nearest').
+def moving_median(x: np.ndarray, size: int, *, edges: str = "nearest") -> np.ndarray:
+    """Centred running median of odd `size`; `edges` says what stands beyond the ends.
 
     Sorting a copy of the windows is several times faster than np.median on them.
 
-    Repeated, an end value is more than half of its own window, so the median there is that value
-    whatever it is: a reference for telling a wild end sample from the rest must not be made so
-    (the first pose of a session, thrown 0.42 m, went into paper's fit and took 4 % off every
-    parameter). With `trend_edges` the edges continue the straight line through the samples next
-    to each end (reflected through the second sample, x[-j] = 2 x[1] - x[2 + j]): a trend goes on
-    as it does inside, and the end sample itself is judged against its neighbours.
+    "nearest" repeats the end values. Repeated, an end value is more than half of its own window,
+    so the median there is that value whatever it is: a reference for telling a wild end sample
+    from the rest must not be made so (the first pose of a session, thrown 0.42 m, went into
+    paper's fit and took 4 % off every parameter). The other two leave the end sample out:
+    "mirror" reflects the samples next to it (x[-j] = x[j]: for a level that varies slowly, and
+    noise no larger than the samples'), "trend" continues the straight line through them (x[-j] =
+    2 x[1] - x[2 + j]: for a trend, at the price of noisier edges).
     """
     size = max(1, size | 1)
     half = size // 2
     if x.size == 0 or size == 1:
         return np.array(x, dtype=float)
-    if trend_edges and x.size >= half + 4:
+    if edges == "trend" and x.size >= half + 4:
         left = 2.0 * x[1] - x[half + 2 : 2 : -1]  # x[-half] ... x[-1]
         right = 2.0 * x[-2] - x[-4 : -half - 4 : -1]  # x[n] ... x[n + half - 1]
         padded = np.concatenate((left, x, right))
+    elif edges == "mirror" and x.size > half + 1:
+        padded = np.concatenate((x[half:0:-1], x, x[-2 : -half - 2 : -1]))
     else:
         padded = np.concatenate((np.full(half, x[0]), x, np.full(half, x[-1])))
     windows = np.lib.stride_tricks.sliding_window_view(padded, size).copy()

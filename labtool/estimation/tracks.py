@@ -40,6 +40,7 @@ from labtool.session.data import EncoderData, Phase, SessionData
 DEFAULT_MAX_GAP = 0.25  # s; the default of interpolate_counts, written down once here
 MIN_TRACK_POSES = 5
 CAMERA_GAP_FRAMES = 3.0  # a camera step longer than this many typical frames is a gap (`increment_tracks`)
+MIN_INCREMENT = 0.05  # s: the increments of paper, four_param and rls span about this at least
 # Columns with wheel speeds (encoder ticks per second) for sessions that carry velocities (Sect. 3.3).
 SPEED_COLUMNS = ("speed_left", "speed_right")
 # The nominal parameters are assumed within this fraction of the truth when unwrapping across gaps.
@@ -242,6 +243,12 @@ class TrackSet:
         there, each side is a stretch of its own (one increment lost per gap); ml, which
         dead-reckons across a gap, keeps the tracks whole. The camera samples are views, and the
         encoder grid is kept whole, as `Track.cut` does. Kept in `cache`.
+
+        A camera faster than 20 Hz is read every few frames, so that an increment spans about
+        MIN_INCREMENT: the heading and position noise of each sample is the same at any rate while
+        the motion in an increment shrinks with it, and paper's standard deviations at 60 Hz were
+        4.6 times those at 20 Hz (of a session three times as rich). Read every third frame, they
+        are the 20 Hz ones. At 20 Hz and below every frame is used.
         """
         if "increment_tracks" not in self.cache:
             self.cache["increment_tracks"] = self._increment_tracks()
@@ -251,15 +258,17 @@ class TrackSet:
         steps = [np.diff(t.t) for t in self.tracks if len(t) > 1]
         if not steps:
             return list(self.tracks)
-        longest = CAMERA_GAP_FRAMES * float(median(np.concatenate(steps)))
+        frame = float(median(np.concatenate(steps)))
+        longest = CAMERA_GAP_FRAMES * frame
+        # A camera faster than one frame per MIN_INCREMENT is read every `stride`-th frame.
+        stride = max(1, int(MIN_INCREMENT / frame + 0.5)) if frame > 0 else 1
         out = []
         for t in self.tracks:
             cuts = np.flatnonzero(np.diff(t.t) > longest) + 1
-            if cuts.size == 0:
-                out.append(t)
-                continue
             bounds = [0, *cuts.tolist(), len(t)]
-            out.extend(t.cut(slice(a, b)) for a, b in itertools.pairwise(bounds) if b - a > 1)
+            out.extend(
+                t.cut(slice(a, b, stride)) for a, b in itertools.pairwise(bounds) if b - a > stride
+            )
         return out
 
     @property
@@ -275,9 +284,9 @@ class TrackSet:
         return self.cache["instrument_lag"]  # type: ignore[return-value]
 
     def _instrument_lag(self) -> int:
-        cam = (
-            np.concatenate([np.diff(t.t) for t in self.tracks if len(t) > 1]) if self.tracks else np.empty(0)
-        )
+        # Counted in the increments the methods fit: those of `increment_tracks`.
+        rows = self.increment_tracks
+        cam = np.concatenate([np.diff(t.t) for t in rows if len(t) > 1]) if rows else np.empty(0)
         enc = (
             np.concatenate([np.diff(t.enc_t) for t in self.tracks if t.enc_t.size > 1]) if self.tracks else []
         )
