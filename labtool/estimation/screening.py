@@ -47,7 +47,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from labtool.estimation.stats import median, moving_median, wrap_angle
+from labtool.estimation.stats import mad_sigma, median, moving_median, wrap_angle
 from labtool.kinematics.params import Params
 
 HEADING_WINDOW = 9  # camera samples in the running median of the heading offset
@@ -64,10 +64,6 @@ MIN_GLITCH_TICKS = 20.0  # ticks per reading below which a change is never calle
 MIN_MOVING_INTERVALS = 20
 MIN_VOTING_FRAMES = 60  # a segment this long, oriented by nothing else, is oriented by most of its frames
 MAX_CARRY_DOUBT = 0.25 * math.pi  # rad: the most a heading offset may be unknown by to be carried over a gap
-
-
-def _robust_std(v: np.ndarray) -> float:
-    return 1.4826 * float(median(np.abs(v))) if v.size else 0.0
 
 
 # --------------------------------------------------------------------------- encoders
@@ -256,7 +252,7 @@ def screen_poses(stretches: list[Stretch], nominal: Params) -> list[PoseScreen]:
     if not segments:
         return []
     folded = np.concatenate([wrap_angle(2.0 * g.r) * 0.5 for g in segments])
-    tol_theta = float(np.clip(HEADING_Z * _robust_std(folded), MIN_HEADING_TOL, 0.25 * math.pi))
+    tol_theta = float(np.clip(HEADING_Z * mad_sigma(folded), MIN_HEADING_TOL, 0.25 * math.pi))
     for g in segments:
         flipped = np.abs(wrap_angle(g.r - math.pi)) <= tol_theta
         right = np.abs(g.r) <= tol_theta
@@ -307,7 +303,7 @@ def _motion(g: _Segment, s: Stretch, nominal: Params) -> None:
         return
     ratio = np.sum(dp[sel] * inc[sel], axis=1) / norm2[sel]
     g.scale = float(median(ratio))
-    g.scale_se = 1.25 * _robust_std(ratio - g.scale) / math.sqrt(sel.sum())
+    g.scale_se = 1.25 * mad_sigma(ratio - g.scale) / math.sqrt(sel.sum())
 
 
 def _orient(segments: list[_Segment]) -> None:
@@ -474,7 +470,7 @@ def _verdicts(
         local = np.column_stack([moving_median(diff[:, k], w, edges=edges) for k in (0, 1)])
         offsets.append((g, diff - local))
     if offsets:
-        sigma = _robust_std(np.concatenate([e.ravel() for _, e in offsets]))
+        sigma = mad_sigma(np.concatenate([e.ravel() for _, e in offsets]))
         tol_xy = max(POSITION_Z * sigma, MIN_POSITION_TOL)
         for g, e in offsets:
             out[g.stretch].wild_position[g.a : g.b] = np.hypot(e[:, 0], e[:, 1]) > tol_xy

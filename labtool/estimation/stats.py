@@ -219,6 +219,12 @@ def median(x: np.ndarray, axis: int | None = None) -> np.ndarray:
     return np.where(nan, np.nan, mid)
 
 
+def mad_sigma(v: np.ndarray) -> float:
+    """The standard deviation of normal noise from the median absolute value (1.4826 MAD about 0):
+    a few wild samples do not move it. 0 for no samples."""
+    return 1.4826 * float(median(np.abs(v))) if np.size(v) else 0.0
+
+
 def moving_average(x: np.ndarray, size: int) -> np.ndarray:
     """Centred moving average of odd `size`, the edges repeating the end values (as 'nearest')."""
     size = max(1, size | 1)

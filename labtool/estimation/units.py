@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from labtool.estimation.screening import Stretch
-from labtool.estimation.stats import median, wrap_angle
+from labtool.estimation.stats import mad_sigma, median, wrap_angle
 from labtool.kinematics.odometry import increments, integrate
 from labtool.kinematics.params import Params
 
@@ -170,8 +170,7 @@ def _median_ratio(r: np.ndarray) -> tuple[float, float]:
     if r.size < 5:
         return math.nan, math.inf
     m = float(median(r))
-    spread = 1.4826 * float(median(np.abs(r - m)))
-    return m, 1.25 * spread / math.sqrt(r.size)
+    return m, 1.25 * mad_sigma(r - m) / math.sqrt(r.size)
 
 
 def _round(value: float, se: float) -> float | None:

@@ -36,7 +36,7 @@ import numpy as np
 
 from labtool.estimation.identifiability import MARKER_OFFSET_STD, MARKER_YAW_STD
 from labtool.estimation.result import Estimate, MarkerEstimate
-from labtool.estimation.stats import Z95, median, symmetric
+from labtool.estimation.stats import Z95, mad_sigma, median, symmetric
 from labtool.estimation.tracks import Track, TrackSet, windows
 from labtool.estimation.trajectory import (
     NO_MARKER,
@@ -90,7 +90,7 @@ def _robust_sigma(r: np.ndarray) -> float:
     """RMS of the residuals within 4 robust standard deviations of zero."""
     if r.size == 0:
         return math.nan
-    mad = 1.4826 * float(median(np.abs(r)))
+    mad = mad_sigma(r)
     inl = np.abs(r) <= 4.0 * mad if mad > 0 else np.ones(r.size, dtype=bool)
     return float(np.sqrt(np.mean(r[inl] ** 2))) if inl.any() else mad
 
