@@ -55,6 +55,10 @@ from labtool.estimation.crlb import cramer_rao  # noqa: E402
 from labtool.estimation.identifiability import motion_summary  # noqa: E402
 from labtool.estimation.methods import endpoints, four_param, ml, paper, rls, velocity  # noqa: E402
 from labtool.estimation.pooling import estimate_sessions  # noqa: E402
+from labtool.estimation.slip import estimate as slip_estimate  # noqa: E402
+from labtool.estimation.slip.factors import Noise  # noqa: E402
+from labtool.estimation.slip.fit import MIN_SLIP  # noqa: E402
+from labtool.estimation.slip.fit import bound as slip_bound  # noqa: E402
 from labtool.estimation.tracks import angles_from_counts, angles_from_speeds, build_tracks  # noqa: E402
 from labtool.estimation.validation import validate  # noqa: E402
 from labtool.kinematics.marker import MarkerMount  # noqa: E402
@@ -120,10 +124,19 @@ def dense_run(job: tuple[int, bool, float]) -> dict[str, Any]:
         "z": f.consistency / f.consistency_std,
     }
     out["marker_fitted"] = bool(m.marker is not None and m.marker.estimated)
+    out["slip_model"] = m.diagnostics.get("model") == slip_estimate.MODEL
+    out["slip_estimated"] = m.diagnostics.get("slip_m_per_sqrt_m")
     if noisy:
-        # The yardstick is the bound of the model ml fits: with the marker's pose where it fits it.
+        # The yardstick is the bound of the model ml fits: with the marker's pose where it fits it, and
+        # with the wheels' slip where the session has it (at the true noise levels).
         marker = (0.0, 0.0, 0.0) if out["marker_fitted"] else None
-        out["crlb"] = (cramer_rao(ts.tracks, true, SIGMA_XY, SIGMA_TH, marker=marker).std / truth).tolist()
+        white = cramer_rao(ts.tracks, true, SIGMA_XY, SIGMA_TH, marker=marker).std / truth
+        out["crlb_white"] = white.tolist()
+        if slip > 0:
+            noise = Noise(SIGMA_XY, SIGMA_TH, slip**2, MIN_SLIP)
+            out["crlb"] = (np.sqrt(np.diag(slip_bound(ts.tracks, true, noise, marker))) / truth).tolist()
+        else:
+            out["crlb"] = white.tolist()
         out["crlb_no_marker"] = (cramer_rao(ts.tracks, true, SIGMA_XY, SIGMA_TH).std / truth).tolist()
     return out
 
@@ -580,10 +593,10 @@ def main() -> int:
     ap.add_argument("--slip", type=float, default=0.001, help="wheel slip of the last table (m per sqrt(m))")
     ap.add_argument(
         "--only",
-        choices=("all", "classic", "spoilt", "marker"),
+        choices=("all", "classic", "spoilt", "marker", "slip"),
         default="all",
         help="classic: tables 1-4; spoilt: the spoilt-tracker and default-choice tables; marker: the "
-        "marker off the axle, pooling and real ticks",
+        "marker off the axle, pooling and real ticks; slip: ml with slip in its model, alone and pooled",
     )
     args = ap.parse_args()
     n = args.runs or (20 if args.quick else 100)
@@ -591,6 +604,8 @@ def main() -> int:
         return spoilt_main(n, args.workers, args.slip)
     if args.only == "marker":
         return marker_main(n, args.workers)
+    if args.only == "slip":
+        return slip_main(n, args.workers, args.slip)
     started = time.perf_counter()
     with mp.Pool(args.workers) as pool:
         clean = pool.map(dense_run, [(s, False, 0.0) for s in range(n)])
@@ -657,6 +672,63 @@ def spoilt_main(n: int, workers: int, slip: float) -> int:
         json.dumps(
             {"runs": n, "spoilt": sp_sum, "default_clean": clean_sum, "default_slip": slip_sum}, indent=1
         )
+    )
+    return 0
+
+
+def _verdict(ok: bool) -> str:
+    return "PASS" if ok else "FAIL"
+
+
+def slip_main(n: int, workers: int, slip: float) -> int:
+    """The slip table: ml with the wheels' slip in its model against the bound of that model, alone and
+    pooled (docs/benchmarks.md)."""
+    started = time.perf_counter()
+    sets = max(10, n // 4)
+    with mp.Pool(workers) as pool:
+        rows = pool.map(dense_run, [(s, True, slip) for s in range(n)])
+        pooled = pool.map(pooled_slip_run, [(s, slip) for s in range(sets)])
+    md, summary = noisy_table(rows)
+    pool_md, pool_sum = pooled_table(pooled)
+    est = np.array([r["slip_estimated"] or 0.0 for r in rows])
+    used = sum(bool(r["slip_model"]) for r in rows)
+    white = np.array([r["crlb_white"] for r in rows])
+    bound = np.array([r["crlb"] for r in rows])
+    widen = np.sqrt(np.mean(bound**2, axis=0)) / np.sqrt(np.mean(white**2, axis=0))
+    print(f"# Wheel slip {slip} m/sqrt(m), {n} sessions of 100 s ({time.perf_counter() - started:.0f} s)\n")
+    print("RMSE/CRLB against the bound of the model with slip at the true noise levels\n")
+    print(md)
+    print(
+        f"\nml fitted the model with slip in {used} of {n} sessions; its slip estimate "
+        f"{np.median(est) * 1000:.3f} mm/sqrt(m) median ({np.percentile(est, 10) * 1000:.3f}-"
+        f"{np.percentile(est, 90) * 1000:.3f}, 10-90 %); the bound with slip is "
+        f"{', '.join(f'{v:.2f}' for v in widen)} x the white-noise bound (rR, rL, b)"
+    )
+    print(f"\n## Pooled with slip ({sets} sets of four 100 s figure-8s)\n")
+    print(pool_md)
+    ml_s = summary["ml"]
+    checks = [
+        f"ml RMSE <= 1.15 x the bound with slip: {'PASS' if max(ml_s['rmse_over_crlb']) <= 1.15 else 'FAIL'} "
+        f"({', '.join(f'{v:.2f}' for v in ml_s['rmse_over_crlb'])})",
+        f"ml std / scatter in 0.8-1.2: {_verdict(all(0.8 <= v <= 1.2 for v in ml_s['std_over_scatter']))}"
+        f" ({', '.join(f'{v:.2f}' for v in ml_s['std_over_scatter'])})",
+        f"ml 95 % coverage in 90-98 %: {_verdict(all(0.9 <= v <= 0.98 for v in ml_s['coverage']))}"
+        f" ({', '.join(f'{v * 100:.0f} %' for v in ml_s['coverage'])})",
+    ]
+    for k, v in pool_sum.items():
+        ok = all(0.9 <= c <= 0.98 for c in v["coverage"])
+        checks.append(
+            f"pooled {k}: coverage in 90-98 %: {'PASS' if ok else 'FAIL'} "
+            f"({', '.join(f'{c * 100:.0f} %' for c in v['coverage'])}); std shrink over sqrt({k}) "
+            f"{', '.join(f'{x:.3f}' for x in v['shrink'])}"
+        )
+    print("\n## Targets\n")
+    for line in checks:
+        print(f"- {line}")
+    out = ROOT / "bench" / "out"
+    out.mkdir(exist_ok=True)
+    (out / "accuracy_slip.json").write_text(
+        json.dumps({"runs": n, "slip": summary, "pooled": pool_sum}, indent=1)
     )
     return 0
 
@@ -766,6 +838,15 @@ POOL_SIZES = (2, 4)
 def pooled_run(seed: int) -> dict[str, Any]:
     """Four equal sessions of one robot -- the same 100 s figure-8, other noise, each its own marker --
     each alone, the first two pooled, all four pooled."""
+    return _pooled(seed, 0.0)
+
+
+def pooled_slip_run(job: tuple[int, float]) -> dict[str, Any]:
+    """The same with the wheels slipping."""
+    return _pooled(*job)
+
+
+def _pooled(seed: int, slip: float) -> dict[str, Any]:
     true = truth_for(seed)
     truth = true.as_array()
     with tempfile.TemporaryDirectory() as tmp:
@@ -773,7 +854,7 @@ def pooled_run(seed: int) -> dict[str, Any]:
         for k in range(max(POOL_SIZES)):
             s = 1000 * (seed + 1) + k
             cfg = SimulationConfig(
-                kind="figure8", duration=100, validation=0, seed=s, true=true, marker=marker_for(s)
+                kind="figure8", duration=100, validation=0, seed=s, true=true, marker=marker_for(s), slip=slip
             )
             datas.append(load(simulate_session(Path(tmp) / f"s{k}", cfg)))
     out: dict[str, Any] = {"single": []}

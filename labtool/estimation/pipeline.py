@@ -79,6 +79,9 @@ class SessionResults:
     rls: rls.RlsResult | None = None
     crlb: Bound | None = None
     crlb_noise: tuple[float, float] | None = None
+    # The noise model of the bound and of ml, and its levels: the camera's white noise and, where the
+    # residuals showed it, the wheels' slip (m per root metre rolled; docs/cli.md `noise`).
+    noise: dict[str, Any] = field(default_factory=dict)
     identifiability: Identifiability | None = None
     validation: dict[str, ValidationResult] | None = None
     cross_validation: dict[str, Any] | None = None
@@ -148,9 +151,12 @@ class SessionResults:
                 "cov": self.crlb.cov.tolist(),
                 "sigma_xy": self.crlb_noise[0] if self.crlb_noise else None,
                 "sigma_theta": self.crlb_noise[1] if self.crlb_noise else None,
+                "model": self.noise.get("model", "white camera noise"),
             }
         else:
             out["crlb"] = None
+        if self.noise:
+            out["noise"] = self.noise
         out["identifiability"] = (
             self.identifiability.to_json()
             if self.identifiability
@@ -592,8 +598,21 @@ def _bound(plan: _Plan, res: SessionResults) -> None:
         fitted = ref.marker.correction if ref.marker is not None and ref.marker.estimated else None
         res.crlb = cramer_rao(plan.counts.tracks, ref.params, sxy, sth, marker=fitted)
     res.crlb_noise = (sxy, sth)
+    res.noise = noise_summary(ref)
     if res.identifiability is not None:
         res.identifiability.condition_full = res.crlb.condition
+
+
+def noise_summary(est: Estimate) -> dict[str, Any]:
+    """The noise model an estimate was fitted with, and its levels (`noise` in results.json)."""
+    d = est.diagnostics
+    return {
+        "model": d.get("model", "white camera noise"),
+        "sigma_xy": d.get("sigma_xy"),
+        "sigma_theta": d.get("sigma_theta"),
+        "slip_m_per_sqrt_m": d.get("slip_m_per_sqrt_m", 0.0 if d.get("model") else None),
+        "slip_evidence": d.get("slip_evidence"),
+    }
 
 
 def _mm_list(p: Params) -> str:

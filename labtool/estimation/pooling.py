@@ -33,6 +33,7 @@ from labtool.estimation.pipeline import (
     estimate_session_tracks,
 )
 from labtool.estimation.result import Estimate, MarkerEstimate
+from labtool.estimation.slip import estimate as slip_estimate
 from labtool.estimation.stats import symmetric
 from labtool.estimation.tracks import TrackSet
 from labtool.estimation.trajectory import NO_MARKER, Marker
@@ -128,6 +129,9 @@ def _pool_ml(
     parts = [(d.id, ts, s.estimates["ml"]) for d, s, ts in singles if ts is not None]
     if len(parts) < len(singles):
         return
+    if any(e.diagnostics.get("model") == slip_estimate.MODEL for _, _, e in parts):
+        res.estimates["ml"] = _pool_with_slip([(sid, e) for sid, _, e in parts], res)
+        return
     try:
         est = ml.estimate_pooled(parts, ml.MLOptions(time_offset=time_offset))
     except (ValueError, np.linalg.LinAlgError) as exc:
@@ -146,6 +150,31 @@ def _pool_ml(
         res.identifiability.marker = all(
             bool(m.get("estimated")) for m in (est.extra.get("marker") or {}).values()
         )
+
+
+def _pool_with_slip(estimates: list[tuple[str, Estimate]], res: SessionResults) -> Estimate:
+    """Sessions whose wheels slip: ml's own fits, each with its own slip, noise, marker, start poses and
+    time offset, combined by their inverse covariances. A session's estimate with the slip in its
+    model is independent of the others' and its covariance is honest, so this is the joint fit to
+    first order; a white-noise joint fit with a sandwich of the sessions' covariances (what pools
+    sessions without slip) took the white estimate's scatter for the slip model's and covered the
+    truth 85-88 % of the time at a 95 % claim."""
+    est = inverse_covariance_mean("ml", estimates)
+    infos = [np.linalg.pinv(np.array(e.diagnostics.get("crlb_cov") or e.cov)) for _, e in estimates]
+    res.crlb = Bound.from_cov(symmetric(np.linalg.pinv(sum(infos))))
+    if res.identifiability is not None:
+        res.identifiability.condition_full = res.crlb.condition
+        res.identifiability.marker = all(e.marker is not None and e.marker.estimated for _, e in estimates)
+    est.diagnostics.update(
+        model=slip_estimate.MODEL,
+        slip_m_per_sqrt_m={sid: e.diagnostics.get("slip_m_per_sqrt_m") for sid, e in estimates},
+        sigma_xy={sid: e.diagnostics.get("sigma_xy") for sid, e in estimates},
+        sigma_theta={sid: e.diagnostics.get("sigma_theta") for sid, e in estimates},
+        covariance="inverse of the summed information of the sessions' fits with slip",
+        warnings=[],
+    )
+    res.noise = {k: est.diagnostics[k] for k in ("model", "sigma_xy", "sigma_theta", "slip_m_per_sqrt_m")}
+    return est
 
 
 def inverse_covariance_mean(name: str, estimates: list[tuple[str, Estimate]]) -> Estimate:

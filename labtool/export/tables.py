@@ -253,12 +253,31 @@ def legend_lines(results: dict[str, Any]) -> list[str]:
     if results.get("methods"):
         text = (
             "± one standard deviation σ; σ/CRLB: σ over the Cramér-Rao bound of this session's path "
-            "and camera noise (1.0: the method uses all the information in the data)"
+            f"and {noise_words(results)} (1.0: the method uses all the information in the data)"
         )
         if any(_no_bound(results, n) for n in PARAM_NAMES):
             text += f"; {NO_BOUND}: no bound, the data cannot identify that parameter"
         lines.append(text)
     return lines
+
+
+def noise_words(results: dict[str, Any]) -> str:
+    """The noise the bound is of, with its levels: the camera's, and the wheels' slip where ml's
+    residuals showed it and ml fitted it (`noise` in results.json)."""
+    noise = results.get("noise") or {}
+    sxy, sth = _number(noise.get("sigma_xy")), _number(noise.get("sigma_theta"))
+    camera = "camera noise"
+    if sxy is not None and sth is not None:
+        camera += f" ({sxy * 1000:.2g} mm, {math.degrees(sth):.2g}°)"
+    slip = noise.get("slip_m_per_sqrt_m")
+    if isinstance(slip, dict):  # pooled: each session its own
+        values = [v for v in (_number(x) for x in slip.values()) if v is not None]
+        slip = max(values) if values else None
+        return f"{camera} and wheel slip (up to {slip * 1000:.2g} mm per root metre rolled, estimated)"
+    slip = _number(slip)
+    if slip is not None and slip > 0 and "slip" in str(noise.get("model")):
+        return f"{camera} and wheel slip ({slip * 1000:.2g} mm per root metre rolled, estimated)"
+    return camera
 
 
 def note_lines(results: dict[str, Any]) -> list[str]:

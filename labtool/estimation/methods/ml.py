@@ -19,11 +19,11 @@ sentence that says so.
 
 Robustness: a Huber loss at 3 sigma keeps the odd outlier (a reflection, a
 slipping wheel) from pulling the fit; heading residuals are wrapped, so no
-unwrapping decision enters the fit. When the residuals are serially
-correlated (wheel slip, camera calibration error), the white-noise covariance
-is optimistic: the fit is redone on short windows with their own start pose,
-which are independent, and the covariance is a jackknife over them, with a
-warning that says why.
+unwrapping decision enters the fit. When the residuals are still correlated a
+second apart (a random walk in the wheels' travel: slip), the white-noise model
+is the wrong one: the session is fitted again with the wheels' slip in the
+likelihood (`labtool.estimation.slip`), its noise levels estimated from the
+session, with a warning that says why.
 """
 
 from __future__ import annotations
@@ -36,8 +36,9 @@ import numpy as np
 
 from labtool.estimation.identifiability import MARKER_OFFSET_STD, MARKER_YAW_STD
 from labtool.estimation.result import Estimate, MarkerEstimate
-from labtool.estimation.stats import Z95, mad_sigma, median, symmetric
-from labtool.estimation.tracks import Track, TrackSet, windows
+from labtool.estimation.slip.estimate import with_slip
+from labtool.estimation.stats import mad_sigma, median, symmetric
+from labtool.estimation.tracks import Track, TrackSet
 from labtool.estimation.trajectory import (
     NO_MARKER,
     Normal,
@@ -53,7 +54,6 @@ from labtool.kinematics.params import Params
 HUBER_SCALE = 3.0
 MAX_OFFSET = 0.2  # s; a larger camera-encoder offset is a synchronisation failure, not something to fit
 CORRELATED = 0.3  # lag-1 autocorrelation of position residuals above which white-noise errors are not trusted
-SLIP_WINDOW = 3.0  # s; windows of the refit when the residuals are serially correlated over long lags
 LONG_LAG = 1.0  # s; residuals still correlated (> LONG_RANGE) this far apart: slip or a camera error
 LONG_RANGE = 0.1
 # s of camera poses below which the residuals cannot show slip (`_slip_unseen`): 45 s sessions hid it,
@@ -76,9 +76,6 @@ MARKER_FINAL_REFRESH = 0.0005  # m: ... and one from further than this is evalua
 class MLOptions:
     time_offset: bool | None = None  # None: fit it and keep it only if significant
     robust: bool = True  # Huber loss at 3 sigma
-    # s; cut tracks into windows with their own initial pose (None: whole tracks), and take the
-    # covariance as a jackknife over the windows
-    window: float | None = None
     max_iter: int = 40  # Gauss-Newton steps per pass
     covariance: bool = True  # False: the point estimate only (cross-validation folds)
     one_step: bool = False  # a single Gauss-Newton step from the start, unchecked (start already near)
@@ -290,50 +287,6 @@ def _stale(model: TrajectoryModel, dz: np.ndarray, z: np.ndarray, relative: floa
     return bool(model.marker and np.any(np.abs(offset) > marker))
 
 
-def _window_jackknife(blocks: list[TrackBlock], weights: list[np.ndarray], normal: Normal) -> np.ndarray:
-    """Covariance of the global parameters from the spread of leave-one-window-out estimates.
-
-    With wheel slip the pose error is a random walk: residuals are correlated
-    over a whole track, and no white-noise or short-block formula holds. Cut
-    into windows that each have their own start pose, a window's residuals
-    depend only on the slip inside it, so the windows are independent and the
-    leave-one-out estimates (to first order, d_w = (A - I_w)^-1 s_w, from the
-    window's profiled information I_w and score s_w) give an honest covariance
-    (the cluster jackknife, CR3). It is widened by the Student t quantile of
-    the number of windows over the normal one, because the variance comes from
-    a finite number of them. (A batch-means sandwich over 5 s blocks of whole
-    tracks covered the truth only 75-82 % of the time with slip; this covers it
-    95-96 % in the Monte Carlo of docs/benchmarks.md.)
-    """
-    info, score = [], []
-    for b, w, Hgp, Hinv, gp in zip(blocks, weights, normal.Hgp, normal.Hpp_inv, normal.gp, strict=True):
-        WJ = b.Jg * w[:, None]
-        Hgg = WJ.T @ b.Jg
-        gg = WJ.T @ b.r
-        info.append(Hgg - Hgp @ Hinv @ Hgp.T)
-        score.append(gg - Hgp @ Hinv @ gp)
-    A = normal.S
-    g = len(info)
-    d = np.array([np.linalg.lstsq(A - i_w, s_w, rcond=None)[0] for i_w, s_w in zip(info, score, strict=True)])
-    d -= d.mean(axis=0)
-    cov = (g - 1) / g * (d.T @ d)
-    return cov * (_t975(g - 1) / Z95) ** 2
-
-
-def _t975(dof: int) -> float:
-    """Two-sided 95 % Student t quantile (Cornish-Fisher expansion: within 1 % from 3 degrees of freedom)."""
-    if dof <= 0:
-        return math.inf
-    z = Z95
-    v = float(dof)
-    return (
-        z
-        + (z**3 + z) / (4 * v)
-        + (5 * z**5 + 16 * z**3 + 3 * z) / (96 * v**2)
-        + (3 * z**7 + 19 * z**5 + 17 * z**3 - 15 * z) / (384 * v**3)
-    )
-
-
 def _batch_means_covariance(
     blocks: list[TrackBlock], weights: list[np.ndarray], normal: Normal, cov: np.ndarray, block_s: float = 5.0
 ) -> np.ndarray:
@@ -365,19 +318,17 @@ def _offset_test(
     sigma: tuple[float, float],
     blocks: list[TrackBlock],
     robust: bool,
-    jackknife: bool = False,
     normal: Normal | None = None,
 ) -> tuple[float, float]:
     """One Gauss-Newton step in the time offset from the fit without it: (offset, its std).
 
     The fit's own blocks at z gain the offset column, so the test costs one
     dead reckoning, not a Jacobian; given the fit's weighted normal equations
-    (`normal`), not even a J' W J. With `jackknife` (tracks cut in windows)
-    the std is the windows' jackknife: the white-noise one makes slip look like
-    a significant offset.
+    (`normal`), not even a J' W J. (Under slip the white-noise std makes slip look like a
+    significant offset: `labtool.estimation.slip.estimate` judges it again.)
     """
     columns = model.offset_columns(z, sigma)
-    if normal is not None and not jackknife:
+    if normal is not None:
         augmented = with_column(normal, blocks, _weights(blocks, robust), columns, 3)
         dg, _ = augmented.step()
         cov = np.linalg.pinv(augmented.S)
@@ -390,8 +341,6 @@ def _offset_test(
     normal = normal_equations(probe, weights)
     dg, _ = normal.step()
     cov = np.linalg.pinv(normal.S)
-    if jackknife and len(probe) > probe[0].n_global + 1:
-        cov = np.maximum(cov, _window_jackknife(probe, weights, normal))
     return float(dg[3]), float(math.sqrt(max(cov[3, 3], 0.0)))
 
 
@@ -596,16 +545,9 @@ def _time_offset(fit: _Fit, tracks: list, options: MLOptions) -> _Fit:
         return fit
     if fit.blocks is None:
         fit.blocks = fit.model.blocks(fit.z, fit.sigma)
-    if not options.window:
-        fit.normal = normal_equations(fit.blocks, _weights(fit.blocks, options.robust))
+    fit.normal = normal_equations(fit.blocks, _weights(fit.blocks, options.robust))
     delta, delta_std = _offset_test(
-        fit.model,
-        fit.z,
-        fit.sigma,
-        fit.blocks,
-        options.robust,
-        jackknife=bool(options.window),
-        normal=fit.normal,
+        fit.model, fit.z, fit.sigma, fit.blocks, options.robust, normal=fit.normal
     )
     fit.offset.update(value=delta, std=delta_std)
     if abs(delta) > 3.0 * delta_std and abs(delta) > 0.002:
@@ -628,7 +570,7 @@ def estimate(trackset: TrackSet, start: Estimate, options: MLOptions | None = No
         max(float(start.diagnostics.get("sigma_xy") or 0.002), 1e-6),
         max(float(start.diagnostics.get("sigma_theta") or 0.02), 1e-5),
     )
-    tracks = windows(trackset.tracks, options.window)
+    tracks = trackset.tracks
     if options.one_step:
         return _one_step(tracks, start, options, sigma)
     marker, note = _marker_choice(tracks, start.params, sigma, options, trackset.marker)
@@ -645,10 +587,11 @@ def estimate(trackset: TrackSet, start: Estimate, options: MLOptions | None = No
         est.marker = MarkerEstimate(trackset.marker, model.marker_of(z), estimated=marker, note=note)
         return est
     fit = _time_offset(_Fit(model, z, sigma, iterations, {}, blocks), tracks, options)
-    est = _result(fit, robust, warnings, windowed=options.window, configured=trackset.marker, note=note)
-    if est.diagnostics["slip_like"] and options.window is None:
-        est = _refit_in_windows(trackset, est, options, warnings)
-    elif options.window is None:
+    est = _result(fit, robust, warnings, configured=trackset.marker, note=note)
+    if est.diagnostics["slip_like"]:
+        causes = _correlation_causes(trackset, est)
+        est = with_slip(trackset, est, time_offset=options.time_offset, causes=causes)
+    else:
         _slip_unseen(model.tracks, est)
     est.diagnostics["starts"] = tried or est.diagnostics.get("starts") or []
     return est
@@ -748,71 +691,20 @@ def _correlation_causes(trackset: TrackSet, white: Estimate) -> str:
     return causes
 
 
-def _refit_in_windows(
-    trackset: TrackSet, white: Estimate, options: MLOptions, warnings: list[str]
-) -> Estimate:
-    """Serially correlated residuals (slip, a camera error): the fit again on short windows.
-
-    Each window gets its own start pose, so slip accumulated before it does not
-    enter it: the windows are independent, the estimate loses little (with slip
-    it is better: RMSE of the radii 0.08 % against 0.45 % for whole tracks and
-    0.11 % for paper in the Monte Carlo) and its covariance is an honest
-    jackknife over the windows (`_window_jackknife`).
-    """
-    rho = max(white.diagnostics["lag1_xy"], white.diagnostics["lag1_theta"])
-    note = (
-        f"the ml residuals are serially correlated (lag-1 {rho:.2f}: {_correlation_causes(trackset, white)}"
-        f"): ml was refitted on {SLIP_WINDOW:.0f} s windows, each with its own start pose, and its "
-        "uncertainty is a jackknife over them"
-    )
-    # A time offset judged with white-noise errors is spurious under slip: the windows judge it again.
-    lag = "the camera timestamps lag"
-    fitted = white.marker is not None and white.marker.estimated
-    windowed = MLOptions(
-        time_offset=options.time_offset,
-        robust=options.robust,
-        window=SLIP_WINDOW,
-        max_iter=options.max_iter,
-        marker=fitted,
-    )
-    try:
-        est = estimate(trackset, white, windowed)
-    except (ValueError, np.linalg.LinAlgError):
-        warnings.append(note.split(": ml was")[0] + ": its white-noise uncertainty is optimistic")
-        return white
-    est.diagnostics["warnings"] = [
-        *(w for w in warnings if not w.startswith(lag)),
-        *(w for w in est.diagnostics["warnings"] if w.startswith(lag)),
-        note,
-    ]
-    est.diagnostics["serially_correlated"] = True
-    est.diagnostics["whole_track_lag1"] = rho
-    est.diagnostics["crlb_cov"] = white.diagnostics["crlb_cov"]
-    if est.marker is not None and white.marker is not None:
-        est.marker.crlb, est.marker.note = white.marker.crlb, white.marker.note
-    return est
-
-
 def _result(
     fit: _Fit,
     robust: bool,
     warnings: list[str],
     *,
-    windowed: float | None = None,
     configured: MarkerMount | None = None,
     note: str = "",
 ) -> Estimate:
-    """Covariance (a jackknife over the windows when fitted in windows), CRLB and diagnostics at z."""
+    """Covariance, CRLB and diagnostics at z."""
     model, z, sigma, iterations, offset_info = fit.model, fit.z, fit.sigma, fit.iterations, fit.offset
     blocks = fit.blocks if fit.blocks is not None else model.blocks(z, sigma)
     weights = _weights(blocks, robust)
     normal = fit.normal if fit.normal is not None else normal_equations(blocks, weights)
     cov_g = symmetric(np.linalg.pinv(normal.S))
-    if windowed and len(blocks) > model.n_global + 1:
-        # Never narrower than the white-noise covariance: the jackknife only widens it.
-        jack = _window_jackknife(blocks, weights, normal)
-        d = np.sqrt(np.maximum(np.diag(jack) / np.diag(cov_g), 1.0))
-        cov_g = cov_g * np.outer(d, d)
     if model.offset:
         std = math.sqrt(max(cov_g[3, 3], 0.0))
         offset_info.update(value=float(z[3]), std=std)
@@ -827,7 +719,7 @@ def _result(
     raw = model.raw_residuals(z)
     rho_xy, rho_th, far = _correlation(raw, sigma, model.tracks)
     serial = max(rho_xy, rho_th) > CORRELATED
-    if serial and not windowed and far <= LONG_RANGE:
+    if serial and far <= LONG_RANGE:
         # Correlated over a few samples only (encoder quantisation against a very precise camera):
         # scores summed over 5 s blocks are independent, and widen the white-noise covariance.
         sandwich = _batch_means_covariance(blocks, weights, normal, cov_g)
@@ -867,8 +759,8 @@ def _result(
         "serially_correlated": serial,
         "long_range_correlation": far,
         "slip_like": bool(serial and far > LONG_RANGE),
-        "window": windowed,
-        "covariance": "window jackknife" if windowed else "inverse information",
+        "model": "white camera noise",
+        "covariance": "inverse information",
         "residual_rms_xy": float(np.sqrt(np.mean(allraw[:, :2] ** 2))),
         "residual_rms_theta": float(np.sqrt(np.mean(allraw[:, 2] ** 2))),
         "robust_loss": "huber" if robust else "none",
@@ -903,11 +795,11 @@ class _Part:
 
 
 def _part(name: str, trackset: TrackSet, own: Estimate, params: Params) -> _Part:
-    """The session's model as its own fit left it (windows, time offset, marker), started at `params`."""
+    """The session's model as its own fit left it (time offset, marker), started at `params`."""
     offset = bool(own.extra.get("time_offset_fitted"))
     marker = own.marker is not None and own.marker.estimated
     model = TrajectoryModel(
-        windows(trackset.tracks, own.diagnostics.get("window")),
+        trackset.tracks,
         offset=offset,
         max_offset=MAX_OFFSET if offset else 0.0,
         marker=marker,

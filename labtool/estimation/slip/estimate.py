@@ -1,0 +1,106 @@
+"""`ml` with wheel slip in its likelihood: the Estimate that replaces the white-noise fit's.
+
+`labtool.estimation.methods.ml` fits the white-noise model first; when its residuals are
+correlated a second apart (what a random walk in the wheels' travel makes of them), this refits
+the session with the model with slip (`fit`), from the white fit's parameters, marker, noise and
+time offset, and reports it: the parameters and marker of that model, its covariance (the inverse
+of its information, which is also the Cramér-Rao bound of the model at the estimated noise), the
+estimated slip, and the white fit's diagnostics beside them.
+
+A camera-encoder time offset judged with white-noise errors is spurious under slip (slip looks like
+a 10 ms lag): where the white fit fitted one and it was not asked for, the model with slip is fitted
+with it and without it, and the offset stays only if the likelihood gains more than OFFSET_EVIDENCE.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from labtool.estimation.result import Estimate, MarkerEstimate
+from labtool.estimation.slip.fit import SlipFit, SlipFitError, fit
+from labtool.estimation.stats import symmetric
+from labtool.estimation.tracks import TrackSet
+from labtool.estimation.trajectory import NO_MARKER
+from labtool.kinematics.marker import MarkerMount
+
+OFFSET_EVIDENCE = 9.0  # twice the log-likelihood a time offset must gain (3 sigma for one parameter)
+MODEL = "white camera noise and wheel slip"
+
+
+def with_slip(trackset: TrackSet, white: Estimate, *, time_offset: bool | None, causes: str) -> Estimate:
+    """The model with slip fitted from the white-noise estimate `white`; `white` itself, with a warning
+    that its uncertainty is optimistic, if the model cannot be fitted."""
+    diag = white.diagnostics
+    rho = max(float(diag["lag1_xy"]), float(diag["lag1_theta"]))
+    said = f"the ml residuals are serially correlated (lag-1 {rho:.2f}: {causes})"
+    fitted = white.marker is not None and white.marker.estimated
+    marker = white.marker.correction if (fitted and white.marker is not None) else NO_MARKER
+    sigma = (float(diag["sigma_xy"]), float(diag["sigma_theta"]))
+    delta = float(white.extra.get("time_offset") or 0.0)
+    offset_fitted = bool(white.extra.get("time_offset_fitted"))
+    try:
+        sf = fit(trackset.tracks, white.params, marker, fit_marker=fitted, sigma=sigma, delta=delta)
+        if offset_fitted and time_offset is None:
+            without = fit(trackset.tracks, white.params, marker, fit_marker=fitted, sigma=sigma)
+            if sf.neg2_log_likelihood - without.neg2_log_likelihood > -OFFSET_EVIDENCE:
+                sf, delta, offset_fitted = without, 0.0, False
+    except SlipFitError:
+        diag["warnings"].append(
+            f"{said}: the model with slip could not be fitted, and ml's white-noise uncertainty is optimistic"
+        )
+        return white
+    return _estimate(white, sf, trackset.marker, said, delta, offset_fitted, rho)
+
+
+def _estimate(
+    white: Estimate,
+    sf: SlipFit,
+    configured: MarkerMount,
+    said: str,
+    delta: float,
+    offset_fitted: bool,
+    rho: float,
+) -> Estimate:
+    cov = symmetric(sf.cov)
+    fitted = cov.shape[0] == 6
+    note = white.marker.note if white.marker is not None else ""
+    marker = MarkerEstimate(
+        configured,
+        sf.marker,
+        symmetric(cov[3:, 3:]) if fitted else None,
+        symmetric(cov[3:, 3:]) if fitted else None,
+        estimated=fitted,
+        note=note,
+    )
+    slip = sf.noise.slip_m_per_sqrt_m
+    lag = "the camera timestamps lag"
+    warnings = [w for w in white.diagnostics["warnings"] if offset_fitted or not w.startswith(lag)]
+    warnings.append(
+        f"{said}: ml was refitted with the wheels' slip in its model ({slip * 1000:.2f} mm per root metre "
+        "rolled, estimated from the session), and its uncertainty is that model's"
+    )
+    diagnostics: dict[str, Any] = {
+        **white.diagnostics,
+        "model": MODEL,
+        "covariance": "inverse information of the model with slip",
+        "sigma_xy": sf.noise.sigma_xy,
+        "sigma_theta": sf.noise.sigma_theta,
+        "slip_m_per_sqrt_m": slip,
+        "slip_evidence": sf.slip_evidence,
+        "iterations": int(white.diagnostics.get("iterations") or 0) + sf.iterations,
+        "serially_correlated": True,
+        "whole_track_lag1": rho,
+        "white_noise_params": white.params.as_dict(),
+        "white_noise_std": dict(zip(("r_right", "r_left", "wheelbase"), white.std.tolist(), strict=True)),
+        "crlb_cov": cov[:3, :3].tolist(),
+        "warnings": warnings,
+    }
+    extra = {
+        **white.extra,
+        "sigma_xy": sf.noise.sigma_xy,
+        "sigma_theta": sf.noise.sigma_theta,
+        "slip_m_per_sqrt_m": slip,
+        "time_offset": delta,
+        "time_offset_fitted": offset_fitted,
+    }
+    return Estimate("ml", sf.params, cov[:3, :3], diagnostics, extra, white.refit, marker)

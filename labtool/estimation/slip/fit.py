@@ -1,0 +1,252 @@
+"""The parameters and the noise levels of the model with slip, by maximum likelihood.
+
+The noise levels (camera position and heading, the wheels' slip, the sideways slip) maximise the
+likelihood with the poses integrated out (`solver.TrackSystem.neg2_log_likelihood`): a random walk
+and white noise leave different marks on the residuals — one grows with the distance rolled, the
+other does not — so the data tell them apart, as a Kalman smoother's innovations would. At those
+levels the radii, the wheelbase and the marker are fitted jointly with every pose (Gauss-Newton on
+the pose graph), and the inverse of their profiled information is both their covariance and the
+Cramér-Rao bound of this model at the estimated noise. The two are alternated until the parameters
+stop moving (twice is usually enough: the noise levels hardly depend on parameters within their
+uncertainty).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import minimize
+
+from labtool.estimation.slip.factors import (
+    Linearised,
+    Noise,
+    Odometry,
+    TrackData,
+    linearise,
+    odometry,
+    track_data,
+)
+from labtool.estimation.slip.solver import FixedGeometry, TrackSystem, reduce
+from labtool.estimation.stats import symmetric
+from labtool.estimation.tracks import Track
+from labtool.estimation.trajectory import NO_MARKER, Marker, align_pose0, dead_reckon_grid, marker_point
+from labtool.kinematics.params import Params
+
+MIN_SLIP = 1e-14  # m^2 per m (1e-7 m per root metre): no slip at all, as far as any session can tell
+START_SLIP = 1e-6  # (1 mm per root metre): where the search for the slip level starts
+STEP_TOLERANCE = 0.01  # standard deviations: a step of the globals smaller than this ends the fit
+MAX_ITER = 25
+INNER_ITER = 10
+INNER_TOLERANCE = 1e-3  # of -2 log-likelihood: the poses' fit for given noise levels has converged
+ROUNDS = 3  # noise levels, then the parameters at them, at most this many times
+NOISE_TOLERANCE = 0.01  # in log noise level: the search for the noise levels stops here
+
+
+class SlipFitError(ValueError):
+    """The model with slip could not be fitted (too few samples, a singular system)."""
+
+
+@dataclass
+class SlipFit:
+    params: Params
+    marker: Marker
+    noise: Noise
+    cov: np.ndarray  # inverse profiled information of (r_right, r_left, wheelbase[, marker])
+    poses: list[np.ndarray]  # the fitted axle pose at every camera time of each track
+    iterations: int
+    neg2_log_likelihood: float
+    neg2_log_likelihood_no_slip: float  # the same model with the wheels' slip at its floor
+    n_poses: int
+
+    @property
+    def slip_evidence(self) -> float:
+        """Twice the log-likelihood gained by letting the wheels slip (a chi-square with two degrees of
+        freedom, on the boundary, where there is none)."""
+        return self.neg2_log_likelihood_no_slip - self.neg2_log_likelihood
+
+
+def _start_poses(data: TrackData, params: Params, marker: Marker) -> np.ndarray:
+    """The white-noise model's trajectory, laid on the camera: the start of the poses' fit. It
+    satisfies every odometry factor, so the first steps are nearly linear (the camera's own poses,
+    2 mm and 1.5 degrees apart from step to step, took several steps against the sideways floor)."""
+    x, y, th = dead_reckon_grid(data.grid, params, (0.0, 0.0, 0.0))
+    c = data.grid.cam
+    x, y, th = x[c], y[c], th[c]
+    x0, y0, th0 = align_pose0(*marker_point(x, y, th, marker), data.track)
+    cs, sn = math.cos(th0), math.sin(th0)
+    return np.column_stack([x0 + cs * x - sn * y, y0 + sn * x + cs * y, th0 + th])
+
+
+def _poses_at(
+    datas: list[TrackData], odos: list[Odometry], poses: list[np.ndarray], marker: Marker, noise: Noise
+) -> tuple[float, list[np.ndarray], list[Linearised]]:
+    """The poses' optimum with the globals held, by Gauss-Newton from `poses` until a step gains less
+    than INNER_TOLERANCE; -2 log-likelihood there, and the factors linearised there.
+
+    The sideways floor makes the heading of every step count, so one step from a point off the
+    optimum is not enough: a search that compared likelihoods one step from the camera's own poses
+    found a minimum where the camera's headings were exact and the wheels slipped by 2 %."""
+    total, out, lins = 0.0, [], []
+    for data, odo, p in zip(datas, odos, poses, strict=True):
+        lin = linearise(data, odo, p, marker, noise)
+        value = TrackSystem.build(lin, marker=None).neg2_log_likelihood()
+        for _ in range(INNER_ITER):
+            q = p + TrackSystem.build(lin, marker=None).pose_step()
+            trial = linearise(data, odo, q, marker, noise)
+            new = TrackSystem.build(trial, marker=None).neg2_log_likelihood()
+            if not new < value:
+                break
+            p, lin, gained, value = q, trial, value - new, new
+            if gained < INNER_TOLERANCE:
+                break
+        total += value
+        out.append(p)
+        lins.append(lin)
+    return total, out, lins
+
+
+def _noise_levels(odos: list[Odometry], lins: list[Linearised], start: Noise) -> Noise:
+    """The noise levels of maximum marginal likelihood (L-BFGS-B in their logarithms): the camera's
+    and the wheels' slip.
+
+    Each trial keeps the factors as linearised at the poses' optimum for the start and changes their
+    weights only: the poses' optimum under the trial's weights is then one solve away, and the
+    likelihood a smooth function of the noise levels. (The poses move by a fraction of the camera's
+    noise between trials, which changes the rotations of millimetre steps by nothing that counts.)
+
+    The sideways slip stays at its floor. A differential drive that does not skid has none, and the
+    likelihood hardly tells a sideways random walk from the one that the heading's walk makes of the
+    position: searched for, it wandered between the floor and twice the wheels' slip on data made
+    without it (a robot that strafes is refused before any fit, `checks.lateral_motion`)."""
+    lo = np.log([1e-7, 1e-6, MIN_SLIP])
+    hi = np.log([1.0, 1.0, 1e-2])
+    u0 = np.clip(np.log([start.sigma_xy, start.sigma_theta, max(start.slip, MIN_SLIP)]), lo, hi)
+
+    def noise_of(u: np.ndarray) -> Noise:
+        v = np.exp(u)
+        return Noise(float(v[0]), float(v[1]), float(v[2]), MIN_SLIP)
+
+    frozen = [FixedGeometry(lin, odo) for odo, lin in zip(odos, lins, strict=True)]
+
+    def cost(u: np.ndarray) -> float:
+        noise = noise_of(u)
+        return sum(f.neg2_log_likelihood(noise) for f in frozen)
+
+    res = minimize(
+        cost,
+        u0,
+        method="L-BFGS-B",
+        bounds=list(zip(lo, hi, strict=True)),
+        options={"eps": 1e-5, "ftol": 1e-10, "gtol": 1.0, "maxfun": 200},
+    )
+    return noise_of(res.x)
+
+
+def _globals(params: Params, marker: Marker, fit_marker: bool) -> np.ndarray:
+    g = [params.r_right, params.r_left, params.wheelbase]
+    return np.array(g + list(marker) if fit_marker else g, dtype=float)
+
+
+def _fit_globals(
+    datas: list[TrackData],
+    poses: list[np.ndarray],
+    params: Params,
+    marker: Marker,
+    fit_marker: bool,
+    noise: Noise,
+) -> tuple[Params, Marker, list[np.ndarray], np.ndarray, int]:
+    """Gauss-Newton over the globals and every pose at fixed noise levels."""
+    it = 0
+    S = np.eye(3)
+    for it in range(1, MAX_ITER + 1):  # noqa: B007 - the count is reported
+        odos = [odometry(d, params) for d in datas]
+        systems = [
+            TrackSystem.build(linearise(d, o, p, marker, noise), marker=fit_marker)
+            for d, o, p in zip(datas, odos, poses, strict=True)
+        ]
+        red = reduce(systems)
+        S = red.S
+        dg, dps = red.step()
+        poses = [p + dp for p, dp in zip(poses, dps, strict=True)]
+        g = _globals(params, marker, fit_marker) + dg
+        params = Params(float(g[0]), float(g[1]), float(g[2]))
+        if fit_marker:
+            marker = (float(g[3]), float(g[4]), float(g[5]))
+        std = np.sqrt(np.clip(np.diag(np.linalg.pinv(S)), 1e-300, None))
+        if np.all(np.abs(dg) <= STEP_TOLERANCE * std):
+            break
+    # The information at the optimum (the last step moved nothing that matters).
+    odos = [odometry(d, params) for d in datas]
+    systems = [
+        TrackSystem.build(linearise(d, o, p, marker, noise), marker=fit_marker)
+        for d, o, p in zip(datas, odos, poses, strict=True)
+    ]
+    return params, marker, poses, reduce(systems).S, it
+
+
+def fit(
+    tracks: list[Track],
+    params: Params,
+    marker: Marker,
+    *,
+    fit_marker: bool,
+    sigma: tuple[float, float],
+    delta: float = 0.0,
+) -> SlipFit:
+    """The model with slip from the white-noise fit's parameters, marker, noise and time offset."""
+    datas = [track_data(t, delta) for t in tracks if len(t) >= 3]
+    if not datas:
+        raise SlipFitError("no track is long enough for the model with slip")
+    start = [_start_poses(d, params, marker) for d in datas]
+    white = Noise(sigma[0], sigma[1], MIN_SLIP, MIN_SLIP)
+    iterations = 0
+    try:
+        odos = [odometry(d, params) for d in datas]
+        # The white-noise fit is the optimum of the model without slip (its trajectory and its noise
+        # levels): its likelihood there is the yardstick of the slip's evidence.
+        neg2_white, _, _ = _poses_at(datas, odos, start, marker, white)
+        noise, poses = Noise(white.sigma_xy, white.sigma_theta, START_SLIP, MIN_SLIP), start
+        for _ in range(ROUNDS):
+            _, poses, lins = _poses_at(datas, odos, poses, marker, noise)
+            searched = _noise_levels(odos, lins, noise)
+            moved = _log_change(searched, noise)
+            noise = searched
+            before = _globals(params, marker, fit_marker)
+            params, marker, poses, S, it = _fit_globals(datas, poses, params, marker, fit_marker, noise)
+            iterations += it
+            odos = [odometry(d, params) for d in datas]
+            std = np.sqrt(np.clip(np.diag(np.linalg.pinv(S)), 1e-300, None))
+            still = np.all(np.abs(_globals(params, marker, fit_marker) - before) <= 0.1 * std)
+            if still and moved < NOISE_TOLERANCE:
+                break
+        neg2, poses, _ = _poses_at(datas, odos, poses, marker, noise)
+        cov = symmetric(np.linalg.inv(S))
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise SlipFitError(f"the model with slip could not be fitted ({exc})") from None
+    if not np.all(np.isfinite(cov)) or not math.isfinite(neg2):
+        raise SlipFitError("the model with slip could not be fitted (a singular system)")
+    return SlipFit(
+        params, marker, noise, cov, poses, iterations, neg2, neg2_white, sum(len(d) for d in datas)
+    )
+
+
+def _log_change(a: Noise, b: Noise) -> float:
+    """The largest change of a noise level, in its logarithm (the slip's counted from its floor up)."""
+    pairs = ((a.sigma_xy, b.sigma_xy), (a.sigma_theta, b.sigma_theta), (a.slip, b.slip))
+    return max(abs(math.log(max(x, MIN_SLIP) / max(y, MIN_SLIP))) for x, y in pairs)
+
+
+def bound(tracks: list[Track], params: Params, noise: Noise, marker: Marker | None = None) -> np.ndarray:
+    """The Cramér-Rao bound of this model on (r_right, r_left, wheelbase) at `params` and `noise`;
+    with `marker` (the camera's point off the axle, as ml fits it), of the model that estimates the
+    marker's pose too. The information is that of the odometry's own trajectory laid on the camera
+    (it depends on the headings and the wheel travel, not on where the slip took the robot)."""
+    datas = [track_data(t) for t in tracks if len(t) >= 3]
+    m = marker or NO_MARKER
+    systems = []
+    for d in datas:
+        lin = linearise(d, odometry(d, params), _start_poses(d, params, m), m, noise)
+        systems.append(TrackSystem.build(lin, marker=marker is not None))
+    return symmetric(np.linalg.inv(reduce(systems).S))[:3, :3]
