@@ -55,7 +55,7 @@ from labtool.estimation.crlb import cramer_rao  # noqa: E402
 from labtool.estimation.identifiability import motion_summary  # noqa: E402
 from labtool.estimation.methods import endpoints, four_param, ml, paper, rls, velocity  # noqa: E402
 from labtool.estimation.pooling import estimate_sessions  # noqa: E402
-from labtool.estimation.slip import estimate as slip_estimate  # noqa: E402
+from labtool.estimation.slip import MODEL as SLIP_MODEL  # noqa: E402
 from labtool.estimation.slip.factors import Noise  # noqa: E402
 from labtool.estimation.slip.fit import MIN_SLIP  # noqa: E402
 from labtool.estimation.slip.fit import bound as slip_bound  # noqa: E402
@@ -124,7 +124,7 @@ def dense_run(job: tuple[int, bool, float]) -> dict[str, Any]:
         "z": f.consistency / f.consistency_std,
     }
     out["marker_fitted"] = bool(m.marker is not None and m.marker.estimated)
-    out["slip_model"] = m.diagnostics.get("model") == slip_estimate.MODEL
+    out["slip_model"] = m.diagnostics.get("model") == SLIP_MODEL
     out["slip_estimated"] = m.diagnostics.get("slip_m_per_sqrt_m")
     if noisy:
         # The yardstick is the bound of the model ml fits: with the marker's pose where it fits it, and

@@ -33,7 +33,7 @@ from labtool.estimation.pipeline import (
     estimate_session_tracks,
 )
 from labtool.estimation.result import Estimate, MarkerEstimate
-from labtool.estimation.slip import estimate as slip_estimate
+from labtool.estimation.slip import MODEL as SLIP_MODEL
 from labtool.estimation.stats import symmetric
 from labtool.estimation.tracks import TrackSet
 from labtool.estimation.trajectory import NO_MARKER, Marker
@@ -129,7 +129,7 @@ def _pool_ml(
     parts = [(d.id, ts, s.estimates["ml"]) for d, s, ts in singles if ts is not None]
     if len(parts) < len(singles):
         return
-    if any(e.diagnostics.get("model") == slip_estimate.MODEL for _, _, e in parts):
+    if any(e.diagnostics.get("model") == SLIP_MODEL for _, _, e in parts):
         res.estimates["ml"] = _pool_with_slip([(sid, e) for sid, _, e in parts], res)
         return
     try:
@@ -166,7 +166,7 @@ def _pool_with_slip(estimates: list[tuple[str, Estimate]], res: SessionResults) 
         res.identifiability.condition_full = res.crlb.condition
         res.identifiability.marker = all(e.marker is not None and e.marker.estimated for _, e in estimates)
     est.diagnostics.update(
-        model=slip_estimate.MODEL,
+        model=SLIP_MODEL,
         slip_m_per_sqrt_m={sid: e.diagnostics.get("slip_m_per_sqrt_m") for sid, e in estimates},
         sigma_xy={sid: e.diagnostics.get("sigma_xy") for sid, e in estimates},
         sigma_theta={sid: e.diagnostics.get("sigma_theta") for sid, e in estimates},

@@ -36,7 +36,6 @@ import numpy as np
 
 from labtool.estimation.identifiability import MARKER_OFFSET_STD, MARKER_YAW_STD
 from labtool.estimation.result import Estimate, MarkerEstimate
-from labtool.estimation.slip.estimate import with_slip
 from labtool.estimation.stats import mad_sigma, median, symmetric
 from labtool.estimation.tracks import Track, TrackSet
 from labtool.estimation.trajectory import (
@@ -589,6 +588,8 @@ def estimate(trackset: TrackSet, start: Estimate, options: MLOptions | None = No
     fit = _time_offset(_Fit(model, z, sigma, iterations, {}, blocks), tracks, options)
     est = _result(fit, robust, warnings, configured=trackset.marker, note=note)
     if est.diagnostics["slip_like"]:
+        from labtool.estimation.slip.estimate import with_slip  # scipy: on first use only
+
         causes = _correlation_causes(trackset, est)
         est = with_slip(trackset, est, time_offset=options.time_offset, causes=causes)
     else:

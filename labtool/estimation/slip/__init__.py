@@ -15,5 +15,9 @@ wheelbase, the marker and the noise levels are estimated together:
   is the Cramér-Rao bound of this model at the estimated noise.
 
 With no slip the model is the white-noise one, and `ml` keeps its white-noise fit (docs/estimation.md).
-Imports `labtool.estimation` helpers (tracks, trajectory, stats) and `labtool.kinematics` only.
+Imports `labtool.estimation` helpers (tracks, trajectory, stats, result) and `labtool.kinematics`
+only; its modules import scipy, so `ml` imports them on first use (0.4 s that a session without
+slip need not pay).
 """
+
+MODEL = "white camera noise and wheel slip"  # `model` of an estimate fitted with it (results.json)

@@ -17,6 +17,7 @@ from __future__ import annotations
 from typing import Any
 
 from labtool.estimation.result import Estimate, MarkerEstimate
+from labtool.estimation.slip import MODEL
 from labtool.estimation.slip.fit import SlipFit, SlipFitError, fit
 from labtool.estimation.stats import symmetric
 from labtool.estimation.tracks import TrackSet
@@ -24,7 +25,6 @@ from labtool.estimation.trajectory import NO_MARKER
 from labtool.kinematics.marker import MarkerMount
 
 OFFSET_EVIDENCE = 9.0  # twice the log-likelihood a time offset must gain (3 sigma for one parameter)
-MODEL = "white camera noise and wheel slip"
 
 
 def with_slip(trackset: TrackSet, white: Estimate, *, time_offset: bool | None, causes: str) -> Estimate:

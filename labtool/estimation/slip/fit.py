@@ -67,7 +67,7 @@ class SlipFit:
         return self.neg2_log_likelihood_no_slip - self.neg2_log_likelihood
 
 
-def _start_poses(data: TrackData, params: Params, marker: Marker) -> np.ndarray:
+def start_poses(data: TrackData, params: Params, marker: Marker) -> np.ndarray:
     """The white-noise model's trajectory, laid on the camera: the start of the poses' fit. It
     satisfies every odometry factor, so the first steps are nearly linear (the camera's own poses,
     2 mm and 1.5 degrees apart from step to step, took several steps against the sideways floor)."""
@@ -199,7 +199,7 @@ def fit(
     datas = [track_data(t, delta) for t in tracks if len(t) >= 3]
     if not datas:
         raise SlipFitError("no track is long enough for the model with slip")
-    start = [_start_poses(d, params, marker) for d in datas]
+    start = [start_poses(d, params, marker) for d in datas]
     white = Noise(sigma[0], sigma[1], MIN_SLIP, MIN_SLIP)
     iterations = 0
     try:
@@ -247,6 +247,6 @@ def bound(tracks: list[Track], params: Params, noise: Noise, marker: Marker | No
     m = marker or NO_MARKER
     systems = []
     for d in datas:
-        lin = linearise(d, odometry(d, params), _start_poses(d, params, m), m, noise)
+        lin = linearise(d, odometry(d, params), start_poses(d, params, m), m, noise)
         systems.append(TrackSystem.build(lin, marker=marker is not None))
     return symmetric(np.linalg.inv(reduce(systems).S))[:3, :3]

@@ -1,0 +1,209 @@
+"""The model with wheel slip (labtool/estimation/slip): its normal equations, its likelihood, and what it
+recovers from data made by it, by the simulator, and without slip."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from labtool.estimation import estimate_session
+from labtool.estimation.methods import ml, paper
+from labtool.estimation.pooling import estimate_sessions
+from labtool.estimation.slip import MODEL
+from labtool.estimation.slip.factors import Noise, linearise, odometry, track_data
+from labtool.estimation.slip.fit import MIN_SLIP, bound, fit, start_poses
+from labtool.estimation.slip.solver import FixedGeometry, TrackSystem
+from labtool.estimation.tracks import Track, TrackSet, angles_from_counts, build_tracks
+from labtool.kinematics.params import Params
+from labtool.session.reader import load
+from labtool.simulation.sessions import SimulationConfig, simulate_session
+
+TRUE = Params(0.00795, 0.00803, 0.0542)
+SIGMA_XY, SIGMA_TH = 0.002, math.radians(1.5)
+
+
+def _trackset(folder: Path) -> TrackSet:
+    data = load(folder)
+    return build_tracks(
+        data, [data.phase("identification")], angles_from_counts(data.encoders, data.ticks_per_rev)
+    )
+
+
+@pytest.fixture(scope="module")
+def clean(tmp_path_factory: pytest.TempPathFactory) -> TrackSet:
+    folder = tmp_path_factory.mktemp("clean") / "s"
+    return _trackset(
+        simulate_session(folder, SimulationConfig(duration=100, validation=0, seed=2, true=TRUE))
+    )
+
+
+def _made_by_the_model(ts: TrackSet, slip: float, seed: int) -> list[Track]:
+    """The session's encoders and times, with camera poses drawn from the model itself: each camera
+    interval's relative motion is the encoders' plus each wheel's random walk (variance slip^2 per
+    metre it rolled), the camera white (2 mm, 1.5 deg)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for t in ts.tracks:
+        d = track_data(t)
+        o = odometry(d, TRUE)
+        walk_r = rng.standard_normal(o.travel_r.size) * slip * np.sqrt(o.travel_r)
+        walk_l = rng.standard_normal(o.travel_l.size) * slip * np.sqrt(o.travel_l)
+        forward = o.mu[:, 0] + 0.5 * (walk_r + walk_l)
+        turn = o.mu[:, 2] + (walk_r - walk_l) / TRUE.wheelbase
+        x, y, th = [t.x[0]], [t.y[0]], [t.theta[0]]
+        for k in range(forward.size):
+            c, s = math.cos(th[-1]), math.sin(th[-1])
+            x.append(x[-1] + c * forward[k] - s * o.mu[k, 1])
+            y.append(y[-1] + s * forward[k] + c * o.mu[k, 1])
+            th.append(th[-1] + turn[k])
+        n = len(x)
+        out.append(
+            Track(
+                t.phase,
+                t.enc_t,
+                t.enc_r,
+                t.enc_l,
+                t.t,
+                np.array(x) + rng.standard_normal(n) * SIGMA_XY,
+                np.array(y) + rng.standard_normal(n) * SIGMA_XY,
+                np.array(th) + rng.standard_normal(n) * SIGMA_TH,
+                t.phi_r,
+                t.phi_l,
+            )
+        )
+    return out
+
+
+def _dense(lin, marker: bool) -> tuple[np.ndarray, np.ndarray]:
+    """J'WJ and J'W r of one track written out densely from the factors' Jacobians."""
+    n = lin.r.shape[0]
+    ng = 6 if marker else 3
+    H = np.zeros((3 * n + ng, 3 * n + ng))
+    b = np.zeros(3 * n + ng)
+    for k in range(n - 1):
+        J = np.zeros((3, 3 * n + ng))
+        J[:, 3 * k : 3 * k + 3] = lin.A[k]
+        J[:, 3 * k + 3 : 3 * k + 6] = lin.B[k]
+        J[:, 3 * n : 3 * n + 3] = lin.G[k]
+        H += J.T @ lin.W[k] @ J
+        b += J.T @ lin.W[k] @ lin.e[k]
+    for k in range(n):
+        J = np.zeros((3, 3 * n + ng))
+        J[:, 3 * k : 3 * k + 3] = lin.C[k]
+        if marker:
+            J[:, 3 * n + 3 :] = lin.M[k]
+        H += J.T @ np.diag(lin.rw) @ J
+        b += J.T @ np.diag(lin.rw) @ lin.r[k]
+    return H, b
+
+
+def test_the_banded_normal_equations_are_the_dense_ones(clean: TrackSet) -> None:
+    """The band, the coupling to the globals and the globals' own part, entry by entry, against J'WJ
+    written out from the Jacobians; and the Jacobians against finite differences of the residuals."""
+    track = clean.tracks[0].cut(slice(0, 40))
+    d = track_data(track)
+    marker = (0.004, -0.003, 0.02)
+    noise = Noise(SIGMA_XY, SIGMA_TH, 1e-6, MIN_SLIP)
+    o = odometry(d, TRUE)
+    poses = np.column_stack([track.x, track.y, track.theta]) + 0.001
+    lin = linearise(d, o, poses, marker, noise)
+    sy = TrackSystem.build(lin, marker=True)
+    H, b = _dense(lin, marker=True)
+    n = len(d)
+    band = np.zeros((3 * n, 3 * n))
+    for diag in range(sy.ab.shape[0]):
+        idx = np.arange(3 * n - diag)
+        band[idx + diag, idx] = sy.ab[diag, : 3 * n - diag]
+    assert np.allclose(np.tril(H[: 3 * n, : 3 * n]), band, rtol=1e-10, atol=1e-6)
+    assert np.allclose(H[: 3 * n, 3 * n :], sy.Hpg, rtol=1e-10, atol=1e-6)
+    assert np.allclose(H[3 * n :, 3 * n :], sy.Hgg, rtol=1e-10, atol=1e-3)
+    assert np.allclose(b, np.concatenate([sy.bp, sy.bg]), rtol=1e-10, atol=1e-6)
+    # The Jacobians: a small move of one pose, of a radius, of the marker, against the residuals'.
+    h = 1e-7
+    for k, col in ((5, 2), (6, 0)):
+        moved = poses.copy()
+        moved[k, col] += h
+        lin2 = linearise(d, o, moved, marker, noise)
+        assert np.allclose((lin2.e[k] - lin.e[k]) / h, lin.A[k][:, col], atol=1e-5)
+        assert np.allclose((lin2.r[k] - lin.r[k]) / h, lin.C[k][:, col], atol=1e-5)
+    o2 = odometry(d, Params(TRUE.r_right + h, TRUE.r_left, TRUE.wheelbase))
+    assert np.allclose((o2.mu - o.mu) / h, o.dmu[:, :, 0], atol=1e-4)
+    lin3 = linearise(d, o, poses, (marker[0], marker[1] + h, marker[2]), noise)
+    assert np.allclose((lin3.r - lin.r) / h, lin.M[:, :, 1], atol=1e-5)
+
+
+def test_the_search_reweights_the_factors_exactly(clean: TrackSet) -> None:
+    """The frozen-geometry likelihood of the noise search is the rebuilt one, at other noise levels."""
+    d = track_data(clean.tracks[0])
+    o = odometry(d, TRUE)
+    poses = start_poses(d, TRUE, (0.0, 0.0, 0.0)) + 0.0005
+    lin = linearise(d, o, poses, (0.0, 0.0, 0.0), Noise(SIGMA_XY, SIGMA_TH, 1e-6, MIN_SLIP))
+    frozen = FixedGeometry(lin, o)
+    for noise in (Noise(0.003, 0.02, 3e-6, MIN_SLIP), Noise(0.001, 0.03, MIN_SLIP, MIN_SLIP)):
+        rebuilt = TrackSystem.build(lin.reweighted(o, noise), marker=None).profiled_neg2_log_likelihood()
+        assert frozen.neg2_log_likelihood(noise) == pytest.approx(rebuilt, abs=1e-3)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_data_made_by_the_model_give_back_its_slip_and_the_truth_within_the_bound(
+    clean: TrackSet, seed: int
+) -> None:
+    """1 mm per root metre of slip and the camera's noise are recovered, and the parameters lie within
+    3 of their standard deviations, which are the bound of the model at the true noise to 10 %."""
+    tracks = _made_by_the_model(clean, 0.001, seed)
+    sf = fit(tracks, TRUE, (0.0, 0.0, 0.0), fit_marker=False, sigma=(SIGMA_XY, SIGMA_TH))
+    assert 0.0007 < sf.noise.slip_m_per_sqrt_m < 0.0013
+    assert sf.noise.sigma_xy == pytest.approx(SIGMA_XY, rel=0.05)
+    assert sf.noise.sigma_theta == pytest.approx(SIGMA_TH, rel=0.05)
+    std = np.sqrt(np.diag(sf.cov))
+    assert np.all(np.abs(sf.params.as_array() - TRUE.as_array()) < 3 * std)
+    at_truth = np.sqrt(np.diag(bound(tracks, TRUE, Noise(SIGMA_XY, SIGMA_TH, 1e-6, MIN_SLIP))))
+    assert np.allclose(std, at_truth, rtol=0.1)
+    assert sf.slip_evidence > 100  # the slip is plain in the likelihood
+
+
+def test_without_slip_the_model_is_the_white_noise_one(clean: TrackSet) -> None:
+    """On a session without slip the slip found is nothing, and the parameters and their standard
+    deviations are the white-noise fit's; ml does not refit (its residuals are white)."""
+    white = ml.estimate(clean, paper.estimate(clean))
+    assert white.diagnostics["model"] == "white camera noise" and not white.diagnostics["slip_like"]
+    sigma = (white.diagnostics["sigma_xy"], white.diagnostics["sigma_theta"])
+    sf = fit(clean.tracks, white.params, (0.0, 0.0, 0.0), fit_marker=False, sigma=sigma)
+    assert sf.noise.slip_m_per_sqrt_m < 1e-5
+    assert sf.slip_evidence < 4.0
+    std = np.sqrt(np.diag(sf.cov))
+    # (white's marker is fitted, the refit's held: compare with the white bound without the marker)
+    assert np.all(np.abs(sf.params.as_array() - white.params.as_array()) < 0.5 * std)
+    assert np.allclose(std, white.std, rtol=0.1)
+
+
+def test_pooled_sessions_with_slip_share_the_parameters_and_keep_their_own_slip(tmp_path: Path) -> None:
+    """Two sessions whose wheels slip: the pooled ml is their fits combined by inverse covariance (each
+    honest on its own), its std about 1/sqrt(2) of one session's, the bound of all the data beside it,
+    and each session's slip reported."""
+    datas = [
+        load(
+            simulate_session(
+                tmp_path / f"s{k}",
+                SimulationConfig(duration=60, validation=0, seed=20 + k, true=TRUE, slip=0.002),
+            )
+        )
+        for k in range(2)
+    ]
+    singles = [estimate_session(d, ["ml", "paper"], validation=False).estimates["ml"] for d in datas]
+    assert all(s.diagnostics["model"] == MODEL for s in singles)
+    res = estimate_sessions(datas, ["ml", "paper"])
+    pooled = res.estimates["ml"]
+    assert pooled.diagnostics["model"] == MODEL and res.noise["model"] == MODEL
+    assert set(pooled.diagnostics["slip_m_per_sqrt_m"]) == {d.id for d in datas}
+    info = sum(np.linalg.inv(s.cov) for s in singles)
+    assert np.allclose(pooled.cov, np.linalg.inv(info), rtol=1e-6)
+    assert np.allclose(res.crlb.cov, pooled.cov, rtol=1e-6)
+    mean_single = np.mean([s.std for s in singles], axis=0)
+    assert np.all(pooled.std < mean_single / math.sqrt(2) * 1.25)
+    assert np.all(np.abs(pooled.params.as_array() - TRUE.as_array()) < 4 * pooled.std)
+    table = res.to_json()
+    assert table["noise"]["model"] == MODEL
