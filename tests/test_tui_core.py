@@ -24,6 +24,7 @@ from labtool.export.tables import (
     render_text,
     validation_caption,
     validation_rows,
+    with_std,
 )
 from labtool.kinematics.odometry import dead_reckon_counts
 from labtool.kinematics.params import Params
@@ -202,12 +203,12 @@ def test_parameter_rows_show_each_method_in_mm_with_std_and_crlb_ratio():
         ["four_param", "7.9379", "8.0469", "54.227", ""],
         [
             "ml *",
-            "7.9502 ± 0.0001",
-            "8.0306 ± 0.0001",
-            "54.192 ± 0.002",
+            "7.95020 ± 0.00010",
+            "8.03060 ± 0.00010",
+            "54.1920 ± 0.0020",
             "1.0 1.0 1.0",
-        ],  # from the crlb block
-        ["CRLB", "± 0.0001", "± 0.0001", "± 0.002", ""],
+        ],  # from the crlb block; each ± with two significant digits, its value to the same decimals
+        ["CRLB", "± 0.00010", "± 0.00010", "± 0.0020", ""],
         ["true (sim)", "7.9500", "8.0300", "54.200", ""],
     ]
     # A results object carries its session's nominal values, which win over the app's profile.
@@ -250,7 +251,7 @@ def test_a_bound_that_does_not_exist_is_a_dash_never_a_zero():
     # The Fisher information of a circle is singular: its pseudo-inverse gives 0.0 for the wheelbase.
     circle = {**RESULTS, "crlb": {"r_right": 1.0e-7, "r_left": 1.0e-7, "wheelbase": 0.0}}
     rows = {r[0]: r for r in parameter_rows(circle)[1]}
-    assert rows["CRLB"] == ["CRLB", "± 0.0001", "± 0.0001", "—", ""]
+    assert rows["CRLB"] == ["CRLB", "± 0.00010", "± 0.00010", "—", ""]
     assert rows["paper"][4] == "11.2 13.9 —" and rows["ml *"][4] == "1.0 1.0 —"
     assert "—: no bound, the data cannot identify that parameter" in render_text(circle)
     # Data that identify nothing: no bound at all, whatever numbers the pseudo-inverse gave.
@@ -258,6 +259,21 @@ def test_a_bound_that_does_not_exist_is_a_dash_never_a_zero():
     rows = {r[0]: r for r in parameter_rows(unidentified)[1]}
     assert rows["CRLB"][1:4] == ["—", "—", "—"] and rows["ml *"][4] == "— — —"
     assert "± 0.0000" not in render_text(unidentified) and "0.0 0.0" not in render_text(unidentified)
+
+
+def test_a_small_bound_is_printed_with_two_significant_digits_never_as_zero():
+    # A precise camera (the demo's lab: 0.06 mm poses) gives bounds of a few hundredths of a micrometre:
+    # to the table's 4 decimals of a millimetre they read '± 0.0000'.
+    tiny = {**RESULTS, "crlb": {"r_right": 3.4e-8, "r_left": 3.6e-8, "wheelbase": 2.5e-7}}
+    rows = {r[0]: r for r in parameter_rows(tiny)[1]}
+    assert rows["CRLB"] == ["CRLB", "± 0.000034", "± 0.000036", "± 0.00025", ""]
+    assert not re.search(r"± 0\.0+(?![0-9])", render_text(tiny))  # no ± that reads as zero
+    for cell in rows["CRLB"][1:4]:  # read back, each is its bound to two significant digits
+        assert float(cell.split("± ")[1]) > 0
+    # A large one keeps the table's decimals (which already show two digits or more).
+    assert with_std(0.0542, 1.46e-4, 3) == "54.200 ± 0.146"
+    assert with_std(0.0542, 9.0e-6, 3) == "54.2000 ± 0.0090"  # 0.009 would be one digit
+    assert with_std(0.0079, None, 4) == "7.9000"
 
 
 def test_under_the_table_what_the_star_and_the_bound_mean_and_why_the_default():

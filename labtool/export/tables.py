@@ -43,11 +43,34 @@ def _fixed(v: float, digits: int) -> str:
     return f"{round(v, digits) + 0.0:.{digits}f}"
 
 
+STD_FIGURES = 2  # a ± is printed with at least this many significant digits, whatever its size
+MAX_DECIMALS = 12
+
+
+def decimals_for(std: float | None, digits: int) -> int:
+    """Decimals that show `std` (already in display units) with STD_FIGURES significant digits, and
+    never fewer than `digits`: a bound of 0.00013 mm printed to 4 decimals would read '± 0.0001', one
+    of 0.00003 mm '± 0.0000'."""
+    if std is None or not math.isfinite(std) or std <= 0:
+        return digits
+    return min(MAX_DECIMALS, max(digits, STD_FIGURES - 1 - math.floor(math.log10(std))))
+
+
+def plus_minus(value: float | None, std: float | None, digits: int) -> str:
+    """'value ± std' (display units), both to the decimals the std needs (`decimals_for`); the value
+    alone with `digits` decimals when there is no std, '± std' alone when there is no value."""
+    d = decimals_for(std, digits)
+    text = "" if value is None else _fixed(value, d)
+    if std is None:
+        return text
+    return f"{text} ± {std:.{d}f}" if text else f"± {std:.{d}f}"
+
+
 def with_std(value: Any, std: Any, digits: int) -> str:
     v, s = _number(value), _number(std)
     if v is None:
         return "-"
-    return _fixed(v * 1000, digits) + ("" if s is None else f" ± {s * 1000:.{digits}f}")
+    return plus_minus(v * 1000, None if s is None else s * 1000, digits)
 
 
 def four_param_params(method: dict[str, Any]) -> dict[str, float | None]:
@@ -113,8 +136,11 @@ def parameter_rows(
     crlb = results.get("crlb") or {}
     if crlb:
         bounds = [_bound(results, n) for n in PARAM_NAMES]
-        rows.append(["CRLB", *(NO_BOUND if b is None else f"± {b * 1000:.{DIGITS[n]}f}"
-                               for b, n in zip(bounds, PARAM_NAMES, strict=True)), ""])
+        cells = [
+            NO_BOUND if b is None else plus_minus(None, b * 1000, DIGITS[n])
+            for b, n in zip(bounds, PARAM_NAMES, strict=True)
+        ]
+        rows.append(["CRLB", *cells, ""])
     if truth is not None:
         rows.append(["true (sim)", *(mm(getattr(truth, n), DIGITS[n]) for n in PARAM_NAMES), ""])
     return list(PARAMETER_HEADER), rows
@@ -337,8 +363,8 @@ def _marker_text(marker: dict[str, Any]) -> str:
     text = f"forward {forward} mm, left {left} mm"
     yaw, yaw_std = _number(marker.get("yaw")), _number(std.get("yaw"))
     if yaw is not None:
-        text += f", yaw {math.degrees(yaw):.2f}"
-        text += (f" ± {math.degrees(yaw_std):.2f}" if yaw_std is not None else "") + " deg"
+        yaw_deg = None if yaw_std is None else math.degrees(yaw_std)
+        text += f", yaw {plus_minus(math.degrees(yaw), yaw_deg, 2)} deg"
     conf = marker.get("configured") or {}
     if any(_number(conf.get(k)) for k in ("forward", "left", "yaw")):
         text += f" (the tracker was told {mm(conf.get('forward'), 1)}, {mm(conf.get('left'), 1)} mm"
