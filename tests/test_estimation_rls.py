@@ -57,6 +57,67 @@ def test_live_estimator_reproduces_the_batch_series(session: SessionData) -> Non
     assert np.allclose([h.t for h in live.history], batch.series.t)
 
 
+def _blinded(data: SessionData, spans: list[tuple[float, float]]) -> SessionData:
+    """The session with the camera blind (poses 'missing') over the given spans of time."""
+    poses = data.poses
+    status = poses.status.copy()
+    for a, b in spans:
+        status[(poses.t >= a) & (poses.t <= b)] = "missing"
+    return replace(data, poses=replace(poses, status=status))
+
+
+def _live_equals_batch(data: SessionData) -> tuple[rls.RecursiveEstimator, rls.RlsResult]:
+    """Fed as a live run delivers the samples, with nothing of the session given but its robot (the
+    live one measures the frame period and the instrument lag itself): the batch series, to rounding."""
+    ts = _tracks(data)
+    batch = rls.estimate(ts)
+    live = rls.RecursiveEstimator(ticks_per_rev=data.ticks_per_rev, nominal=data.nominal)
+    _feed(data, live)
+    assert live.lag == ts.instrument_lag
+    values = np.array([h.params.as_array() for h in live.history])
+    assert values.shape == batch.series.values.shape
+    assert np.allclose(values, batch.series.values, rtol=1e-9, atol=0)
+    assert np.allclose([h.std for h in live.history], batch.series.std, rtol=1e-6, atol=0)
+    assert np.allclose([h.t for h in live.history], batch.series.t)
+    assert live.current is not None
+    assert np.allclose(live.current.params.as_array(), batch.estimate.params.as_array(), rtol=1e-9, atol=0)
+    assert np.allclose(live.current.cov, batch.estimate.cov, rtol=1e-6, atol=0)
+    return live, batch
+
+
+def test_the_live_estimate_measures_the_sampling_as_the_batch_does(session: SessionData) -> None:
+    live, _ = _live_equals_batch(session)
+    assert live.frame == pytest.approx(0.05, rel=0.02)
+
+
+def test_camera_gaps_cut_the_live_chain_as_they_cut_the_batch_tracks(session: SessionData) -> None:
+    """Where the camera lost the robot (for 1 s, 2.5 s, 0.3 s: six frames, and once in the first
+    seconds, inside the warm-up) no increment spans the gap, live or batch: each side is a stretch
+    of its own, and the live estimate at the end is the batch rls."""
+    gapped = _blinded(session, [(2.0, 2.3), (20.0, 21.0), (45.0, 47.5), (60.0, 60.3)])
+    ts = _tracks(gapped)
+    assert len(ts.tracks) == 1 and len(ts.increment_tracks) == 5
+    live, batch = _live_equals_batch(gapped)
+    # Bridging the gaps (the live estimator before: one increment across each) ends elsewhere.
+    bridged = rls.RecursiveEstimator(
+        ticks_per_rev=gapped.ticks_per_rev, nominal=gapped.nominal, frame=1.0, lag=ts.instrument_lag
+    )
+    _feed(gapped, bridged)
+    assert bridged.current is not None and live.current is not None
+    assert not np.allclose(bridged.current.params.as_array(), batch.estimate.params.as_array(), rtol=1e-9)
+    assert len(bridged.history) > len(live.history)
+
+
+def test_a_camera_faster_than_20_hz_is_read_every_third_frame_live_as_in_the_batch(tmp_path) -> None:
+    config = SimulationConfig(duration=60, validation=0, seed=3, camera_period=1 / 60)
+    fast = _blinded(load(simulate_session(tmp_path / "fast", config)), [(30.0, 31.0)])
+    ts = _tracks(fast)
+    assert ts.instrument_lag == 5  # counted in increments of three 60 Hz frames, 50 ms
+    live, batch = _live_equals_batch(fast)
+    assert live.frame == pytest.approx(1 / 60, rel=0.02) and live._stride == 3
+    assert batch.estimate.diagnostics["n_updates"] < 0.4 * sum(len(t) - 1 for t in ts.tracks)
+
+
 def test_rls_ends_near_the_truth_with_an_honest_interval(tmp_path) -> None:
     """Over 24 sessions its 95 % intervals hold the truth about 95 % of the time, and its errors are
     the size its standard deviations say (neither overstated nor understated by half).

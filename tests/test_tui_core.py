@@ -9,6 +9,7 @@ from __future__ import annotations
 import itertools
 import math
 import re
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -177,6 +178,26 @@ def test_live_rls_follows_the_identification_phase_to_the_truth(session):
     truth = session.truth.as_array()
     assert np.all(np.abs(at_end.as_array() - truth) < 3 * offline.std)
     assert np.any(np.abs(session.nominal.as_array() - truth) > 3 * offline.std)
+
+
+def test_live_rls_is_cut_at_camera_gaps_as_the_batch_rls_is(session):
+    """The camera lost the robot twice in the identification phase (1 s and 0.4 s): the app's live
+    estimate at the phase's end is still the offline rls of the phase, to rounding."""
+    t0 = session.phase("identification").t0
+    poses = session.poses
+    status = poses.status.copy()
+    for a, b in ((t0 + 9.0, t0 + 10.0), (t0 + 17.0, t0 + 17.4)):
+        status[(poses.t >= a) & (poses.t <= b)] = "missing"
+    blinded = replace(session, poses=replace(poses, status=status))
+    live = LiveRls(PROFILE)
+    at_end: Params | None = None
+    for event in session_events(blinded):
+        live(event)
+        if isinstance(event, PhaseEnded) and event.name == "identification":
+            at_end = live.current()
+    offline = estimate_session(blinded, ["rls"], validation=False).estimates["rls"]
+    assert at_end is not None
+    np.testing.assert_allclose(at_end.as_array(), offline.params.as_array(), rtol=1e-9)
 
 
 def test_run_handle_applies_an_early_stop_when_the_engine_arrives():

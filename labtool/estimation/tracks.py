@@ -260,8 +260,7 @@ class TrackSet:
             return list(self.tracks)
         frame = float(median(np.concatenate(steps)))
         longest = CAMERA_GAP_FRAMES * frame
-        # A camera faster than one frame per MIN_INCREMENT is read every `stride`-th frame.
-        stride = max(1, int(MIN_INCREMENT / frame + 0.5)) if frame > 0 else 1
+        stride = camera_stride(frame)
         out = []
         for t in self.tracks:
             cuts = np.flatnonzero(np.diff(t.t) > longest) + 1
@@ -292,7 +291,18 @@ class TrackSet:
         )
         if len(cam) == 0 or len(enc) == 0:
             return 2
-        return max(2, math.ceil(3.0 * float(median(enc)) / float(median(cam))) + 1)
+        return instrument_lag_of(float(median(enc)), float(median(cam)))
+
+
+def camera_stride(frame: float) -> int:
+    """Every how many frames a camera of this frame period (s) is read: a camera faster than one frame
+    per MIN_INCREMENT every `stride`-th frame (`TrackSet.increment_tracks`; the live rls reads it so)."""
+    return max(1, int(MIN_INCREMENT / frame + 0.5)) if frame > 0 else 1
+
+
+def instrument_lag_of(encoder_period: float, increment_period: float) -> int:
+    """`TrackSet.instrument_lag` from the typical encoder period and the typical increment (s)."""
+    return max(2, math.ceil(3.0 * encoder_period / increment_period) + 1)
 
 
 def _runs(t: np.ndarray, max_gap: float, breaks: np.ndarray | None = None) -> list[tuple[int, int]]:

@@ -16,7 +16,13 @@ the forgetting weights carried through.
 
 `RecursiveEstimator` takes samples one at a time, as the experiment engine
 receives them; `estimate` runs the same recursion vectorised over a session's
-tracks. On the same data both give the same series.
+tracks. On the same data both give the same series: the live one cuts its
+increment chain where `TrackSet.increment_tracks` cuts the batch's tracks (an
+encoder gap, a camera gap of more than CAMERA_GAP_FRAMES frames) and reads a
+camera faster than 20 Hz every few frames as it does.
+
+Neither models the marker's pose on the robot: the camera poses are taken as
+those of the point the tracker was told is the axle (the configured marker).
 """
 
 from __future__ import annotations
@@ -29,7 +35,15 @@ import numpy as np
 
 from labtool.estimation.result import Estimate
 from labtool.estimation.stats import Z95, ew_sum, lagged_instruments
-from labtool.estimation.tracks import DEFAULT_MAX_GAP, Track, TrackSet, wrap_angle
+from labtool.estimation.tracks import (
+    CAMERA_GAP_FRAMES,
+    DEFAULT_MAX_GAP,
+    Track,
+    TrackSet,
+    camera_stride,
+    instrument_lag_of,
+    wrap_angle,
+)
 from labtool.estimation.trajectory import sinc_half
 from labtool.kinematics.params import PARAM_NAMES, Params
 
@@ -38,6 +52,9 @@ HEADING_FORGETTING = 0.99  # memory of the heading offset used to project displa
 PRIOR_WEIGHT = 1e-6  # weight of the nominal values before any data (information units of one increment)
 MIN_ROWS = 20  # increments before an estimate is reported
 RHO_GATE = 0.01  # relative std of -alpha_R/alpha_L below which step 2 starts
+# Camera steps the live estimator measures the sampling on (frame period, encoder period) before its
+# first increment, where they are not given: 3 s at 20 Hz, 1 s at 60 Hz.
+WARMUP_STEPS = 60
 
 
 @dataclass
@@ -360,10 +377,21 @@ class RecursiveEstimator:
     """Feed encoder readings and camera poses as they arrive; read `current` at any time.
 
     Poses wait until an encoder reading at or after their time arrives (the
-    counts at a camera time are interpolated, never extrapolated); a gap in
-    the encoder stream longer than `max_gap` restarts the increment chain, as
-    a new track does in the batch estimate. Headings are unwrapped against the
-    nominal turning, so any branch may come in.
+    counts at a camera time are interpolated, never extrapolated). As the
+    batch estimate's tracks (`TrackSet.increment_tracks`), the increment chain
+    restarts -- its instrument window, its heading offset and its noise
+    structure with it, and no increment spans the gap -- where the encoder
+    stream has a gap longer than `max_gap` and where the camera lost the robot
+    for more than CAMERA_GAP_FRAMES frames; a camera faster than one frame per
+    MIN_INCREMENT is read every `camera_stride` frames, counted from the start
+    of each stretch. Headings are unwrapped against the nominal turning, frame
+    by frame, so any branch may come in.
+
+    `frame` (the camera's frame period) and `lag` (the instrument lag) are what
+    the batch estimate measures on the whole session (the median camera step,
+    `TrackSet.instrument_lag`); not given, they are measured on the first
+    WARMUP_STEPS camera steps, which are held until then and fed after (the
+    first estimate comes no later for it: step 2 waits longer for step 1).
     """
 
     def __init__(
@@ -372,16 +400,24 @@ class RecursiveEstimator:
         ticks_per_rev: float,
         nominal: Params,
         forgetting: float = DEFAULT_FORGETTING,
-        lag: int = 5,
+        lag: int | None = None,
+        frame: float | None = None,
         max_gap: float = DEFAULT_MAX_GAP,
         keep_history: bool = True,
+        warmup: int = WARMUP_STEPS,
     ) -> None:
         self.k = 2.0 * math.pi / ticks_per_rev
         self.nominal = nominal
         self.lam = forgetting
-        self.lag = lag
+        self.lag = 5 if lag is None else lag
+        self.frame = frame
         self.max_gap = max_gap
         self.keep_history = keep_history
+        self._gap = math.inf if frame is None else CAMERA_GAP_FRAMES * frame
+        self._stride = 1 if frame is None else camera_stride(frame)
+        # Held until the sampling is known: ("e", t, left, right) and ("p", t, x, y, theta).
+        self._warm: list[tuple] | None = [] if (lag is None or frame is None) else None
+        self._warm_lag, self._warmup, self._warm_poses, self._warm_enc = lag is None, warmup, 0, 0
         self.history: list[RlsSnapshot] = []
         self._snapshot: RlsSnapshot | None = None
         self._enc: tuple[float, float, float] | None = None
@@ -409,6 +445,14 @@ class RecursiveEstimator:
 
     # -- input
     def add_encoder(self, t: float, left: int, right: int) -> None:
+        if self._warm is not None:
+            self._warm.append(("e", float(t), left, right))
+            self._warm_enc += 1
+            self._settle_when_ready()
+            return
+        self._add_encoder(t, left, right)
+
+    def _add_encoder(self, t: float, left: int, right: int) -> None:
         phi_r, phi_l = right * self.k, left * self.k
         prev = self._enc
         if prev is not None and t - prev[0] > self.max_gap:
@@ -428,6 +472,11 @@ class RecursiveEstimator:
     ) -> None:
         if not ok or x is None or y is None or theta is None:
             return
+        if self._warm is not None:
+            self._warm.append(("p", float(t), float(x), float(y), float(theta)))
+            self._warm_poses += 1
+            self._settle_when_ready()
+            return
         self._pending.append((float(t), float(x), float(y), float(theta)))
 
     def flush(self) -> None:
@@ -437,9 +486,51 @@ class RecursiveEstimator:
         instrument, so the newest estimate lags the data by that much (0.25 s
         at 20 Hz); call this when a run or phase ends to use everything.
         """
+        if self._warm is not None:
+            self._settle()  # a stretch shorter than the warm-up: measured on what there is
         while self._next < self._count:
             self._process(self._next, final=True)
         self._new_track()
+
+    def _settle_when_ready(self) -> None:
+        if self._warm_poses > self._warmup and self._warm_enc >= 2:
+            self._settle()
+
+    def _settle(self) -> None:
+        """The sampling measured on the held samples as the batch measures it on a session; then they
+        are fed."""
+        held, self._warm = self._warm or [], None
+        cam = np.array([e[1] for e in held if e[0] == "p"])
+        enc = np.array([e[1] for e in held if e[0] == "e"])
+        cam_steps = np.diff(cam)
+        cam_steps = cam_steps[cam_steps > 0]
+        if self.frame is None and cam_steps.size:
+            self.frame = float(np.median(cam_steps))
+            self._gap = CAMERA_GAP_FRAMES * self.frame
+            self._stride = camera_stride(self.frame)
+        if self._warm_lag:
+            self.lag = self._measured_lag(cam, enc)
+        self._new_track()
+        for e in held:
+            if e[0] == "e":
+                self._add_encoder(*e[1:])
+            else:
+                self._pending.append(e[1:])
+
+    def _measured_lag(self, cam: np.ndarray, enc: np.ndarray) -> int:
+        """`TrackSet.instrument_lag` of the held samples: the median encoder period (gaps left out)
+        over the median increment of the camera stretches as they are cut and read."""
+        enc_steps = np.diff(enc)
+        enc_steps = enc_steps[(enc_steps > 0) & (enc_steps <= self.max_gap)]
+        increments = []
+        if cam.size > 1 and self.frame is not None:
+            cuts = np.flatnonzero(np.diff(cam) > self._gap) + 1
+            for piece in np.split(cam, cuts):
+                increments.append(np.diff(piece[:: self._stride]))
+        inc = np.concatenate(increments) if increments else np.empty(0)
+        if inc.size == 0 or enc_steps.size == 0:
+            return 2
+        return instrument_lag_of(float(np.median(enc_steps)), float(np.median(inc)))
 
     @property
     def current(self) -> RlsSnapshot | None:
@@ -449,6 +540,9 @@ class RecursiveEstimator:
     # -- internals
     def _new_track(self) -> None:
         self._prev: tuple[float, float, float, float, float, float] | None = None  # t, x, y, theta, pr, pl
+        # The last frame, read or not: t, theta, phi_r, phi_l.
+        self._seen: tuple[float, float, float, float] | None = None
+        self._frames = 0  # frames of this stretch (every `_stride`-th is read)
         self._inc: dict[int, tuple] = {}  # increments of this stretch still needed, by index
         self._count = 0  # increments seen in this stretch
         self._next = 0  # next increment to process
@@ -470,12 +564,19 @@ class RecursiveEstimator:
         return lam * lam * M + d @ d.T
 
     def _sample(self, t: float, x: float, y: float, raw: float, pr: float, pl: float) -> None:
-        prev = self._prev
-        if prev is None:
+        if self._seen is not None and t - self._seen[0] > self._gap:
+            self.flush()  # the camera lost the robot: no increment across the gap (increment_tracks)
+        seen = self._seen
+        if seen is None:
             theta = raw
-        else:
-            pred = self.nominal.alpha_right * (pr - prev[4]) + self.nominal.alpha_left * (pl - prev[5])
-            theta = prev[3] + pred + float(wrap_angle(raw - prev[3] - pred))
+        else:  # unwrapped frame by frame, as the batch unwraps every frame of a track
+            pred = self.nominal.alpha_right * (pr - seen[2]) + self.nominal.alpha_left * (pl - seen[3])
+            theta = seen[1] + pred + float(wrap_angle(raw - seen[1] - pred))
+        self._seen = (t, theta, pr, pl)
+        self._frames += 1
+        if (self._frames - 1) % self._stride:
+            return  # a fast camera is read every `_stride`-th frame
+        prev = self._prev
         self._h = HEADING_FORGETTING * self._h + np.array([1.0, theta, pr, pl])
         self._prev = (t, x, y, theta, pr, pl)
         if prev is None:

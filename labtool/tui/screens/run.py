@@ -156,13 +156,19 @@ class RunScreen(StepScreen):
         )
 
     def _estimate_line(self) -> str:
+        """The newest live estimate, labelled with what it assumes: rls does not fit the marker's pose on
+        the robot (ml does, on the Results step), so it takes the camera poses as the configured marker
+        puts them at the axle."""
         run = self.state.run
         if not run.estimates:
-            return "live estimate: waiting for enough motion" if run.active else ""
+            return f"{LIVE_LABEL}: waiting for enough motion" if run.active else ""
         _, rr, rl, b = run.estimates[-1]
         if not all(math.isfinite(v) for v in (rr, rl, b)):
-            return "live estimate: not determined yet"
+            return f"{LIVE_LABEL}: not determined yet"
         return (
-            f"live estimate: r_right {rr * 1000:.4f} mm, r_left {rl * 1000:.4f} mm, "
+            f"{LIVE_LABEL}: r_right {rr * 1000:.4f} mm, r_left {rl * 1000:.4f} mm, "
             f"wheelbase {b * 1000:.3f} mm"
         )
+
+
+LIVE_LABEL = "live rls (marker as configured)"
