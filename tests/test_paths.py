@@ -215,3 +215,74 @@ def test_plan_refuses_both_ways_for_a_path_that_goes_one_way(capsys):
     assert rows["square"]["refused"] is None
     assert "direction must be one of ccw, cw for circle" in rows["circle"]["refused"]
     assert main(["plan", "--path", "circle", "--direction", "both"]) == 2
+
+
+# --------------------------------------------------------------------------- the bound of the model ml fits
+
+
+def test_the_planned_bound_includes_the_marker_where_ml_would_fit_it(tmp_path):
+    """On a square (straight sides and spins tell the marker's offset from the radii less well) the
+    marker's three unknowns widen the bound; the bound plan predicts is then the one a simulated session
+    on the same path realises (ml fits the marker there too), and the bound with the marker known is not.
+
+    Measured: predicted 2.85 / 2.77 / 51.7 um, realised 2.54 / 2.54 / 49.6 um, marker known 1.45 / 2.12 /
+    37.7 um (seed 0; seed 1 realised 2.66 / 2.65 / 51.4)."""
+    from labtool.estimation import estimate_session
+    from labtool.planning.bound import planned_bound
+    from labtool.planning.choice import PathPlan
+    from labtool.session.reader import load
+    from labtool.simulation.sessions import SimulationConfig, simulate_session
+
+    plan = PathPlan(kind="square", duration=100.0, validation=0.0, seed=0)
+    (identification,) = plan.plans(PROFILE)
+    bound = planned_bound([predict(identification.schedule, PROFILE)], PROFILE)
+    assert bound.ok and bound.marker and bound.marker_note == ""
+    names = ("r_right", "r_left", "wheelbase")
+    for n in names:
+        assert bound.std[n] > 1.2 * bound.std_marker_known[n]  # wider with the marker
+    assert bound.std["r_right"] > 1.7 * bound.std_marker_known["r_right"]
+    assert bound.marker_std["forward"] < 0.001 and bound.marker_std["yaw"] < math.radians(0.5)
+
+    config = SimulationConfig(kind="square", duration=100.0, validation=0.0, seed=0)  # 2 mm, 1.5 deg
+    data = load(simulate_session(tmp_path / "square", config))
+    res = estimate_session(data, ["paper", "ml"], validation=False)
+    assert res.estimates["ml"].marker is not None and res.estimates["ml"].marker.estimated
+    realised = dict(zip(names, res.crlb.std, strict=True))
+    for n in names:
+        predicted = bound.std[n] / realised[n]
+        known = bound.std_marker_known[n] / realised[n]
+        assert 0.85 < predicted < 1.2, (n, predicted)
+        assert abs(math.log(known)) > 2 * abs(math.log(predicted)), (n, known, predicted)
+
+
+def test_plan_says_whether_ml_would_fit_the_marker_and_flags_a_session_too_short_for_slip(capsys):
+    import json
+
+    from labtool.cli import main
+    from labtool.estimation.identifiability import SLIP_VISIBLE
+    from labtool.estimation.methods import ml
+
+    assert ml.SLIP_VISIBLE == SLIP_VISIBLE  # one threshold before driving and after (ml keeps a copy)
+
+    assert main(["plan", "--path", "square", "--duration", "30", "--json"]) == 0
+    (short,) = json.loads(capsys.readouterr().out)["paths"]
+    assert short["marker"]["estimated"] is True and short["seconds"] < SLIP_VISIBLE
+    assert short["crlb"]["r_right"] > short["crlb_marker_known"]["r_right"]
+    assert set(short["marker"]["crlb"]) == {"forward", "left", "yaw"}
+    assert short["slip_visible"] is False
+    (warning,) = short["warnings"]
+    assert "too short for the residuals to show wheel slip" in warning and "drive a minute or more" in warning
+    assert main(["plan", "--path", "square", "--duration", "30"]) == 0
+    text = capsys.readouterr().out
+    assert "warning: square: 27 s of camera poses is too short" in text and "fitted" in text
+    # A minute and more: nothing to flag.
+    assert main(["plan", "--path", "generic", "--duration", "60", "--json"]) == 0
+    (minute,) = json.loads(capsys.readouterr().out)["paths"]
+    assert minute["slip_visible"] is True and minute["warnings"] == []
+    # Ten seconds of a generic path with a poor camera turn too little to tell the marker's offset.
+    assert main(["plan", "--path", "generic", "--duration", "10", "--noise", "0.01,5", "--json"]) == 0
+    (brief,) = json.loads(capsys.readouterr().out)["paths"]
+    assert brief["ok"] and brief["marker"]["estimated"] is False
+    assert brief["crlb"] == brief["crlb_marker_known"]  # the bound of the model ml would fit: without it
+    assert "ml would assume the configured marker" in brief["marker"]["note"]
+    assert len(brief["warnings"]) == 2

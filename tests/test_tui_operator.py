@@ -597,3 +597,26 @@ async def test_connect_takes_the_port_the_field_shows_before_its_change_is_taken
         for _ in range(3):  # the message has gone wherever it goes: one notification, not two
             await pilot.pause()
         assert len(toasts.failures()) == 1, toasts.failures()
+
+
+@pytest.mark.timeout(60)
+@sync
+async def test_the_path_step_flags_an_identification_too_short_to_show_slip(tmp_path, monkeypatch):
+    """Under a minute of identification the residuals cannot show wheel slip: a line under the preview
+    says so, with labtool plan's reason; at a minute and more it is gone."""
+    app, _ = _app(tmp_path, monkeypatch)
+    async with app.run_test(size=SIZE) as pilot:
+        await _go(pilot, "3", "path")
+        screen = app.screen
+        verdict = lambda: screen.query_one("#path-verdict", Static).render().plain  # noqa: E731
+        await until(pilot, lambda: "predicted σ" in verdict(), "the default path planned")
+        assert "slip" not in verdict() and "marker fitted" in verdict()  # 100 s of a generic path
+        screen.query_one("#duration", Input).value = "30"
+        screen._plan()
+        await until(pilot, lambda: "too short" in verdict(), "the short path flagged")
+        line = verdict().splitlines()[-1]
+        assert line.startswith("warning: 30 s of camera poses is too short")
+        assert "show wheel slip" in line and "drive a minute or more" in line
+        screen.query_one("#duration", Input).value = "60"
+        screen._plan()
+        await until(pilot, lambda: "too short" not in verdict() and "predicted σ" in verdict(), "a minute")

@@ -5,9 +5,13 @@ to its start, whether it stays in the camera's view (the arena of
 --calibration, or of the simulated camera), and the Cramér-Rao bound and
 condition of the identification it would give for an assumed camera noise --
 the uncertainty to expect from the best estimator, and whether some
-combination of the parameters would stay unidentified. The path options are
-`labtool run`'s (labtool/commands/path_options.py), so a path planned here is
-the path `run` drives with the same options.
+combination of the parameters would stay unidentified. The bound is that of
+the model ml would fit: with the marker's pose on the robot where the path
+identifies it (the `marker` column: fitted, or assumed as configured), and a
+path whose identification is too short for the residuals to show wheel slip
+(under identifiability.SLIP_VISIBLE s) is flagged with the reason. The path
+options are `labtool run`'s (labtool/commands/path_options.py), so a path
+planned here is the path `run` drives with the same options.
 """
 
 from __future__ import annotations
@@ -95,6 +99,7 @@ def run(args: argparse.Namespace) -> int:
             rows.append(row)
             continue
         bound = planned_bound([prediction], profile, sigma_xy=sigma_xy, sigma_theta=math.radians(sigma_deg))
+        warnings = [note for note in (bound.marker_note, bound.slip_note) if note]
         row.update(
             ok=bound.ok,
             refused=None,
@@ -104,6 +109,15 @@ def run(args: argparse.Namespace) -> int:
             crlb=bound.std if bound.ok else dict.fromkeys(bound.std),
             condition=bound.condition,
             message=bound.message,
+            crlb_marker_known=bound.std_marker_known if bound.ok else dict.fromkeys(bound.std_marker_known),
+            marker={
+                "estimated": bound.marker,
+                "crlb": {k: (v if math.isfinite(v) else None) for k, v in bound.marker_std.items()},
+                "note": bound.marker_note,
+            },
+            seconds=bound.seconds,
+            slip_visible=bound.slip_note is None,
+            warnings=warnings,
         )
         rows.append(row)
     if args.json:
@@ -116,7 +130,7 @@ def run(args: argparse.Namespace) -> int:
             f"robot: {profile.name}"
         )
         crlb_head = "CRLB r_right / r_left / b  um"
-        print(f"{'path':<14} {'s':>6} {'m':>6} {'closes mm':>9}  {crlb_head:>30}  condition")
+        print(f"{'path':<14} {'s':>6} {'m':>6} {'closes mm':>9}  {crlb_head:>30}  {'marker':<8} condition")
         for r in rows:
             if r.get("refused"):
                 print(f"{r['path']:<14} {r['duration']:6.1f}  refused: {r['refused']}")
@@ -126,10 +140,18 @@ def run(args: argparse.Namespace) -> int:
                 "—" if c[n] is None else f"{c[n] * 1e6:.{2 if n != 'wheelbase' else 1}f}"
                 for n in ("r_right", "r_left", "wheelbase")
             )
+            marker = "fitted" if r["marker"]["estimated"] else "assumed"
             print(
                 f"{r['path']:<14} {r['duration']:6.1f} {r['length']:6.2f} {r['closure'] * 1000:9.1f}  "
-                f"{crlb:>30}  {r['condition']:.2g}{'' if r['ok'] else '  ' + r['message']}"
+                f"{crlb:>30}  {marker:<8} {r['condition']:.2g}{'' if r['ok'] else '  ' + r['message']}"
             )
+        print(
+            "CRLB of the model ml would fit: with the marker's pose on the robot where the path "
+            "identifies it (marker fitted), else with the configured marker (assumed)"
+        )
+        for r in rows:
+            for warning in r.get("warnings") or []:
+                print(f"warning: {r['path']}: {warning}")
     if args.path and not rows[0]["ok"]:
         raise CheckFailed(rows[0].get("refused") or rows[0].get("message") or "the path is not usable")
     return 0

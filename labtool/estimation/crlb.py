@@ -52,3 +52,38 @@ def cramer_rao(
     z = model.pack(params, model.initial_poses(params, 0.0, m), 0.0, m)
     profiled = normal_equations(model.blocks(z, (sigma_xy, sigma_theta))).S
     return Bound.from_cov(np.linalg.pinv(profiled)[:3, :3])
+
+
+@dataclass
+class MarkerBound:
+    """The bound of the model that estimates the marker's pose on the robot too, and the marker's own.
+
+    `bound` is that of (r_right, r_left, wheelbase) with the marker's three unknowns (forward, left,
+    yaw: `TrajectoryModel(marker=True)`) profiled out, as ml fits them; `marker_std` the marker's
+    (m, m, rad), infinite where the information does not fix them at all.
+    """
+
+    bound: Bound
+    marker_std: np.ndarray
+
+
+def cramer_rao_with_marker(
+    tracks: list[Track],
+    params: Params,
+    sigma_xy: float,
+    sigma_theta: float,
+    *,
+    marker: Marker = NO_MARKER,
+) -> MarkerBound:
+    """`cramer_rao` with the marker estimated, and the marker's own bound from the same information
+    (what `labtool plan` predicts, to say whether ml would fit the marker:
+    `identifiability.marker_identified`)."""
+    model = TrajectoryModel(tracks, offset=False, marker=True)
+    z = model.pack(params, model.initial_poses(params, 0.0, marker), 0.0, marker)
+    profiled = normal_equations(model.blocks(z, (sigma_xy, sigma_theta))).S
+    cov = np.linalg.pinv(profiled)
+    marker_var = np.diag(cov)[model.marker_slice]
+    # A direction the information does not see has no bound: the pseudo-inverse's 0 is not one.
+    seen = np.linalg.matrix_rank(profiled) == profiled.shape[0]
+    std = np.sqrt(np.clip(marker_var, 0.0, None)) if seen else np.full(3, np.inf)
+    return MarkerBound(Bound.from_cov(cov[:3, :3]), std)

@@ -30,6 +30,29 @@ MIN_TURN_SHARE = 0.1  # turning the other way below this share of all turning dr
 # 1 mm lateral offset moves the radii by about 0.2 %); on a generic path of 100 s it is about 0.05 mm.
 MARKER_OFFSET_STD = 0.001  # m
 MARKER_YAW_STD = math.radians(0.5)
+# s of camera poses in the identification below which the residuals cannot show wheel slip: 30 s
+# sessions hid it in 13 of 24 runs and 40-45 s ones in 11 of 36, 60 s ones (59.9 s of poses) never did
+# (docs/estimation.md, ml). The one threshold of `labtool plan`, the app's Path step and ml's warning.
+SLIP_VISIBLE = 55.0
+
+
+def marker_identified(std: Any) -> bool:
+    """Whether a marker pose known to these standard deviations (forward m, left m, yaw rad) is one ml
+    fits: where the information pins it down to MARKER_OFFSET_STD and MARKER_YAW_STD."""
+    f, lt, yaw = (float(v) for v in std)
+    return f <= MARKER_OFFSET_STD and lt <= MARKER_OFFSET_STD and yaw <= MARKER_YAW_STD
+
+
+def slip_unseen(seconds: float) -> str | None:
+    """Why an identification phase of `seconds` of camera poses is too short to show wheel slip (the
+    reason plan, the app and estimate give), or None from SLIP_VISIBLE on."""
+    if seconds >= SLIP_VISIBLE:
+        return None
+    return (
+        f"{seconds:.0f} s of camera poses is too short for the residuals to show wheel slip (under "
+        f"{SLIP_VISIBLE:.0f} s they cannot), so ml's uncertainty would assume the wheels do not slip: "
+        "where they may slip, drive a minute or more"
+    )
 
 
 @dataclass

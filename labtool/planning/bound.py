@@ -7,17 +7,25 @@ allow, for the expected camera noise. That is the uncertainty to expect from
 the best estimator, and the condition number of its information says
 whether some combination of the parameters would stay unidentified.
 Shared by the TUI's Path step and anything else that plans before driving.
+
+The bound is that of the model ml will fit: with the marker's pose on the
+robot (forward, left, yaw) among the unknowns where the path's information
+predicts ml would fit it (a std of at most MARKER_OFFSET_STD and
+MARKER_YAW_STD, as ml decides), else with the marker known. An
+identification shorter than SLIP_VISIBLE is flagged: its residuals could not
+show wheel slip.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from labtool.estimation.crlb import cramer_rao
+from labtool.estimation.crlb import cramer_rao, cramer_rao_with_marker
+from labtool.estimation.identifiability import marker_identified, slip_unseen
 from labtool.estimation.tracks import Track
 from labtool.kinematics.params import PARAM_NAMES
 from labtool.kinematics.profiles import RobotProfile
@@ -34,12 +42,22 @@ DEFAULT_CAMERA_PERIOD = 0.05
 MAX_CONDITION = 1e8
 
 
+MARKER_NAMES = ("forward", "left", "yaw")
+
+
 @dataclass(frozen=True)
 class PlannedBound:
-    std: dict[str, float]  # CRLB standard deviation per parameter (m)
+    std: dict[str, float]  # CRLB standard deviation per parameter (m), of the model ml would fit
     condition: float
     ok: bool
     message: str
+    # Would ml fit the marker's pose on the robot (and so `std` is the bound with it)?
+    marker: bool = False
+    marker_std: dict[str, float] = field(default_factory=dict)  # its predicted bound: m, m, rad
+    std_marker_known: dict[str, float] = field(default_factory=dict)  # the bound with the marker known
+    marker_note: str = ""  # why ml would assume the configured marker, where it would
+    seconds: float = 0.0  # of camera poses the identification would give
+    slip_note: str | None = None  # why they are too few to show wheel slip (identifiability.slip_unseen)
 
 
 def prediction_track(prediction: Prediction, phase: str, camera_period: float) -> Track:
@@ -68,9 +86,15 @@ def planned_bound(
     sigma_theta: float = DEFAULT_SIGMA_THETA,
     camera_period: float = DEFAULT_CAMERA_PERIOD,
 ) -> PlannedBound:
-    """The CRLB of the identification data these predictions would give."""
+    """The CRLB of the identification data these predictions would give, for the model ml would fit
+    on them (the marker's pose estimated where the information pins it down)."""
     tracks = [prediction_track(p, "identification", camera_period) for p in predictions]
-    bound = cramer_rao(tracks, profile.nominal, sigma_xy, sigma_theta)
+    known = cramer_rao(tracks, profile.nominal, sigma_xy, sigma_theta)
+    with_marker = cramer_rao_with_marker(tracks, profile.nominal, sigma_xy, sigma_theta)
+    marker_std = [float(v) for v in with_marker.marker_std]
+    known_ok = math.isfinite(known.condition) and known.condition < MAX_CONDITION
+    fitted = known_ok and marker_identified(marker_std)
+    bound = with_marker.bound if fitted else known
     std = dict(zip(PARAM_NAMES, (float(v) for v in bound.std), strict=True))
     ok = math.isfinite(bound.condition) and bound.condition < MAX_CONDITION
     message = (
@@ -79,7 +103,28 @@ def planned_bound(
         else "the path cannot separate the parameters: add turns both ways and straight travel "
         "(a generic or figure8 path does both)"
     )
-    return PlannedBound(std, float(bound.condition), ok, message)
+    note = ""
+    if ok and not fitted:
+        offset = max(marker_std[0], marker_std[1])
+        known_to = f" (it would be known to ± {offset * 1000:.1f} mm)" if math.isfinite(offset) else ""
+        note = (
+            "the path does not turn enough to tell the marker's offset from the axle from the wheel radii"
+            f"{known_to}: ml would assume the configured marker; a longer path with turns both ways "
+            "(generic, figure8) identifies it"
+        )
+    seconds = sum(float(t.t[-1] - t.t[0]) for t in tracks if len(t) > 1)
+    return PlannedBound(
+        std,
+        float(bound.condition),
+        ok,
+        message,
+        marker=fitted,
+        marker_std=dict(zip(MARKER_NAMES, marker_std, strict=True)),
+        std_marker_known=dict(zip(PARAM_NAMES, (float(v) for v in known.std), strict=True)),
+        marker_note=note,
+        seconds=seconds,
+        slip_note=slip_unseen(seconds),
+    )
 
 
 def predict_phases(

@@ -59,6 +59,9 @@ def preview_path(
         "condition": bound.condition,
         "ok": bound.ok,
         "message": bound.message,
+        "marker": bound.marker,
+        "marker_note": bound.marker_note,
+        "slip_note": bound.slip_note,
     }
     return PathPreviewed(predictions, None, identifiability)
 
@@ -242,18 +245,24 @@ class PathScreen(StepScreen):
         ident = message.identifiability or {}
         std = ident.get("std") or {}
         if std and ident.get("ok", True):
+            marker = "marker fitted" if ident.get("marker") else "marker as configured"
             parts.append(
-                "predicted σ (CRLB, 2 mm/1.5° camera): "
+                f"predicted σ (CRLB, 2 mm/1.5° camera, {marker}): "
                 f"r_right {std['r_right'] * 1e3:.4f} mm, r_left {std['r_left'] * 1e3:.4f} mm, "
                 f"wheelbase {std['wheelbase'] * 1e3:.4f} mm"
             )
+            if ident.get("marker_note"):
+                parts.append(str(ident["marker_note"]))
         elif std:  # singular information: the bound does not exist, whatever a pseudo-inverse says
             parts.append("predicted σ (CRLB): — for every parameter, the path cannot identify them")
         if not ident.get("ok", True):
             parts.append(f"warning: {app_words(str(ident.get('message')))}")
         if arena is None:
             parts.append("no camera calibration yet: the arena is not known, so it is not checked")
-        self._verdict("; ".join(parts), ok=bool(ident.get("ok", True)))
+        text = "; ".join(parts)
+        if ident.get("slip_note"):  # its own line under the preview: the session would be too short
+            text += f"\nwarning: {ident['slip_note']}"
+        self._verdict(text, ok=bool(ident.get("ok", True)))
         self.lab.mark_done("path")
         self.update_steps()
 
