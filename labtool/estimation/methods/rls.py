@@ -390,8 +390,9 @@ class RecursiveEstimator:
     `frame` (the camera's frame period) and `lag` (the instrument lag) are what
     the batch estimate measures on the whole session (the median camera step,
     `TrackSet.instrument_lag`); not given, they are measured on the first
-    WARMUP_STEPS camera steps, which are held until then and fed after (the
-    first estimate comes no later for it: step 2 waits longer for step 1).
+    WARMUP_STEPS camera steps, which are held until then and fed after (3 s
+    at 20 Hz; step 2 waits longer for step 1 as a rule: 11.5 s on
+    `labtool simulate`'s default session, so the first estimate comes no later).
     """
 
     def __init__(
