@@ -68,7 +68,11 @@ def _blinded(data: SessionData, spans: list[tuple[float, float]]) -> SessionData
 
 def _live_equals_batch(data: SessionData) -> tuple[rls.RecursiveEstimator, rls.RlsResult]:
     """Fed as a live run delivers the samples, with nothing of the session given but its robot (the
-    live one measures the frame period and the instrument lag itself): the batch series, to rounding."""
+    live one measures the frame period and the instrument lag itself): the batch series, to rounding.
+
+    The first estimates after a short first stretch are ill-conditioned (radii of 2 mm, 1.1 s into a
+    session blind at 1.5 s), and the two orders of summation differ there by up to 4e-8; at the end,
+    by 1e-12."""
     ts = _tracks(data)
     batch = rls.estimate(ts)
     live = rls.RecursiveEstimator(ticks_per_rev=data.ticks_per_rev, nominal=data.nominal)
@@ -76,9 +80,9 @@ def _live_equals_batch(data: SessionData) -> tuple[rls.RecursiveEstimator, rls.R
     assert live.lag == ts.instrument_lag
     values = np.array([h.params.as_array() for h in live.history])
     assert values.shape == batch.series.values.shape
-    assert np.allclose(values, batch.series.values, rtol=1e-9, atol=0)
+    assert np.allclose(values, batch.series.values, rtol=1e-6, atol=0)
     assert np.allclose([h.std for h in live.history], batch.series.std, rtol=1e-6, atol=0)
-    assert np.allclose([h.t for h in live.history], batch.series.t)
+    assert np.array_equal([h.t for h in live.history], batch.series.t)  # the same increments, each
     assert live.current is not None
     assert np.allclose(live.current.params.as_array(), batch.estimate.params.as_array(), rtol=1e-9, atol=0)
     assert np.allclose(live.current.cov, batch.estimate.cov, rtol=1e-6, atol=0)
@@ -94,7 +98,7 @@ def test_camera_gaps_cut_the_live_chain_as_they_cut_the_batch_tracks(session: Se
     """Where the camera lost the robot (for 1 s, 2.5 s, 0.3 s: six frames, and once in the first
     seconds, inside the warm-up) no increment spans the gap, live or batch: each side is a stretch
     of its own, and the live estimate at the end is the batch rls."""
-    gapped = _blinded(session, [(2.0, 2.3), (20.0, 21.0), (45.0, 47.5), (60.0, 60.3)])
+    gapped = _blinded(session, [(1.5, 1.8), (20.0, 21.0), (45.0, 47.5), (60.0, 60.3)])
     ts = _tracks(gapped)
     assert len(ts.tracks) == 1 and len(ts.increment_tracks) == 5
     live, batch = _live_equals_batch(gapped)
@@ -160,3 +164,16 @@ def test_an_encoder_gap_splits_live_and_batch_alike(session: SessionData) -> Non
     )
     _feed(gapped, live)
     assert np.allclose([h.params.as_array() for h in live.history], batch.series.values, rtol=1e-9, atol=0)
+
+
+def test_the_live_warm_up_holds_little_while_the_camera_has_not_seen_the_robot(session: SessionData) -> None:
+    """An hour of encoder readings before the first pose (the marker not found yet) is not all held:
+    only the newest reading can be needed; then the session is estimated as if fed alone."""
+    live = rls.RecursiveEstimator(ticks_per_rev=session.ticks_per_rev, nominal=session.nominal)
+    for k in range(60_000):
+        live.add_encoder(-3601.0 + 0.06 * k, 0, 0)  # ends 1 s before the session: a gap
+    assert live._warm is not None and len(live._warm) == 1
+    _feed(session, live)  # the first reading of the session is more than max_gap later: a new stretch
+    assert live.current is not None
+    batch = rls.estimate(_tracks(session))
+    assert np.allclose(live.current.params.as_array(), batch.estimate.params.as_array(), rtol=1e-9, atol=0)

@@ -53,7 +53,8 @@ PRIOR_WEIGHT = 1e-6  # weight of the nominal values before any data (information
 MIN_ROWS = 20  # increments before an estimate is reported
 RHO_GATE = 0.01  # relative std of -alpha_R/alpha_L below which step 2 starts
 # Camera steps the live estimator measures the sampling on (frame period, encoder period) before its
-# first increment, where they are not given: 3 s at 20 Hz, 1 s at 60 Hz.
+# first increment, where they are not given: 3 s at 20 Hz, 1 s at 60 Hz. Twenty (what the first
+# estimate needs anyway) put a 60 Hz camera with 4 ms of jitter at 16.1 ms a frame, 3 % off.
 WARMUP_STEPS = 60
 
 
@@ -390,9 +391,9 @@ class RecursiveEstimator:
     `frame` (the camera's frame period) and `lag` (the instrument lag) are what
     the batch estimate measures on the whole session (the median camera step,
     `TrackSet.instrument_lag`); not given, they are measured on the first
-    WARMUP_STEPS camera steps, which are held until then and fed after (3 s
-    at 20 Hz; step 2 waits longer for step 1 as a rule: 11.5 s on
-    `labtool simulate`'s default session, so the first estimate comes no later).
+    WARMUP_STEPS camera steps, which are held until then and fed after: where
+    step 2 would open sooner (after 1.1 s in one simulated session; 11.5 s in
+    `labtool simulate`'s default) the first live estimate comes that much later.
     """
 
     def __init__(
@@ -447,6 +448,9 @@ class RecursiveEstimator:
     # -- input
     def add_encoder(self, t: float, left: int, right: int) -> None:
         if self._warm is not None:
+            if not self._warm_poses:  # before any pose only the newest reading can matter: memory stays
+                self._warm.clear()  # bounded while the camera has not seen the robot yet
+                self._warm_enc = 0
             self._warm.append(("e", float(t), left, right))
             self._warm_enc += 1
             self._settle_when_ready()
