@@ -20,7 +20,7 @@ from estimation_cases import (
 
 from labtool.estimation import estimate_session
 from labtool.estimation.methods import paper
-from labtool.estimation.slip import estimate as slip_estimate
+from labtool.estimation.slip import MODEL as SLIP_MODEL
 from labtool.estimation.stats import params_from_alphas
 from labtool.estimation.tracks import Track, angles_from_counts, build_tracks
 from labtool.kinematics.profiles import load_profile
@@ -247,12 +247,12 @@ def test_wheel_slip_puts_slip_in_mls_likelihood_and_the_default_comes_from_held_
     """
     res = estimate_session(load(_session(tmp_path, slip=0.002)), ["ml", "paper"])
     ml = res.estimates["ml"]
-    assert ml.diagnostics["serially_correlated"] and ml.diagnostics["model"] == slip_estimate.MODEL
+    assert ml.diagnostics["serially_correlated"] and ml.diagnostics["model"] == SLIP_MODEL
     assert ml.diagnostics["covariance"] == "inverse information of the model with slip"
     assert any("refitted with the wheels' slip in its model" in w for w in res.warnings)
     # The slip the simulator drew (0.002 m per root metre) is found to within a factor of 1.5 ...
     assert 0.0013 < ml.diagnostics["slip_m_per_sqrt_m"] < 0.003
-    assert res.noise["model"] == slip_estimate.MODEL and res.noise["slip_m_per_sqrt_m"] > 0.001
+    assert res.noise["model"] == SLIP_MODEL and res.noise["slip_m_per_sqrt_m"] > 0.001
     # ... and the bound is that of the model with slip: ml's own covariance, wider than white noise's.
     assert np.allclose(res.crlb.cov, ml.cov)
     white = ml.diagnostics["white_noise_std"]

@@ -260,9 +260,6 @@ def test_plan_says_whether_ml_would_fit_the_marker_and_flags_a_session_too_short
 
     from labtool.cli import main
     from labtool.estimation.identifiability import SLIP_VISIBLE
-    from labtool.estimation.methods import ml
-
-    assert ml.SLIP_VISIBLE == SLIP_VISIBLE  # one threshold before driving and after (ml keeps a copy)
 
     assert main(["plan", "--path", "square", "--duration", "30", "--json"]) == 0
     (short,) = json.loads(capsys.readouterr().out)["paths"]

@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from labtool.estimation.identifiability import MARKER_OFFSET_STD, MARKER_YAW_STD
+from labtool.estimation.identifiability import MARKER_OFFSET_STD, MARKER_YAW_STD, SLIP_VISIBLE
 from labtool.estimation.result import Estimate, MarkerEstimate
 from labtool.estimation.stats import mad_sigma, median, symmetric
 from labtool.estimation.tracks import Track, TrackSet
@@ -55,9 +55,6 @@ MAX_OFFSET = 0.2  # s; a larger camera-encoder offset is a synchronisation failu
 CORRELATED = 0.3  # lag-1 autocorrelation of position residuals above which white-noise errors are not trusted
 LONG_LAG = 1.0  # s; residuals still correlated (> LONG_RANGE) this far apart: slip or a camera error
 LONG_RANGE = 0.1
-# s of camera poses below which the residuals cannot show slip (`_slip_unseen`): 45 s sessions hid it,
-# 60 s ones (59.9 s of poses) never did
-SLIP_VISIBLE = 55.0
 STEP_TOLERANCE = 0.1  # standard deviations: a step smaller than this ends the iteration ...
 SIGMA_TOLERANCE = 0.002  # ... if the noise levels also changed by less than this fraction
 SIGMA_AFTER = 10.0  # standard deviations: the noise levels are re-estimated after steps smaller than this
