@@ -11,8 +11,8 @@ import math
 import numpy as np
 import pytest
 
-from labtool.estimation.methods.ml import HUBER_SCALE, _huber_cost, _huber_weights, _member
-from labtool.estimation.stats import ew_sum, lagged_instruments, median, wrap_angle
+from labtool.estimation.methods.ml import HUBER_SCALE, _huber_cost, _huber_weights
+from labtool.estimation.stats import ew_sum, isin_sorted, lagged_instruments, median, wrap_angle
 from labtool.estimation.tracks import MIN_TRACK_POSES, Track, printed_step
 from labtool.estimation.trajectory import TrajectoryModel
 
@@ -104,8 +104,8 @@ def test_member_is_isin_for_sorted_times():
     rng = np.random.default_rng(6)
     t = np.sort(rng.uniform(0, 100, 3000))
     known = np.sort(np.concatenate([rng.choice(t, 1000, replace=False), rng.uniform(0, 100, 50)]))
-    assert np.array_equal(_member(t, known), np.isin(t, known))
-    assert not _member(t, np.empty(0)).any()
+    assert np.array_equal(isin_sorted(t, known), np.isin(t, known))
+    assert not isin_sorted(t, np.empty(0)).any()
 
 
 def test_between_is_the_samples_inside_and_within_the_encoder_readings():

@@ -207,3 +207,19 @@ def test_pooled_sessions_with_slip_share_the_parameters_and_keep_their_own_slip(
     assert np.all(np.abs(pooled.params.as_array() - TRUE.as_array()) < 4 * pooled.std)
     table = res.to_json()
     assert table["noise"]["model"] == MODEL
+
+
+def test_a_cross_validation_fold_is_one_step_from_the_fit_to_what_a_new_fit_gives(clean: TrackSet) -> None:
+    """ml's refit on three quarters of the samples (a fold of the time-blocked cross-validation) is the
+    new fit on them to a small fraction of its standard deviation, for a few factorisations."""
+    tracks = _made_by_the_model(clean, 0.001, 3)
+    sf = fit(tracks, TRUE, (0.0, 0.0, 0.0), fit_marker=False, sigma=(SIGMA_XY, SIGMA_TH))
+    t = np.concatenate([tr.t for tr in tracks])
+    keep = t[t < t[0] + 0.75 * (t[-1] - t[0])]
+    assert sf.refit is not None
+    one_step = sf.refit.on(keep)
+    cut = [tr.cut(tr.t <= keep[-1]) for tr in tracks]
+    again = fit(cut, sf.params, (0.0, 0.0, 0.0), fit_marker=False, sigma=(SIGMA_XY, SIGMA_TH))
+    std = np.sqrt(np.diag(again.cov))
+    assert np.all(np.abs(one_step.as_array() - again.params.as_array()) < 0.3 * std)
+    assert np.any(np.abs(one_step.as_array() - sf.params.as_array()) > 0.1 * std)  # it did move

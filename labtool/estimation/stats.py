@@ -286,3 +286,10 @@ def wrap_angle(a: np.ndarray | float) -> np.ndarray:
         far = np.flatnonzero(~near)
         out[far] = x[far] % TWO_PI - math.pi
     return out
+
+
+def isin_sorted(t: np.ndarray, known: np.ndarray) -> np.ndarray:
+    """np.isin(t, known) for a sorted `known`, by binary search (np.isin sorts both, and imports numpy.ma)."""
+    if known.size == 0:
+        return np.zeros(t.size, dtype=bool)
+    return known[np.minimum(np.searchsorted(known, t), known.size - 1)] == t

@@ -265,9 +265,7 @@ class TrackSet:
         for t in self.tracks:
             cuts = np.flatnonzero(np.diff(t.t) > longest) + 1
             bounds = [0, *cuts.tolist(), len(t)]
-            out.extend(
-                t.cut(slice(a, b, stride)) for a, b in itertools.pairwise(bounds) if b - a > stride
-            )
+            out.extend(t.cut(slice(a, b, stride)) for a, b in itertools.pairwise(bounds) if b - a > stride)
         return out
 
     @property

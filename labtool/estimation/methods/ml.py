@@ -36,7 +36,7 @@ import numpy as np
 
 from labtool.estimation.identifiability import MARKER_OFFSET_STD, MARKER_YAW_STD, SLIP_VISIBLE
 from labtool.estimation.result import Estimate, MarkerEstimate
-from labtool.estimation.stats import mad_sigma, median, symmetric
+from labtool.estimation.stats import isin_sorted, mad_sigma, median, symmetric
 from labtool.estimation.tracks import Track, TrackSet
 from labtool.estimation.trajectory import (
     NO_MARKER,
@@ -365,7 +365,7 @@ class Refit:
         known = np.sort(times)
         for b, wj in zip(self._blocks, self._wj, strict=True):
             n = b.t.size
-            member = _member(b.t, known)
+            member = isin_sorted(b.t, known)
             if not member.any():
                 continue
             edges = np.flatnonzero(np.diff(np.concatenate(([0], member.astype(np.int8), [0]))))
@@ -384,13 +384,6 @@ class Refit:
                 rhs += g[:ng] - A @ g[ng:]
         dg = -np.linalg.solve(S, rhs)
         return Params(*(float(v) for v in self.z[:3] + dg[:3]))
-
-
-def _member(t: np.ndarray, known: np.ndarray) -> np.ndarray:
-    """np.isin(t, known) for a sorted `known`, by binary search (np.isin sorts both, and imports numpy.ma)."""
-    if known.size == 0:
-        return np.zeros(t.size, dtype=bool)
-    return known[np.minimum(np.searchsorted(known, t), known.size - 1)] == t
 
 
 @dataclass

@@ -173,9 +173,7 @@ def _coef_gradient(
     ZtX = sum(z.T @ x for z, x in zip(Z, X, strict=True))
     out = np.zeros((fit.coef.size, 2))
     for i in range(2):
-        v = sum(
-            z.T @ (d[:, i] - dx[:, :, i] @ fit.coef) for z, dx, d in zip(Z, dX, dy, strict=True)
-        )
+        v = sum(z.T @ (d[:, i] - dx[:, :, i] @ fit.coef) for z, dx, d in zip(Z, dX, dy, strict=True))
         out[:, i] = np.linalg.solve(ZtX, v)
     return out
 

@@ -103,4 +103,4 @@ def _estimate(
         "time_offset": delta,
         "time_offset_fitted": offset_fitted,
     }
-    return Estimate("ml", sf.params, cov[:3, :3], diagnostics, extra, white.refit, marker)
+    return Estimate("ml", sf.params, cov[:3, :3], diagnostics, extra, sf.refit, marker)

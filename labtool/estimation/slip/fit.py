@@ -29,7 +29,7 @@ from labtool.estimation.slip.factors import (
     track_data,
 )
 from labtool.estimation.slip.solver import FixedGeometry, TrackSystem, reduce
-from labtool.estimation.stats import symmetric
+from labtool.estimation.stats import isin_sorted, symmetric
 from labtool.estimation.tracks import Track
 from labtool.estimation.trajectory import NO_MARKER, Marker, align_pose0, dead_reckon_grid, marker_point
 from labtool.kinematics.params import Params
@@ -48,6 +48,38 @@ class SlipFitError(ValueError):
     """The model with slip could not be fitted (too few samples, a singular system)."""
 
 
+class Refit:
+    """One Gauss-Newton step of the model with slip from its fit to a subset of the samples, each run of
+    them a stretch with its own chain of poses, the noise levels held: what cross-validation asks of
+    ml on all but one time block, for a few factorisations instead of a new fit (as `ml.Refit` does
+    for the white-noise model)."""
+
+    def __init__(
+        self, tracks: list[Track], poses: list[np.ndarray], fitted: tuple[Params, Marker, bool, Noise, float]
+    ) -> None:
+        self._tracks, self._poses, self._fitted = tracks, poses, fitted
+
+    def on(self, times: np.ndarray) -> Params:
+        params, marker, fit_marker, noise, delta = self._fitted
+        known = np.sort(times)
+        systems = []
+        for track, poses in zip(self._tracks, self._poses, strict=True):
+            member = isin_sorted(track.t, known)
+            edges = np.flatnonzero(np.diff(np.concatenate(([0], member.astype(np.int8), [0]))))
+            for i0, i1 in zip(edges[::2], edges[1::2], strict=True):
+                if i1 - i0 < 3:
+                    continue
+                d = track_data(track.cut(slice(i0, i1)), delta)
+                lin = linearise(d, odometry(d, params), poses[i0:i1], marker, noise)
+                systems.append(TrackSystem.build(lin, marker=fit_marker))
+        if not systems:
+            raise ValueError("no stretch of three camera samples to refit on")
+        dg, _ = reduce(systems).step()
+        return Params(
+            params.r_right + float(dg[0]), params.r_left + float(dg[1]), params.wheelbase + float(dg[2])
+        )
+
+
 @dataclass
 class SlipFit:
     params: Params
@@ -59,6 +91,7 @@ class SlipFit:
     neg2_log_likelihood: float
     neg2_log_likelihood_no_slip: float  # the same model with the wheels' slip at its floor
     n_poses: int
+    refit: Refit | None = None
 
     @property
     def slip_evidence(self) -> float:
@@ -227,9 +260,9 @@ def fit(
         raise SlipFitError(f"the model with slip could not be fitted ({exc})") from None
     if not np.all(np.isfinite(cov)) or not math.isfinite(neg2):
         raise SlipFitError("the model with slip could not be fitted (a singular system)")
-    return SlipFit(
-        params, marker, noise, cov, poses, iterations, neg2, neg2_white, sum(len(d) for d in datas)
-    )
+    refit = Refit([d.track for d in datas], poses, (params, marker, fit_marker, noise, delta))
+    n = sum(len(d) for d in datas)
+    return SlipFit(params, marker, noise, cov, poses, iterations, neg2, neg2_white, n, refit)
 
 
 def _log_change(a: Noise, b: Noise) -> float:
