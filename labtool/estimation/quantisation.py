@@ -1,0 +1,117 @@
+"""What the encoders' rounding does to a trajectory fit: the covariance it adds to the parameters.
+
+Every encoder reading is the wheel angle rounded to a tick (600 a revolution on
+the Khepera II: 1/12 mm of travel), an error uniform over one tick, variance
+tick²/12, independent from reading to reading while the wheel turns. A
+reading's error changes the heading of the two arcs on either side of it, so
+the dead-reckoned positions after it all move by the same small vector (the
+two chords turned by half the heading error, about α·ds·q ~ 2 µm): the
+model's position error is a random walk in the readings, like a wheel slip
+(docs/estimation.md, "Encoder rounding"). A white-noise covariance of the
+camera poses does not see it. Its effect on the parameters grows as √T
+while the white-noise standard deviation shrinks as 1/√T: on `labtool
+simulate`'s hour it is 6 times the white-noise std (0.015 % of the radii
+against 0.0024 %), on 600 s about as large.
+
+`encoder_covariance` is that covariance for a fit, to first order: the
+parameter change of the weighted least-squares fit, profiled against each
+track's start pose, for each reading's error, summed over the readings. It
+is linear in the samples (reverse cumulative sums), as the fit itself is.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from labtool.estimation.trajectory import (
+    TrackBlock,
+    TrajectoryModel,
+    dead_reckon_grid,
+    make_grid,
+    normal_equations,
+    sinc_half,
+)
+
+# Variance of one reading's rounding error, in ticks²: uniform over one tick.
+ROUNDING_VARIANCE = 1.0 / 12.0
+
+
+def _dsinc_half(h: np.ndarray) -> np.ndarray:
+    small = np.abs(h) < 1e-4
+    safe = np.where(small, 1.0, h)
+    return np.where(small, -h / 3.0, (safe * np.cos(safe) - np.sin(safe)) / safe**2)
+
+
+def encoder_covariance(
+    model: TrajectoryModel,
+    z: np.ndarray,
+    sigma: tuple[float, float],
+    tick: float,
+    *,
+    blocks: list[TrackBlock] | None = None,
+    weights: list[np.ndarray] | None = None,
+) -> np.ndarray:
+    """Covariance of the global parameters (radii, wheelbase, [offset], [marker]) from the encoders'
+    rounding, for the fit at `z` with noise levels `sigma` (the blocks and weights of the fit if
+    the caller has them). `tick` is one count in radians of wheel angle (`TrackSet.tick`)."""
+    blocks = blocks if blocks is not None else model.blocks(z, sigma)
+    normal = normal_equations(blocks, weights)
+    params, delta, poses = model.unpack(z)
+    a = {"r": params.alpha_right, "l": params.alpha_left}
+    rho = {"r": params.r_right, "l": params.r_left}
+    ng = blocks[0].n_global
+    var = ROUNDING_VARIANCE * tick * tick
+    omega = np.zeros((ng, ng))
+    for i, (track, b) in enumerate(zip(model.tracks, blocks, strict=True)):
+        n = len(track)
+        w = np.ones(3 * n) if weights is None else weights[i]
+        # The residuals' influence on the global parameters, profiled against the track's start pose.
+        M = (b.Jg - b.Jp @ (normal.Hgp[i] @ normal.Hpp_inv[i]).T) * w[:, None]
+        mx, my, mt = M[:n] / sigma[0], M[n : 2 * n] / sigma[0], M[2 * n :] / sigma[1]
+        cam_t = np.clip(track.t - delta, track.enc_t[0], track.enc_t[-1])
+        grid = make_grid(track.enc_t, track.enc_r, track.enc_l, cam_t)
+        _, _, theta = dead_reckon_grid(grid, params, poses[i])
+        nodes = grid.phi_r.size
+        d_r, d_l = np.diff(grid.phi_r), np.diff(grid.phi_l)
+        ds = 0.5 * (params.r_right * d_r + params.r_left * d_l)
+        dth = params.alpha_right * d_r + params.alpha_left * d_l
+        h = 0.5 * dth
+        sinc = sinc_half(h)
+        head = theta[:-1] + h
+        e = np.exp(1j * head)
+        chord = ds * sinc * e
+        # Sums of the influence over the camera samples at or after each node, and strictly after.
+        at_node = np.zeros((nodes, ng), dtype=complex)
+        np.add.at(at_node, grid.cam, mx + 1j * my)
+        after_or_at = np.cumsum(at_node[::-1], axis=0)[::-1]
+        after = np.vstack([after_or_at[1:], np.zeros((1, ng), dtype=complex)])
+        heading_at = np.zeros((nodes, ng))
+        np.add.at(heading_at, grid.cam, mt)
+        # The readings behind each node: an encoder node is one reading, a camera node interpolates two.
+        enc_nodes = np.setdiff1d(np.arange(nodes), grid.cam)
+        idx = np.searchsorted(track.enc_t, cam_t, side="right")
+        hi = np.clip(idx, 1, track.enc_t.size - 1)
+        frac = np.clip((cam_t - track.enc_t[hi - 1]) / (track.enc_t[hi] - track.enc_t[hi - 1]), 0.0, 1.0)
+        for wheel in ("r", "l"):
+            aw, rw = a[wheel], rho[wheel]
+            # A unit change of node k's angle: arc k-1 gains (rw/2, aw) in (ds, dtheta), arc k loses
+            # them and starts aw further round. The positions at and after node k move by A_k, those
+            # after node k + 1 by B_k too; the heading moves at node k only.
+            A = np.zeros(nodes, dtype=complex)
+            B = np.zeros(nodes, dtype=complex)
+            A[1:] = 0.5 * rw * sinc * e + aw * (0.5 * ds * _dsinc_half(h) * e + 0.5j * chord)
+            B[:-1] = -0.5 * rw * sinc * e - aw * 0.5 * ds * _dsinc_half(h) * e + 0.5j * aw * chord
+            u = (
+                (np.conj(A)[:, None] * after_or_at).real
+                + (np.conj(B)[:, None] * after).real
+                + aw * heading_at
+            )
+            u[0] = 0.0  # the first reading moves the whole track rigidly: its start pose absorbs it
+            per_reading = np.zeros((track.enc_t.size, ng))
+            per_reading[: enc_nodes.size] += u[enc_nodes]
+            np.add.at(per_reading, hi - 1, (1.0 - frac)[:, None] * u[grid.cam])
+            np.add.at(per_reading, hi, frac[:, None] * u[grid.cam])
+            omega += var * per_reading.T @ per_reading
+    S_inv = np.linalg.pinv(normal.S)
+    cov = S_inv @ omega @ S_inv
+    return 0.5 * (cov + cov.T)

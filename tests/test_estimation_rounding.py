@@ -1,0 +1,129 @@
+"""The encoders' rounding in a trajectory fit (issue 20): what it does and what the interval must carry.
+
+Every reading is the wheel angle rounded to a tick. Each reading's error turns the two arcs around
+it, so the dead-reckoned positions after it all move: a random walk in the readings, which a
+white-noise covariance of the camera poses does not see. On `labtool simulate --duration 3600
+--seed 3` it put ml 6 of its standard deviations off (-0.0126 %, all three parameters by one
+factor); with the same world read by encoders 100 times finer, 1.2.
+
+The world here is read at 60 000 ticks a revolution, so that it can be rounded again to the
+Khepera II's 600 with any phase: the same motion, the same camera, other rounding errors.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from labtool.estimation import pipeline
+from labtool.estimation.methods import ml
+from labtool.estimation.quantisation import encoder_covariance
+from labtool.estimation.result import Estimate
+from labtool.estimation.trajectory import TrajectoryModel, normal_equations
+from labtool.kinematics.profiles import load_profile
+from labtool.session.reader import load
+from labtool.simulation.sessions import SimulationConfig, simulate_session
+
+PROFILE = Path(__file__).resolve().parents[1] / "labtool" / "kinematics" / "profiles" / "khepera2.toml"
+FINE = 100  # the simulated encoders count FINE times per Khepera II tick
+SIGMA = (0.002, math.radians(1.5))  # the weights of labtool simulate's camera noise
+
+
+def _fine_profile(folder: Path) -> Path:
+    """The Khepera II with encoders FINE times finer: the same wheels, speeds and accelerations."""
+    text = PROFILE.read_text(encoding="utf-8")
+    text = text.replace("ticks_per_rev = 600", f"ticks_per_rev = {600 * FINE}")
+    text = text.replace("unit_pulses_per_s = 100.0", f"unit_pulses_per_s = {100.0 * FINE}")
+    path = folder / "khepera2-fine.toml"
+    path.write_text(text, encoding="utf-8")
+    fine, coarse = load_profile(str(path)), load_profile("khepera2")
+    assert fine.speed_unit == pytest.approx(coarse.speed_unit) and fine.max_accel == pytest.approx(
+        coarse.max_accel
+    )
+    return path
+
+
+@pytest.fixture(scope="module")
+def fine_session(tmp_path_factory: pytest.TempPathFactory):
+    folder = tmp_path_factory.mktemp("rounding")
+    config = SimulationConfig(
+        duration=300.0,
+        validation=0.0,
+        seed=3,
+        sigma_xy=0.0,
+        sigma_theta=0.0,
+        profile=str(_fine_profile(folder)),
+    )
+    data = load(simulate_session(folder / "fine", config))
+    return data, pipeline._plan(data).counts
+
+
+def _rounded(tracks, tick: float, phase: tuple[float, float]):
+    """The tracks as encoders of `tick` radians would read them, their counters at `phase` (of a tick)."""
+    out = []
+    for t in tracks:
+        enc_r = (np.floor(t.enc_r / tick + phase[0]) - phase[0] + 0.5) * tick
+        enc_l = (np.floor(t.enc_l / tick + phase[1]) - phase[1] + 0.5) * tick
+        out.append(dataclasses.replace(t, enc_r=enc_r, enc_l=enc_l))
+    return out
+
+
+def _one_step(trackset, truth) -> np.ndarray:
+    """ml's parameters one Gauss-Newton step from the truth on noise-free poses: its bias, to first order."""
+    start = Estimate("truth", truth, np.eye(3), {"sigma_xy": SIGMA[0], "sigma_theta": SIGMA[1]})
+    options = ml.MLOptions(robust=False, marker=False, time_offset=False, one_step=True)
+    return ml.estimate(trackset, start, options).params.as_array()
+
+
+def test_the_rounding_covariance_predicts_the_spread_of_fits_on_other_roundings(fine_session) -> None:
+    data, ts = fine_session
+    truth = data.truth
+    tick = 2 * math.pi / 600
+    rng = np.random.default_rng(20)
+    errors = []
+    for _ in range(10):
+        tracks = _rounded(ts.tracks, tick, (float(rng.random()), float(rng.random())))
+        rounded = dataclasses.replace(ts, tracks=tracks, cache={}, tick=tick)
+        errors.append(_one_step(rounded, truth) / truth.as_array() - 1)
+    spread = np.std(errors, axis=0, ddof=1)
+    # The roundings scatter about the fit on the exact readings (which is off by the model's other
+    # error, the arcs' constant turning between nodes: -0.0024 % here, the same for every rounding).
+    exact = _one_step(ts, truth) / truth.as_array() - 1
+    assert np.all(np.abs(np.mean(errors, axis=0) - exact) < 3 * spread / math.sqrt(len(errors)))
+    model = TrajectoryModel(ts.tracks, marker=False)
+    z = model.pack(truth, model.initial_poses(truth))
+    predicted = np.sqrt(np.diag(encoder_covariance(model, z, SIGMA, tick))) / truth.as_array()
+    white = np.sqrt(np.diag(np.linalg.inv(normal_equations(model.blocks(z, SIGMA)).S))) / truth.as_array()
+    # 10 roundings give the spread to about +-25 %.
+    assert np.all(predicted / spread > 0.6) and np.all(predicted / spread < 1.6), (predicted, spread)
+    # 300 s already: the rounding is a third of the white-noise std (2.6e-5 against 8.6e-5 relative).
+    assert np.all(predicted > 0.2 * white)
+
+
+def test_the_rounding_grows_with_the_session_and_windows_stop_it(fine_session) -> None:
+    """A random walk: twice the session, about sqrt(2) times the parameter error; each window with its
+    own start pose (60 s) cuts the walk, for a few per cent of the white-noise precision."""
+    from labtool.estimation.tracks import windows
+
+    data, ts = fine_session
+    truth = data.truth
+    tick = 2 * math.pi / 600
+    out = {}
+    for name, tracks in (
+        ("half", [t.cut(t.t <= t.t[0] + 150.0) for t in ts.tracks]),
+        ("whole", ts.tracks),
+        ("windows", windows(ts.tracks, 60.0)),
+    ):
+        model = TrajectoryModel(tracks, marker=False)
+        z = model.pack(truth, model.initial_poses(truth))
+        rounding = np.sqrt(np.diag(encoder_covariance(model, z, SIGMA, tick)))
+        white = np.sqrt(np.diag(np.linalg.inv(normal_equations(model.blocks(z, SIGMA)).S)))
+        out[name] = (rounding, white)
+    ratio = out["whole"][0] / out["half"][0]
+    assert np.all(ratio > 1.1) and np.all(ratio < 2.5), ratio
+    assert np.all(out["windows"][0] < 0.5 * out["whole"][0])
+    assert np.all(out["windows"][1] < 1.15 * out["whole"][1])
