@@ -24,6 +24,7 @@ from __future__ import annotations
 import numpy as np
 
 from labtool.estimation.trajectory import (
+    Normal,
     TrackBlock,
     TrajectoryModel,
     dead_reckon_grid,
@@ -50,12 +51,14 @@ def encoder_covariance(
     *,
     blocks: list[TrackBlock] | None = None,
     weights: list[np.ndarray] | None = None,
+    normal: Normal | None = None,
 ) -> np.ndarray:
     """Covariance of the global parameters (radii, wheelbase, [offset], [marker]) from the encoders'
     rounding, for the fit at `z` with noise levels `sigma` (the blocks and weights of the fit if
-    the caller has them). `tick` is one count in radians of wheel angle (`TrackSet.tick`)."""
+    the caller has them, and their normal equations). `tick` is one count in radians of wheel
+    angle (`TrackSet.tick`)."""
     blocks = blocks if blocks is not None else model.blocks(z, sigma)
-    normal = normal_equations(blocks, weights)
+    normal = normal if normal is not None else normal_equations(blocks, weights)
     params, delta, poses = model.unpack(z)
     a = {"r": params.alpha_right, "l": params.alpha_left}
     rho = {"r": params.r_right, "l": params.r_left}
@@ -82,13 +85,14 @@ def encoder_covariance(
         chord = ds * sinc * e
         # Sums of the influence over the camera samples at or after each node, and strictly after.
         at_node = np.zeros((nodes, ng), dtype=complex)
-        np.add.at(at_node, grid.cam, mx + 1j * my)
+        at_node[grid.cam] = mx + 1j * my  # one camera sample per camera node
         after_or_at = np.cumsum(at_node[::-1], axis=0)[::-1]
         after = np.vstack([after_or_at[1:], np.zeros((1, ng), dtype=complex)])
         heading_at = np.zeros((nodes, ng))
-        np.add.at(heading_at, grid.cam, mt)
+        heading_at[grid.cam] = mt
         # The readings behind each node: an encoder node is one reading, a camera node interpolates two.
         enc_nodes = np.setdiff1d(np.arange(nodes), grid.cam)
+        n_enc = track.enc_t.size
         idx = np.searchsorted(track.enc_t, cam_t, side="right")
         hi = np.clip(idx, 1, track.enc_t.size - 1)
         frac = np.clip((cam_t - track.enc_t[hi - 1]) / (track.enc_t[hi] - track.enc_t[hi - 1]), 0.0, 1.0)
@@ -107,10 +111,11 @@ def encoder_covariance(
                 + aw * heading_at
             )
             u[0] = 0.0  # the first reading moves the whole track rigidly: its start pose absorbs it
-            per_reading = np.zeros((track.enc_t.size, ng))
-            per_reading[: enc_nodes.size] += u[enc_nodes]
-            np.add.at(per_reading, hi - 1, (1.0 - frac)[:, None] * u[grid.cam])
-            np.add.at(per_reading, hi, frac[:, None] * u[grid.cam])
+            per_reading = u[enc_nodes]
+            on_cam = u[grid.cam]
+            for k in range(ng):
+                per_reading[:, k] += np.bincount(hi - 1, (1.0 - frac) * on_cam[:, k], minlength=n_enc)
+                per_reading[:, k] += np.bincount(hi, frac * on_cam[:, k], minlength=n_enc)
             omega += var * per_reading.T @ per_reading
     S_inv = np.linalg.pinv(normal.S)
     cov = S_inv @ omega @ S_inv
