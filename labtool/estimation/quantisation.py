@@ -7,11 +7,11 @@ reading's error changes the heading of the two arcs on either side of it, so
 the dead-reckoned positions after it all move by the same small vector (the
 two chords turned by half the heading error, about α·ds·q ~ 2 µm): the
 model's position error is a random walk in the readings, like a wheel slip
-(docs/estimation.md, "Encoder rounding"). A white-noise covariance of the
+(docs/estimation.md, "Encoder rounding on long sessions"). A white-noise covariance of the
 camera poses does not see it. Its effect on the parameters grows as √T
 while the white-noise standard deviation shrinks as 1/√T: on `labtool
-simulate`'s hour it is 6 times the white-noise std (0.015 % of the radii
-against 0.0024 %), on 600 s about as large.
+simulate`'s hour it is 7 times the white-noise std (0.0146 % of the radii
+against 0.0021 %), on 600 s about as large (0.0054 % against 0.0058 %).
 
 `encoder_covariance` is that covariance for a fit, to first order: the
 parameter change of the weighted least-squares fit, profiled against each
