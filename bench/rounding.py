@@ -8,9 +8,9 @@ path, 2 mm / 1.5 degrees of camera noise) read by the
 Khepera II's encoders (600 ticks a revolution) and by encoders 100 times finer (the same counts
 before the last rounding: the 600-tick session is the fine one's counts floor-divided by 100,
 which is what `labtool simulate` writes). Printed: every method's error over its own std on both,
-the rounding's covariance (`labtool.estimation.quantisation`) beside ml's white-noise std, and ml
-as the report of issue 20 proposes it: fitted on 120 s windows, each with its own start pose, its
-covariance the white-noise one plus the rounding's. Figures in docs/benchmarks.md.
+the rounding's covariance (`labtool.estimation.quantisation`) beside ml's white-noise std, on whole
+tracks and on the 120 s windows ml fits (each with its own start pose; its covariance is the
+white-noise one plus the rounding's). Figures in docs/benchmarks.md.
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ from labtool.session.reader import load  # noqa: E402
 from labtool.simulation.sessions import SimulationConfig, simulate_session  # noqa: E402
 
 FINE = 100
-WINDOW = 120.0  # s
+WINDOW = ml.ROUNDING_WINDOW
 
 
 def fine_profile(folder: Path) -> Path:
@@ -129,32 +129,15 @@ def main() -> int:
             if khepera:
                 ts = pipeline._plan(data).counts
                 est = res.estimates["ml"]
-                white, rounding = white_and_rounding(ts.tracks, est, ts.tick)
-                print(
-                    zline(
-                        "ml, std with the rounding",
-                        est.params.as_array(),
-                        np.sqrt(np.diag(white + rounding)),
-                        truth,
+                for name, tracks in (
+                    ("whole tracks", ts.tracks),
+                    ("ml's windows", windows(ts.tracks, WINDOW)),
+                ):
+                    white, rounding = white_and_rounding(tracks, est, ts.tick)
+                    print(
+                        f"  ml's std %, {name}: white {math.sqrt(white[0, 0]) / truth[0] * 100:.4f}, "
+                        f"rounding {math.sqrt(rounding[0, 0]) / truth[0] * 100:.4f}"
                     )
-                )
-                print(f"  {'':34s} (rounding alone: std % {math.sqrt(rounding[0, 0]) / truth[0] * 100:.4f})")
-                options = ml.MLOptions(window=WINDOW, covariance=False)
-                win = ml.estimate(ts, res.estimates["paper"], options)
-                win.diagnostics.update(
-                    sigma_xy=est.diagnostics["sigma_xy"], sigma_theta=est.diagnostics["sigma_theta"]
-                )
-                win.marker = est.marker if win.marker is None else win.marker
-                white, rounding = white_and_rounding(windows(ts.tracks, WINDOW), win, ts.tick)
-                print(
-                    zline(
-                        f"ml on {WINDOW:g} s windows + rounding",
-                        win.params.as_array(),
-                        np.sqrt(np.diag(white + rounding)),
-                        truth,
-                    )
-                )
-                print(f"  {'':34s} (rounding alone: std % {math.sqrt(rounding[0, 0]) / truth[0] * 100:.4f})")
     return 0
 
 

@@ -23,6 +23,7 @@ from labtool.estimation import pipeline
 from labtool.estimation.methods import ml
 from labtool.estimation.quantisation import encoder_covariance
 from labtool.estimation.result import Estimate
+from labtool.estimation.tracks import windows
 from labtool.estimation.trajectory import TrajectoryModel, normal_equations
 from labtool.kinematics.profiles import load_profile
 from labtool.session.reader import load
@@ -94,21 +95,24 @@ def test_the_rounding_covariance_predicts_the_spread_of_fits_on_other_roundings(
     # error, the arcs' constant turning between nodes: -0.0024 % here, the same for every rounding).
     exact = _one_step(ts, truth) / truth.as_array() - 1
     assert np.all(np.abs(np.mean(errors, axis=0) - exact) < 3 * spread / math.sqrt(len(errors)))
-    model = TrajectoryModel(ts.tracks, marker=False)
+    # ml fits the 300 s in windows of about ROUNDING_WINDOW (three of 100 s), as the prediction must.
+    model = TrajectoryModel(windows(ts.tracks, ml.ROUNDING_WINDOW), marker=False)
     z = model.pack(truth, model.initial_poses(truth))
     predicted = np.sqrt(np.diag(encoder_covariance(model, z, SIGMA, tick))) / truth.as_array()
-    white = np.sqrt(np.diag(np.linalg.inv(normal_equations(model.blocks(z, SIGMA)).S))) / truth.as_array()
     # 10 roundings give the spread to about +-25 %.
     assert np.all(predicted / spread > 0.6) and np.all(predicted / spread < 1.6), (predicted, spread)
-    # 300 s already: the rounding is a third of the white-noise std (2.6e-5 against 8.6e-5 relative).
-    assert np.all(predicted > 0.2 * white)
+    # On the whole track, 300 s already make the rounding a third of the white-noise std (2.6e-5
+    # against 8.6e-5 relative): what the windows are for.
+    whole = TrajectoryModel(ts.tracks, marker=False)
+    zw = whole.pack(truth, whole.initial_poses(truth))
+    rounding = np.sqrt(np.diag(encoder_covariance(whole, zw, SIGMA, tick))) / truth.as_array()
+    white = np.sqrt(np.diag(np.linalg.inv(normal_equations(whole.blocks(zw, SIGMA)).S))) / truth.as_array()
+    assert np.all(rounding > 0.2 * white) and np.all(predicted < 0.7 * rounding)
 
 
 def test_the_rounding_grows_with_the_session_and_windows_stop_it(fine_session) -> None:
     """A random walk: twice the session, about sqrt(2) times the parameter error; each window with its
     own start pose (60 s) cuts the walk, for a few per cent of the white-noise precision."""
-    from labtool.estimation.tracks import windows
-
     data, ts = fine_session
     truth = data.truth
     tick = 2 * math.pi / 600

@@ -31,16 +31,12 @@ from labtool.estimation.trajectory import (
     make_grid,
     normal_equations,
     sinc_half,
+    sinc_half_derivative,
 )
 
 # Variance of one reading's rounding error, in ticks²: uniform over one tick.
 ROUNDING_VARIANCE = 1.0 / 12.0
-
-
-def _dsinc_half(h: np.ndarray) -> np.ndarray:
-    small = np.abs(h) < 1e-4
-    safe = np.where(small, 1.0, h)
-    return np.where(small, -h / 3.0, (safe * np.cos(safe) - np.sin(safe)) / safe**2)
+SAMPLED = 6  # tracks whose readings are summed; more are represented by these (see encoder_covariance)
 
 
 def encoder_covariance(
@@ -65,7 +61,13 @@ def encoder_covariance(
     ng = blocks[0].n_global
     var = ROUNDING_VARIANCE * tick * tick
     omega = np.zeros((ng, ng))
-    for i, (track, b) in enumerate(zip(model.tracks, blocks, strict=True)):
+    # Tracks fitted in windows (`ml.ROUNDING_WINDOW`) are alike and independent given their start
+    # poses: beyond SAMPLED of them, the sum over evenly spaced ones scaled by the samples stands for
+    # all (an hour's 30 windows: 0.3 s of the one-second budget otherwise).
+    chosen = np.unique(np.linspace(0, len(blocks) - 1, min(len(blocks), SAMPLED)).round().astype(int))
+    scale = sum(len(t) for t in model.tracks) / sum(len(model.tracks[i]) for i in chosen)
+    for i in chosen:
+        track, b = model.tracks[i], blocks[i]
         n = len(track)
         w = np.ones(3 * n) if weights is None else weights[i]
         # The residuals' influence on the global parameters, profiled against the track's start pose.
@@ -103,8 +105,8 @@ def encoder_covariance(
             # after node k + 1 by B_k too; the heading moves at node k only.
             A = np.zeros(nodes, dtype=complex)
             B = np.zeros(nodes, dtype=complex)
-            A[1:] = 0.5 * rw * sinc * e + aw * (0.5 * ds * _dsinc_half(h) * e + 0.5j * chord)
-            B[:-1] = -0.5 * rw * sinc * e - aw * 0.5 * ds * _dsinc_half(h) * e + 0.5j * aw * chord
+            A[1:] = 0.5 * rw * sinc * e + aw * (0.5 * ds * sinc_half_derivative(h) * e + 0.5j * chord)
+            B[:-1] = -0.5 * rw * sinc * e - aw * 0.5 * ds * sinc_half_derivative(h) * e + 0.5j * aw * chord
             u = (
                 (np.conj(A)[:, None] * after_or_at).real
                 + (np.conj(B)[:, None] * after).real
@@ -118,5 +120,5 @@ def encoder_covariance(
                 per_reading[:, k] += np.bincount(hi, frac * on_cam[:, k], minlength=n_enc)
             omega += var * per_reading.T @ per_reading
     S_inv = np.linalg.pinv(normal.S)
-    cov = S_inv @ omega @ S_inv
+    cov = S_inv @ (scale * omega) @ S_inv
     return 0.5 * (cov + cov.T)

@@ -80,7 +80,7 @@ def sinc_half(h: np.ndarray) -> np.ndarray:
     return np.where(small, 1.0 - h * h / 6.0, np.sin(safe) / safe)
 
 
-def _sinc_half_derivative(h: np.ndarray) -> np.ndarray:
+def sinc_half_derivative(h: np.ndarray) -> np.ndarray:
     """d/dh of sin(h)/h."""
     small = np.abs(h) < 1e-4
     safe = np.where(small, 1.0, h)
@@ -107,7 +107,7 @@ def param_jacobian(
     chord = ds * sinc
     head = theta_nodes[:-1] + h
     c, s = np.cos(head), np.sin(head)
-    q = 0.5 * ds * _sinc_half_derivative(h)
+    q = 0.5 * ds * sinc_half_derivative(h)
     a1, a2 = sinc * c, sinc * s
     p1, p2 = chord * s, chord * c
     q1, q2 = q * c - 0.5 * p1, q * s + 0.5 * p2

@@ -35,9 +35,10 @@ from typing import Any
 import numpy as np
 
 from labtool.estimation.identifiability import MARKER_OFFSET_STD, MARKER_YAW_STD, SLIP_VISIBLE
+from labtool.estimation.quantisation import encoder_covariance
 from labtool.estimation.result import Estimate, MarkerEstimate
 from labtool.estimation.stats import isin_sorted, mad_sigma, median, symmetric
-from labtool.estimation.tracks import Track, TrackSet
+from labtool.estimation.tracks import Track, TrackSet, windows
 from labtool.estimation.trajectory import (
     NO_MARKER,
     Normal,
@@ -66,6 +67,13 @@ DISTINCT = 3.0  # starts whose minima differ by more than this many standard dev
 # path), and not at all with its yaw: an offset step larger than this asks for a fresh Jacobian ...
 MARKER_REFRESH = 0.005  # m
 MARKER_FINAL_REFRESH = 0.0005  # m: ... and one from further than this is evaluated again at the end
+# s: a track longer than 1.5 times this is fitted in windows of about this length, each with its own
+# start pose. Each encoder reading's rounding turns the arcs either side of it, and the positions
+# after it all move by a few micrometres: a random walk that outgrows a white-noise standard
+# deviation shrinking as 1/sqrt(T) (`labtool simulate`'s hour: ml 6-7 sigma off, all three by one
+# scale; the same world read by encoders 100 times finer, 1.2 sigma). Windows stop the walk, and
+# cost 100 s sessions nothing (docs/estimation.md, "Encoder rounding on long sessions").
+ROUNDING_WINDOW = 120.0
 
 
 @dataclass
@@ -559,33 +567,55 @@ def estimate(trackset: TrackSet, start: Estimate, options: MLOptions | None = No
         max(float(start.diagnostics.get("sigma_xy") or 0.002), 1e-6),
         max(float(start.diagnostics.get("sigma_theta") or 0.02), 1e-5),
     )
-    tracks = trackset.tracks
+    whole = trackset.tracks
+    tracks = windows(whole, ROUNDING_WINDOW)
     if options.one_step:
         return _one_step(tracks, start, options, sigma)
-    marker, note = _marker_choice(tracks, start.params, sigma, options, trackset.marker)
-    model = TrajectoryModel(tracks, offset=bool(options.time_offset), marker=marker)
+    marker, note = _marker_choice(whole, start.params, sigma, options, trackset.marker)
+    model = TrajectoryModel(whole, offset=bool(options.time_offset), marker=marker)
     if options.time_offset:
-        model = TrajectoryModel(tracks, offset=True, max_offset=MAX_OFFSET, marker=marker)
+        model = TrajectoryModel(whole, offset=True, max_offset=MAX_OFFSET, marker=marker)
     if not model.tracks:
         raise ValueError("no track is long enough for the joint fit")
     tried: list[dict[str, Any]] = []
-    z, sigma, iterations, blocks = _start(model, tracks, start, options, sigma, warnings, tried)
+    z, sigma, iterations, blocks = _start(model, whole, start, options, sigma, warnings, tried)
+    if len(tracks) > len(whole):
+        model, z, sigma, more, blocks = _in_windows(model, z, sigma, tracks, options)
+        iterations += more
     if not options.covariance:
         params, _, _ = model.unpack(z)
         est = Estimate("ml", params, np.full((3, 3), np.nan), {"iterations": iterations, "starts": tried})
         est.marker = MarkerEstimate(trackset.marker, model.marker_of(z), estimated=marker, note=note)
         return est
     fit = _time_offset(_Fit(model, z, sigma, iterations, {}, blocks), tracks, options)
-    est = _result(fit, robust, warnings, configured=trackset.marker, note=note)
+    est = _result(fit, robust, warnings, configured=trackset.marker, note=note, tick=trackset.tick)
     if est.diagnostics["slip_like"]:
         from labtool.estimation.slip.estimate import with_slip  # scipy: on first use only
 
-        causes = _correlation_causes(trackset, est)
+        causes = _correlation_causes(sigma[0], _tick_travel(trackset.tick, est.params))
         est = with_slip(trackset, est, time_offset=options.time_offset, causes=causes)
     else:
         _slip_unseen(model.tracks, est)
     est.diagnostics["starts"] = tried or est.diagnostics.get("starts") or []
     return est
+
+
+def _in_windows(
+    model: TrajectoryModel, z: np.ndarray, sigma: tuple[float, float], tracks: list[Track], options: MLOptions
+) -> tuple[TrajectoryModel, np.ndarray, tuple[float, float], int, list[TrackBlock]]:
+    """The whole-track fit polished on ROUNDING_WINDOW windows, each with its own start pose.
+
+    The starts and the first steps are taken on whole tracks, whose few pose blocks cost the least
+    (an hour in 30 windows makes every evaluation 30 small ones); from that optimum, a few
+    milliseconds of the encoders' rounding away, the windowed fit takes two or three steps."""
+    params, delta, _ = model.unpack(z)
+    marker = model.marker_of(z)
+    windowed = TrajectoryModel(
+        tracks, offset=model.offset, max_offset=MAX_OFFSET if model.offset else 0.0, marker=model.marker
+    )
+    zw = windowed.pack(params, windowed.initial_poses(params, delta, marker), delta, marker)
+    zw, sigma, it, blocks = _fit(windowed, zw, sigma, options.robust, options.max_iter)
+    return windowed, zw, sigma, it, blocks
 
 
 def _slip_unseen(tracks: list[Track], est: Estimate) -> None:
@@ -663,17 +693,20 @@ def _marker_choice(
     )
 
 
-def _correlation_causes(trackset: TrackSet, white: Estimate) -> str:
+def _tick_travel(tick: float, params: Params) -> float:
+    """One encoder count as metres of wheel travel."""
+    return tick * 0.5 * (params.r_right + params.r_left)
+
+
+def _correlation_causes(sigma_xy: float, tick: float) -> str:
     """What can correlate the residuals over a second, for the warning: slip or a camera error, and
-    the encoders' own steps when the camera is finer than one tick of wheel travel.
+    the encoders' own steps when the camera is finer than one tick of wheel travel (`tick`, m).
 
     A camera that precise (a rendered scene, a motion-capture system) sees each wheel angle's
     quantisation error, which changes only as the wheel turns on by a tick: the demo's simulated
     lab (0.06 mm poses, 0.08 mm ticks) showed lag-1 0.38 on a robot that did not slip.
     """
     causes = "wheel slip or a camera calibration error"
-    tick = trackset.tick * 0.5 * (white.params.r_right + white.params.r_left)  # m of wheel travel
-    sigma_xy = float(white.diagnostics.get("sigma_xy") or math.inf)
     if sigma_xy < tick:
         return (
             f"{causes}, or here more likely the encoders' ticks: the camera's {sigma_xy * 1000:.2f} mm "
@@ -689,13 +722,22 @@ def _result(
     *,
     configured: MarkerMount | None = None,
     note: str = "",
+    tick: float = 0.0,
 ) -> Estimate:
-    """Covariance, CRLB and diagnostics at z."""
+    """Covariance (the white-noise information's inverse plus what the encoders' rounding of `tick`
+    radians adds), CRLB and diagnostics at z."""
     model, z, sigma, iterations, offset_info = fit.model, fit.z, fit.sigma, fit.iterations, fit.offset
     blocks = fit.blocks if fit.blocks is not None else model.blocks(z, sigma)
     weights = _weights(blocks, robust)
     normal = fit.normal if fit.normal is not None else normal_equations(blocks, weights)
-    cov_g = symmetric(np.linalg.pinv(normal.S))
+    white = symmetric(np.linalg.pinv(normal.S))
+    cov_g = white
+    if tick > 0:
+        # The encoders' rounding within each window: a few percent of the white-noise variance on a
+        # 100 s session, a fifth of it on an hour's windows (`labtool.estimation.quantisation`).
+        cov_g = white + encoder_covariance(
+            model, z, sigma, tick, blocks=blocks, weights=weights, normal=normal
+        )
     if model.offset:
         std = math.sqrt(max(cov_g[3, 3], 0.0))
         offset_info.update(value=float(z[3]), std=std)
@@ -710,18 +752,25 @@ def _result(
     raw = model.raw_residuals(z)
     rho_xy, rho_th, far = _correlation(raw, sigma, model.tracks)
     serial = max(rho_xy, rho_th) > CORRELATED
-    if serial and far <= LONG_RANGE:
+    params, _, _ = model.unpack(z)
+    # A camera finer than one count of wheel travel sees the counts' rounding, whose walk the
+    # rounding covariance above carries: slip cannot be told from it, and the model with slip took it
+    # for slip (0.35 mm per root metre on noise-free poses, the wheelbase 0.03 % off for 0.005 %).
+    ticks = sigma[0] < _tick_travel(tick, params)
+    if serial and (far <= LONG_RANGE or ticks):
         # Correlated over a few samples only (encoder quantisation against a very precise camera):
         # scores summed over 5 s blocks are independent, and widen the white-noise covariance.
-        sandwich = _batch_means_covariance(blocks, weights, normal, cov_g)
-        d = np.sqrt(np.maximum(np.diag(sandwich) / np.diag(cov_g), 1.0))
-        cov_g = cov_g * np.outer(d, d)
+        # The white-noise information is the sandwich's bread; the wider of it and the rounding's wins.
+        sandwich = _batch_means_covariance(blocks, weights, normal, white)
+        d = np.sqrt(np.maximum(np.diag(sandwich), np.diag(cov_g)) / np.diag(white))
+        cov_g = white * np.outer(d, d)
+        rho = max(rho_xy, rho_th)
+        reach = "" if far <= LONG_RANGE else f" ({_correlation_causes(sigma[0], _tick_travel(tick, params))})"
         warnings.append(
-            f"the ml residuals are serially correlated over a few samples (lag-1 {max(rho_xy, rho_th):.2f}): "
+            f"the ml residuals are serially correlated{reach or ' over a few samples'} (lag-1 {rho:.2f}): "
             "its uncertainty is widened from 5 s batch means"
         )
     cov = cov_g[:3, :3]
-    params, _, _ = model.unpack(z)
     ms = model.marker_slice
     marker = MarkerEstimate(
         configured or MarkerMount(),
@@ -749,7 +798,7 @@ def _result(
         "lag1_theta": rho_th,
         "serially_correlated": serial,
         "long_range_correlation": far,
-        "slip_like": bool(serial and far > LONG_RANGE),
+        "slip_like": bool(serial and far > LONG_RANGE and not ticks),
         "model": "white camera noise",
         "covariance": "inverse information",
         "residual_rms_xy": float(np.sqrt(np.mean(allraw[:, :2] ** 2))),
@@ -790,7 +839,7 @@ def _part(name: str, trackset: TrackSet, own: Estimate, params: Params) -> _Part
     offset = bool(own.extra.get("time_offset_fitted"))
     marker = own.marker is not None and own.marker.estimated
     model = TrajectoryModel(
-        trackset.tracks,
+        windows(trackset.tracks, ROUNDING_WINDOW),
         offset=offset,
         max_offset=MAX_OFFSET if offset else 0.0,
         marker=marker,
