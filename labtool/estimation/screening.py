@@ -64,6 +64,9 @@ MIN_GLITCH_TICKS = 20.0  # ticks per reading below which a change is never calle
 MIN_MOVING_INTERVALS = 20
 MIN_VOTING_FRAMES = 60  # a segment this long, oriented by nothing else, is oriented by most of its frames
 MAX_CARRY_DOUBT = 0.25 * math.pi  # rad: the most a heading offset may be unknown by to be carried over a gap
+TRACK_Z = 4.0  # a sample this many local robust std off its neighbours' track breaks it
+TRACK_WINDOW = 61  # camera samples over which that local std is measured
+MAX_WILD_RUN = POSITION_WINDOW // 2  # samples: the longest run of wild frames a running median finds
 
 
 # --------------------------------------------------------------------------- encoders
@@ -210,6 +213,7 @@ class _Segment:
     heading: np.ndarray  # smoothed heading: turning plus a slowly varying offset (mod pi, then a branch)
     r: np.ndarray  # each camera heading minus it, wrapped: near 0 right, near pi flipped
     pred: np.ndarray  # the turning the nominal parameters predict
+    offset: np.ndarray  # camera heading minus that turning, doubled, unwrapped and halved: flips vanish
     scale: float = 1.0  # camera displacement over nominal odometric displacement
     scale_se: float = math.inf
     # What chose the branch: "position", "carried" (from a neighbour), "majority" (most of its frames)
@@ -248,7 +252,8 @@ def screen_poses(stretches: list[Stretch], nominal: Params) -> list[PoseScreen]:
             # (an extrapolated trend of 1.5 degree noise made false drops at the end of a phase).
             edges = "mirror" if b - a >= 2 * POSITION_WINDOW else "nearest"
             heading = pred[a:b] + moving_median(doubled, min(HEADING_WINDOW, b - a), edges=edges)
-            segments.append(_Segment(k, a, b, heading, wrap_angle(s.theta[a:b] - heading), pred[a:b]))
+            r = wrap_angle(s.theta[a:b] - heading)
+            segments.append(_Segment(k, a, b, heading, r, pred[a:b], doubled))
     if not segments:
         return []
     folded = np.concatenate([wrap_angle(2.0 * g.r) * 0.5 for g in segments])
@@ -436,6 +441,66 @@ def _branch(d: float, doubt: float) -> bool | None:
     return None
 
 
+def _moving_quartile(x: np.ndarray, size: int) -> np.ndarray:
+    """Centred running lower quartile of odd `size` (the end values repeated beyond the ends)."""
+    half = size // 2
+    padded = np.concatenate((np.full(half, x[0]), x, np.full(half, x[-1])))
+    windows = np.lib.stride_tricks.sliding_window_view(padded, size)
+    return np.partition(windows, size // 4, axis=1)[:, size // 4]
+
+
+def breaks_track(t: np.ndarray, e: np.ndarray) -> np.ndarray:
+    """Per sample of e (n x k: the poses, their difference from odometry, or a heading offset): does it
+    jump away from the track its neighbours make and come back?
+
+    That difference is a random walk (slip) plus noise, and a random walk may drift fast where the
+    wheels slip much: its level is no test of a frame, its local increments are. A step of the walk
+    moves the track and stays; a wild frame jumps out and back. So a sample breaks the track when its
+    increment in (from the previous sample) and its increment out (to the next), each less the local
+    drift, point opposite ways and both exceed TRACK_Z local robust standard deviations of the
+    increments, measured over the TRACK_WINDOW samples around (a turn whose slip varies fast sets its
+    own scale); an end sample, when it is that far off the line through its next two. Or it lies in
+    a short run (at most MAX_WILD_RUN samples) cut off by two such jumps that undo each other (a
+    reflection seen for a few frames, whose frames sit on a track of their own).
+    """
+    n = e.shape[0]
+    if n < 5:
+        return np.ones(n, dtype=bool)
+    e = e.reshape(n, -1)
+    k = e.shape[1]
+    # The lower quartile of |k normal components|, in standard deviations: a quartile, not the median,
+    # so that a session with a quarter of its frames thrown (half its increments) still has a scale.
+    q = 0.3186 if k == 1 else 0.7585
+    d = np.diff(e, axis=0)
+    size = min(TRACK_WINDOW, (n - 1) | 1)
+    drift = np.column_stack([moving_median(d[:, j], min(11, size)) for j in range(k)])
+    d = d - drift
+    size_d = np.sqrt(np.sum(d * d, axis=1))
+    limit = TRACK_Z * _moving_quartile(size_d, size) / q  # per increment
+    big = size_d > limit
+    opposite = np.sum(d[:-1] * d[1:], axis=1) < 0
+    off = np.zeros(n, dtype=bool)
+    off[1:-1] = big[:-1] & big[1:] & opposite
+    # The ends: off the line through the next two samples (whose noise is about twice an increment's).
+    for i, j, m in ((0, 1, 2), (n - 1, n - 2, n - 3)):
+        f = (t[j] - t[i]) / (t[m] - t[j]) if t[m] != t[j] else 1.0
+        miss = e[i] - (e[j] + f * (e[j] - e[m]))
+        off[i] = float(np.sqrt(np.sum(miss * miss))) > 2.0 * limit[min(i, n - 2)]
+    # Short runs between two jumps that undo each other (or one jump and an end of the segment).
+    cut = np.flatnonzero(big)
+    short = np.zeros(n, dtype=bool)
+    for a, b in itertools.pairwise(np.concatenate(([-1], cut, [n - 1]))):
+        lo, hi = a + 1, b + 1  # samples lo..hi-1 lie between the jumps a and b (increments)
+        if hi - lo > MAX_WILD_RUN or hi - lo == n:
+            continue
+        if a >= 0 and b < n - 1:
+            jin, jout = d[a], d[b]
+            if not (np.dot(jin, jout) < 0 and np.linalg.norm(jin + jout) < 0.5 * min(size_d[a], size_d[b])):
+                continue
+        short[lo:hi] = True
+    return off | short
+
+
 def _verdicts(
     stretches: list[Stretch], segments: list[_Segment], nominal: Params, tol_theta: float
 ) -> list[PoseScreen]:
@@ -447,16 +512,24 @@ def _verdicts(
         )
         for s in stretches
     ]
-    offsets: list[tuple[_Segment, np.ndarray]] = []
+    offsets: list[tuple[_Segment, np.ndarray, np.ndarray]] = []
     for g in segments:
         s, v = stretches[g.stretch], out[g.stretch]
+        t = s.t[g.a : g.b]
         near_pi = np.abs(wrap_angle(g.r - math.pi)) <= tol_theta
-        v.wild_heading[g.a : g.b] = ~near_pi & (np.abs(g.r) > tol_theta)
+        right = np.abs(g.r) <= tol_theta
+        # Off the heading offset's running median, and off the track of its neighbours' offsets too (a slip
+        # that turns the robot less than the wheels say, fast, moves the offset but stays on that track).
+        own = np.unwrap(2.0 * wrap_angle(s.theta[g.a : g.b])) * 0.5  # the heading stream itself, mod pi
+        wild = ~near_pi & ~right & breaks_track(t, g.offset[:, None]) & breaks_track(t, own[:, None])
+        v.wild_heading[g.a : g.b] = wild
         if g.how == "undecided":  # dropped; its motion, along a heading of unknown branch, is not checked
             v.undecided[g.a : g.b] = True
             continue
-        v.flipped[g.a : g.b] = near_pi
-        v.unconfirmed[g.a : g.b] = near_pi & (g.how == "majority")
+        # A heading kept that is near neither branch (slip moved its offset): the nearer one.
+        nearer_pi = ~near_pi & ~right & ~wild & (np.abs(wrap_angle(g.r - math.pi)) < np.abs(g.r))
+        v.flipped[g.a : g.b] = near_pi | nearer_pi
+        v.unconfirmed[g.a : g.b] = (near_pi | nearer_pi) & (g.how == "majority")
         if g.b - g.a < 5:
             continue
         inc = _increments(g, s, nominal) * g.scale
@@ -468,12 +541,13 @@ def _verdicts(
         # gaps keeps the plain edges: two neighbours are too few to extrapolate its trend.)
         edges = "trend" if g.b - g.a >= 2 * POSITION_WINDOW else "nearest"
         local = np.column_stack([moving_median(diff[:, k], w, edges=edges) for k in (0, 1)])
-        offsets.append((g, diff - local))
+        off_track = breaks_track(t, diff) & breaks_track(t, np.column_stack([s.x[g.a : g.b], s.y[g.a : g.b]]))
+        offsets.append((g, diff - local, off_track))
     if offsets:
-        sigma = mad_sigma(np.concatenate([e.ravel() for _, e in offsets]))
+        sigma = mad_sigma(np.concatenate([e.ravel() for _, e, _ in offsets]))
         tol_xy = max(POSITION_Z * sigma, MIN_POSITION_TOL)
-        for g, e in offsets:
-            out[g.stretch].wild_position[g.a : g.b] = np.hypot(e[:, 0], e[:, 1]) > tol_xy
+        for g, e, off_track in offsets:
+            out[g.stretch].wild_position[g.a : g.b] = (np.hypot(e[:, 0], e[:, 1]) > tol_xy) & off_track
     for v in out:
         v.keep = ~v.wild_heading & ~v.wild_position & ~v.undecided
         v.theta[v.flipped] += math.pi
