@@ -63,11 +63,11 @@ def test_a_skid_steer_under_motion_capture_loses_no_pose(tmp_path: Path, seed: i
     # Slip biases the estimate as it must (the robot goes less far and turns less than its wheels say:
     # smaller radii, a longer wheelbase), by no more than the slip.
     err = res.estimates["ml"].params.as_array() / _truth(data) - 1
-    assert np.all((-0.03 < err[:2]) & (err[:2] < 0)) and 0 < err[2] < 0.1
+    assert np.all((err[:2] > -0.03) & (err[:2] < 0)) and 0 < err[2] < 0.1
 
 
 def test_wild_frames_are_still_found_on_a_skid_steer_that_slips(tmp_path: Path) -> None:
-    folder = simulate_skid_session(tmp_path / "s", SkidConfig(seed=2, **HARSH))
+    folder = simulate_skid_session(tmp_path / "s", SkidConfig(seed=0, **HARSH))
     ok = spoil.ok_rows(folder)
     rows = [ok[i] for i in range(200, 4600, 400)]  # 11 thrown 5-50 mm, in turns and on straights
     thrown = spoil.throw_poses(

@@ -26,9 +26,14 @@ camera gap that "turned 2.8e17 degrees"):
 - **Wild positions.** A reflection, another robot's marker or a tracker that
   lost the LEDs puts a pose centimetres or metres off. The camera positions
   are compared with the encoder-predicted motion (nominal path length along
-  the smoothed camera heading, its scale fitted): their difference drifts
-  slowly, and a pose more than 5 robust standard deviations (and 3 mm) off
-  its running median is dropped.
+  the smoothed camera heading, its scale fitted). A pose more than 5 robust
+  standard deviations (and 3 mm) off the running median of their difference
+  is dropped only if it also jumps out of and back onto the track its
+  neighbours make, in that difference and in the pose stream itself
+  (`breaks_track`): the difference is a random walk (slip), which on a robot
+  that slips a lot, or under a very precise pose source, drifts fast; a step
+  of the walk moves the track and stays, a wild frame comes back. Wild
+  headings are confirmed the same way.
 - **Encoder glitches.** A garbled reply decodes to a count such as 9.2e18, a
   counter skips thousands of ticks. A wheel's speed changes smoothly, so an
   interval whose rate departs from the running median of its neighbours' by
@@ -64,7 +69,7 @@ MIN_GLITCH_TICKS = 20.0  # ticks per reading below which a change is never calle
 MIN_MOVING_INTERVALS = 20
 MIN_VOTING_FRAMES = 60  # a segment this long, oriented by nothing else, is oriented by most of its frames
 MAX_CARRY_DOUBT = 0.25 * math.pi  # rad: the most a heading offset may be unknown by to be carried over a gap
-TRACK_Z = 4.0  # a sample this many local robust std off its neighbours' track breaks it
+TRACK_Z = 3.5  # an increment this many local robust std beyond the local drift is a jump
 TRACK_WINDOW = 61  # camera samples over which that local std is measured
 MAX_WILD_RUN = POSITION_WINDOW // 2  # samples: the longest run of wild frames a running median finds
 
