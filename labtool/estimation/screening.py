@@ -454,7 +454,17 @@ def _moving_quartile(x: np.ndarray, size: int) -> np.ndarray:
     return np.partition(windows, size // 4, axis=1)[:, size // 4]
 
 
-def breaks_track(t: np.ndarray, e: np.ndarray) -> np.ndarray:
+def _spans(starts: np.ndarray, length: int, size: int) -> np.ndarray:
+    """The indices in [0, size) that the spans [s, s + length) cover, s sorted: sorted, each once."""
+    lo = np.clip(starts, 0, size)
+    hi = np.clip(starts + length, 0, size)
+    first = np.flatnonzero(np.concatenate(([True], lo[1:] > hi[:-1])))  # where overlapping spans start
+    lo, hi = lo[first], hi[np.append(first[1:] - 1, hi.size - 1)]  # the spans' ends are sorted too
+    lengths = hi - lo
+    return np.repeat(lo - np.cumsum(lengths) + lengths, lengths) + np.arange(lengths.sum())
+
+
+def breaks_track(t: np.ndarray, e: np.ndarray, at: np.ndarray | None = None) -> np.ndarray:
     """Per sample of e (n x k: the poses, their difference from odometry, or a heading offset): does it
     jump away from the track its neighbours make and come back?
 
@@ -467,43 +477,84 @@ def breaks_track(t: np.ndarray, e: np.ndarray) -> np.ndarray:
     own scale); an end sample, when it is that far off the line through its next two. Or it lies in
     a short run (at most MAX_WILD_RUN samples) cut off by two such jumps that undo each other (a
     reflection seen for a few frames, whose frames sit on a track of their own).
+
+    Only the samples of the mask `at` (all if None) are judged; the others are False. The callers
+    ask about the few that a cheaper test has found, and a sample's verdict depends only on the
+    jumps of the increments within MAX_WILD_RUN of it, theirs on the scale over the TRACK_WINDOW
+    increments around, and those on the drift of the 11 around: only these are computed (over an
+    hour at 120 Hz the whole segment cost 0.2-0.4 s a call), with the same numbers as over all.
     """
     n = e.shape[0]
+    at = np.ones(n, dtype=bool) if at is None else np.asarray(at, dtype=bool)
     if n < 5:
-        return np.ones(n, dtype=bool)
+        return at.copy()
+    asked = np.flatnonzero(at)
+    if asked.size == 0:
+        return at.copy()
     e = e.reshape(n, -1)
     k = e.shape[1]
     # The lower quartile of |k normal components|, in standard deviations: a quartile, not the median,
     # so that a session with a quarter of its frames thrown (half its increments) still has a scale.
     q = 0.3186 if k == 1 else 0.7585
-    d = np.diff(e, axis=0)
     size = min(TRACK_WINDOW, (n - 1) | 1)
-    drift = np.column_stack([moving_median(d[:, j], min(11, size)) for j in range(k)])
+    half = size // 2
+    w = min(11, size)  # the running median of the increments: the local drift
+    # The increments (j: from sample j to j + 1) whose jumps are needed, and those whose sizes scale them.
+    need = _spans(asked - MAX_WILD_RUN, 2 * MAX_WILD_RUN, n - 1)
+    scaled = _spans(need - half, size, n - 1)
+    dense = 3 * scaled.size > n  # a third of the segment or more: all of it, without the gathers
+    if dense:
+        need = scaled = np.arange(n - 1)
+        d = np.diff(e, axis=0)
+        drift = np.column_stack([moving_median(d[:, j], w) for j in range(k)])
+    else:
+        d = e[scaled + 1] - e[scaled]
+        rows = np.clip(scaled[:, None] + np.arange(-(w // 2), w // 2 + 1), 0, n - 2)  # the end ones repeated
+        windows = e[rows + 1] - e[rows]
+        windows.sort(axis=1)
+        drift = windows[:, w // 2]
     d = d - drift
     size_d = np.sqrt(np.sum(d * d, axis=1))
-    limit = TRACK_Z * _moving_quartile(size_d, size) / q  # per increment
-    big = size_d > limit
-    opposite = np.sum(d[:-1] * d[1:], axis=1) < 0
+    if dense:
+        limit = TRACK_Z * _moving_quartile(size_d, size) / q  # per increment
+    else:
+        rows = np.searchsorted(scaled, np.clip(need[:, None] + np.arange(-half, half + 1), 0, n - 2))
+        limit = TRACK_Z * np.partition(size_d[rows], size // 4, axis=1)[:, size // 4] / q
+
+    def in_d(j: np.ndarray | int) -> np.ndarray:  # increment j's row of d and size_d
+        return np.asarray(j) if dense else np.searchsorted(scaled, j)
+
+    def in_limit(j: np.ndarray | int) -> np.ndarray:  # increment j's row of limit
+        return np.asarray(j) if dense else np.searchsorted(need, j)
+
+    big = size_d[in_d(need)] > limit
     off = np.zeros(n, dtype=bool)
-    off[1:-1] = big[:-1] & big[1:] & opposite
+    i = asked[(asked > 0) & (asked < n - 1)]
+    jin, jout = in_d(i - 1), in_d(i)
+    off[i] = big[in_limit(i - 1)] & big[in_limit(i)] & (np.sum(d[jin] * d[jout], axis=1) < 0)
     # The ends: off the line through the next two samples (whose noise is about twice an increment's).
     for i, j, m in ((0, 1, 2), (n - 1, n - 2, n - 3)):
-        f = (t[j] - t[i]) / (t[m] - t[j]) if t[m] != t[j] else 1.0
-        miss = e[i] - (e[j] + f * (e[j] - e[m]))
-        off[i] = float(np.sqrt(np.sum(miss * miss))) > 2.0 * limit[min(i, n - 2)]
-    # Short runs between two jumps that undo each other (or one jump and an end of the segment).
-    cut = np.flatnonzero(big)
+        if at[i]:
+            f = (t[j] - t[i]) / (t[m] - t[j]) if t[m] != t[j] else 1.0
+            miss = e[i] - (e[j] + f * (e[j] - e[m]))
+            off[i] = float(np.sqrt(np.sum(miss * miss))) > 2.0 * limit[in_limit(min(i, n - 2))]
+    # Short runs between two jumps that undo each other (or one jump and an end of the segment): a
+    # sample's run lies between the last jump before it, a, and the first at or after it, b.
+    cut = need[big]
+    pos = np.searchsorted(cut, asked)
+    a = np.concatenate(([-1], cut))[pos]
+    b = np.concatenate((cut, [n - 1]))[pos]
+    run = (b - a <= MAX_WILD_RUN) & (b - a != n)
     short = np.zeros(n, dtype=bool)
-    for a, b in itertools.pairwise(np.concatenate(([-1], cut, [n - 1]))):
-        lo, hi = a + 1, b + 1  # samples lo..hi-1 lie between the jumps a and b (increments)
-        if hi - lo > MAX_WILD_RUN or hi - lo == n:
-            continue
-        if a >= 0 and b < n - 1:
-            jin, jout = d[a], d[b]
-            if not (np.dot(jin, jout) < 0 and np.linalg.norm(jin + jout) < 0.5 * min(size_d[a], size_d[b])):
+    for a_, b_ in sorted(set(zip(a[run].tolist(), b[run].tolist(), strict=True))):
+        lo, hi = a_ + 1, b_ + 1  # samples lo..hi-1 lie between the jumps a_ and b_ (increments)
+        if a_ >= 0 and b_ < n - 1:
+            ja, jb = in_d(a_), in_d(b_)
+            jin, jout = d[ja], d[jb]
+            if not (np.dot(jin, jout) < 0 and np.linalg.norm(jin + jout) < 0.5 * min(size_d[ja], size_d[jb])):
                 continue
         short[lo:hi] = True
-    return off | short
+    return (off | short) & at
 
 
 def _verdicts(
@@ -517,7 +568,7 @@ def _verdicts(
         )
         for s in stretches
     ]
-    offsets: list[tuple[_Segment, np.ndarray, np.ndarray]] = []
+    offsets: list[tuple[_Segment, np.ndarray, np.ndarray]] = []  # (segment, off its running median, diff)
     for g in segments:
         s, v = stretches[g.stretch], out[g.stretch]
         t = s.t[g.a : g.b]
@@ -526,7 +577,9 @@ def _verdicts(
         # Off the heading offset's running median, and off the track of its neighbours' offsets too (a slip
         # that turns the robot less than the wheels say, fast, moves the offset but stays on that track).
         own = np.unwrap(2.0 * wrap_angle(s.theta[g.a : g.b])) * 0.5  # the heading stream itself, mod pi
-        wild = ~near_pi & ~right & breaks_track(t, g.offset[:, None]) & breaks_track(t, own[:, None])
+        wild = ~near_pi & ~right  # the track is asked about only where this found a candidate
+        wild = breaks_track(t, g.offset[:, None], wild)
+        wild = breaks_track(t, own[:, None], wild)
         v.wild_heading[g.a : g.b] = wild
         if g.how == "undecided":  # dropped; its motion, along a heading of unknown branch, is not checked
             v.undecided[g.a : g.b] = True
@@ -546,13 +599,16 @@ def _verdicts(
         # gaps keeps the plain edges: two neighbours are too few to extrapolate its trend.)
         edges = "trend" if g.b - g.a >= 2 * POSITION_WINDOW else "nearest"
         local = np.column_stack([moving_median(diff[:, k], w, edges=edges) for k in (0, 1)])
-        off_track = breaks_track(t, diff) & breaks_track(t, np.column_stack([s.x[g.a : g.b], s.y[g.a : g.b]]))
-        offsets.append((g, diff - local, off_track))
+        offsets.append((g, diff - local, diff))
     if offsets:
         sigma = mad_sigma(np.concatenate([e.ravel() for _, e, _ in offsets]))
         tol_xy = max(POSITION_Z * sigma, MIN_POSITION_TOL)
-        for g, e, off_track in offsets:
-            out[g.stretch].wild_position[g.a : g.b] = (np.hypot(e[:, 0], e[:, 1]) > tol_xy) & off_track
+        for g, e, diff in offsets:
+            s, t = stretches[g.stretch], stretches[g.stretch].t[g.a : g.b]
+            wild = np.hypot(e[:, 0], e[:, 1]) > tol_xy  # the track: asked only where this found a candidate
+            wild = breaks_track(t, diff, wild)
+            wild = breaks_track(t, np.column_stack([s.x[g.a : g.b], s.y[g.a : g.b]]), wild)
+            out[g.stretch].wild_position[g.a : g.b] = wild
     for v in out:
         v.keep = ~v.wild_heading & ~v.wild_position & ~v.undecided
         v.theta[v.flipped] += math.pi
