@@ -32,7 +32,6 @@ from labtool.estimation.crlb import Bound, cramer_rao
 from labtool.estimation.identifiability import Identifiability, assess
 from labtool.estimation.methods import endpoints, four_param, ml, paper, rls, umbmark, velocity
 from labtool.estimation.result import Estimate, FourParamEstimate, jsonable
-from labtool.estimation.slip import MODEL as SLIP_MODEL
 from labtool.estimation.tracks import (
     TrackSet,
     WheelAngles,
@@ -44,8 +43,6 @@ from labtool.estimation.tracks import (
 from labtool.estimation.trajectory import NO_MARKER, axle_from_marker
 from labtool.estimation.units import units_problem
 from labtool.estimation.validation import (
-    CV_BLOCKS,
-    NOISE_BLOCK,
     ValidationResult,
     cross_validation,
     mean_square_difference,
@@ -59,7 +56,6 @@ METHODS = ("ml", "paper", "four_param", "rls", "velocity", "endpoints", "umbmark
 DEFAULT_ORDER = ("ml", "paper", "endpoints", "velocity", "umbmark")
 TIE = 2.0  # standard errors within which two held-out errors are a tie ...
 TIE_SHARE = 0.05  # ... if they also differ by less than this fraction
-SLIP_TIE_SHARE = 0.25  # ... or this one where the wheels slip (`_held_out_noise`)
 NEEDS = {
     "ml": "camera poses during the motion and encoder counts",
     "paper": "camera poses during the motion and encoder counts",
@@ -564,60 +560,22 @@ def choose_default(res: SessionResults) -> None:
         return
     rms = {m: float(np.sqrt(np.mean(res.held_out[m].pos_err ** 2))) for m in scored}
     best = min(scored, key=lambda m: rms[m])
-    block, share = _held_out_noise(res, validated)
     for m in scored:
-        diff, se = mean_square_difference(res.held_out[m], res.held_out[best], block)
-        if m == best or (diff <= TIE * se and rms[m] <= (1.0 + share) * rms[best]):
+        diff, se = mean_square_difference(res.held_out[m], res.held_out[best])
+        if m == best or (diff <= TIE * se and rms[m] <= (1.0 + TIE_SHARE) * rms[best]):
             res.default = m
             break
-    res.default_reason = _reason(res.default or best, best, rms, kind, res.held_out, block, share)
+    res.default_reason = _reason(res.default or best, best, rms, kind, res.held_out)
 
 
-def _held_out_noise(res: SessionResults, validated: bool) -> tuple[float, float]:
-    """How far apart two methods' held-out errors may be and still tie: blocks of the series whose
-    means give the standard error, and the share of the lowest within which a tie is allowed.
-
-    With white noise the errors decorrelate within seconds (5 s blocks, 5 %). Where ml found the
-    wheels slipping, a held-out stretch's error is a random walk of its own slip, the same for every
-    method's parameters and far larger than their differences: calibrated on one 100 s run with
-    2 mm/sqrt(m) and checked on two others, the method with the lowest cross-validation error was
-    the best on the other runs in 2 of 4 sessions, ml (at the bound of the model with slip) in 3.
-    Then only whole held-out stretches are independent (the cross-validation's folds; one validation
-    phase is one), and ties are allowed within SLIP_TIE_SHARE."""
-    ml_est = res.estimates.get("ml")
-    if ml_est is None or ml_est.diagnostics.get("model") != SLIP_MODEL:
-        return NOISE_BLOCK, TIE_SHARE
-    if validated:
-        return math.inf, SLIP_TIE_SHARE
-    cv = res.cross_validation or {}
-    stretches = max(int(cv.get("blocks") or CV_BLOCKS), 1)
-    seconds = max((float(t.t[-1] - t.t[0]) for t in res.held_out.values() if t.t.size), default=0.0)
-    return max(seconds / stretches, NOISE_BLOCK), SLIP_TIE_SHARE
-
-
-def _reason(
-    chosen: str,
-    best: str,
-    rms: dict[str, float],
-    kind: str,
-    held_out: dict,
-    block: float = NOISE_BLOCK,
-    share: float = TIE_SHARE,
-) -> str:
+def _reason(chosen: str, best: str, rms: dict[str, float], kind: str, held_out: dict) -> str:
     others = ", ".join(f"{m} {v * 1000:.1f} mm" for m, v in rms.items() if m != chosen)
     if len(rms) == 1:
         return f"{chosen}: the only method with a {kind} error ({rms[chosen] * 1000:.1f} mm RMS)"
     if chosen == best:
         return f"{chosen}: lowest {kind} error, {rms[chosen] * 1000:.1f} mm RMS ({others})"
-    _, se = mean_square_difference(held_out[chosen], held_out[best], block)
+    _, se = mean_square_difference(held_out[chosen], held_out[best])
     noise = math.sqrt(TIE * se + rms[best] ** 2) - rms[best]
-    if not math.isfinite(noise) or share != TIE_SHARE:
-        return (
-            f"{chosen}: its {kind} error, {rms[chosen] * 1000:.1f} mm RMS, is within {share * 100:.0f} % "
-            f"of the lowest, {best}'s {rms[best] * 1000:.1f} mm, and the wheels slip: each held-out "
-            "stretch's own slip moves every method's error alike and more than their parameters do, so "
-            f"ties go to {chosen}, the fit with the slip in its model ({others})"
-        )
     return (
         f"{chosen}: its {kind} error, {rms[chosen] * 1000:.1f} mm RMS, is within the noise "
         f"(+{noise * 1000:.1f} mm) of the lowest, {best}'s {rms[best] * 1000:.1f} mm, and ties go to "

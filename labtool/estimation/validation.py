@@ -171,18 +171,16 @@ def validate_screened(
     return out, screened
 
 
-def mean_square_difference(
-    a: ValidationResult, b: ValidationResult, block_s: float = NOISE_BLOCK
-) -> tuple[float, float]:
+def mean_square_difference(a: ValidationResult, b: ValidationResult) -> tuple[float, float]:
     """pos_rms(a)^2 - pos_rms(b)^2 over the same samples, and its standard error.
 
     The error series are serially correlated, so the standard error comes from
-    means over blocks of `block_s` seconds (inf with fewer than 3 blocks).
+    means over blocks of NOISE_BLOCK seconds (inf with fewer than 3 blocks).
     """
     if a.t.size != b.t.size or a.t.size == 0:
         return math.nan, math.inf
     d = a.pos_err**2 - b.pos_err**2
-    block = np.floor((a.t - a.t[0]) / block_s).astype(int)
+    block = np.floor((a.t - a.t[0]) / NOISE_BLOCK).astype(int)
     _, index, counts = np.unique(block, return_inverse=True, return_counts=True)
     if counts.size < 3:
         return float(d.mean()), math.inf
