@@ -593,10 +593,11 @@ def main() -> int:
     ap.add_argument("--slip", type=float, default=0.001, help="wheel slip of the last table (m per sqrt(m))")
     ap.add_argument(
         "--only",
-        choices=("all", "classic", "spoilt", "marker", "slip"),
+        choices=("all", "classic", "spoilt", "marker", "slip", "other-runs"),
         default="all",
         help="classic: tables 1-4; spoilt: the spoilt-tracker and default-choice tables; marker: the "
-        "marker off the axle, pooling and real ticks; slip: ml with slip in its model, alone and pooled",
+        "marker off the axle, pooling and real ticks; slip: ml with slip in its model, alone and pooled; "
+        "other-runs: the default calibrated on one run, judged on three others (with --slip)",
     )
     args = ap.parse_args()
     n = args.runs or (20 if args.quick else 100)
@@ -606,6 +607,8 @@ def main() -> int:
         return marker_main(n, args.workers)
     if args.only == "slip":
         return slip_main(n, args.workers, args.slip)
+    if args.only == "other-runs":
+        return other_runs_main(n, args.workers, args.slip)
     started = time.perf_counter()
     with mp.Pool(args.workers) as pool:
         clean = pool.map(dense_run, [(s, False, 0.0) for s in range(n)])
@@ -673,6 +676,61 @@ def spoilt_main(n: int, workers: int, slip: float) -> int:
             {"runs": n, "spoilt": sp_sum, "default_clean": clean_sum, "default_slip": slip_sum}, indent=1
         )
     )
+    return 0
+
+
+def other_runs_run(job: tuple[int, float]) -> dict[str, Any]:
+    """Calibrated on one 100 s run without a validation phase (the default by cross-validation), each
+    method's parameters checked on three other runs of the same robot (60 s figure-8s)."""
+    seed, slip = job
+    true = truth_for(seed)
+    with tempfile.TemporaryDirectory() as tmp:
+        cal = load(
+            simulate_session(
+                Path(tmp) / "c", SimulationConfig(duration=100, validation=0, seed=seed, true=true, slip=slip)
+            )
+        )
+        res = estimate_session(cal, ["ml", "paper", "rls"])
+        models = {m: e.params for m, e in res.estimates.items()}
+        errors: dict[str, list[float]] = {m: [] for m in models}
+        for k in range(3):
+            cfg = SimulationConfig(
+                kind="figure8", duration=20, validation=60, seed=5000 + 10 * seed + k, true=true, slip=slip
+            )
+            held = validate(load(simulate_session(Path(tmp) / f"o{k}", cfg)), models)
+            for m in models:
+                errors[m].append(held[m].summary()["pos_rms"])
+    cv = res.cross_validation or {}
+    return {
+        "default": res.default,
+        "score": {m: float(np.sqrt(np.mean(np.square(e)))) for m, e in errors.items()},
+        "cv": {m: cv[m]["pos_rms"] for m in models if m in cv},
+    }
+
+
+def other_runs_main(n: int, workers: int, slip: float) -> int:
+    """Which choice of the default predicts other runs best (docs/estimation.md, "How the default is
+    chosen"): the default, each method always, and the lowest cross-validation error alone."""
+    started = time.perf_counter()
+    with mp.Pool(workers) as pool:
+        rows = pool.map(other_runs_run, [(s, slip) for s in range(n)])
+    took = time.perf_counter() - started
+    print(f"# The default on other runs, slip {slip} m/sqrt(m), {n} sessions ({took:.0f} s)\n")
+    print("| choice | RMS error on the other runs / the best method's, mean | the best | within 10 % |")
+    print("|---|---|---|---|")
+    for rule in ("default", "ml", "paper", "rls", "lowest cross-validation error"):
+        ratios = []
+        for r in rows:
+            if rule == "default":
+                pick = r["default"]
+            elif rule.startswith("lowest"):
+                pick = min(r["cv"], key=r["cv"].get)
+            else:
+                pick = rule
+            ratios.append(r["score"][pick] / min(r["score"].values()))
+        a = np.array(ratios)
+        best, near = (a <= 1.0 + 1e-9).mean() * 100, (a <= 1.1).mean() * 100
+        print(f"| {rule} | {a.mean():.3f} | {best:.0f} % | {near:.0f} % |")
     return 0
 
 
