@@ -223,3 +223,16 @@ def test_a_cross_validation_fold_is_one_step_from_the_fit_to_what_a_new_fit_give
     std = np.sqrt(np.diag(again.cov))
     assert np.all(np.abs(one_step.as_array() - again.params.as_array()) < 0.3 * std)
     assert np.any(np.abs(one_step.as_array() - sf.params.as_array()) > 0.1 * std)  # it did move
+
+
+def test_the_odometry_weights_stay_finite_when_one_wheel_rests() -> None:
+    """A skid-steer turn rolls one wheel and not the other: the forward-turn determinant, written as
+    a d - c^2, cancelled to zero there and the whole fit fell back to white noise."""
+    from labtool.estimation.slip.factors import Odometry, odometry_weight_entries
+
+    travel = np.array([0.04, 0.0, 0.04, 1e-9])
+    odo = Odometry(np.zeros((4, 3)), np.zeros((4, 3, 3)), travel, travel[::-1].copy(), 0.054)
+    # (the search for the noise levels tries camera noise down to 0.1 um: the floor is then 1e-22 m^2)
+    entries, logdet = odometry_weight_entries(odo, Noise(1e-7, 0.002, 1e-4, MIN_SLIP))
+    assert np.all(np.isfinite(entries)) and math.isfinite(logdet)
+    assert np.all(entries[[0, 2, 3]] > 0)

@@ -143,7 +143,7 @@ def odometry_weight_entries(odo: Odometry, noise: Noise) -> tuple[np.ndarray, fl
     c = 0.5 * (v_r - v_l) / b  # forward x turn
     d = (v_r + v_l) / b**2  # turn
     lat = noise.lateral * 0.5 * (odo.travel_r + odo.travel_l) + floor
-    det = a * d - c * c
+    det = v_r * v_l / b**2  # = a d - c^2, without its cancellation when one wheel rests
     entries = np.stack([d / det, -c / det, a / det, 1.0 / lat])
     return entries, float(np.sum(np.log(det)) + np.sum(np.log(lat)))
 
