@@ -380,6 +380,9 @@ def test_cli_calibrate_then_floor_writes_a_camera_file(board_images, overhead, t
     assert "floor error on held-out points" in out.out and " mm RMS" in out.out
     cam = CameraModel.load(final)
     assert cam.has_floor and cam.marker_height == 0.035 and cam.floor_error_m < 0.0003
+    # An unmeasured print is taken as 0.1 % off, seen on a marker plane 35 mm below a 2 m camera.
+    assert cam.scale_std == pytest.approx(0.001 * 2.0 / 1.965, rel=0.02)
+    assert "metric scale: ± 0.1 % (a printed square taken as 0.1 % off" in out.out
     assert cam.rms_px == pytest.approx(CameraModel.load(intrinsics).rms_px)
 
     code = main(

@@ -44,6 +44,7 @@ from labtool.vision.calibration import (
     read_image,
 )
 from labtool.vision.camera_model import CameraModel
+from labtool.vision.floor_scale import UNMEASURED_PRINT, board_floor_scale
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -110,6 +111,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--points", type=Path, help="CSV of surveyed floor points: x,y (metres), u,v (pixels), optional z"
     )
     fl.add_argument("--marker-height", type=float, help="height of the LEDs above the floor, metres")
+    fl.add_argument(
+        "--square-std", type=float, metavar="METRES",
+        help="how well the floor board's square was measured (default: 0.1 %% of it, a print's usual error)",
+    )
     fl.add_argument(
         "--board-thickness", type=float, default=0.0, help="thickness of the floor board, metres (default 0)"
     )
@@ -189,6 +194,8 @@ def run_floor(args: argparse.Namespace) -> int:
         )
     if args.marker_height is not None and not (0 <= args.marker_height < 1):
         raise BadInput(f"--marker-height {args.marker_height:g}: give the height in metres, e.g. 0.03.")
+    if args.square_std is not None and not (0 <= args.square_std < 0.01):
+        raise BadInput(f"--square-std {args.square_std:g}: give the square's standard deviation in metres.")
     if not (0 <= args.board_thickness < 0.1):
         raise BadInput(f"--board-thickness {args.board_thickness:g}: give it in metres, e.g. 0.003.")
     camera = CameraModel.load(args.camera)
@@ -242,6 +249,9 @@ def run_floor(args: argparse.Namespace) -> int:
             "coverage": floor.coverage,
             "warnings": floor.warnings,
         }
+    out.scale_std = _scale_std(args, out, data)
+    data["scale_std"] = out.scale_std
+    report += f"\nmetric scale: ± {100 * out.scale_std:.2g} % ({_scale_words(args)})"
     out.save(args.out)
     data.update({"out": str(args.out), "R": out.R.tolist() if out.R is not None else None,
                  "t": out.t.tolist() if out.t is not None else None,
@@ -253,6 +263,24 @@ def run_floor(args: argparse.Namespace) -> int:
         report += "\n" + warnings_line
     _emit(report + f"\nwrote {args.out}", data, args.json)
     return 0
+
+
+def _scale_std(args: argparse.Namespace, camera: CameraModel, data: dict[str, Any]) -> float:
+    """The floor frame's relative scale uncertainty (vision/floor_scale.py), from whichever fit ran."""
+    if data["fit"] == "paper":
+        height_std = float(data["std"].get("z", 0.0))
+    else:
+        height_std = float(data["camera_centre_std"][2])
+    square = args.square if args.board is not None else None
+    return board_floor_scale(camera, height_std, square, args.square_std)
+
+
+def _scale_words(args: argparse.Namespace) -> str:
+    if args.board is None:
+        return "the pose fit only: add the survey's own scale error"
+    if args.square_std is None:
+        return f"a printed square taken as {100 * UNMEASURED_PRINT:.1f} % off: measure it, give --square-std"
+    return f"the square measured to {args.square_std * 1000:.3f} mm"
 
 
 # --------------------------------------------------------------------------- capture

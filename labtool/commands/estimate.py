@@ -60,22 +60,32 @@ def register(sub: argparse._SubParsersAction) -> None:
         default="auto",
         help="fit a camera-encoder time offset in ml: auto (only if significant, default), on, off",
     )
+    p.add_argument(
+        "--scale-std",
+        type=float,
+        metavar="FRACTION",
+        help="the pose stream's metric-scale uncertainty, e.g. 0.0005 for a motion-capture system "
+        "(default: camera.json's scale_std, else none); added to every interval",
+    )
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from labtool import estimation
+    from labtool.estimation.calibration_scale import check_scale_std
     from labtool.session.reader import load
 
+    if args.scale_std is not None:
+        check_scale_std(args.scale_std)  # before the sessions are read: the user's typo first
     started = time.perf_counter()
     folders = list(dict.fromkeys(args.session))
     datas = [load(folder) for folder in folders]
     methods = [args.method] if args.method else None
     offset = TIME_OFFSET[args.time_offset]
     if len(datas) == 1:
-        results = estimation.estimate_session(datas[0], methods, time_offset=offset)
+        results = estimation.estimate_session(datas[0], methods, time_offset=offset, scale_std=args.scale_std)
     else:
-        results = estimation.estimate_sessions(datas, methods, time_offset=offset)
+        results = estimation.estimate_sessions(datas, methods, time_offset=offset, scale_std=args.scale_std)
     if args.method:
         results = results.restricted(args.method)
     what = f"{len(datas)} sessions pooled" if len(datas) > 1 else "estimated"

@@ -21,6 +21,8 @@ import numpy as np
 
 from labtool import __version__
 from labtool.errors import BadInput, NotIdentifiable
+from labtool.estimation.calibration_scale import CalibrationScale, session_scale
+from labtool.estimation.calibration_scale import summary as scale_summary
 from labtool.estimation.checks import (
     encoder_problem,
     glitch_warning,
@@ -251,14 +253,18 @@ def estimate_session(
     *,
     time_offset: bool | None = None,
     validation: bool = True,
+    scale_std: float | None = None,
 ) -> SessionResults:
     """Every requested (default: every possible) method on a session, checked, bounded and validated.
 
     The steps, in order: plan what the session supports, check that the data identify the
     parameters and that the wiring is right (nothing is fitted before), fit, judge each result,
     choose the default, put the Cramér-Rao bound beside it, validate on data the fit never saw.
+    `scale_std` overrides the camera calibration's scale uncertainty (calibration_scale.py).
     """
-    return estimate_session_tracks(data, methods, time_offset=time_offset, validation=validation)[0]
+    return estimate_session_tracks(
+        data, methods, time_offset=time_offset, validation=validation, scale_std=scale_std
+    )[0]
 
 
 def estimate_session_tracks(
@@ -267,8 +273,15 @@ def estimate_session_tracks(
     *,
     time_offset: bool | None = None,
     validation: bool = True,
+    scale_std: float | None = None,
+    carry_scale: bool = True,
 ) -> tuple[SessionResults, TrackSet | None]:
-    """`estimate_session`, and the dense tracks it fitted (None without them): what pooling needs."""
+    """`estimate_session`, and the dense tracks it fitted (None without them): what pooling needs.
+
+    Pooling asks for the sessions without the calibration's scale (`carry_scale` false): a common
+    error does not average away, so it is added once to the pooled estimate.
+    """
+    scale = session_scale(data.camera, scale_std)
     res = SessionResults(data.id, data.nominal)
     res.warnings.extend(data.warnings)
     plan = _plan(data)
@@ -288,6 +301,8 @@ def estimate_session_tracks(
     res.estimates = {name: estimates[name] for name in METHODS if name in estimates}
     _marker_verdict(res)
     _bound(plan, res)
+    if carry_scale:
+        carry_calibration_scale(res, scale)
     if validation:
         _validate(data, plan, res)
     choose_default(res)
@@ -601,6 +616,19 @@ def _bound(plan: _Plan, res: SessionResults) -> None:
     res.noise = noise_summary(ref)
     if res.identifiability is not None:
         res.identifiability.condition_full = res.crlb.condition
+
+
+def carry_calibration_scale(res: SessionResults, scale: CalibrationScale) -> None:
+    """Every estimate's covariance and the bound widened by the calibration's scale (calibration_scale.py),
+    and `noise.scale` saying by how much and where it dominates."""
+    ref = res.estimates.get("ml") or res.estimates.get("paper") or next(iter(res.estimates.values()), None)
+    if scale.std > 0:
+        for est in res.estimates.values():
+            est.cov = est.cov + scale.added_cov(est.params.as_array())
+        if res.crlb is not None and ref is not None:
+            res.crlb = Bound.from_cov(res.crlb.cov + scale.added_cov(ref.params.as_array()))
+    if ref is not None:
+        res.noise["scale"] = scale_summary(scale, ref.params.as_array(), ref.cov)
 
 
 def noise_summary(est: Estimate) -> dict[str, Any]:

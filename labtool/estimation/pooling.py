@@ -22,12 +22,14 @@ from collections.abc import Sequence
 import numpy as np
 
 from labtool.errors import BadInput
+from labtool.estimation.calibration_scale import session_scale
 from labtool.estimation.crlb import Bound
 from labtool.estimation.identifiability import Identifiability, assess
 from labtool.estimation.methods import ml, paper
 from labtool.estimation.pipeline import (
     METHODS,
     SessionResults,
+    carry_calibration_scale,
     choose_default,
     estimate_session,
     estimate_session_tracks,
@@ -50,11 +52,19 @@ Single = tuple[SessionData, SessionResults, TrackSet | None]  # a session, its o
 
 
 def estimate_sessions(
-    datas: Sequence[SessionData], methods: Sequence[str] | None = None, *, time_offset: bool | None = None
+    datas: Sequence[SessionData],
+    methods: Sequence[str] | None = None,
+    *,
+    time_offset: bool | None = None,
+    scale_std: float | None = None,
 ) -> SessionResults:
-    """One estimate from several sessions of one robot; a single session is `estimate_session`'s."""
+    """One estimate from several sessions of one robot; a single session is `estimate_session`'s.
+
+    The sessions are taken to share one camera calibration, so its scale error is common to all
+    of them: the largest of their scale figures is added once, after pooling (calibration_scale.py).
+    """
     if len(datas) == 1:
-        return estimate_session(datas[0], methods, time_offset=time_offset)
+        return estimate_session(datas[0], methods, time_offset=time_offset, scale_std=scale_std)
     _check_one_robot(datas)
     if methods and "four_param" in methods:
         raise BadInput(
@@ -64,7 +74,9 @@ def estimate_sessions(
     res = SessionResults("+".join(ids), datas[0].nominal, sessions=ids)
     singles: list[Single] = []
     for data in datas:
-        single, counts = estimate_session_tracks(data, methods, time_offset=time_offset, validation=False)
+        single, counts = estimate_session_tracks(
+            data, methods, time_offset=time_offset, validation=False, carry_scale=False
+        )
         singles.append((data, single, counts))
         res.warnings.extend(f"session {data.id}: {w}" for w in single.warnings)
         res.checks[data.id] = single.checks
@@ -88,6 +100,8 @@ def estimate_sessions(
             f"{', '.join(skipped)} ran in only some of the sessions and is not pooled; estimate those alone"
         )
     res.estimates = {name: res.estimates[name] for name in METHODS if name in res.estimates}
+    scales = [session_scale(d.camera, scale_std) for d in datas]
+    carry_calibration_scale(res, max(scales, key=lambda sc: sc.std))
     _validate(singles, res)
     choose_default(res)
     return res

@@ -284,7 +284,27 @@ def legend_lines(results: dict[str, Any]) -> list[str]:
         if any(_no_bound(results, n) for n in PARAM_NAMES):
             text += f"; {NO_BOUND}: no bound, the data cannot identify that parameter"
         lines.append(text)
+    scale = scale_line(results)
+    if scale:
+        lines.append(scale)
     return lines
+
+
+def scale_line(results: dict[str, Any]) -> str:
+    """What of σ (and of the bound) is the camera calibration's metric scale, when it is in them
+    (`noise.scale`, labtool/estimation/calibration_scale.py); said loudly where it dominates."""
+    scale = (results.get("noise") or {}).get("scale") or {}
+    std = _number(scale.get("relative_std"))
+    if std is None or std <= 0:
+        return ""
+    text = f"σ includes the calibration's metric scale, ± {std * 100:.2g} % (from {scale.get('source')})"
+    dominated = [str(n) for n in scale.get("dominates") or []]
+    if dominated:
+        text += (
+            f": it is most of the interval of {', '.join(dominated)}; more driving will not shrink it, "
+            "a better-measured board will"
+        )
+    return text
 
 
 def noise_words(results: dict[str, Any]) -> str:

@@ -53,6 +53,7 @@ from labtool.vision.calibration import (
     image_files,
 )
 from labtool.vision.camera_model import CameraModel
+from labtool.vision.floor_scale import board_floor_scale
 from labtool.vision.tracker import TrackResult
 
 SIM_MARKER = LedMarker()
@@ -173,8 +174,12 @@ def calibrate(work: CalibrationWork) -> IntrinsicCalibration:
 def solve_floor(work: CalibrationWork, image: np.ndarray, name: str = "floor view") -> FloorCalibration:
     if work.intrinsics is None:
         raise BadInput("calibrate the intrinsics first: capture or load at least 3 board views")
-    view = detect_board(image, work.chessboard(floor=True), name)
+    board = work.chessboard(floor=True)
+    view = detect_board(image, board, name)
     work.floor = floor_from_view(work.intrinsics.camera, view, marker_height=marker_height(work))
+    # The app's board squares are as configured; unmeasured, a print's usual error (floor_scale.py).
+    height_std = float(work.floor.centre_std[2])
+    work.floor.camera.scale_std = board_floor_scale(work.floor.camera, height_std, board.square, None)
     work.camera = work.floor.camera
     return work.floor
 

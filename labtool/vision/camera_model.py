@@ -34,8 +34,11 @@ MODELS = ("paper", "full")
 MAX_FILE_BYTES = 1 << 20  # a camera.json is about 1 kB; anything this large is something else
 _KNOWN_KEYS = {
     "format", "version", "image_size", "K", "dist", "model", "R", "t",
-    "marker_height", "rms_px", "floor_error_m",
+    "marker_height", "rms_px", "floor_error_m", "scale_std",
 }
+# The optional numbers of camera.json; `scale_std` is the floor frame's relative metric-scale
+# uncertainty (labtool/vision/floor_scale.py), which the estimates carry (docs/estimation.md).
+_OPTIONAL = ("marker_height", "rms_px", "floor_error_m", "scale_std")
 # Undistortion: iterate until the reprojection error is below 1e-9 px (at most 50 steps).
 _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-9)
 
@@ -53,6 +56,7 @@ class CameraModel:
     marker_height: float | None = None
     rms_px: float | None = None
     floor_error_m: float | None = None
+    scale_std: float | None = None
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -140,9 +144,11 @@ class CameraModel:
         floor_error_m: float | None = None,
         marker_height: float | None = None,
     ) -> CameraModel:
-        """A copy with a floor pose (and, when given, its floor error and marker height)."""
+        """A copy with a floor pose (and, when given, its floor error and marker height); the old floor's
+        scale uncertainty is not carried over (labtool/vision/floor_scale.py sets the new one's)."""
         return replace(
             self,
+            scale_std=None,
             R=np.asarray(R, dtype=np.float64).reshape(3, 3),
             t=np.asarray(t, dtype=np.float64).reshape(3),
             floor_error_m=floor_error_m if floor_error_m is not None else self.floor_error_m,
@@ -196,7 +202,7 @@ class CameraModel:
         if self.has_floor:
             d["R"] = _plain(self.R)
             d["t"] = _plain(self.t)
-        for key in ("marker_height", "rms_px", "floor_error_m"):
+        for key in _OPTIONAL:
             value = getattr(self, key)
             if value is not None:
                 d[key] = float(value)
@@ -237,7 +243,11 @@ class CameraModel:
             if not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
                 raise BadInput(f"{source}: 'R' is not a rotation matrix.")
             t = _matrix(d, "t", (3,), source)
-        opt = {key: _optional_float(d, key, source) for key in ("marker_height", "rms_px", "floor_error_m")}
+        opt = {key: _optional_float(d, key, source) for key in _OPTIONAL}
+        if opt["scale_std"] is not None and not 0 <= opt["scale_std"] < 0.1:
+            raise BadInput(
+                f"{source}: 'scale_std' is a fraction of the scale (e.g. 0.001), not {opt['scale_std']:g}."
+            )
         extra = {k: v for k, v in d.items() if k not in _KNOWN_KEYS}
         return cls(
             image_size=(int(size[0]), int(size[1])), K=K, dist=dist, model=model, R=R, t=t,
