@@ -283,3 +283,30 @@ def test_plan_says_whether_ml_would_fit_the_marker_and_flags_a_session_too_short
     assert brief["crlb"] == brief["crlb_marker_known"]  # the bound of the model ml would fit: without it
     assert "ml would assume the configured marker" in brief["marker"]["note"]
     assert len(brief["warnings"]) == 2
+
+
+def test_plan_with_the_slip_a_session_measured_predicts_the_interval_ml_reports_with_it(tmp_path, capsys):
+    """The plan's bound is that of ml's model with slip at the levels an earlier session estimated."""
+    import json
+
+    from labtool.cli import main
+
+    folder = tmp_path / "slipping"
+    args = ["simulate", "--out", str(folder), "--duration", "100", "--validation", "0", "--slip", "0.001"]
+    assert main([*args, "--seed", "4"]) == 0
+    capsys.readouterr()
+    assert main(["estimate", str(folder), "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["noise"]["slip_m_per_sqrt_m"] > 0.0005
+    std = res["methods"]["ml"]["std"]
+    assert main(["plan", "--path", "generic", "--duration", "100", "--noise-from", str(folder), "--json"]) == 0
+    plan = json.loads(capsys.readouterr().out)
+    assert plan["slip_m_per_sqrt_m"] == res["noise"]["slip_m_per_sqrt_m"]
+    (row,) = plan["paths"]
+    for name in ("r_right", "r_left", "wheelbase"):
+        assert 0.75 < row["crlb"][name] / std[name] < 1.3, (name, row["crlb"][name], std[name])
+    assert main(["plan", "--path", "generic", "--duration", "100", "--json"]) == 0
+    (white,) = json.loads(capsys.readouterr().out)["paths"]
+    assert white["crlb"]["wheelbase"] < row["crlb"]["wheelbase"] / 4  # slip costs the wheelbase most
+    assert main(["plan", "--noise-from", str(tmp_path)]) == 2
+    assert "has no single-session noise estimate in results.json" in capsys.readouterr().err

@@ -46,8 +46,36 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="XY,THETA_DEG",
         help="assumed camera noise (default 0.002 m, 1.5 deg)",
     )
+    p.add_argument(
+        "--slip",
+        type=float,
+        default=0.0,
+        metavar="M_PER_SQRT_M",
+        help="expected wheel slip, m per root metre rolled (default 0: the white-noise bound)",
+    )
+    p.add_argument(
+        "--noise-from",
+        type=Path,
+        metavar="SESSION",
+        help="take the camera noise and the slip from an estimated session of this robot (its results.json)",
+    )
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=run)
+
+
+def _noise_from(folder: Path) -> tuple[float, float, float]:
+    """(sigma_xy m, sigma_theta deg, slip m/sqrt(m)) that a session's estimate measured."""
+    from labtool.session.results import read_results
+
+    results = read_results(folder)
+    noise = (results or {}).get("noise") or {}
+    values = [noise.get(k) for k in ("sigma_xy", "sigma_theta", "slip_m_per_sqrt_m")]
+    if not all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in values):
+        raise BadInput(
+            f"{folder} has no single-session noise estimate in results.json: run 'labtool estimate {folder}' "
+            "first (a pooled or failed estimate has none)."
+        )
+    return float(values[0]), math.degrees(float(values[1])), float(values[2])
 
 
 def _arena(calibration: Path | None) -> tuple[Arena, str]:
@@ -79,6 +107,11 @@ def run(args: argparse.Namespace) -> int:
     arena, arena_source = _arena(args.calibration)
     x0, y0, th0 = _floats(args.start, 3, "--start")
     sigma_xy, sigma_deg = _floats(args.noise, 2, "--noise")
+    slip = args.slip
+    if not (math.isfinite(slip) and 0 <= slip < 0.1):
+        raise BadInput(f"--slip {slip:g}: give metres per root metre rolled, e.g. 0.001.")
+    if args.noise_from is not None:
+        sigma_xy, sigma_deg, slip = _noise_from(args.noise_from)
     kinds = [args.path] if args.path else list(PATH_KINDS)
     chosen = replace(path_plan_from(args), validation=0.0)  # a number out of range: exit 2 at once
     rows: list[dict[str, Any]] = []
@@ -98,7 +131,9 @@ def run(args: argparse.Namespace) -> int:
             row.update(ok=False, refused=str(exc))
             rows.append(row)
             continue
-        bound = planned_bound([prediction], profile, sigma_xy=sigma_xy, sigma_theta=math.radians(sigma_deg))
+        bound = planned_bound(
+            [prediction], profile, sigma_xy=sigma_xy, sigma_theta=math.radians(sigma_deg), slip=slip
+        )
         warnings = [note for note in (bound.marker_note, bound.slip_note) if note]
         row.update(
             ok=bound.ok,
@@ -121,13 +156,19 @@ def run(args: argparse.Namespace) -> int:
         )
         rows.append(row)
     if args.json:
-        obj = {"profile": profile.model, "arena": arena_source, "noise": [sigma_xy, sigma_deg], "paths": rows}
+        obj = {
+            "profile": profile.model,
+            "arena": arena_source,
+            "noise": [sigma_xy, sigma_deg],
+            "slip_m_per_sqrt_m": slip,
+            "paths": rows,
+        }
         print(json.dumps(obj, indent=2))
     else:
         w, h = arena.size
         print(
-            f"arena: {arena_source}, {w:.2f} x {h:.2f} m; noise {sigma_xy * 1000:g} mm, {sigma_deg:g} deg; "
-            f"robot: {profile.name}"
+            f"arena: {arena_source}, {w:.2f} x {h:.2f} m; noise {sigma_xy * 1000:.3g} mm, {sigma_deg:.3g} deg"
+            f"{f', slip {slip * 1000:.3g} mm per root metre' if slip > 0 else ''}; robot: {profile.name}"
         )
         crlb_head = "CRLB r_right / r_left / b  um"
         print(f"{'path':<14} {'s':>6} {'m':>6} {'closes mm':>9}  {crlb_head:>30}  {'marker':<8} condition")
@@ -148,6 +189,7 @@ def run(args: argparse.Namespace) -> int:
         print(
             "CRLB of the model ml would fit: with the marker's pose on the robot where the path "
             "identifies it (marker fitted), else with the configured marker (assumed)"
+            + ("; and the wheels' slip" if slip > 0 else "; no wheel slip assumed (--slip, --noise-from)")
         )
         for r in rows:
             for warning in r.get("warnings") or []:

@@ -11,9 +11,13 @@ Shared by the TUI's Path step and anything else that plans before driving.
 The bound is that of the model ml will fit: with the marker's pose on the
 robot (forward, left, yaw) among the unknowns where the path's information
 predicts ml would fit it (a std of at most MARKER_OFFSET_STD and
-MARKER_YAW_STD, as ml decides), else with the marker known. An
-identification shorter than SLIP_VISIBLE is flagged: its residuals could not
-show wheel slip.
+MARKER_YAW_STD, as ml decides), else with the marker known. Where the wheels
+are expected to slip (a level measured on an earlier session of the robot:
+`noise.slip_m_per_sqrt_m` of its results), the bound is that of ml's model with
+slip (labtool/estimation/slip/fit.py), which on a Khepera II at 1 mm per root
+metre is 2.7 / 2.7 / 10 times the white-noise one: without it, a plan promises
+what slip will not allow. An identification shorter than SLIP_VISIBLE is
+flagged: its residuals could not show wheel slip.
 """
 
 from __future__ import annotations
@@ -24,7 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from labtool.estimation.crlb import cramer_rao, cramer_rao_with_marker
+from labtool.estimation.crlb import Bound, cramer_rao, cramer_rao_with_marker
 from labtool.estimation.identifiability import marker_identified, slip_unseen
 from labtool.estimation.tracks import Track
 from labtool.kinematics.params import PARAM_NAMES
@@ -58,6 +62,7 @@ class PlannedBound:
     marker_note: str = ""  # why ml would assume the configured marker, where it would
     seconds: float = 0.0  # of camera poses the identification would give
     slip_note: str | None = None  # why they are too few to show wheel slip (identifiability.slip_unseen)
+    slip: float = 0.0  # m per root metre rolled: the slip `std` assumes (0: the white-noise bound)
 
 
 def prediction_track(prediction: Prediction, phase: str, camera_period: float) -> Track:
@@ -85,9 +90,11 @@ def planned_bound(
     sigma_xy: float = DEFAULT_SIGMA_XY,
     sigma_theta: float = DEFAULT_SIGMA_THETA,
     camera_period: float = DEFAULT_CAMERA_PERIOD,
+    slip: float = 0.0,
 ) -> PlannedBound:
     """The CRLB of the identification data these predictions would give, for the model ml would fit
-    on them (the marker's pose estimated where the information pins it down)."""
+    on them (the marker's pose estimated where the information pins it down; the wheels' slip, m per
+    root metre, where `slip` > 0)."""
     tracks = [prediction_track(p, "identification", camera_period) for p in predictions]
     known = cramer_rao(tracks, profile.nominal, sigma_xy, sigma_theta)
     with_marker = cramer_rao_with_marker(tracks, profile.nominal, sigma_xy, sigma_theta)
@@ -95,6 +102,15 @@ def planned_bound(
     known_ok = math.isfinite(known.condition) and known.condition < MAX_CONDITION
     fitted = known_ok and marker_identified(marker_std)
     bound = with_marker.bound if fitted else known
+    if slip > 0 and known_ok:
+        from labtool.estimation.slip.factors import Noise  # scipy: not at the app's start-up
+        from labtool.estimation.slip.fit import MIN_SLIP
+        from labtool.estimation.slip.fit import bound as slip_bound
+
+        noise = Noise(sigma_xy, sigma_theta, slip**2, MIN_SLIP)
+        cov = slip_bound(tracks, profile.nominal, noise, (0.0, 0.0, 0.0) if fitted else None)
+        # Whether the path separates the parameters is the path's: the condition stays the white one's.
+        bound = Bound(cov, bound.condition)
     std = dict(zip(PARAM_NAMES, (float(v) for v in bound.std), strict=True))
     ok = math.isfinite(bound.condition) and bound.condition < MAX_CONDITION
     message = (
@@ -124,6 +140,7 @@ def planned_bound(
         marker_note=note,
         seconds=seconds,
         slip_note=slip_unseen(seconds),
+        slip=slip,
     )
 
 
