@@ -122,3 +122,21 @@ def test_a_clearly_lower_held_out_error_wins_over_ml() -> None:
     res = _results({"ml": ml_err, "paper": dataclasses.replace(ml_err, pos_err=ml_err.pos_err * 0.6)})
     choose_default(res)
     assert res.default == "paper" and res.default_reason.startswith("paper: lowest validation error")
+
+
+def test_a_long_clean_session_has_no_rival_minimum_to_report(tmp_path):
+    """Ten minutes dead-reckoned from nominal values drift by radians: Gauss-Newton from there on the
+    whole path shrank it to a sixth (1.3 mm radii), and the probe of every k-th sample bent paper's
+    minimum off the truth, so a clean session warned of two minima. The probe's windows see neither."""
+    data = load(simulate_session(tmp_path / "s", SimulationConfig(duration=600, validation=0, seed=3)))
+    res = estimate_session(data, ["ml", "paper"], validation=False)
+    assert not [w for w in res.warnings if "another minimum" in w]
+    tried = {t["start"]: t for t in res.estimates["ml"].diagnostics["starts"]}
+    truth = data.truth.as_array()
+    for name in ("paper", "nominal"):
+        assert np.all(np.abs(np.array(tried[name]["params"]) / truth - 1) < 0.01), (name, tried[name])
+    windows = ml._probe_windows(build_tracks(
+        data, [data.phase("identification")], angles_from_counts(data.encoders, data.ticks_per_rev)
+    ).tracks)
+    assert len(windows) == ml.PROBE_WINDOWS
+    assert all(len(w.enc_t) > 3 * len(w) / 2 for w in windows)  # the encoder grid kept whole

@@ -61,7 +61,9 @@ SIGMA_TOLERANCE = 0.002  # ... if the noise levels also changed by less than thi
 SIGMA_AFTER = 10.0  # standard deviations: the noise levels are re-estimated after steps smaller than this
 REFRESH = 0.01  # after a step that moved no parameter by this fraction, the next reuses the Jacobian
 FINAL_REFRESH = 0.001  # a Jacobian from further than this (relative) is evaluated again at the end
-PROBE_POSES = 2000  # camera samples the starts are compared on (every k-th sample of a long session)
+PROBE_POSES = 2000  # camera samples the starts are compared on (_probe_windows)
+PROBE_WINDOWS = 4  # stretches of a long session the starts are compared on ...
+PROBE_SECONDS = 30.0  # ... each this long
 DISTINCT = 3.0  # starts whose minima differ by more than this many standard deviations are reported
 # The Jacobian moves with the marker's offset as offset x turn / travel (about 1.5 per metre on a lab
 # path), and not at all with its yaw: an offset step larger than this asks for a fresh Jacobian ...
@@ -423,6 +425,39 @@ def _decimated(tracks: list, stride: int) -> list:
     return out
 
 
+def _probe_windows(tracks: list[Track]) -> list[Track]:
+    """A long session's probe: PROBE_WINDOWS stretches of PROBE_SECONDS spread over it, each its own
+    track on the whole encoder grid, their camera samples thinned to PROBE_POSES in all.
+
+    Which minimum a start falls into shows on a few minutes of data; an hour dead-reckoned from
+    nominal values 2 % off drifts by radians, and Gauss-Newton from there shrank the whole path
+    to a tenth (a minimum of far higher cost that was reported as a rival), while arcs between
+    every k-th sample bent the probe's own minima 15 % off the truth. Short sessions are their
+    own probe (the same list).
+    """
+    n = sum(len(t) for t in tracks)
+    if n <= PROBE_POSES:
+        return tracks
+    total = sum(t.duration for t in tracks)
+    out: list[Track] = []
+    start = 0.0  # the session's time, counted along its tracks
+    centres = [(k + 0.5) * total / PROBE_WINDOWS for k in range(PROBE_WINDOWS)]
+    for t in tracks:
+        for c in centres:
+            if start <= c < start + t.duration:
+                mid = float(t.t[0]) + c - start
+                window = t.between(mid - PROBE_SECONDS / 2, mid + PROBE_SECONDS / 2)
+                if window is not None:
+                    out.append(window)
+        start += t.duration
+    kept = sum(len(w) for w in out)
+    if kept < PROBE_POSES / 4:  # too broken up to take windows from: every k-th sample
+        stride = max(1, math.ceil(n / PROBE_POSES))
+        return [t.cut(slice(None, None, stride)) for t in tracks if len(t) >= 3 * stride]
+    stride = max(1, math.ceil(kept / PROBE_POSES))
+    return [w.cut(slice(None, None, stride)) for w in out] if stride > 1 else out
+
+
 def _best_start(
     tracks: list,
     starts: list[_Start],
@@ -439,11 +474,10 @@ def _best_start(
     an hour of data costs no more than a hundred seconds; the winner is then
     polished on all the data. Returns the winner, the probe model and warnings.
     """
-    n = sum(len(t) for t in tracks)
-    stride = max(1, math.ceil(n / PROBE_POSES))
     # Which minimum a start falls into does not hang on a marker a few millimetres off: the probe fits
     # the marker only when it is the whole model (its optimum is then the answer).
-    probe = TrajectoryModel(_decimated(tracks, stride), marker=marker and stride == 1)
+    windows = _probe_windows(tracks)
+    probe = TrajectoryModel(windows, marker=marker and windows is tracks)
     for st in starts:
         try:
             z0 = probe.pack(st.params, probe.initial_poses(st.params), 0.0)
@@ -504,15 +538,19 @@ def _start(
         best, probe, notes = _best_start(tracks, starts, sigma, robust, options.max_iter, model.marker)
         warnings.extend(notes)
         tried.extend(
-            {"start": st.name, "cost": st.cost if math.isfinite(st.cost) else None, "won": st is best}
+            {
+                "start": st.name,
+                "cost": st.cost if math.isfinite(st.cost) else None,
+                "params": None if st.z is None else [float(v) for v in st.z[:3]],
+                "won": st is best,
+            }
             for st in starts
         )
         whole = not model.offset and len(probe.tracks) == len(model.tracks)
         if whole and sum(len(t) for t in probe.tracks) == sum(len(t) for t in model.tracks):
             return best.z, best.sigma, best.iterations, None  # the probe was the whole model
-        # Polished from the winning start itself, with its noise levels: the probe's coarse arcs
-        # (constant wheel speed between decimated samples) bias its optimum by a few percent, far more
-        # than paper is off, and inflate its noise levels.
+        # Polished from the winning start itself, with its noise levels (the probe's per-window start
+        # poses are not the whole model's).
         params = best.params
     # The marker from where paper's linear step 2 put it, when the polish starts from paper.
     m0 = NO_MARKER
