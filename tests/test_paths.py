@@ -299,7 +299,8 @@ def test_plan_with_the_slip_a_session_measured_predicts_the_interval_ml_reports_
     res = json.loads(capsys.readouterr().out)
     assert res["noise"]["slip_m_per_sqrt_m"] > 0.0005
     std = res["methods"]["ml"]["std"]
-    assert main(["plan", "--path", "generic", "--duration", "100", "--noise-from", str(folder), "--json"]) == 0
+    plan_args = ["plan", "--path", "generic", "--duration", "100", "--json"]
+    assert main([*plan_args, "--noise-from", str(folder)]) == 0
     plan = json.loads(capsys.readouterr().out)
     assert plan["slip_m_per_sqrt_m"] == res["noise"]["slip_m_per_sqrt_m"]
     (row,) = plan["paths"]
