@@ -16,6 +16,7 @@ from estimation_cases import TRUE, hold
 
 from labtool.estimation import estimate_session
 from labtool.estimation.methods import ml, paper
+from labtool.estimation.methods.ml.starts import PROBE_WINDOWS, _probe_windows
 from labtool.estimation.pipeline import SessionResults, choose_default
 from labtool.estimation.result import Estimate
 from labtool.estimation.tracks import _guided_unwrap, angles_from_counts, build_tracks, wrap_angle
@@ -135,8 +136,8 @@ def test_a_long_clean_session_has_no_rival_minimum_to_report(tmp_path):
     truth = data.truth.as_array()
     for name in ("paper", "nominal"):
         assert np.all(np.abs(np.array(tried[name]["params"]) / truth - 1) < 0.01), (name, tried[name])
-    windows = ml._probe_windows(build_tracks(
+    windows = _probe_windows(build_tracks(
         data, [data.phase("identification")], angles_from_counts(data.encoders, data.ticks_per_rev)
     ).tracks)
-    assert len(windows) == ml.PROBE_WINDOWS
+    assert len(windows) == PROBE_WINDOWS
     assert all(len(w.enc_t) > 3 * len(w) / 2 for w in windows)  # the encoder grid kept whole
