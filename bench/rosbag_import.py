@@ -39,7 +39,6 @@ from labtool.session.reader import load  # noqa: E402
 from labtool.simulation.sessions import SimulationConfig, simulate_session  # noqa: E402
 
 OUT = ROOT / "bench" / "out" / "rosbag"
-LABTOOL = ROOT / ".venv" / "bin" / "labtool"
 TARGET = 10.0
 
 
@@ -77,7 +76,7 @@ def bag(session: Path, storage: str, truth: str = "pose") -> Path:
 def import_command(path: Path, out: Path, truth: str) -> list[str]:
     where = ["--tf", "world", "base_link"] if truth == "tf" else ["--pose", "/mocap/pose"]
     return [
-        str(LABTOOL), "import", "rosbag", str(path), "--out", str(out),
+        sys.executable, "-m", "labtool", "import", "rosbag", str(path), "--out", str(out),
         "--joints", "/joint_states", "--left-joint", LEFT, "--right-joint", RIGHT,
         *where, "--profile", "khepera2", "--validation-last", "60",
     ]  # fmt: skip

@@ -99,8 +99,10 @@ class BagWriter:
         layout = self.t("std_msgs/msg/MultiArrayLayout")(dim=[], data_offset=0)
         return self.t("std_msgs/msg/Int32MultiArray")(layout=layout, data=np.array(values, dtype=np.int32))
 
-    def pose(self, kind: str, ns: int, x: float, y: float, q: tuple[float, float, float, float]) -> Any:
-        point = self.t("geometry_msgs/msg/Point")(x=x, y=y, z=0.02)
+    def pose(
+        self, kind: str, ns: int, x: float, y: float, q: tuple[float, float, float, float], z: float = 0.02
+    ) -> Any:
+        point = self.t("geometry_msgs/msg/Point")(x=x, y=y, z=z)
         quat = self.t("geometry_msgs/msg/Quaternion")(x=q[0], y=q[1], z=q[2], w=q[3])
         pose = self.t("geometry_msgs/msg/Pose")(position=point, orientation=quat)
         if kind == "pose":
@@ -206,4 +208,137 @@ def session_to_bag(
                     )
                 else:
                     w.write("/mocap/pose", w.pose(truth, stamp, x, y, q), receive)
+    return bag
+
+
+# --------------------------------------------------------------------------- a real-world-like bag
+
+MOTOR_TYPE = "labtool_test/msg/MotorRpm"
+MOTOR_DEF = "std_msgs/Header header\nfloat64 rpm\n"
+FOUR = ("front_left_wheel", "rear_left_wheel", "front_right_wheel", "rear_right_wheel")
+MOTORS = tuple(f"/motor/{name}" for name in FOUR)
+
+
+def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton products of quaternions (x, y, z, w), row by row or against one."""
+    ax, ay, az, aw = np.moveaxis(np.asarray(a, dtype=float), -1, 0)
+    bx, by, bz, bw = np.moveaxis(np.asarray(b, dtype=float), -1, 0)
+    return np.stack(
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ],
+        axis=-1,
+    )
+
+
+def axis_angle(axis: tuple[float, float, float], angle: np.ndarray | float) -> np.ndarray:
+    """Quaternions (x, y, z, w) of rotations by `angle` (rad) about `axis`."""
+    u = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
+    half = 0.5 * np.asarray(angle, dtype=float)[..., None]
+    return np.concatenate([np.sin(half) * u, np.cos(half)], axis=-1)
+
+
+def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Vectors v (n, 3) rotated by the quaternion q (4,)."""
+    u, w = np.asarray(q[:3]), float(q[3])
+    t = 2.0 * np.cross(u, v)
+    return v + w * t + np.cross(u, t)
+
+
+def real_world_bag(
+    session: Path,
+    bag: Path,
+    storage: str = "mcap",
+    *,
+    wheels: str = "four_joints",
+    frame_tilt_deg: float = 3.0,
+    y_up: bool = True,
+    body_offset_deg: tuple[float, float, float] = (7.0, -6.0, 4.0),
+    tilt_noise_deg: float = 0.3,
+    height_noise: float = 0.0005,
+    gear_ratio: float = 30.0,
+    rpm_resolution: float = 1.0,
+    resend_share: float = 0.1,
+    speed_window: str = "before",
+    seed: int = 0,
+) -> Path:
+    """The session as a real motion-capture lab and a four-wheel base record it.
+
+    The poses: the robot level on a floor that the motion-capture frame sees `frame_tilt_deg`
+    off level (its height drifts across the room), in a y-up frame (OptiTrack's default) when
+    `y_up`; the rigid body rotated from the robot's axes by `body_offset_deg` (rotations about
+    the robot's x, y, z in turn: two tilts and a yaw); each frame with `tilt_noise_deg` of
+    orientation noise and `height_noise` m of height noise on top of the session's own; and a
+    share `resend_share` of them sent twice with the same stamp (a republishing recorder).
+
+    The wheels, `wheels`: "four_joints" -- a JointState of the four wheels of a skid-steer base
+    (FOUR), each pair's wheels off their side's angle by a chain's play in opposite directions,
+    so that their mean is the side's angle; or "speeds" -- one topic per motor (MOTORS,
+    Header + float64 rpm), the motor's mean speed over the step before each stamp (a controller
+    that differences its counts; `speed_window="around"`: over the encoder period around the
+    stamp, a speed at the stamp), `gear_ratio` motor turns per wheel turn, rounded to
+    `rpm_resolution`, the left motors mounted mirrored (their rpm is negative forward), each
+    topic stamped a millisecond after the one before.
+    """
+    data = load(session)
+    rng = np.random.default_rng(seed)
+    k = 2.0 * math.pi / data.ticks_per_rev
+    enc, poses = data.encoders, data.poses
+    # The frame: the floor tilted about a horizontal axis, then (y up) z of the floor -> y of the frame.
+    frame = axis_angle((math.cos(0.6), math.sin(0.6), 0.0), math.radians(frame_tilt_deg))
+    if y_up:
+        frame = quat_mul(axis_angle((1.0, 0.0, 0.0), -0.5 * math.pi), frame)
+    rx, ry, rz = (math.radians(a) for a in body_offset_deg)
+    body = quat_mul(
+        quat_mul(axis_angle((0, 0, 1.0), rz), axis_angle((0, 1.0, 0), ry)), axis_angle((1.0, 0, 0), rx)
+    )
+    ok = np.flatnonzero(poses.is_ok)
+    m = ok.size
+    floor = np.column_stack([poses.x[ok], poses.y[ok], np.full(m, 0.12) + rng.normal(0, height_noise, m)])
+    position = quat_rotate(frame, floor)
+    jitter = rng.normal(0.0, math.radians(tilt_noise_deg), (m, 2))
+    wobble = quat_mul(axis_angle((1.0, 0, 0), jitter[:, 0]), axis_angle((0, 1.0, 0), jitter[:, 1]))
+    robot = quat_mul(axis_angle((0, 0, 1.0), poses.theta[ok]), wobble)
+    orientation = quat_mul(frame, quat_mul(robot, body))
+    events: list[tuple[int, int, int]] = [(BASE_NS + round(float(t) * NS), 0, i) for i, t in enumerate(enc.t)]
+    events += [(BASE_NS + round(float(poses.t[i]) * NS), 1, j) for j, i in enumerate(ok)]
+    events.sort()
+    t_enc = enc.t.astype(float)
+    angle = {"left": enc.left * k, "right": enc.right * k}
+    period = float(np.median(np.diff(t_enc)))
+    store_writer = BagWriter(bag, storage)
+    store_writer.store.register(get_types_from_msg(MOTOR_DEF, MOTOR_TYPE))
+    with store_writer as w:
+        for ns, what, i in events:
+            if what == 1:
+                q = tuple(float(c) for c in orientation[i])
+                p = position[i]
+                msg = w.pose("pose", ns, float(p[0]), float(p[1]), q, z=float(p[2]))
+                w.write("/mocap/pose", msg, ns + 3_000_000)
+                if rng.random() < resend_share:
+                    w.write("/mocap/pose", msg, ns + 4_000_000)
+                continue
+            t = t_enc[i]
+            if wheels == "four_joints":
+                play = 0.02 * math.sin(0.7 * t)
+                left, right = angle["left"][i], angle["right"][i]
+                pos = [left + play, left - play, right - play, right + play]
+                w.write("/wheel_states", w.joint_state(ns, list(FOUR), pos), ns + 2_000_000)
+                continue
+            for j, (topic, side) in enumerate(zip(MOTORS, ("left", "left", "right", "right"), strict=True)):
+                stamp = t + 0.001 * j
+                if speed_window == "before":  # the mean over the step since this motor's last stamp
+                    span = t - t_enc[i - 1] if i else period
+                    a, b = np.interp([stamp - span, stamp], t_enc, angle[side])
+                else:  # the speed at the stamp: the mean over the period around it
+                    span = period
+                    a, b = np.interp([stamp - 0.5 * span, stamp + 0.5 * span], t_enc, angle[side])
+                rpm = (b - a) / span * gear_ratio * 60.0 / (2.0 * math.pi)
+                rpm = -rpm if side == "left" else rpm
+                rpm = round(rpm / rpm_resolution) * rpm_resolution
+                header = w.header(BASE_NS + round(stamp * NS))
+                w.write(topic, w.t(MOTOR_TYPE)(header=header, rpm=float(rpm)), ns + 2_000_000 + j)
     return bag

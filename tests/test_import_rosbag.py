@@ -406,7 +406,7 @@ CASES = {
                         "--ticks-per-rev", "600", *POSE], ["not a field path"]),
     "split outside": ([*JOINTS, *POSE, "--split", "500"], ["--split 500 lies outside the data"]),
     "validation too long": ([*JOINTS, *POSE, "--validation-last", "900"], ["--validation-last 900"]),
-    "no wheels": ([*POSE], ["--joints TOPIC or --ticks TOPIC"]),
+    "no wheels": ([*POSE], ["--joints TOPIC, --ticks TOPIC or --speeds"]),
     "no truth": ([*JOINTS], ["--pose TOPIC or --tf PARENT CHILD"]),
 }  # fmt: skip
 

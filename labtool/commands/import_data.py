@@ -23,11 +23,13 @@ from labtool.importers.rosbag import (
     BagSelection,
     JointWheels,
     PoseTopic,
+    SpeedWheels,
     TfPair,
     TickWheels,
     import_rosbag,
     list_bag,
 )
+from labtool.importers.wheel_speeds import SPEED_UNITS
 from labtool.kinematics.params import Params
 from labtool.kinematics.profiles import load_profile
 
@@ -50,12 +52,49 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--list", action="store_true", help="print the bag's topics, types, counts and options")
     r.add_argument("--out", type=Path, help="session folder to create")
     w = r.add_argument_group("wheels (one of)")
-    w.add_argument("--joints", metavar="TOPIC", help="sensor_msgs/JointState topic (positions in radians)")
-    w.add_argument("--left-joint", metavar="NAME", help="the left wheel's joint name")
-    w.add_argument("--right-joint", metavar="NAME", help="the right wheel's joint name")
+    w.add_argument(
+        "--joints",
+        metavar="TOPIC",
+        help="sensor_msgs/JointState topic (positions in radians, or velocities in rad/s without positions)",
+    )
+    w.add_argument(
+        "--left-joint", metavar="NAME[,NAME]", help="the left wheel's joint name; several: their mean"
+    )
+    w.add_argument("--right-joint", metavar="NAME[,NAME]", help="the right wheel's joint name(s)")
     w.add_argument("--ticks", metavar="TOPIC", help="a topic carrying integer encoder counts")
-    w.add_argument("--left-field", metavar="F", help="the left wheel's count, e.g. data[0] or left.ticks")
-    w.add_argument("--right-field", metavar="F", help="the right wheel's count, e.g. data[1]")
+    w.add_argument(
+        "--speeds",
+        metavar="TOPIC",
+        nargs="?",
+        const="",
+        help="a topic carrying wheel speeds (or none: each --left/--right-field as TOPIC:FIELD)",
+    )
+    w.add_argument(
+        "--left-field",
+        metavar="F[,F]",
+        help="the left wheel's count or speed, e.g. data[0], left.ticks, /motor1:rpm; several: their mean; "
+        "-F (written --left-field=-F) for a wheel that runs backwards",
+    )
+    w.add_argument("--right-field", metavar="F[,F]", help="the right wheel's count or speed, e.g. data[1]")
+    w.add_argument(
+        "--speed-unit",
+        choices=tuple(SPEED_UNITS),
+        default="rad/s",
+        help="the unit of --speeds (default rad/s)",
+    )
+    w.add_argument(
+        "--speed-mean-before",
+        action="store_true",
+        help="each speed is the mean over the period before its stamp (a controller that differences its "
+        "counts): integrated by the rectangle rule, not the trapezoid",
+    )
+    w.add_argument(
+        "--gear-ratio",
+        type=float,
+        default=1.0,
+        metavar="G",
+        help="motor turns per wheel turn, where the joint or speed is the motor's (default 1)",
+    )
     w.add_argument(
         "--ticks-per-rev",
         type=int,
@@ -70,6 +109,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="PoseStamped, PoseWithCovarianceStamped, TransformStamped or nav_msgs/Odometry topic",
     )
     g.add_argument("--tf", nargs=2, metavar=("PARENT", "CHILD"), help="one transform on /tf")
+    g.add_argument(
+        "--up",
+        choices=("x", "y", "z"),
+        help="the pose frame's height axis (default: found from the data; the floor is fitted either way)",
+    )
     r.add_argument(
         "--stamps",
         choices=("header", "receive"),
@@ -102,24 +146,37 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _selection(args: argparse.Namespace) -> BagSelection:
-    if bool(args.joints) == bool(args.ticks):
-        raise BadInput("give the wheels with one of --joints TOPIC or --ticks TOPIC (see --list)")
+    given = [bool(args.joints), bool(args.ticks), args.speeds is not None]
+    if sum(given) != 1:
+        raise BadInput(
+            "give the wheels with one of --joints TOPIC, --ticks TOPIC or --speeds [TOPIC] (see --list)"
+        )
+    wheels: JointWheels | TickWheels | SpeedWheels
     if args.joints:
         if not (args.left_joint and args.right_joint):
             raise BadInput(
                 "--joints needs --left-joint NAME and --right-joint NAME (--list shows the joints)"
             )
-        wheels: JointWheels | TickWheels = JointWheels(args.joints, args.left_joint, args.right_joint)
-    else:
+        wheels = JointWheels(args.joints, args.left_joint, args.right_joint)
+    elif args.ticks:
         if not (args.left_field and args.right_field):
             raise BadInput(
                 "--ticks needs --left-field F and --right-field F (--list shows the integer fields)"
             )
         wheels = TickWheels(args.ticks, args.left_field, args.right_field, args.ticks_per_rev)
+    else:
+        if not (args.left_field and args.right_field):
+            raise BadInput(
+                "--speeds needs --left-field F and --right-field F, each F a field of the --speeds topic or "
+                "TOPIC:FIELD"
+            )
+        wheels = SpeedWheels(
+            args.speeds or None, args.left_field, args.right_field, args.speed_unit, args.speed_mean_before
+        )
     if bool(args.pose) == bool(args.tf):
         raise BadInput("give the ground truth with one of --pose TOPIC or --tf PARENT CHILD (see --list)")
     truth = PoseTopic(args.pose) if args.pose else TfPair(*args.tf)
-    return BagSelection(wheels, truth, args.stamps)
+    return BagSelection(wheels, truth, args.stamps, args.up, args.gear_ratio)
 
 
 def _robot(args: argparse.Namespace) -> RobotDescription:

@@ -10,13 +10,13 @@ field, a transform) is a `BadInput` naming it and listing what the topic does ho
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
 
 from labtool.errors import BadInput
 from labtool.importers import ros_wire
+from labtool.importers.floor_frame import LevelledPoses, level
 from labtool.importers.recording import NS, PoseSeries
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
@@ -30,20 +30,18 @@ POSE_FIELDS: dict[str, str] = {
     "nav_msgs/msg/Odometry": "pose.pose",
 }
 
-MAX_TILT = math.radians(5.0)  # roll or pitch beyond this: the pose is not in a z-up floor frame
-MAX_TILTED_FRACTION = 0.01  # a few tilted samples (a glitch) are rejected; more refuse the stream
 MAX_LAYOUTS = 4  # references tried for the bulk path before the rest is decoded one by one
 REFERENCE_SEARCH = 200  # messages looked at to find a reference
 INTEGER_KINDS = frozenset({"int8", "int16", "int32", "int64", "uint8", "uint16", "uint32", "uint64", "byte"})
 
 
 def pose_paths(msgtype: str) -> list[str]:
-    """x, y and the quaternion of a pose type, as field paths."""
+    """x, y, z and the quaternion of a pose type, as field paths."""
     base = POSE_FIELDS[msgtype]
     pos, rot = (
         ("translation", "rotation") if msgtype.endswith("TransformStamped") else ("position", "orientation")
     )
-    return [f"{base}.{pos}.x", f"{base}.{pos}.y", *(f"{base}.{rot}.{c}" for c in "xyzw")]
+    return [*(f"{base}.{pos}.{c}" for c in "xyz"), *(f"{base}.{rot}.{c}" for c in "xyzw")]
 
 
 class Stream:
@@ -151,36 +149,53 @@ class Stream:
 
 
 class JointStream(Stream):
-    """The two wheels' positions (rad) of sensor_msgs/JointState messages that name both joints."""
+    """Named joints' positions (rad) of sensor_msgs/JointState messages that name them all.
 
-    width = 2
+    A JointState that carries no positions but velocities (a driver that reports wheel speeds)
+    is read for its velocities (rad/s): `quantity` says which, decided by the first message that
+    names every joint, and messages of the other kind are skipped.
+    """
 
-    def __init__(self, topic: str, left: str, right: str, stamps: str) -> None:
+    def __init__(self, topic: str, joints: list[str], stamps: str) -> None:
         super().__init__(topic, stamps)
-        self.left, self.right = left, right
+        self.joints = list(joints)
+        self.width = len(self.joints)
         self.joints_seen: set[str] = set()
+        self.quantity: str | None = None  # "position" or "velocity"
 
-    def _index(self, msg: Any) -> tuple[int, int] | None:
+    def _index(self, msg: Any) -> list[int] | None:
         names = list(msg.name)
         self.joints_seen.update(names)
-        if self.left not in names or self.right not in names or len(msg.position) != len(names):
+        if any(j not in names for j in self.joints):
             return None
-        return names.index(self.left), names.index(self.right)
+        if self.quantity is None:
+            if len(msg.position) == len(names):
+                self.quantity = "position"
+            elif len(msg.velocity) == len(names):
+                self.quantity = "velocity"
+            else:
+                return None
+        values = msg.position if self.quantity == "position" else msg.velocity
+        if len(values) != len(names):
+            return None
+        return [names.index(j) for j in self.joints]
 
     def fields(self, msg: Any, msgtype: str) -> list[str] | None:
         idx = self._index(msg)
-        return None if idx is None else self._stamped([f"position[{idx[0]}]", f"position[{idx[1]}]"])
+        return None if idx is None else self._stamped([f"{self.quantity}[{i}]" for i in idx])
 
     def values(self, msg: Any, msgtype: str, receive_ns: int) -> tuple[int, list[float]] | None:
         idx = self._index(msg)
         if idx is None:
             return None
-        return self.stamp(msg, receive_ns), [float(msg.position[idx[0]]), float(msg.position[idx[1]])]
+        values = msg.position if self.quantity == "position" else msg.velocity
+        return self.stamp(msg, receive_ns), [float(values[i]) for i in idx]
 
-    def result(self, typestore: Any, ros1: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def result(self, typestore: Any, ros1: bool) -> tuple[np.ndarray, np.ndarray]:
+        """(stamps ns, values (n, joints)) of the messages that hold every joint, finite."""
         t, v = self.rows(typestore, ros1)
         if not t.size:
-            missing = [j for j in (self.left, self.right) if j not in self.joints_seen]
+            missing = [j for j in self.joints if j not in self.joints_seen]
             if missing:
                 raise BadInput(
                     f"{self.name} has no joint '{missing[0]}' (its joints: "
@@ -188,11 +203,12 @@ class JointStream(Stream):
                     "from these"
                 )
             raise BadInput(
-                f"{self.name} carries no positions for joints '{self.left}' and '{self.right}' (only names, "
-                "or velocities); labtool needs the wheel angles"
+                f"{self.name} carries neither positions nor velocities for joints "
+                f"{', '.join(repr(j) for j in self.joints)} (only names, or efforts); labtool needs the "
+                "wheel angles or speeds"
             )
         good = np.all(np.isfinite(v), axis=1)
-        return t[good], v[good, 0], v[good, 1]
+        return t[good], v[good]
 
 
 def integer_fields(fielddefs: dict[str, Any], msgtype: str, prefix: str = "", depth: int = 0) -> list[str]:
@@ -216,20 +232,20 @@ def integer_fields(fielddefs: dict[str, Any], msgtype: str, prefix: str = "", de
     return out
 
 
-class TickStream(Stream):
-    """Two integer fields (encoder counts) of every message of a topic."""
-
-    width = 2
+class FieldStream(Stream):
+    """Numeric fields of every message of a topic: encoder counts (`integer`) or wheel speeds."""
 
     def __init__(
-        self, topic: str, fields: tuple[str, str], stamps: str, msgtype: str, fielddefs: dict
+        self, topic: str, fields: list[str], stamps: str, msgtype: str, fielddefs: dict, *, integer: bool
     ) -> None:
         super().__init__(topic, stamps)
-        self.paths = fields
+        self.paths = list(fields)
+        self.width = len(self.paths)
         self.msgtype = msgtype
-        self.known = integer_fields(fielddefs, msgtype)
+        self.integer = integer
+        self.known = integer_fields(fielddefs, msgtype) if integer else number_fields(fielddefs, msgtype)
         self.steps = []
-        for f in fields:
+        for f in self.paths:
             try:
                 steps = ros_wire.parse_path(f)
             except ValueError:
@@ -240,12 +256,14 @@ class TickStream(Stream):
             if kind is None:
                 raise self._no_field(f)
             if kind not in INTEGER_KINDS and not kind.startswith("float"):
-                raise BadInput(f"{topic} field {f} is a {kind}, not a number; it needs encoder counts")
+                what = "encoder counts" if integer else "a wheel speed"
+                raise BadInput(f"{topic} field {f} is a {kind}, not a number; it needs {what}")
             self.steps.append(steps)
 
     def _no_field(self, f: str) -> BadInput:
+        kind = "integer" if self.integer else "numeric"
         return BadInput(
-            f"{self.name} ({self.msgtype}) has no field {f} (its integer fields: "
+            f"{self.name} ({self.msgtype}) has no field {f} (its {kind} fields: "
             f"{', '.join(self.known) or 'none'}); give --left-field and --right-field from these"
         )
 
@@ -265,24 +283,49 @@ class TickStream(Stream):
     def values(self, msg: Any, msgtype: str, receive_ns: int) -> tuple[int, list[float]] | None:
         return self.stamp(msg, receive_ns), [float(v) for v in self._get(msg)]
 
-    def result(self, typestore: Any, ros1: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def result(self, typestore: Any, ros1: bool) -> tuple[np.ndarray, np.ndarray]:
+        """(stamps ns, values (n, fields)); counts must be whole numbers, speeds finite."""
         t, v = self.rows(typestore, ros1)
         if not t.size:
             raise BadInput(f"{self.name} holds no messages")
+        if not self.integer:
+            good = np.all(np.isfinite(v), axis=1)
+            return t[good], v[good]
         for f, col in zip(self.paths, v.T, strict=True):
             bad = ~np.isfinite(col) | (col != np.round(col))
             if bad.any():
                 raise BadInput(
                     f"{self.name} field {f} holds {col[np.argmax(bad)]!r}, not an integer count; --ticks "
-                    "takes encoder counts (use --joints for wheel angles in radians)"
+                    "takes encoder counts (use --joints for wheel angles in radians, --speeds for speeds)"
                 )
-        return t, v[:, 0].astype(np.int64), v[:, 1].astype(np.int64)
+        return t, v
+
+
+def number_fields(fielddefs: dict[str, Any], msgtype: str, prefix: str = "", depth: int = 0) -> list[str]:
+    """The numeric fields (integer or float) of a type, named as --left-field would take them."""
+    out: list[str] = []
+    if depth > 4 or msgtype not in fielddefs:
+        return out
+    for name, (node, detail) in fielddefs[msgtype][1]:
+        path = f"{prefix}{name}"
+        kind = int(node)
+        if kind == 1 and (detail[0] in INTEGER_KINDS or str(detail[0]).startswith("float")):
+            out.append(path)
+        elif kind == 2 and detail not in ("std_msgs/msg/Header", "std_msgs/msg/MultiArrayLayout"):
+            out.extend(number_fields(fielddefs, detail, path + ".", depth + 1))
+        elif kind in (3, 4):
+            sub_kind, sub = detail[0]
+            if int(sub_kind) == 1 and (sub[0] in INTEGER_KINDS or str(sub[0]).startswith("float")):
+                out.append(f"{path}[i]")
+            elif int(sub_kind) == 2:
+                out.extend(number_fields(fielddefs, sub, f"{path}[i].", depth + 1))
+    return out
 
 
 class PoseStream(Stream):
-    """x, y and the quaternion of a pose topic, or of one parent -> child transform on /tf."""
+    """x, y, z and the quaternion of a pose topic, or of one parent -> child transform on /tf."""
 
-    width = 6
+    width = 7
 
     def __init__(self, name: str, stamps: str, pair: tuple[str, str] | None = None) -> None:
         super().__init__(name, stamps)
@@ -318,7 +361,7 @@ class PoseStream(Stream):
             return None
         tr = msg.transforms[i]
         p, q = tr.transform.translation, tr.transform.rotation
-        return self.stamp(tr, receive_ns), [p.x, p.y, q.x, q.y, q.z, q.w]
+        return self.stamp(tr, receive_ns), [p.x, p.y, p.z, q.x, q.y, q.z, q.w]
 
     def result(self, typestore: Any, ros1: bool) -> tuple[np.ndarray, np.ndarray]:
         t, v = self.rows(typestore, ros1)
@@ -333,28 +376,16 @@ class PoseStream(Stream):
         return t, v
 
 
-def planar_poses(t: np.ndarray, values: np.ndarray, name: str) -> tuple[PoseSeries, dict[str, int]]:
-    """x, y and yaw of each sample; a stream tilted beyond MAX_TILT is refused (the floor is z up)."""
-    x, y, qx, qy, qz, qw = values.T
-    norm = np.sqrt(qx**2 + qy**2 + qz**2 + qw**2)
-    finite = np.all(np.isfinite(values), axis=1) & (norm > 1e-9)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        qx, qy, qz, qw = (c / norm for c in (qx, qy, qz, qw))
-        yaw = np.arctan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy**2 + qz**2))
-        # The angle between the body's z axis and the floor's: roll and pitch together.
-        tilt = np.arccos(np.clip(1.0 - 2.0 * (qx**2 + qy**2), -1.0, 1.0))
-    tilted = finite & (tilt > MAX_TILT)
-    n_ok = int(np.count_nonzero(finite))
-    if n_ok and np.count_nonzero(tilted) > MAX_TILTED_FRACTION * n_ok:
-        share = 100.0 * np.count_nonzero(tilted) / n_ok
-        median = math.degrees(float(np.median(tilt[finite])))
-        raise BadInput(
-            f"{name}: {share:.0f} % of the poses have a roll or pitch above {math.degrees(MAX_TILT):.0f}° "
-            f"(median tilt {median:.1f}°): labtool needs the floor plane with z up, so give poses in a "
-            "z-up frame (a motion-capture system set to y-up gives this)"
-        )
-    status = np.where(finite, np.where(tilted, "rejected", "ok"), "missing").astype("<U8")
-    ok = status == "ok"
-    nan = np.full(t.size, np.nan)
-    series = PoseSeries(t, np.where(ok, x, nan), np.where(ok, y, nan), np.where(ok, yaw, nan), status)
-    return series, {"poses_tilted_rejected": int(np.count_nonzero(tilted)), "poses_invalid": t.size - n_ok}
+def planar_poses(
+    t: np.ndarray, values: np.ndarray, name: str, up: str | None = None
+) -> tuple[PoseSeries, LevelledPoses]:
+    """x, y and heading of each sample in the floor plane fitted to the stream (floor_frame.level).
+
+    Samples with a non-finite number or a zero quaternion are `missing`; wild frames off the
+    plane and frames whose tilt is off the body's are `rejected`.
+    """
+    seconds = (t - t[0]) / NS if t.size else np.zeros(0)
+    levelled = level(seconds, values[:, :3], values[:, 3:], up, name=name)
+    finite = np.all(np.isfinite(values), axis=1) & (np.linalg.norm(values[:, 3:], axis=1) > 1e-9)
+    status = np.where(levelled.ok, "ok", np.where(finite, "rejected", "missing")).astype("<U8")
+    return PoseSeries(t, levelled.x, levelled.y, levelled.theta, status), levelled

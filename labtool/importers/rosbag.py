@@ -2,28 +2,30 @@
 
 Read with `rosbags` (pure Python, no ROS install): its `AnyReader` opens all three storage
 formats, and uses the message definitions stored in the bag, or the standard ROS 2 types for
-older ROS 2 bags that store none. One pass over the bag reads the two streams a calibration
-needs:
+older ROS 2 bags that store none. One pass over the bag reads the streams a calibration needs:
 
-- the wheels, from `sensor_msgs/JointState` positions (radians, two named joints) or from two
-  integer fields of any message (raw encoder ticks, e.g. `data[0]` of a
-  `std_msgs/Int32MultiArray`, or a custom type whose definition the bag holds);
+- the wheels, from `sensor_msgs/JointState` positions (radians, named joints) or velocities
+  (rad/s, when the driver publishes no positions), from integer fields of any message (raw
+  encoder ticks, e.g. `data[0]` of a `std_msgs/Int32MultiArray`), or from speed fields of any
+  message, one topic for all wheels or one per wheel (e.g. `Header` + `float64 rpm`). Several
+  wheels per side (a four-wheel or skid-steer robot) are averaged into the side's effective
+  wheel; speeds are integrated to angles on their stamps (trapezoid rule);
 - the ground truth, from a `PoseStamped`, `PoseWithCovarianceStamped`, `TransformStamped` or
   `nav_msgs/Odometry` topic (a motion-capture system, a camera tracker), or from one
   parent -> child transform on `/tf`.
 
 Time is the header stamp by default (when the sensor saw it, not when the recorder got it),
-or the bag's receive time with `stamps="receive"`. The floor plane is z up: the heading is
-the quaternion's yaw, and a pose stream whose roll or pitch exceed a few degrees is refused
-(ros_streams.MAX_TILT), since its yaw would not be the robot's heading. The messages are kept
-raw while the bag is read (a ROS 1 bag straight from its chunks, ros1_chunks) and decoded per
-stream afterwards (ros_streams, ros_wire). Every
-failure the bag or the options can cause is a `BadInput` that names the topic, field or joint
-at fault.
+or the bag's receive time with `stamps="receive"`. The floor need not be the frame's x-y
+plane: it is fitted to the poses' positions and the heading is the robot's forward axis seen
+in it (floor_frame), for z-up and y-up frames and rigid bodies defined a few degrees off the
+robot. The messages are kept raw while the bag is read (a ROS 1 bag straight from its chunks,
+ros1_chunks) and decoded per stream afterwards (ros_streams, ros_wire). Every failure the bag
+or the options can cause is a `BadInput` that names the topic, field or joint at fault.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Collection, Iterator
 from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field
@@ -48,34 +50,81 @@ from labtool.importers.ros_streams import (
     JOINT_STATE,
     POSE_FIELDS,
     TF_TYPES,
+    FieldStream,
     JointStream,
     PoseStream,
     Stream,
-    TickStream,
     integer_fields,
     planar_poses,
 )
+from labtool.importers.wheel_speeds import SPEED_UNITS, integrate_speeds
 
 TF_TOPICS = ("/tf",)
 
 
+def _names(value: str | tuple[str, ...]) -> tuple[str, ...]:
+    """'a,b' or ('a', 'b') -> ('a', 'b'): the wheels of one side."""
+    parts = value.split(",") if isinstance(value, str) else list(value)
+    return tuple(p.strip() for p in parts if p.strip())
+
+
+def signed(name: str) -> tuple[str, float]:
+    """'-name' -> ('name', -1.0): a wheel whose number runs backwards (a motor mounted mirrored)."""
+    return (name[1:], -1.0) if name.startswith("-") else (name, 1.0)
+
+
 @dataclass(frozen=True)
 class JointWheels:
-    """Wheels from sensor_msgs/JointState positions of two named joints (radians)."""
+    """Wheels from sensor_msgs/JointState positions (rad) or, without positions, velocities (rad/s).
+
+    `left` and `right` name one joint each, or several ('a,b'), whose mean is the side's wheel.
+    """
 
     topic: str
-    left: str
-    right: str
+    left: str | tuple[str, ...]
+    right: str | tuple[str, ...]
+
+    def sides(self) -> tuple[tuple[str, ...], tuple[str, ...]]:
+        return _names(self.left), _names(self.right)
 
 
 @dataclass(frozen=True)
 class TickWheels:
-    """Wheels from two integer fields of one message (encoder counts), e.g. 'data[0]'."""
+    """Wheels from integer fields of one message (encoder counts), e.g. 'data[0]' or 'data[0],data[2]'."""
 
     topic: str
-    left_field: str
-    right_field: str
+    left_field: str | tuple[str, ...]
+    right_field: str | tuple[str, ...]
     ticks_per_rev: int | None = None  # None: the robot profile's
+
+    def sides(self) -> tuple[tuple[str, ...], tuple[str, ...]]:
+        return _names(self.left_field), _names(self.right_field)
+
+
+@dataclass(frozen=True)
+class SpeedWheels:
+    """Wheels from speed fields: of one topic ('motor_states[0].rpm'), or one per wheel ('/m1:rpm')."""
+
+    topic: str | None
+    left_field: str | tuple[str, ...]
+    right_field: str | tuple[str, ...]
+    unit: str = "rad/s"  # a key of wheel_speeds.SPEED_UNITS
+    mean_before: bool = False  # each speed is the mean over the step before its stamp
+
+    def sides(self) -> tuple[tuple[str, ...], tuple[str, ...]]:
+        return _names(self.left_field), _names(self.right_field)
+
+    def where(self, spec: str) -> tuple[str, str]:
+        """(topic, field) of one wheel's spec, 'TOPIC:FIELD' or a field of `topic`."""
+        if ":" in spec:
+            topic, _, name = spec.rpartition(":")
+            return topic, name
+        if not self.topic:
+            raise BadInput(
+                f"--left-field/--right-field {spec!r}: give its topic as TOPIC:FIELD, or the topic of "
+                "every wheel with --speeds TOPIC"
+            )
+        return self.topic, spec
 
 
 @dataclass(frozen=True)
@@ -93,9 +142,11 @@ class TfPair:
 class BagSelection:
     """Which streams of the bag to read, and which clock."""
 
-    wheels: JointWheels | TickWheels
+    wheels: JointWheels | TickWheels | SpeedWheels
     truth: PoseTopic | TfPair
     stamps: str = "header"  # "header" or "receive"
+    up: str | None = None  # the pose frame's height axis; None: found from the data
+    gear_ratio: float = 1.0  # motor turns per wheel turn, where the joint or speed is the motor's
 
 
 # --------------------------------------------------------------------------- opening
@@ -199,22 +250,55 @@ def _has_header(reader: Any, msgtype: str) -> bool:
     return any(name == "header" for name, _ in reader.typestore.fielddefs[msgtype][1])
 
 
-def _in_time_order(t: np.ndarray, *columns: np.ndarray) -> tuple[np.ndarray, ...]:
-    """Samples sorted by stamp; of samples with the same stamp the first is kept."""
+def _in_time_order(t: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """Wheel samples sorted by stamp; of samples with the same stamp the first is kept (and counted):
+    an angle has one value at one time, and a speed's integral needs a step of time."""
     order = np.argsort(t, kind="stable")
-    t = t[order]
+    t, values = t[order], values[order]
     keep = np.concatenate(([True], np.diff(t) != 0)) if t.size else np.zeros(0, dtype=bool)
-    return (t[keep], *(c[order][keep] for c in columns))
+    return t[keep], values[keep], int(t.size - np.count_nonzero(keep))
+
+
+def _pose_order(t: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict[str, int]]:
+    """Poses sorted by stamp, every one kept as recorded, and what the recorder repeated.
+
+    A publisher that resends its last pose repeats a frame (the same numbers, a new stamp, or the
+    same stamp); a frozen tracker does it for seconds. The estimation's preparation collapses them;
+    here they are counted. Of samples with one stamp the bag's order is kept, so the time column
+    never runs backwards (docs/session-format.md).
+    """
+    order = np.argsort(t, kind="stable")
+    t, values = t[order], values[order]
+    same_stamp = np.diff(t) == 0
+    same_values = np.all(values[1:] == values[:-1], axis=1)
+    counts = {
+        "poses_repeated": int(np.count_nonzero(same_values)),
+        "poses_duplicate_stamps": int(np.count_nonzero(same_stamp)),
+        "poses_duplicate_stamps_differing": int(np.count_nonzero(same_stamp & ~same_values)),
+    }
+    return t, values, counts
 
 
 # --------------------------------------------------------------------------- reading
+
+
+@dataclass(frozen=True)
+class _WheelColumn:
+    """One wheel: the stream that carries it, its column there, its side and its sign."""
+
+    stream: int
+    column: int
+    side: str  # "left" or "right"
+    sign: float
+    name: str
 
 
 @dataclass
 class _Plan:
     """The connections to read and the stream each one feeds."""
 
-    wheels: JointStream | TickStream
+    wheel_streams: list[JointStream | FieldStream]
+    wheels: list[_WheelColumn]
     truth: PoseStream
     feeds: dict[tuple[str, int], Stream] = field(default_factory=dict)
     connections: list[Any] = field(default_factory=list)
@@ -222,16 +306,65 @@ class _Plan:
     topics: dict[str, str] = field(default_factory=dict)
 
 
-def _wheel_stream(reader: Any, bag: Path, sel: BagSelection) -> tuple[list[Any], JointStream | TickStream]:
+def _sides(sel: BagSelection, option: str) -> list[tuple[str, str, float]]:
+    """(side, name, sign) of every wheel; BadInput for an empty side or a wheel named twice."""
+    left, right = sel.wheels.sides()
+    if not left or not right:
+        raise BadInput(f"{option} needs at least one wheel per side (--left-{{joint,field}} and --right-...)")
+    out = [("left", *signed(n)) for n in left] + [("right", *signed(n)) for n in right]
+    names = [n for _, n, _ in out]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        what = "joint" if option == "--joints" else "field"
+        raise BadInput(
+            f"{', '.join(twice)}: the same {what} is named for two wheels; give each wheel's {what} once"
+        )
+    return out
+
+
+def _wheel_streams(
+    reader: Any, bag: Path, sel: BagSelection
+) -> tuple[list[Any], list[JointStream | FieldStream], list[_WheelColumn]]:
     src = sel.wheels
     if isinstance(src, JointWheels):
-        if src.left == src.right:
-            raise BadInput("--left-joint and --right-joint name the same joint; give the two wheels' joints")
+        wheels = _sides(sel, "--joints")
         conns = _connections(reader, src.topic, bag, {JOINT_STATE}, "--joints")
-        return conns, JointStream(conns[0].topic, src.left, src.right, sel.stamps)
-    conns = _connections(reader, src.topic, bag, None, "--ticks")
-    fields = (src.left_field, src.right_field)
-    return conns, TickStream(conns[0].topic, fields, sel.stamps, conns[0].msgtype, reader.typestore.fielddefs)
+        stream = JointStream(conns[0].topic, [n for _, n, _ in wheels], sel.stamps)
+        cols = [_WheelColumn(0, i, side, sign, n) for i, (side, n, sign) in enumerate(wheels)]
+        return conns, [stream], cols
+    if isinstance(src, TickWheels):
+        wheels = _sides(sel, "--ticks")
+        conns = _connections(reader, src.topic, bag, None, "--ticks")
+        fields = [n for _, n, _ in wheels]
+        stream = FieldStream(
+            conns[0].topic, fields, sel.stamps, conns[0].msgtype, reader.typestore.fielddefs, integer=True
+        )
+        cols = [_WheelColumn(0, i, side, sign, n) for i, (side, n, sign) in enumerate(wheels)]
+        return conns, [stream], cols
+    wheels = _sides(sel, "--speeds")
+    by_topic: dict[str, list[tuple[str, str, float, str]]] = {}
+    for side, spec, sign in wheels:
+        topic, name = src.where(spec)
+        by_topic.setdefault(topic, []).append((side, name, sign, spec))
+    all_conns: list[Any] = []
+    streams: list[JointStream | FieldStream] = []
+    cols: list[_WheelColumn] = []
+    for topic, items in by_topic.items():
+        conns = _connections(reader, topic, bag, None, "--speeds")
+        stream = FieldStream(
+            conns[0].topic,
+            [name for _, name, _, _ in items],
+            sel.stamps,
+            conns[0].msgtype,
+            reader.typestore.fielddefs,
+            integer=False,
+        )
+        cols += [
+            _WheelColumn(len(streams), i, side, sign, spec) for i, (side, _, sign, spec) in enumerate(items)
+        ]
+        streams.append(stream)
+        all_conns += conns
+    return all_conns, streams, cols
 
 
 def _truth_stream(reader: Any, bag: Path, sel: BagSelection) -> tuple[list[Any], PoseStream]:
@@ -252,7 +385,18 @@ def _truth_stream(reader: Any, bag: Path, sel: BagSelection) -> tuple[list[Any],
 def _plan(reader: Any, bag: Path, sel: BagSelection) -> _Plan:
     if sel.stamps not in ("header", "receive"):
         raise BadInput(f"--stamps {sel.stamps!r}: choose header or receive")
-    wconns, wheels = _wheel_stream(reader, bag, sel)
+    if not (math.isfinite(sel.gear_ratio) and sel.gear_ratio > 0):
+        raise BadInput(
+            f"--gear-ratio {sel.gear_ratio:g}: give the motor's turns per wheel turn, a positive number"
+        )
+    if isinstance(sel.wheels, TickWheels) and sel.gear_ratio != 1.0:
+        raise BadInput(
+            "--ticks takes no --gear-ratio: give --ticks-per-rev as the counts per wheel revolution (the "
+            "motor encoder's counts times the gear ratio)"
+        )
+    if isinstance(sel.wheels, SpeedWheels) and sel.wheels.unit not in SPEED_UNITS:
+        raise BadInput(f"--speed-unit {sel.wheels.unit!r}: choose one of {', '.join(SPEED_UNITS)}")
+    wconns, streams, cols = _wheel_streams(reader, bag, sel)
     tconns, truth = _truth_stream(reader, bag, sel)
     if sel.stamps == "header":
         # A transform on /tf carries its own header; every other stream needs one in its type.
@@ -262,11 +406,22 @@ def _plan(reader: Any, bag: Path, sel: BagSelection) -> _Plan:
                     f"{conn.topic} ({conn.msgtype}) has no header stamp; use --stamps receive (the bag's "
                     "receive times, for every stream)"
                 )
-    plan = _Plan(wheels, truth, connections=wconns + tconns)
-    plan.feeds = {(c.topic, c.id): wheels for c in wconns} | {(c.topic, c.id): truth for c in tconns}
+    plan = _Plan(streams, cols, truth, connections=wconns + tconns)
+    by_topic = {s.name.lstrip("/"): s for s in streams}
+    plan.feeds = {(c.topic, c.id): by_topic[c.topic.lstrip("/")] for c in wconns}
+    plan.feeds |= {(c.topic, c.id): truth for c in tconns}
     plan.types = {"wheels": wconns[0].msgtype, "truth": tconns[0].msgtype}
     plan.topics = {"wheels": wconns[0].topic, "truth": tconns[0].topic}  # as the bag spells them
     return plan
+
+
+def _side_mean(values: list[np.ndarray]) -> np.ndarray:
+    return values[0] if len(values) == 1 else np.mean(values, axis=0)
+
+
+def _integer_mean(counts: list[np.ndarray], k: int) -> np.ndarray:
+    """The sum of a side's counts scaled to `k` wheels: the mean in counts of ticks_per_rev * k."""
+    return np.sum(counts, axis=0).astype(np.int64) * (k // len(counts))
 
 
 def read_bag(bag: Path, sel: BagSelection, known_ticks: int | None = None) -> Recording:
@@ -280,40 +435,130 @@ def read_bag(bag: Path, sel: BagSelection, known_ticks: int | None = None) -> Re
         for conn, receive_ns, raw in _raw_messages(reader, plan.connections, bag):
             feeds[(conn.topic, conn.id)].add(raw, receive_ns, conn.msgtype)
         ros1 = not reader.is2
-        t_w, left, right = plan.wheels.result(reader.typestore, ros1)
+        rows = [s.result(reader.typestore, ros1) for s in plan.wheel_streams]
         t_p, values = plan.truth.result(reader.typestore, ros1)
-    t_w, left, right = _in_time_order(t_w, left, right)
-    t_p, values = _in_time_order(t_p, values)
+    duplicates = 0
+    ordered = []
+    for t, v in rows:
+        t, v, d = _in_time_order(t, v)
+        ordered.append((t, v))
+        duplicates += d
+    t_p, values, repeats = _pose_order(t_p, values)
     notes: dict[str, Any] = {
         "kind": "rosbag",
         "bag": bag.name,
         "format": bag_format(bag),
         "stamps": sel.stamps,
     }
-    if isinstance(sel.wheels, JointWheels):
-        cl, cr, ticks, note = counts_from_angles(left, right, known_ticks)
-        notes["wheels"] = {
-            "topic": plan.topics["wheels"],
-            "type": plan.types["wheels"],
-            "left_joint": sel.wheels.left,
-            "right_joint": sel.wheels.right,
-            "counts": note,
-        }
-    else:
-        cl, cr = left, right
-        ticks = int(sel.wheels.ticks_per_rev or known_ticks or 0)
-        notes["wheels"] = {
-            "topic": plan.topics["wheels"],
-            "type": plan.types["wheels"],
-            "left_field": sel.wheels.left_field,
-            "right_field": sel.wheels.right_field,
-        }
-    poses, counts = planar_poses(t_p, values, plan.truth.name)
+    t_w, cl, cr, ticks, wheel_notes = _wheels(plan, sel, ordered, known_ticks)
+    notes["wheels"] = {"topic": plan.topics["wheels"], "type": plan.types["wheels"], **wheel_notes}
+    notes["wheels"]["duplicate_stamps_dropped"] = duplicates
+    poses, levelled = planar_poses(t_p, values, plan.truth.name, sel.up)
+    counts = {
+        "poses_tilted_rejected": levelled.tilt_rejected,
+        "poses_off_plane_rejected": levelled.off_plane_rejected,
+        "poses_invalid": levelled.invalid,
+        **repeats,
+    }
     if isinstance(sel.truth, PoseTopic):
         notes["poses"] = {"topic": plan.topics["truth"], "type": plan.types["truth"], **counts}
     else:
         notes["poses"] = {"tf": [sel.truth.parent, sel.truth.child], **counts}
-    return Recording(WheelSeries(t_w, cl, cr), poses, ticks, plan.wheels.name, plan.truth.name, notes)
+    notes["floor_frame"] = levelled.as_source()
+    wheel_source = ", ".join(sorted({s.name for s in plan.wheel_streams}))
+    return Recording(WheelSeries(t_w, cl, cr), poses, ticks, wheel_source, plan.truth.name, notes)
+
+
+def _wheels(
+    plan: _Plan, sel: BagSelection, rows: list[tuple[np.ndarray, np.ndarray]], known_ticks: int | None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, dict[str, Any]]:
+    """(stamps, left counts, right counts, ticks_per_rev, manifest notes) of the side means."""
+    src = sel.wheels
+    left = [w for w in plan.wheels if w.side == "left"]
+    right = [w for w in plan.wheels if w.side == "right"]
+    k = math.lcm(len(left), len(right))
+    notes: dict[str, Any] = {}
+    key = "joint" if isinstance(src, JointWheels) else "field"
+    notes[f"left_{key}"] = ",".join(_names(src.left if key == "joint" else src.left_field))
+    notes[f"right_{key}"] = ",".join(_names(src.right if key == "joint" else src.right_field))
+    if len(left) > 1 or len(right) > 1:
+        notes["wheels_per_side"] = [len(left), len(right)]
+        notes["averaged"] = (
+            f"each side's wheel is the mean of its {len(left)} (left) and {len(right)} (right) wheels: the "
+            "radii are the side's mean and the wheelbase is the effective one (skid-steer), not the track"
+        )
+    if isinstance(src, TickWheels):
+        t, v = rows[0]
+        side = {w.name: (v[:, w.column] * w.sign).astype(np.int64) for w in plan.wheels}
+        cl = _integer_mean([side[w.name] for w in left], k)
+        cr = _integer_mean([side[w.name] for w in right], k)
+        ticks = int(src.ticks_per_rev or known_ticks or 0) * k
+        if k > 1:
+            notes["counts"] = f"the sums of each side's counts, in {ticks} counts per revolution (their mean)"
+        return t, cl, cr, ticks, notes
+    quantity = "position"
+    if isinstance(src, JointWheels):
+        quantity = plan.wheel_streams[0].quantity or "position"
+        notes["quantity"] = quantity
+    else:
+        quantity = "velocity"
+        notes["speed_unit"] = src.unit
+    scale = 1.0 / sel.gear_ratio
+    if sel.gear_ratio != 1.0:
+        notes["gear_ratio"] = sel.gear_ratio
+    if quantity == "position":
+        t, v = rows[0]
+        angles = {w.name: v[:, w.column] * (w.sign * scale) for w in plan.wheels}
+        al = _side_mean([angles[w.name] for w in left])
+        ar = _side_mean([angles[w.name] for w in right])
+        fine = known_ticks * k if known_ticks and sel.gear_ratio == 1.0 else None
+        cl, cr, ticks, note = counts_from_angles(al, ar, fine)
+        notes["counts"] = note
+        return t, cl, cr, ticks, notes
+    # Speeds: each wheel integrated on its own stamps, then all on the first left wheel's stamps.
+    unit = SPEED_UNITS[src.unit] if isinstance(src, SpeedWheels) else 1.0
+    mean_before = isinstance(src, SpeedWheels) and src.mean_before
+    integrated = {}
+    for w in plan.wheels:
+        t, v = rows[w.stream]
+        if t.size < 2:
+            raise BadInput(f"{plan.wheel_streams[w.stream].name} holds {t.size} speed reading(s) of {w.name}")
+        speed = v[:, w.column] * (w.sign * unit * scale)
+        integrated[w.name] = (t, integrate_speeds((t - t[0]) / NS, speed, mean_before))
+    base = integrated[left[0].name][0]
+    start = max(int(t[0]) for t, _ in integrated.values())
+    stop = min(int(t[-1]) for t, _ in integrated.values())
+    base = base[(base >= start) & (base <= stop)]
+    if base.size < 2:
+        raise BadInput(
+            "the wheels' speed topics do not overlap in time; record them together (--list shows each "
+            "topic's count)"
+        )
+
+    def on_base(w: _WheelColumn) -> np.ndarray:
+        t, result = integrated[w.name]
+        return np.interp(base.astype(float), t.astype(float), result.angle)
+
+    al = _side_mean([on_base(w) for w in left])
+    ar = _side_mean([on_base(w) for w in right])
+    cl, cr, ticks, note = counts_from_angles(al, ar, None)
+    per_side = {
+        side: float(np.mean([integrated[w.name][1].step_variance for w in group]) / len(group))
+        for side, group in (("left", left), ("right", right))
+    }
+    dt = np.diff(base) / NS
+    notes["counts"] = note
+    notes["integration"] = {
+        "rule": (
+            "rectangle (each speed the mean over the step before its stamp)" if mean_before else "trapezoid"
+        )
+        + " on each wheel's stamps, then interpolated to the first left wheel's stamps",
+        "step_s": float(np.median(dt)),
+        "step_angle_variance_rad2": per_side,
+        "speed_resolution_rad_s": {w.name: integrated[w.name][1].resolution for w in plan.wheels},
+        "note": "the angle error of integrated speeds is a random walk: each step adds this variance",
+    }
+    return base, cl, cr, ticks, notes
 
 
 def import_rosbag(
