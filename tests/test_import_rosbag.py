@@ -16,18 +16,25 @@ import numpy as np
 import pytest
 from bag_cases import (
     BASE_NS,
+    FOUR,
     LEFT,
+    MOTORS,
     NS,
     RIGHT,
     STORAGES,
     BagWriter,
+    axis_angle,
     bag_path,
+    real_world_bag,
     session_to_bag,
     yaw_quaternion,
 )
+from ruamel.yaml import YAML
 
 from labtool.cli import main
+from labtool.errors import BadInput
 from labtool.estimation import estimate_session
+from labtool.importers.floor_frame import level
 from labtool.importers.ros_controller import read_controller_yaml
 from labtool.kinematics.params import Params
 from labtool.session.reader import load
@@ -240,6 +247,156 @@ def test_a_few_tilted_samples_are_rejected_not_the_stream(original, tmp_path):
     assert data.manifest["source"]["poses"]["poses_tilted_rejected"] == rejected
 
 
+def test_a_body_defined_on_its_side_gives_the_same_poses(original, tmp_path):
+    """A rigid body rolled 90 degrees on the robot (its y axis up): the floor frame finds it."""
+    bag = session_to_bag(original, tmp_path / "side", "mcap", tilt=math.radians(90))
+    out = tmp_path / "imported"
+    assert _import(bag, out, *JOINTS, *POSE, "--profile", "khepera2") == 0
+    data, source = load(out), load(original)
+    ok = source.poses.is_ok
+    assert np.allclose(data.poses.x, source.poses.x[ok], atol=1e-9)
+    assert np.abs(np.angle(np.exp(1j * (data.poses.theta - source.poses.theta[ok])))).max() < 1e-6
+    frame = data.manifest["source"]["floor_frame"]
+    assert (frame["up"], frame["body_up_axis"], frame["forward_axis"]) == ("z", "+y", "+x")
+    assert frame["frame_tilt_deg"] == 0.0 and frame["body_tilt_deg"] == pytest.approx(0.0, abs=1e-6)
+
+
+# --------------------------------------------------------------------------- a real-world-like recording
+
+
+@pytest.fixture(scope="module")
+def short(tmp_path_factory) -> Path:
+    """A 60 s identification and 30 s validation: the session behind the real-world-like bags."""
+    return simulate_session(
+        tmp_path_factory.mktemp("short") / "sim", SimulationConfig(seed=3, duration=60, validation=30)
+    )
+
+
+def _z(mine: dict, theirs: dict, method: str) -> np.ndarray:
+    """The difference of two estimates in standard deviations of the level import's."""
+    a, b = mine["methods"][method], theirs["methods"][method]
+    return np.array([(a[k] - b[k]) / b["std"][k] for k in ("r_right", "r_left", "wheelbase")])
+
+
+def test_a_real_world_recording_imports_to_the_level_estimate(short, tmp_path):
+    """Tilted y-up frame, body 9 degrees off, four wheels (or motor speeds only) against level, two, counts.
+
+    Targets of issue 21: within 0.3 std with four wheels' angles, 0.5 std with speeds only.
+    """
+    phases = ["--profile", "khepera2", "--validation-last", "30"]
+    level_bag = session_to_bag(short, tmp_path / "level", "mcap")
+    assert _import(level_bag, tmp_path / "level-s", *JOINTS, *POSE, *phases) == 0
+    theirs = estimate_session(load(tmp_path / "level-s")).to_json()
+
+    four = real_world_bag(short, tmp_path / "four.bag", "ros1")
+    sides = ["--left-joint", f"{FOUR[0]},{FOUR[1]}", "--right-joint", f"{FOUR[2]},{FOUR[3]}"]
+    assert _import(four, tmp_path / "four-s", "--joints", "/wheel_states", *sides, *POSE, *phases) == 0
+    data = load(tmp_path / "four-s")
+    mine = estimate_session(data).to_json()
+    assert mine["default"] == theirs["default"]
+    for method in ("ml", "paper"):
+        assert np.abs(_z(mine, theirs, method)).max() < 0.3, (method, _z(mine, theirs, method))
+    src = data.manifest["source"]
+    frame = src["floor_frame"]
+    assert frame["up"] == "y" and not frame["up_given"] and frame["plane_from"] == "positions"
+    assert frame["frame_tilt_deg"] == pytest.approx(3.0, abs=0.05)
+    # The body: 7 degrees about x, then -6 about y: its z axis is this far from the robot's up.
+    tilt = math.degrees(math.acos(math.cos(math.radians(7)) * math.cos(math.radians(6))))
+    assert frame["body_tilt_deg"] == pytest.approx(tilt, abs=0.1)
+    assert src["wheels"]["wheels_per_side"] == [2, 2] and "effective" in src["wheels"]["averaged"]
+    resent = src["poses"]["poses_duplicate_stamps"]
+    assert (
+        resent == src["poses"]["poses_repeated"] > 0 and src["poses"]["poses_duplicate_stamps_differing"] == 0
+    )
+    assert len(data.poses) == int(load(short).poses.is_ok.sum()) + resent  # kept as recorded
+
+    speeds = real_world_bag(short, tmp_path / "speeds", "mcap", wheels="speeds")
+    motors = [
+        f"--left-field=-{MOTORS[0]}:rpm,-{MOTORS[1]}:rpm",
+        "--right-field",
+        f"{MOTORS[2]}:rpm,{MOTORS[3]}:rpm",
+    ]
+    rpm = ["--speeds", *motors, "--speed-unit", "rpm", "--gear-ratio", "30", "--speed-mean-before"]
+    assert _import(speeds, tmp_path / "speeds-s", *rpm, *POSE, *phases) == 0
+    data = load(tmp_path / "speeds-s")
+    mine = estimate_session(data).to_json()
+    assert mine["default"] == theirs["default"] == "ml"
+    assert np.abs(_z(mine, theirs, "ml")).max() < 0.5, _z(mine, theirs, "ml")
+    integration = data.manifest["source"]["wheels"]["integration"]
+    assert integration["rule"].startswith("rectangle") and integration["step_s"] == pytest.approx(
+        0.06, rel=0.1
+    )
+    # One rpm of the motor, 1/30 of it at the wheel: the resolution, and its variance per step.
+    assert integration["speed_resolution_rad_s"][f"{MOTORS[2]}:rpm"] == pytest.approx(2 * math.pi / 60 / 30)
+    q_dt = 2 * math.pi / 60 / 30 * integration["step_s"]
+    assert 0.3 < integration["step_angle_variance_rad2"]["right"] / (q_dt**2 / 12 / 2) < 3
+
+
+def test_joint_state_velocities_are_integrated_on_their_stamps(short, tmp_path):
+    """A driver that publishes only velocities (rad/s): the trapezoid on the stamps gives the angles."""
+    source = load(short)
+    k = 2 * math.pi / 600
+    t, left, right = source.encoders.t, source.encoders.left * k, source.encoders.right * k
+    bag = tmp_path / "velocities"
+    with BagWriter(bag, "sqlite3") as w:
+        for i in range(1, t.size):
+            ns = BASE_NS + round(float(t[i]) * NS)
+            speeds = [(a[i] - a[i - 1]) / (t[i] - t[i - 1]) for a in (left, right)]
+            msg = w.joint_state(ns, [LEFT, RIGHT], [])
+            msg.velocity = np.array(speeds)
+            w.write("/joint_states", msg, ns)
+        for i in np.flatnonzero(source.poses.is_ok):
+            ns = BASE_NS + round(float(source.poses.t[i]) * NS)
+            q = yaw_quaternion(float(source.poses.theta[i]))
+            w.write(
+                "/mocap/pose", w.pose("pose", ns, float(source.poses.x[i]), float(source.poses.y[i]), q), ns
+            )
+    out = tmp_path / "imported"
+    assert _import(bag, out, *JOINTS, *POSE, "--profile", "khepera2") == 0
+    data = load(out)
+    wheels = data.manifest["source"]["wheels"]
+    assert wheels["quantity"] == "velocity" and wheels["integration"]["rule"].startswith("trapezoid")
+    angle = data.encoders.left * (2 * math.pi / data.ticks_per_rev)
+    true = left[1:] - left[1]
+    # Speeds that are means over the step before: the trapezoid is off by half a step's travel at most.
+    assert np.abs(angle - true).max() <= 0.5 * np.abs(np.diff(left)).max() + 1e-5
+    assert np.abs(angle - true).max() > 0  # and it is not the counts themselves
+
+
+def _floor_case(n: int = 3000) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A robot on a 3-degree floor seen by a y-up frame: t, positions, quaternions, true heading."""
+    t = np.arange(n) * 0.01
+    theta = np.cumsum(0.8 * np.sin(0.4 * t)) * 0.01
+    x, y = np.cumsum(0.2 * np.cos(theta)) * 0.01, np.cumsum(0.2 * np.sin(theta)) * 0.01
+    from bag_cases import quat_mul, quat_rotate
+
+    frame = quat_mul(axis_angle((1.0, 0, 0), -0.5 * math.pi), axis_angle((0, 1.0, 0), math.radians(3)))
+    p = quat_rotate(frame, np.column_stack([x, y, np.full(n, 0.1)]))
+    q = quat_mul(frame, axis_angle((0, 0, 1.0), theta))
+    return t, p, q, theta
+
+
+def test_floor_frame_refuses_only_what_cannot_be_a_floor():
+    t, p, q, theta = _floor_case()
+    levelled = level(t, p, q)
+    assert levelled.up == "y" and levelled.frame_tilt_deg == pytest.approx(3.0, abs=1e-6)
+    offset = np.angle(np.exp(1j * (levelled.theta - theta)))
+    assert np.ptp(offset) < 1e-9  # the heading, up to the frame's constant rotation in the plane
+    with pytest.raises(BadInput, match="off the best plane"):  # a body that flies
+        level(t, p + np.column_stack([np.zeros_like(t), 0.3 * np.sin(t), np.zeros_like(t)]), q)
+    with pytest.raises(BadInput, match="--up x: the floor fitted"):
+        level(t, p, q, "x")
+    wild = p.copy()
+    wild[::500, 1] += 0.4  # a reflection now and then: rejected, not a refusal
+    assert level(t, wild, q).off_plane_rejected == 6
+    line = np.column_stack([t * 0.1, np.full_like(t, 0.1), 0.002 * np.sin(t)])  # y up: z is the side
+    straight = level(t, line, np.tile(axis_angle((1.0, 0, 0), -0.5 * math.pi), (t.size, 1)))
+    assert (
+        straight.plane_from == "body" and straight.body_tilt_deg is None and "too little" in straight.notes[0]
+    )
+    assert straight.up == "y" and np.allclose(straight.theta, straight.theta[0])
+
+
 # --------------------------------------------------------------------------- phases
 
 
@@ -293,7 +450,7 @@ def test_trajectory_at_rest_makes_the_endpoint_session_back(tmp_path):
 # --------------------------------------------------------------------------- the robot
 
 
-def test_nominal_from_a_ros2_and_a_ros1_controller_file(bags, tmp_path):
+def test_nominal_from_a_ros2_and_a_ros1_controller_file(bags, tmp_path, capsys):
     ros2 = tmp_path / "ros2.yaml"
     ros2.write_text(
         "controller_manager:\n  ros__parameters:\n    update_rate: 50\n"
@@ -317,6 +474,24 @@ def test_nominal_from_a_ros2_and_a_ros1_controller_file(bags, tmp_path):
     assert robot["nominal"] == Params(0.033, 0.033 * 0.99, 0.16 * 1.01).as_dict()
     assert robot["diff_drive_controller"]["controller"] == "diff_drive_controller"
     assert robot["ticks_per_rev"] == 2**20  # no encoder resolution in the controller file
+    # The export's multipliers are on the file's own wheel_separation and wheel_radius: they replace its.
+    ros2.write_text(
+        "diff_drive_controller:\n  ros__parameters:\n    wheel_separation: 0.05\n    wheel_radius: 0.008\n"
+        "    wheel_separation_multiplier: 1.06\n",
+        encoding="utf-8",
+    )
+    out = tmp_path / "khepera"
+    assert _import(bags["mcap"], out, *JOINTS, *POSE, "--from-yaml", str(ros2)) == 0
+    capsys.readouterr()
+    assert main(["estimate", str(out), "--json"]) == 0
+    est = json.loads(capsys.readouterr().out)
+    assert main(["export", str(out), "--format", "ros-yaml", "--out", "-"]) == 0
+    text = capsys.readouterr().out
+    node = YAML(typ="safe").load(text)["diff_drive_controller"]["ros__parameters"]
+    assert (node["wheel_separation"], node["wheel_radius"]) == (0.05, 0.008)
+    wheelbase = est["methods"][est["default"]]["wheelbase"]
+    assert node["wheel_separation_multiplier"] == pytest.approx(wheelbase / 0.05, abs=1e-6)
+    assert 1.0 < node["wheel_separation_multiplier"] < 1.1  # the file's 1.06, refined
 
 
 def test_profile_from_a_file(bags, tmp_path):
@@ -443,13 +618,36 @@ def test_bad_robot_and_folder(bags, tmp_path, capsys):
     _one_line_error(capsys, main(["import", "rosbag", str(bags["mcap"])]), "--out DIR")
 
 
+def bags_drifting_tilt(original: Path, tmp_path: Path) -> Path:
+    """The poses of a body whose roll drifts by 15 degrees over the session: not fixed to a robot."""
+    source = load(original)
+    bag = tmp_path / "drift"
+    ok = np.flatnonzero(source.poses.is_ok)
+    with BagWriter(bag, "mcap") as w:
+        for i, t in enumerate(source.encoders.t):
+            ns = BASE_NS + round(float(t) * NS)
+            angles = [
+                source.encoders.left[i] * 2 * math.pi / 600,
+                source.encoders.right[i] * 2 * math.pi / 600,
+            ]
+            w.write("/joint_states", w.joint_state(ns, [LEFT, RIGHT], angles), ns)
+        for j, i in enumerate(ok):
+            ns = BASE_NS + round(float(source.poses.t[i]) * NS)
+            q = yaw_quaternion(float(source.poses.theta[i]), math.radians(15.0) * j / ok.size)
+            w.write(
+                "/mocap/pose", w.pose("pose", ns, float(source.poses.x[i]), float(source.poses.y[i]), q), ns
+            )
+    return bag
+
+
 def test_bags_whose_data_cannot_make_a_session(original, tmp_path, capsys):
     late = session_to_bag(original, tmp_path / "late", "mcap", pose_offset_ns=1000 * NS)
     code = _import(late, tmp_path / "a", *JOINTS, *POSE, "--profile", "khepera2")
     _one_line_error(capsys, code, "do not overlap in time", "/joint_states", "/mocap/pose")
-    tilted = session_to_bag(original, tmp_path / "tilted", "mcap", tilt=math.radians(90))
-    code = _import(tilted, tmp_path / "b", *JOINTS, *POSE, "--profile", "khepera2")
-    _one_line_error(capsys, code, "roll or pitch above 5°", "z up", "median tilt 90.0°")
+    code = _import(
+        bags_drifting_tilt(original, tmp_path), tmp_path / "b", *JOINTS, *POSE, "--profile", "khepera2"
+    )
+    _one_line_error(capsys, code, "/mocap/pose", "tilt against the floor changes with time")
     zero = session_to_bag(original, tmp_path / "zero", "mcap", zero_stamps=True)
     code = _import(zero, tmp_path / "c", *JOINTS, *POSE, "--profile", "khepera2")
     _one_line_error(capsys, code, "header stamps", "all zero", "--stamps receive")

@@ -88,7 +88,7 @@ def test_joint_states_of_many_layouts_and_other_publishers():
         ["l", "x", "r"],
         ["r", "l", "x", "y"],
     ]
-    fast, slow = JointStream("/j", "l", "r", "receive"), JointStream("/j", "l", "r", "receive")
+    fast, slow = JointStream("/j", ["l", "r"], "receive"), JointStream("/j", ["l", "r"], "receive")
     expect = []
     for i in range(600):
         names = orders[i % len(orders)] if i % 7 else ["arm_only"]

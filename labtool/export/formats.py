@@ -90,20 +90,53 @@ def _calibration_header(results: dict[str, Any], name: str, m: dict[str, Any]) -
     ]
 
 
+def _configured(results: dict[str, Any], robot: dict[str, Any] | None) -> tuple[float, float, list[str]]:
+    """(wheel_radius, wheel_separation) the multipliers are relative to, and what to say about them.
+
+    A session imported with `--from-yaml` keeps the controller's own wheel_radius and
+    wheel_separation (manifest `robot.diff_drive_controller`): the multipliers are on those, so
+    that they replace the file's; otherwise on the session's nominal values. Wheels averaged per
+    side (a skid-steer, manifest `source.wheels.wheels_per_side`) make the wheelbase the effective
+    one, which is what wheel_separation * wheel_separation_multiplier must be for such a robot.
+    """
+    robot = robot or {}
+    nominal = results["nominal"]
+    radius = 0.5 * (nominal["r_right"] + nominal["r_left"])
+    sep = nominal["wheelbase"]
+    notes = []
+    controller = robot.get("diff_drive_controller")
+    if isinstance(controller, dict) and controller.get("wheel_separation") and controller.get("wheel_radius"):
+        radius, sep = float(controller["wheel_radius"]), float(controller["wheel_separation"])
+        notes.append(
+            f"# The multipliers are relative to {controller.get('file', 'the controller file')}'s own"
+        )
+        notes.append("# wheel_radius and wheel_separation: they replace the file's multipliers.")
+    if robot.get("wheels_per_side"):
+        left, right = robot["wheels_per_side"]
+        notes.append(
+            f"# {left} left and {right} right wheels averaged: the wheelbase is the effective wheelbase"
+        )
+        notes.append("# (a skid-steer's turning), not the distance between the wheels.")
+    return radius, sep, notes
+
+
 def ros_yaml_text(
     results: dict[str, Any],
     method: str | None = None,
     node: str = "diff_drive_controller",
     noise: OdometryNoise | None = None,
+    robot: dict[str, Any] | None = None,
 ) -> str:
-    """ros2_controllers diff_drive_controller parameters: nominal values, multipliers on them, noise."""
+    """ros2_controllers diff_drive_controller parameters: configured values, multipliers on them, noise.
+
+    `robot` is what the session's manifest says of the robot (`_session_robot`), if known.
+    """
     name, m = _method(results, method)
-    nominal = results["nominal"]
-    radius = 0.5 * (nominal["r_right"] + nominal["r_left"])
-    sep = nominal["wheelbase"]
+    radius, sep, notes = _configured(results, robot)
     return "\n".join(
         [
             *_calibration_header(results, name, m),
+            *notes,
             "# diff_drive_controller uses wheel_radius * {left,right}_wheel_radius_multiplier and",
             "# wheel_separation * wheel_separation_multiplier; the nominal values are kept so that the",
             "# multipliers show the correction. The wheelbase is the effective one, which odometry needs.",
@@ -125,16 +158,16 @@ def ros1_yaml_text(
     method: str | None = None,
     node: str = "diff_drive_controller",
     noise: OdometryNoise | None = None,
+    robot: dict[str, Any] | None = None,
 ) -> str:
     """ROS 1 (ros_controllers) diff_drive_controller parameters, with the per-wheel radius multipliers."""
     name, m = _method(results, method)
-    nominal = results["nominal"]
-    radius = 0.5 * (nominal["r_right"] + nominal["r_left"])
-    sep = nominal["wheelbase"]
+    radius, sep, notes = _configured(results, robot)
     mean = 0.5 * (m["r_right"] + m["r_left"]) / radius
     return "\n".join(
         [
             *_calibration_header(results, name, m),
+            *notes,
             "# ROS 1 diff_drive_controller (ros_controllers) uses wheel_radius * {left,right}_wheel_",
             "# radius_multiplier and wheel_separation * wheel_separation_multiplier. The per-wheel",
             "# multipliers exist from ros_controllers 0.14.0 on (Melodic, Noetic); a wheel_radius_multiplier",
@@ -162,6 +195,18 @@ def session_noise(results: dict[str, Any], method: str | None, session: Path) ->
     return odometry_noise(results, load(session), name)
 
 
+def _session_robot(session: Path) -> dict[str, Any]:
+    """The manifest's robot, with the wheels per side of an import that averaged them."""
+    from labtool.session.reader import read_manifest
+
+    manifest = read_manifest(session)
+    robot = dict(manifest.get("robot") or {})
+    wheels = (manifest.get("source") or {}).get("wheels") or {}
+    if isinstance(wheels, dict) and wheels.get("wheels_per_side"):
+        robot["wheels_per_side"] = wheels["wheels_per_side"]
+    return robot
+
+
 TEXT_FORMATS: dict[str, Callable[..., str]] = {"ros-yaml": ros_yaml_text, "ros1-yaml": ros1_yaml_text}
 
 
@@ -170,18 +215,25 @@ def export_text(folder: Path, fmt: str, method: str | None = None) -> str:
     if fmt not in TEXT_FORMATS:
         raise BadInput(f"--out - (stdout) works for text formats only ({', '.join(TEXT_FORMATS)}), not {fmt}")
     results = load_results(folder)
-    return TEXT_FORMATS[fmt](results, method, noise=session_noise(results, method, folder))
+    noise = session_noise(results, method, folder)
+    return TEXT_FORMATS[fmt](results, method, noise=noise, robot=_session_robot(folder))
 
 
 def _write_ros_yaml(results: dict[str, Any], path: Path, method: str, session: Path) -> None:
     path.write_text(
-        ros_yaml_text(results, method, noise=session_noise(results, method, session)), encoding="utf-8"
+        ros_yaml_text(
+            results, method, noise=session_noise(results, method, session), robot=_session_robot(session)
+        ),
+        encoding="utf-8",
     )
 
 
 def _write_ros1_yaml(results: dict[str, Any], path: Path, method: str, session: Path) -> None:
     path.write_text(
-        ros1_yaml_text(results, method, noise=session_noise(results, method, session)), encoding="utf-8"
+        ros1_yaml_text(
+            results, method, noise=session_noise(results, method, session), robot=_session_robot(session)
+        ),
+        encoding="utf-8",
     )
 
 
