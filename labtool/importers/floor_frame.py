@@ -107,14 +107,17 @@ class LevelledPoses:
 def rotation_matrices(q: np.ndarray) -> np.ndarray:
     """(n, 3, 3) body-to-frame rotations of unit quaternions (n, 4) in x, y, z, w order."""
     x, y, z, w = q.T
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], axis=-1),
-            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], axis=-1),
-            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=-1),
-        ],
-        axis=-2,
-    )
+    out = np.empty((q.shape[0], 3, 3))
+    out[:, 0, 0] = 1 - 2 * (y * y + z * z)
+    out[:, 0, 1] = 2 * (x * y - w * z)
+    out[:, 0, 2] = 2 * (x * z + w * y)
+    out[:, 1, 0] = 2 * (x * y + w * z)
+    out[:, 1, 1] = 1 - 2 * (x * x + z * z)
+    out[:, 1, 2] = 2 * (y * z - w * x)
+    out[:, 2, 0] = 2 * (x * z - w * y)
+    out[:, 2, 1] = 2 * (y * z + w * x)
+    out[:, 2, 2] = 1 - 2 * (x * x + y * y)
+    return out
 
 
 def _axis_name(v: np.ndarray) -> str:
@@ -137,21 +140,30 @@ class _Plane:
     along: np.ndarray  # the first principal direction
 
 
+def _principal(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(centroid, rms extents in decreasing order, their directions as rows) of points (n, 3).
+
+    The eigenvectors of the 3x3 scatter matrix are the SVD's right singular vectors, at a
+    fraction of its cost on an hour of poses.
+    """
+    c = p.mean(axis=0)
+    d = p - c
+    values, vectors = np.linalg.eigh(d.T @ d / len(p))
+    order = np.argsort(values)[::-1]
+    return c, np.sqrt(np.clip(values[order], 0.0, None)), vectors[:, order].T
+
+
 def _fit_plane(p: np.ndarray) -> _Plane:
     """Total least squares, once more without the wild frames the first fit shows."""
     inliers = np.ones(len(p), dtype=bool)
     for _ in range(2):
-        c = p[inliers].mean(axis=0)
-        _, s, vt = np.linalg.svd(p[inliers] - c, full_matrices=False)
-        normal = vt[2]
-        h = (p - c) @ normal
-        mad = 1.4826 * float(np.median(np.abs(h[inliers] - np.median(h[inliers]))))
-        inliers = np.abs(h - np.median(h[inliers])) <= max(OFF_PLANE_OUTLIER, OUTLIER_SIGMAS * mad)
-    n_in = max(int(inliers.sum()), 1)
-    c = p[inliers].mean(axis=0)
-    _, s, vt = np.linalg.svd(p[inliers] - c, full_matrices=False)
-    root = math.sqrt(n_in)
-    return _Plane(vt[2], inliers, float(s[2] / root), float(s[1] / root), float(s[0] / root), vt[0])
+        c, _, axes = _principal(p[inliers])
+        h = (p - c) @ axes[2]
+        mid = float(np.median(h[inliers]))
+        mad = 1.4826 * float(np.median(np.abs(h[inliers] - mid)))
+        inliers = np.abs(h - mid) <= max(OFF_PLANE_OUTLIER, OUTLIER_SIGMAS * mad)
+    _, extent, axes = _principal(p[inliers])
+    return _Plane(axes[2], inliers, float(extent[2]), float(extent[1]), float(extent[0]), axes[0])
 
 
 def level(
@@ -327,30 +339,30 @@ def _forward_axis(
     """
     up_index = AXES.index(k_up[1])
     others = [j for j in range(3) if j != up_index]
-    headings = []
+    directions = []  # (cos, sin) of each candidate's heading, per sample
     for j in others:
         f = np.eye(3)[j] - robot_up[j] * robot_up  # the body axis made square to the robot's up
         f /= np.linalg.norm(f)
-        world = rot @ f
-        headings.append(np.arctan2(world @ e2, world @ e1))
+        world = np.einsum("nij,j->ni", rot, f)
+        c, s = world @ e1, world @ e2
+        norm = np.hypot(c, s)
+        directions.append((c / norm, s / norm))
     tg, xg, yg = t[good], px[good], py[good]
     ahead = np.searchsorted(tg, tg + TRAVEL_WINDOW)
     has = ahead < tg.size
     a, b = np.flatnonzero(has), ahead[has]
     dx, dy = xg[b] - xg[a], yg[b] - yg[a]
-    length = np.hypot(dx, dy)
     scores = []
-    for h in headings:
-        hg = h[good]
-        mid = np.angle(np.exp(1j * hg[a]) + np.exp(1j * hg[b]))
-        scores.append(float(np.sum(dx * np.cos(mid) + dy * np.sin(mid))))
-    if float(length.sum()) < MIN_TRAVEL or not scores:
+    for c, s in directions:
+        cg, sg = c[good], s[good]
+        mc, ms = cg[a] + cg[b], sg[a] + sg[b]  # the mean heading of the two ends, unnormalised
+        scores.append(float(np.sum((dx * mc + dy * ms) / np.maximum(np.hypot(mc, ms), 1e-12))))
+    if float(np.hypot(dx, dy).sum()) < MIN_TRAVEL:
         # Too little motion to tell: the first body axis after the up axis, cyclically (x for z up).
-        j, sign = (up_index + 1) % 3, 1.0
-        h = headings[others.index(j)]
+        best, sign = others.index((up_index + 1) % 3), 1.0
     else:
         best = int(np.argmax(np.abs(scores)))
-        j, sign = others[best], 1.0 if scores[best] >= 0 else -1.0
-        h = headings[best]
-    heading = h if sign > 0 else h + math.pi
-    return ("+" if sign > 0 else "-") + AXES[j], np.angle(np.exp(1j * heading))
+        sign = 1.0 if scores[best] >= 0 else -1.0
+    c, s = directions[best]
+    heading = np.arctan2(sign * s, sign * c)
+    return ("+" if sign > 0 else "-") + AXES[others[best]], heading
