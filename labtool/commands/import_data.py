@@ -1,7 +1,9 @@
-"""`labtool import rosbag BAG --out DIR ...`: a session from another tool's recording (docs/ros.md).
+"""`labtool import rosbag|csv ... --out DIR`: a session from another tool's recording.
+
+docs/ros.md describes `import rosbag`, docs/import.md `import csv`.
 
 The Python module cannot be called `import`; it registers the `import` subcommand, whose
-sub-subcommands name the foreign format (`rosbag` today). The reading lives in
+sub-subcommands name the foreign format (`rosbag`, `csv`). The reading lives in
 `labtool.importers`; this is the command line: options to a selection, the robot
 description, and the summary.
 """
@@ -17,6 +19,8 @@ from pathlib import Path
 from typing import Any
 
 from labtool.errors import BadInput
+from labtool.importers.csv_columns import parse_spec
+from labtool.importers.csv_import import POSE_ROLES, WHEEL_ROLES, CsvSelection, import_csv
 from labtool.importers.recording import ImportResult, PhaseRequest, RobotDescription
 from labtool.importers.ros_controller import read_controller_yaml
 from labtool.importers.rosbag import (
@@ -35,7 +39,7 @@ from labtool.kinematics.profiles import load_profile
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "import",
-        help="make a session from another tool's recording (a ROS bag)",
+        help="make a session from another tool's recording (a ROS bag, CSV files, a Motive export)",
         description="Make a session folder from another tool's recording, so that every other command "
         "works on it.",
     )
@@ -76,17 +80,25 @@ def register(sub: argparse._SubParsersAction) -> None:
         default="header",
         help="message header stamps (default) or the bag's receive times",
     )
-    ph = r.add_mutually_exclusive_group()
+    phase_and_robot_options(r)
+    r.add_argument("--json", action="store_true", help="print the listing or the summary as JSON")
+    r.set_defaults(func=run)
+    _register_csv(formats)
+
+
+def phase_and_robot_options(p: argparse.ArgumentParser) -> None:
+    """The options every importer shares: how to cut the phases, and the robot (docs/cli.md)."""
+    ph = p.add_mutually_exclusive_group()
     ph.add_argument(
         "--validation-last", type=float, metavar="S", help="the last S seconds are the validation"
     )
     ph.add_argument("--split", type=float, metavar="T", help="validation from T session seconds on")
-    r.add_argument(
+    p.add_argument(
         "--trajectory-at-rest",
         action="store_true",
         help="an endpoint session: one trajectory phase per motion between two rests",
     )
-    rb = r.add_mutually_exclusive_group()
+    rb = p.add_mutually_exclusive_group()
     rb.add_argument(
         "--profile", metavar="NAME|FILE", help="a robot profile (e.g. khepera2) or its .toml file"
     )
@@ -97,8 +109,66 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="the controller's configured wheel radii and wheelbase in metres",
     )
     rb.add_argument("--from-yaml", type=Path, metavar="FILE", help="a diff_drive_controller parameter file")
-    r.add_argument("--json", action="store_true", help="print the listing or the summary as JSON")
-    r.set_defaults(func=run)
+
+
+def _register_csv(formats: argparse._SubParsersAction) -> None:
+    c = formats.add_parser(
+        "csv",
+        help="wheels and poses from CSV, tab- or space-separated text, tagged logs or a Motive export",
+        description="Import wheel counts and a ground-truth pose from text files: a CSV with or without a "
+        "header, tab- or space-separated columns, lines that begin with a record tag, or an OptiTrack "
+        "Motive export. See docs/import.md.",
+    )
+    c.add_argument("--out", type=Path, help="session folder to create")
+    c.add_argument(
+        "--wheels",
+        required=True,
+        metavar="FILE[@TAG]:TIME,LEFT,RIGHT",
+        help="the wheels' file and columns (header names or 0-based indices; LEFT as a+b: the mean of two "
+        "wheels; @TAG: only lines whose first cell is TAG)",
+    )
+    c.add_argument(
+        "--poses",
+        required=True,
+        metavar="FILE[@TAG]:TIME,X,Y,YAW | TAKE.csv",
+        help="the poses' file and columns, or a Motive export (with --rigid-body)",
+    )
+    c.add_argument("--rigid-body", metavar="NAME", help="the robot's rigid body in a Motive export")
+    c.add_argument(
+        "--up",
+        choices=("x", "y", "z"),
+        help="a Motive frame's height axis (default: found from the data)",
+    )
+    c.add_argument(
+        "--increments", action="store_true", help="the wheel columns hold counts since the previous row"
+    )
+    c.add_argument(
+        "--time-unit", default="s", metavar="s|ms|us|ns", help="unit of the time columns (default s)"
+    )
+    c.add_argument("--length-unit", default="m", metavar="m|cm|mm", help="unit of X and Y (default m)")
+    c.add_argument("--yaw-unit", default="rad", metavar="rad|deg", help="unit of YAW (default rad)")
+    c.add_argument(
+        "--wheel-unit",
+        default="ticks",
+        metavar="ticks|rad|deg|rev",
+        help="the wheel columns: encoder counts (default) or wheel angles",
+    )
+    c.add_argument(
+        "--pose-offset",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="seconds added to the pose times to put them on the wheels' clock (default 0)",
+    )
+    c.add_argument(
+        "--ticks-per-rev",
+        type=int,
+        metavar="N",
+        help="encoder counts per wheel revolution (required for counts without --profile)",
+    )
+    phase_and_robot_options(c)
+    c.add_argument("--json", action="store_true", help="print the summary as JSON")
+    c.set_defaults(func=run_csv)
 
 
 def _selection(args: argparse.Namespace) -> BagSelection:
@@ -162,15 +232,22 @@ def run(args: argparse.Namespace) -> int:
         raise BadInput("give the session folder to create with --out DIR (or --list to see the bag)")
     selection = _selection(args)
     robot = _robot(args)
-    request = PhaseRequest(args.validation_last, args.split, args.trajectory_at_rest)
     started = time.perf_counter()
-    result = import_rosbag(args.bag, args.out, selection, robot, request)
-    elapsed = time.perf_counter() - started
+    result = import_rosbag(args.bag, args.out, selection, robot, _phases(args))
+    return _report(args, str(args.bag), result, time.perf_counter() - started)
+
+
+def _phases(args: argparse.Namespace) -> PhaseRequest:
+    return PhaseRequest(args.validation_last, args.split, args.trajectory_at_rest)
+
+
+def _report(args: argparse.Namespace, what: str, result: ImportResult, elapsed: float) -> int:
+    """The folder on stdout and a one-line summary on stderr, or the summary as JSON."""
     if args.json:
         print(json.dumps(summary(result), indent=2))
     else:
         print(
-            f"imported {args.bag}: {result.encoder_rows} wheel readings, {result.poses_ok} poses"
+            f"imported {what}: {result.encoder_rows} wheel readings, {result.poses_ok} poses"
             + (f" (+{result.poses_other} missing or rejected)" if result.poses_other else "")
             + f", {result.span[1] - result.span[0]:.1f} s in {elapsed:.1f} s; phases: "
             + ", ".join(f"{p.name} {p.t0:.1f}-{p.t1:.1f} s" for p in result.phases),
@@ -178,6 +255,28 @@ def run(args: argparse.Namespace) -> int:
         )
         print(result.folder)
     return 0
+
+
+def run_csv(args: argparse.Namespace) -> int:
+    if args.out is None:
+        raise BadInput("give the session folder to create with --out DIR")
+    selection = CsvSelection(
+        wheels=parse_spec(args.wheels, "--wheels", WHEEL_ROLES, several=("LEFT", "RIGHT")),
+        poses=parse_spec(args.poses, "--poses", POSE_ROLES),
+        rigid_body=args.rigid_body,
+        increments=args.increments,
+        time_unit=args.time_unit,
+        length_unit=args.length_unit,
+        yaw_unit=args.yaw_unit,
+        wheel_unit=args.wheel_unit,
+        pose_offset=args.pose_offset,
+        up=args.up,
+    )
+    robot = _robot(args)
+    started = time.perf_counter()
+    result = import_csv(selection, args.out, robot, _phases(args))
+    files = sorted({str(selection.wheels.path), str(selection.poses.path)})
+    return _report(args, " + ".join(files), result, time.perf_counter() - started)
 
 
 def summary(result: ImportResult) -> dict[str, Any]:

@@ -82,7 +82,9 @@ def parse_spec(text: str, option: str, roles: Sequence[str], several: Sequence[s
     for role, cell in zip(roles, cells, strict=True):
         parts = tuple(p.strip() for p in cell.split("+"))
         if len(parts) > 1 and role not in several:
-            raise BadInput(f"{option} {text}: {role} is one column; only {'/'.join(several)} may join wheels with +")
+            raise BadInput(
+                f"{option} {text}: {role} is one column; only {'/'.join(several)} may join wheels with +"
+            )
         if not all(parts):
             raise BadInput(f"{option} {text}: an empty column name in {cell!r}; write a+b for two wheels")
         parsed.append(parts)
@@ -213,7 +215,10 @@ def read_columns(
     tag: str | None = None,
     start_line: int | None = None,
 ) -> Columns:
-    """The asked columns of `path` (names or indices) as numbers; `start_line`: data after that line, no header."""
+    """The asked columns of `path` (names or indices) as numbers.
+
+    `start_line`: the data follow that line (a format whose header labtool reads itself); no header.
+    """
     with open_regular(path, limit=MAX_FILE, what="text file") as fh:
         head = fh.read(HEAD)
         layout = _layout(path, head, tag, start_line)
@@ -253,7 +258,9 @@ def _tagged(tag: str | None) -> str:
 class _BlockReader:
     """Blocks of whole lines into the asked columns: numpy where the block is regular, Python where not."""
 
-    def __init__(self, path: Path, layout: _Layout, indices: list[int], tag: str | None, names: tuple[str, ...]):
+    def __init__(
+        self, path: Path, layout: _Layout, indices: list[int], tag: str | None, names: tuple[str, ...]
+    ):
         self.path, self.layout, self.indices, self.tag, self.names = path, layout, indices, tag, names
         self.values: list[np.ndarray] = []
         self.lines: list[np.ndarray] = []
@@ -329,7 +336,7 @@ class _BlockReader:
         return flat.reshape(rows, self.width)[:, cols].copy()
 
     def _python(self, body: bytes, numbers: np.ndarray) -> np.ndarray:
-        """Line by line: cells by the delimiter (quotes allowed), and a sentence for a cell that is not a number."""
+        """Line by line: cells by the delimiter (quotes allowed); a cell not a number: BadInput."""
         text = body.decode("utf-8", errors="replace")
         delimiter = self.layout.delimiter
         out = np.empty((numbers.size, len(self.indices)))

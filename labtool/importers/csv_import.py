@@ -1,0 +1,299 @@
+"""Wheels and poses from text files (CSV, tab or space separated, tagged logs, Motive exports) into a session.
+
+The user names where each stream is (`--wheels FILE[@TAG]:TIME,LEFT,RIGHT`, `--poses
+FILE[@TAG]:TIME,X,Y,YAW` or `--poses TAKE.csv` for a Motive export) and its units; this module
+turns the numbers into labtool's `Recording` -- integer counts and planar poses on one clock, in
+SI units -- and `recording.write_session` writes the folder, as for a ROS bag (docs/import.md).
+
+Wheels: counts (or angles with `wheel_unit`), cumulative or, with `increments`, counts since the
+previous row (summed here). Several wheels per side (`a+b`) are averaged: the mean of k encoders
+of N counts per revolution is their sum at k*N counts per revolution, so integer counts stay
+exact. Poses: x, y in `length_unit`, the heading in `yaw_unit`, wrapped or not (unwrapped here);
+an empty cell is a lost pose (`missing`). Time must not go back within a file; rows that repeat
+a stamp keep one reading (the last wheel reading, which holds every count; the first pose) and
+are counted in the manifest.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from labtool.errors import BadInput
+from labtool.files.text import printable
+from labtool.importers.csv_columns import Columns, ColumnSpec, read_columns
+from labtool.importers.motive import is_motive, read_take
+from labtool.importers.recording import (
+    NS,
+    ImportResult,
+    PhaseRequest,
+    PoseSeries,
+    Recording,
+    RobotDescription,
+    WheelSeries,
+    counts_from_angles,
+    write_session,
+)
+
+TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
+LENGTH_UNITS = {"m": 1.0, "cm": 1e-2, "mm": 1e-3}
+YAW_UNITS = {"rad": 1.0, "deg": math.pi / 180.0}
+WHEEL_UNITS = {"ticks": None, "rad": 1.0, "deg": math.pi / 180.0, "rev": 2.0 * math.pi}
+WHEEL_ROLES = ("TIME", "LEFT", "RIGHT")
+POSE_ROLES = ("TIME", "X", "Y", "YAW")
+
+
+@dataclass(frozen=True)
+class CsvSelection:
+    """Which columns of which files hold the wheels and the poses, and in which units."""
+
+    wheels: ColumnSpec
+    poses: ColumnSpec
+    rigid_body: str | None = None  # a Motive export's rigid body (None: its only one)
+    increments: bool = False  # the wheel columns hold counts since the previous row
+    time_unit: str = "s"
+    length_unit: str = "m"
+    yaw_unit: str = "rad"
+    wheel_unit: str = "ticks"
+    pose_offset: float = 0.0  # s added to the pose stamps, to put them on the wheels' clock
+    up: str | None = None  # a Motive frame's height axis, when the data cannot tell
+
+
+def _choice(value: str, choices: dict[str, Any], option: str) -> Any:
+    if value not in choices:
+        raise BadInput(f"{option} {printable(value)!r}: choose {', '.join(choices)}")
+    return choices[value]
+
+
+def _stamps(spec: ColumnSpec, lines: np.ndarray, name: str, t: np.ndarray, scale: float) -> np.ndarray:
+    """Integer ns of a time column; a non-finite stamp or one that goes back is a BadInput naming its line."""
+    bad = np.flatnonzero(~np.isfinite(t))
+    if bad.size:
+        raise BadInput(
+            f"{spec.option}: {spec.path}: line {lines[bad[0]]} has no time ({printable(name)} is empty "
+            "or not finite); every row needs its time"
+        )
+    back = np.flatnonzero(np.diff(t) < 0)
+    if back.size:
+        i = back[0]
+        raise BadInput(
+            f"{spec.option}: {spec.path}: time goes back at line {lines[i + 1]} ({t[i + 1]:g} after "
+            f"{t[i]:g} on line {lines[i]}); the rows must be in time order (two logs in one file?)"
+        )
+    origin = float(t[0])
+    return np.round((t - origin) * (scale * NS)).astype(np.int64) + round(origin * scale * NS)
+
+
+def _unique(t_ns: np.ndarray, keep: str) -> np.ndarray:
+    """Indices of one row per stamp (the first or the last of rows sharing it), in time order."""
+    if t_ns.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    if keep == "first":
+        return np.flatnonzero(np.concatenate(([True], np.diff(t_ns) != 0)))
+    return np.flatnonzero(np.concatenate((np.diff(t_ns) != 0, [True])))
+
+
+class _Files:
+    """Reads each (file, tag) once, with the columns of every stream that names it."""
+
+    def __init__(self, sel: CsvSelection) -> None:
+        self.wanted: dict[tuple[Path, str | None], list[str]] = {}
+        for spec in (sel.wheels, sel.poses):
+            if spec.roles:
+                cols = self.wanted.setdefault((spec.path, spec.tag), [])
+                cols.extend(c for role in spec.roles for c in role if c not in cols)
+        self.tables: dict[tuple[Path, str | None], Columns] = {}
+        self.options = {(s.path, s.tag): s.option for s in (sel.poses, sel.wheels)}
+
+    def columns(self, spec: ColumnSpec) -> tuple[Columns, list[list[int]]]:
+        key = (spec.path, spec.tag)
+        if key not in self.tables:
+            self.tables[key] = read_columns(spec.path, self.wanted[key], option=spec.option, tag=spec.tag)
+        where = self.wanted[key]
+        return self.tables[key], [[where.index(c) for c in role] for role in spec.roles]
+
+
+def _check_file(spec: ColumnSpec) -> None:
+    if not spec.path.exists():
+        raise BadInput(f"{spec.option} {printable(spec.text)}: no such file {spec.path}")
+
+
+def _wheels(
+    sel: CsvSelection, files: _Files, known_ticks: int | None
+) -> tuple[WheelSeries, int, dict[str, Any]]:
+    spec = sel.wheels
+    if not spec.roles:
+        raise BadInput(
+            f"--wheels {printable(spec.text)}: name the columns, e.g. --wheels {spec.path}:TIME,LEFT,RIGHT "
+            "(header names or 0-based indices; LEFT may be a+b for two wheels)"
+        )
+    table, (t_col, l_cols, r_cols) = files.columns(spec)
+    v = table.values
+    t = v[:, t_col[0]]
+    sides = [v[:, l_cols], v[:, r_cols]]
+    empty = ~np.all(np.isfinite(np.hstack(sides)), axis=1)
+    notes: dict[str, Any] = {
+        "file": spec.path.name,
+        "tag": spec.tag,
+        "columns": {
+            "time": table.names[t_col[0]],
+            "left": [table.names[i] for i in l_cols],
+            "right": [table.names[i] for i in r_cols],
+        },
+        "delimiter": table.delimiter,
+        "time_unit": sel.time_unit,
+        "increments": sel.increments,
+    }
+    if empty.any():
+        first = int(table.lines[np.flatnonzero(empty)[0]])
+        if sel.increments:
+            raise BadInput(
+                f"--wheels: {spec.path}: line {first} has an empty or non-finite wheel cell; with "
+                "--increments every row's counts are needed (a lost row loses its counts)"
+            )
+        notes["rows_without_counts"] = int(empty.sum())
+    keep = ~empty
+    lines = table.lines[keep]
+    t_ns = _stamps(spec, lines, table.names[t_col[0]], t[keep], TIME_UNITS[sel.time_unit])
+    left, right = (s[keep] for s in sides)
+    angle_scale = _choice(sel.wheel_unit, WHEEL_UNITS, "--wheel-unit")
+    if angle_scale is None:  # counts
+        for side, cols in ((left, l_cols), (right, r_cols)):
+            frac = np.flatnonzero(side != np.round(side))
+            if frac.size:
+                i = frac[0]
+                j = int(np.flatnonzero(side[i] != np.round(side[i]))[0])
+                raise BadInput(
+                    f"--wheels: {spec.path}: line {lines[i]}, {table.names[cols[j]]}: {side[i, j]:g} is "
+                    "not a whole number of encoder counts; for wheel angles give --wheel-unit rad|deg|rev"
+                )
+        if sel.increments:
+            left, right = np.cumsum(left, axis=0), np.cumsum(right, axis=0)
+        nl, nr = left.shape[1], right.shape[1]
+        k = nl * nr // math.gcd(nl, nr)
+        counts_l = (left.sum(axis=1) * (k // nl)).astype(np.int64)
+        counts_r = (right.sum(axis=1) * (k // nr)).astype(np.int64)
+        base = known_ticks
+        if not base:
+            raise BadInput(
+                "--wheels holds encoder counts: give --ticks-per-rev N (counts per wheel revolution) or a "
+                "--profile that has it"
+            )
+        ticks = base * k
+        if k > 1:
+            notes["counts"] = (
+                f"the mean of {nl} left and {nr} right wheels: their counts summed (x{k // nl} left, "
+                f"x{k // nr} right) at {base} x {k} = {ticks} counts per revolution"
+            )
+    else:
+        if sel.increments:
+            left, right = np.cumsum(left, axis=0), np.cumsum(right, axis=0)
+        ang_l, ang_r = left.mean(axis=1) * angle_scale, right.mean(axis=1) * angle_scale
+        counts_l, counts_r, ticks, note = counts_from_angles(ang_l, ang_r, known_ticks)
+        notes["wheel_unit"] = sel.wheel_unit
+        notes["counts"] = note
+    if l_cols and len(l_cols) + len(r_cols) > 2:
+        notes["wheels_per_side"] = {"left": len(l_cols), "right": len(r_cols), "combined": "mean"}
+    one = _unique(t_ns, "last")
+    if one.size < t_ns.size:
+        notes["duplicate_stamps"] = int(t_ns.size - one.size)
+    return WheelSeries(t_ns[one], counts_l[one], counts_r[one]), ticks, notes
+
+
+def _plain_poses(sel: CsvSelection, files: _Files) -> tuple[PoseSeries, dict[str, Any]]:
+    spec = sel.poses
+    table, (t_col, x_col, y_col, yaw_col) = files.columns(spec)
+    v = table.values
+    t = v[:, t_col[0]]
+    length = _choice(sel.length_unit, LENGTH_UNITS, "--length-unit")
+    yaw_scale = _choice(sel.yaw_unit, YAW_UNITS, "--yaw-unit")
+    x, y = v[:, x_col[0]] * length, v[:, y_col[0]] * length
+    theta = v[:, yaw_col[0]] * yaw_scale
+    t_ns = _stamps(spec, table.lines, table.names[t_col[0]], t, TIME_UNITS[sel.time_unit])
+    ok = np.isfinite(x) & np.isfinite(y) & np.isfinite(theta)
+    theta = theta.copy()
+    theta[ok] = np.unwrap(theta[ok])
+    nan = np.full(t.size, np.nan)
+    status = np.where(ok, "ok", "missing").astype("<U8")
+    poses = PoseSeries(t_ns, np.where(ok, x, nan), np.where(ok, y, nan), np.where(ok, theta, nan), status)
+    notes = {
+        "file": spec.path.name,
+        "tag": spec.tag,
+        "format": "columns",
+        "columns": {
+            "time": table.names[t_col[0]],
+            "x": table.names[x_col[0]],
+            "y": table.names[y_col[0]],
+            "yaw": table.names[yaw_col[0]],
+        },
+        "delimiter": table.delimiter,
+        "time_unit": sel.time_unit,
+        "length_unit": sel.length_unit,
+        "yaw_unit": sel.yaw_unit,
+        "poses_missing": int(np.count_nonzero(~ok)),
+    }
+    return poses, notes
+
+
+def read_csv(sel: CsvSelection, known_ticks: int | None = None) -> Recording:
+    """The wheels and the poses the selection names, as a `Recording`."""
+    for spec in (sel.wheels, sel.poses):
+        _check_file(spec)
+    for value, table, option in (
+        (sel.time_unit, TIME_UNITS, "--time-unit"),
+        (sel.length_unit, LENGTH_UNITS, "--length-unit"),
+        (sel.yaw_unit, YAW_UNITS, "--yaw-unit"),
+        (sel.wheel_unit, WHEEL_UNITS, "--wheel-unit"),
+    ):
+        _choice(value, table, option)
+    if not math.isfinite(sel.pose_offset):
+        raise BadInput("--pose-offset must be a finite number of seconds")
+    files = _Files(sel)
+    motive = not sel.poses.roles and is_motive(sel.poses.path)
+    if sel.rigid_body is not None and not motive:
+        raise BadInput(
+            f"--rigid-body is for a Motive export, and {sel.poses.path} is not one (its first line does not "
+            "begin with 'Format Version'); name its columns: --poses FILE:TIME,X,Y,YAW"
+        )
+    if motive:
+        if sel.length_unit != "m" or sel.yaw_unit != "rad":
+            raise BadInput(
+                f"--length-unit and --yaw-unit are for plain columns; {sel.poses.path} is a Motive export, "
+                "whose header gives its units"
+            )
+        poses, _, pose_notes = read_take(sel.poses.path, sel.rigid_body, sel.up)
+        pose_notes = {"file": sel.poses.path.name, **pose_notes}
+    elif not sel.poses.roles:
+        raise BadInput(
+            f"--poses {printable(sel.poses.text)}: name the columns, e.g. --poses "
+            f"{sel.poses.path}:TIME,X,Y,YAW, or give a Motive export (its first line begins with "
+            "'Format Version')"
+        )
+    else:
+        if sel.up is not None:
+            raise BadInput("--up is for a Motive export's 3-D poses; plain columns are planar already")
+        poses, pose_notes = _plain_poses(sel, files)
+    first = _unique(poses.t_ns, "first")
+    if first.size < len(poses):
+        pose_notes["duplicate_stamps"] = int(len(poses) - first.size)
+        poses = PoseSeries(*(a[first] for a in (poses.t_ns, poses.x, poses.y, poses.theta, poses.status)))
+    if sel.pose_offset:
+        poses = PoseSeries(
+            poses.t_ns + round(sel.pose_offset * NS), poses.x, poses.y, poses.theta, poses.status
+        )
+        pose_notes["offset_s"] = sel.pose_offset
+    wheels, ticks, wheel_notes = _wheels(sel, files, known_ticks)
+    notes = {"kind": "csv", "wheels": wheel_notes, "poses": pose_notes}
+    return Recording(
+        wheels, poses, ticks, f"{sel.wheels.path.name} (wheels)", f"{sel.poses.path.name} (poses)", notes
+    )
+
+
+def import_csv(sel: CsvSelection, out: Path, robot: RobotDescription, request: PhaseRequest) -> ImportResult:
+    """Read the files and write the session folder `out` (which must not exist)."""
+    rec = read_csv(sel, robot.ticks_per_rev)
+    return write_session(Path(out), rec, robot, request, {})
