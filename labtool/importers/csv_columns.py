@@ -307,7 +307,29 @@ class _BlockReader:
     def _numpy(self, body: bytes, rows: int) -> np.ndarray | None:
         """The block in one numpy call, or None when its lines are not all `width` numbers."""
         d = self.d
+        cols = [i - self.shift for i in self.indices]
+        width = self.width
         if d != b" ":
+            buf = np.frombuffer(body, dtype=np.uint8)
+            ends = np.flatnonzero(buf == 10)
+            if ends.size != rows:
+                return None
+            marks = np.flatnonzero(buf == d[0])
+            per_line = np.diff(np.searchsorted(marks, ends), prepend=0)
+            if np.any(per_line != width - 1):
+                return None
+            last = max(cols)
+            if last < width - 1:
+                # Only the cells up to the last one asked for are parsed: a motion-capture export's
+                # markers and other bodies would otherwise cost more than the robot's columns.
+                cuts = marks.reshape(rows, width - 1)[:, last]
+                begins = np.concatenate(([0], ends[:-1] + 1))
+                inside = np.zeros(buf.size + 1, dtype=np.int32)
+                inside[begins] += 1
+                inside[cuts] -= 1
+                keep = np.cumsum(inside[:-1]) > 0
+                keep[ends] = True
+                body, width = buf[keep].tobytes(), last + 1
             filled = body
             for _ in range(2):  # ",,," needs two passes of the non-overlapping replace
                 filled = filled.replace(d + d, d + b"nan" + d)
@@ -317,23 +339,22 @@ class _BlockReader:
             filled = filled.translate(_TO_SPACE[d])
         else:
             filled = body.replace(b"\t", b" ")
-        buf = np.frombuffer(filled, dtype=np.uint8)
-        gap = (buf == 32) | (buf == 10)
-        starts = np.flatnonzero(~gap & np.concatenate(([True], gap[:-1])))
-        ends = np.flatnonzero(buf == 10)
-        if ends.size != rows:
-            return None
-        per_line = np.bincount(np.searchsorted(ends, starts), minlength=rows)
-        if per_line.size != rows or np.any(per_line != self.width):
-            return None
+            buf = np.frombuffer(filled, dtype=np.uint8)
+            gap = (buf == 32) | (buf == 10)
+            starts = np.flatnonzero(~gap & np.concatenate(([True], gap[:-1])))
+            ends = np.flatnonzero(buf == 10)
+            if ends.size != rows:
+                return None
+            per_line = np.bincount(np.searchsorted(ends, starts), minlength=rows)
+            if per_line.size != rows or np.any(per_line != width):
+                return None
         try:
             flat = np.fromstring(filled, sep=" ")  # type: ignore[call-overload]
         except ValueError:
             return None
-        if flat.size != rows * self.width:
+        if flat.size != rows * width:
             return None
-        cols = [i - self.shift for i in self.indices]
-        return flat.reshape(rows, self.width)[:, cols].copy()
+        return flat.reshape(rows, width)[:, cols].copy()
 
     def _python(self, body: bytes, numbers: np.ndarray) -> np.ndarray:
         """Line by line: cells by the delimiter (quotes allowed); a cell not a number: BadInput."""
