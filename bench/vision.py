@@ -23,15 +23,9 @@ import time
 
 import numpy as np
 
-from drivers.sim.camera import (
-    CheckerBoard,
-    LedMarker,
-    PinholeCamera,
-    PlanePose,
-    SimCamera,
-    calibration_poses,
-    render_plane,
-)
+from drivers.sim.boards import CheckerBoard, calibration_poses, render_plane
+from drivers.sim.camera import LedMarker, SimCamera
+from drivers.sim.geometry import PinholeCamera, PlanePose
 from drivers.sim.world import World
 from labtool.estimation.sync import estimate_time_offset
 from labtool.vision.calibration import Chessboard, calibrate_intrinsics, detect_board, floor_from_view

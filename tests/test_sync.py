@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from drivers.sim.camera import LedMarker, PinholeCamera, SimCamera
+from drivers.sim.camera import LedMarker, SimCamera
+from drivers.sim.geometry import PinholeCamera
 from drivers.sim.world import World
 from labtool.errors import NotIdentifiable
 from labtool.estimation.sync import (

@@ -1,4 +1,4 @@
-"""Calibration on synthetic renders with known truth (drivers/sim/camera.py), and the CLI around it."""
+"""Calibration on synthetic renders with known truth (drivers/sim/boards.py), and the CLI around it."""
 
 from __future__ import annotations
 
@@ -9,14 +9,8 @@ import cv2
 import numpy as np
 import pytest
 
-from drivers.sim.camera import (
-    CheckerBoard,
-    PinholeCamera,
-    PlanePose,
-    TextureBoard,
-    calibration_poses,
-    render_plane,
-)
+from drivers.sim.boards import CheckerBoard, TextureBoard, calibration_poses, render_plane
+from drivers.sim.geometry import PinholeCamera, PlanePose
 from labtool.cli import main
 from labtool.errors import BadInput
 from labtool.vision.calibration import (
@@ -24,7 +18,6 @@ from labtool.vision.calibration import (
     BoardView,
     CharucoBoard,
     Chessboard,
-    _touches_more_squares,
     calibrate_intrinsics,
     detect_board,
     detect_views,
@@ -36,6 +29,7 @@ from labtool.vision.calibration import (
     parse_board_size,
     read_image,
 )
+from labtool.vision.calibration.boards import _touches_more_squares
 from labtool.vision.camera_model import CameraModel
 
 TRUE_F, TRUE_K1 = 1100.0, -0.2

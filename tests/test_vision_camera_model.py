@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 import pytest
 
-from drivers.sim.camera import PinholeCamera
+from drivers.sim.geometry import PinholeCamera
 from labtool.errors import BadInput
 from labtool.vision.camera_model import CameraModel, PaperCamera, rotation_from_angles
 

@@ -10,14 +10,8 @@ import pytest
 
 from drivers.camera import CameraSource
 from drivers.clock import SimulatedClock
-from drivers.sim.camera import (
-    LedMarker,
-    PinholeCamera,
-    PlanePose,
-    SimCamera,
-    floor_texture,
-    intersect_plane,
-)
+from drivers.sim.camera import LedMarker, SimCamera, floor_texture
+from drivers.sim.geometry import PinholeCamera, PlanePose, intersect_plane
 from drivers.sim.world import World
 
 

@@ -7,15 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from drivers.sim.camera import (
-    CheckerBoard,
-    Glow,
-    LedMarker,
-    PinholeCamera,
-    PlanePose,
-    SimCamera,
-    render_plane,
-)
+from drivers.sim.boards import CheckerBoard, render_plane
+from drivers.sim.camera import Glow, LedMarker, SimCamera
+from drivers.sim.geometry import PinholeCamera, PlanePose
 from labtool.errors import BadInput
 from labtool.vision.calibration import Chessboard, detect_board, floor_from_view
 from labtool.vision.camera_model import CameraModel

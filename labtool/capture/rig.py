@@ -23,7 +23,8 @@ from drivers.camera import open_source
 from drivers.clock import Clock, MonotonicClock, SimulatedClock
 from drivers.khepera import KheperaII
 from drivers.robot import RobotLinkError
-from drivers.sim.camera import LedMarker, PinholeCamera, SimCamera
+from drivers.sim.camera import LedMarker, SimCamera
+from drivers.sim.geometry import PinholeCamera
 from drivers.sim.khepera import SimulatedKhepera
 from drivers.sim.world import World, WorldParams
 from labtool.capture.link_log import LinkLog

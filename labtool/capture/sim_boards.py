@@ -4,14 +4,15 @@ The simulated lab's camera (`labtool.capture.rig.sim_pinhole`) renders a checker
 tilted poses for the intrinsic calibration and lying on the floor for the floor pose, so
 that the whole calibration procedure -- the app's Camera step, `labtool camera capture
 --camera sim`, then `camera calibrate` and `camera floor` -- can be tried and tested
-without a camera. The renderer is the simulator's (drivers/sim/camera.py), not labtool's.
+without a camera. The renderer is the simulator's (drivers/sim/boards.py), not labtool's.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from drivers.sim.camera import CheckerBoard, PinholeCamera, PlanePose, calibration_poses, render_plane
+from drivers.sim.boards import CheckerBoard, calibration_poses, render_plane
+from drivers.sim.geometry import PinholeCamera, PlanePose
 from labtool.capture.rig import sim_pinhole
 from labtool.errors import BadInput
 from labtool.vision.calibration import Chessboard
