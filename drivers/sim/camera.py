@@ -19,6 +19,7 @@ import numpy as np
 
 from drivers.clock import Clock, SimulatedClock
 from drivers.sim.geometry import _CACHED_CAMERAS, PinholeCamera, PlanePose, _read_only, intersect_plane
+from drivers.sim.tags import PrintedTag, TagMarker, render_tags, tags_bbox
 
 Pose = tuple[float, float, float]
 PoseSource = Callable[[float], Pose]
@@ -118,8 +119,10 @@ class SimCamera:
         self,
         camera: PinholeCamera,
         pose_source: PoseSource | _WorldLike,
-        marker: LedMarker | None = None,
+        marker: LedMarker | TagMarker | None = None,
         *,
+        floor_tags: Iterable[PrintedTag] = (),
+        jpeg_quality: int | None = None,
         clock: Clock | None = None,
         fps: float = 20.0,
         t0: float = 0.0,
@@ -134,8 +137,12 @@ class SimCamera:
             raise ValueError("fps must be positive")
         if latency < 0 or not 0 <= drop_rate < 1:
             raise ValueError("latency must be >= 0 and drop_rate in [0, 1)")
+        if jpeg_quality is not None and not 1 <= jpeg_quality <= 100:
+            raise ValueError("jpeg_quality must be 1 to 100")
         self.camera = camera
         self.marker = marker or LedMarker()
+        self.floor_tags = list(floor_tags)
+        self.jpeg_quality = jpeg_quality
         self._pose_at = _as_pose_source(pose_source)
         self.clock: Clock = clock if clock is not None else SimulatedClock(t0)
         self.fps = float(fps)
@@ -231,12 +238,13 @@ class SimCamera:
         """One BGR frame of the robot at `pose`; `hide` in {'front', 'back'} covers an LED."""
         hidden = set(hide)
         m = self.marker
-        front, back = m.led_positions(pose)
         lights: list[Glow] = []
-        if "front" not in hidden:
-            lights.append(Glow(*front, bgr=m.front_bgr, sigma=m.led_sigma))
-        if "back" not in hidden:
-            lights.append(Glow(*back, bgr=m.back_bgr, sigma=m.led_sigma))
+        if isinstance(m, LedMarker):
+            front, back = m.led_positions(pose)
+            if "front" not in hidden:
+                lights.append(Glow(*front, bgr=m.front_bgr, sigma=m.led_sigma))
+            if "back" not in hidden:
+                lights.append(Glow(*back, bgr=m.back_bgr, sigma=m.led_sigma))
         lights.extend(glows)
         frame = self._floor.copy()
         margin = math.ceil(3 * self.blur_sigma) + 3
@@ -245,6 +253,8 @@ class SimCamera:
             self._render_box(frame, box, pose, lights, margin)
         if self.noise_sigma > 0:
             frame = self._add_noise(frame)
+        if self.jpeg_quality is not None:
+            frame = compress(frame, self.jpeg_quality)
         return frame
 
     _NOISE_PAD = 61  # pixels of slack around the frame in the noise bank
@@ -275,7 +285,17 @@ class SimCamera:
         """The empty floor, sharp (float) and as the camera sees it (blurred, 8 bit); read-only."""
         c = self.camera
         numbers = (c.K.tobytes(), c.dist.tobytes(), c.R.tobytes(), c.t.tobytes())
-        return _floor(numbers, c.image_size, self.blur_sigma)
+        sharp, seen = _floor(numbers, c.image_size, self.blur_sigma)
+        box = tags_bbox(c, self.floor_tags, 2 * (math.ceil(3 * self.blur_sigma) + 3))
+        if box is None:
+            return sharp, seen
+        # Tags lying on the floor are part of the floor: painted into this camera's own copy once.
+        u0, u1, v0, v1 = box
+        sharp = sharp.copy()
+        region = sharp[v0:v1, u0:u1].astype(np.float64)
+        sharp[v0:v1, u0:u1] = render_tags(c, region, box, self.floor_tags)
+        blurred = cv2.GaussianBlur(sharp, (0, 0), self.blur_sigma) if self.blur_sigma > 0 else sharp
+        return _read_only(sharp), _read_only(np.clip(np.rint(blurred), 0, 255).astype(np.uint8))
 
     def _bbox_of(self, pts: np.ndarray, margin: int) -> tuple[int, int, int, int] | None:
         uv = self.camera.project(pts)
@@ -289,11 +309,15 @@ class SimCamera:
     def _robot_bbox(self, pose: Pose, margin: int) -> tuple[int, int, int, int] | None:
         m = self.marker
         ang = np.linspace(0, 2 * math.pi, 16, endpoint=False)
-        r = m.body_radius + 4 * m.led_sigma
+        if isinstance(m, TagMarker):
+            r = m.body_radius
+            marks = m.placed(pose).paper_corners()
+        else:
+            r = m.body_radius + 4 * m.led_sigma
+            marks = np.stack(m.led_positions(pose))
         ring = np.stack([pose[0] + r * np.cos(ang), pose[1] + r * np.sin(ang)], axis=1)
-        front, back = m.led_positions(pose)
         pts = [np.column_stack([ring, np.full(16, z)]) for z in (0.0, m.led_height)]
-        pts.append(np.stack([front, back]))
+        pts.append(marks)
         return self._bbox_of(np.concatenate(pts), margin)
 
     def _glow_bbox(self, g: Glow, margin: int) -> tuple[int, int, int, int] | None:
@@ -318,6 +342,8 @@ class SimCamera:
         a, b, valid = intersect_plane(rx, ry, PlanePose.world_plane(self.camera, m.led_height))
         on_body = valid & ((a - pose[0]) ** 2 + (b - pose[1]) ** 2 <= m.body_radius**2)
         region = np.where(on_body[..., None], np.asarray(m.body_bgr), region)
+        if isinstance(m, TagMarker):
+            region = render_tags(self.camera, region, (u0, u1, v0, v1), [m.placed(pose)])
         for g in lights:
             ga, gb, gvalid = intersect_plane(rx, ry, PlanePose.world_plane(self.camera, g.z))
             d2 = (ga - g.x) ** 2 + (gb - g.y) ** 2
@@ -336,6 +362,14 @@ class SimCamera:
             frame[v0 + j0 : v0 + j1, u0 + i0 : u0 + i1] = np.clip(
                 np.rint(region[j0:j1, i0:i1]), 0, 255
             ).astype(np.uint8)
+
+
+def compress(frame: np.ndarray, quality: int) -> np.ndarray:
+    """The frame through a JPEG round trip, as an MJPG webcam delivers it (8x8 blocks, chroma halved)."""
+    ok, data = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:
+        raise RuntimeError("OpenCV could not encode a JPEG frame")
+    return cv2.imdecode(data, cv2.IMREAD_COLOR)
 
 
 def _merge_boxes(boxes: list[tuple[int, int, int, int]]) -> list[tuple[int, int, int, int]]:

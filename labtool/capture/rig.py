@@ -26,6 +26,7 @@ from drivers.robot import RobotLinkError
 from drivers.sim.camera import LedMarker, SimCamera
 from drivers.sim.geometry import PinholeCamera
 from drivers.sim.khepera import SimulatedKhepera
+from drivers.sim.tags import PrintedTag, TagMarker
 from drivers.sim.world import World, WorldParams
 from labtool.capture.link_log import LinkLog
 from labtool.capture.pose_feed import PoseFeed, SteppedFeed, ThreadedFeed
@@ -36,7 +37,7 @@ from labtool.kinematics.profiles import RobotProfile
 from labtool.planning.arena import Arena
 from labtool.simulation.core import DEFAULT_TRUE
 from labtool.vision.camera_model import CameraModel
-from labtool.vision.tracker import MarkerGeometry, Tracker
+from labtool.vision.trackers import geometry_of, marker_record, tracker_for
 
 
 @dataclass
@@ -118,18 +119,6 @@ def camera_model_of(pinhole: PinholeCamera, marker_height: float) -> CameraModel
     )
 
 
-def marker_info(geometry: MarkerGeometry, height: float) -> dict[str, Any]:
-    """The marker as the session manifest records it, so a replay re-maps pixels the same way and the
-    estimation knows which point the poses are of: the mount (forward, left, yaw), the tracker's
-    axle_offset and heading_offset, the height and the LED colours."""
-    return {
-        **geometry.mount.record(),
-        "height": height,
-        "front": geometry.front.name,
-        "back": geometry.back.name,
-    }
-
-
 @dataclass(frozen=True)
 class RigSpec:
     """What the operator names to assemble a rig (`labtool run`'s options, the app's choices).
@@ -139,6 +128,8 @@ class RigSpec:
     replaces its true model (so that a calibration's errors reach the estimates). `marker` is
     the marker as measured on the robot, which the tracker uses (None: the profile's);
     `true_marker` is where it really sits on the simulated robot (None: where `marker` says).
+    `marker_height` is the marker's plane the tracker maps to (None: the calibration's, or the
+    simulated marker's).
     """
 
     robot: str = "mock"
@@ -152,6 +143,7 @@ class RigSpec:
     calibration: Path | None = None
     marker: MarkerMount | None = None
     true_marker: MarkerMount | None = None
+    marker_height: float | None = None
     image_size: tuple[int, int] = (1024, 768)
     fps: float = 20.0
 
@@ -193,9 +185,11 @@ def open_rig(spec: RigSpec, profile: RobotProfile) -> Rig:
             calibration=spec.calibration,
             marker=marker,
             true_marker=spec.true_marker or marker,
+            marker_height=spec.marker_height,
         )
     return _real_rig(
-        spec.robot, spec.camera, profile, baud=spec.baud, calibration=spec.calibration, marker=marker
+        spec.robot, spec.camera, profile, baud=spec.baud, calibration=spec.calibration, marker=marker,
+        marker_height=spec.marker_height,
     )
 
 
@@ -213,6 +207,7 @@ def _simulated_rig(
     calibration: Path | None = None,
     marker: MarkerMount | None = None,
     true_marker: MarkerMount | None = None,
+    marker_height: float | None = None,
 ) -> Rig:
     """The simulated lab. The tracker maps pixels with the camera's true model, or with
     `calibration` when one is given: then a calibration's errors reach the estimates, as in a lab.
@@ -222,9 +217,7 @@ def _simulated_rig(
 
     marker = marker or MarkerMount()
     true_marker = true_marker or marker
-    led = LedMarker(
-        separation=true_marker.separation, axle_offset=true_marker.axle_offset, yaw=true_marker.yaw
-    )
+    led = sim_marker(true_marker)
     pinhole = sim_pinhole(image_size)
     model = camera_model_of(pinhole, led.led_height) if calibration is None else _calibrated(calibration)
     if model.image_size != pinhole.image_size:
@@ -259,7 +252,10 @@ def _simulated_rig(
         from drivers.sim.protocol_sim import attach
 
         url = attach(sim_robot)
-    sim_cam = SimCamera(pinhole, sim_robot.pose_at, led, clock=clock, fps=fps, t0=clock.now(), seed=seed)
+    sim_cam = SimCamera(
+        pinhole, sim_robot.pose_at, led, floor_tags=distractor_tags(led), clock=clock, fps=fps,
+        t0=clock.now(), seed=seed,
+    )
     lab = SimulatedLab(world, sim_robot, sim_cam, true, seed, server, true_marker)
     link = LinkLog(clock)
     try:
@@ -270,8 +266,9 @@ def _simulated_rig(
     except BaseException:
         lab.close()
         raise
-    geometry = MarkerGeometry.of(marker, height=led.led_height)
-    tracker = Tracker(model, geometry)
+    height = marker_height if marker_height is not None else led.led_height
+    geometry = geometry_of(marker, height=height)
+    tracker = tracker_for(model, geometry)
     feed: PoseFeed = (
         ThreadedFeed(sim_cam, tracker, clock) if realtime else SteppedFeed(sim_cam, tracker, clock)
     )
@@ -292,10 +289,27 @@ def _simulated_rig(
             "calibration": str(calibration)
             if calibration is not None
             else "true model of the simulated camera",
-            "marker": marker_info(geometry, led.led_height),
+            "marker": marker_record(geometry, height),
         },
         sim=lab,
     )
+
+
+def sim_marker(mount: MarkerMount) -> LedMarker | TagMarker:
+    """What the simulated robot carries: the LED turret, or the tag, mounted as `mount` says."""
+    if mount.tag is not None:
+        tag = mount.tag
+        return TagMarker(tag.dictionary, tag.id, tag.size, axle_offset=mount.axle_offset, yaw=mount.yaw)
+    return LedMarker(separation=mount.separation, axle_offset=mount.axle_offset, yaw=mount.yaw)
+
+
+def distractor_tags(marker: LedMarker | TagMarker) -> list[PrintedTag]:
+    """A still tag of the robot's family lying on the simulated floor, in view: another id, which the
+    tracker must ignore (as a lab's floor often has one: a second robot's, a calibration mark)."""
+    if not isinstance(marker, TagMarker):
+        return []
+    other = 1 if marker.tag_id == 0 else 0
+    return [PrintedTag(marker.dictionary, other, marker.size, x=-0.55, y=0.4, heading=0.5)]
 
 
 def _calibrated(calibration: Path) -> CameraModel:
@@ -313,6 +327,7 @@ def _real_rig(
     baud: int,
     calibration: Path | None,
     marker: MarkerMount,
+    marker_height: float | None = None,
 ) -> Rig:
     if calibration is None:
         raise BadInput(
@@ -320,8 +335,8 @@ def _real_rig(
             "(made by 'labtool camera calibrate' and 'labtool camera floor')"
         )
     model = _calibrated(calibration)
-    geometry = MarkerGeometry.of(marker)
-    tracker = Tracker(model, geometry)
+    geometry = geometry_of(marker, marker_height)
+    tracker = tracker_for(model, geometry)
     clock = MonotonicClock()
     link = LinkLog(clock)
     with device_errors():
@@ -348,7 +363,7 @@ def _real_rig(
         camera_info={
             "source": camera,
             "calibration": str(calibration),
-            "marker": marker_info(geometry, height),
+            "marker": marker_record(geometry, height),
         },
     )
 

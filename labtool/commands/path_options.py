@@ -5,7 +5,8 @@ The path options, their help and defaults come from `labtool.planning.choice`
 built from, so the same words give the same path in every front end. The robot
 options are `--profile NAME|FILE` (docs/profiles.md) and `--marker
 SEP,FORWARD,LEFT[,YAW_DEG]` (the marker as mounted; `run` and `replay --retrack`
-tell the tracker, `simulate` moves the true one).
+tell the tracker, `simulate` moves the true one), or `--tag DICT:ID:SIZE[,...]` for a printed tag,
+with `--marker-height`, wherever a tracker is told the marker.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from __future__ import annotations
 import argparse
 from dataclasses import fields
 
+from labtool.commands import numbers
 from labtool.errors import BadInput
 from labtool.kinematics.marker import MarkerMount
 from labtool.kinematics.profiles import RobotProfile, load_profile, shipped_profiles
@@ -97,8 +99,30 @@ def add_profile_option(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def add_marker_option(parser: argparse.ArgumentParser, help_text: str) -> None:
-    parser.add_argument("--marker", type=marker_option, metavar="SEP,FORWARD,LEFT[,YAW_DEG]", help=help_text)
+def add_marker_option(parser: argparse.ArgumentParser, help_text: str, *, tag: bool = False) -> None:
+    """`--marker`; with `tag`, also `--tag` and `--marker-height` (a marker is LEDs or a tag: one of
+    the two, into the same `args.marker`)."""
+    metavar = "SEP,FORWARD,LEFT[,YAW_DEG]"
+    if not tag:
+        parser.add_argument("--marker", type=marker_option, metavar=metavar, help=help_text)
+        return
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument("--marker", type=marker_option, metavar=metavar, help=help_text)
+    group.add_argument(
+        "--tag",
+        dest="marker",
+        type=tag_option,
+        metavar="DICT:ID:SIZE[,FORWARD,LEFT[,YAW_DEG]]",
+        help="a printed tag as the marker instead of LEDs: OpenCV's dictionary (DICT_4X4_50, "
+        "DICT_APRILTAG_36h11, ...), the id, the black square's side in metres, and optionally its "
+        "centre's offset from the axle midpoint (metres) and its yaw (degrees); docs/camera.md",
+    )
+    parser.add_argument(
+        "--marker-height",
+        type=numbers.number("--marker-height", unit="m", minimum=0.0, maximum=0.999, example="0.035"),
+        metavar="METRES",
+        help="the marker's height above the floor, the plane it is tracked on (default: the calibration's)",
+    )
 
 
 def marker_option(text: str) -> MarkerMount:
@@ -108,6 +132,14 @@ def marker_option(text: str) -> MarkerMount:
         return MarkerMount.parse(text)
     except BadInput as exc:
         raise BadInput(f"--marker: {exc}") from None
+
+
+def tag_option(text: str) -> MarkerMount:
+    """`--tag`'s value: DICT:ID:SIZE, then optionally the tag centre's offset and its yaw."""
+    try:
+        return MarkerMount.parse_tag(text)
+    except BadInput as exc:
+        raise BadInput(f"--tag: {exc}") from None
 
 
 def profile_from(args: argparse.Namespace) -> RobotProfile:

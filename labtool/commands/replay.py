@@ -33,6 +33,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         p,
         "re-track with the marker as mounted (LED separation, offset forward and left of the axle in metres, "
         "yaw in degrees; default: the one the session recorded)",
+        tag=True,
     )
     p.add_argument("--json", action="store_true", help="print the results object (docs/cli.md) on stdout")
     p.set_defaults(func=run)
@@ -47,13 +48,15 @@ def run(args: argparse.Namespace) -> int:
     if args.calibration is not None and not args.retrack:
         raise BadInput("--calibration is for re-tracking: add --retrack")
     if args.marker is not None and not args.retrack:
-        raise BadInput("--marker is for re-tracking (the poses are re-derived with it): add --retrack")
+        raise BadInput("--marker and --tag are for re-tracking (the poses are re-derived): add --retrack")
+    if args.marker_height is not None and not args.retrack:
+        raise BadInput("--marker-height is for re-tracking (the poses are re-derived on it): add --retrack")
     started = time.perf_counter()
     data = load(args.session)
     extra = {"replay": {"retracked": False}}
     if args.retrack:
         camera, source = load_calibration(data, args.calibration)
-        data, note = retrack(data, camera, args.marker)
+        data, note = retrack(data, camera, args.marker, marker_height=args.marker_height)
         extra["replay"] = {"retracked": True, "calibration": source, **note}
         print(
             f"labtool: re-tracked from {note['source']} through {source}: "

@@ -47,6 +47,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         p,
         "the marker as mounted on the robot: LED separation, the LED midpoint's offset from the wheel-axle "
         "midpoint forward and left (metres), its yaw (degrees); the tracker uses it (default: the profile's)",
+        tag=True,
     )
     add_path_options(p)
     p.add_argument("--out", type=Path, help="session folder to create (default sessions/<id>)")
@@ -296,6 +297,7 @@ def _run(args: argparse.Namespace, guard: SignalGuard) -> int:
             baud=args.baud,
             calibration=args.calibration,
             marker=args.marker,
+            marker_height=args.marker_height,
             image_size=args.image_size,
         ),
         options=RunOptions(drive=drive, horizon=args.horizon, marker_timeout=args.marker_timeout),

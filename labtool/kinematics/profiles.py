@@ -188,6 +188,7 @@ def profile_toml(profile: RobotProfile) -> str:
         f"forward = {m.forward!r}",
         f"left = {m.left!r}",
         f"yaw_deg = {math.degrees(m.yaw)!r}",
+        *([f"tag = {_toml_string(m.tag.text)}"] if m.tag is not None else []),
     ]
     return "\n".join(lines) + "\n"
 

@@ -25,21 +25,33 @@ from labtool.kinematics.marker import MarkerMount
 from labtool.session.data import PoseData, SessionData
 from labtool.session.format import CAMERA, FRAMES, VIDEO_LIMIT
 from labtool.vision.camera_model import CameraModel
-from labtool.vision.tracker import MarkerGeometry, Tracker, poses_from_pixels
+from labtool.vision.tag_tracker import TagGeometry
+from labtool.vision.tracker import MarkerGeometry, poses_from_pixels
+from labtool.vision.trackers import geometry_of, marker_record, tracker_for
 
 
-def marker_geometry(data: SessionData, camera: CameraModel) -> MarkerGeometry:
-    """The marker as the session recorded it (labtool run writes camera.marker into the manifest)."""
+def marker_geometry(
+    data: SessionData, camera: CameraModel, height: float | None = None
+) -> MarkerGeometry | TagGeometry:
+    """The marker as the session recorded it (labtool run writes camera.marker into the manifest): its
+    LEDs or its tag, at `height` when given, else the recorded one, else the camera file's."""
     info = (data.manifest.get("camera") or {}).get("marker")
-    if not isinstance(info, dict) or "separation" not in info:
+    if not isinstance(info, dict) or ("separation" not in info and "tag" not in info):
         raise BadInput(
             f"session {data.id} does not record its marker geometry (camera.marker in session.json); "
             "it cannot be re-tracked"
         )
     try:
+        if height is None:
+            height = float(info["height"]) if info.get("height") is not None else camera.marker_height
+        if "tag" in info:
+            mount = MarkerMount.from_record(info)
+            if mount is None or mount.tag is None:
+                raise ValueError
+            return TagGeometry.of(mount, height)
         return MarkerGeometry(
             separation=float(info["separation"]),
-            height=float(info["height"]) if info.get("height") is not None else camera.marker_height,
+            height=height,
             axle_offset=tuple(float(v) for v in info.get("axle_offset", (0.0, 0.0))),  # type: ignore[arg-type]
             heading_offset=float(info.get("heading_offset", 0.0)),
         )
@@ -58,50 +70,70 @@ def load_calibration(data: SessionData, calibration: Path | None) -> tuple[Camer
 
 
 def retrack(
-    data: SessionData, camera: CameraModel, marker: MarkerMount | None = None
+    data: SessionData,
+    camera: CameraModel,
+    marker: MarkerMount | None = None,
+    *,
+    marker_height: float | None = None,
 ) -> tuple[SessionData, dict[str, Any]]:
     """The session with its poses re-derived through `camera` -- and `marker`, when given, instead of
-    the marker it recorded -- and a note of what was done. The session in memory then records the
-    marker its new poses assume (camera.marker), which is what the estimation reads."""
-    geometry = marker_geometry(data, camera)
+    the marker it recorded; on the plane at `marker_height`, when given -- and a note of what was
+    done. The session in memory then records the marker its new poses assume (camera.marker), which
+    is what the estimation reads.
+
+    Stored pixels are re-mapped when the marker keeps its kind (a tag's are the midpoints of its
+    back and front edges); an LED session re-tracked as a tag, or the reverse, needs its video."""
+    recorded = marker_geometry(data, camera, marker_height)
+    geometry: MarkerGeometry | TagGeometry = recorded
     if marker is not None:
-        recorded = geometry
-        geometry = replace(
-            MarkerGeometry.of(marker, geometry.height), front=recorded.front, back=recorded.back
-        )
+        geometry = geometry_of(marker, recorded.height)
+        if isinstance(geometry, MarkerGeometry) and isinstance(recorded, MarkerGeometry):
+            geometry = replace(geometry, front=recorded.front, back=recorded.back)
+    same_kind = isinstance(geometry, TagGeometry) == isinstance(recorded, TagGeometry)
     poses = data.poses
-    if poses.pixels is not None and np.isfinite(poses.pixels).any():
+    if same_kind and poses.pixels is not None and np.isfinite(poses.pixels).any():
         px = poses.pixels
-        remapped = poses_from_pixels(camera, geometry, px[:, 0], px[:, 1], px[:, 2], px[:, 3])
+        pair = geometry.pixel_pair() if isinstance(geometry, TagGeometry) else geometry
+        remapped = poses_from_pixels(camera, pair, px[:, 0], px[:, 1], px[:, 2], px[:, 3])
         status = np.asarray(remapped.status, dtype="<U8")
         new = PoseData(poses.t, remapped.x, remapped.y, remapped.theta, status, poses.pixels, poses.extra)
         source = "pixels"
     else:
-        new = _retrack_video(data, camera, geometry)
+        why = "" if same_kind else (
+            f"its pixels are of {'a tag' if isinstance(recorded, TagGeometry) else 'LEDs'} and cannot be "
+            "re-mapped as another kind of marker; "
+        )
+        new = _retrack_video(data, camera, geometry, why)
         source = "video"
     ok_before, ok_after = int(poses.is_ok.sum()), int(new.is_ok.sum())
     note: dict[str, Any] = {"source": source, "poses_ok_before": ok_before, "poses_ok_after": ok_after}
     manifest = data.manifest
-    if marker is not None:
-        note["marker"] = marker.as_dict()
-        info = {**((manifest.get("camera") or {}).get("marker") or {}), **marker.record()}
+    if marker is not None or marker_height is not None:
+        if marker is not None:
+            note["marker"] = marker.as_dict()
+        if marker_height is not None:
+            note["marker_height"] = marker_height
+        height = geometry.height if geometry.height is not None else camera.marker_height
+        info = marker_record(geometry, height)
         manifest = {**manifest, "camera": {**(manifest.get("camera") or {}), "marker": info}}
     return replace(data, poses=new, camera=camera.to_dict(), manifest=manifest), note
 
 
-def _retrack_video(data: SessionData, camera: CameraModel, geometry: MarkerGeometry) -> PoseData:
+def _retrack_video(
+    data: SessionData, camera: CameraModel, geometry: MarkerGeometry | TagGeometry, why: str = ""
+) -> PoseData:
     folder = data.folder
     videos = sorted(folder.glob("video.*")) if folder is not None else []
     if not videos or folder is None or not (folder / FRAMES).exists():
         raise BadInput(
-            f"session {data.id} keeps neither LED pixel columns in poses.csv nor a video with frames.csv; "
-            "it cannot be re-tracked"
+            f"session {data.id}: {why or 'it keeps no LED pixel columns in poses.csv and '}"
+            "there is no video with frames.csv; it cannot be re-tracked"
         )
     # OpenCV opens by name and would wait on a FIFO or follow a link: the file is checked first.
     open_regular(videos[0], limit=VIDEO_LIMIT, what="video", inside=folder).close()
     with device_errors():
         source = VideoFileSource(videos[0], frames_csv=folder / FRAMES)
-    tracker = Tracker(camera, geometry)
+    tracker = tracker_for(camera, geometry)
     rows = []
     try:
         with device_errors():

@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import cv2
 import numpy as np
@@ -394,17 +395,21 @@ class Tracker:
         return mid + half, mid - half
 
     def _relock(self, r: TrackResult) -> None:
-        prev = self._lock
-        new = _Lock(r.t, r.x, r.y, r.theta)
-        if prev is not None and r.t > prev.t:
-            dt = r.t - prev.t
-            new.vx, new.vy = (r.x - prev.x) / dt, (r.y - prev.y) / dt
-            speed = math.hypot(new.vx, new.vy)
-            if speed > self.config.max_speed:
-                new.vx *= self.config.max_speed / speed
-                new.vy *= self.config.max_speed / speed
-            new.omega = _wrap(r.theta - prev.theta) / dt
-        self._lock = new
+        self._lock = relock(self._lock, r, self.config.max_speed)
+
+
+def relock(prev: _Lock | None, r: TrackResult, max_speed: float) -> _Lock:
+    """The lock after an ok frame: its pose, and the velocities the window and gate predict with."""
+    new = _Lock(r.t, r.x, r.y, r.theta)
+    if prev is not None and r.t > prev.t:
+        dt = r.t - prev.t
+        new.vx, new.vy = (r.x - prev.x) / dt, (r.y - prev.y) / dt
+        speed = math.hypot(new.vx, new.vy)
+        if speed > max_speed:
+            new.vx *= max_speed / speed
+            new.vy *= max_speed / speed
+        new.omega = float(_wrap(r.theta - prev.theta)) / dt
+    return new
 
 
 def _wrap(a: float | np.ndarray) -> float | np.ndarray:
@@ -413,8 +418,18 @@ def _wrap(a: float | np.ndarray) -> float | np.ndarray:
     return float(w) if np.ndim(w) == 0 else w
 
 
+class MountOffsets(Protocol):
+    """What maps a marker's pose to the axle's: an LED pair's geometry or a tag's."""
+
+    @property
+    def axle_offset(self) -> tuple[float, float]: ...
+
+    @property
+    def heading_offset(self) -> float: ...
+
+
 def _axle_pose(
-    front: np.ndarray, back: np.ndarray, g: MarkerGeometry
+    front: np.ndarray, back: np.ndarray, g: MountOffsets
 ) -> tuple[float, float, float]:
     d = front - back
     th = float(_wrap(math.atan2(d[1], d[0]) + g.heading_offset))
