@@ -18,6 +18,7 @@ labtool maps it to its own `CameraFailure` (drivers never import labtool).
 from __future__ import annotations
 
 import csv
+import math
 import os
 import re
 import sys
@@ -253,7 +254,13 @@ def quiet_opencv(level: int = cv2.utils.logging.LOG_LEVEL_ERROR) -> Iterator[Non
 
 
 class VideoFileSource(_Source):
-    """Frames of a video file, stamped from frames.csv, explicit times, or frame index / fps."""
+    """Frames of a video file, stamped from frames.csv, explicit times, or frame index / fps.
+
+    With `container_clock`, a video without frames.csv is stamped by its container's own
+    presentation times (CAP_PROP_POS_MSEC), which stay right where a recorder dropped frames or
+    the rate varied; a container that gives none (each frame's time not after the last) falls
+    back to index / fps from there on. `clock` says which was used.
+    """
 
     def __init__(
         self,
@@ -262,6 +269,7 @@ class VideoFileSource(_Source):
         timestamps: Sequence[float] | None = None,
         frames_csv: str | Path | None = None,
         fps: float | None = None,
+        container_clock: bool = False,
     ) -> None:
         self.path = Path(path)
         if not self.path.is_file():
@@ -279,6 +287,15 @@ class VideoFileSource(_Source):
             raise CameraError(f"video {self.path} does not say its frame rate: give the fps.")
         self._period = 1.0 / rate if rate and rate > 0 else 0.0
         self._index = 0
+        self._container = container_clock and self._times is None
+        self._last: float | None = None
+        self.clock = "frames.csv" if self._times is not None else "index / fps"
+
+    @property
+    def frame_count(self) -> int | None:
+        """The frames the container says it holds (an estimate for some codecs), None if it does not say."""
+        n = self._cap.get(cv2.CAP_PROP_FRAME_COUNT)
+        return int(n) if n and n > 0 and math.isfinite(n) else None
 
     def read(self) -> Frame | None:
         if self._times is not None and self._index >= len(self._times):
@@ -286,9 +303,27 @@ class VideoFileSource(_Source):
         ok, frame = self._cap.read()
         if not ok or frame is None:
             return None
-        t = self._times[self._index] if self._times is not None else self._index * self._period
+        if self._times is not None:
+            t = self._times[self._index]
+        elif self._container:
+            t = self._container_time()
+        else:
+            t = self._index * self._period
         self._index += 1
+        self._last = t
         return t, frame
+
+    def _container_time(self) -> float:
+        msec = self._cap.get(cv2.CAP_PROP_POS_MSEC)
+        t = msec / 1000.0 if math.isfinite(msec) and msec >= 0 else math.nan
+        if self._last is None and t == t:
+            self.clock = "container"
+            return t
+        if self._last is not None and t > self._last and self.clock == "container":
+            return t
+        self._container = False  # no clock of its own: index / fps from here on
+        self.clock = "index / fps" if self._index <= 1 else "container, then index / fps"
+        return self._index * self._period if self._last is None else self._last + self._period
 
     def close(self) -> None:
         self._cap.release()

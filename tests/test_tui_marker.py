@@ -70,3 +70,36 @@ def test_labtool_tui_with_a_profile_that_is_not_one_is_a_sentence(tmp_path, caps
     rc = main(["tui", "--profile", str(tmp_path / "nosuch.toml")])
     err = capsys.readouterr().err
     assert rc == 2 and err.count("\n") == 1 and "does not exist" in err
+
+
+@pytest.mark.timeout(60)
+@sync
+async def test_a_tag_typed_in_setup_is_the_marker_the_rig_tracks_and_the_profile_keeps(tmp_path, monkeypatch):
+    monkeypatch.setattr("labtool.tui.lab.list_serial_ports", lambda: [])
+    app = LabtoolApp(sessions_root=tmp_path / "sessions", profile=load_profile("khepera2"))
+    async with app.run_test(size=SIZE) as pilot:
+        screen = app.screen
+        assert screen.query_one("#marker-tag", Input).value == ""  # the profile's LEDs
+        await _set(pilot, "#marker-forward", "-5")
+        await _set(pilot, "#marker-tag", "DICT_APRILTAG_36h11:12:0.04")
+        mount = app.state.robot.marker
+        assert mount is not None and mount.tag is not None
+        assert (mount.tag.dictionary, mount.tag.id, mount.tag.size, mount.forward) == (
+            "DICT_APRILTAG_36h11", 12, 0.04, -0.005
+        )
+        status = screen.query_one("#marker-status", Static)
+        assert "tag 12 of DICT_APRILTAG_36h11, 40 mm" in str(status.render())
+        assert lab_rig_spec(app.state.robot, app.state.camera, app.state.calibration).marker == mount
+        # A tag that is none: one sentence, the last good marker kept.
+        await _set(pilot, "#marker-tag", "DICT_APRILTAG_36h11:999:0.04")
+        assert "has ids 0 to 586" in str(status.render()) and status.has_class("-error")
+        assert app.state.robot.marker == mount
+        await _set(pilot, "#marker-tag", "DICT_APRILTAG_36h11:12:0.04")
+        path = tmp_path / "tagged.toml"
+        await _set(pilot, "#robot-profile-path", str(path))
+        screen.query_one("#save-robot-profile").press()
+        await until(pilot, path.exists, "the saved robot profile")
+        assert load_profile(str(path)).marker == mount
+        # Emptied, the field is the LEDs again.
+        await _set(pilot, "#marker-tag", "")
+        assert app.state.robot.marker is not None and app.state.robot.marker.tag is None

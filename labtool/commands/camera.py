@@ -1,11 +1,12 @@
-"""`labtool camera capture`, `calibrate` and `floor`: camera calibration without the app.
+"""`labtool camera capture`, `calibrate`, `floor` and `track`: the camera without the app.
 
 `capture` saves frames of a camera (or board views of the simulated one) as the images
 the other two read; `calibrate` finds the intrinsics from board images; `floor` adds the
 floor pose from a board lying on the floor or from surveyed floor points (or, with
 `--fit paper`, fits all of the paper's 11 parameters to that one view). Each prints a
 report on stdout (the images written; RMS, floor error in mm, standard deviations,
-coverage) and `calibrate`/`floor` write camera.json; progress goes to stderr.
+coverage) and `calibrate`/`floor` write camera.json; progress goes to stderr. `track`
+(labtool/commands/camera_track.py) tracks a recorded video into poses.csv.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ import numpy as np
 
 from drivers.camera import open_source
 from labtool.capture.sim_boards import SimBoards
+from labtool.commands import camera_track
 from labtool.commands.numbers import image_size, number, seed, whole
 from labtool.errors import BadInput, CameraFailure, Interrupted, WriteFailed, device_errors
 from labtool.files.writing import write_atomic
@@ -121,6 +123,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     fl.add_argument("--out", type=Path, required=True, help="camera.json to write")
     fl.add_argument("--json", action="store_true", help="print the report as JSON")
     fl.set_defaults(func=run_floor)
+
+    camera_track.register(steps)
 
 
 def _board_options(p: argparse.ArgumentParser, *, required: bool) -> None:

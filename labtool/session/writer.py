@@ -77,6 +77,37 @@ def _fmt(value: float, digits: int) -> str:
     return f"{value:.{digits}f}"
 
 
+def poses_header(with_pixels: bool) -> str:
+    return "t,x,y,theta,status" + ("," + ",".join(PIXEL_COLUMNS) if with_pixels else "")
+
+
+def pose_row(
+    t: float,
+    x: float | None,
+    y: float | None,
+    theta: float | None,
+    status: str = "ok",
+    pixels: tuple[float, float, float, float] | None = None,
+    *,
+    with_pixels: bool = False,
+) -> str:
+    """One line of poses.csv (no newline): x, y, theta empty unless ok, pixel columns when kept."""
+    if status not in POSE_STATUSES:
+        raise ValueError(f"pose status must be one of {POSE_STATUSES}")
+    if status == "ok":
+        if x is None or y is None or theta is None:
+            raise ValueError("an ok pose needs x, y and theta")
+        row = f"{_fmt(t, 6)},{_fmt(x, 7)},{_fmt(y, 7)},{_fmt(theta, 7)},ok"
+    else:
+        row = f"{_fmt(t, 6)},,,,{status}"
+    if with_pixels:
+        if pixels is None:
+            row += ",,,,"
+        else:
+            row += "," + ",".join("" if not math.isfinite(p) else f"{p:.3f}" for p in pixels)
+    return row
+
+
 # --------------------------------------------------------------------------- writer
 
 
@@ -193,10 +224,7 @@ class Writer:
         self._encoder_rtt = encoder_rtt
         self._streams = {
             ENCODERS: _Stream(self.folder / ENCODERS, "t,left,right" + (",rtt" if encoder_rtt else "")),
-            POSES: _Stream(
-                self.folder / POSES,
-                "t,x,y,theta,status" + ("," + ",".join(PIXEL_COLUMNS) if pose_pixels else ""),
-            ),
+            POSES: _Stream(self.folder / POSES, poses_header(pose_pixels)),
             COMMANDS: _Stream(self.folder / COMMANDS, "t,left,right"),
             EVENTS: _Stream(self.folder / EVENTS, None),
             FRAMES: _Stream(self.folder / FRAMES, "frame,t"),
@@ -266,20 +294,7 @@ class Writer:
         status: str = "ok",
         pixels: tuple[float, float, float, float] | None = None,
     ) -> None:
-        if status not in POSE_STATUSES:
-            raise ValueError(f"pose status must be one of {POSE_STATUSES}")
-        if status == "ok":
-            if x is None or y is None or theta is None:
-                raise ValueError("an ok pose needs x, y and theta")
-            row = f"{_fmt(t, 6)},{_fmt(x, 7)},{_fmt(y, 7)},{_fmt(theta, 7)},ok"
-        else:
-            row = f"{_fmt(t, 6)},,,,{status}"
-        if self._pose_pixels:
-            if pixels is None:
-                row += ",,,,"
-            else:
-                row += "," + ",".join("" if not math.isfinite(p) else f"{p:.3f}" for p in pixels)
-        self._append(POSES, row, t)
+        self._append(POSES, pose_row(t, x, y, theta, status, pixels, with_pixels=self._pose_pixels), t)
 
     # -- many rows at once (an import): the same bytes as the calls above, row for row. A lock, a
     # check and a buffer write a block instead of each row: an hour of a ROS bag (180 000 encoder

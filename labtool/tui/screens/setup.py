@@ -7,8 +7,9 @@ field's completion (→ takes it) and listed under it. Focus starts on the robot
 where the arrows move between the two kinds, so that Down-Enter cannot press Connect by
 accident. Enter in a field does what the field is for: the port connects, the camera
 source is checked. The marker's fields (LED separation, the LED midpoint's offset from the
-axle midpoint, its yaw) start from the robot profile; the run's tracker uses what they say,
-and "Save robot profile" writes the profile with them (docs/profiles.md).
+axle midpoint, its yaw; or a printed tag, DICT:ID:SIZE, whose centre the offset places) start
+from the robot profile; the run's tracker uses what they say, and "Save robot profile" writes
+the profile with them (docs/profiles.md).
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from textual.suggester import SuggestFromList
 from textual.widgets import Button, Input, Label, RadioSet, Select, Static
 
 from labtool.errors import BadInput
-from labtool.kinematics.marker import MarkerMount
+from labtool.kinematics.marker import MarkerMount, TagSpec
 from labtool.tui.choices import RobotChoice
 from labtool.tui.messages import CameraChecked, PortsListed, RobotChecked, WorkFailed, failure_text
 from labtool.tui.screens.base import StepScreen
@@ -114,12 +115,18 @@ class SetupScreen(StepScreen):
                 yield Label(label, classes="label")
                 yield Input(f"{value:g}", id=f"marker-{key}", compact=True)
         with Horizontal(classes="row"):
+            yield Label("tag", classes="label")
+            tag = mount.tag.text if mount.tag is not None else ""
+            yield Input(tag, placeholder="LEDs, or DICT_4X4_50:7:0.05", id="marker-tag", compact=True)
+        with Horizontal(classes="row"):
             yield Input(f"{self.lab.profile.model}.toml", id="robot-profile-path", compact=True)
             yield Button("Save robot profile", id="save-robot-profile", compact=True)
         yield Static(self._marker_text(mount), id="marker-status", classes="status", markup=False)
 
     @staticmethod
     def _marker_text(mount: MarkerMount) -> str:
+        if mount.tag is not None:
+            return f"the tracker uses: {mount.tag.describe()}, its centre {mount.describe()}"
         return f"the tracker uses: LEDs {mount.separation * 1000:g} mm apart, {mount.describe()}"
 
     def on_mount(self) -> None:
@@ -176,6 +183,7 @@ class SetupScreen(StepScreen):
     @on(Input.Changed, "#marker-forward")
     @on(Input.Changed, "#marker-left")
     @on(Input.Changed, "#marker-yaw")
+    @on(Input.Changed, "#marker-tag")
     def _marker(self) -> None:
         try:
             mount = self._read_marker()
@@ -186,8 +194,8 @@ class SetupScreen(StepScreen):
         self._status("#marker-status", self._marker_text(mount))
 
     def _read_marker(self) -> MarkerMount:
-        """The four fields as a mount; a field that is not a number, or a mount that is not one, is
-        one sentence."""
+        """The fields as a mount (a tag, when its field names one: then the LEDs' separation is not
+        used); a field that is not a number, or a mount that is not one, is one sentence."""
         values = []
         for key in ("sep", "forward", "left", "yaw"):
             text = self.query_one(f"#marker-{key}", Input).value.strip()
@@ -198,7 +206,9 @@ class SetupScreen(StepScreen):
                     f"marker {key}: '{text}' is not a number (millimetres, the yaw in degrees)"
                 ) from None
         sep, forward, left, yaw = values
-        return MarkerMount(sep / 1000, forward / 1000, left / 1000, math.radians(yaw))
+        text = self.query_one("#marker-tag", Input).value.strip()
+        tag = TagSpec.parse(text) if text else None
+        return MarkerMount(sep / 1000, forward / 1000, left / 1000, math.radians(yaw), tag)
 
     @on(Input.Submitted, "#robot-profile-path")
     @on(Button.Pressed, "#save-robot-profile")
