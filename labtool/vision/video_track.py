@@ -13,7 +13,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from drivers.camera import ImageFolderSource, VideoFileSource
+from drivers.camera import CameraError, ImageFolderSource, VideoFileSource
 from labtool.errors import BadInput, CameraFailure, device_errors
 from labtool.files.reading import open_regular
 from labtool.session.format import FRAMES, VIDEO_LIMIT
@@ -60,10 +60,12 @@ def open_recording(path: Path, *, fps: float | None = None) -> Recording:
         return Recording(source, path, len(source.files), clock)
     open_regular(path, limit=VIDEO_LIMIT, what="video").close()
     frames = path.with_name(FRAMES)
-    with device_errors():
+    try:
         video = VideoFileSource(
             path, frames_csv=frames if frames.is_file() else None, fps=fps, container_clock=True
         )
+    except CameraError as exc:  # a file given by name that is no video: bad input, not a camera fault
+        raise BadInput(str(exc).rstrip(".")) from None
     return Recording(video, path, video.frame_count)
 
 
