@@ -10,26 +10,41 @@
    from the encoders.
 3. Calibration accuracy against the number of board views (paper and full
    models), averaged over seeds.
+4. Printed tags (4x4 ArUco and AprilTag 36h11 of 50 mm, 35 mm above the floor, a
+   1024x768 camera 1.6 m up, MJPG-compressed frames, a still tag of the same family
+   on the floor): frames tracked, position and heading RMS against the truth under
+   blur, noise and compression the tracker does not assume, each corner refinement,
+   frames/s locked on and on the full frame, and `labtool camera track` of a
+   400-frame video as a whole process.
 
     .venv/bin/python bench/vision.py            # full figures
     .venv/bin/python bench/vision.py --quick    # a smaller run for CI
+    .venv/bin/python bench/vision.py --only tags  # the tag tables alone
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
+import cv2
 import numpy as np
 
 from drivers.sim.boards import CheckerBoard, calibration_poses, render_plane
 from drivers.sim.camera import LedMarker, SimCamera
 from drivers.sim.geometry import PinholeCamera, PlanePose
+from drivers.sim.tags import PrintedTag, TagMarker
 from drivers.sim.world import World
 from labtool.estimation.sync import estimate_time_offset
+from labtool.kinematics.marker import MarkerMount, TagSpec
 from labtool.vision.calibration import Chessboard, calibrate_intrinsics, detect_board, floor_from_view
 from labtool.vision.camera_model import CameraModel
+from labtool.vision.tag_tracker import REFINEMENTS, TagGeometry, TagTracker, TagTrackerConfig
 from labtool.vision.tracker import MarkerGeometry, Tracker, poses_from_pixels
 
 HEIGHT, SEPARATION, OFFSET = 0.035, 0.04, (-0.005, 0.0)
@@ -199,13 +214,153 @@ def bench_calibration(view_counts: list[int], seeds: list[int]) -> None:
     )
 
 
+TAG_HEIGHT, TAG_SIZE, TAG_OFFSET, TAG_YAW = 0.035, 0.05, (-0.006, 0.002), 0.05
+# (name, blur sigma px, noise sigma, JPEG quality): the tracker assumes none of them.
+TAG_CONDITIONS = [
+    ("sharp, q95", 0.5, 1.0, 95),
+    ("webcam, q85", 0.7, 1.5, 85),
+    ("soft, noisy, q70", 1.1, 3.0, 70),
+    ("very soft, q50", 1.5, 4.0, 50),
+]
+TAG_FAMILIES = [("DICT_4X4_50", "4x4 50 mm", 0.3, 0.3), ("DICT_APRILTAG_36h11", "36h11 50 mm", 0.5, 1.0)]
+
+
+def tag_lens() -> PinholeCamera:
+    return PinholeCamera.overhead(f=1100.0, k1=-0.2, height=1.6, roll=0.01, pitch=-0.03, yaw=0.2)
+
+
+def tag_path(t: float) -> tuple[float, float, float]:
+    """A loop over most of the view that turns through +-pi, at up to 0.2 m/s."""
+    return 0.45 * math.cos(0.3 * t), 0.3 * math.sin(0.6 * t), 0.3 * t + 0.5 * math.sin(t)
+
+
+def tag_camera(dictionary: str, blur: float, noise: float, quality: int | None, n: int) -> SimCamera:
+    marker = TagMarker(dictionary, 7, TAG_SIZE, height=TAG_HEIGHT, axle_offset=TAG_OFFSET, yaw=TAG_YAW)
+    distractor = PrintedTag(dictionary, 3, TAG_SIZE, x=-0.62, y=0.33, heading=0.4)  # still, in view
+    return SimCamera(
+        tag_lens(), tag_path, marker, floor_tags=[distractor], jpeg_quality=quality, blur_sigma=blur,
+        noise_sigma=noise, fps=20.0, duration=(n - 1) / 20.0, seed=1,
+    )
+
+
+def tag_geometry(dictionary: str) -> TagGeometry:
+    tag = TagSpec(dictionary, 7, TAG_SIZE)
+    mount = MarkerMount(forward=-TAG_OFFSET[0], left=-TAG_OFFSET[1], yaw=TAG_YAW, tag=tag)
+    return TagGeometry.of(mount, TAG_HEIGHT)
+
+
+def track_tags(
+    frames: list[tuple[float, np.ndarray]], dictionary: str, refinement: str, *, full_frame: bool = False
+) -> tuple[list[str], float]:
+    """[tracked %, position RMS mm, heading RMS deg, frames far off (the distractor?)] and frames/s."""
+    lens = tag_lens()
+    config = TagTrackerConfig(refinement=refinement)
+    tracker = TagTracker(perfect_at(lens, TAG_HEIGHT), tag_geometry(dictionary), config)
+    results, elapsed = [], 0.0
+    for t, frame in frames:
+        if full_frame:
+            tracker.reset()
+        start = time.perf_counter()
+        results.append(tracker.update(t, frame))
+        elapsed += time.perf_counter() - start
+    truth = np.array([tag_path(t) for t, _ in frames])
+    ok = np.array([r.ok for r in results])
+    xy = np.array([[r.x, r.y] for r in results])[ok]
+    d = np.hypot(*(xy - truth[ok, :2]).T)
+    dth = np.array(
+        [math.remainder(r.theta - th, 2 * math.pi) for r, th in zip(results, truth[:, 2], strict=True)]
+    )
+    dth = dth[ok]
+    far = int(np.sum(d > 0.02))  # more than 2 cm off: another tag reported as the robot
+    return [
+        f"{100 * ok.mean():.1f}",
+        f"{1000 * math.sqrt(np.mean(d**2)):.3f}",
+        f"{math.degrees(math.sqrt(np.mean(dth**2))):.3f}",
+        f"{1000 * d.max():.2f}",
+        str(far),
+    ], len(frames) / elapsed
+
+
+def perfect_at(lens: PinholeCamera, height: float) -> CameraModel:
+    return CameraModel(lens.image_size, lens.K, lens.dist, "full", R=lens.R, t=lens.t, marker_height=height)
+
+
+def bench_tags(n_frames: int) -> None:
+    cv2.setNumThreads(1)  # one core, as the target says
+    rows, speed_rows, refine_rows = [], [], []
+    for dictionary, name, pos_target, head_target in TAG_FAMILIES:
+        for cond, blur, noise, quality in TAG_CONDITIONS:
+            frames = list(tag_camera(dictionary, blur, noise, quality, n_frames))
+            cells, fps = track_tags(frames, dictionary, "cornersubpix")
+            rows.append([name, cond, *cells, f"{fps:.0f}"])
+            if cond == "webcam, q85":
+                for refinement in REFINEMENTS:
+                    cells, _ = track_tags(frames, dictionary, refinement)
+                    refine_rows.append([name, refinement, *cells[:3]])
+                _, locked = track_tags(frames, dictionary, "cornersubpix")
+                _, full = track_tags(frames, dictionary, "cornersubpix", full_frame=True)
+                speed_rows.append([name, f"{locked:.0f}", f"{full:.0f}"])
+        print(f"  {name}: targets >= 99 % tracked, <= {pos_target} mm, <= {head_target} deg", flush=True)
+    header = ["tag", "frames", "tracked %", "pos RMS mm", "heading RMS deg", "pos max mm", "far off"]
+    header.append("frames/s")
+    table(
+        f"Tags: {n_frames} frames at 20 Hz, tag {TAG_HEIGHT * 1000:g} mm up, camera 1.6 m, 1024x768, "
+        "a distractor of the family on the floor (cornerSubPix, window 0.4 cell)",
+        header,
+        rows,
+    )
+    table(
+        "Tags: corner refinements on the webcam frames",
+        ["tag", "refinement", "tracked %", "pos RMS mm", "heading RMS deg"],
+        refine_rows,
+    )
+    table(
+        "Tags: frames/s on one core, locked on (window) and on the full frame",
+        ["tag", "locked", "full frame"],
+        speed_rows,
+    )
+    bench_camera_track(400)
+
+
+def bench_camera_track(n_frames: int) -> None:
+    """`labtool camera track` of an MJPG AVI as a whole process: start-up, decoding, tracking, writing."""
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        lens = tag_lens()
+        perfect_at(lens, TAG_HEIGHT).save(folder / "camera.json")
+        fourcc = cv2.VideoWriter_fourcc(*"MJPG")
+        writer = cv2.VideoWriter(str(folder / "run.avi"), fourcc, 20.0, lens.image_size)
+        for _, frame in tag_camera("DICT_4X4_50", 0.7, 1.5, None, n_frames):
+            writer.write(frame)
+        writer.release()
+        cmd = [
+            sys.executable, "-m", "labtool", "camera", "track", str(folder / "run.avi"),
+            "--calibration", str(folder / "camera.json"), "--tag", f"DICT_4X4_50:7:{TAG_SIZE}",
+            "--out", str(folder / "poses.csv"),
+        ]
+        start = time.perf_counter()
+        done = subprocess.run(cmd, capture_output=True, text=True, check=False)
+        wall = time.perf_counter() - start
+        megabytes = (folder / "run.avi").stat().st_size / 1e6
+    table(
+        f"camera track of a {n_frames}-frame 1024x768 MJPG AVI ({megabytes:.0f} MB) as a whole process",
+        ["seconds", "exit", "summary"],
+        [[f"{wall:.2f}", str(done.returncode), done.stdout.strip().split(": ", 1)[-1]]],
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer frames, a shorter run, fewer seeds")
+    parser.add_argument("--only", choices=("tags",), help="only the tag tables")
     args = parser.parse_args()
+    if args.only == "tags":
+        bench_tags(80 if args.quick else 200)
+        return
     bench_tracker_speed(60 if args.quick else 300)
     bench_simulated_run(15.0 if args.quick else 60.0)
     bench_calibration([4, 8, 14] if args.quick else [4, 6, 10, 14, 20], [0] if args.quick else [0, 1, 2])
+    bench_tags(80 if args.quick else 200)
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-"""The overhead camera: its model, its calibration, LED tracking and re-tracking of saved sessions.
+"""The overhead camera: its model, its calibration, LED and tag tracking, re-tracking and recorded video.
 
 Imports `drivers.camera` for frames, `labtool.kinematics`, `labtool.session` and `labtool.files`;
 never `capture`, `tui` or `commands`.
