@@ -113,6 +113,10 @@ class SimCamera:
     `read()` waits on the clock for it (free with a `SimulatedClock`). A reader
     that falls more than a frame behind gets the newest frame, as from a
     camera with a one-frame buffer.
+
+    The robot carries an `LedMarker` or a printed `TagMarker` (drivers/sim/tags.py);
+    `floor_tags` lie still on the floor, painted into this camera's floor once;
+    `jpeg_quality` passes every frame through a JPEG round trip, as an MJPG webcam.
     """
 
     def __init__(
