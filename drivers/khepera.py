@@ -25,7 +25,7 @@ import math
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TypeVar
+from typing import Protocol, TypeVar
 
 import serial
 
@@ -121,6 +121,15 @@ class _WriteBlocked(Exception):
 
 
 LinkEventHandler = Callable[[str, str], None]
+
+
+class WireLog(Protocol):
+    """Where the bytes of the line go as they cross it (`drivers.wire_log.WireTranscript`)."""
+
+    def __call__(self, direction: str, data: bytes) -> None: ...
+
+    def port(self, event: str) -> None: ...
+
 # The state machine's fault kinds counted in LinkStats (and reported under the same names).
 _FAULT_COUNTERS = {
     FaultKind.TIMEOUT: "timeouts",
@@ -145,6 +154,11 @@ class KheperaII:
     `on_link_event(kind, detail)` is called for every fault the link recovers
     from or reports (`timeout`, `garbled`, `out_of_step`, `rejected`, `stray`,
     `resync`, `reconnect`, `reset`), so that a session can record them.
+
+    `rtscts` turns on hardware flow control, which the K-Team radio base needs (at 9600 baud);
+    the cable to the robot's own connector has no RTS/CTS lines and wants it off. `wire_log`
+    is given every byte written (`>`) and read (`<`) and the port's openings and losses, for a
+    transcript the tests can replay (`drivers.wire_log`).
     """
 
     max_speed: int = MAX_SPEED_UNITS
@@ -162,6 +176,8 @@ class KheperaII:
         max_drain: float = 1.0,
         reconnect_timeout: float = 2.0,
         on_link_event: LinkEventHandler | None = None,
+        rtscts: bool = False,
+        wire_log: WireLog | None = None,
     ) -> None:
         if baud not in BAUD_RATES:
             raise ValueError(
@@ -172,6 +188,8 @@ class KheperaII:
             raise ValueError("reply_timeout and quiet must be positive, retries >= 0, max_drain >= quiet")
         self.url = url
         self.baud = baud
+        self.rtscts = bool(rtscts)
+        self._wire = wire_log
         # Any positive number: a gearbox makes it 2796.8 as readily as 600.
         ticks = float(ticks_per_rev)
         self.ticks_per_rev: float = int(ticks) if ticks.is_integer() else ticks
@@ -340,7 +358,7 @@ class KheperaII:
             exc.add_note(f"and then: {stop_error}")
 
     def __repr__(self) -> str:
-        return f"KheperaII({self.url!r}, baud={self.baud})"
+        return f"KheperaII({self.url!r}, baud={self.baud}" + (", rtscts=True)" if self.rtscts else ")")
 
     # ------------------------------------------------------------------ exchange
 
@@ -448,7 +466,9 @@ class KheperaII:
         try:
             waiting = self._port.in_waiting
             if waiting:
-                self._link.receive_data(self._port.read(waiting))
+                data = self._port.read(waiting)
+                self._logged("<", data)
+                self._link.receive_data(data)
         except (serial.SerialException, OSError) as exc:
             self._reconnect(_PortLost(exc))
 
@@ -457,17 +477,29 @@ class KheperaII:
         try:
             self._port.write(data)
         except serial.SerialTimeoutException:
+            self._port_event("write blocked")
             raise _WriteBlocked() from None
         except (serial.SerialException, OSError) as exc:
             raise _PortLost(exc) from None
+        self._logged(">", data)
 
     def _read_some(self) -> bytes:
         assert self._port is not None
         try:
             waiting = self._port.in_waiting
-            return self._port.read(waiting if waiting > 0 else 1)
+            data = self._port.read(waiting if waiting > 0 else 1)
         except (serial.SerialException, OSError) as exc:
             raise _PortLost(exc) from None
+        self._logged("<", data)
+        return data
+
+    def _logged(self, direction: str, data: bytes) -> None:
+        if self._wire is not None and data:
+            self._wire(direction, bytes(data))
+
+    def _port_event(self, event: str) -> None:
+        if self._wire is not None:
+            self._wire.port(event)
 
     # ------------------------------------------------------------------ port
 
@@ -478,7 +510,7 @@ class KheperaII:
             "parity": serial.PARITY_NONE,
             "stopbits": serial.STOPBITS_TWO,
             "xonxoff": False,
-            "rtscts": False,
+            "rtscts": self.rtscts,
             "dsrdtr": False,
             "timeout": self._poll,
             "write_timeout": 1.0,
@@ -486,9 +518,11 @@ class KheperaII:
         if "://" not in self.url:
             kwargs["exclusive"] = True  # a real port: no second program may talk to the robot
         try:
-            return serial.serial_for_url(self.url, **kwargs)
+            port = serial.serial_for_url(self.url, **kwargs)
         except (serial.SerialException, OSError, ValueError) as exc:
             raise self._port_error(exc) from None
+        self._port_event(f"open {self.url} {self.baud} 8N2" + (" rtscts" if self.rtscts else ""))
+        return port
 
     def _port_error(self, exc: BaseException) -> RobotPortError:
         code = getattr(exc, "errno", None)
@@ -511,9 +545,11 @@ class KheperaII:
         if port is not None:
             with contextlib.suppress(serial.SerialException, OSError):
                 port.close()
+            self._port_event("close")
 
     def _reconnect(self, lost: _PortLost) -> None:
         """The port failed: reopen it (a USB adapter re-enumerating, a socket reconnecting) or give up."""
+        self._port_event(f"lost {lost.cause}")
         self._close_port()
         deadline = self._clock.now() + self._reconnect_timeout
         while True:
@@ -576,6 +612,7 @@ class KheperaII:
                 f"{where} did not answer {command.text()!r} ({tries} tries, {self._reply_timeout:g} s "
                 f"each{heard}): check that the robot is switched on and charged, that the cable is "
                 f"plugged in, and that the mode switch selects the serial protocol at {self.baud} baud"
+                + ("" if self.rtscts else " (through the K-Team radio base: 9600 baud with --rtscts)")
             )
         return RobotGarbled(
             f"{where} sent unreadable or out-of-step replies to {command.text()!r} ({tries} tries, "

@@ -49,8 +49,15 @@ COMMAND_END = b"\n"
 
 _INT = re.compile(r"-?[0-9]{1,11}")
 # What the firmware's printf("%d") writes: no leading zero, no "-0". A reply spelt otherwise was
-# garbled on the way (a digit lost or changed), so it is refused and the request is retried.
+# garbled on the way (a digit lost or changed), so it is refused and the request is retried --
+# unless the whole reply reads as one other printf conversion (`_PRINTF_FORMS`).
 _CANONICAL_INT = re.compile(r"0|-?[1-9][0-9]{0,10}")
+# A number as some printf conversion may write it: padded with spaces or zeros, signed with '+'.
+_PADDED_INT = re.compile(r" *[+-]?[0-9]{1,11} *")
+# The conversions a firmware may use for every number of a reply: "%+d", "% d", "%5d", "%-5d",
+# "%05d", "%+05d", ... (the width is found from the reply). One conversion for all the numbers of
+# a line: "h,+1,2" or "h,00,0" is no printf's output, so it is still refused as garbled.
+_PRINTF_FLAGS = ("", "+", " ", "0", "+0", " 0", "-", "-+", "- ")
 _VERSION_FIELD = re.compile(r"[0-9A-Za-z.]{1,16}")
 
 
@@ -493,17 +500,26 @@ class Ambient(_SensorReply):
     letter: ClassVar[str] = "o"
 
 
-def _reply_text(reply: Reply) -> str:
-    if isinstance(reply, Ack | MotionStatus):
+def _reply_text(reply: Reply, number_format: str = "%d") -> str:
+    if isinstance(reply, Ack):
         return reply.text()
-    if isinstance(reply, _SensorReply):
-        return ",".join([reply.letter, *(str(v) for v in reply.readings)])
-    return ",".join([reply.letter, *(str(v) for v in reply.values())])
+    if isinstance(reply, Version):
+        return ",".join([reply.letter, reply.bios, reply.protocol])
+    if isinstance(reply, MotionStatus):
+        numbers: list[int] = []
+        for w in (reply.left, reply.right):
+            numbers += [int(w.target_reached), w.mode, w.error]
+    elif isinstance(reply, _SensorReply):
+        numbers = list(reply.readings)
+    else:
+        numbers = [int(v) for v in reply.values()]
+    return ",".join([reply.letter, *(number_format % v for v in numbers)])
 
 
-def encode_reply(reply: Reply) -> bytes:
-    """Robot side: the exact bytes of a reply, e.g. b'h,120,-4\\r\\n'."""
-    return _reply_text(reply).encode("ascii") + REPLY_END
+def encode_reply(reply: Reply, number_format: str = "%d") -> bytes:
+    """Robot side: the exact bytes of a reply, e.g. b'h,120,-4\\r\\n'; `number_format` is the
+    firmware's printf conversion for its numbers (K-Team's "%d"; another firmware's "%+5d")."""
+    return _reply_text(reply, number_format).encode("ascii") + REPLY_END
 
 
 def encode_line(text: str) -> bytes:
@@ -524,9 +540,31 @@ def _values(line: str, letter: str, count: int) -> list[int]:
     try:
         return [_parse_int(p, _CANONICAL_INT) for p in parts[1:]]
     except ValueError:
-        raise MalformedReply(
-            f"'{letter}' reply with a value that is not an integer: {line!r}", line
-        ) from None
+        pass
+    values = printf_values(parts[1:])
+    if values is None:
+        raise MalformedReply(f"'{letter}' reply with a value that is not an integer: {line!r}", line)
+    return values
+
+
+def printf_values(fields: list[str]) -> list[int] | None:
+    """The integers of a reply whose numbers one printf conversion wrote, padded or signed (a
+    firmware may print "%+5d" where K-Team's prints "%d"); None when no single conversion writes
+    every field exactly so -- a field garbled on the way, a lost digit beside a padded one.
+
+    The reply is reproduced, not merely parsed: Python's `%` formatting follows C's printf for
+    `d` conversions, so "h,  +12,   -4" is accepted as "%+5d" and "h,1, 2" is not.
+    """
+    if not fields or not all(_PADDED_INT.fullmatch(f) for f in fields):
+        return None
+    values = [int(f) for f in fields]
+    widest = max(len(f) for f in fields)
+    for flags in _PRINTF_FLAGS:
+        for width in range(widest + 1):
+            spec = f"%{flags}{width or ''}d"
+            if all(spec % v == f for v, f in zip(values, fields, strict=True)):
+                return values
+    return None
 
 
 def parse_reply(line: str, command: Command) -> Reply:

@@ -216,6 +216,21 @@ def test_line_settings_are_8n2_at_the_chosen_baud(peer_factory) -> None:
         KheperaII(peer.path, baud=12345)
 
 
+def test_rtscts_turns_on_hardware_flow_control_on_the_real_port(peer_factory) -> None:
+    """The K-Team radio base: 9600 baud with RTS/CTS -- set on the tty itself (CRTSCTS), not only
+    asked of pyserial."""
+    import termios
+
+    peer = peer_factory()
+    with KheperaII(peer.path, baud=9600, rtscts=True, **FAST) as robot:
+        port = robot._port
+        assert port is not None and port.rtscts and not (port.xonxoff or port.dsrdtr)
+        assert termios.tcgetattr(port.fileno())[2] & termios.CRTSCTS
+        assert robot.read_encoders() is not None
+    with KheperaII(peer.path, baud=9600, **FAST) as robot:
+        assert not termios.tcgetattr(robot._port.fileno())[2] & termios.CRTSCTS
+
+
 def test_driver_satisfies_the_robot_protocol(peer_factory) -> None:
     with KheperaII(peer_factory().path, **FAST) as robot:
         assert isinstance(robot, Robot)

@@ -186,6 +186,42 @@ def test_malformed_replies_are_rejected(command: kp.Command, line: str) -> None:
         parse_reply(line, command)
 
 
+@pytest.mark.parametrize(
+    ("wire", "command", "reply"),
+    [
+        (b"h,+120,-4\r\n", ReadCounters(), Counters(120, -4)),  # "%+d"
+        (b"h,  +120,    -4\r\n", ReadCounters(), Counters(120, -4)),  # "%+6d"
+        (b"h,   120,    -4\r\n", ReadCounters(), Counters(120, -4)),  # "%6d"
+        (b"h,120   ,-4    \r\n", ReadCounters(), Counters(120, -4)),  # "%-6d"
+        (b"h,000120,-00004\r\n", ReadCounters(), Counters(120, -4)),  # "%06d"
+        (b"h, 120,-4\r\n", ReadCounters(), Counters(120, -4)),  # "% d"
+        (b"h,+0,+0\r\n", ReadCounters(), Counters(0, 0)),
+        (b"e,  +3,  -3\r\n", ReadSpeed(), WheelSpeeds(3, -3)),
+        (
+            b"n,  +1,  +2,  +3,  +4,  +5,  +6,  +7,+1023\r\n",
+            ReadProximity(),
+            Proximity((1, 2, 3, 4, 5, 6, 7, 1023)),
+        ),
+    ],
+)
+def test_numbers_padded_or_signed_by_one_printf_conversion_are_read(
+    wire: bytes, command: kp.Command, reply: kp.Reply
+) -> None:
+    (line,) = LineFramer().feed(wire)
+    assert parse_reply(line, command) == reply
+
+
+@pytest.mark.parametrize("number_format", ["%d", "%+d", "%+6d", "%06d", "%-5d", "% d"])
+def test_a_firmware_of_any_number_format_is_read_back_exactly(number_format: str) -> None:
+    for reply, command in (
+        (Counters(-2147483648, 2147483647), ReadCounters()),
+        (Counters(0, -1), ReadCounters()),
+        (MotionStatus(WheelMotion(True, 0, -12), WheelMotion(False, 1, 7)), ReadMotionStatus()),
+    ):
+        (line,) = LineFramer().feed(encode_reply(reply, number_format))
+        assert parse_reply(line, command) == reply
+
+
 def test_robot_side_tells_unknown_commands_from_bad_arguments() -> None:
     for line in ("X", "", "d,1,2", "list", "Q,1"):
         with pytest.raises(UnknownCommand):

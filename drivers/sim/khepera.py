@@ -192,6 +192,7 @@ class SimulatedKhepera:
         boot_time: float = 0.3,
         version: tuple[str, str] = DEFAULT_VERSION,
         log_size: int = 200_000,
+        number_format: str = "%d",
     ) -> None:
         if not 0.0 <= fault_rate <= 1.0:
             raise ValueError("fault_rate must be in [0, 1]")
@@ -204,6 +205,7 @@ class SimulatedKhepera:
         self.disconnect_duration = disconnect_duration
         self.boot_time = boot_time
         self.version = version
+        self.number_format = number_format  # the firmware's printf for numbers: K-Team's "%d"
         self.log: deque[CommandRecord] = deque(maxlen=log_size)
         self.faults: list[FaultRecord] = []
         self._rng = np.random.default_rng(seed)
@@ -466,7 +468,7 @@ class SimulatedKhepera:
             return encode_line(PROTOCOL_ERROR)
         self.world.advance_to(t)
         reply = self._execute(command)
-        return encode_reply(reply)
+        return encode_reply(reply, self.number_format)
 
     def _execute(self, c: Command) -> Reply:
         """One branch per command, like the firmware's own dispatch."""

@@ -26,6 +26,7 @@ from drivers.robot import RobotLinkError
 from drivers.sim.camera import LedMarker, PinholeCamera, SimCamera
 from drivers.sim.khepera import SimulatedKhepera
 from drivers.sim.world import World, WorldParams
+from drivers.wire_log import WireTranscript
 from labtool.capture.link_log import LinkLog
 from labtool.capture.pose_feed import PoseFeed, SteppedFeed, ThreadedFeed
 from labtool.errors import BadInput, device_errors
@@ -68,6 +69,7 @@ class Rig:
     camera_info: dict[str, Any]
     link: LinkLog
     sim: SimulatedLab | None = None
+    wire: WireTranscript | None = None  # the robot link's transcript (--log-wire)
     _closed: bool = field(default=False, repr=False)
 
     def close(self) -> None:
@@ -79,6 +81,8 @@ class Rig:
             self.feed.close()
         with contextlib.suppress(RobotLinkError, OSError):
             self.robot.close()
+        if self.wire is not None:
+            self.wire.close()  # after the robot's last stop, which the transcript keeps
         if self.sim is not None:
             self.sim.close()
 
@@ -138,6 +142,8 @@ class RigSpec:
     replaces its true model (so that a calibration's errors reach the estimates). `marker` is
     the marker as measured on the robot, which the tracker uses (None: the profile's);
     `true_marker` is where it really sits on the simulated robot (None: where `marker` says).
+    `rtscts` turns on the serial line's hardware flow control (the K-Team radio base needs it);
+    `log_wire` is a new file that receives the link's transcript (drivers/wire_log.py).
     """
 
     robot: str = "mock"
@@ -148,6 +154,8 @@ class RigSpec:
     slip: float = 0.0
     fault_rate: float = 0.0
     baud: int = 38400
+    rtscts: bool = False
+    log_wire: Path | None = None
     calibration: Path | None = None
     marker: MarkerMount | None = None
     true_marker: MarkerMount | None = None
@@ -178,6 +186,40 @@ def open_rig(spec: RigSpec, profile: RobotProfile) -> Rig:
             f"the mock robot is a simulated Khepera II and cannot stand in for the {profile.name}: "
             "'labtool simulate --profile' simulates any profile"
         )
+    wire = open_wire_log(spec.log_wire)
+    try:
+        rig = _open(spec, profile, marker, wire)
+    except BaseException:
+        if wire is not None:
+            wire.close()
+        raise
+    rig.wire = wire
+    if wire is not None:
+        rig.robot_info["wire_log"] = str(spec.log_wire)
+    return rig
+
+
+def open_wire_log(path: Path | None) -> WireTranscript | None:
+    """The transcript file, created new: an existing file (an earlier session's fixture) or a link
+    in its place is refused, never overwritten or followed."""
+    if path is None:
+        return None
+    from labtool.files.writing import create_new
+
+    try:
+        fd = create_new(path)
+    except FileExistsError:
+        raise BadInput(
+            f"--log-wire {path} exists: give a new file name (an old transcript is kept)"
+        ) from None
+    except OSError as exc:
+        raise BadInput(
+            f"--log-wire {path}: cannot create it ({exc.strerror or exc}); check the folder"
+        ) from None
+    return WireTranscript(fd)
+
+
+def _open(spec: RigSpec, profile: RobotProfile, marker: MarkerMount, wire: WireTranscript | None) -> Rig:
     if spec.robot == "mock":
         return _simulated_rig(
             profile,
@@ -192,9 +234,18 @@ def open_rig(spec: RigSpec, profile: RobotProfile) -> Rig:
             calibration=spec.calibration,
             marker=marker,
             true_marker=spec.true_marker or marker,
+            rtscts=spec.rtscts,
+            wire=wire,
         )
     return _real_rig(
-        spec.robot, spec.camera, profile, baud=spec.baud, calibration=spec.calibration, marker=marker
+        spec.robot,
+        spec.camera,
+        profile,
+        baud=spec.baud,
+        calibration=spec.calibration,
+        marker=marker,
+        rtscts=spec.rtscts,
+        wire=wire,
     )
 
 
@@ -212,6 +263,8 @@ def _simulated_rig(
     calibration: Path | None = None,
     marker: MarkerMount | None = None,
     true_marker: MarkerMount | None = None,
+    rtscts: bool = False,
+    wire: WireTranscript | None = None,
 ) -> Rig:
     """The simulated lab. The tracker maps pixels with the camera's true model, or with
     `calibration` when one is given: then a calibration's errors reach the estimates, as in a lab.
@@ -264,7 +317,13 @@ def _simulated_rig(
     try:
         with device_errors():
             driver = KheperaII(
-                url, baud=baud, clock=clock, ticks_per_rev=profile.ticks_per_rev, on_link_event=link
+                url,
+                baud=baud,
+                clock=clock,
+                ticks_per_rev=profile.ticks_per_rev,
+                on_link_event=link,
+                rtscts=rtscts,
+                wire_log=_on_clock(wire, clock),
             )
     except BaseException:
         lab.close()
@@ -281,7 +340,7 @@ def _simulated_rig(
         arena=Arena.from_camera(model, led.led_height),
         clock=clock,
         fast=not realtime,
-        robot_info={"port": url, "simulated": True, "baud": baud},
+        robot_info={"port": url, "simulated": True, "baud": baud, **({"rtscts": True} if rtscts else {})},
         link=link,
         camera_info={
             "source": "sim",
@@ -312,6 +371,8 @@ def _real_rig(
     baud: int,
     calibration: Path | None,
     marker: MarkerMount,
+    rtscts: bool = False,
+    wire: WireTranscript | None = None,
 ) -> Rig:
     if calibration is None:
         raise BadInput(
@@ -325,7 +386,13 @@ def _real_rig(
     link = LinkLog(clock)
     with device_errors():
         driver = KheperaII(
-            robot, baud=baud, clock=clock, ticks_per_rev=profile.ticks_per_rev, on_link_event=link
+            robot,
+            baud=baud,
+            clock=clock,
+            ticks_per_rev=profile.ticks_per_rev,
+            on_link_event=link,
+            rtscts=rtscts,
+            wire_log=_on_clock(wire, clock),
         )
     try:
         with device_errors():
@@ -342,7 +409,7 @@ def _real_rig(
         arena=Arena.from_camera(model, height),
         clock=clock,
         fast=False,
-        robot_info={"port": robot, "baud": baud},
+        robot_info={"port": robot, "baud": baud, **({"rtscts": True} if rtscts else {})},
         link=link,
         camera_info={
             "source": camera,
@@ -366,7 +433,14 @@ class RobotProbe:
         return "horizon" if self.position_targets else "speed"
 
 
-def probe_robot(port: str, *, baud: int, profile: RobotProfile) -> RobotProbe:
+def _on_clock(wire: WireTranscript | None, clock: Clock) -> WireTranscript | None:
+    """The transcript timed on the rig's clock (a simulated run's transcript is in simulated time)."""
+    if wire is not None:
+        wire.use_clock(clock)
+    return wire
+
+
+def probe_robot(port: str, *, baud: int, profile: RobotProfile, rtscts: bool = False) -> RobotProbe:
     """Open the robot's port, read its firmware and try one C target where the wheels already are.
 
     A target at the current counts moves nothing (and stops a robot a crashed host left driving);
@@ -375,7 +449,10 @@ def probe_robot(port: str, *, baud: int, profile: RobotProfile) -> RobotProbe:
     """
     from drivers.robot import RobotRejected
 
-    with device_errors(), KheperaII(port, baud=baud, ticks_per_rev=profile.ticks_per_rev) as robot:
+    with (
+        device_errors(),
+        KheperaII(port, baud=baud, ticks_per_rev=profile.ticks_per_rev, rtscts=rtscts) as robot,
+    ):
         firmware = robot.version()
         reading = robot.read_encoders()
         try:

@@ -30,12 +30,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--all", action="store_true", help="include symbolic links (/dev/serial/by-id/...)")
     p.add_argument("--check", metavar="PORT", help="device path or URL to check for a Khepera II")
     p.add_argument("--baud", type=baud, default=DEFAULT_BAUD, help="baud rate for --check (default 38400)")
+    p.add_argument(
+        "--rtscts", action="store_true", help="RTS/CTS flow control for --check (the K-Team radio base)"
+    )
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     if args.check:
-        return _check(args.check, args.baud, args.json)
+        return _check(args.check, args.baud, args.json, rtscts=args.rtscts)
     ports = sorted(list_ports.comports(include_links=args.all), key=lambda p: p.device)
     if not ports:
         print(
@@ -52,10 +55,10 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _check(port: str, baud: int, as_json: bool) -> int:
+def _check(port: str, baud: int, as_json: bool, *, rtscts: bool = False) -> int:
     if baud not in BAUD_RATES:
         raise BadInput(f"--baud {baud}: the Khepera II runs at one of {', '.join(map(str, BAUD_RATES))}")
-    with device_errors(), KheperaII(port, baud=baud) as robot:
+    with device_errors(), KheperaII(port, baud=baud, rtscts=rtscts) as robot:
         identity = robot.version()
         reading = robot.read_encoders()
     if as_json:

@@ -81,6 +81,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--baud", type=baud, default=38400, help="the robot's line speed (default 38400)")
     p.add_argument(
+        "--rtscts",
+        action="store_true",
+        help="RTS/CTS hardware flow control on the robot's line: the K-Team radio base needs it "
+        "(with --baud 9600); the serial cable does not",
+    )
+    p.add_argument(
+        "--log-wire",
+        type=Path,
+        metavar="FILE",
+        help="write every byte of the robot link, both ways, with its time, to FILE (a new file): a "
+        "transcript the test suite can replay (docs/khepera.md)",
+    )
+    p.add_argument(
         "--true",
         type=true_params,
         metavar="R_RIGHT,R_LEFT,WHEELBASE",
@@ -294,6 +307,8 @@ def _run(args: argparse.Namespace, guard: SignalGuard) -> int:
             slip=args.slip,
             fault_rate=args.fault_rate,
             baud=args.baud,
+            rtscts=args.rtscts,
+            log_wire=args.log_wire,
             calibration=args.calibration,
             marker=args.marker,
             image_size=args.image_size,
@@ -332,7 +347,7 @@ def _robot_first(args: argparse.Namespace, profile: RobotProfile, simulated: boo
     """
     if simulated:
         return args.drive or "speed", args.camera or "sim"
-    probe = probe_robot(args.robot, baud=args.baud, profile=profile)
+    probe = probe_robot(args.robot, baud=args.baud, profile=profile, rtscts=args.rtscts)
     if args.drive is None and not probe.position_targets:
         print(
             f"labtool: {args.robot}: the firmware refuses position targets (C): driving with "

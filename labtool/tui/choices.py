@@ -30,6 +30,7 @@ class RobotChoice:
     simulated: bool = True
     port: str = ""
     baud: int = DEFAULT_BAUD
+    rtscts: bool = False  # RTS/CTS flow control: the K-Team radio base needs it (at 9600 baud)
     realtime: bool = False  # the simulated robot behind a pseudo-terminal, in real time
     seed: int = 0
     position_targets: bool | None = None  # whether the connected robot's firmware takes C targets
@@ -51,7 +52,7 @@ class RobotChoice:
     def describe(self) -> str:
         if self.simulated:
             return "simulated Khepera II (" + ("real time, pty" if self.realtime else "fast") + ")"
-        return f"{self.port} at {self.baud} baud"
+        return f"{self.port} at {self.baud} baud" + (" with RTS/CTS" if self.rtscts else "")
 
 
 @dataclass

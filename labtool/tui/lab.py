@@ -85,7 +85,7 @@ def check_robot(choice: RobotChoice, profile: RobotProfile) -> RobotProbe:
             "socket://HOST:PORT or rfc2217://HOST:PORT), or choose the simulated robot"
         )
     check_port(port)
-    return probe_robot(port, baud=choice.baud, profile=profile)
+    return probe_robot(port, baud=choice.baud, profile=profile, rtscts=choice.rtscts)
 
 
 def check_port(port: str) -> None:
@@ -262,6 +262,7 @@ def lab_rig_spec(robot: RobotChoice, camera: CameraChoice, work: CalibrationWork
         realtime=robot.realtime,
         seed=robot.seed,
         baud=robot.baud,
+        rtscts=robot.rtscts and not robot.simulated,
         # The simulated camera's calibration step is a rehearsal (docs/tui.md): the simulated rig
         # tracks with the camera's true model, so a run shows the estimator, not the rehearsal --
         # unless the operator asks to see what the calibration does (`use_on_sim`).

@@ -66,6 +66,7 @@ class SetupScreen(StepScreen):
                         id="baud",
                         compact=True,
                     )
+                yield Check("RTS/CTS (radio base)", robot.rtscts, id="rtscts", compact=True)
                 yield Check("simulated robot in real time", robot.realtime, id="realtime", compact=True)
                 yield Button("Connect (c)", id="connect", variant="primary", compact=True)
                 yield Static("not connected", id="robot-status", classes="status", markup=False)
@@ -164,6 +165,13 @@ class SetupScreen(StepScreen):
         if event.value is not Select.BLANK:
             self.state.robot.baud = int(event.value)  # type: ignore[arg-type]
 
+    @on(Check.Changed, "#rtscts")
+    def _rtscts(self, event: Check.Changed) -> None:
+        if event.value != self.state.robot.rtscts:
+            self.state.robot.rtscts = event.value
+            self.state.firmware = None  # connected with the other setting: connect again
+            self.state.robot.position_targets = None
+
     @on(Check.Changed, "#realtime")
     def _realtime(self, event: Check.Changed) -> None:
         self.state.robot.realtime = event.value
@@ -221,6 +229,7 @@ class SetupScreen(StepScreen):
         serial = not self.state.robot.simulated
         self.query_one("#port").disabled = not serial
         self.query_one("#baud").disabled = not serial
+        self.query_one("#rtscts").disabled = not serial
         self.query_one("#realtime").disabled = serial
         self.query_one("#camera-source").disabled = self.state.camera.simulated
 
