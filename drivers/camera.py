@@ -9,7 +9,11 @@ A live camera is read by a grab thread that keeps only the newest frame:
 OpenCV's capture otherwise queues frames, and a tracker that falls behind
 would see the past with fresh timestamps. Timestamps come from the driver
 (V4L2's buffer time, on the monotonic clock) when it provides them, so that the
-stamp is the exposure rather than the moment Python got round to it.
+stamp is the exposure rather than the moment Python got round to it; else from
+the host's clock as the frame is received. `FrameClock` decides which at the
+first frame and keeps to it, since a stream stamped half by one clock and half
+by the other would carry two latencies, and the estimator's time offset absorbs
+one constant latency only.
 
 Failures raise `CameraError`, whose message is a sentence for the operator;
 labtool maps it to its own `CameraFailure` (drivers never import labtool).
@@ -103,6 +107,40 @@ def load_frame_times(path: str | Path) -> list[float]:
     return [times[k] for k in range(n)]
 
 
+class FrameClock:
+    """Whose clock stamps a live camera's frames: decided at the first frame, then kept.
+
+    `device`: the driver gives each frame a time on the host's monotonic clock (V4L2's buffer
+    timestamp, which OpenCV's V4L2 backend reports as CAP_PROP_POS_MSEC), less than a second
+    old when received; `host`: it does not (a backend whose POS_MSEC is the position in a
+    stream, or none), and the frame is stamped when received. A device stamp missing or
+    implausible later (older than a second, in the future) falls back to the receive time for
+    that frame, counted in `fallbacks`.
+    """
+
+    MAX_AGE = 1.0
+
+    def __init__(self) -> None:
+        self.kind: str | None = None
+        self.fallbacks = 0
+
+    def stamp(self, arrival: float, device_msec: float | None, monotonic_now: float) -> float:
+        """The frame's time on the caller's clock, which read `arrival` when time.monotonic() read
+        `monotonic_now`; `device_msec` is the driver's stamp in ms on the monotonic clock."""
+        age = None
+        if device_msec is not None and device_msec > 0:
+            age = monotonic_now - device_msec / 1000.0
+            if not 0.0 <= age < self.MAX_AGE:
+                age = None
+        if self.kind is None:
+            self.kind = "device" if age is not None else "host"
+        if self.kind == "device":
+            if age is not None:
+                return arrival - age
+            self.fallbacks += 1
+        return arrival
+
+
 class OpenCVCamera(_Source):
     """A live camera through OpenCV: a V4L2 index or device path (or any URL OpenCV opens).
 
@@ -123,6 +161,8 @@ class OpenCVCamera(_Source):
         timeout: float = 2.0,
     ) -> None:
         self.device = device
+        self.fps = fps
+        self.stamps = FrameClock()
         self.clock: Clock = clock or MonotonicClock()
         self.timeout = float(timeout)
         self.frames_dropped = 0
@@ -146,15 +186,15 @@ class OpenCVCamera(_Source):
         self._thread = threading.Thread(target=self._grab_loop, name=f"camera-{device}", daemon=True)
         self._thread.start()
 
+    @property
+    def frame_clock(self) -> str | None:
+        """`device` or `host` (FrameClock), None before the first frame."""
+        return self.stamps.kind
+
     def _stamp(self) -> float:
         """The frame's time on `clock`: the driver's buffer time when it is on the monotonic clock."""
         arrival = self.clock.now()
-        msec = self._cap.get(cv2.CAP_PROP_POS_MSEC)
-        if msec and msec > 0:
-            age = time.monotonic() - msec / 1000.0
-            if 0.0 <= age < 1.0:
-                return arrival - age
-        return arrival
+        return self.stamps.stamp(arrival, self._cap.get(cv2.CAP_PROP_POS_MSEC), time.monotonic())
 
     def _grab_loop(self) -> None:
         try:
@@ -255,6 +295,8 @@ def quiet_opencv(level: int = cv2.utils.logging.LOG_LEVEL_ERROR) -> Iterator[Non
 class VideoFileSource(_Source):
     """Frames of a video file, stamped from frames.csv, explicit times, or frame index / fps."""
 
+    frame_clock = "file"
+
     def __init__(
         self,
         path: str | Path,
@@ -300,6 +342,8 @@ def _natural_key(path: Path) -> list[object]:
 
 class ImageFolderSource(_Source):
     """Images of a folder in natural order (img2 before img10), stamped like `VideoFileSource`."""
+
+    frame_clock = "file"
 
     def __init__(
         self,

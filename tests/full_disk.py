@@ -130,6 +130,35 @@ def run_until_full(root: Path, fill: Callable[[], None]) -> dict[str, Any]:
     }
 
 
+def run_video_until_full(
+    root: Path, *, headroom: int, free_space: Callable[[], int] | None = None
+) -> dict[str, Any]:
+    """A simulated 1 s generic path recorded with its video into root/s, on a disk the video alone fills:
+    the video must stop `headroom` short of full, and the run go on."""
+    from labtool.capture.rig import RigSpec
+    from labtool.capture.run import LabRun, RunRequest
+    from labtool.kinematics.profiles import load_profile
+    from labtool.planning.choice import phase_plans
+
+    profile = load_profile("khepera2")
+    plans = [phase_plans(profile, path="generic", duration=1.0, validation=0.0, seed=2)[0]]
+    video: dict[str, Any] = {"headroom": headroom}
+    if free_space is not None:
+        video["free_space"] = free_space
+    request = RunRequest(
+        plans=plans,
+        profile=profile,
+        rig=RigSpec(seed=1, image_size=(640, 480)),
+        component="test",
+        out=root / "s",
+        record_video="huffyuv",
+        video=video,
+    )
+    with LabRun(request) as lab:
+        outcome = lab.run()
+    return {"status": outcome.status, "reason": outcome.reason, "exit_code": outcome.exit_code}
+
+
 def can_mount_tmpfs() -> bool:
     """Whether `unshare -rm` and a tmpfs mount work here (root, or unprivileged user namespaces)."""
     if shutil.which("unshare") is None:
@@ -151,12 +180,16 @@ def can_mount_tmpfs() -> bool:
     return probe.returncode == 0
 
 
-def mount_and_run(out: Path, size: str = "8m") -> dict[str, Any]:
-    """This file under `unshare -rm` on a fresh tmpfs of `size`; the session is copied to `out`/s."""
+def mount_and_run(out: Path, size: str = "8m", mode: str = "fill") -> dict[str, Any]:
+    """This file under `unshare -rm` on a fresh tmpfs of `size`; the session is copied to `out`/s.
+
+    `mode` "fill": another process fills the disk during the run (`run_until_full`); "video": the
+    run's own video does (`run_video_until_full`, 2 MiB of headroom)."""
     mnt = out / "mnt"
     mnt.mkdir()
     script = (
-        f'mount -t tmpfs -o size={size} tmpfs "{mnt}" && exec "{sys.executable}" "{__file__}" "{mnt}" "{out}"'
+        f'mount -t tmpfs -o size={size} tmpfs "{mnt}" && '
+        f'exec "{sys.executable}" "{__file__}" "{mnt}" "{out}" {mode}'
     )
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(HERE.parent), os.environ.get("PYTHONPATH", "")])}
     proc = subprocess.run(
@@ -168,7 +201,10 @@ def mount_and_run(out: Path, size: str = "8m") -> dict[str, Any]:
 
 if __name__ == "__main__":
     mnt, out = Path(sys.argv[1]), Path(sys.argv[2])
-    result = run_until_full(mnt, lambda: fill_with_zeros(mnt))
+    if sys.argv[3:] == ["video"]:
+        result = run_video_until_full(mnt, headroom=2 * 1024 * 1024)
+    else:
+        result = run_until_full(mnt, lambda: fill_with_zeros(mnt))
     result["filesystem"] = "tmpfs"
     shutil.copytree(mnt / "s", out / "s", symlinks=True)
     print(json.dumps(result))

@@ -193,6 +193,7 @@ class Experiment:
         self._stop_request: tuple[str, LabtoolError] | None = None
         self._stop_lock = threading.Lock()
         self._t_start = 0.0
+        self._origin: float | None = None  # the clock at session time 0, once run() began
         self._started = False
         self._late_error: BaseException | None = None  # raised by a subscriber during the finaliser
         self._write_error: SessionWriteError | None = None
@@ -229,6 +230,12 @@ class Experiment:
         """The clock's reading at session time 0 (a simulated world's time is on the clock)."""
         return self._t_start
 
+    @property
+    def origin(self) -> float | None:
+        """The clock's reading at session time 0, None before `run()` (a frame source's stamps
+        are on the clock: a frame at `origin + t` is at session time t)."""
+        return self._origin
+
     def now(self) -> float:
         """Session time (s)."""
         return self.clock.now() - self._t_start
@@ -236,6 +243,7 @@ class Experiment:
     def run(self) -> RunOutcome:
         """Drive every phase; every way out goes through `_finish`, and a bug is re-raised after it."""
         self._t_start = self.clock.now()
+        self._origin = self._t_start
         try:
             self._start()
             self._prepare()

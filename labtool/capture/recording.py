@@ -22,6 +22,7 @@ subscriber; the engine then stops the robot and ends the run as `aborted`.
 from __future__ import annotations
 
 import contextlib
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -44,6 +45,7 @@ from labtool.session.writer import Writer
 
 if TYPE_CHECKING:
     from labtool.capture.rig import Rig
+    from labtool.capture.video import VideoRecorder
 
 DEFAULT_ROOT = Path("sessions")
 # Manifest keys the writer keeps itself; a start's manifest never overrides them.
@@ -76,6 +78,8 @@ class SessionRecorder:
 
     def __init__(self, writer: Writer) -> None:
         self.writer = writer
+        self.video: VideoRecorder | None = None  # the raw frames, when the run keeps them
+        self.frame_times: Callable[[], str | None] | None = None  # whose clock stamped the frames
 
     @classmethod
     def open(
@@ -113,6 +117,7 @@ class SessionRecorder:
         replace it (the folder then reads as `interrupted`).
         """
         if not self.writer.finished:
+            self._before_ending()
             with contextlib.suppress(SessionWriteError):
                 self.writer.finish("aborted", reason=reason)
 
@@ -143,6 +148,21 @@ class SessionRecorder:
         elif isinstance(event, Finished):
             self._finish(event)
 
+    def _before_ending(self) -> None:
+        """The video closed (its last rows of frames.csv written) and recorded, and whose clock
+        stamped the frames, in the manifest the ending writes. A disk too full to take the
+        manifest now still gets it from `finish`, which writes into the reserve."""
+        keys: dict[str, Any] = {}
+        if self.video is not None:
+            keys["video"] = self.video.close()
+        clock = self.frame_times() if self.frame_times is not None else None
+        camera = self.writer.manifest.get("camera")
+        if clock is not None and isinstance(camera, dict) and camera.get("frame_times") != clock:
+            keys["camera"] = {**camera, "frame_times": clock}
+        if keys:
+            with contextlib.suppress(SessionWriteError):
+                self.writer.update_manifest(**keys)
+
     def _start(self, event: RunStarted) -> None:
         w = self.writer
         w.event(event.t, "run_start", drive=event.drive, period=event.period)
@@ -167,6 +187,7 @@ class SessionRecorder:
                 w.event(event.t, "error" if event.failed else "operator_stop", message=event.reason or "")
             except (SessionWriteError, ValueError) as exc:
                 error = exc if isinstance(exc, SessionWriteError) else None
+        self._before_ending()
         try:
             w.finish(event.status, reason=event.reason, t=event.t, summary=event.summary)
         except SessionWriteError as exc:

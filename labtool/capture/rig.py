@@ -29,6 +29,7 @@ from drivers.sim.world import World, WorldParams
 from drivers.wire_log import WireTranscript
 from labtool.capture.link_log import LinkLog
 from labtool.capture.pose_feed import PoseFeed, SteppedFeed, ThreadedFeed
+from labtool.capture.video import FrameTap
 from labtool.errors import BadInput, device_errors
 from labtool.kinematics.marker import MarkerMount
 from labtool.kinematics.params import Params
@@ -70,7 +71,18 @@ class Rig:
     link: LinkLog
     sim: SimulatedLab | None = None
     wire: WireTranscript | None = None  # the robot link's transcript (--log-wire)
+    tap: FrameTap | None = None  # where the raw frames can be seen before they are tracked (video)
+    source: Any = None  # the camera's frame source
     _closed: bool = field(default=False, repr=False)
+
+    def frame_times(self) -> str | None:
+        """Whose clock stamps the frames: `device` (the driver's buffer time, e.g. V4L2's),
+        `host` (when this computer received them), `file` (a video's frames.csv, or its index
+        over its rate), `simulated` (the simulated camera's exposure time); None before a live
+        camera's first frame has told."""
+        if self.sim is not None:
+            return "simulated"
+        return getattr(self.source, "frame_clock", None)
 
     def close(self) -> None:
         """Stop the robot and release everything; safe to call twice."""
@@ -329,10 +341,8 @@ def _simulated_rig(
         lab.close()
         raise
     geometry = MarkerGeometry.of(marker, height=led.led_height)
-    tracker = Tracker(model, geometry)
-    feed: PoseFeed = (
-        ThreadedFeed(sim_cam, tracker, clock) if realtime else SteppedFeed(sim_cam, tracker, clock)
-    )
+    tap = FrameTap(Tracker(model, geometry))
+    feed: PoseFeed = ThreadedFeed(sim_cam, tap, clock) if realtime else SteppedFeed(sim_cam, tap, clock)
     return Rig(
         robot=driver,
         feed=feed,
@@ -351,8 +361,11 @@ def _simulated_rig(
             if calibration is not None
             else "true model of the simulated camera",
             "marker": marker_info(geometry, led.led_height),
+            "frame_times": "simulated",
         },
         sim=lab,
+        tap=tap,
+        source=sim_cam,
     )
 
 
@@ -382,6 +395,7 @@ def _real_rig(
     model = _calibrated(calibration)
     geometry = MarkerGeometry.of(marker)
     tracker = Tracker(model, geometry)
+    tap = FrameTap(tracker)
     clock = MonotonicClock()
     link = LinkLog(clock)
     with device_errors():
@@ -404,7 +418,7 @@ def _real_rig(
     height = tracker.height
     return Rig(
         robot=driver,
-        feed=ThreadedFeed(source, tracker, clock),
+        feed=ThreadedFeed(source, tap, clock),
         camera=model,
         arena=Arena.from_camera(model, height),
         clock=clock,
@@ -415,7 +429,10 @@ def _real_rig(
             "source": camera,
             "calibration": str(calibration),
             "marker": marker_info(geometry, height),
+            "fps": getattr(source, "fps", None),
         },
+        tap=tap,
+        source=source,
     )
 
 

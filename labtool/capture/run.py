@@ -24,7 +24,8 @@ from typing import Any
 from labtool.capture.engine import Experiment, RunConfig, RunOptions, RunOutcome, unexpected_reason
 from labtool.capture.recording import DEFAULT_ROOT, SessionRecorder, session_manifest
 from labtool.capture.rig import Rig, RigSpec, open_rig
-from labtool.errors import LabtoolError
+from labtool.capture.video import VideoRecorder
+from labtool.errors import BadInput, LabtoolError
 from labtool.kinematics.profiles import RobotProfile
 from labtool.planning.arena import Arena
 from labtool.planning.choice import PhasePlan
@@ -38,6 +39,8 @@ class RunRequest:
     `component` names the front end in the manifest ("run", "tui", "bench", "test");
     the session goes to `out` exactly, or to `root/<UTC time>-<path_kind>`. `arena`
     replaces the camera's view as the area the robot must stay in (tests use it).
+    `record_video` keeps the raw frames beside the session (`labtool.capture.video`): a codec
+    name or "auto"; `video` holds the recorder's own settings (its queue, its disk budget).
     """
 
     plans: Sequence[PhasePlan]
@@ -49,6 +52,8 @@ class RunRequest:
     out: Path | None = None
     root: Path = DEFAULT_ROOT
     arena: Arena | None = None
+    record_video: str | None = None
+    video: dict[str, Any] = field(default_factory=dict)
 
 
 class LabRun:
@@ -89,9 +94,28 @@ class LabRun:
                 link=self.rig.link,
             )
             self.experiment.subscribe(self.recorder)  # first: the others see what is on disk
+            self.recorder.frame_times = self.rig.frame_times
+            if request.record_video is not None:
+                self._record_video(request)
         except BaseException as exc:
             self.close(exc)
             raise
+
+    def _record_video(self, request: RunRequest) -> None:
+        if self.rig.tap is None:
+            raise BadInput("this camera's frames cannot be recorded")
+        writer = self.recorder.writer
+        video = VideoRecorder(
+            self.recorder.folder,
+            frame_row=writer.frame,
+            origin=lambda: self.experiment.origin,
+            fps=float(self.rig.camera_info.get("fps") or 20.0),
+            codec=request.record_video or "auto",
+            event=writer.event,
+            **request.video,
+        )
+        self.recorder.video = video
+        self.rig.tap.sink = video
 
     @property
     def folder(self) -> Path:

@@ -1,7 +1,8 @@
-"""`labtool replay SESSION [--retrack [--calibration FILE]] [--json]`: re-estimate and re-validate a session.
+"""`labtool replay SESSION [--retrack [--calibration FILE] [--source pixels|video]] [--json]`: re-estimate.
 
 With --retrack the poses are first re-derived from the stored LED pixels (or
-the stored video) through a camera calibration -- the session's own
+the stored video, `--source video`: the frames `labtool run --record-video`
+kept, tracked again) through a camera calibration -- the session's own
 camera.json, or a new one given with --calibration. The session folder is
 never modified, results.json included (a replay is a look at the session, not
 a new estimate of record: `labtool estimate` writes that); with --json the
@@ -29,6 +30,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("session", type=Path, help="session folder")
     p.add_argument("--retrack", action="store_true", help="re-derive the poses through a calibration")
     p.add_argument("--calibration", type=Path, help="camera.json to re-track with (default: the session's)")
+    p.add_argument(
+        "--source",
+        choices=("auto", "pixels", "video"),
+        default="auto",
+        help="re-track from the LED pixels poses.csv kept, or from the session's video (tracked again); "
+        "auto: the pixels when there are any",
+    )
     add_marker_option(
         p,
         "re-track with the marker as mounted (LED separation, offset forward and left of the axle in metres, "
@@ -46,6 +54,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.calibration is not None and not args.retrack:
         raise BadInput("--calibration is for re-tracking: add --retrack")
+    if args.source != "auto" and not args.retrack:
+        raise BadInput("--source is for re-tracking: add --retrack")
     if args.marker is not None and not args.retrack:
         raise BadInput("--marker is for re-tracking (the poses are re-derived with it): add --retrack")
     started = time.perf_counter()
@@ -53,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
     extra = {"replay": {"retracked": False}}
     if args.retrack:
         camera, source = load_calibration(data, args.calibration)
-        data, note = retrack(data, camera, args.marker)
+        data, note = retrack(data, camera, args.marker, source=args.source)
         extra["replay"] = {"retracked": True, "calibration": source, **note}
         print(
             f"labtool: re-tracked from {note['source']} through {source}: "

@@ -50,6 +50,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     add_path_options(p)
     p.add_argument("--out", type=Path, help="session folder to create (default sessions/<id>)")
+    p.add_argument(
+        "--record-video",
+        nargs="?",
+        const="auto",
+        choices=("auto", "huffyuv", "ffv1", "mjpg"),
+        metavar="CODEC",
+        help="keep the camera's raw frames beside the session (video.mkv and frames.csv) for "
+        "'replay --retrack --source video'; CODEC huffyuv (lossless, the auto choice), ffv1 "
+        "(lossless, slower), mjpg (lossy)",
+    )
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--fast", action="store_true", help="simulated robot in-process, faster than real time")
     mode.add_argument(
@@ -275,6 +285,19 @@ def _short(event: Progress) -> str:
     return text + f"  marker {event.marker}"
 
 
+def video_line(video: dict[str, Any]) -> str:
+    """What the run kept of the camera's frames, in one line."""
+    if not video.get("file"):
+        return "video: no frame was recorded" + (f" ({video['stopped']})" if video.get("stopped") else "")
+    kind = "lossless" if video.get("lossless") else "lossy"
+    text = f"video: {video['frames']} frames in {video['file']} ({video['codec']}, {kind})"
+    if video.get("dropped"):
+        text += f", {video['dropped']} dropped while the encoder was behind"
+    if video.get("stopped"):
+        text += f"; stopped at {video.get('stopped_at') or 0:.1f} s: {video['stopped']}"
+    return text
+
+
 def _duration(seconds: float) -> str:
     return f"{seconds:.0f} s" if math.isfinite(seconds) else "until the operator ends it"
 
@@ -317,6 +340,7 @@ def _run(args: argparse.Namespace, guard: SignalGuard) -> int:
         path_kind=args.path,
         component="run",
         out=args.out,
+        record_video=args.record_video,
     )
     printer = ProgressPrinter()
     try:
@@ -330,6 +354,8 @@ def _run(args: argparse.Namespace, guard: SignalGuard) -> int:
         f"labtool: saved {outcome.folder} ({outcome.status}) in {time.perf_counter() - started:.1f} s wall",
         file=sys.stderr,
     )
+    if lab.recorder.video is not None:
+        print(f"labtool: {video_line(lab.recorder.video.record())}", file=sys.stderr)
     if outcome.error is not None:
         print(f"labtool: {outcome.error}", file=sys.stderr)
         return outcome.exit_code

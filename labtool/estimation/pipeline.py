@@ -88,6 +88,9 @@ class SessionResults:
     checks: dict[str, Any] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
     data: dict[str, Any] = field(default_factory=dict)
+    # The camera's clock beside the encoders': whose clock stamped the frames (the manifest's
+    # camera.frame_times) and the time offset ml measured between them (docs/cli.md `camera`).
+    camera: dict[str, Any] = field(default_factory=dict)
     # Each method's errors on data its fit never saw (validation, else cross-validation), by sample.
     held_out: dict[str, ValidationResult] = field(default_factory=dict)
     # Camera times and glitches the screen found (screening.py), for tests and benchmarks.
@@ -174,6 +177,8 @@ class SessionResults:
         out["checks"] = self.checks
         out["warnings"] = list(dict.fromkeys(self.warnings))
         out["data"] = self.data
+        if self.camera:
+            out["camera"] = self.camera
         out["software"] = {"name": "labtool", "version": __version__}
         return jsonable(out)
 
@@ -274,6 +279,7 @@ def estimate_session_tracks(
     plan = _plan(data)
     wanted = _wanted(data, plan, methods)
     res.data = _data_summary(data, plan)
+    res.camera = _camera_clock(data)
     try:
         _check_identifiable(data, plan, res)
         _check_wiring(plan, wanted, res, data.ticks_per_rev)
@@ -291,7 +297,31 @@ def estimate_session_tracks(
     if validation:
         _validate(data, plan, res)
     choose_default(res)
+    res.camera.update(_time_offset(res))
     return res, plan.counts
+
+
+def _camera_clock(data: SessionData) -> dict[str, Any]:
+    camera = data.manifest.get("camera")
+    clock = camera.get("frame_times") if isinstance(camera, dict) else None
+    return {"frame_times": clock if isinstance(clock, str) else None}
+
+
+def _time_offset(res: SessionResults) -> dict[str, Any]:
+    """ml's camera-encoder time offset: how late the camera's stamps are (s); the fitted value when
+    ml fitted it, else its one-step probe, which ml judged too small to fit."""
+    ml_est = res.estimates.get("ml")
+    if ml_est is None:
+        return {}
+    fitted = bool(ml_est.extra.get("time_offset_fitted"))
+    value = ml_est.extra.get("time_offset") if fitted else ml_est.extra.get("time_offset_probe")
+    std = ml_est.extra.get("time_offset_std")
+    return {
+        "time_offset": float(value) if value is not None else None,
+        "time_offset_std": float(std) if std is not None else None,
+        "time_offset_fitted": fitted,
+        "method": "ml",
+    }
 
 
 def _wanted(data: SessionData, plan: _Plan, methods: Sequence[str] | None) -> list[str]:

@@ -322,6 +322,7 @@ def note_lines(results: dict[str, Any]) -> list[str]:
             text += f" ({relative * 100:+.2f} %" + (f", {abs(z):.1f} sigma)" if z is not None else ")")
         lines.append(text + "; four_param shows its row 1")
     lines.extend(marker_lines(results))
+    lines.extend(camera_lines(results))
     lines.extend(umbmark_lines(results))
     said = [str(results.get("default_reason") or "")]
     for warning in dict.fromkeys(str(w) for w in results.get("warnings") or []):
@@ -354,6 +355,30 @@ def marker_lines(results: dict[str, Any]) -> list[str]:
         if lines:
             return lines
     return []
+
+
+FRAME_TIMES = {
+    "device": "the camera's own clock (the driver's buffer times)",
+    "host": "this computer's clock as each frame arrived",
+    "file": "the video's frames.csv (or its frame rate)",
+    "simulated": "the simulated camera's exposure times",
+}
+
+
+def camera_lines(results: dict[str, Any]) -> list[str]:
+    """Whose clock stamped the frames, beside the latency ml measured against the encoders: a
+    constant latency is what the time offset absorbs, so a host-stamped camera's shows here."""
+    camera = results.get("camera") or {}
+    clock, offset = camera.get("frame_times"), _number(camera.get("time_offset"))
+    if offset is None and not clock:
+        return []
+    parts = [f"frames stamped by {FRAME_TIMES.get(str(clock), str(clock))}"] if clock else []
+    if offset is not None:
+        std = _number(camera.get("time_offset_std"))
+        lag = plus_minus(offset * 1000, None if std is None else std * 1000, 1)
+        how = "fitted" if camera.get("time_offset_fitted") else "too small to fit"
+        parts.append(f"its stamps lag the encoders by {lag} ms ({camera.get('method') or 'ml'}, {how})")
+    return ["camera: " + "; ".join(parts)]
 
 
 def umbmark_lines(results: dict[str, Any]) -> list[str]:

@@ -57,20 +57,37 @@ def load_calibration(data: SessionData, calibration: Path | None) -> tuple[Camer
     return CameraModel.from_dict(data.camera, source=str(data.folder / CAMERA)), str(data.folder / CAMERA)
 
 
+SOURCES = ("auto", "pixels", "video")
+
+
 def retrack(
-    data: SessionData, camera: CameraModel, marker: MarkerMount | None = None
+    data: SessionData, camera: CameraModel, marker: MarkerMount | None = None, *, source: str = "auto"
 ) -> tuple[SessionData, dict[str, Any]]:
     """The session with its poses re-derived through `camera` -- and `marker`, when given, instead of
     the marker it recorded -- and a note of what was done. The session in memory then records the
-    marker its new poses assume (camera.marker), which is what the estimation reads."""
+    marker its new poses assume (camera.marker), which is what the estimation reads.
+
+    `source` says from what: `pixels` re-maps the LED pixels poses.csv kept (exact and fast: the
+    same detections, a new calibration or mount); `video` tracks the frames the session kept
+    (`labtool run --record-video`) again, which a new marker or tracker needs; `auto` takes the
+    pixels when there are any, else the video."""
     geometry = marker_geometry(data, camera)
     if marker is not None:
         recorded = geometry
         geometry = replace(
             MarkerGeometry.of(marker, geometry.height), front=recorded.front, back=recorded.back
         )
+    if source not in SOURCES:
+        raise BadInput(f"--source {source}: choose {', '.join(SOURCES)}")
     poses = data.poses
-    if poses.pixels is not None and np.isfinite(poses.pixels).any():
+    has_pixels = poses.pixels is not None and np.isfinite(poses.pixels).any()
+    if source == "pixels" and not has_pixels:
+        raise BadInput(
+            f"session {data.id} keeps no LED pixel columns in poses.csv: "
+            "re-track its video with --source video"
+        )
+    if has_pixels and source != "video":
+        assert poses.pixels is not None
         px = poses.pixels
         remapped = poses_from_pixels(camera, geometry, px[:, 0], px[:, 1], px[:, 2], px[:, 3])
         status = np.asarray(remapped.status, dtype="<U8")
@@ -94,8 +111,8 @@ def _retrack_video(data: SessionData, camera: CameraModel, geometry: MarkerGeome
     videos = sorted(folder.glob("video.*")) if folder is not None else []
     if not videos or folder is None or not (folder / FRAMES).exists():
         raise BadInput(
-            f"session {data.id} keeps neither LED pixel columns in poses.csv nor a video with frames.csv; "
-            "it cannot be re-tracked"
+            f"session {data.id} keeps no video with frames.csv (and no LED pixel columns to re-map): "
+            "it cannot be re-tracked from video; 'labtool run --record-video' keeps the frames"
         )
     # OpenCV opens by name and would wait on a FIFO or follow a link: the file is checked first.
     open_regular(videos[0], limit=VIDEO_LIMIT, what="video", inside=folder).close()
