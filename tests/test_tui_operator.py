@@ -203,6 +203,34 @@ async def test_radio_buttons_and_checkboxes_show_their_state_in_the_glyph(tmp_pa
         assert "X" in str(box.render())
 
 
+@pytest.mark.timeout(60)
+@sync
+async def test_the_setup_switches_keep_the_video_and_take_rts_cts_to_the_rig(tmp_path, monkeypatch):
+    from labtool.tui.lab import lab_rig_spec
+
+    app, _ = _app(tmp_path, monkeypatch)
+    async with app.run_test(size=SIZE) as pilot:
+        await at_step(pilot, "setup")
+        rtscts = app.screen.query_one("#rtscts", Check)
+        assert rtscts.disabled  # the simulated robot has no serial line
+        app.screen.query_one("#record-video", Check).value = True
+        await until(pilot, lambda: app.state.camera.record_video, "the switch to be taken")
+        await _start(pilot)
+        await tap(pilot, "space")
+        await until(pilot, lambda: not app.state.run.active, "the robot to stop", timeout=20)
+        await run_over(pilot)
+        folder = app.state.run.folder
+        app.state.robot.simulated, app.state.robot.port, app.state.robot.rtscts = False, "/dev/ttyUSB0", True
+        app.state.camera.simulated, app.state.camera.source = False, "0"
+        app.state.calibration.profile_path = tmp_path / "camera.json"
+        spec = lab_rig_spec(app.state.robot, app.state.camera, app.state.calibration)
+    data = load(folder)
+    video = data.manifest["video"]
+    assert video["file"] == "video.mkv" and video["frames"] > 0 and (folder / "video.mkv").stat().st_size > 0
+    assert len((folder / "frames.csv").read_text().splitlines()) == video["frames"] + 1
+    assert spec.rtscts and spec.baud == 38400 and spec.robot == "/dev/ttyUSB0"
+
+
 @pytest.mark.timeout(30)
 def test_the_palette_offers_every_action_by_name():
     titles = {title for title, *_ in PALETTE_ACTIONS}

@@ -60,6 +60,7 @@ class CameraChoice:
     simulated: bool = True
     source: str = ""  # V4L2 index or path, video file, image folder
     image_size: tuple[int, int] = SIM_IMAGE_SIZE  # of the simulated camera
+    record_video: bool = False  # keep the raw frames beside the session (labtool run --record-video)
 
     @property
     def spec(self) -> str:

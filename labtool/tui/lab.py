@@ -325,6 +325,7 @@ def run_experiment(
         path_kind=path_kind,
         component="tui",
         root=sessions_root,
+        record_video="auto" if camera.record_video else None,
     )
     outcome = run_session(request, subscribers=subscribers, on_start=on_start)
     with _RECORDED_LOCK:

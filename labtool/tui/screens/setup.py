@@ -84,6 +84,12 @@ class SetupScreen(StepScreen):
                     id="camera-source",
                     compact=True,
                 )
+                yield Check(
+                    "record video (raw frames beside the session)",
+                    camera.record_video,
+                    id="record-video",
+                    compact=True,
+                )
                 yield Button("Check camera", id="check-camera", compact=True)
                 yield Static(
                     self.state.camera_status or "not checked",
@@ -171,6 +177,10 @@ class SetupScreen(StepScreen):
             self.state.robot.rtscts = event.value
             self.state.firmware = None  # connected with the other setting: connect again
             self.state.robot.position_targets = None
+
+    @on(Check.Changed, "#record-video")
+    def _record_video(self, event: Check.Changed) -> None:
+        self.state.camera.record_video = event.value
 
     @on(Check.Changed, "#realtime")
     def _realtime(self, event: Check.Changed) -> None:
