@@ -50,7 +50,7 @@ COMMAND_END = b"\n"
 _INT = re.compile(r"-?[0-9]{1,11}")
 # What the firmware's printf("%d") writes: no leading zero, no "-0". A reply spelt otherwise was
 # garbled on the way (a digit lost or changed), so it is refused and the request is retried --
-# unless the whole reply reads as one other printf conversion (`_PRINTF_FORMS`).
+# unless the whole reply reads as one other printf conversion (`printf_values`).
 _CANONICAL_INT = re.compile(r"0|-?[1-9][0-9]{0,10}")
 # A number as some printf conversion may write it: padded with spaces or zeros, signed with '+'.
 _PADDED_INT = re.compile(r" *[+-]?[0-9]{1,11} *")
