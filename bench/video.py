@@ -37,7 +37,9 @@ from labtool.session.events import Progress
 from labtool.session.reader import load
 
 
-def one_run(folder: Path, *, seconds: float, realtime: bool, video: str | None, size: tuple[int, int]) -> dict:
+def one_run(
+    folder: Path, *, seconds: float, realtime: bool, video: str | None, size: tuple[int, int]
+) -> dict:
     profile = load_profile("khepera2")
     plans = phase_plans(profile, path="generic", duration=seconds, validation=0.0, seed=7)
     request = RunRequest(
@@ -72,7 +74,7 @@ def one_run(folder: Path, *, seconds: float, realtime: bool, video: str | None, 
         "phase_s": ident.duration,
         "wall_s": wall,
         "encoder_rows": len(ident.encoders),
-        "expected_rows": int(round(ident.duration / 0.06)),
+        "expected_rows": round(ident.duration / 0.06),
         "late_ticks": late[0],
         "period_p50_ms": 1000 * float(np.median(dt)),
         "period_p99_ms": 1000 * float(np.percentile(dt, 99)),
@@ -103,7 +105,8 @@ def main() -> None:
             rows.append(one_run(folder, seconds=60 * args.minutes, realtime=realtime, video=video, size=size))
             for p in folder.glob("video.*"):
                 p.unlink()  # a 10-minute video is ~14 GB: not kept past its figures
-    print(f"{'real time (pty)' if realtime else 'fast (sim://)'}, generic {args.minutes:g} min, camera {args.size}")
+    mode = "real time (pty)" if realtime else "fast (sim://)"
+    print(f"{mode}, generic {args.minutes:g} min, camera {args.size}")
     for k in rows[0]:
         cells = [f"{r[k]:.4g}" if isinstance(r[k], float) else str(r[k]) for r in rows]
         print(f"{k:<16}" + "".join(f"{c:>16}" for c in cells))

@@ -61,6 +61,7 @@ AUTO = ("huffyuv", "ffv1", "mjpg")  # what "auto" tries, in order
 # 16 Hz, poses with pixels at 20 Hz), so this is days of them, besides the writer's own reserve.
 HEADROOM = 64 * MiB
 QUEUE_FRAMES = 32  # 75 MB of 1024x768 frames, 1.6 s of a 20 Hz camera
+NICE = 10  # the video thread's niceness: a tenth of the control loop's share of a busy CPU
 
 
 def free_bytes(folder: Path) -> int:
@@ -157,6 +158,11 @@ class VideoRecorder:
 
     # -- the thread
     def _run(self) -> None:
+        # Below the control loop for the scheduler: on a busy machine the video falls behind and
+        # drops frames rather than take the CPU from the robot's tick (the encoder's own threads,
+        # started from this one, inherit it). Linux nice is per thread; raising it needs no right.
+        with contextlib.suppress(OSError, AttributeError):
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), NICE)
         while True:
             item = self._queue.get()
             if item is None:
