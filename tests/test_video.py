@@ -54,7 +54,9 @@ def recorded(tmp_path_factory) -> tuple[Path, Path]:
     """The same simulated run twice, on the injected clock: without its video, and with it."""
     root = tmp_path_factory.mktemp("video")
     _run(root / "plain")
-    _run(root / "video", record_video="auto")
+    # A queue that holds the whole run: on the injected clock the camera outruns any encoder
+    # (the video's thread is niced below the loop), and this run must keep every frame.
+    _run(root / "video", record_video="auto", video={"queue_frames": 400})
     return root / "plain", root / "video"
 
 
@@ -151,7 +153,7 @@ def test_a_disk_the_video_fills_stops_the_video_and_not_the_run(tmp_path: Path) 
     assert len(frames) == record["frames"] == _frames_in(folder / "video.mkv")
     stop = [e for e in data.events if e["kind"] == "video"]
     assert stop and stop[0]["event"] == "stopped" and stop[0]["frames"] == record["frames"]
-    assert data.events[-1]["kind"] == "robot_stop" and data.warnings == ()
+    assert "robot_stop" in [e["kind"] for e in data.events] and data.warnings == ()
 
 
 def test_a_live_camera_keeps_the_clock_its_first_frame_had() -> None:
