@@ -69,20 +69,29 @@ def load_calibration(data: SessionData, calibration: Path | None) -> tuple[Camer
     return CameraModel.from_dict(data.camera, source=str(data.folder / CAMERA)), str(data.folder / CAMERA)
 
 
+SOURCES = ("auto", "pixels", "video")
+
+
 def retrack(
     data: SessionData,
     camera: CameraModel,
     marker: MarkerMount | None = None,
     *,
     marker_height: float | None = None,
+    source: str = "auto",
 ) -> tuple[SessionData, dict[str, Any]]:
     """The session with its poses re-derived through `camera` -- and `marker`, when given, instead of
     the marker it recorded; on the plane at `marker_height`, when given -- and a note of what was
     done. The session in memory then records the marker its new poses assume (camera.marker), which
     is what the estimation reads.
 
-    Stored pixels are re-mapped when the marker keeps its kind (a tag's are the midpoints of its
-    back and front edges); an LED session re-tracked as a tag, or the reverse, needs its video."""
+    `source` says from what: `pixels` re-maps the pixels poses.csv kept (exact and fast: the same
+    detections, a new calibration or mount); `video` tracks the frames the session kept (`labtool
+    run --record-video`) again, which a new tracker needs; `auto` takes the pixels when there are
+    any and the marker keeps its kind (a tag's are the midpoints of its back and front edges), else
+    the video: an LED session re-tracked as a tag, or the reverse, needs its video."""
+    if source not in SOURCES:
+        raise BadInput(f"--source {source}: choose {', '.join(SOURCES)}")
     recorded = marker_geometry(data, camera, marker_height)
     geometry: MarkerGeometry | TagGeometry = recorded
     if marker is not None:
@@ -91,7 +100,14 @@ def retrack(
             geometry = replace(geometry, front=recorded.front, back=recorded.back)
     same_kind = isinstance(geometry, TagGeometry) == isinstance(recorded, TagGeometry)
     poses = data.poses
-    if same_kind and poses.pixels is not None and np.isfinite(poses.pixels).any():
+    has_pixels = poses.pixels is not None and np.isfinite(poses.pixels).any()
+    if source == "pixels" and not (has_pixels and same_kind):
+        raise BadInput(
+            f"session {data.id} keeps no pixel columns of this kind of marker in poses.csv: "
+            "re-track its video with --source video"
+        )
+    if same_kind and has_pixels and source != "video":
+        assert poses.pixels is not None
         px = poses.pixels
         pair = geometry.pixel_pair() if isinstance(geometry, TagGeometry) else geometry
         remapped = poses_from_pixels(camera, pair, px[:, 0], px[:, 1], px[:, 2], px[:, 3])
@@ -127,7 +143,8 @@ def _retrack_video(
     if not videos or folder is None or not (folder / FRAMES).exists():
         raise BadInput(
             f"session {data.id}: {why or 'it keeps no LED pixel columns in poses.csv and '}"
-            "there is no video with frames.csv; it cannot be re-tracked"
+            "there is no video with frames.csv; it cannot be re-tracked ('labtool run --record-video' "
+            "keeps the frames)"
         )
     # OpenCV opens by name and would wait on a FIFO or follow a link: the file is checked first.
     open_regular(videos[0], limit=VIDEO_LIMIT, what="video", inside=folder).close()

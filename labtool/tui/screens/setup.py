@@ -67,6 +67,7 @@ class SetupScreen(StepScreen):
                         id="baud",
                         compact=True,
                     )
+                yield Check("RTS/CTS (radio base)", robot.rtscts, id="rtscts", compact=True)
                 yield Check("simulated robot in real time", robot.realtime, id="realtime", compact=True)
                 yield Button("Connect (c)", id="connect", variant="primary", compact=True)
                 yield Static("not connected", id="robot-status", classes="status", markup=False)
@@ -82,6 +83,12 @@ class SetupScreen(StepScreen):
                     camera.source,
                     placeholder="0, /dev/video0, run.mp4 or a folder",
                     id="camera-source",
+                    compact=True,
+                )
+                yield Check(
+                    "record video (raw frames beside the session)",
+                    camera.record_video,
+                    id="record-video",
                     compact=True,
                 )
                 yield Button("Check camera", id="check-camera", compact=True)
@@ -171,6 +178,17 @@ class SetupScreen(StepScreen):
         if event.value is not Select.BLANK:
             self.state.robot.baud = int(event.value)  # type: ignore[arg-type]
 
+    @on(Check.Changed, "#rtscts")
+    def _rtscts(self, event: Check.Changed) -> None:
+        if event.value != self.state.robot.rtscts:
+            self.state.robot.rtscts = event.value
+            self.state.firmware = None  # connected with the other setting: connect again
+            self.state.robot.position_targets = None
+
+    @on(Check.Changed, "#record-video")
+    def _record_video(self, event: Check.Changed) -> None:
+        self.state.camera.record_video = event.value
+
     @on(Check.Changed, "#realtime")
     def _realtime(self, event: Check.Changed) -> None:
         self.state.robot.realtime = event.value
@@ -231,6 +249,7 @@ class SetupScreen(StepScreen):
         serial = not self.state.robot.simulated
         self.query_one("#port").disabled = not serial
         self.query_one("#baud").disabled = not serial
+        self.query_one("#rtscts").disabled = not serial
         self.query_one("#realtime").disabled = serial
         self.query_one("#camera-source").disabled = self.state.camera.simulated
 
