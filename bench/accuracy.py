@@ -55,11 +55,12 @@ from labtool.estimation.crlb import cramer_rao  # noqa: E402
 from labtool.estimation.identifiability import motion_summary  # noqa: E402
 from labtool.estimation.methods import endpoints, four_param, ml, paper, rls, velocity  # noqa: E402
 from labtool.estimation.pooling import estimate_sessions  # noqa: E402
+from labtool.estimation.preparation import prepare_tracks  # noqa: E402
+from labtool.estimation.preparation.wheels import angles_from_counts, angles_from_speeds  # noqa: E402
 from labtool.estimation.slip import MODEL as SLIP_MODEL  # noqa: E402
 from labtool.estimation.slip.factors import Noise  # noqa: E402
 from labtool.estimation.slip.fit import MIN_SLIP  # noqa: E402
 from labtool.estimation.slip.fit import bound as slip_bound  # noqa: E402
-from labtool.estimation.tracks import angles_from_counts, angles_from_speeds, build_tracks  # noqa: E402
 from labtool.estimation.validation import validate  # noqa: E402
 from labtool.kinematics.marker import MarkerMount  # noqa: E402
 from labtool.kinematics.params import Params  # noqa: E402
@@ -86,7 +87,7 @@ def truth_for(seed: int, lo: float = 0.01, hi: float = 0.03) -> Params:
 
 def _tracks(data, wheels=None):
     wheels = wheels or angles_from_counts(data.encoders, data.ticks_per_rev)
-    return build_tracks(data, [data.phase("identification")], wheels)
+    return prepare_tracks(data, [data.phase("identification")], wheels)
 
 
 def _one_way(ts) -> bool:

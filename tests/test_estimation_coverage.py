@@ -12,7 +12,8 @@ import pytest
 
 from labtool.estimation.crlb import cramer_rao
 from labtool.estimation.methods import ml, paper
-from labtool.estimation.tracks import angles_from_counts, build_tracks
+from labtool.estimation.preparation import prepare_tracks
+from labtool.estimation.preparation.wheels import angles_from_counts
 from labtool.kinematics.params import Params
 from labtool.session.reader import load
 from labtool.simulation.sessions import SimulationConfig, simulate_session
@@ -30,7 +31,7 @@ def monte_carlo(tmp_path_factory: pytest.TempPathFactory) -> dict[str, np.ndarra
         true = Params.from_array(np.array([0.008, 0.008, 0.053]) * (1 + off))
         cfg = SimulationConfig(duration=40, validation=0, seed=100 + i, true=true)
         data = load(simulate_session(root / f"s{i}", cfg))
-        ts = build_tracks(
+        ts = prepare_tracks(
             data, [data.phase("identification")], angles_from_counts(data.encoders, data.ticks_per_rev)
         )
         p = paper.estimate(ts)

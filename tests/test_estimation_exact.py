@@ -16,7 +16,8 @@ from estimation_cases import TRUE, noise_free
 
 from labtool.estimation import estimate_session
 from labtool.estimation.methods import endpoints, paper, rls, velocity
-from labtool.estimation.tracks import angles_from_counts, angles_from_speeds, build_tracks
+from labtool.estimation.preparation import prepare_tracks
+from labtool.estimation.preparation.wheels import angles_from_counts, angles_from_speeds
 from labtool.kinematics.profiles import load_profile
 from labtool.planning.paths import make_path
 from labtool.session.reader import load
@@ -65,7 +66,7 @@ def test_paper_without_instruments_is_biased_by_encoder_quantisation(clean: Path
     """Why paper uses instrumental variables: plain least squares on successive increments is
     pulled toward zero by the quantisation error of the wheel-angle increments."""
     data = load(clean)
-    ts = build_tracks(
+    ts = prepare_tracks(
         data, [data.phase("identification")], angles_from_counts(data.encoders, data.ticks_per_rev)
     )
     plain = paper.estimate(ts, instruments=False)
@@ -93,7 +94,7 @@ def test_velocity_method_is_exact_on_noise_free_speed_data(tmp_path: Path) -> No
     cfg = LabConfig(seed=2, wheel_speeds=True, zero_counts=True, **noise_free())
     folder = simulate_segments(tmp_path / "speeds", [Segment("identification", sched.duration, sched)], cfg)
     data = load(folder)
-    ts = build_tracks(
+    ts = prepare_tracks(
         data, [data.phase("identification")], angles_from_speeds(data.encoders, data.ticks_per_rev)
     )
     assert rel_error(velocity.estimate(ts).params).max() < LIMIT
@@ -118,7 +119,7 @@ def test_rls_without_forgetting_converges_to_the_batch_least_squares_of_all_data
     of every increment (paper's step 1), and its parameters agree with paper's batch estimate."""
     folder = simulate_session(tmp_path / "noisy", SimulationConfig(duration=100, validation=0, seed=11))
     data = load(folder)
-    ts = build_tracks(
+    ts = prepare_tracks(
         data, [data.phase("identification")], angles_from_counts(data.encoders, data.ticks_per_rev)
     )
     recursive = rls.estimate(ts, rls.RlsOptions(forgetting=1.0)).estimate

@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 
 from labtool.estimation.methods.ml import HUBER_SCALE, _huber_cost, _huber_weights
+from labtool.estimation.preparation.stretches import printed_step
 from labtool.estimation.stats import ew_sum, isin_sorted, lagged_instruments, median, wrap_angle
-from labtool.estimation.tracks import MIN_TRACK_POSES, Track, printed_step
+from labtool.estimation.tracks import MIN_TRACK_POSES, Track
 from labtool.estimation.trajectory import TrajectoryModel
 
 

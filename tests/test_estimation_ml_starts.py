@@ -17,8 +17,11 @@ from estimation_cases import TRUE, hold
 from labtool.estimation import estimate_session
 from labtool.estimation.methods import ml, paper
 from labtool.estimation.pipeline import SessionResults, choose_default
+from labtool.estimation.preparation import prepare_tracks
+from labtool.estimation.preparation.headings import guided_unwrap
+from labtool.estimation.preparation.wheels import angles_from_counts
 from labtool.estimation.result import Estimate
-from labtool.estimation.tracks import _guided_unwrap, angles_from_counts, build_tracks, wrap_angle
+from labtool.estimation.tracks import wrap_angle
 from labtool.estimation.validation import ValidationResult
 from labtool.kinematics.params import Params
 from labtool.session.reader import load
@@ -33,13 +36,13 @@ def spoilt_start(tmp_path_factory: pytest.TempPathFactory):
     the first track builder made of them): paper from there is 10 % off on the wheelbase."""
     folder = tmp_path_factory.mktemp("starts") / "s"
     data = load(simulate_session(folder, SimulationConfig(duration=100, validation=0, seed=0)))
-    ts = build_tracks(
+    ts = prepare_tracks(
         data, [data.phase("identification")], angles_from_counts(data.encoders, data.ticks_per_rev)
     )
     t = ts.tracks[0]
     raw = wrap_angle(t.theta)
     raw[[1000, 1001]] += math.pi
-    spoilt = ts.subset([dataclasses.replace(t, theta=_guided_unwrap(raw, t.phi_r, t.phi_l, data.nominal))])
+    spoilt = ts.subset([dataclasses.replace(t, theta=guided_unwrap(raw, t.phi_r, t.phi_l, data.nominal))])
     return data, ts, spoilt
 
 

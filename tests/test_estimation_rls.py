@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from labtool.estimation.methods import rls
-from labtool.estimation.tracks import angles_from_counts, build_tracks
+from labtool.estimation.preparation import prepare_tracks
+from labtool.estimation.preparation.wheels import angles_from_counts
 from labtool.session.data import EncoderData, SessionData
 from labtool.session.reader import load
 from labtool.simulation.sessions import SimulationConfig, simulate_session
@@ -21,7 +22,7 @@ def session(tmp_path_factory: pytest.TempPathFactory) -> SessionData:
 
 
 def _tracks(data: SessionData):
-    return build_tracks(
+    return prepare_tracks(
         data, [data.phase("identification")], angles_from_counts(data.encoders, data.ticks_per_rev)
     )
 

@@ -12,11 +12,13 @@ import pytest
 from labtool.estimation import estimate_session
 from labtool.estimation.methods import ml, paper
 from labtool.estimation.pooling import estimate_sessions
+from labtool.estimation.preparation import prepare_tracks
+from labtool.estimation.preparation.wheels import angles_from_counts
 from labtool.estimation.slip import MODEL
 from labtool.estimation.slip.factors import Noise, linearise, odometry, track_data
 from labtool.estimation.slip.fit import MIN_SLIP, bound, fit, start_poses
 from labtool.estimation.slip.solver import FixedGeometry, TrackSystem
-from labtool.estimation.tracks import Track, TrackSet, angles_from_counts, build_tracks
+from labtool.estimation.tracks import Track, TrackSet
 from labtool.kinematics.params import Params
 from labtool.session.reader import load
 from labtool.simulation.sessions import SimulationConfig, simulate_session
@@ -27,7 +29,7 @@ SIGMA_XY, SIGMA_TH = 0.002, math.radians(1.5)
 
 def _trackset(folder: Path) -> TrackSet:
     data = load(folder)
-    return build_tracks(
+    return prepare_tracks(
         data, [data.phase("identification")], angles_from_counts(data.encoders, data.ticks_per_rev)
     )
 

@@ -14,7 +14,10 @@ from estimation_cases import TRUE
 
 from labtool.estimation import estimate_session
 from labtool.estimation.methods import ml, paper
-from labtool.estimation.tracks import _guided_unwrap, angles_from_counts, build_tracks, wrap_angle
+from labtool.estimation.preparation import prepare_tracks
+from labtool.estimation.preparation.headings import guided_unwrap
+from labtool.estimation.preparation.wheels import angles_from_counts
+from labtool.estimation.tracks import wrap_angle
 from labtool.session.reader import load
 from labtool.simulation import spoil
 from labtool.simulation.sessions import SimulationConfig, simulate_session
@@ -179,7 +182,7 @@ def test_a_tracker_that_swaps_the_leds_every_few_frames_is_refused(short: Path, 
 def test_ml_started_in_a_wrong_basin_is_rescued_by_its_other_starts(tmp_path: Path) -> None:
     """ml started from a paper spoilt by a mis-unwrapped flip ended far from the truth; nominal did not."""
     data = load(simulate_session(tmp_path / "s", SimulationConfig(duration=100, validation=0, seed=0)))
-    ts = build_tracks(
+    ts = prepare_tracks(
         data, [data.phase("identification")], angles_from_counts(data.encoders, data.ticks_per_rev)
     )
     clean_ml = ml.estimate(ts, paper.estimate(ts))
@@ -187,7 +190,7 @@ def test_ml_started_in_a_wrong_basin_is_rescued_by_its_other_starts(tmp_path: Pa
     t = ts.tracks[0]
     raw = wrap_angle(t.theta)
     raw[[1000, 1001]] += math.pi
-    spoilt = ts.subset([dataclasses.replace(t, theta=_guided_unwrap(raw, t.phi_r, t.phi_l, data.nominal))])
+    spoilt = ts.subset([dataclasses.replace(t, theta=guided_unwrap(raw, t.phi_r, t.phi_l, data.nominal))])
     start = paper.estimate(spoilt)
     assert abs(start.params.wheelbase / TRUE.wheelbase - 1) > 0.1
     alone = ml.estimate(spoilt, start)
@@ -236,7 +239,7 @@ def test_without_a_validation_phase_the_default_comes_from_cross_validation(shor
 def test_ml_refit_on_a_subset_is_the_one_step_fit_of_that_subset(short: Path) -> None:
     """Cross-validation refits ml from the fit's own Jacobian rows; a new one-step fit agrees."""
     data = load(short)
-    ts = build_tracks(
+    ts = prepare_tracks(
         data, [data.phase("identification")], angles_from_counts(data.encoders, data.ticks_per_rev)
     )
     est = ml.estimate(ts, paper.estimate(ts), ml.MLOptions(time_offset=False))

@@ -20,9 +20,11 @@ from estimation_cases import (
 
 from labtool.estimation import estimate_session
 from labtool.estimation.methods import paper
+from labtool.estimation.preparation import prepare_tracks
+from labtool.estimation.preparation.wheels import angles_from_counts
 from labtool.estimation.slip import MODEL as SLIP_MODEL
 from labtool.estimation.stats import params_from_alphas
-from labtool.estimation.tracks import Track, angles_from_counts, build_tracks
+from labtool.estimation.tracks import Track
 from labtool.kinematics.profiles import load_profile
 from labtool.planning.paths import make_path
 from labtool.session.reader import load
@@ -38,7 +40,7 @@ def _session(tmp_path: Path, name: str = "s", **config: object) -> Path:
 
 def _tracks(folder: Path):
     data = load(folder)
-    return build_tracks(
+    return prepare_tracks(
         data, [data.phase("identification")], angles_from_counts(data.encoders, data.ticks_per_rev)
     )
 

@@ -47,7 +47,7 @@ def test_square_sessions_also_run_the_trajectory_methods(squares) -> None:
 def test_umbmark_needs_both_directions(tmp_path: Path) -> None:
     from labtool.errors import NotIdentifiable
     from labtool.estimation.methods import umbmark
-    from labtool.estimation.tracks import angles_from_counts
+    from labtool.estimation.preparation.wheels import angles_from_counts
 
     data = load(umbmark_session(tmp_path / "one", LabConfig(seed=1), runs=1))
     only_cw = type(data)(**{**data.__dict__, "phases": tuple(p for p in data.phases if "ccw" not in p.name)})
@@ -58,7 +58,7 @@ def test_umbmark_needs_both_directions(tmp_path: Path) -> None:
 def test_the_exact_correction_is_shown_and_borensteins_first_order_one_kept(tmp_path: Path) -> None:
     """0.4 m squares, 0.5 % diameter ratio, wheelbase right: the first-order formulas are visibly off."""
     from labtool.estimation.methods import umbmark
-    from labtool.estimation.tracks import angles_from_counts
+    from labtool.estimation.preparation.wheels import angles_from_counts
     from labtool.kinematics.params import Params
 
     true = Params(0.00802, 0.00798, 0.053)

@@ -22,7 +22,8 @@ import pytest
 
 from labtool.estimation import estimate_session
 from labtool.estimation.methods import endpoints, paper
-from labtool.estimation.tracks import angles_from_counts, build_tracks
+from labtool.estimation.preparation import prepare_tracks
+from labtool.estimation.preparation.wheels import angles_from_counts
 from labtool.kinematics.marker import MarkerMount
 from labtool.kinematics.profiles import load_profile, profile_toml
 from labtool.session.reader import load
@@ -90,7 +91,7 @@ def test_2796_8_ticks_give_the_estimate_at_2797_scaled(tmp_path: Path) -> None:
 
 def _tracks(data):
     wheels = angles_from_counts(data.encoders, data.ticks_per_rev)
-    return build_tracks(data, [data.phase("identification")], wheels)
+    return prepare_tracks(data, [data.phase("identification")], wheels)
 
 
 @pytest.fixture(scope="module")

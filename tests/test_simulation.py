@@ -12,7 +12,8 @@ from labtool.cli import main
 from labtool.errors import BadInput
 from labtool.estimation import estimate_session
 from labtool.estimation.methods import paper
-from labtool.estimation.tracks import angles_from_counts, build_tracks
+from labtool.estimation.preparation import prepare_tracks
+from labtool.estimation.preparation.wheels import angles_from_counts
 from labtool.kinematics.profiles import load_profile
 from labtool.planning.paths import make_path
 from labtool.session.data import SessionData
@@ -72,7 +73,7 @@ def test_counters_past_the_32_bit_roll_over_are_unwrapped_in_both(tmp_path: Path
     estimates = []
     for folder in (base, high):
         data = load(folder)
-        ts = build_tracks(data, [data.phase("identification")], angles_from_counts(data.encoders, 600))
+        ts = prepare_tracks(data, [data.phase("identification")], angles_from_counts(data.encoders, 600))
         estimates.append(paper.estimate(ts).params.as_array())
     assert np.allclose(estimates[0], estimates[1], rtol=1e-9)
 

@@ -24,8 +24,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from labtool.estimation.preparation.encoders import Glitch
 from labtool.estimation.result import FourParamEstimate
-from labtool.estimation.screening import Glitch
 from labtool.estimation.tracks import TrackSet
 from labtool.kinematics.params import Params
 
@@ -86,7 +86,7 @@ def wiring_problem(four: FourParamEstimate) -> tuple[str, str] | None:
 def screening_problem(trackset: TrackSet) -> str | None:
     """A sentence when the camera data are too spoilt to repair, naming the real cause; else None.
 
-    The screen (`labtool.estimation.screening`) corrects the odd flipped heading
+    The screen (`labtool.estimation.preparation`) corrects the odd flipped heading
     and drops the odd wild frame; beyond these shares the data cannot be told
     apart from the fault, and fitting them would give confident nonsense.
     Flips are judged by what makes them untrustworthy, not by their number: one

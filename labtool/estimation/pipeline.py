@@ -31,15 +31,10 @@ from labtool.estimation.checks import (
 from labtool.estimation.crlb import Bound, cramer_rao
 from labtool.estimation.identifiability import Identifiability, assess
 from labtool.estimation.methods import endpoints, four_param, ml, paper, rls, umbmark, velocity
+from labtool.estimation.preparation import Prepared, prepare
+from labtool.estimation.preparation.wheels import WheelAngles
 from labtool.estimation.result import Estimate, FourParamEstimate, jsonable
-from labtool.estimation.tracks import (
-    TrackSet,
-    WheelAngles,
-    angles_from_counts,
-    angles_from_speeds,
-    build_tracks,
-    has_speeds,
-)
+from labtool.estimation.tracks import TrackSet
 from labtool.estimation.trajectory import NO_MARKER, axle_from_marker
 from labtool.estimation.units import units_problem
 from labtool.estimation.validation import (
@@ -90,7 +85,7 @@ class SessionResults:
     data: dict[str, Any] = field(default_factory=dict)
     # Each method's errors on data its fit never saw (validation, else cross-validation), by sample.
     held_out: dict[str, ValidationResult] = field(default_factory=dict)
-    # Camera times and glitches the screen found (screening.py), for tests and benchmarks.
+    # Camera times and glitches the preparation found (`preparation`), for tests and benchmarks.
     screened: dict[str, Any] = field(default_factory=dict)
     # A pooled estimate (labtool.estimation.pooling): the sessions' ids, and each one's validation.
     sessions: list[str] | None = None
@@ -181,14 +176,6 @@ class SessionResults:
 # --------------------------------------------------------------------------- planning
 
 
-def estimation_phases(data: SessionData) -> list[Phase]:
-    """Phases for the dense methods: those named identification, else all but validation and trajectory."""
-    named = [p for p in data.phases if p.name == "identification"]
-    if named:
-        return named
-    return [p for p in data.phases if p.name != "validation" and not p.is_trajectory]
-
-
 @dataclass
 class _Plan:
     counts: TrackSet | None
@@ -196,6 +183,7 @@ class _Plan:
     trajectory: list[Phase]
     squares: bool
     wheels: WheelAngles
+    validation: TrackSet | None = None  # the validation phase's tracks, prepared in the same pass
 
     @property
     def primary(self) -> TrackSet | None:
@@ -215,22 +203,21 @@ class _Plan:
         return out
 
 
-def _plan(data: SessionData) -> _Plan:
-    wheels = angles_from_counts(data.encoders, data.ticks_per_rev)
-    dense = estimation_phases(data)
-    counts = speeds = None
-    if dense:
-        moving = any(wheels.window(p.t0, p.t1).moves for p in dense)
-        if moving:
-            ts = build_tracks(data, dense, wheels)
-            # Poses the screen had to drop (front and back undecidable) are poses too few, not no poses.
-            counts = ts if ts.tracks or ts.stats["undecided_headings_dropped"] else None
-        if has_speeds(data.encoders):
-            ts = build_tracks(data, dense, angles_from_speeds(data.encoders, data.ticks_per_rev))
-            speeds = ts if ts.tracks else None
+def _plan(data: SessionData, *, validation: bool = False) -> _Plan:
+    """What the session supports, from one pass of the preparation (`preparation.prepare`): with
+    `validation`, the validation phase's tracks too."""
+    phase = data.phase("validation") if validation and data.has_phase("validation") else None
+    prepared: Prepared = prepare(data, validation=phase)
     trajectory = [p for p in data.phases if p.is_trajectory]
     sq = umbmark.square_phases(data)
-    return _Plan(counts, speeds, trajectory, bool(sq["cw"] and sq["ccw"]), wheels)
+    return _Plan(
+        prepared.counts,
+        prepared.speeds,
+        trajectory,
+        bool(sq["cw"] and sq["ccw"]),
+        prepared.wheels,
+        prepared.validation,
+    )
 
 
 def _step1_rows(ts: TrackSet) -> np.ndarray:
@@ -271,7 +258,7 @@ def estimate_session_tracks(
     """`estimate_session`, and the dense tracks it fitted (None without them): what pooling needs."""
     res = SessionResults(data.id, data.nominal)
     res.warnings.extend(data.warnings)
-    plan = _plan(data)
+    plan = _plan(data, validation=validation)
     wanted = _wanted(data, plan, methods)
     res.data = _data_summary(data, plan)
     try:
@@ -637,7 +624,9 @@ def _validate(data: SessionData, plan: _Plan, res: SessionResults) -> None:
         res.checks["validation_marker"] = "ml" if "ml" in res.estimates else "paper"
     if data.has_phase("validation"):
         try:
-            res.validation, screened = validate_screened(data, models, marker=marker)
+            res.validation, screened = validate_screened(
+                data, models, marker=marker, screened=plan.validation
+            )
             res.held_out = dict(res.validation)
             _record_validation_screen(screened, res)
         except BadInput as exc:

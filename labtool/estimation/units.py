@@ -31,13 +31,16 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from labtool.estimation.screening import Stretch
 from labtool.estimation.stats import mad_sigma, median, wrap_angle
 from labtool.kinematics.odometry import increments, integrate
 from labtool.kinematics.params import Params
+
+if TYPE_CHECKING:  # the stretches are made by the preparation, whose tracks carry the scales
+    from labtool.estimation.preparation.stretches import Stretch
 
 LIMIT = 3.0  # a scale beyond this factor (either way) is a unit error, not a nominal value that is off
 SIGNIFICANT = 3.0  # ... by this many standard errors

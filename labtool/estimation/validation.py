@@ -25,14 +25,9 @@ from typing import Any
 import numpy as np
 
 from labtool.errors import SessionError
-from labtool.estimation.tracks import (
-    DEFAULT_MAX_GAP,
-    Track,
-    TrackSet,
-    angles_from_counts,
-    build_tracks,
-    wrap_angle,
-)
+from labtool.estimation.preparation import prepare
+from labtool.estimation.preparation.encoders import DEFAULT_MAX_GAP
+from labtool.estimation.tracks import Track, TrackSet, wrap_angle
 from labtool.estimation.trajectory import NO_MARKER, Grid, Marker, axle_from_marker, make_grid
 from labtool.kinematics.odometry import increments, integrate
 from labtool.kinematics.params import Params
@@ -135,10 +130,13 @@ def validation_phase(data: SessionData, name: str | None = None) -> Phase:
     )
 
 
-def validation_tracks(data: SessionData, phase: Phase, max_gap: float = DEFAULT_MAX_GAP) -> TrackSet:
-    """The phase's tracks, screened as the identification data are (flips, wild poses, glitches)."""
-    ts = build_tracks(data, [phase], angles_from_counts(data.encoders, data.ticks_per_rev), max_gap=max_gap)
-    if not ts.tracks:
+def validation_tracks(
+    data: SessionData, phase: Phase, max_gap: float = DEFAULT_MAX_GAP, *, screened: TrackSet | None = None
+) -> TrackSet:
+    """The phase's tracks, screened as the identification data are (flips, wild poses, glitches);
+    `screened`: those the caller's preparation made already (`preparation.prepare(validation=phase)`)."""
+    ts = screened or prepare(data, dense=False, validation=phase, max_gap=max_gap).validation
+    if ts is None or not ts.tracks:
         raise SessionError(
             f"the '{phase.name}' phase of session {data.id} has no usable camera poses with encoders; it "
             "cannot be validated"
@@ -157,12 +155,18 @@ def validate(
 
 
 def validate_screened(
-    data: SessionData, models: Mapping[str, Odometry], phase: str | None = None, *, marker: Marker = NO_MARKER
+    data: SessionData,
+    models: Mapping[str, Odometry],
+    phase: str | None = None,
+    *,
+    marker: Marker = NO_MARKER,
+    screened: TrackSet | None = None,
 ) -> tuple[dict[str, ValidationResult], TrackSet]:
     """`validate`, and the validation phase's tracks, whose screen's counts and warnings the caller reports:
-    a flip or a wild pose dropped there is a camera fault too, and the operator should hear of it."""
+    a flip or a wild pose dropped there is a camera fault too, and the operator should hear of it.
+    `screened`: the phase's tracks, where the caller's preparation made them already."""
     ph = validation_phase(data, phase)
-    screened = validation_tracks(data, ph)
+    screened = validation_tracks(data, ph, screened=screened)
     tracks = [axle_from_marker(t, marker) for t in screened.tracks]
     grids = [make_grid(t.enc_t, t.enc_r, t.enc_l, t.t) for t in tracks]
     out = {"nominal": validate_tracks(tracks, data.nominal, data.nominal, grids)}

@@ -37,9 +37,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from labtool.errors import NotIdentifiable
+from labtool.estimation.preparation.encoders import DEFAULT_MAX_GAP
+from labtool.estimation.preparation.stretches import boundary_tolerance
+from labtool.estimation.preparation.wheels import WheelAngles
 from labtool.estimation.result import Estimate
 from labtool.estimation.stats import median, params_from_alphas, stack_step_covariance
-from labtool.estimation.tracks import DEFAULT_MAX_GAP, WheelAngles, boundary_tolerance, wrap_angle
+from labtool.estimation.tracks import wrap_angle
 from labtool.estimation.trajectory import sinc_half
 from labtool.kinematics.params import Params
 from labtool.session.data import Phase, SessionData
@@ -147,7 +150,7 @@ def rest_pose(
     """The pose at a motion boundary: samples at rest within REST_WINDOW, else the nearest ok sample.
 
     `tol`: how far outside the boundary a sample still counts as at it (default: half the last
-    printed digit of the session's times, `tracks.boundary_tolerance`).
+    printed digit of the session's times, `preparation.stretches.boundary_tolerance`).
     """
     poses = data.poses
     ok = poses.is_ok

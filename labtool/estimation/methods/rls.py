@@ -33,17 +33,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from labtool.estimation.preparation.encoders import DEFAULT_MAX_GAP
+from labtool.estimation.preparation.grid import CAMERA_GAP_FRAMES, camera_stride, instrument_lag_of
 from labtool.estimation.result import Estimate
 from labtool.estimation.stats import Z95, ew_sum, lagged_instruments
-from labtool.estimation.tracks import (
-    CAMERA_GAP_FRAMES,
-    DEFAULT_MAX_GAP,
-    Track,
-    TrackSet,
-    camera_stride,
-    instrument_lag_of,
-    wrap_angle,
-)
+from labtool.estimation.tracks import Track, TrackSet, wrap_angle
 from labtool.estimation.trajectory import sinc_half
 from labtool.kinematics.params import PARAM_NAMES, Params
 

@@ -38,9 +38,9 @@ import numpy as np
 
 from labtool.errors import NotIdentifiable
 from labtool.estimation.methods.endpoints import RestPose, rest_pose
+from labtool.estimation.preparation.wheels import WheelAngles
 from labtool.estimation.result import Estimate
 from labtool.estimation.stats import median
-from labtool.estimation.tracks import WheelAngles
 from labtool.kinematics.odometry import dead_reckon
 from labtool.kinematics.params import Params
 from labtool.session.data import Phase, SessionData

@@ -19,7 +19,7 @@ from labtool.estimation.tracks import TrackSet
 
 
 def estimate(trackset: TrackSet) -> Estimate:
-    """`paper` on tracks whose wheel angles were integrated from speeds (tracks.angles_from_speeds)."""
+    """`paper` on tracks whose wheel angles were integrated from speeds (`preparation.wheels`)."""
     if trackset.source != "speeds":
         raise ValueError("the velocity method needs tracks built from wheel speeds")
     result = paper.estimate(trackset, method="velocity")

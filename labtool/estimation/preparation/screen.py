@@ -1,8 +1,8 @@
-"""What a real tracker and a real robot link get wrong, found before anything is fitted.
+"""The pose screen of stage 4: heading flips and wild frames, each found by what it is.
 
-Three faults spoil real recordings, and each must be found by what it is, not
-by the damage it does downstream (a wrong estimate, a wiring sentence, a
-camera gap that "turned 2.8e17 degrees"):
+A real tracker spoils a recording in two ways that must be found by what they
+are, not by the damage they do downstream (a wrong estimate, a wiring
+sentence, a camera gap that "turned 2.8e17 degrees"):
 
 - **Heading flips.** A tracker that confuses the marker's front and back LEDs
   reports the heading pi off, for one frame or a whole stretch. Each heading
@@ -34,12 +34,6 @@ camera gap that "turned 2.8e17 degrees"):
   that slips a lot, or under a very precise pose source, drifts fast; a step
   of the walk moves the track and stays, a wild frame comes back. Wild
   headings are confirmed the same way.
-- **Encoder glitches.** A garbled reply decodes to a count such as 9.2e18, a
-  counter skips thousands of ticks. A wheel's speed changes smoothly, so an
-  interval whose rate departs from the running median of its neighbours' by
-  more than three wheel speeds (local, or the session's median) is a glitch:
-  a single bad reading between two that agree is dropped, a jump that stays
-  cuts the encoder stream there (never bridged).
 
 Everything is vectorised and linear in the number of samples.
 """
@@ -52,6 +46,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from labtool.estimation.preparation.stretches import Stretch
 from labtool.estimation.stats import mad_sigma, median, moving_median, wrap_angle
 from labtool.kinematics.params import Params
 
@@ -63,120 +58,11 @@ MIN_HEADING_TOL = 0.03  # rad: the heading tolerance on noise-free data
 MIN_POSITION_TOL = 0.003  # m: the position tolerance on noise-free data
 MAX_SEGMENT_GAP = 1.0  # s: a camera gap this long starts a new segment of the screen
 NOMINAL_TOLERANCE = 0.1  # the nominal parameters are assumed within this fraction of the truth
-GLITCH_FACTOR = 3.0  # a rate this many wheel speeds away from its neighbours' median is a glitch
-GLITCH_WINDOW = 5  # encoder intervals in that running median
-MIN_GLITCH_TICKS = 20.0  # ticks per reading below which a change is never called a glitch
-MIN_MOVING_INTERVALS = 20
 MIN_VOTING_FRAMES = 60  # a segment this long, oriented by nothing else, is oriented by most of its frames
 MAX_CARRY_DOUBT = 0.25 * math.pi  # rad: the most a heading offset may be unknown by to be carried over a gap
 TRACK_Z = 3.5  # an increment this many local robust std beyond the local drift is a jump
 TRACK_WINDOW = 61  # camera samples over which that local std is measured
 MAX_WILD_RUN = POSITION_WINDOW // 2  # samples: the longest run of wild frames a running median finds
-
-
-# --------------------------------------------------------------------------- encoders
-
-
-@dataclass(frozen=True)
-class Glitch:
-    """One encoder reading that changed faster than the wheels can turn."""
-
-    t: float  # time of the first bad reading
-    wheel: str  # "left", "right" or "both"
-    ticks: float  # the count change of the bad interval
-    kind: str  # "spike": one reading, dropped; "step": a jump that stays, the stream is cut there
-
-    def describe(self) -> str:
-        return f"{self.wheel} count {self.ticks:+.3g} ticks at t = {self.t:.2f} s"
-
-
-@dataclass(frozen=True)
-class EncoderScreen:
-    keep: np.ndarray  # readings to use
-    breaks: np.ndarray  # per kept reading: the interval to the next kept reading must not be bridged
-    glitches: tuple[Glitch, ...]
-    limit: float  # ticks per second: the median departure from the neighbours' rate called a glitch
-
-
-def screen_encoders(t: np.ndarray, left: np.ndarray, right: np.ndarray) -> EncoderScreen:
-    """Find readings whose counts change faster than the wheels can turn (see the module notes).
-
-    A wheel's speed changes smoothly (it has inertia and a speed loop), so the
-    rate of each interval is compared with the running median of its
-    neighbours' rates: a glitch departs from it by more than GLITCH_FACTOR times
-    the local (or the session's median) wheel speed, plus MIN_GLITCH_TICKS of
-    quantisation. Medians, so that even many glitches do not hide one another.
-    """
-    n = t.size
-    no = EncoderScreen(np.ones(n, dtype=bool), np.zeros(n, dtype=bool), (), math.inf)
-    if n < 3:
-        return no
-    counts = np.column_stack([np.asarray(left, dtype=float), np.asarray(right, dtype=float)])
-    dt = np.maximum(np.diff(t), 1e-3)
-    d = np.diff(counts, axis=0)
-    rate = d / dt[:, None]
-    moving = np.abs(d) > 2.0
-    typical = float(median(np.abs(rate[moving]))) if moving.sum() >= MIN_MOVING_INTERVALS else 0.0
-    floor = MIN_GLITCH_TICKS / float(median(dt))
-    # |rate - local| > 3 max(|local|, typical) + floor needs |rate| > 2 typical + floor: only such
-    # intervals (and their neighbours, for the spike test) need the running median.
-    local = np.zeros_like(rate)
-    fast = (np.abs(rate) > 2.0 * typical + floor).any(axis=1)
-    around = fast.copy()  # the fast intervals and their neighbours (a mask: sorting their indices is slow)
-    around[1:] |= fast[:-1]
-    around[:-1] |= fast[1:]
-    near = np.flatnonzero(around)
-    if near.size:
-        half = GLITCH_WINDOW // 2
-        padded = np.concatenate([np.repeat(rate[:1], half, axis=0), rate, np.repeat(rate[-1:], half, axis=0)])
-        windows = np.stack([padded[near + k] for k in range(GLITCH_WINDOW)], axis=1)
-        local[near] = median(windows, axis=1)
-    limit = GLITCH_FACTOR * np.maximum(np.abs(local), typical) + floor
-    bad_wheel = np.abs(rate - local) > limit
-    bad_wheel[~around] = False
-    bad = bad_wheel.any(axis=1)
-    if not bad.any():
-        return EncoderScreen(no.keep, no.breaks, (), float(median(limit)))
-    keep = np.ones(n, dtype=bool)
-    step = np.zeros(n - 1, dtype=bool)
-    glitches: list[Glitch] = []
-    i = 0
-    while i < n - 1:
-        if not bad[i]:
-            i += 1
-            continue
-        wheel = _wheel(bad_wheel[i])
-        # A single bad reading k = i + 1 between two that agree: drop it.
-        if i + 1 < n - 1 and bad[i + 1]:
-            span = max(t[i + 2] - t[i], 1e-3)
-            merged = (counts[i + 2] - counts[i]) / span
-            if np.all(np.abs(merged - local[i]) <= limit[i]):
-                keep[i + 1] = False
-                glitches.append(Glitch(float(t[i + 1]), wheel, float(_worst(d[i])), "spike"))
-                i += 2
-                continue
-        step[i] = True
-        glitches.append(Glitch(float(t[i + 1]), wheel, float(_worst(d[i])), "step"))
-        i += 1
-    # A step between kept readings j and the next kept one breaks the interval after j.
-    index = np.flatnonzero(keep)
-    steps_before = np.concatenate(([0], np.cumsum(step)))  # steps in intervals < k
-    breaks = np.zeros(index.size, dtype=bool)
-    breaks[:-1] = steps_before[index[1:]] > steps_before[index[:-1]]
-    full = np.zeros(n, dtype=bool)
-    full[index] = breaks
-    return EncoderScreen(keep, full[keep], tuple(glitches), float(median(limit)))
-
-
-def _wheel(which: np.ndarray) -> str:
-    return "both" if which.all() else ("left" if which[0] else "right")
-
-
-def _worst(d: np.ndarray) -> float:
-    return float(d[int(np.argmax(np.abs(d)))])
-
-
-# --------------------------------------------------------------------------- poses
 
 
 @dataclass
@@ -224,18 +110,6 @@ class _Segment:
     # What chose the branch: "position", "carried" (from a neighbour), "majority" (most of its frames)
     # or nothing ("undecided": dropped).
     how: str = "majority"
-
-
-@dataclass
-class Stretch:
-    """The inputs of the screen for one gap-free stretch of camera samples with encoder angles."""
-
-    t: np.ndarray
-    x: np.ndarray
-    y: np.ndarray
-    theta: np.ndarray  # as recorded
-    phi_r: np.ndarray
-    phi_l: np.ndarray
 
 
 def screen_poses(stretches: list[Stretch], nominal: Params) -> list[PoseScreen]:
