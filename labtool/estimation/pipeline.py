@@ -332,6 +332,11 @@ def _check_identifiable(data: SessionData, plan: _Plan, res: SessionResults) -> 
                 "outlier_poses_dropped": int(s.get("outlier_poses_dropped", 0)),
                 "hidden_turns": int(s.get("hidden_turns", 0)),
                 "encoder_gaps": int(s.get("encoder_gaps", 0)),
+                # The recorder's faults (`preparation.recorder`): left out, a frozen stream cut as a gap.
+                "repeated_times_dropped": int(s.get("repeated_times", 0)),
+                "repeated_poses_dropped": int(s.get("repeated_poses", 0)),
+                "frozen_stretches": int(s.get("frozen_stretches", 0)),
+                "frozen_seconds": round(float(s.get("frozen_seconds", 0.0)), 3),
             }
         )
         ident = assess(_step1_rows(primary), data.nominal)

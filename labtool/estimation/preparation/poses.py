@@ -18,7 +18,7 @@ import numpy as np
 
 from labtool.estimation.preparation.recorder import recorder_faults
 from labtool.estimation.preparation.screen import PoseScreen, screen_poses
-from labtool.estimation.preparation.stretches import Run
+from labtool.estimation.preparation.stretches import Run, split_run
 from labtool.estimation.units import Scales, measure_scales
 from labtool.kinematics.params import Params
 
@@ -48,7 +48,10 @@ def screen_runs(runs: list[Run], nominal: Params, stats: dict[str, float]) -> Sc
         stats["frozen_poses"] += faults.frozen_poses
         stats["frozen_seconds"] += faults.frozen_seconds
         frozen.append(np.array([a for a, _ in faults.frozen], dtype=float))
-        kept.append(run if faults.keep.all() else replace(run, cam=run.cam.take(faults.keep)))
+        pieces = [run if faults.keep.all() else replace(run, cam=run.cam.take(faults.keep))]
+        for t_a, t_b in faults.frozen:  # a frozen stream is a gap: the stretch is cut there
+            pieces = pieces[:-1] + split_run(pieces[-1], t_a, t_b) if pieces else []
+        kept.extend(pieces)
     scales = measure_scales([r.cam for r in kept], nominal)
     verdicts = screen_poses([r.cam for r in kept], nominal)
     found: dict[str, list[np.ndarray]] = {k: [] for k in FOUND}
@@ -113,7 +116,7 @@ def screen_warnings(stats: dict[str, float]) -> list[str]:
         out.append(
             f"the camera poses froze {frozen} time(s), {stats['frozen_seconds']:.1f} s in all, while the "
             "wheels turned (a motion-capture system that lost the body and kept sending its last pose): "
-            "cut out as camera gaps"
+            "cut there as camera gaps, the data on either side fitted as separate stretches"
         )
     wild = int(stats["outlier_poses_dropped"])
     if wild:

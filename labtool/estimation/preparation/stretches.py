@@ -92,6 +92,24 @@ def cut_at_gaps(
     return runs, tuple(glitches)
 
 
+def split_run(run: Run, t_a: float, t_b: float) -> list[Run]:
+    """The run cut at a camera gap from t_a to t_b (the last sample before it, the first after it):
+    the part before and the part after, each with the encoder readings that cover its samples, and
+    each only if it keeps MIN_TRACK_POSES samples."""
+    e, cam = run.enc_t, run.cam
+    ia = int(np.searchsorted(e, t_a, "left"))  # the first reading at or after t_a
+    ib = int(np.searchsorted(e, t_b, "right")) - 1  # the last reading at or before t_b
+    pieces = (
+        (slice(0, ia + 1), cam.t <= t_a),
+        (slice(max(ib, 0), e.size), cam.t >= t_b),
+    )
+    out = []
+    for enc, samples in pieces:
+        if np.count_nonzero(samples) >= MIN_TRACK_POSES and e[enc].size >= 2:
+            out.append(Run(run.phase, e[enc], run.enc_r[enc], run.enc_l[enc], cam.take(samples)))
+    return out
+
+
 def _spans(t: np.ndarray, max_gap: float, breaks: np.ndarray | None = None) -> list[tuple[int, int]]:
     """[start, stop) index ranges of a time series with no step longer than max_gap and no break."""
     if t.size == 0:
