@@ -10,11 +10,16 @@
    run (compiled modules cached, as in a user's shell), with the CPU time and
    the machine's load average, since the machine is shared.
    Then where the time goes: each stage of the pipeline, in-process, CPU time.
-2. Scaling: sessions of 10 k, 100 k and 1 M camera samples, in-process times
+2. An hour of 120 Hz motion capture (`labtool simulate --duration 3600
+   --validation 60 --camera-period 0.008333 --encoder-period 0.02`: 440 000
+   poses, 183 000 encoder rows, a 29 MB folder), the same command: wall, CPU
+   and the process's peak resident memory against the folder's size (targets
+   < 3 s and < 10x the folder), best of 3.
+3. Scaling: sessions of 10 k, 100 k and 1 M camera samples, in-process times
    of loading, estimate_session and per method, and the cost per sample.
 
-Sessions are simulated once and kept in bench/out/speed/ (1 M samples takes a
-few minutes to simulate). --quick skips the 1 M session.
+Sessions are simulated once and kept in bench/out/speed/ (the 120 Hz hour and
+1 M samples take a few minutes each to simulate). --quick skips the 1 M session.
 """
 
 from __future__ import annotations
@@ -43,12 +48,13 @@ OUT = ROOT / "bench" / "out" / "speed"
 LABTOOL = ROOT / ".venv" / "bin" / "labtool"
 
 
-def session(name: str, seconds: float) -> Path:
+def session(name: str, seconds: float, **config: object) -> Path:
     folder = OUT / name
     if not (folder / "session.json").exists():
         OUT.mkdir(parents=True, exist_ok=True)
         started = time.perf_counter()
-        simulate_session(folder, SimulationConfig(duration=seconds, validation=0, seed=1))
+        settings: dict = {"duration": seconds, "validation": 0, "seed": 1, **config}
+        simulate_session(folder, SimulationConfig(**settings))
         print(
             f"  (simulated {name}: {seconds:.0f} s in {time.perf_counter() - started:.0f} s)", file=sys.stderr
         )
@@ -57,24 +63,31 @@ def session(name: str, seconds: float) -> Path:
 
 def cli_runs(folder: Path, repeat: int = 5) -> tuple[list[float], list[float]]:
     """Wall and CPU (user + sys of the child) seconds of `labtool estimate --json`, each run."""
-    walls, cpus = [], []
+    runs = [_cli_run(folder) for _ in range(repeat + 1)][1:]  # after one warm-up run
+    return [r[0] for r in runs], [r[1] for r in runs]
+
+
+def _cli_run(folder: Path) -> tuple[float, float, float]:
+    """One `labtool estimate FOLDER --json`: wall s, CPU s (user + sys) and peak resident memory (MB)."""
     # As a user's shell runs it: Python keeps its compiled modules (some harnesses turn that off).
     env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
-    subprocess.run(
-        [str(LABTOOL), "estimate", str(folder), "--json"], check=True, capture_output=True, env=env
+    started = time.perf_counter()
+    child = subprocess.Popen(
+        [str(LABTOOL), "estimate", str(folder), "--json"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        env=env,
     )
-    for _ in range(repeat):
-        before = os.times()
-        started = time.perf_counter()
-        subprocess.run(
-            [str(LABTOOL), "estimate", str(folder), "--json"], check=True, capture_output=True, env=env
-        )
-        walls.append(time.perf_counter() - started)
-        after = os.times()
-        cpus.append(
-            after.children_user - before.children_user + after.children_system - before.children_system
-        )
-    return walls, cpus
+    _, status, usage = os.wait4(child.pid, 0)
+    wall = time.perf_counter() - started
+    child.returncode = os.waitstatus_to_exitcode(status)
+    if child.returncode != 0:
+        raise SystemExit(f"labtool estimate {folder} ended with exit {child.returncode}")
+    return wall, usage.ru_utime + usage.ru_stime, usage.ru_maxrss / 1024.0
+
+
+def folder_mb(folder: Path) -> float:
+    return sum(f.stat().st_size for f in folder.iterdir() if f.is_file()) / 1e6
 
 
 def stages(folder: Path) -> list[tuple[str, float]]:
@@ -173,6 +186,19 @@ def main() -> int:
     for name, seconds in stages(hour):
         print(f"| {name} | {seconds:.3f} |")
     print()
+    # As `labtool simulate --duration 3600 --validation 60 --camera-period 0.008333 --encoder-period 0.02`.
+    mocap = session("hour120", 3600, validation=60, camera_period=0.008333, encoder_period=0.02, seed=0)
+    size = folder_mb(mocap)
+    runs = [_cli_run(mocap) for _ in range(4)][1:]
+    best = min(runs)
+    peak = max(r[2] for r in runs)
+    print(
+        f"An hour of 120 Hz motion capture (440 000 poses, a {size:.0f} MB folder), `labtool estimate "
+        f"--json`, best of {len(runs)}: **{best[0]:.2f} s** wall (CPU {min(r[1] for r in runs):.2f}-"
+        f"{max(r[1] for r in runs):.2f} s), peak resident memory {peak:.0f} MB = {peak / size:.1f}x the "
+        f"folder (targets < 3 s: {'PASS' if best[0] < 3 else 'FAIL'}; < 10x: "
+        f"{'PASS' if peak < 10 * size else 'FAIL'}; load average {os.getloadavg()[0]:.1f})\n"
+    )
     sizes = [("10k", 500.0), ("100k", 5000.0)] + ([] if args.quick else [("1M", 50000.0)])
     print(
         "| camera samples | load s | estimate_session s | paper s | ml s | rls s | four_param s "

@@ -23,6 +23,7 @@ import numpy as np
 from labtool.kinematics.params import Params
 
 Z95 = 1.959963984540054  # two-sided 95 % normal quantile
+MEDIAN_CHUNK = 1 << 12  # windows per partition in `moving_median` (larger ones cost RSS: see there)
 
 
 @dataclass
@@ -237,7 +238,7 @@ def moving_average(x: np.ndarray, size: int) -> np.ndarray:
 def moving_median(x: np.ndarray, size: int, *, edges: str = "nearest") -> np.ndarray:
     """Centred running median of odd `size`; `edges` says what stands beyond the ends.
 
-    Sorting a copy of the windows is several times faster than np.median on them.
+    Partitioning copies of the windows is several times faster than np.median on them.
 
     "nearest" repeats the end values. Repeated, an end value is more than half of its own window,
     so the median there is that value whatever it is: a reference for telling a wild end sample
@@ -259,9 +260,14 @@ def moving_median(x: np.ndarray, size: int, *, edges: str = "nearest") -> np.nda
         padded = np.concatenate((x[half:0:-1], x, x[-2 : -half - 2 : -1]))
     else:
         padded = np.concatenate((np.full(half, x[0]), x, np.full(half, x[-1])))
-    windows = np.lib.stride_tricks.sliding_window_view(padded, size).copy()
-    windows.sort(axis=1)
-    return windows[:, half]
+    windows = np.lib.stride_tricks.sliding_window_view(padded, size)
+    out = np.empty(x.size, dtype=float)
+    # The middle of each window is one of its elements, so a partition at it gives the sort's number
+    # (NaN sorts last in both); in chunks of 0.7 MB, not one 70 MB copy at 120 Hz for an hour (chunks of
+    # 5 MB raised the process's peak RSS by 57 MB: glibc then keeps later arrays of that size on its heap).
+    for a in range(0, x.size, MEDIAN_CHUNK):
+        out[a : a + MEDIAN_CHUNK] = np.partition(windows[a : a + MEDIAN_CHUNK], half, axis=1)[:, half]
+    return out
 
 
 TWO_PI = 2.0 * math.pi
