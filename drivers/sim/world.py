@@ -5,7 +5,10 @@ This is an independent implementation of the kinematics: it does not import
 something it did not write. The wheels respond like a Khepera II's speed loop
 (first-order lag, acceleration-limited), encoders are quantised signed 32-bit
 counters that roll over, and the wheels may slip (a random walk in wheel travel
-whose variance grows with the distance rolled).
+whose variance grows with the distance rolled). The body may also slide sideways
+(`set_lateral_speed`): what no differential drive does by itself, but a robot
+pushed, on a slope, on castors or on mecanum wheels does, and what labtool
+must name rather than fit.
 
 Time only moves when a caller asks for it (`advance_to`), so the same world
 runs far faster than real time under a simulated clock and in step with the
@@ -142,6 +145,7 @@ class World:
         self._offset_left = 0
         self._offset_right = 0
         self._rng = np.random.default_rng(seed)
+        self._lateral = 0.0  # m/s: the body's speed to its left, beyond what its wheels do
         self.history = 2.0  # seconds of past poses kept for pose_at()
         self._history: deque[np.ndarray] = deque()
         self._history_origin: tuple[float, ...] = (self._t, self._x, self._y, self._theta)
@@ -167,7 +171,7 @@ class World:
         step_ends = self._t + self._dt * np.arange(1, n + 1)
         if rest:
             step_ends = np.append(step_ends, float(t))
-        self._integrate(d_left, d_right, step_ends)
+        self._integrate(d_left, d_right, step_ends, np.diff(step_ends, prepend=self._t))
         self._t = float(t)
 
     def _wheel_steps(self, n: int, rest: float) -> tuple[np.ndarray, np.ndarray]:
@@ -180,8 +184,10 @@ class World:
             parts.append(steps)
         return parts[0], parts[1]
 
-    def _integrate(self, d_left: np.ndarray, d_right: np.ndarray, step_ends: np.ndarray) -> None:
-        """Exact arc update of the pose from per-step wheel angles (plus slip)."""
+    def _integrate(
+        self, d_left: np.ndarray, d_right: np.ndarray, step_ends: np.ndarray, durations: np.ndarray
+    ) -> None:
+        """Exact arc update of the pose from per-step wheel angles (plus slip and sideways sliding)."""
         p = self.params
         n = d_left.size
         travel_left = p.r_left * d_left
@@ -196,8 +202,9 @@ class World:
         half = 0.5 * dtheta
         chord = ds * np.sinc(half / np.pi)  # exact arc: ds * sin(h)/h
         heading = theta_before + half
-        xs = self._x + np.cumsum(chord * np.cos(heading))
-        ys = self._y + np.cumsum(chord * np.sin(heading))
+        side = self._lateral * durations  # sideways, across the mid-step heading
+        xs = self._x + np.cumsum(chord * np.cos(heading) - side * np.sin(heading))
+        ys = self._y + np.cumsum(chord * np.sin(heading) + side * np.cos(heading))
         thetas = theta_before + dtheta
         self._remember(step_ends, xs, ys, thetas)
         self._x, self._y, self._theta = float(xs[-1]), float(ys[-1]), float(thetas[-1])
@@ -230,6 +237,10 @@ class World:
 
     def stop(self) -> None:
         self.set_wheel_speeds(0.0, 0.0)
+
+    def set_lateral_speed(self, speed: float) -> None:
+        """Slide the body sideways (m/s, to its left) on top of what the wheels do, until told otherwise."""
+        self._lateral = float(speed)
 
     def set_position_targets(self, left: float, right: float, max_speed: float, accel: float) -> None:
         if max_speed <= 0 or accel <= 0:

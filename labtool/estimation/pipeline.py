@@ -22,10 +22,13 @@ import numpy as np
 from labtool import __version__
 from labtool.errors import BadInput, NotIdentifiable
 from labtool.estimation.checks import (
+    Lateral,
+    blame_lateral,
     encoder_problem,
     glitch_warning,
+    lateral_motion,
     plausibility,
-    screening_problem,
+    screening_fault,
     wiring_problem,
 )
 from labtool.estimation.crlb import Bound, cramer_rao
@@ -95,6 +98,8 @@ class SessionResults:
     # A pooled estimate (labtool.estimation.pooling): the sessions' ids, and each one's validation.
     sessions: list[str] | None = None
     validation_by_session: dict[str, dict[str, ValidationResult]] | None = None
+    # What `checks.lateral_motion` found (None before it ran): the other checks' sentences defer to it.
+    lateral: Lateral | None = None
 
     @property
     def message(self) -> str:
@@ -284,6 +289,7 @@ def estimate_session_tracks(
         base = res.identifiability or Identifiability(math.inf, False, "")
         if base.ok or base.message != str(stop):
             res.identifiability = Identifiability(base.condition, False, str(stop), motion=base.motion)
+        res.warnings = blame_lateral(res.warnings, res.lateral)
         return res, plan.counts
     res.estimates = {name: estimates[name] for name in METHODS if name in estimates}
     _marker_verdict(res)
@@ -291,6 +297,7 @@ def estimate_session_tracks(
     if validation:
         _validate(data, plan, res)
     choose_default(res)
+    res.warnings = blame_lateral(res.warnings, res.lateral)
     return res, plan.counts
 
 
@@ -348,7 +355,14 @@ def _check_identifiable(data: SessionData, plan: _Plan, res: SessionResults) -> 
             }
         )
         ident = assess(_step1_rows(primary), data.nominal)
-        problem = screening_problem(primary)
+        fault = screening_fault(primary)
+        problem = fault[1] if fault else None
+        if (fault is None or fault[0] == "wild_positions") and not units_problem(
+            primary.scales, data.ticks_per_rev
+        ):  # sideways travel is measured along headings and in metres: only where both are right
+            lateral = _check_lateral(primary, ident, res)
+            if problem and lateral.verdict != "ok":  # sliding poses look wild: the sliding is the cause
+                problem = lateral.sentence(refused=True)
         if problem and ident.ok:
             # Headings in degrees look wild to the screen: the unit, where a scale shows it, is the cause.
             problem = _unit_error(primary, data.ticks_per_rev, res) or problem
@@ -363,6 +377,20 @@ def _check_identifiable(data: SessionData, plan: _Plan, res: SessionResults) -> 
     res.warnings.extend(ident.warnings)
     if not ident.ok:
         raise _Unidentifiable(ident.message)
+
+
+def _check_lateral(primary: TrackSet, ident: Identifiability, res: SessionResults) -> Lateral:
+    """Before any fit: did the body slide sideways, which no differential drive does? Named first, so
+    that no later check or fit blames slip, the camera or wild frames for it (`checks.lateral_motion`)."""
+    lateral = lateral_motion(primary)
+    res.checks["lateral_motion"] = lateral.record()
+    res.lateral = lateral
+    if lateral.verdict == "refused":
+        res.identifiability = Identifiability(ident.condition, False, "", motion=ident.motion)
+        raise _Unidentifiable(lateral.sentence())
+    if lateral.verdict == "sideways":
+        res.warnings.append(lateral.sentence())
+    return lateral
 
 
 def _check_wiring(plan: _Plan, wanted: list[str], res: SessionResults, ticks_per_rev: float) -> None:

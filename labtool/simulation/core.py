@@ -76,6 +76,10 @@ class LabConfig:
     # The marker as it really sits on the simulated robot (None: where the profile says, so the tracker,
     # which is told the profile's, is right). Another mount makes a session whose marker pose is unknown.
     marker: MarkerMount | None = None
+    # Share of the session's time the body slides sideways (bursts of 1-3 s, either way) at
+    # `strafe_speed` m/s: a robot that does not behave as a differential drive (`World.set_lateral_speed`).
+    strafe: float = 0.0
+    strafe_speed: float = 0.03
     wheel_speeds: bool = False  # add speed_left, speed_right (ticks/s) to encoders.csv
     speed_noise: float = 0.0  # ticks/s, on the recorded speeds
     zero_counts: bool = False  # record constant counts (a robot that reports only speeds)
@@ -102,6 +106,8 @@ class LabConfig:
             raise BadInput("speed noise and round-trip time must not be negative")
         if not 0 <= self.missing < 1:
             raise BadInput("--missing is a fraction of camera frames, between 0 and 1")
+        if not 0 <= self.strafe < 1 or not self.strafe_speed >= 0:
+            raise BadInput("strafe is a share of the time, between 0 and 1, at a speed of at least 0 m/s")
         if min(self.encoder_period, self.camera_period) <= 0:
             raise BadInput("sampling periods must be positive")
         for device, period, jitter in (
@@ -136,6 +142,7 @@ class LabConfig:
                     "camera_delay": self.camera_delay,
                 },
                 "pose0": list(self.pose0),
+                **({"strafe": {"share": self.strafe, "speed": self.strafe_speed}} if self.strafe else {}),
                 "counts0": list(self.counts0),
                 **({"marker": self.marker.record()} if self.marker is not None else {}),
             },
@@ -160,8 +167,27 @@ def sample_times(rng: np.random.Generator, t1: float, period: float, jitter: flo
     return period * (np.arange(n) + 0.5) + rng.uniform(-jitter, jitter, size=n)
 
 
+def strafing(seed: int, t1: float, share: float, speed: float) -> list[tuple[float, float, float]]:
+    """(start, end, lateral speed) of the bursts of sideways sliding: 1-3 s each, either way, `share` of
+    [0, t1] in all, spread at random. Their own random stream: a session without them is unchanged."""
+    if share <= 0 or t1 <= 0:
+        return []
+    rng = np.random.default_rng([seed, 1009])
+    total = share * t1
+    lengths: list[float] = []
+    while sum(lengths) < total:
+        lengths.append(min(float(rng.uniform(1.0, 3.0)), total - sum(lengths)))
+    gaps = rng.dirichlet(np.ones(len(lengths) + 1)) * (t1 - total)
+    out, t = [], 0.0
+    for gap, length in zip(gaps, lengths, strict=False):
+        t += float(gap)
+        out.append((t, t + length, speed * (1.0 if rng.random() < 0.5 else -1.0)))
+        t += length
+    return out
+
+
 # Event kinds, in the order they are handled when two fall on the same instant.
-_BOUNDARY, _ENCODER, _CAMERA = 0, 1, 2
+_BOUNDARY, _ENCODER, _CAMERA, _STRAFE = 0, 1, 2, 3
 
 
 def simulate_segments(
@@ -199,13 +225,18 @@ def simulate_segments(
     t_end = float(starts[-1])
     enc_t = sample_times(rng, t_end, config.encoder_period, config.encoder_jitter)
     cam_t = sample_times(rng, t_end, config.camera_period, config.camera_jitter)
+    bursts = strafing(config.seed, t_end, config.strafe, config.strafe_speed)
+    lateral = {t: v for a, b, speed in bursts for t, v in ((a, speed), (b, 0.0))}
     events = sorted(
         [(float(t), _ENCODER) for t in enc_t]
         + [(float(t), _CAMERA) for t in cam_t]
         + [(float(s), _BOUNDARY) for s in starts[1:-1]]
+        + [(t, _STRAFE) for t in lateral]
     )
     out = Path(out)
     manifest = config.manifest(component)
+    if bursts:
+        manifest["simulation"]["strafe"]["bursts"] = [[round(a, 6), round(b, 6), v] for a, b, v in bursts]
     # The tracker is told the profile's marker: its poses are the point it believes is the axle.
     manifest.setdefault("camera", {"source": "simulated", "marker": profile.marker.record()})
     writer = Writer(
@@ -225,6 +256,8 @@ def simulate_segments(
             world.advance_to(t)
             if what == _BOUNDARY:
                 run.next_segment(t)
+            elif what == _STRAFE:
+                world.set_lateral_speed(lateral[t])
             elif what == _ENCODER:  # the robot loop: read the encoders, then send the next speeds
                 left, right = run.read_counts()
                 if config.zero_counts:
