@@ -37,6 +37,7 @@ from labtool.estimation.result import FourParamEstimate
 from labtool.estimation.screening import Glitch
 from labtool.estimation.stats import mad_sigma, median, moving_median
 from labtool.estimation.tracks import CAMERA_GAP_FRAMES, TrackSet
+from labtool.kinematics.marker import MAX_OFFSET
 from labtool.kinematics.params import Params
 
 SIGNIFICANT = 4.0
@@ -188,11 +189,12 @@ def plausibility(params: Params, nominal: Params, method: str) -> str | None:
 LATERAL_WINDOW = 1.0  # s: the camera's sideways travel is summed over windows this long
 LATERAL_Z = 5.0  # a window's sideways travel beyond this many of its noise's std is motion, not noise ...
 DRIFT_Z = 3.0  # ... and, from a drifting source, this many times the root of its steps' squares ...
-DRIFTING = 3.0  # a source drifts whose windows spread (robustly) this many times their noise's std
+DRIFTING = 6.0  # a source drifts whose windows spread (robustly) this many times their noise's std
 LATERAL_OF_TRAVEL = 0.1  # ... if it is also more than this share of the wheels' travel in the window ...
 LATERAL_MIN_SPEED = 0.002  # ... and more than this many m/s
 LATERAL_SHARE = 0.03  # a share of the windows' time sliding sideways beyond which nothing is fitted
 MIN_LATERAL_WINDOWS = 8
+MAX_SKEW = math.sin(math.radians(30.0))  # the most a camera heading is taken to be off the travel direction
 LATERAL_MEDIAN = 9  # camera samples in the running median the windows' ends are read through
 # The std of a running median of LATERAL_MEDIAN white samples, over theirs (1.2533 / 3 asymptotically;
 # rounded up, so that the bar errs high).
@@ -362,7 +364,7 @@ def lateral_motion(trackset: TrackSet) -> Lateral:
     out.windows, out.seconds = int(full.sum()), float(w[full, 4].sum())
     if out.windows < MIN_LATERAL_WINDOWS:
         return out
-    coef = _robust_fit(w[full, 1:3], w[full, 0])
+    coef = _offset_and_skew(w[full, 1:3], w[full, 0])
     resid = w[:, 0] - w[:, 1:3] @ coef
     sigma = np.sqrt(2.0 * (MEDIAN_GAIN * noise_xy) ** 2 + noise_th**2 * w[:, 5])
     # A pose source whose windows spread far beyond its noise drifts (or the body slides most of the
@@ -387,6 +389,22 @@ def lateral_motion(trackset: TrackSet) -> Lateral:
         out.speed = float(median(np.abs(resid[slid]) / w[slid, 4]))
         out.times = [(float(a), float(b)) for a, b in w[slid][:, 8:10]]
     return out
+
+
+def _offset_and_skew(A: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """The robust fit of the sideways travel on (turning, travel), within what a marker can be: an offset
+    within MAX_OFFSET of the axle and a yaw within MAX_SKEW. On a path of spins only, the camera point's
+    travel is its circle, itself proportional to the turning, and the two columns cannot be told
+    apart: unbounded, the skew takes the sliding in (4.6 m sideways per metre, on spins that slid 30 %
+    of the time)."""
+    coef = _robust_fit(A, y)
+    if abs(coef[1]) > MAX_SKEW:
+        k = math.copysign(MAX_SKEW, coef[1])
+        coef = np.array([_robust_fit(A[:, :1], y - k * A[:, 1])[0], k])
+    if abs(coef[0]) > MAX_OFFSET:
+        f = math.copysign(MAX_OFFSET, coef[0])
+        coef = np.array([f, _robust_fit(A[:, 1:], y - f * A[:, 0])[0]])
+    return coef
 
 
 def _robust_fit(A: np.ndarray, y: np.ndarray) -> np.ndarray:
