@@ -150,6 +150,55 @@ def screening_problem(trackset: TrackSet) -> str | None:
     return fault[1] if fault else None
 
 
+# What a fit on degenerate data raises from inside numpy (a singular system, a zero division): the
+# pipeline turns it into the sentence of `degenerate` at the method's boundary, never a traceback.
+DEGENERATE = (np.linalg.LinAlgError, ZeroDivisionError, FloatingPointError)
+
+
+def degenerate(trackset: TrackSet, method: str, exc: BaseException) -> str:
+    """Why a method's system came out singular on these tracks, in the words of the data: what is
+    missing (poses, distinct times, wheel motion, camera motion), with the method and numpy's word."""
+    n, times = trackset.n_poses, set()
+    for tr in trackset.tracks:
+        times.update(np.unique(tr.t).tolist())
+    moved = sum(float(np.ptp(tr.phi_r) + np.ptp(tr.phi_l)) for tr in trackset.tracks if len(tr))
+    if n < 3 or len(times) < 3:
+        what = f"only {n} camera pose(s) at {len(times)} distinct time(s) can be used"
+    elif moved <= 0:
+        what = "the wheels did not turn while the camera saw the robot"
+    else:
+        what = "the motion the camera and the encoders saw together does not excite the fit"
+    return (
+        f"{method}'s equations are singular ({exc or type(exc).__name__}): {what}; record an identification "
+        "phase in which the robot drives and turns both ways with the camera on, and check the time stamps."
+    )
+
+
+def camera_still(trackset: TrackSet) -> str | None:
+    """A sentence when the camera poses hardly move while the encoders say the robot drove and turned:
+    a frozen stream (a tracker or motion capture that lost the robot and repeats its last pose) or
+    another body's; fitted, its poses give radii of zero, which the wiring check would then blame."""
+    nominal = trackset.nominal
+    drove = turned = spread = swept = 0.0
+    for tr in trackset.tracks:
+        if len(tr) < 2:
+            continue
+        ds_r, ds_l = np.diff(tr.phi_r) * nominal.r_right, np.diff(tr.phi_l) * nominal.r_left
+        drove += float(np.sum(np.abs(0.5 * (ds_r + ds_l))))
+        turned += float(np.sum(np.abs(ds_r - ds_l))) / nominal.wheelbase
+        spread = max(spread, float(np.hypot(np.ptp(tr.x), np.ptp(tr.y))))
+        swept = max(swept, float(np.ptp(tr.theta)))
+    if drove + 0.5 * nominal.wheelbase * turned < 0.1 or spread > 0.02 * drove or swept > 0.02 * turned:
+        return None
+    return (
+        f"The camera poses hardly move (within {spread * 1000:.1f} mm and {math.degrees(swept):.1f} "
+        f"degrees) while the encoders say the robot drove {drove:.2f} m and turned "
+        f"{math.degrees(turned):.0f} degrees: "
+        "the pose stream is frozen (a tracker or motion capture that lost the robot and repeats its last "
+        "pose) or of another body; check it, then record again."
+    )
+
+
 def encoder_problem(glitches: Sequence[Glitch], readings: int) -> str | None:
     """A sentence when the encoder counts jump too often to be trusted (an encoder or link fault)."""
     if len(glitches) > max(MAX_GLITCHES, TOO_MANY_GLITCHES * readings):

@@ -26,6 +26,10 @@ CONDITION_LIMIT = 75.0
 CONDITION_WARN = 30.0
 MIN_INCREMENTS = 40
 MIN_TURN_SHARE = 0.1  # turning the other way below this share of all turning draws a warning
+# Less turning than this in all (rad, nominally) draws a warning whatever the condition number says:
+# the condition is scale-free, so a robot that hardly moved passes it, and a few degrees of heading
+# error (a tilted rigid body, a camera's heading bias) are then a large share of what fixes b.
+MIN_TURNING = 2.0 * math.pi
 # The marker's pose on the robot is estimated where the data pin it down this well (predicted std; a
 # 1 mm lateral offset moves the radii by about 0.2 %); on a generic path of 100 s it is about 0.05 mm.
 MARKER_OFFSET_STD = 0.001  # m
@@ -74,6 +78,7 @@ class Identifiability:
             "message": self.message,
             "limit": CONDITION_LIMIT,
             "motion": self.motion,
+            "weak": list(self.warnings),
             "marker": self.marker,
         }
 
@@ -167,6 +172,14 @@ def assess(A: np.ndarray, nominal: Params, *, what: str = "pose increments") -> 
             + _missing_motion(motion).split(": ", 1)[-1]
         )
     left, right = motion.get("turn_left", 0.0), motion.get("turn_right", 0.0)
+    if left + right < MIN_TURNING:
+        total, drove = left + right, motion.get("distance", 0.0)
+        warnings.append(
+            f"the data are weak: the robot turned only {total:.1f} rad ({math.degrees(total):.0f} degrees) "
+            f"in all, {left:.1f} counter-clockwise and {right:.1f} clockwise, and drove {drove:.2f} m, so a "
+            "heading error of a few degrees is a large share of what fixes the wheelbase; drive a full "
+            "turn or more each way (e.g. the generic or figure8 path)"
+        )
     if left + right > 0 and min(left, right) < MIN_TURN_SHARE * (left + right):
         way = "counter-clockwise" if left > right else "clockwise"
         warnings.append(

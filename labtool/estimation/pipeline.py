@@ -22,8 +22,11 @@ import numpy as np
 from labtool import __version__
 from labtool.errors import BadInput, NotIdentifiable
 from labtool.estimation.checks import (
+    DEGENERATE,
     Lateral,
     blame_lateral,
+    camera_still,
+    degenerate,
     encoder_problem,
     glitch_warning,
     lateral_motion,
@@ -51,6 +54,7 @@ from labtool.estimation.validation import (
     mean_square_difference,
     validate_screened,
 )
+from labtool.kinematics.marker import MAX_OFFSET
 from labtool.kinematics.params import PARAM_NAMES, Params
 from labtool.session.data import Phase, SessionData
 
@@ -321,8 +325,9 @@ def _check_identifiable(data: SessionData, plan: _Plan, res: SessionResults) -> 
     if primary is None and not plan.trajectory and not plan.squares:
         res.identifiability = Identifiability(math.inf, False, "")
         raise _Unidentifiable(
-            "No phase of this session has camera poses together with moving wheels: record an "
-            "identification phase with the camera on (or trajectory phases with poses at rest)."
+            "No phase of this session has camera poses together with moving wheels"
+            + _missing_data(data)
+            + ": record an identification phase with the camera on (or trajectory phases with poses at rest)."
         )
     glitches = plan.wheels.glitches
     res.screened = {"glitches": glitches, **(primary.screened if primary is not None else {})}
@@ -355,6 +360,10 @@ def _check_identifiable(data: SessionData, plan: _Plan, res: SessionResults) -> 
             }
         )
         ident = assess(_step1_rows(primary), data.nominal)
+        still = camera_still(primary)
+        if still and ident.ok:
+            res.identifiability = Identifiability(ident.condition, False, "", motion=ident.motion)
+            raise _Unidentifiable(still)
         fault = screening_fault(primary)
         problem = fault[1] if fault else None
         if (fault is None or fault[0] == "wild_positions") and not units_problem(
@@ -377,6 +386,28 @@ def _check_identifiable(data: SessionData, plan: _Plan, res: SessionResults) -> 
     res.warnings.extend(ident.warnings)
     if not ident.ok:
         raise _Unidentifiable(ident.message)
+
+
+def _missing_data(data: SessionData) -> str:
+    """Which of the data the dense methods need is missing, as a clause (', ...'), or ''."""
+    phases = estimation_phases(data)
+    if not phases:
+        return ""
+    enc, poses = data.encoders, data.poses
+    in_enc = np.zeros(len(enc), dtype=bool)
+    in_pose = np.zeros(len(poses), dtype=bool)
+    for p in phases:
+        in_enc |= (enc.t >= p.t0) & (enc.t <= p.t1)
+        in_pose |= (poses.t >= p.t0) & (poses.t <= p.t1) & poses.is_ok
+    n_enc, n_pose = int(in_enc.sum()), int(in_pose.sum())
+    enc_times, pose_times = np.unique(enc.t[in_enc]).size, np.unique(poses.t[in_pose]).size
+    if n_enc and enc_times < 2:
+        return f" (all {n_enc} encoder readings share one time stamp)"
+    if n_enc and np.ptp(enc.left[in_enc]) == 0 and np.ptp(enc.right[in_enc]) == 0:
+        return f" (the encoder counts never change in {n_enc} readings: the wheels did not turn)"
+    if n_pose and pose_times < 5:
+        return f" (the {n_pose} camera poses are at only {pose_times} distinct time(s))"
+    return ""
 
 
 def _check_lateral(primary: TrackSet, ident: Identifiability, res: SessionResults) -> Lateral:
@@ -447,6 +478,10 @@ def _fit(
         try:
             est["endpoints"] = endpoints.estimate(data, plan.wheels, plan.trajectory)
             res.warnings.extend(est["endpoints"].diagnostics.get("warnings", []))
+        except DEGENERATE as exc:
+            if plan.primary is None:
+                raise _Unidentifiable(_degenerate_motions("endpoints", exc)) from None
+            res.warnings.append(f"endpoints could not run: {_degenerate_motions('endpoints', exc)}")
         except NotIdentifiable as exc:
             if plan.primary is None:
                 raise _Unidentifiable(str(exc)) from None
@@ -457,10 +492,17 @@ def _fit(
             starts.append(("endpoints", est["endpoints"].params))
         est.update(_fit_dense(plan.counts, wanted, res, time_offset=time_offset, starts=tuple(starts)))
     if "velocity" in wanted and plan.speeds is not None:
-        est["velocity"] = velocity.estimate(plan.speeds)
+        try:
+            est["velocity"] = velocity.estimate(plan.speeds)
+        except DEGENERATE as exc:
+            if plan.counts is None:
+                raise _Unidentifiable(degenerate(plan.speeds, "velocity", exc)) from None
+            res.warnings.append(f"velocity could not run: {degenerate(plan.speeds, 'velocity', exc)}")
     if "umbmark" in wanted:
         try:
             est["umbmark"] = umbmark.estimate(data, plan.wheels, _sigma_hint(est))
+        except DEGENERATE as exc:
+            res.warnings.append(f"umbmark could not run: {_degenerate_motions('umbmark', exc)}")
         except NotIdentifiable as exc:
             res.warnings.append(f"umbmark could not run: {exc}")
     return est
@@ -480,7 +522,10 @@ def _fit_dense(
     whole arrays releases the GIL, and on a machine with a free core an hour's session is 0.1 s
     sooner (bench/speed.py). The results are the same numbers either way, and in the same order.
     """
-    est = {"paper": paper.estimate(counts)}
+    try:
+        est = {"paper": paper.estimate(counts)}
+    except DEGENERATE as exc:
+        raise _Unidentifiable(degenerate(counts, "paper", exc)) from None
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="labtool-rls") as pool:
         rls_run = pool.submit(rls.estimate, counts) if "rls" in wanted else None
         if "ml" in wanted:
@@ -488,14 +533,14 @@ def _fit_dense(
                 options = ml.MLOptions(time_offset=time_offset, starts=starts)
                 est["ml"] = ml.estimate(counts, est["paper"], options)
                 res.warnings.extend(est["ml"].diagnostics.get("warnings", []))
-            except (ValueError, np.linalg.LinAlgError) as exc:
-                res.warnings.append(f"ml could not run ({exc}); paper is the default")
+            except (ValueError, *DEGENERATE) as exc:
+                res.warnings.append(f"ml could not run ({exc or type(exc).__name__}); paper is the default")
         if rls_run is not None:
             try:
                 res.rls = rls_run.result()
                 est["rls"] = res.rls.estimate
-            except (ValueError, np.linalg.LinAlgError) as exc:
-                res.warnings.append(f"rls could not run ({exc})")
+            except (ValueError, *DEGENERATE) as exc:
+                res.warnings.append(f"rls could not run ({exc or type(exc).__name__})")
     if "paper" not in wanted:
         del est["paper"]
     return est
@@ -508,9 +553,11 @@ def _judge(est: dict[str, Estimate], nominal: Params, res: SessionResults) -> No
     failure (rls on a short session with slip), not the robot's: the others are reported. Only
     when none is physical does the session end without an estimate.
     """
-    bad = {name: e for name, e in est.items() if not e.params.is_physical()}
+    bad = {name: e for name, e in est.items() if not e.params.is_physical() or _marker_ran_away(e)}
     if bad and len(bad) == len(est):
         name, e = next(iter(bad.items()))
+        if _marker_ran_away(e):
+            raise _Unidentifiable(_runaway(e))
         raise _Unidentifiable(
             f"{name} gives a non-physical result ({_mm_list(e.params)}): the wheel columns may be "
             "swapped or an encoder may count backwards; check the wiring."
@@ -519,6 +566,10 @@ def _judge(est: dict[str, Estimate], nominal: Params, res: SessionResults) -> No
         del est[name]
         if name == "rls":
             res.rls = None
+        if _marker_ran_away(e):
+            said = _runaway(e)
+            res.warnings.append(f"{said[0].lower()}{said[1:].rstrip('.')}; {name} is left out")
+            continue
         res.warnings.append(
             f"{name} gives a non-physical result ({_mm_list(e.params)}) and is left out: the other "
             "methods are physical and the wiring check passed"
@@ -527,6 +578,33 @@ def _judge(est: dict[str, Estimate], nominal: Params, res: SessionResults) -> No
         warning = plausibility(e.params, nominal, name)
         if warning:
             res.warnings.append(warning)
+
+
+def _marker_ran_away(e: Estimate) -> bool:
+    """A fitted marker pose further from the axle than any marker is mounted: the fit ran away."""
+    if e.marker is None or not e.marker.estimated:
+        return False
+    df, dl, _ = e.marker.correction
+    c = e.marker.configured
+    return max(abs(df + c.forward), abs(dl + c.left)) > MAX_OFFSET or not math.isfinite(df + dl)
+
+
+def _runaway(e: Estimate) -> str:
+    df, dl, _ = e.marker.correction if e.marker is not None else (0.0, 0.0, 0.0)
+    return (
+        f"{e.method}'s fitted marker pose ran away ({df * 1000:.0f} mm forward, {dl * 1000:.0f} mm left of "
+        f"where it was configured, beyond the {MAX_OFFSET:g} m any marker sits from the axle): the data "
+        "cannot tell the marker's offset from the wheel radii (too little turning, or turning that the "
+        "encoders do not see); drive turns both ways, as on the generic or figure8 path."
+    )
+
+
+def _degenerate_motions(method: str, exc: BaseException) -> str:
+    return (
+        f"{method}'s equations are singular ({exc or type(exc).__name__}): its motions are all alike "
+        "(one turn direction, one curvature, or none at all); record motions of different curvature, "
+        "turning both ways"
+    )
 
 
 def _marker_verdict(res: SessionResults) -> None:
