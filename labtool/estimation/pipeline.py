@@ -39,6 +39,7 @@ from labtool.estimation.identifiability import Identifiability, assess
 from labtool.estimation.methods import endpoints, four_param, ml, paper, rls, umbmark, velocity
 from labtool.estimation.result import Estimate, FourParamEstimate, jsonable
 from labtool.estimation.tracks import (
+    MIN_TRACK_POSES,
     TrackSet,
     WheelAngles,
     angles_from_counts,
@@ -405,8 +406,10 @@ def _missing_data(data: SessionData) -> str:
         return f" (all {n_enc} encoder readings share one time stamp)"
     if n_enc and np.ptp(enc.left[in_enc]) == 0 and np.ptp(enc.right[in_enc]) == 0:
         return f" (the encoder counts never change in {n_enc} readings: the wheels did not turn)"
-    if n_pose and pose_times < 5:
-        return f" (the {n_pose} camera poses are at only {pose_times} distinct time(s))"
+    if n_pose and pose_times < MIN_TRACK_POSES:
+        if pose_times == n_pose:
+            return f" (only {n_pose} camera pose(s) in it)"
+        return f" (its {n_pose} camera poses are at only {pose_times} distinct time(s))"
     return ""
 
 
