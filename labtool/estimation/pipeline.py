@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -397,6 +397,12 @@ def _check_identifiable(data: SessionData, plan: _Plan, res: SessionResults) -> 
             }
         )
         ident = assess(_step1_rows(primary), data.nominal)
+        if not ident.ok and s.get("frozen_stretches", 0):  # the cut left too little: say why first
+            ident = replace(ident, message=(
+                f"the pose stream froze {int(s['frozen_stretches'])} time(s), {s['frozen_seconds']:.1f} s in "
+                "all (a tracker or motion capture that lost the robot repeats its last pose; those stretches "
+                f"are gaps), and what is left cannot identify the parameters: {ident.message}"
+            ))
         still = camera_still(primary)
         if still and ident.ok:
             res.identifiability = Identifiability(ident.condition, False, "", motion=ident.motion)
@@ -442,6 +448,11 @@ def _missing_data(data: SessionData) -> str:
         return f" (all {n_enc} encoder readings share one time stamp)"
     if n_enc and np.ptp(enc.left[in_enc]) == 0 and np.ptp(enc.right[in_enc]) == 0:
         return f" (the encoder counts never change in {n_enc} readings: the wheels did not turn)"
+    if n_pose > 1 and all(np.ptp(v[in_pose]) == 0 for v in (poses.x, poses.y, poses.theta)):
+        return (
+            f" (its {n_pose} camera poses are one pose repeated while the wheels turned: the pose stream "
+            "is frozen, a tracker or motion capture that lost the robot and resends its last pose)"
+        )
     if n_pose and pose_times < MIN_TRACK_POSES:
         if pose_times == n_pose:
             return f" (only {n_pose} camera pose(s) in it)"

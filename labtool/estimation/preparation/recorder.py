@@ -61,9 +61,12 @@ def recorder_faults(s: Stretch) -> RecorderFaults:
     resent = np.concatenate(([False], same_pose & moved))
     keep[rows[resent]] = False
     out = RecorderFaults(keep, n - rows.size, int(resent.sum()))
-    if not resent.any() or keep.sum() < 2:
+    if not resent.any():
         return out
-    frame = float(median(np.diff(s.t[keep])))
+    # The frame period of the fresh samples; a stream frozen from its second sample on has one fresh
+    # sample only, and its stamps' own period stands in (a stream frozen to its end is frozen too).
+    fresh_t = s.t[keep] if keep.sum() >= 2 else s.t[rows]
+    frame = float(median(np.diff(fresh_t)))
     # Runs of resends: rows a..b-1 (b exclusive) of `rows`, the fresh one before them at a - 1.
     edges = np.diff(np.concatenate(([0], resent.astype(np.int8), [0])))
     for a, b in zip(np.flatnonzero(edges == 1).tolist(), np.flatnonzero(edges == -1).tolist(), strict=True):
