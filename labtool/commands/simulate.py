@@ -18,6 +18,7 @@ from labtool.commands.path_options import (
 )
 from labtool.errors import BadInput
 from labtool.simulation.core import default_truth
+from labtool.simulation.references import REFERENCE_PERIODS, REFERENCES
 from labtool.simulation.sessions import SimulationConfig, simulate_session
 
 
@@ -70,8 +71,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--camera-period",
         type=number("--camera-period", unit="s", minimum=0.001, maximum=1.0, example="0.05"),
-        default=0.050,
-        help="time between camera frames, s (default 0.05)",
+        default=None,
+        help="time between camera frames (or the --reference's poses), s (default 0.05; lidar 0.1, "
+        "positions 0.2)",
+    )
+    p.add_argument(
+        "--reference",
+        choices=REFERENCES,
+        default="camera",
+        help="what reports the robot's pose: the overhead camera (default); lidar: a scan matcher's "
+        "pose of a lidar mounted off the axle (--marker; default 32 mm behind it, 4 mm left, 1 degree), "
+        "drifting by 0.5 mm and 0.05 degrees per scan at 10 Hz; positions: a point's position without a "
+        "heading (UWB, a total station), --noise's XY std at 5 Hz",
     )
     p.set_defaults(func=run)
 
@@ -100,7 +111,8 @@ def run(args: argparse.Namespace) -> int:
         slip=args.slip,
         missing=args.missing,
         encoder_period=args.encoder_period,
-        camera_period=args.camera_period,
+        camera_period=args.camera_period or REFERENCE_PERIODS[args.reference],
+        reference=args.reference,
     )
     if args.noise_free:
         config.encoder_jitter = 0.0

@@ -36,6 +36,7 @@ from labtool.kinematics.marker import MarkerMount
 from labtool.kinematics.odometry import wheel_angles
 from labtool.kinematics.params import Params
 from labtool.session.data import EncoderData, Phase, SessionData
+from labtool.session.pose_source import PoseSource
 
 DEFAULT_MAX_GAP = 0.25  # s; the default of interpolate_counts, written down once here
 MIN_TRACK_POSES = 5
@@ -205,6 +206,7 @@ class TrackSet:
     # The camera's heading and position scales against the encoders (`labtool.estimation.units`).
     scales: Scales = field(default_factory=Scales)
     tick: float = 0.0  # rad: one count of the encoders (`WheelAngles.tick`)
+    pose_source: PoseSource = field(default_factory=PoseSource)  # what recorded the poses
 
     @property
     def n_poses(self) -> int:
@@ -230,6 +232,7 @@ class TrackSet:
             marker=self.marker,
             scales=self.scales,
             tick=self.tick,
+            pose_source=self.pose_source,
         )
 
     @property
@@ -418,6 +421,7 @@ def build_tracks(
         marker=session_marker(data),
         scales=scales,
         tick=wheels.tick,
+        pose_source=data.pose_source,
     )
 
 

@@ -16,6 +16,7 @@ import numpy as np
 from labtool.errors import SessionError
 from labtool.kinematics.params import Params
 from labtool.session.format import MANIFEST
+from labtool.session.pose_source import PoseSource, pose_source
 
 # --------------------------------------------------------------------------- data model
 
@@ -151,6 +152,16 @@ class SessionData:
             return Params.from_dict(true, where=f"{MANIFEST} simulation.true")
         except Exception:
             return None
+
+    @property
+    def pose_source(self) -> PoseSource:
+        """What recorded poses.csv (a camera where the manifest does not say); positions only where
+        the stream has no heading at all."""
+        src = pose_source(self.manifest)
+        ok = self.poses.is_ok
+        if src.heading and ok.any() and not np.isfinite(self.poses.theta[ok]).any():
+            return PoseSource(src.kind, heading=False)
+        return src
 
     @property
     def duration(self) -> float:

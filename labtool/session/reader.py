@@ -42,6 +42,7 @@ from labtool.session.format import (
     VERSION,
     check_session_id,
 )
+from labtool.session.pose_source import pose_source
 from labtool.session.table import Column, Table, read_table
 
 MAX_TICKS_PER_REV = 1e9
@@ -134,7 +135,7 @@ def load(folder: Path | str) -> SessionData:
 
     encoders = _read_encoders(folder, warnings)
     if _present(folder / POSES):
-        poses = _read_poses(folder, warnings)
+        poses = _read_poses(folder, warnings, pose_source(manifest).heading)
     else:
         empty = np.empty(0)
         poses = PoseData(empty, empty, empty, empty, np.empty(0, dtype="<U8"))
@@ -208,6 +209,7 @@ def _check_manifest(m: dict[str, Any], path: Path) -> None:
             raise SessionError(f"{path}: '{key}' must be {_JSON_TYPES[kind]}, not {_json_type(m[key])}")
     _check_robot(m["robot"], path)
     _check_phases(m["phases"], m["status"], path)
+    pose_source(m, where=str(path))
     simulation = m.get("simulation") or {}
     if "true" in simulation:
         _check_params(simulation["true"], f"{path}: simulation.true")
@@ -398,7 +400,7 @@ def _read_encoders(folder: Path, warnings: list[str]) -> EncoderData:
     return EncoderData(c["t"], c["left"], c["right"], c.get("rtt"), extra)
 
 
-def _read_poses(folder: Path, warnings: list[str]) -> PoseData:
+def _read_poses(folder: Path, warnings: list[str], heading: bool = True) -> PoseData:
     table = _table(
         folder,
         POSES,
@@ -409,7 +411,7 @@ def _read_poses(folder: Path, warnings: list[str]) -> PoseData:
         choices={"status": POSE_STATUSES},
     )
     c = table.columns
-    _check_pose_values(table, c["status"] == "ok")
+    _check_pose_values(table, c["status"] == "ok", heading)
     pixels = None
     if all(name in c for name in PIXEL_COLUMNS):
         pixels = np.column_stack([c[name] for name in PIXEL_COLUMNS])
@@ -418,9 +420,16 @@ def _read_poses(folder: Path, warnings: list[str]) -> PoseData:
     return PoseData(c["t"], c["x"], c["y"], c["theta"], c["status"], pixels, extra)
 
 
-def _check_pose_values(table: Table, ok: np.ndarray) -> None:
-    """An ok pose has finite x, y, theta; the others are NaN whatever the file held."""
-    for name in ("x", "y", "theta"):
+def _check_pose_values(table: Table, ok: np.ndarray, heading: bool = True) -> None:
+    """An ok pose has finite x, y, theta; the others are NaN whatever the file held. A stream of
+    positions only (`pose_source.heading` false, or theta empty in every ok row) has theta NaN."""
+    theta = table.columns["theta"]
+    if not heading or (ok.any() and not np.isfinite(theta[ok]).any()):
+        theta[:] = np.nan
+        names: tuple[str, ...] = ("x", "y")
+    else:
+        names = ("x", "y", "theta")
+    for name in names:
         values = table.columns[name]
         bad = ok & ~np.isfinite(values)
         if bad.any():

@@ -269,9 +269,10 @@ class Writer:
         if status not in POSE_STATUSES:
             raise ValueError(f"pose status must be one of {POSE_STATUSES}")
         if status == "ok":
-            if x is None or y is None or theta is None:
-                raise ValueError("an ok pose needs x, y and theta")
-            row = f"{_fmt(t, 6)},{_fmt(x, 7)},{_fmt(y, 7)},{_fmt(theta, 7)},ok"
+            if x is None or y is None:
+                raise ValueError("an ok pose needs x and y")
+            # theta None: a position without a heading (a pose source of positions only)
+            row = f"{_fmt(t, 6)},{_fmt(x, 7)},{_fmt(y, 7)},{'' if theta is None else _fmt(theta, 7)},ok"
         else:
             row = f"{_fmt(t, 6)},,,,{status}"
         if self._pose_pixels:
@@ -312,7 +313,10 @@ class Writer:
             ts = t[lo:hi]
             rows = []
             for a, b, c, d, s in zip(ts, x[lo:hi], y[lo:hi], theta[lo:hi], status[lo:hi], strict=True):
-                if s == "ok":
+                if s == "ok" and not math.isfinite(d):  # a position without a heading
+                    _finite((b, c))
+                    rows.append(f"{a:.6f},{b:.7f},{c:.7f},,ok{tail}")
+                elif s == "ok":
                     _finite((b, c, d))
                     rows.append(f"{a:.6f},{b:.7f},{c:.7f},{d:.7f},ok{tail}")
                 else:

@@ -38,6 +38,15 @@ from labtool.kinematics.profiles import RobotProfile, load_profile
 from labtool.planning.paths import SpeedSchedule
 from labtool.session.format import ENCODERS
 from labtool.session.writer import Writer
+from labtool.simulation.references import (
+    LIDAR_DRIFT,
+    LIDAR_MOUNT,
+    REFERENCES,
+    SOURCES,
+    PositionTracker,
+    ScanMatcher,
+    reference_stream,
+)
 
 DEFAULT_TRUE = Params(0.00795, 0.00803, 0.0542)  # the truth used in docs/background/estimation.md
 KHEPERA_NOMINAL = Params(0.008, 0.008, 0.053)
@@ -83,10 +92,16 @@ class LabConfig:
     counts0: tuple[int, int] = (0, 0)  # raw (left, right) counters at the start, as G would set them
     profile: str = "khepera2"
     extra_manifest: dict[str, Any] = field(default_factory=dict)
+    # What reports the poses (`simulation.references`): the overhead camera, a scan matcher's drifting
+    # pose of a lidar (mounted at `marker`, default LIDAR_MOUNT; increments' noise `drift`), positions.
+    reference: str = "camera"
+    drift: tuple[float, float] = LIDAR_DRIFT
 
     def __post_init__(self) -> None:
         if self.true is None:
             self.true = default_truth(load_profile(self.profile))
+        if self.reference == "lidar" and self.marker is None:
+            self.marker = LIDAR_MOUNT
 
     @property
     def truth(self) -> Params:
@@ -113,6 +128,8 @@ class LabConfig:
                     f"the simulated {device} samples jitter by ±{jitter * 1000:g} ms, so its period must be "
                     f"over {2 * jitter:g} s (--{device}-period), not {period:g} s"
                 )
+        if self.reference not in REFERENCES:
+            raise BadInput(f"--reference is one of {', '.join(REFERENCES)}, not '{self.reference}'")
         if not self.truth.is_physical():
             raise BadInput("--true needs three positive lengths in metres")
         if any(not -(2**31) <= c < 2**31 for c in self.counts0):
@@ -135,10 +152,12 @@ class LabConfig:
                     "camera_jitter": self.camera_jitter,
                     "camera_delay": self.camera_delay,
                 },
+                **({"reference": "lidar", "drift": list(self.drift)} if self.reference == "lidar" else {}),
                 "pose0": list(self.pose0),
                 "counts0": list(self.counts0),
                 **({"marker": self.marker.record()} if self.marker is not None else {}),
             },
+            **({"pose_source": SOURCES[self.reference].record()} if self.reference != "camera" else {}),
             **self.extra_manifest,
         }
 
@@ -206,8 +225,11 @@ def simulate_segments(
     )
     out = Path(out)
     manifest = config.manifest(component)
-    # The tracker is told the profile's marker: its poses are the point it believes is the axle.
-    manifest.setdefault("camera", {"source": "simulated", "marker": profile.marker.record()})
+    # The tracker is told the profile's marker: its poses are the point it believes is the axle. A lidar
+    # or a positioning system is told nothing: its poses are of the point where it sits.
+    if config.reference == "camera":
+        manifest.setdefault("camera", {"source": "simulated", "marker": profile.marker.record()})
+    reference = reference_stream(config, rng, profile.marker)
     writer = Writer(
         out,
         session_id=out.name,
@@ -235,6 +257,8 @@ def simulate_segments(
                     noise = config.speed_noise * rng.standard_normal(2) if config.speed_noise else (0, 0)
                     speeds.append((w_l * k + noise[0], w_r * k + noise[1]))
                 run.command(t)
+            elif reference is not None:
+                _reference_frame(writer, world, config, rng, t, t_end, segments[run.index].poses, reference)
             else:
                 _camera_frame(writer, world, config, rng, t, t_end, segments[run.index].poses, profile.marker)
         world.advance_to(t_end)
@@ -330,6 +354,26 @@ def _camera_frame(
         dx, dy, dyaw = tracked_point(world.pose()[2], config.marker, told)
         x, y, theta = x + dx, y + dy, theta + dyaw
     writer.pose(stamp, x, y, theta, "ok")
+
+
+def _reference_frame(
+    writer: Writer,
+    world: World,
+    config: LabConfig,
+    rng: np.random.Generator,
+    t: float,
+    t_end: float,
+    poses: bool,
+    reference: ScanMatcher | PositionTracker,
+) -> None:
+    """One pose of a reference other than the camera (`simulation.references`), or a lost one."""
+    if not poses or not 0 <= t < t_end:
+        return
+    pose = reference.observe(world.pose())  # a scan matcher chains every scan, a lost pose's too
+    if config.missing and rng.random() < config.missing:
+        writer.pose(t, None, None, None, "missing")
+        return
+    writer.pose(t, *pose, "ok")
 
 
 def tracked_point(heading: float, true: MarkerMount, told: MarkerMount) -> tuple[float, float, float]:

@@ -627,7 +627,7 @@ def estimate(trackset: TrackSet, start: Estimate, options: MLOptions | None = No
         return est
     fit = _time_offset(_Fit(model, z, sigma, iterations, {}, blocks), tracks, options)
     est = _result(fit, robust, warnings, configured=trackset.marker, note=note, tick=trackset.tick)
-    if est.diagnostics["slip_like"]:
+    if est.diagnostics["slip_like"] or trackset.pose_source.odometry_like:  # a drifting source: its model
         from labtool.estimation.slip.estimate import with_slip  # scipy: on first use only
 
         causes = _correlation_causes(sigma[0], _tick_travel(trackset.tick, est.params))

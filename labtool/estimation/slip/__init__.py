@@ -21,3 +21,4 @@ slip need not pay).
 """
 
 MODEL = "white camera noise and wheel slip"  # `model` of an estimate fitted with it (results.json)
+MODEL_DRIFT = "pose source drift and wheel slip"  # the same with an odometry-like source's drift

@@ -14,10 +14,11 @@ with it and without it, and the offset stays only if the likelihood gains more t
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 from labtool.estimation.result import Estimate, MarkerEstimate
-from labtool.estimation.slip import MODEL
+from labtool.estimation.slip import MODEL, MODEL_DRIFT
 from labtool.estimation.slip.fit import SlipFit, SlipFitError, fit
 from labtool.estimation.stats import symmetric
 from labtool.estimation.tracks import TrackSet
@@ -38,10 +39,15 @@ def with_slip(trackset: TrackSet, white: Estimate, *, time_offset: bool | None, 
     sigma = (float(diag["sigma_xy"]), float(diag["sigma_theta"]))
     delta = float(white.extra.get("time_offset") or 0.0)
     offset_fitted = bool(white.extra.get("time_offset_fitted"))
+    drift = trackset.pose_source.odometry_like  # its error is a drift: the model with it, always
+    if drift:
+        said = f"the {trackset.pose_source.noun} poses drift (odometry-like: their error is a random walk)"
     try:
-        sf = fit(trackset.tracks, white.params, marker, fit_marker=fitted, sigma=sigma, delta=delta)
+        sf = fit(
+            trackset.tracks, white.params, marker, fit_marker=fitted, sigma=sigma, delta=delta, drift=drift
+        )
         if offset_fitted and time_offset is None:
-            without = fit(trackset.tracks, white.params, marker, fit_marker=fitted, sigma=sigma)
+            without = fit(trackset.tracks, white.params, marker, fit_marker=fitted, sigma=sigma, drift=drift)
             if sf.neg2_log_likelihood - without.neg2_log_likelihood > -OFFSET_EVIDENCE:
                 sf, delta, offset_fitted = without, 0.0, False
     except SlipFitError:
@@ -79,14 +85,25 @@ def _estimate(
         f"{said}: ml was refitted with the wheels' slip in its model ({slip * 1000:.2f} mm per root metre "
         "rolled, estimated from the session), and its uncertainty is that model's"
     )
+    drift = sf.noise.drift_xy > 0 or sf.noise.drift_theta > 0
+    if drift:  # the source's drift per step, beside the slip (an odometry-like pose source)
+        warnings.append(
+            f"ml's model has the pose source's drift: {math.sqrt(sf.noise.drift_xy) * 1000:.2f} mm and "
+            f"{math.degrees(math.sqrt(sf.noise.drift_theta)):.3f} degrees per pose (estimated)"
+        )
     diagnostics: dict[str, Any] = {
         **white.diagnostics,
-        "model": MODEL,
+        "model": MODEL_DRIFT if drift else MODEL,
         "covariance": "inverse information of the model with slip",
         "sigma_xy": sf.noise.sigma_xy,
         "sigma_theta": sf.noise.sigma_theta,
         "slip_m_per_sqrt_m": slip,
         "slip_evidence": sf.slip_evidence,
+        **(
+            {"drift_xy": math.sqrt(sf.noise.drift_xy), "drift_theta": math.sqrt(sf.noise.drift_theta)}
+            if drift
+            else {}
+        ),
         "iterations": int(white.diagnostics.get("iterations") or 0) + sf.iterations,
         "serially_correlated": True,
         "whole_track_lag1": rho,

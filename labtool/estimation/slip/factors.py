@@ -41,6 +41,12 @@ class Noise:
     sigma_theta: float  # rad
     slip: float  # m^2 of variance per metre each wheel rolled (slip_m_per_sqrt_m squared)
     lateral: float  # m^2 of sideways variance per metre rolled
+    # An odometry-like pose source (a scan matcher, visual odometry) drifts: its pose is the last one
+    # composed with a matched relative motion whose error is white, so the error of each step between
+    # two of its poses, whatever the wheels did, has this variance each way (m^2) and in heading
+    # (rad^2). It adds to the odometry factor's (the poses are then the source's, white noise ~ 0).
+    drift_xy: float = 0.0
+    drift_theta: float = 0.0
 
     @property
     def slip_m_per_sqrt_m(self) -> float:
@@ -144,6 +150,10 @@ def odometry_weight_entries(odo: Odometry, noise: Noise) -> tuple[np.ndarray, fl
     d = (v_r + v_l) / b**2  # turn
     lat = noise.lateral * 0.5 * (odo.travel_r + odo.travel_l) + floor
     det = v_r * v_l / b**2  # = a d - c^2, without its cancellation when one wheel rests
+    if noise.drift_xy or noise.drift_theta:  # the source's drift: (a + q)(d + u) - c^2, each term >= 0
+        q, u = noise.drift_xy, noise.drift_theta
+        det = det + a * u + q * d + q * u
+        a, d, lat = a + q, d + u, lat + q
     entries = np.stack([d / det, -c / det, a / det, 1.0 / lat])
     return entries, float(np.sum(np.log(det)) + np.sum(np.log(lat)))
 

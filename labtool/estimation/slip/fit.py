@@ -42,6 +42,10 @@ INNER_ITER = 10
 INNER_TOLERANCE = 1e-3  # of -2 log-likelihood: the poses' fit for given noise levels has converged
 ROUNDS = 3  # noise levels, then the parameters at them, at most this many times
 NOISE_TOLERANCE = 0.01  # in log noise level: the search for the noise levels stops here
+# An odometry-like source's drift per step (variances): where its search starts (0.3 mm, 0.03 degrees)
+# and the least it can be (1e-7 m, 1e-7 rad: none).
+START_DRIFT = (9e-8, 2.7e-7)
+MIN_DRIFT = 1e-14
 
 
 class SlipFitError(ValueError):
@@ -140,7 +144,7 @@ def _poses_at(
     return total, out, lins
 
 
-def _noise_levels(odos: list[Odometry], lins: list[Linearised], start: Noise) -> Noise:
+def _noise_levels(odos: list[Odometry], lins: list[Linearised], start: Noise, drift: bool = False) -> Noise:
     """The noise levels of maximum marginal likelihood (L-BFGS-B in their logarithms): the camera's
     and the wheels' slip.
 
@@ -152,13 +156,21 @@ def _noise_levels(odos: list[Odometry], lins: list[Linearised], start: Noise) ->
     The sideways slip stays at its floor. A differential drive that does not skid has none, and the
     likelihood hardly tells a sideways random walk from the one that the heading's walk makes of the
     position: searched for, it wandered between the floor and twice the wheels' slip on data made
-    without it (a robot that strafes is refused before any fit, `checks.lateral_motion`)."""
-    lo = np.log([1e-7, 1e-6, MIN_SLIP])
-    hi = np.log([1.0, 1.0, 1e-2])
-    u0 = np.clip(np.log([start.sigma_xy, start.sigma_theta, max(start.slip, MIN_SLIP)]), lo, hi)
+    without it (a robot that strafes is refused before any fit, `checks.lateral_motion`).
+
+    With `drift` (an odometry-like pose source) the source's drift per step, each way and in heading,
+    is searched too: a drift grows with the steps, the slip with the distance rolled, the white noise
+    with neither, so the three leave different marks."""
+    lo = np.log([1e-7, 1e-6, MIN_SLIP] + ([MIN_DRIFT, MIN_DRIFT] if drift else []))
+    hi = np.log([1.0, 1.0, 1e-2] + ([1e-4, 1e-2] if drift else []))
+    u = [start.sigma_xy, start.sigma_theta, max(start.slip, MIN_SLIP)]
+    u += [max(start.drift_xy, MIN_DRIFT), max(start.drift_theta, MIN_DRIFT)] if drift else []
+    u0 = np.clip(np.log(u), lo, hi)
 
     def noise_of(u: np.ndarray) -> Noise:
         v = np.exp(u)
+        if drift:
+            return Noise(float(v[0]), float(v[1]), float(v[2]), MIN_SLIP, float(v[3]), float(v[4]))
         return Noise(float(v[0]), float(v[1]), float(v[2]), MIN_SLIP)
 
     frozen = [FixedGeometry(lin, odo) for odo, lin in zip(odos, lins, strict=True)]
@@ -227,8 +239,10 @@ def fit(
     fit_marker: bool,
     sigma: tuple[float, float],
     delta: float = 0.0,
+    drift: bool = False,
 ) -> SlipFit:
-    """The model with slip from the white-noise fit's parameters, marker, noise and time offset."""
+    """The model with slip from the white-noise fit's parameters, marker, noise and time offset; with
+    `drift`, with an odometry-like source's drift too (`Noise.drift_xy`, `drift_theta`)."""
     datas = [track_data(t, delta) for t in tracks if len(t) >= 3]
     if not datas:
         raise SlipFitError("no track is long enough for the model with slip")
@@ -240,10 +254,15 @@ def fit(
         # The white-noise fit is the optimum of the model without slip (its trajectory and its noise
         # levels): its likelihood there is the yardstick of the slip's evidence.
         neg2_white, _, _ = _poses_at(datas, odos, start, marker, white)
-        noise, poses = Noise(white.sigma_xy, white.sigma_theta, START_SLIP, MIN_SLIP), start
+        noise, poses = (
+            Noise(
+                white.sigma_xy, white.sigma_theta, START_SLIP, MIN_SLIP, *(START_DRIFT if drift else (0, 0))
+            ),
+            start,
+        )
         for _ in range(ROUNDS):
             _, poses, lins = _poses_at(datas, odos, poses, marker, noise)
-            searched = _noise_levels(odos, lins, noise)
+            searched = _noise_levels(odos, lins, noise, drift)
             moved = _log_change(searched, noise)
             noise = searched
             before = _globals(params, marker, fit_marker)
@@ -268,6 +287,7 @@ def fit(
 def _log_change(a: Noise, b: Noise) -> float:
     """The largest change of a noise level, in its logarithm (the slip's counted from its floor up)."""
     pairs = ((a.sigma_xy, b.sigma_xy), (a.sigma_theta, b.sigma_theta), (a.slip, b.slip))
+    pairs += ((a.drift_xy, b.drift_xy), (a.drift_theta, b.drift_theta))
     return max(abs(math.log(max(x, MIN_SLIP) / max(y, MIN_SLIP))) for x, y in pairs)
 
 
