@@ -30,6 +30,7 @@ from labtool.importers.rosbag import (
 )
 from labtool.kinematics.params import Params
 from labtool.kinematics.profiles import load_profile
+from labtool.session.pose_source import OPTIONS as POSE_SOURCE_OPTIONS
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -70,6 +71,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="PoseStamped, PoseWithCovarianceStamped, TransformStamped or nav_msgs/Odometry topic",
     )
     g.add_argument("--tf", nargs=2, metavar=("PARENT", "CHILD"), help="one transform on /tf")
+    g.add_argument(
+        "--pose-source",
+        choices=POSE_SOURCE_OPTIONS,
+        default="camera",
+        help="what made the poses, recorded in the session: camera (default), motion-capture, "
+        "scan-matcher or visual-odometry (a lidar's or a camera's odometry: its error drifts, and the "
+        "estimate models it so)",
+    )
     r.add_argument(
         "--stamps",
         choices=("header", "receive"),
@@ -119,7 +128,7 @@ def _selection(args: argparse.Namespace) -> BagSelection:
     if bool(args.pose) == bool(args.tf):
         raise BadInput("give the ground truth with one of --pose TOPIC or --tf PARENT CHILD (see --list)")
     truth = PoseTopic(args.pose) if args.pose else TfPair(*args.tf)
-    return BagSelection(wheels, truth, args.stamps)
+    return BagSelection(wheels, truth, args.stamps, args.pose_source)
 
 
 def _robot(args: argparse.Namespace) -> RobotDescription:

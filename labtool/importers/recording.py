@@ -24,6 +24,7 @@ import numpy as np
 
 from labtool.errors import BadInput
 from labtool.kinematics.params import Params
+from labtool.session.pose_source import PoseSource
 from labtool.session.writer import Writer
 
 # Counts per revolution for wheel angles that come as real numbers (ROS JointState positions, in
@@ -289,8 +290,11 @@ def write_session(
     robot: RobotDescription,
     request: PhaseRequest,
     source: dict[str, Any],
+    pose_kind: str = "camera",
 ) -> ImportResult:
-    """Write `rec` as a complete session in the new folder `out`; t = 0 at the first message imported."""
+    """Write `rec` as a complete session in the new folder `out`; t = 0 at the first message imported.
+    `pose_kind` is what made the poses (docs/session-format.md `pose_source`); poses without any
+    heading (an orientation never set) are a positions-only source."""
     origin_ns = int(min(rec.wheels.t_ns[0], rec.poses.t_ns[0])) if len(rec.poses) else int(rec.wheels.t_ns[0])
     span = overlap(rec, origin_ns)
     phases = plan_phases(rec, origin_ns, span, request)
@@ -300,6 +304,7 @@ def write_session(
         "nominal": robot.nominal.as_dict(),
         **robot.extra,
     }
+    poses_theta = rec.poses.theta[rec.poses.ok]
     manifest = {
         "software": {"name": "labtool", "component": "import"},
         "source": {
@@ -308,6 +313,7 @@ def write_session(
             "clock_origin_ns": origin_ns,
             **rec.notes,
         },
+        "pose_source": PoseSource(pose_kind, heading=bool(np.isfinite(poses_theta).any())).record(),
     }
     created = datetime.fromtimestamp(origin_ns / NS, UTC)
     wheels, poses = rec.wheels, rec.poses

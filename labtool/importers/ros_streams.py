@@ -333,11 +333,25 @@ class PoseStream(Stream):
         return t, v
 
 
+def _positions_only(
+    t: np.ndarray, x: np.ndarray, y: np.ndarray, placed: np.ndarray
+) -> tuple[PoseSeries, dict[str, int]]:
+    """A pose topic whose orientation is all zeros (UWB, a total station): positions without a heading."""
+    status = np.where(placed, "ok", "missing").astype("<U8")
+    nan = np.full(t.size, np.nan)
+    series = PoseSeries(t, np.where(placed, x, nan), np.where(placed, y, nan), nan, status)
+    counts = {"poses_tilted_rejected": 0, "poses_invalid": int(t.size - placed.sum())}
+    return series, {**counts, "poses_without_heading": int(placed.sum())}
+
+
 def planar_poses(t: np.ndarray, values: np.ndarray, name: str) -> tuple[PoseSeries, dict[str, int]]:
     """x, y and yaw of each sample; a stream tilted beyond MAX_TILT is refused (the floor is z up)."""
     x, y, qx, qy, qz, qw = values.T
     norm = np.sqrt(qx**2 + qy**2 + qz**2 + qw**2)
     finite = np.all(np.isfinite(values), axis=1) & (norm > 1e-9)
+    placed = np.isfinite(x) & np.isfinite(y)
+    if placed.any() and not np.any(norm[placed] > 1e-9):  # no orientation ever set: positions only
+        return _positions_only(t, x, y, placed)
     with np.errstate(invalid="ignore", divide="ignore"):
         qx, qy, qz, qw = (c / norm for c in (qx, qy, qz, qw))
         yaw = np.arctan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy**2 + qz**2))

@@ -96,6 +96,7 @@ class BagSelection:
     wheels: JointWheels | TickWheels
     truth: PoseTopic | TfPair
     stamps: str = "header"  # "header" or "receive"
+    pose_source: str = "camera"  # what made the poses (`--pose-source`, the manifest's pose_source)
 
 
 # --------------------------------------------------------------------------- opening
@@ -321,7 +322,7 @@ def import_rosbag(
 ) -> ImportResult:
     """Read the bag and write the session folder `out` (which must not exist)."""
     rec = read_bag(Path(bag), sel, robot.ticks_per_rev)
-    return write_session(Path(out), rec, robot, request, {})
+    return write_session(Path(out), rec, robot, request, {}, pose_kind=sel.pose_source)
 
 
 # --------------------------------------------------------------------------- listing

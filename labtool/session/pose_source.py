@@ -19,7 +19,7 @@ import re
 from dataclasses import dataclass
 from typing import Any
 
-from labtool.errors import BadInput, SessionError
+from labtool.errors import SessionError
 
 # kind -> what messages call it. The order is the one options and docs list.
 KINDS = {
@@ -29,6 +29,7 @@ KINDS = {
     "visual-odometry": "visual odometry",
     "positioning": "positioning system",
 }
+OPTIONS = ("camera", "motion-capture", "scan-matcher", "visual-odometry")  # `--pose-source` of the importers
 ODOMETRY_LIKE = ("scan-matcher", "visual-odometry")  # chained relative motions: the error drifts
 DEFAULT_KIND = "camera"
 _WORD = re.compile(r"\b(the |a |no )?camera(?!\.json| calibration|'s floor| floor)('s)?\b")
@@ -87,10 +88,3 @@ def pose_source(manifest: dict[str, Any], where: str = "session.json") -> PoseSo
     if not isinstance(heading, bool):
         raise SessionError(f"{where}: pose_source.heading must be true or false")
     return PoseSource(kind, heading)
-
-
-def parse_kind(text: str) -> str:
-    """A command line's --pose-source value; one sentence naming the kinds when it is none of them."""
-    if text not in KINDS:
-        raise BadInput(f"--pose-source '{text}' is not a pose source; use one of {', '.join(KINDS)}")
-    return text

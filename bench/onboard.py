@@ -1,0 +1,142 @@
+"""References a robot carries (issue 23): a lidar's scan matcher, positions without a heading.
+
+    .venv/bin/python bench/onboard.py [--runs N] [--workers K] [--only lidar|positions]
+
+Sessions of a TurtleBot3 Burger from `labtool simulate --reference ...` (the generic path, 100 s of
+identification, no validation phase, truths drawn 1-3 % off nominal per seed):
+
+- lidar: a scan matcher's pose of a lidar 32 mm behind the axle, 4 mm left, yawed 1 degree, in its
+  first scan's frame, drifting by 0.5 mm each way and 0.05 degrees per scan at 10 Hz. The yardstick
+  is the Cramer-Rao bound of the relative model at the true noise (the source's drift per step, no
+  slip, no white noise worth the name: `slip.fit.bound`), with the mount estimated. Printed: ml's
+  RMSE over that bound, its std over its RMSE, the mount's RMS error, and the share of poses the
+  screen dropped.
+- positions: a point's position at 5 Hz with 2 mm of white noise and no heading, over 60 s that turn
+  both ways. The yardstick is the bound of the positions-only model.
+
+Figures in docs/benchmarks.md ("Onboard references").
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import multiprocessing as mp
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from labtool.estimation import estimate_session  # noqa: E402
+from labtool.estimation.pipeline import estimation_phases  # noqa: E402
+from labtool.estimation.slip.factors import Noise  # noqa: E402
+from labtool.estimation.slip.fit import MIN_SLIP, bound  # noqa: E402
+from labtool.estimation.tracks import angles_from_counts, build_tracks  # noqa: E402
+from labtool.kinematics.params import Params  # noqa: E402
+from labtool.session.reader import load  # noqa: E402
+from labtool.simulation.references import LIDAR_DRIFT, LIDAR_MOUNT, REFERENCE_PERIODS  # noqa: E402
+from labtool.simulation.sessions import SimulationConfig, simulate_session  # noqa: E402
+
+NOMINAL = np.array([0.033, 0.033, 0.160])
+PROFILE = "turtlebot3_burger"
+
+
+def truth_for(seed: int) -> Params:
+    rng = np.random.default_rng(seed)
+    r_r, r_l, b = NOMINAL * (1 + rng.choice([-1, 1], 3) * rng.uniform(0.01, 0.03, 3))
+    return Params(r_r, r_l, b)
+
+
+def lidar(seed: int) -> dict[str, Any]:
+    true = truth_for(seed)
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg = SimulationConfig(
+            duration=100.0,
+            validation=0,
+            seed=seed,
+            true=true,
+            profile=PROFILE,
+            reference="lidar",
+            camera_period=REFERENCE_PERIODS["lidar"],
+        )
+        data = load(simulate_session(Path(tmp) / "s", cfg))
+    res = estimate_session(data, ["ml"], validation=False)
+    est = res.estimates["ml"]
+    ts = build_tracks(data, estimation_phases(data), angles_from_counts(data.encoders, data.ticks_per_rev))
+    dx, dth = LIDAR_DRIFT
+    noise = Noise(1e-6, 1e-6, MIN_SLIP, MIN_SLIP, dx**2, dth**2)
+    crlb = np.sqrt(np.diag(bound(ts.tracks, true, noise, marker=LIDAR_MOUNT.offsets)))
+    m = est.marker
+    mount = np.array(m.correction) - np.array(LIDAR_MOUNT.offsets) if m is not None else np.full(3, np.nan)
+    poses = int(np.sum(data.poses.is_ok & (data.poses.t <= data.phases[0].t1)))
+    return {
+        "err": (est.params.as_array() - true.as_array()).tolist(),
+        "std": est.std.tolist(),
+        "crlb": crlb.tolist(),
+        "mount": mount.tolist(),
+        "dropped": int(res.checks.get("outlier_poses_dropped", 0))
+        + int(res.checks.get("heading_flips_dropped", 0))
+        + int(res.checks.get("undecided_headings_dropped", 0)),
+        "poses": poses,
+        "model": est.diagnostics.get("model"),
+    }
+
+
+def report(name: str, rows: list[dict[str, Any]]) -> list[str]:
+    err = np.array([r["err"] for r in rows])
+    std = np.array([r["std"] for r in rows])
+    crlb = np.array([r["crlb"] for r in rows])
+    rmse = np.sqrt(np.mean(err**2, axis=0))
+    ratio = rmse / np.sqrt(np.mean(crlb**2, axis=0))
+    honest = np.sqrt(np.mean(std**2, axis=0)) / rmse
+    cover = (np.abs(err / std) <= 1.96).mean(axis=0)
+    dropped = sum(r["dropped"] for r in rows) / max(sum(r["poses"] for r in rows), 1)
+    worst = max(r["dropped"] / max(r["poses"], 1) for r in rows)
+    lines = [
+        f"| {name} | {len(rows)} | {', '.join(f'{v:.2f}' for v in ratio)} | "
+        f"{', '.join(f'{v:.2f}' for v in honest)} | {', '.join(f'{v * 100:.0f} %' for v in cover)} | "
+        f"{dropped * 100:.2f} % (worst {worst * 100:.2f} %) |"
+    ]
+    mount = np.array([r["mount"] for r in rows if "mount" in r])
+    if mount.size:
+        rms = np.sqrt(np.nanmean(mount**2, axis=0))
+        worst_m = np.nanmax(np.abs(mount), axis=0)
+        lines.append(
+            f"\nmount error RMS {rms[0] * 1000:.2f} mm forward, {rms[1] * 1000:.2f} mm left, "
+            f"{math.degrees(rms[2]):.3f} deg yaw; worst {worst_m[0] * 1000:.2f} mm, "
+            f"{worst_m[1] * 1000:.2f} mm, "
+            f"{math.degrees(worst_m[2]):.3f} deg"
+        )
+    return lines
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--runs", type=int, default=100)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--only", choices=("lidar", "positions"), default=None)
+    args = ap.parse_args()
+    started = time.perf_counter()
+    print(
+        "| reference | sessions | ml RMSE / bound (rR, rL, b) | std / RMSE | 95 % coverage | poses dropped |"
+    )
+    print("|---|---|---|---|---|---|")
+    jobs = [("lidar", lidar)]
+    with mp.Pool(args.workers) as pool:
+        for name, fn in jobs:
+            if args.only and args.only != name:
+                continue
+            rows = pool.map(fn, range(args.runs))
+            print("\n".join(report(name, rows)), flush=True)
+    print(f"\n({time.perf_counter() - started:.0f} s, {args.workers} worker(s))")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
