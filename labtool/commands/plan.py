@@ -28,6 +28,7 @@ from labtool.errors import BadInput, CheckFailed
 from labtool.planning.arena import Arena
 from labtool.planning.bound import DEFAULT_SIGMA_THETA, DEFAULT_SIGMA_XY, planned_bound
 from labtool.planning.paths import PATH_KINDS, PathRejected, check_path
+from labtool.simulation.references import PLAN_NOTES, REFERENCES
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -58,6 +59,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         type=Path,
         metavar="SESSION",
         help="take the camera noise and the slip from an estimated session of this robot (its results.json)",
+    )
+    p.add_argument(
+        "--reference",
+        choices=REFERENCES,
+        default=None,
+        help="what will report the robot's pose (camera, lidar: a scan matcher's drifting pose, positions: "
+        "no heading): a sentence says what each path identifies with it",
     )
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=run)
@@ -162,6 +170,11 @@ def run(args: argparse.Namespace) -> int:
             "noise": [sigma_xy, sigma_deg],
             "slip_m_per_sqrt_m": slip,
             "paths": rows,
+            **(
+                {"reference": args.reference, "reference_note": PLAN_NOTES[args.reference]}
+                if args.reference
+                else {}
+            ),
         }
         print(json.dumps(obj, indent=2))
     else:
@@ -191,6 +204,8 @@ def run(args: argparse.Namespace) -> int:
             "identifies it (marker fitted), else with the configured marker (assumed)"
             + ("; and the wheels' slip" if slip > 0 else "; no wheel slip assumed (--slip, --noise-from)")
         )
+        if args.reference:
+            print(f"reference {args.reference}: {PLAN_NOTES[args.reference]}")
         for r in rows:
             for warning in r.get("warnings") or []:
                 print(f"warning: {r['path']}: {warning}")

@@ -279,8 +279,31 @@ def estimate_session_tracks(
     """`estimate_session`, and the dense tracks it fitted (None without them): what pooling needs.
 
     Pooling asks for the sessions without the calibration's scale (`carry_scale` false): a common
-    error does not average away, so it is added once to the pooled estimate.
+    error does not average away, so it is added once to the pooled estimate. The sentences speak of
+    the session's pose source (a scan matcher's poses are not a camera's: `PoseSource.reword`).
     """
+    source = data.pose_source
+    if not source.heading:
+        raise NotIdentifiable(
+            f"the {source.noun}'s poses have positions only (no heading): this labtool's methods need a "
+            "heading (the paper's step 1 is the heading's; ml's positions-only fit is not built yet), so "
+            "nothing was fitted; record the heading too (two markers, or the orientation of the pose topic)"
+        )
+    res, tracks = _estimate_session_tracks(data, methods, time_offset, validation, scale_std, carry_scale)
+    res.warnings = [source.reword(w) for w in res.warnings]
+    if res.identifiability is not None and res.identifiability.message:
+        res.identifiability.message = source.reword(res.identifiability.message)
+    return res, tracks
+
+
+def _estimate_session_tracks(
+    data: SessionData,
+    methods: Sequence[str] | None,
+    time_offset: bool | None,
+    validation: bool,
+    scale_std: float | None,
+    carry_scale: bool,
+) -> tuple[SessionResults, TrackSet | None]:
     scale = session_scale(data.camera, scale_std)
     res = SessionResults(data.id, data.nominal)
     res.warnings.extend(data.warnings)

@@ -41,6 +41,20 @@ POSITIONS_NOISE = 0.002  # m
 REFERENCE_PERIODS = {"camera": 0.050, "lidar": LIDAR_PERIOD, "positions": POSITIONS_PERIOD}
 
 
+# What a path identifies with each reference: `labtool plan --reference` says it under its table.
+PLAN_NOTES = {
+    "camera": "an overhead camera or motion capture: every path above identifies what its row says",
+    "lidar": "a lidar's (or visual) odometry drifts, so only its relative motion counts: the radii and "
+    "wheelbase need turning and driving as for a camera, and the sensor's mounting off the axle needs "
+    "turning while driving (the generic path or figure8; a pure spin shows the offset but no radius); "
+    "the CRLB above is the camera's, not the drifting source's",
+    "positions": "positions without a heading (UWB, a total station): the paper's step 1 cannot run, and "
+    "ml's heading comes only from the direction of travel, so the path must turn both ways (generic or "
+    "figure8); a straight line or a circle one way identifies neither the wheelbase nor the radii apart; "
+    "the CRLB above is the camera's, with a heading",
+}
+
+
 def compose(a: tuple[float, float, float], b: tuple[float, float, float]) -> tuple[float, float, float]:
     """a (+) b: the pose b, given in the frame of a."""
     c, s = math.cos(a[2]), math.sin(a[2])
