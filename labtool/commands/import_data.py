@@ -36,6 +36,7 @@ from labtool.importers.rosbag import (
 from labtool.importers.wheel_speeds import SPEED_UNITS
 from labtool.kinematics.params import Params
 from labtool.kinematics.profiles import load_profile
+from labtool.session.pose_source import OPTIONS as POSE_SOURCE_OPTIONS
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -117,6 +118,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--up",
         choices=("x", "y", "z"),
         help="the pose frame's height axis (default: found from the data; the floor is fitted either way)",
+    )
+    r.add_argument(
+        "--pose-source",
+        choices=POSE_SOURCE_OPTIONS,
+        default="camera",
+        help="what made the poses, recorded in the session: camera (default), motion-capture, "
+        "scan-matcher or visual-odometry (a lidar's or a camera's odometry: its error drifts, and the "
+        "estimate models it so)",
     )
     r.add_argument(
         "--stamps",
@@ -246,7 +255,7 @@ def _selection(args: argparse.Namespace) -> BagSelection:
     if bool(args.pose) == bool(args.tf):
         raise BadInput("give the ground truth with one of --pose TOPIC or --tf PARENT CHILD (see --list)")
     truth = PoseTopic(args.pose) if args.pose else TfPair(*args.tf)
-    return BagSelection(wheels, truth, args.stamps, args.up, args.gear_ratio)
+    return BagSelection(wheels, truth, args.stamps, args.up, args.gear_ratio, args.pose_source)
 
 
 def _robot(args: argparse.Namespace) -> RobotDescription:

@@ -21,6 +21,7 @@ from labtool.estimation.stats import wrap_angle
 from labtool.estimation.units import Scales
 from labtool.kinematics.marker import MarkerMount
 from labtool.kinematics.params import Params
+from labtool.session.pose_source import PoseSource
 
 if TYPE_CHECKING:
     from labtool.estimation.preparation.encoders import Glitch
@@ -124,6 +125,7 @@ class TrackSet:
     # instrument lag of a list of tracks. Given by the preparation, kept by a subset, which works its
     # own out with it when asked.
     grid: Sampler | None = field(default=None, repr=False, compare=False)
+    pose_source: PoseSource = field(default_factory=PoseSource)  # what recorded the poses
 
     @property
     def n_poses(self) -> int:
@@ -150,6 +152,7 @@ class TrackSet:
             scales=self.scales,
             tick=self.tick,
             grid=self.grid,
+            pose_source=self.pose_source,
         )
 
     @property

@@ -376,16 +376,29 @@ class PoseStream(Stream):
         return t, v
 
 
+def _positions_only(t: np.ndarray, x: np.ndarray, y: np.ndarray, placed: np.ndarray) -> PoseSeries:
+    """A pose topic whose orientation is all zeros (UWB, a total station): positions without a heading."""
+    status = np.where(placed, "ok", "missing").astype("<U8")
+    nan = np.full(t.size, np.nan)
+    return PoseSeries(t, np.where(placed, x, nan), np.where(placed, y, nan), nan, status)
+
+
 def planar_poses(
     t: np.ndarray, values: np.ndarray, name: str, up: str | None = None
-) -> tuple[PoseSeries, LevelledPoses]:
+) -> tuple[PoseSeries, LevelledPoses | None]:
     """x, y and heading of each sample in the floor plane fitted to the stream (floor_frame.level).
 
     Samples with a non-finite number or a zero quaternion are `missing`; wild frames off the
-    plane and frames whose tilt is off the body's are `rejected`.
+    plane and frames whose tilt is off the body's are `rejected`. A stream whose orientation is
+    never set (all-zero quaternions) is positions without a heading, taken as given (None: nothing
+    was levelled, there is no body to level by).
     """
+    placed = np.all(np.isfinite(values[:, :2]), axis=1)
+    norm = np.linalg.norm(values[:, 3:], axis=1)
+    if placed.any() and not np.any(norm[placed] > 1e-9):
+        return _positions_only(t, values[:, 0], values[:, 1], placed), None
     seconds = (t - t[0]) / NS if t.size else np.zeros(0)
     levelled = level(seconds, values[:, :3], values[:, 3:], up, name=name)
-    finite = np.all(np.isfinite(values), axis=1) & (np.linalg.norm(values[:, 3:], axis=1) > 1e-9)
+    finite = np.all(np.isfinite(values), axis=1) & (norm > 1e-9)
     status = np.where(levelled.ok, "ok", np.where(finite, "rejected", "missing")).astype("<U8")
     return PoseSeries(t, levelled.x, levelled.y, levelled.theta, status), levelled

@@ -147,6 +147,7 @@ class BagSelection:
     stamps: str = "header"  # "header" or "receive"
     up: str | None = None  # the pose frame's height axis; None: found from the data
     gear_ratio: float = 1.0  # motor turns per wheel turn, where the joint or speed is the motor's
+    pose_source: str = "camera"  # what made the poses (`--pose-source`, the manifest's pose_source)
 
 
 # --------------------------------------------------------------------------- opening
@@ -454,17 +455,22 @@ def read_bag(bag: Path, sel: BagSelection, known_ticks: int | None = None) -> Re
     notes["wheels"] = {"topic": plan.topics["wheels"], "type": plan.types["wheels"], **wheel_notes}
     notes["wheels"]["duplicate_stamps_dropped"] = duplicates
     poses, levelled = planar_poses(t_p, values, plan.truth.name, sel.up)
-    counts = {
-        "poses_tilted_rejected": levelled.tilt_rejected,
-        "poses_off_plane_rejected": levelled.off_plane_rejected,
-        "poses_invalid": levelled.invalid,
-        **repeats,
-    }
+    if levelled is None:  # positions without a heading
+        placed = int(np.count_nonzero(poses.status == "ok"))
+        counts = {"poses_without_heading": placed, "poses_invalid": int(poses.t.size - placed), **repeats}
+    else:
+        counts = {
+            "poses_tilted_rejected": levelled.tilt_rejected,
+            "poses_off_plane_rejected": levelled.off_plane_rejected,
+            "poses_invalid": levelled.invalid,
+            **repeats,
+        }
     if isinstance(sel.truth, PoseTopic):
         notes["poses"] = {"topic": plan.topics["truth"], "type": plan.types["truth"], **counts}
     else:
         notes["poses"] = {"tf": [sel.truth.parent, sel.truth.child], **counts}
-    notes["floor_frame"] = levelled.as_source()
+    if levelled is not None:
+        notes["floor_frame"] = levelled.as_source()
     wheel_source = ", ".join(sorted({s.name for s in plan.wheel_streams}))
     return Recording(WheelSeries(t_w, cl, cr), poses, ticks, wheel_source, plan.truth.name, notes)
 
@@ -566,7 +572,7 @@ def import_rosbag(
 ) -> ImportResult:
     """Read the bag and write the session folder `out` (which must not exist)."""
     rec = read_bag(Path(bag), sel, robot.ticks_per_rev)
-    return write_session(Path(out), rec, robot, request, {})
+    return write_session(Path(out), rec, robot, request, {}, pose_kind=sel.pose_source)
 
 
 # --------------------------------------------------------------------------- listing

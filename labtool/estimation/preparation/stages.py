@@ -163,6 +163,7 @@ def _tracks(data: SessionData, groups: list[_Group], max_gap: float) -> dict[str
             marker=marker,
             scales=g.screened.scales,
             tick=g.wheels.tick,
+            pose_source=data.pose_source,
         )
         out[g.name] = grid.sample(ts) if g.name != "validation" else ts  # 6: validation only dead-reckons
     return out
