@@ -125,6 +125,9 @@ def _fit(
     while it < max_iter:
         it += 1
         if fresh:
+            # The old Jacobian is let go before the new one is built: an hour at 120 Hz held two
+            # (187 MB of the process's 590 MB peak).
+            blocks = []
             blocks, j_sigma, z_j = model.blocks(z, sigma), sigma, z
         else:
             blocks, j_sigma = _with_residuals(blocks, r, j_sigma, sigma), sigma
@@ -161,6 +164,7 @@ def _fit(
         if np.all(moved <= STEP_TOLERANCE) and change < SIGMA_TOLERANCE:
             # The covariance and the cross-validation refits want the Jacobian at the optimum.
             if _stale(model, z - z_j, z, FINAL_REFRESH, MARKER_FINAL_REFRESH):
+                blocks = []
                 return z, sigma, it, model.blocks(z, sigma)
             return z, sigma, it, _with_residuals(blocks, r, j_sigma, sigma)
         # The Jacobian changes with the parameters in proportion to them, not to their std.
