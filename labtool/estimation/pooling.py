@@ -192,13 +192,28 @@ def _pool_with_slip(estimates: list[tuple[str, Estimate]], res: SessionResults) 
 
 
 def inverse_covariance_mean(name: str, estimates: list[tuple[str, Estimate]]) -> Estimate:
-    """Independent estimates of the same parameters combined: (sum C^-1)^-1 sum C^-1 p."""
+    """Independent estimates of the same parameters combined: (sum C^-1)^-1 sum C^-1 p, its covariance
+    widened by the sessions' own disagreement where that is larger than their covariances claim.
+
+    chi2 = sum (p_i - mean)^T C_i^-1 (p_i - mean) has 3 (n - 1) degrees of freedom when each C_i is
+    right; a larger chi2 says the sessions scatter more than they claim (covariances estimated from
+    100 s each, with the slip level among the unknowns, are a little short: 0.89-0.94 of the scatter
+    on figure-8s with the marker off the axle), and the pooled covariance is scaled by chi2 / dof, as
+    particle physics scales a world average by its Birge ratio. Never narrowed: a chi2 below its
+    degrees of freedom is chance. Four sessions so pooled covered the truth 87-90 % before.
+    """
     infos = [np.linalg.pinv(e.cov) for _, e in estimates]
     cov = symmetric(np.linalg.pinv(sum(infos)))
     mean = cov @ sum(i @ e.params.as_array() for i, (_, e) in zip(infos, estimates, strict=True))
+    dof = 3 * (len(estimates) - 1)
+    gaps = [e.params.as_array() - mean for _, e in estimates]
+    chi2 = float(sum(d @ i @ d for i, d in zip(infos, gaps, strict=True)))
+    scale = max(1.0, chi2 / dof) if dof > 0 and math.isfinite(chi2) else 1.0
+    cov = cov * scale
     diagnostics = {
         "pooled": "inverse-covariance weighted mean of the sessions' estimates",
         "sessions": {sid: e.params.as_dict() for sid, e in estimates},
+        "consistency": {"chi2": chi2, "dof": dof, "scale": scale},
     }
     extra = {}
     markers = {sid: e.marker for sid, e in estimates if e.marker is not None}
