@@ -223,6 +223,16 @@ class World:
         table = np.vstack([np.array(self._history_origin)[None, :], *self._history])
         return tuple(float(np.interp(t, table[:, 0], table[:, k])) for k in (1, 2, 3))  # type: ignore[return-value]
 
+    def trace_since(self, t: float) -> np.ndarray:
+        """The ground truth's steps (rows t, x, y, theta at 1/rate_hz) after `t`, from the history kept:
+        what a sensor that sees every step reads (a gyro). Only the last `history` seconds are kept."""
+        blocks = []
+        for block in reversed(self._history):
+            blocks.append(block[block[:, 0] > t])
+            if block[0, 0] <= t:
+                break
+        return np.vstack(blocks[::-1]) if blocks else np.empty((0, 4))
+
     def set_wheel_speeds(self, left: float, right: float) -> None:
         for wheel, speed in ((self._left, left), (self._right, right)):
             wheel.mode = "speed"

@@ -32,7 +32,7 @@ from labtool.estimation.checks import (
 )
 from labtool.estimation.crlb import Bound, cramer_rao
 from labtool.estimation.identifiability import Identifiability, assess
-from labtool.estimation.methods import endpoints, four_param, ml, paper, rls, umbmark, velocity
+from labtool.estimation.methods import endpoints, four_param, gyro, ml, paper, rls, umbmark, velocity
 from labtool.estimation.result import Estimate, FourParamEstimate, jsonable
 from labtool.estimation.tracks import (
     TrackSet,
@@ -53,9 +53,9 @@ from labtool.estimation.validation import (
 from labtool.kinematics.params import PARAM_NAMES, Params
 from labtool.session.data import Phase, SessionData
 
-METHODS = ("ml", "paper", "four_param", "rls", "velocity", "endpoints", "umbmark")
+METHODS = ("ml", "paper", "four_param", "rls", "velocity", "endpoints", "umbmark", "gyro")
 # The methods the default is chosen from, in the order ties go (ml first: it reaches the bound).
-DEFAULT_ORDER = ("ml", "paper", "endpoints", "velocity", "umbmark")
+DEFAULT_ORDER = ("ml", "paper", "endpoints", "velocity", "umbmark", "gyro")
 TIE = 2.0  # standard errors within which two held-out errors are a tie ...
 TIE_SHARE = 0.05  # ... if they also differ by less than this fraction
 NEEDS = {
@@ -66,6 +66,7 @@ NEEDS = {
     "velocity": "wheel speeds (speed_left, speed_right columns in encoders.csv) and camera poses",
     "endpoints": "phases of kind 'trajectory' with poses before and after each",
     "umbmark": "closed squares driven clockwise and counter-clockwise (path kind 'square')",
+    "gyro": "a gyro (imu.csv) and encoder counts, with a tape-measured run (--distance T0,T1,METRES)",
 }
 
 
@@ -198,6 +199,7 @@ class _Plan:
     trajectory: list[Phase]
     squares: bool
     wheels: WheelAngles
+    gyro: bool = False  # a gyro (imu.csv) beside moving wheels: the onboard method can run
 
     @property
     def primary(self) -> TrackSet | None:
@@ -214,6 +216,8 @@ class _Plan:
             out.append("endpoints")
         if self.squares:
             out.append("umbmark")
+        if self.gyro:
+            out.append("gyro")
         return out
 
 
@@ -232,7 +236,12 @@ def _plan(data: SessionData) -> _Plan:
             speeds = ts if ts.tracks else None
     trajectory = [p for p in data.phases if p.is_trajectory]
     sq = umbmark.square_phases(data)
-    return _Plan(counts, speeds, trajectory, bool(sq["cw"] and sq["ccw"]), wheels)
+    onboard = bool(dense) and data.imu is not None and len(data.imu) > 2 and wheels.moves
+    return _Plan(counts, speeds, trajectory, bool(sq["cw"] and sq["ccw"]), wheels, onboard)
+
+
+def _gyro_spans(data: SessionData) -> list[tuple[float, float]]:
+    return [(p.t0, p.t1) for p in estimation_phases(data)]
 
 
 def _step1_rows(ts: TrackSet) -> np.ndarray:
@@ -326,7 +335,7 @@ def _wanted(data: SessionData, plan: _Plan, methods: Sequence[str] | None) -> li
 def _check_identifiable(data: SessionData, plan: _Plan, res: SessionResults) -> None:
     """Can the motion identify the parameters? Sets `res.identifiability` and the data checks."""
     primary = plan.primary
-    if primary is None and not plan.trajectory and not plan.squares:
+    if primary is None and not plan.trajectory and not plan.squares and not plan.gyro:
         res.identifiability = Identifiability(math.inf, False, "")
         raise _Unidentifiable(
             "No phase of this session has camera poses together with moving wheels: record an "
@@ -372,6 +381,11 @@ def _check_identifiable(data: SessionData, plan: _Plan, res: SessionResults) -> 
     elif plan.trajectory:
         A, _ = endpoints.step1_rows(endpoints.motions(data, plan.wheels, plan.trajectory), data.nominal)
         ident = assess(A, data.nominal, what="motions")
+    elif plan.gyro and not plan.squares:  # the robot's own gyro is the only heading reference
+        assert data.imu is not None
+        ident = gyro.session_identifiability(
+            plan.wheels, data.imu, _gyro_spans(data), data.distances, data.nominal
+        )
     else:
         ident = Identifiability(1.0, True, "")
     res.identifiability = ident
@@ -445,6 +459,16 @@ def _fit(
         est.update(_fit_dense(plan.counts, wanted, res, time_offset=time_offset, starts=tuple(starts)))
     if "velocity" in wanted and plan.speeds is not None:
         est["velocity"] = velocity.estimate(plan.speeds)
+    if "gyro" in wanted and data.imu is not None:
+        try:
+            est["gyro"] = gyro.estimate(
+                plan.wheels, data.imu, _gyro_spans(data), data.distances, data.nominal
+            )
+            res.warnings.extend(est["gyro"].diagnostics.get("warnings", []))
+        except NotIdentifiable as exc:
+            if not est and plan.primary is None:
+                raise _Unidentifiable(str(exc)) from None
+            res.warnings.append(f"gyro could not run: {exc}")
     if "umbmark" in wanted:
         try:
             est["umbmark"] = umbmark.estimate(data, plan.wheels, _sigma_hint(est))
@@ -600,6 +624,18 @@ def _reason(chosen: str, best: str, rms: dict[str, float], kind: str, held_out: 
 
 def _bound(plan: _Plan, res: SessionResults) -> None:
     """The Cramér-Rao bound of the session's own trajectory and noise, at the best estimate."""
+    if plan.counts is None and "gyro" in res.estimates:  # the gyro's model: its information at its fit
+        d = res.estimates["gyro"].diagnostics
+        res.crlb = Bound.from_cov(np.array(d.pop("crlb_cov")))
+        res.noise = {
+            "model": d["model"],
+            "gyro_sigma": d["gyro_sigma"],
+            "gyro_bias": d["gyro_bias"],
+            "gyro_noise_density": d["gyro_noise_density"],
+        }
+        if res.identifiability is not None:
+            res.identifiability.condition_full = res.crlb.condition
+        return
     if plan.counts is None or not res.estimates:
         return
     ref = res.estimates.get("ml") or res.estimates.get("paper") or next(iter(res.estimates.values()))
@@ -657,6 +693,11 @@ def _sigma_hint(est: dict[str, Estimate]) -> float | None:
 def _validate(data: SessionData, plan: _Plan, res: SessionResults) -> None:
     """Each method on data its fit never saw; the camera poses there moved to the axle with the marker's
     estimated pose (the same for every method), so that what is compared is the odometry."""
+    if plan.primary is None and "gyro" in res.estimates and not np.any(data.poses.is_ok):
+        res.checks["validation"] = (
+            "none: no camera poses to validate on (the gyro's own bound is the yardstick)"
+        )
+        return
     models: dict[str, Params | np.ndarray] = {name: e.params for name, e in res.estimates.items()}
     if res.four is not None:
         models["four_param"] = res.four.c
@@ -727,4 +768,7 @@ def _data_summary(data: SessionData, plan: _Plan) -> dict[str, Any]:
         )
     if plan.trajectory:
         out["motions"] = len(plan.trajectory)
+    if data.imu is not None:
+        out["imu_samples"] = len(data.imu)
+        out["distances"] = len(data.distances)
     return out

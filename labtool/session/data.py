@@ -108,6 +108,42 @@ class CommandData:
         return _masked(self, keep)
 
 
+@dataclass(frozen=True)
+class ImuData:
+    """The robot's gyro (imu.csv): the yaw rate about the floor's up axis (rad/s) at each `t`, and the
+    yaw (rad, any branch) where the IMU's own filter gave one (NaN elsewhere; None: no yaw column).
+
+    A heading reference without a camera: the paper's step 1 needs heading increments only.
+    """
+
+    t: np.ndarray
+    yaw_rate: np.ndarray
+    yaw: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return int(self.t.size)
+
+    def window(self, t0: float, t1: float) -> ImuData:
+        keep = (self.t >= t0) & (self.t <= t1)
+        return _masked(self, keep)
+
+
+@dataclass(frozen=True)
+class Distance:
+    """A tape-measured straight run: between t0 and t1 (session s) the robot, at rest at both ends,
+    drove a straight line of `metres`, measured to `std` (m). The one metric length a gyro lacks."""
+
+    t0: float
+    t1: float
+    metres: float
+    std: float
+    source: str = "session"  # "session" (session.json) or "option" (--distance on the command line)
+
+    def record(self) -> dict[str, float]:
+        """As session.json keeps it (docs/session-format.md, `distances`)."""
+        return {"t0": self.t0, "t1": self.t1, "metres": self.metres, "std": self.std}
+
+
 def _masked(data: Any, keep: np.ndarray) -> Any:
     changes: dict[str, Any] = {}
     for name, value in vars(data).items():
@@ -136,6 +172,8 @@ class SessionData:
     camera: dict[str, Any] | None = None
     frames: np.ndarray | None = None  # (N, 2): frame index, t
     warnings: tuple[str, ...] = ()
+    imu: ImuData | None = None  # imu.csv, when the session has one
+    distances: tuple[Distance, ...] = ()  # tape-measured straight runs (session.json, --distance)
 
     @property
     def phase_names(self) -> tuple[str, ...]:
@@ -182,4 +220,6 @@ class SessionData:
             poses=self.poses.window(p.t0, p.t1),
             commands=None if self.commands is None else self.commands.window(p.t0, p.t1),
             events=tuple(e for e in self.events if p.t0 <= float(e.get("t", p.t0)) <= p.t1),
+            imu=None if self.imu is None else self.imu.window(p.t0, p.t1),
+            distances=tuple(d for d in self.distances if p.t0 <= d.t0 and d.t1 <= p.t1),
         )

@@ -27,6 +27,8 @@ EVENTS = "events.jsonl"
 CAMERA = "camera.json"
 FRAMES = "frames.csv"
 RESULTS = "results.json"
+IMU = "imu.csv"  # the robot's own gyro: a heading reference without a camera (an addition)
+DISTANCES = "distances"  # session.json key: tape-measured straight runs (an addition)
 
 # The most a reader takes of each file (docs/session-format.md, "Limits"): a day of recording
 # fits with room to spare (encoders at 100 Hz, about 300 MB a day; poses with pixels at 50 Hz,
@@ -39,6 +41,7 @@ LIMITS = {
     FRAMES: 1024 * MiB,
     EVENTS: 256 * MiB,
     CAMERA: 1 * MiB,
+    IMU: 1024 * MiB,  # t,yaw_rate,yaw at 200 Hz: about 600 MB a day
     RESULTS: 256 * MiB,  # rls keeps its series: about 1.7 kB per second of identification
 }
 VIDEO_LIMIT = 64 * 1024 * MiB  # video.*, raw frames kept for re-tracking

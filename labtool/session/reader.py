@@ -25,14 +25,17 @@ import numpy as np
 from labtool.errors import BadInput, SessionError
 from labtool.files.reading import parse_json, read_json, read_text
 from labtool.kinematics.params import PARAM_NAMES, Params
-from labtool.session.data import CommandData, EncoderData, Phase, PoseData, SessionData
+from labtool.session.data import CommandData, Distance, EncoderData, ImuData, Phase, PoseData, SessionData
+from labtool.session.distances import read_distances
 from labtool.session.format import (
     CAMERA,
     COMMANDS,
+    DISTANCES,
     ENCODERS,
     EVENTS,
     FORMAT,
     FRAMES,
+    IMU,
     LIMITS,
     MANIFEST,
     PIXEL_COLUMNS,
@@ -157,7 +160,9 @@ def load(folder: Path | str) -> SessionData:
         if not isinstance(camera, dict):
             raise SessionError(f"{folder / CAMERA}: must hold a JSON object")
 
+    imu = _read_imu(folder, warnings) if _present(folder / IMU) else None
     phases = _build_phases(manifest, status, encoders, folder / MANIFEST, warnings)
+    distances = _distances(manifest, encoders, folder / MANIFEST)
     robot = manifest["robot"]
     return SessionData(
         folder=folder,
@@ -174,6 +179,8 @@ def load(folder: Path | str) -> SessionData:
         camera=camera,
         frames=frames,
         warnings=tuple(warnings),
+        imu=imu,
+        distances=distances,
     )
 
 
@@ -208,6 +215,8 @@ def _check_manifest(m: dict[str, Any], path: Path) -> None:
             raise SessionError(f"{path}: '{key}' must be {_JSON_TYPES[kind]}, not {_json_type(m[key])}")
     _check_robot(m["robot"], path)
     _check_phases(m["phases"], m["status"], path)
+    if DISTANCES in m:
+        read_distances(m[DISTANCES], str(path))
     simulation = m.get("simulation") or {}
     if "true" in simulation:
         _check_params(simulation["true"], f"{path}: simulation.true")
@@ -416,6 +425,32 @@ def _read_poses(folder: Path, warnings: list[str]) -> PoseData:
     known = {"t", "x", "y", "theta", "status", *PIXEL_COLUMNS}
     extra = {k: v for k, v in c.items() if k not in known}
     return PoseData(c["t"], c["x"], c["y"], c["theta"], c["status"], pixels, extra)
+
+
+def _read_imu(folder: Path, warnings: list[str]) -> ImuData:
+    """imu.csv: t and yaw_rate (rad/s) required and finite, yaw (rad) optional and empty where not given."""
+    table = _table(folder, IMU, {"t": float, "yaw_rate": float}, warnings, optional={"yaw": float})
+    c = table.columns
+    bad = ~np.isfinite(c["yaw_rate"])
+    if bad.any():
+        row = int(np.argmax(bad))
+        raise SessionError(f"{table.path}: line {table.line(row)}: yaw_rate must be a number of rad/s")
+    return ImuData(c["t"], c["yaw_rate"], c.get("yaw"))
+
+
+def _distances(manifest: dict[str, Any], encoders: EncoderData, path: Path) -> tuple[Distance, ...]:
+    """The tape-measured runs of the manifest, each inside the encoder data (a run the wheels did not see
+    cannot be used)."""
+    if DISTANCES not in manifest:
+        return ()
+    out = read_distances(manifest[DISTANCES], str(path))
+    for i, d in enumerate(out):
+        if not len(encoders) or d.t0 < encoders.t[0] or d.t1 > encoders.t[-1]:
+            raise SessionError(
+                f"{path}: distances[{i}] ({d.t0:g} s to {d.t1:g} s) lies outside the data in {ENCODERS} "
+                f"({_span(encoders.t)}); fix its times (session seconds)"
+            )
+    return out
 
 
 def _check_pose_values(table: Table, ok: np.ndarray) -> None:

@@ -36,6 +36,7 @@ from labtool.session.format import (
     EVENTS,
     FORMAT,
     FRAMES,
+    IMU,
     MANIFEST,
     PIXEL_COLUMNS,
     POSE_STATUSES,
@@ -144,6 +145,8 @@ class Writer:
         pose_pixels: bool = False,
         encoder_rtt: bool = True,
         flush_interval: float = 0.5,
+        camera_poses: bool = True,
+        imu_yaw: bool = False,
     ) -> None:
         self.folder = Path(folder)
         self.id = check_session_id(session_id or self.folder.name, where="session id")
@@ -200,9 +203,13 @@ class Writer:
             COMMANDS: _Stream(self.folder / COMMANDS, "t,left,right"),
             EVENTS: _Stream(self.folder / EVENTS, None),
             FRAMES: _Stream(self.folder / FRAMES, "frame,t"),
+            # The robot's gyro (an addition to the format): created with its first row.
+            IMU: _Stream(self.folder / IMU, "t,yaw_rate" + (",yaw" if imu_yaw else "")),
         }
+        self._imu_yaw = imu_yaw
         self._guard(self._streams[ENCODERS].open)
-        self._guard(self._streams[POSES].open)
+        if camera_poses:  # a session with a gyro as its only reference has no poses.csv at all
+            self._guard(self._streams[POSES].open)
         # The lock tells readers a process is still writing (released by the kernel on any death).
         fcntl.flock(self._streams[ENCODERS].open(), fcntl.LOCK_EX | fcntl.LOCK_NB)
         self._guard(self._flush_all)
@@ -318,6 +325,24 @@ class Writer:
                 else:
                     rows.append(f"{a:.6f},,,,{s}{tail}")
             self._append(POSES, "\n".join(rows), max(ts), first=ts[0])
+
+    def imu(self, t: Sequence[float], yaw_rate: Sequence[float], yaw: Sequence[float] | None = None) -> None:
+        """Gyro rows (imu.csv): yaw rate in rad/s and, with `imu_yaw`, the yaw in rad (NaN: empty)."""
+        _finite(t)
+        _finite(yaw_rate)
+        if self._imu_yaw != (yaw is not None):
+            raise ValueError("give yaw exactly when the writer was made with imu_yaw")
+        for lo in range(0, len(t), BLOCK_ROWS):
+            hi = lo + BLOCK_ROWS
+            ts = t[lo:hi]
+            if yaw is None:
+                rows = [f"{a:.6f},{b:.8f}" for a, b in zip(ts, yaw_rate[lo:hi], strict=True)]
+            else:
+                rows = [
+                    f"{a:.6f},{b:.8f}," + (f"{c:.7f}" if math.isfinite(c) else "")
+                    for a, b, c in zip(ts, yaw_rate[lo:hi], yaw[lo:hi], strict=True)
+                ]
+            self._append(IMU, "\n".join(rows), max(ts), first=ts[0])
 
     def command(self, t: float, left: int, right: int) -> None:
         self._append(COMMANDS, f"{_fmt(t, 6)},{int(left)},{int(right)}", t)

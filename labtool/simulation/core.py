@@ -39,6 +39,7 @@ from labtool.planning.paths import SpeedSchedule
 from labtool.session.format import ENCODERS
 from labtool.session.writer import Writer
 
+REFERENCES = ("camera", "imu")  # what a simulated session observes the robot with
 DEFAULT_TRUE = Params(0.00795, 0.00803, 0.0542)  # the truth used in docs/background/estimation.md
 KHEPERA_NOMINAL = Params(0.008, 0.008, 0.053)
 
@@ -83,6 +84,14 @@ class LabConfig:
     counts0: tuple[int, int] = (0, 0)  # raw (left, right) counters at the start, as G would set them
     profile: str = "khepera2"
     extra_manifest: dict[str, Any] = field(default_factory=dict)
+    # What the robot is observed with: the overhead camera's poses, or ("imu") no camera at all but
+    # the robot's own gyro (imu.csv) and tape-measured straight runs (docs/onboard.md).
+    reference: str = "camera"
+    gyro_bias: float = math.radians(0.3)  # rad/s, the gyro's constant bias
+    gyro_sigma: float = math.radians(0.2)  # rad/s, white noise on each gyro sample
+    gyro_period: float = 0.01  # s between gyro samples (100 Hz)
+    tape_std: float = 0.001  # m, the tape measure's error on each measured run
+    measured: tuple[tuple[float, float], ...] = ()  # (t0, t1) of the runs measured with the tape
 
     def __post_init__(self) -> None:
         if self.true is None:
@@ -93,8 +102,21 @@ class LabConfig:
         assert self.true is not None  # set by __post_init__
         return self.true
 
+    @property
+    def camera_poses(self) -> bool:
+        return self.reference == "camera"
+
     def check(self) -> None:
         """Refuse a lab that cannot be sampled, with the option to change."""
+        if self.reference not in REFERENCES:
+            raise BadInput(f"--reference is one of {', '.join(REFERENCES)}, not '{self.reference}'")
+        if self.reference == "imu" and not (
+            self.gyro_sigma >= 0
+            and self.tape_std >= 0
+            and math.isfinite(self.gyro_bias)
+            and self.gyro_period > 0
+        ):
+            raise BadInput("the gyro's noise and period and the tape's std must be positive numbers")
         for name in ("sigma_xy", "sigma_theta", "slip", "missing", "encoder_jitter", "camera_jitter"):
             if getattr(self, name) < 0:
                 raise BadInput(f"{name.replace('_', '-')} must not be negative")
@@ -138,8 +160,17 @@ class LabConfig:
                 "pose0": list(self.pose0),
                 "counts0": list(self.counts0),
                 **({"marker": self.marker.record()} if self.marker is not None else {}),
+                **({"imu": self._imu_record()} if self.reference == "imu" else {}),
             },
             **self.extra_manifest,
+        }
+
+    def _imu_record(self) -> dict[str, float]:
+        return {
+            "bias": self.gyro_bias,
+            "sigma": self.gyro_sigma,
+            "period": self.gyro_period,
+            "tape_std": self.tape_std,
         }
 
 
@@ -162,6 +193,7 @@ def sample_times(rng: np.random.Generator, t1: float, period: float, jitter: flo
 
 # Event kinds, in the order they are handled when two fall on the same instant.
 _BOUNDARY, _ENCODER, _CAMERA = 0, 1, 2
+GYRO_WINDOW = 0.001  # s: a gyro sample is the mean rate over the last step of the world, centred
 
 
 def simulate_segments(
@@ -199,21 +231,24 @@ def simulate_segments(
     t_end = float(starts[-1])
     enc_t = sample_times(rng, t_end, config.encoder_period, config.encoder_jitter)
     cam_t = sample_times(rng, t_end, config.camera_period, config.camera_jitter)
+    onboard = _Onboard(config, t_end)
     events = sorted(
         [(float(t), _ENCODER) for t in enc_t]
-        + [(float(t), _CAMERA) for t in cam_t]
+        + ([(float(t), _CAMERA) for t in cam_t] if config.camera_poses else [])
         + [(float(s), _BOUNDARY) for s in starts[1:-1]]
     )
     out = Path(out)
     manifest = config.manifest(component)
-    # The tracker is told the profile's marker: its poses are the point it believes is the axle.
-    manifest.setdefault("camera", {"source": "simulated", "marker": profile.marker.record()})
+    if config.camera_poses:
+        # The tracker is told the profile's marker: its poses are the point it believes is the axle.
+        manifest.setdefault("camera", {"source": "simulated", "marker": profile.marker.record()})
     writer = Writer(
         out,
         session_id=out.name,
         robot=_robot(profile),
         created=datetime.now(UTC),
         manifest=manifest,
+        camera_poses=config.camera_poses,
     )
     run = _Run(world, writer, segments, starts, profile)
     speeds: list[tuple[float, float]] = []
@@ -235,15 +270,64 @@ def simulate_segments(
                     noise = config.speed_noise * rng.standard_normal(2) if config.speed_noise else (0, 0)
                     speeds.append((w_l * k + noise[0], w_r * k + noise[1]))
                 run.command(t)
+                onboard.pull(world)
             else:
                 _camera_frame(writer, world, config, rng, t, t_end, segments[run.index].poses, profile.marker)
         world.advance_to(t_end)
+        onboard.finish(world, writer)
         writer.command(t_end, 0, 0)  # the final stop, as a live run ends
         run.leave()
         writer.finish("complete", t=t_end)
     if config.wheel_speeds:
         _add_speed_columns(out / ENCODERS, speeds)
     return out
+
+
+class _Onboard:
+    """The robot's own gyro and the operator's tape, for a session observed without a camera.
+
+    The gyro reports the true yaw rate (the mean over a millisecond of the world's steps, centred
+    on its stamp: the world's heading moves with the slip, so the gyro sees the slip too), plus
+    its constant bias and white noise; the tape measures the axle midpoint's displacement between
+    the ends of each measured run, with its own error. Both read the world's 1 kHz steps, pulled
+    at every encoder poll (`pull`), well within the history the world keeps.
+    """
+
+    def __init__(self, config: LabConfig, t_end: float) -> None:
+        self.config = config
+        self.t_end = t_end
+        self.on = config.reference == "imu"
+        self.rng = np.random.default_rng([config.seed, 23])
+        self.trace: list[np.ndarray] = []
+        self.last = -math.inf
+
+    def pull(self, world: World) -> None:
+        if self.on:
+            steps = world.trace_since(self.last)
+            if steps.size:
+                self.trace.append(steps)
+                self.last = float(steps[-1, 0])
+
+    def finish(self, world: World, writer: Writer) -> None:
+        if not self.on:
+            return
+        self.pull(world)
+        t, x, y, theta = np.vstack(self.trace).T
+        c = self.config
+        half = 0.5 * GYRO_WINDOW
+        stamps = c.gyro_period * np.arange(1, math.floor((self.t_end - half) / c.gyro_period) + 1)
+        stamps = stamps[stamps - half >= t[0]]
+        rate = (np.interp(stamps + half, t, theta) - np.interp(stamps - half, t, theta)) / GYRO_WINDOW
+        measured = rate + c.gyro_bias + c.gyro_sigma * self.rng.standard_normal(stamps.size)
+        writer.imu(np.round(stamps, 6).tolist(), measured.tolist())
+        runs = []
+        for t0, t1 in c.measured:
+            dx = float(np.interp(t1, t, x) - np.interp(t0, t, x))
+            dy = float(np.interp(t1, t, y) - np.interp(t0, t, y))
+            length = math.hypot(dx, dy) + c.tape_std * float(self.rng.standard_normal())
+            runs.append({"t0": t0, "t1": t1, "metres": round(length, 6), "std": c.tape_std})
+        if runs:
+            writer.update_manifest(distances=runs)
 
 
 def _robot(profile: RobotProfile) -> dict[str, Any]:

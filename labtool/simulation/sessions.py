@@ -17,6 +17,7 @@ from labtool.kinematics.profiles import load_profile
 from labtool.planning.choice import PathPlan
 from labtool.planning.paths import PATH_KINDS, SpeedSchedule
 from labtool.simulation.core import DEFAULT_TRUE, LabConfig, Segment, simulate_segments
+from labtool.simulation.onboard import onboard_segments
 
 __all__ = ["DEFAULT_TRUE", "SimulationConfig", "simulate_session"]
 
@@ -28,8 +29,12 @@ class SimulationConfig(LabConfig, PathPlan):
     The path fields (kind, duration, validation_kind, validation, speed,
     radius, side, bound, direction) are `PathPlan`'s, with its defaults; the
     lab's (truth, noise, sampling) are `LabConfig`'s. `follow` has no effect:
-    the simulated robot drives the schedule as planned.
+    the simulated robot drives the schedule as planned. With `reference` "imu" the session
+    begins with a straight run of `run_length` metres between two rests, measured with the tape
+    (labtool.simulation.onboard).
     """
+
+    run_length: float = 1.0
 
     @classmethod
     def from_plan(cls, plan: PathPlan, **lab: object) -> SimulationConfig:
@@ -54,4 +59,8 @@ def simulate_session(out: Path | str, config: SimulationConfig | None = None) ->
         assert isinstance(schedule, SpeedSchedule)  # check() refused the operator's hand-driven path
         # Closed-loop paths last a whole number of laps, so a phase lasts as long as its schedule.
         segments.append(Segment(phase.name, schedule.duration, schedule))
+    if config.reference == "imu":
+        segments, config.measured = onboard_segments(
+            segments, load_profile(config.profile), config.run_length, config.speed
+        )
     return simulate_segments(out, segments, config, component="simulate")
