@@ -21,6 +21,7 @@ import argparse
 import json
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -67,19 +68,34 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="the pose stream's metric-scale uncertainty, e.g. 0.0005 for a motion-capture system "
         "(default: camera.json's scale_std, else none); added to every interval",
     )
+    p.add_argument(
+        "--distance",
+        action="append",
+        default=[],
+        metavar="T0,T1,METRES[,STD]",
+        help="a tape-measured straight run: between T0 and T1 (session seconds, at rest at both ends) the "
+        "robot drove METRES straight (STD default 0.001 m); repeatable, added to the session's own "
+        "(docs/onboard.md)",
+    )
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from labtool import estimation
     from labtool.estimation.calibration_scale import check_scale_std
+    from labtool.session.distances import parse_distance
     from labtool.session.reader import load
 
     if args.scale_std is not None:
         check_scale_std(args.scale_std)  # before the sessions are read: the user's typo first
+    distances = tuple(parse_distance(text) for text in args.distance)
     started = time.perf_counter()
     folders = list(dict.fromkeys(args.session))
+    if distances and len(folders) > 1:
+        raise BadInput("--distance gives session seconds of one session; estimate that session alone")
     datas = [load(folder) for folder in folders]
+    if distances:
+        datas = [replace(datas[0], distances=datas[0].distances + distances)]
     methods = [args.method] if args.method else None
     offset = TIME_OFFSET[args.time_offset]
     if len(datas) == 1:

@@ -30,6 +30,7 @@ from labtool.importers.rosbag import (
 )
 from labtool.kinematics.params import Params
 from labtool.kinematics.profiles import load_profile
+from labtool.session.distances import parse_distance
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -70,6 +71,16 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="PoseStamped, PoseWithCovarianceStamped, TransformStamped or nav_msgs/Odometry topic",
     )
     g.add_argument("--tf", nargs=2, metavar=("PARENT", "CHILD"), help="one transform on /tf")
+    o = r.add_argument_group("onboard reference, instead of or beside a ground truth (docs/onboard.md)")
+    o.add_argument("--imu", metavar="TOPIC", help="sensor_msgs/Imu topic: the gyro's z rate (and yaw)")
+    o.add_argument(
+        "--distance",
+        action="append",
+        default=[],
+        metavar="T0,T1,METRES[,STD]",
+        help="a tape-measured straight run between two rests (session seconds from the first message "
+        "imported; STD default 0.001 m); repeatable",
+    )
     r.add_argument(
         "--stamps",
         choices=("header", "receive"),
@@ -116,10 +127,13 @@ def _selection(args: argparse.Namespace) -> BagSelection:
                 "--ticks needs --left-field F and --right-field F (--list shows the integer fields)"
             )
         wheels = TickWheels(args.ticks, args.left_field, args.right_field, args.ticks_per_rev)
-    if bool(args.pose) == bool(args.tf):
-        raise BadInput("give the ground truth with one of --pose TOPIC or --tf PARENT CHILD (see --list)")
-    truth = PoseTopic(args.pose) if args.pose else TfPair(*args.tf)
-    return BagSelection(wheels, truth, args.stamps)
+    if (args.pose and args.tf) or not (args.pose or args.tf or args.imu):
+        raise BadInput(
+            "give the ground truth with one of --pose TOPIC or --tf PARENT CHILD, or the robot's gyro with "
+            "--imu TOPIC (see --list)"
+        )
+    truth = PoseTopic(args.pose) if args.pose else TfPair(*args.tf) if args.tf else None
+    return BagSelection(wheels, truth, args.stamps, imu=args.imu)
 
 
 def _robot(args: argparse.Namespace) -> RobotDescription:
@@ -163,8 +177,9 @@ def run(args: argparse.Namespace) -> int:
     selection = _selection(args)
     robot = _robot(args)
     request = PhaseRequest(args.validation_last, args.split, args.trajectory_at_rest)
+    distances = tuple(parse_distance(text) for text in args.distance)
     started = time.perf_counter()
-    result = import_rosbag(args.bag, args.out, selection, robot, request)
+    result = import_rosbag(args.bag, args.out, selection, robot, request, distances)
     elapsed = time.perf_counter() - started
     if args.json:
         print(json.dumps(summary(result), indent=2))

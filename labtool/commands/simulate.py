@@ -17,7 +17,7 @@ from labtool.commands.path_options import (
     profile_from,
 )
 from labtool.errors import BadInput
-from labtool.simulation.core import default_truth
+from labtool.simulation.core import REFERENCES, default_truth
 from labtool.simulation.sessions import SimulationConfig, simulate_session
 
 
@@ -73,7 +73,49 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=0.050,
         help="time between camera frames, s (default 0.05)",
     )
+    onboard = p.add_argument_group("onboard reference (--reference imu, docs/onboard.md)")
+    onboard.add_argument(
+        "--reference",
+        choices=REFERENCES,
+        default="camera",
+        help="what observes the robot: the overhead camera (default), or imu: no camera, the robot's own "
+        "gyro (imu.csv) and a tape-measured straight run between two rests before the path",
+    )
+    onboard.add_argument(
+        "--gyro",
+        default="0.3,0.2",
+        metavar="BIAS_DEG,NOISE_DEG",
+        help="the gyro's constant bias and the white noise on each sample, deg/s (default 0.3,0.2)",
+    )
+    onboard.add_argument(
+        "--gyro-rate",
+        type=number("--gyro-rate", unit="Hz", minimum=1.0, maximum=2000.0, example="100"),
+        default=100.0,
+        help="gyro samples per second (default 100)",
+    )
+    onboard.add_argument(
+        "--run-length",
+        type=number("--run-length", unit="m", minimum=0.05, maximum=20.0, example="1.0"),
+        default=1.0,
+        help="the straight run measured with the tape, m (default 1.0)",
+    )
+    onboard.add_argument(
+        "--tape-std",
+        type=number("--tape-std", unit="m", minimum=0.0, maximum=0.1, example="0.001"),
+        default=0.001,
+        help="the tape measure's error, m (default 0.001)",
+    )
     p.set_defaults(func=run)
+
+
+def _gyro(text: str) -> tuple[float, float]:
+    try:
+        bias, noise = (float(v) for v in text.split(","))
+    except ValueError:
+        raise BadInput(f"--gyro '{text}' is not BIAS_DEG,NOISE_DEG, e.g. 0.3,0.2 (deg/s)") from None
+    if not (math.isfinite(bias) and math.isfinite(noise)) or noise < 0 or abs(bias) > 90:
+        raise BadInput("--gyro: the bias is at most 90 deg/s either way and the noise zero or positive")
+    return math.radians(bias), math.radians(noise)
 
 
 def _noise(text: str) -> tuple[float, float]:
@@ -88,6 +130,9 @@ def _noise(text: str) -> tuple[float, float]:
 
 def run(args: argparse.Namespace) -> int:
     sigma_xy, sigma_theta = (0.0, 0.0) if args.noise_free else _noise(args.noise)
+    gyro_bias, gyro_sigma = _gyro(args.gyro)
+    if args.noise_free:
+        gyro_sigma = 0.0
     profile = profile_from(args)  # a profile that cannot be read: one sentence before anything is simulated
     true = true_params(args.true, profile) if args.true is not None else default_truth(profile)
     config = SimulationConfig.from_plan(
@@ -101,6 +146,12 @@ def run(args: argparse.Namespace) -> int:
         missing=args.missing,
         encoder_period=args.encoder_period,
         camera_period=args.camera_period,
+        reference=args.reference,
+        gyro_bias=gyro_bias,
+        gyro_sigma=gyro_sigma,
+        gyro_period=1.0 / args.gyro_rate,
+        tape_std=0.0 if args.noise_free else args.tape_std,
+        run_length=args.run_length,
     )
     if args.noise_free:
         config.encoder_jitter = 0.0
@@ -111,5 +162,7 @@ def run(args: argparse.Namespace) -> int:
         f"simulated {args.duration:g} s + {args.validation:g} s in {time.perf_counter() - started:.1f} s",
         file=sys.stderr,
     )
+    for t0, t1 in config.measured:
+        print(f"measured run: {t0:g} s to {t1:g} s (in session.json distances)", file=sys.stderr)
     print(folder)
     return 0

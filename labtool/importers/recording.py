@@ -70,6 +70,19 @@ class PoseSeries:
 
 
 @dataclass(frozen=True)
+class ImuSeries:
+    """The robot's gyro: the yaw rate (rad/s) at stamps (int64 ns), and the yaw (rad; NaN where the IMU
+    gave none) or None when it gave none at all."""
+
+    t_ns: np.ndarray
+    yaw_rate: np.ndarray
+    yaw: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return int(self.t_ns.size)
+
+
+@dataclass(frozen=True)
 class Recording:
     """What an importer read: wheels and poses on one clock, and what they came from."""
 
@@ -79,6 +92,7 @@ class Recording:
     wheel_source: str  # e.g. "/joint_states": names the wheels in messages
     pose_source: str
     notes: dict[str, Any] = field(default_factory=dict)  # recorded in the manifest under `source`
+    imu: ImuSeries | None = None  # the robot's gyro, a heading reference without a camera
 
 
 @dataclass(frozen=True)
@@ -159,8 +173,13 @@ def _seconds(t_ns: np.ndarray | int, origin_ns: int) -> Any:
 
 
 def overlap(rec: Recording, origin_ns: int) -> tuple[float, float]:
-    """The session seconds where wheel readings and ok poses overlap; BadInput when they do not."""
+    """The session seconds where wheel readings and ok poses overlap; BadInput when they do not.
+
+    A recording with a gyro and no poses (the onboard procedure, docs/onboard.md) overlaps the
+    wheels with the gyro instead."""
     ok_t = rec.poses.t_ns[rec.poses.ok]
+    if not len(rec.poses) and rec.imu is not None:
+        ok_t = rec.imu.t_ns
     if ok_t.size < 2:
         raise BadInput(
             f"{rec.pose_source} holds {ok_t.size} usable pose(s); a calibration needs the robot's pose "
@@ -289,9 +308,14 @@ def write_session(
     robot: RobotDescription,
     request: PhaseRequest,
     source: dict[str, Any],
+    distances: tuple[Any, ...] = (),
 ) -> ImportResult:
-    """Write `rec` as a complete session in the new folder `out`; t = 0 at the first message imported."""
+    """Write `rec` as a complete session in the new folder `out`; t = 0 at the first message imported.
+
+    `distances` (`labtool.session.data.Distance`, session seconds) go into session.json."""
     origin_ns = int(min(rec.wheels.t_ns[0], rec.poses.t_ns[0])) if len(rec.poses) else int(rec.wheels.t_ns[0])
+    if rec.imu is not None and len(rec.imu):
+        origin_ns = min(origin_ns, int(rec.imu.t_ns[0]))
     span = overlap(rec, origin_ns)
     phases = plan_phases(rec, origin_ns, span, request)
     robot_json = {
@@ -313,9 +337,32 @@ def write_session(
     wheels, poses = rec.wheels, rec.poses
     t_enc = _seconds(wheels.t_ns, origin_ns).tolist()
     t_pose = _seconds(poses.t_ns, origin_ns).tolist()
-    with Writer(out, robot=robot_json, created=created, manifest=manifest, encoder_rtt=False) as writer:
+    for d in distances:  # checked before anything is written: a run the wheels did not see is a typo
+        if d.t0 < t_enc[0] or d.t1 > t_enc[-1]:
+            raise BadInput(
+                f"--distance {d.t0:g},{d.t1:g},{d.metres:g} lies outside the wheel data ({t_enc[0]:.1f} s to "
+                f"{t_enc[-1]:.1f} s, session seconds from the first message imported)"
+            )
+    if distances:
+        manifest["distances"] = [d.record() for d in distances]
+    imu = rec.imu
+    with Writer(
+        out,
+        robot=robot_json,
+        created=created,
+        manifest=manifest,
+        encoder_rtt=False,
+        camera_poses=len(poses) > 0,
+        imu_yaw=imu is not None and imu.yaw is not None,
+    ) as writer:
         writer.encoders(t_enc, wheels.left.tolist(), wheels.right.tolist())
         writer.poses(t_pose, poses.x.tolist(), poses.y.tolist(), poses.theta.tolist(), poses.status.tolist())
+        if imu is not None:
+            writer.imu(
+                _seconds(imu.t_ns, origin_ns).tolist(),
+                imu.yaw_rate.tolist(),
+                None if imu.yaw is None else imu.yaw.tolist(),
+            )
         for phase in phases:
             writer.begin_phase(phase.name, phase.t0, phase.path)
             writer.end_phase(phase.t1)

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 from collections.abc import Collection, Iterator
 from contextlib import contextmanager, suppress
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -44,6 +44,7 @@ from labtool.importers.recording import (
     write_session,
 )
 from labtool.importers.ros1_chunks import has_index, raw_messages
+from labtool.importers.ros_imu import IMU_TYPE, ImuStream, no_poses, onboard_imu
 from labtool.importers.ros_streams import (
     JOINT_STATE,
     POSE_FIELDS,
@@ -94,8 +95,9 @@ class BagSelection:
     """Which streams of the bag to read, and which clock."""
 
     wheels: JointWheels | TickWheels
-    truth: PoseTopic | TfPair
+    truth: PoseTopic | TfPair | None  # None: no poses, the gyro (`imu`) is the reference
     stamps: str = "header"  # "header" or "receive"
+    imu: str | None = None  # a sensor_msgs/Imu topic: the robot's gyro (ros_imu)
 
 
 # --------------------------------------------------------------------------- opening
@@ -215,7 +217,8 @@ class _Plan:
     """The connections to read and the stream each one feeds."""
 
     wheels: JointStream | TickStream
-    truth: PoseStream
+    truth: PoseStream | None
+    imu: ImuStream | None = None
     feeds: dict[tuple[str, int], Stream] = field(default_factory=dict)
     connections: list[Any] = field(default_factory=list)
     types: dict[str, str] = field(default_factory=dict)
@@ -253,19 +256,22 @@ def _plan(reader: Any, bag: Path, sel: BagSelection) -> _Plan:
     if sel.stamps not in ("header", "receive"):
         raise BadInput(f"--stamps {sel.stamps!r}: choose header or receive")
     wconns, wheels = _wheel_stream(reader, bag, sel)
-    tconns, truth = _truth_stream(reader, bag, sel)
+    tconns, truth = _truth_stream(reader, bag, sel) if sel.truth is not None else ([], None)
+    iconns = _connections(reader, sel.imu, bag, {IMU_TYPE}, "--imu") if sel.imu else []
     if sel.stamps == "header":
         # A transform on /tf carries its own header; every other stream needs one in its type.
-        for conn in [*wconns, *(c for c in tconns if c.msgtype not in TF_TYPES)]:
+        for conn in [*wconns, *(c for c in tconns if c.msgtype not in TF_TYPES), *iconns]:
             if not _has_header(reader, conn.msgtype):
                 raise BadInput(
                     f"{conn.topic} ({conn.msgtype}) has no header stamp; use --stamps receive (the bag's "
                     "receive times, for every stream)"
                 )
-    plan = _Plan(wheels, truth, connections=wconns + tconns)
+    imu = ImuStream(iconns[0].topic, sel.stamps) if iconns else None
+    plan = _Plan(wheels, truth, imu, connections=wconns + tconns + iconns)
     plan.feeds = {(c.topic, c.id): wheels for c in wconns} | {(c.topic, c.id): truth for c in tconns}
-    plan.types = {"wheels": wconns[0].msgtype, "truth": tconns[0].msgtype}
-    plan.topics = {"wheels": wconns[0].topic, "truth": tconns[0].topic}  # as the bag spells them
+    plan.feeds |= {(c.topic, c.id): imu for c in iconns}
+    plan.types = {"wheels": wconns[0].msgtype, "truth": tconns[0].msgtype if tconns else ""}
+    plan.topics = {"wheels": wconns[0].topic, "truth": tconns[0].topic if tconns else ""}  # as spelt
     return plan
 
 
@@ -281,7 +287,8 @@ def read_bag(bag: Path, sel: BagSelection, known_ticks: int | None = None) -> Re
             feeds[(conn.topic, conn.id)].add(raw, receive_ns, conn.msgtype)
         ros1 = not reader.is2
         t_w, left, right = plan.wheels.result(reader.typestore, ros1)
-        t_p, values = plan.truth.result(reader.typestore, ros1)
+        t_p, values = plan.truth.result(reader.typestore, ros1) if plan.truth else no_poses()
+        gyro = plan.imu.result(reader.typestore, ros1) if plan.imu else None
     t_w, left, right = _in_time_order(t_w, left, right)
     t_p, values = _in_time_order(t_p, values)
     notes: dict[str, Any] = {
@@ -308,20 +315,31 @@ def read_bag(bag: Path, sel: BagSelection, known_ticks: int | None = None) -> Re
             "left_field": sel.wheels.left_field,
             "right_field": sel.wheels.right_field,
         }
-    poses, counts = planar_poses(t_p, values, plan.truth.name)
+    poses, counts = planar_poses(t_p, values, plan.truth.name if plan.truth else "")
     if isinstance(sel.truth, PoseTopic):
         notes["poses"] = {"topic": plan.topics["truth"], "type": plan.types["truth"], **counts}
-    else:
+    elif sel.truth is not None:
         notes["poses"] = {"tf": [sel.truth.parent, sel.truth.child], **counts}
-    return Recording(WheelSeries(t_w, cl, cr), poses, ticks, plan.wheels.name, plan.truth.name, notes)
+    imu, pose_source = None, plan.truth.name if plan.truth else ""
+    if plan.imu is not None and gyro is not None:
+        imu, notes["imu"] = onboard_imu(gyro, plan.imu.name, plan.topics["wheels"])
+        pose_source = pose_source or plan.imu.name
+    rec = Recording(WheelSeries(t_w, cl, cr), poses, ticks, plan.wheels.name, pose_source, notes)
+    return replace(rec, imu=imu)
 
 
 def import_rosbag(
-    bag: Path, out: Path, sel: BagSelection, robot: RobotDescription, request: PhaseRequest
+    bag: Path,
+    out: Path,
+    sel: BagSelection,
+    robot: RobotDescription,
+    request: PhaseRequest,
+    distances: tuple[Any, ...] = (),
 ) -> ImportResult:
-    """Read the bag and write the session folder `out` (which must not exist)."""
+    """Read the bag and write the session folder `out` (which must not exist); `distances` are the
+    tape-measured runs (`--distance`) recorded with it."""
     rec = read_bag(Path(bag), sel, robot.ticks_per_rev)
-    return write_session(Path(out), rec, robot, request, {})
+    return write_session(Path(out), rec, robot, request, {}, distances)
 
 
 # --------------------------------------------------------------------------- listing
@@ -353,6 +371,8 @@ def _entry(reader: Any, bag: Path, topic: str, conns: list[Any], count: int) -> 
         return TopicEntry(topic, msgtype, count, "--joints", "joints: " + (", ".join(names) or "none"))
     if msgtype in POSE_FIELDS:
         return TopicEntry(topic, msgtype, count, "--pose")
+    if msgtype == IMU_TYPE:
+        return TopicEntry(topic, msgtype, count, "--imu", "the gyro's z rate (docs/onboard.md)")
     if msgtype in TF_TYPES:
         pairs = sorted(
             {
