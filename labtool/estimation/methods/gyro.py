@@ -46,12 +46,7 @@ from scipy.linalg import cho_solve_banded, cholesky_banded
 from scipy.optimize import minimize, minimize_scalar
 
 from labtool.errors import BadInput, NotIdentifiable
-from labtool.estimation.identifiability import (
-    CONDITION_LIMIT,
-    Identifiability,
-    assess,
-    normalised_condition,
-)
+from labtool.estimation.identifiability import MIN_TURN_SHARE, Identifiability, assess
 from labtool.estimation.quantisation import ROUNDING_VARIANCE
 from labtool.estimation.result import Estimate
 from labtool.kinematics.params import Params
@@ -67,7 +62,7 @@ MIN_KNOT_SAMPLES = 2  # gyro samples between two knots at least: keeps the covar
 REST_WINDOW = 0.25  # s either side of a distance's ends in which the wheels must be still
 REST_TRAVEL = 0.0005  # m of travel (nominal radius) that still counts as still
 TURN_WARNING = math.radians(5.0)  # a measured run that turned more than this draws a warning
-BIAS_CONDITION_LIMIT = CONDITION_LIMIT
+BIAS_INFLATION_LIMIT = 10.0  # the bias may triple alpha's std, no more
 
 
 class Wheels(Protocol):
@@ -358,14 +353,21 @@ def identify(inc: Increments, runs: Sequence[Run], nominal: Params) -> Identifia
             "check that the gyro's topic or column is right and ",
         )
         return Identifiability(ident.condition, False, message, motion=ident.motion)
-    weights = 1.0 / np.sqrt(np.maximum(inc.dt, 1e-9))
-    cond = normalised_condition(inc.columns * weights[:, None])
+    inflation = bias_inflation(inc)
     missing = []
-    if not cond <= BIAS_CONDITION_LIMIT:
+    if not inflation <= BIAS_INFLATION_LIMIT:
         missing.append(
             f"the wheel speeds took too few distinct values to tell the gyro's bias from r_right/wheelbase "
-            f"and r_left/wheelbase (condition {cond:.0f} with the bias): turn both ways, vary the speed or "
-            "stand still for a few seconds (e.g. the generic path with its measured run)"
+            f"and r_left/wheelbase (fitting the bias multiplies their variance by {inflation:.0f}): turn "
+            "both ways at varied speeds or stand still for a few seconds (e.g. the generic path with its "
+            "measured run)"
+        )
+    left, right = ident.motion.get("turn_left", 0.0), ident.motion.get("turn_right", 0.0)
+    if left + right > 0 and min(left, right) < MIN_TURN_SHARE * (left + right):
+        way = "counter-clockwise" if left > right else "clockwise"
+        warnings.append(
+            f"the robot turned almost only {way}; turns both ways keep the gyro's bias apart from "
+            "r_right/wheelbase and r_left/wheelbase (e.g. the generic or figure8 path)"
         )
     if not runs:
         missing.append(
@@ -375,8 +377,30 @@ def identify(inc: Increments, runs: Sequence[Run], nominal: Params) -> Identifia
         )
     if missing:
         sentence = "; and ".join(missing)
-        return Identifiability(cond, False, sentence[0].upper() + sentence[1:] + ".", motion=ident.motion)
-    return Identifiability(cond, True, "", motion=ident.motion, warnings=warnings)
+        message = sentence[0].upper() + sentence[1:] + "."
+        return Identifiability(ident.condition, False, message, motion=ident.motion)
+    out = Identifiability(ident.condition, True, "", motion=ident.motion, warnings=warnings)
+    out.motion["bias_inflation"] = inflation
+    return out
+
+
+def bias_inflation(inc: Increments) -> float:
+    """How many times fitting the bias multiplies the variance of alpha_R or alpha_L (the variance
+    inflation, weights 1/dt as the gyro's random walk has them): near 1 when the motion tells the
+    bias apart (1.3 on the generic path, 2 without its rests), large when a mix of the wheel
+    increments looks like a constant rate (two arcs at one pair of wheel speeds: 54)."""
+    if len(inc) < 3:
+        return math.inf
+    X = inc.columns
+    w = 1.0 / np.maximum(inc.dt, 1e-9)
+    normal = (X * w[:, None]).T @ X
+    try:
+        full = np.linalg.inv(normal)
+        part = np.linalg.inv(normal[:2, :2])
+    except np.linalg.LinAlgError:
+        return math.inf
+    ratio = np.diag(full)[:2] / np.diag(part)
+    return float(np.max(ratio)) if np.all(np.isfinite(ratio)) else math.inf
 
 
 def session_identifiability(
@@ -594,7 +618,7 @@ def estimate(
         "residual_rms": result.residual_rms,
         "rounding_share": result.rounding,
         "distances": result.runs,
-        "bias_condition": ident.condition,
+        "bias_inflation": ident.motion.get("bias_inflation"),
         "scale": SCALE_CAVEAT,
         "crlb_cov": result.cov().tolist(),
         "warnings": [*warnings, *ident.warnings, SCALE_CAVEAT],

@@ -1,0 +1,165 @@
+"""The onboard calibration (issue 23, docs/onboard.md): the robot's gyro and a tape-measured run.
+
+Simulated sessions without a camera (`labtool simulate --reference imu`), whose truth and gyro
+bias are known, and the example ROS 2 bag of tests/fixtures/onboard (written by its make_bag.py
+with rosbags, not by labtool), imported and estimated.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from labtool.cli import main
+from labtool.errors import SessionError
+from labtool.estimation import estimate_session
+from labtool.session.reader import load
+from labtool.simulation.core import LabConfig, Segment, simulate_segments
+from labtool.simulation.segments import arc
+from labtool.simulation.sessions import SimulationConfig, simulate_session
+
+FIXTURE = Path(__file__).parent / "fixtures" / "onboard"
+BIAS = math.radians(-0.4)
+
+
+@pytest.fixture(scope="module")
+def onboard(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("onboard") / "imu"
+    config = SimulationConfig(reference="imu", duration=40.0, validation=0.0, seed=4, gyro_bias=BIAS)
+    return simulate_session(out, config)
+
+
+def run(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str, str]:
+    rc = main(list(args))
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def without_distances(folder: Path, tmp_path: Path) -> Path:
+    copy = tmp_path / "no-tape"
+    shutil.copytree(folder, copy)
+    manifest = json.loads((copy / "session.json").read_text())
+    manifest.pop("distances")
+    manifest["id"] = copy.name
+    (copy / "session.json").write_text(json.dumps(manifest))
+    return copy
+
+
+def test_gyro_and_one_measured_run_recover_the_truth_and_the_bias(onboard: Path) -> None:
+    assert not (onboard / "poses.csv").exists() and not (onboard / "camera.json").exists()
+    data = load(onboard)
+    assert data.imu is not None and len(data.imu) > 5000 and len(data.distances) == 1
+    res = estimate_session(data)
+    assert res.ok and list(res.estimates) == ["gyro"] and res.default == "gyro"
+    est = res.estimates["gyro"]
+    truth = data.truth
+    assert truth is not None
+    z = (est.params.as_array() - truth.as_array()) / est.std
+    assert np.all(np.abs(z) < 3.5), z
+    assert est.std[0] < 2e-5  # a tape of 1 mm over a metre: about 0.1 % of the radii
+    bias_z = (est.diagnostics["gyro_bias"] - BIAS) / est.diagnostics["gyro_bias_std"]
+    assert abs(bias_z) < 3.5 and est.diagnostics["gyro_bias_std"] < math.radians(0.03)
+    assert 0.8 < est.diagnostics["gyro_sigma"] / math.radians(0.2) < 1.2
+    assert res.crlb is not None and np.allclose(res.crlb.std, est.std)
+    assert any("scale factor cannot be told from the wheelbase" in w for w in res.warnings)
+    obj = res.to_json()
+    assert obj["noise"]["model"].startswith("gyro") and obj["methods"]["gyro"]["gyro"]["bias"] < 0
+
+
+def test_without_a_distance_the_scale_is_named_and_estimate_exits_5(
+    onboard: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    folder = without_distances(onboard, tmp_path)
+    rc, out, err = run(capsys, "estimate", str(folder), "--no-write")
+    assert rc == 5 and not out
+    line = err.strip().split("\n")[-1]
+    assert "No tape-measured distance" in line and "neither radius nor the wheelbase" in line
+    # The same run measured afterwards, given on the command line: identified, and recorded.
+    run0 = load(onboard).distances[0]
+    text = f"{run0.t0},{run0.t1},{run0.metres}"
+    rc, out, _ = run(capsys, "estimate", str(folder), "--no-write", "--json", "--distance", text)
+    used = json.loads(out)["methods"]["gyro"]["diagnostics"]["distances"]
+    assert rc == 0 and used[0]["source"] == "option" and used[0]["metres"] == run0.metres
+
+
+@pytest.mark.parametrize(
+    ("distance", "words"),
+    [
+        ("5,16,1.0", "was moving at 5 s"),
+        ("1.5,1.6,1.0", "rolled only"),
+        ("1.5,16", "is not T0,T1,METRES"),
+        ("1.5,16,-1", "positive number of metres"),
+        ("1.5,999,1.0", "outside the encoder data"),
+    ],
+)
+def test_bad_distances_are_one_sentence_and_exit_2(
+    onboard: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], distance: str, words: str
+) -> None:
+    folder = without_distances(onboard, tmp_path)
+    rc = main(["estimate", str(folder), "--no-write", "--distance", distance])
+    err = capsys.readouterr().err
+    assert rc == 2 and words in err and err.count("\n") == 1, err
+
+
+def test_the_bias_needs_varied_motion(tmp_path: Path) -> None:
+    """Two arcs at one pair of wheel speeds, left and right, never resting: the bias is a mix of them."""
+    segments = [Segment("identification", 12.0, arc(12.0, a, b)) for a, b in ((6, 10), (10, 6))]
+    folder = simulate_segments(tmp_path / "arcs", segments, LabConfig(reference="imu", seed=2))
+    res = estimate_session(load(folder))
+    assert not res.ok
+    assert "tell the gyro's bias from r_right/wheelbase" in res.message
+    assert "no tape-measured distance" in res.message
+
+
+def test_imu_and_distances_in_the_session_format(onboard: Path, tmp_path: Path) -> None:
+    folder = tmp_path / "s"
+    shutil.copytree(onboard, folder)
+    manifest = json.loads((folder / "session.json").read_text())
+    manifest["id"] = "s"
+    for bad, words in [
+        ({"t0": 3, "t1": 2, "metres": 1.0}, "must be before t1"),
+        ({"t0": 1, "t1": 2, "metres": "1.0"}, "metres is '1.0'"),
+        ({"t0": 1, "t1": 2, "metres": 1.0, "std": 0}, "std 0 must be a positive"),
+        ({"t0": 1, "t1": 900, "metres": 1.0}, "lies outside the data"),
+        ("1,2,1.0", "must be an object"),
+    ]:
+        (folder / "session.json").write_text(json.dumps({**manifest, "distances": [bad]}))
+        with pytest.raises(SessionError, match=words):
+            load(folder)
+    (folder / "session.json").write_text(json.dumps(manifest))
+    rows = (folder / "imu.csv").read_text().split("\n")
+    rows[3] = rows[3].split(",")[0] + ",fast"
+    (folder / "imu.csv").write_text("\n".join(rows))
+    with pytest.raises(SessionError, match=r"imu\.csv: line 4"):
+        load(folder)
+
+
+def test_example_bag_imports_with_its_gyro_and_run(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    expected = json.loads((FIXTURE / "expected.json").read_text())
+    words = expected["command"].split()[1:]  # without "labtool"
+    out = tmp_path / "imported"
+    words[words.index("SESSION")] = str(out)
+    words[words.index("turtlebot-imu")] = str(FIXTURE / "turtlebot-imu")
+    assert main(words) == 0
+    capsys.readouterr()
+    data = load(out)
+    assert data.imu is not None and data.imu.yaw is None and len(data.poses) == 0
+    assert data.manifest["source"]["imu"]["yaw"].startswith("none")
+    res = estimate_session(data)
+    est = res.estimates["gyro"]
+    truth = np.array([expected["truth"][k] for k in ("r_right", "r_left", "wheelbase")])
+    assert np.all(np.abs(est.params.as_array() - truth) < 3.5 * est.std)
+    assert abs(est.diagnostics["gyro_bias"] - expected["gyro_bias"]) < 4 * est.diagnostics["gyro_bias_std"]
+    # The gyro's topic must be a sensor_msgs/Imu: one sentence, exit 2.
+    words[words.index("/imu")] = "/joint_states"
+    words[words.index(str(out))] = str(tmp_path / "other")
+    assert main(words) == 2
+    err = capsys.readouterr().err
+    assert "which --imu does not take" in err and err.count("\n") == 1
