@@ -9,7 +9,11 @@ A live camera is read by a grab thread that keeps only the newest frame:
 OpenCV's capture otherwise queues frames, and a tracker that falls behind
 would see the past with fresh timestamps. Timestamps come from the driver
 (V4L2's buffer time, on the monotonic clock) when it provides them, so that the
-stamp is the exposure rather than the moment Python got round to it.
+stamp is the exposure rather than the moment Python got round to it; else from
+the host's clock as the frame is received. `FrameClock` decides which at the
+first frame and keeps to it, since a stream stamped half by one clock and half
+by the other would carry two latencies, and the estimator's time offset absorbs
+one constant latency only.
 
 Failures raise `CameraError`, whose message is a sentence for the operator;
 labtool maps it to its own `CameraFailure` (drivers never import labtool).
@@ -18,6 +22,7 @@ labtool maps it to its own `CameraFailure` (drivers never import labtool).
 from __future__ import annotations
 
 import csv
+import math
 import os
 import re
 import sys
@@ -103,6 +108,40 @@ def load_frame_times(path: str | Path) -> list[float]:
     return [times[k] for k in range(n)]
 
 
+class FrameClock:
+    """Whose clock stamps a live camera's frames: decided at the first frame, then kept.
+
+    `device`: the driver gives each frame a time on the host's monotonic clock (V4L2's buffer
+    timestamp, which OpenCV's V4L2 backend reports as CAP_PROP_POS_MSEC), less than a second
+    old when received; `host`: it does not (a backend whose POS_MSEC is the position in a
+    stream, or none), and the frame is stamped when received. A device stamp missing or
+    implausible later (older than a second, in the future) falls back to the receive time for
+    that frame, counted in `fallbacks`.
+    """
+
+    MAX_AGE = 1.0
+
+    def __init__(self) -> None:
+        self.kind: str | None = None
+        self.fallbacks = 0
+
+    def stamp(self, arrival: float, device_msec: float | None, monotonic_now: float) -> float:
+        """The frame's time on the caller's clock, which read `arrival` when time.monotonic() read
+        `monotonic_now`; `device_msec` is the driver's stamp in ms on the monotonic clock."""
+        age = None
+        if device_msec is not None and device_msec > 0:
+            age = monotonic_now - device_msec / 1000.0
+            if not 0.0 <= age < self.MAX_AGE:
+                age = None
+        if self.kind is None:
+            self.kind = "device" if age is not None else "host"
+        if self.kind == "device":
+            if age is not None:
+                return arrival - age
+            self.fallbacks += 1
+        return arrival
+
+
 class OpenCVCamera(_Source):
     """A live camera through OpenCV: a V4L2 index or device path (or any URL OpenCV opens).
 
@@ -123,6 +162,8 @@ class OpenCVCamera(_Source):
         timeout: float = 2.0,
     ) -> None:
         self.device = device
+        self.fps = fps
+        self.stamps = FrameClock()
         self.clock: Clock = clock or MonotonicClock()
         self.timeout = float(timeout)
         self.frames_dropped = 0
@@ -146,15 +187,15 @@ class OpenCVCamera(_Source):
         self._thread = threading.Thread(target=self._grab_loop, name=f"camera-{device}", daemon=True)
         self._thread.start()
 
+    @property
+    def frame_clock(self) -> str | None:
+        """`device` or `host` (FrameClock), None before the first frame."""
+        return self.stamps.kind
+
     def _stamp(self) -> float:
         """The frame's time on `clock`: the driver's buffer time when it is on the monotonic clock."""
         arrival = self.clock.now()
-        msec = self._cap.get(cv2.CAP_PROP_POS_MSEC)
-        if msec and msec > 0:
-            age = time.monotonic() - msec / 1000.0
-            if 0.0 <= age < 1.0:
-                return arrival - age
-        return arrival
+        return self.stamps.stamp(arrival, self._cap.get(cv2.CAP_PROP_POS_MSEC), time.monotonic())
 
     def _grab_loop(self) -> None:
         try:
@@ -253,7 +294,15 @@ def quiet_opencv(level: int = cv2.utils.logging.LOG_LEVEL_ERROR) -> Iterator[Non
 
 
 class VideoFileSource(_Source):
-    """Frames of a video file, stamped from frames.csv, explicit times, or frame index / fps."""
+    """Frames of a video file, stamped from frames.csv, explicit times, or frame index / fps.
+
+    With `container_clock`, a video without frames.csv is stamped by its container's own
+    presentation times (CAP_PROP_POS_MSEC), which stay right where a recorder dropped frames or
+    the rate varied; a container that gives none (each frame's time not after the last) falls
+    back to index / fps from there on. `clock` says which was used.
+    """
+
+    frame_clock = "file"
 
     def __init__(
         self,
@@ -262,6 +311,7 @@ class VideoFileSource(_Source):
         timestamps: Sequence[float] | None = None,
         frames_csv: str | Path | None = None,
         fps: float | None = None,
+        container_clock: bool = False,
     ) -> None:
         self.path = Path(path)
         if not self.path.is_file():
@@ -279,6 +329,15 @@ class VideoFileSource(_Source):
             raise CameraError(f"video {self.path} does not say its frame rate: give the fps.")
         self._period = 1.0 / rate if rate and rate > 0 else 0.0
         self._index = 0
+        self._container = container_clock and self._times is None
+        self._last: float | None = None
+        self.clock = "frames.csv" if self._times is not None else "index / fps"
+
+    @property
+    def frame_count(self) -> int | None:
+        """The frames the container says it holds (an estimate for some codecs), None if it does not say."""
+        n = self._cap.get(cv2.CAP_PROP_FRAME_COUNT)
+        return int(n) if n and n > 0 and math.isfinite(n) else None
 
     def read(self) -> Frame | None:
         if self._times is not None and self._index >= len(self._times):
@@ -286,9 +345,27 @@ class VideoFileSource(_Source):
         ok, frame = self._cap.read()
         if not ok or frame is None:
             return None
-        t = self._times[self._index] if self._times is not None else self._index * self._period
+        if self._times is not None:
+            t = self._times[self._index]
+        elif self._container:
+            t = self._container_time()
+        else:
+            t = self._index * self._period
         self._index += 1
+        self._last = t
         return t, frame
+
+    def _container_time(self) -> float:
+        msec = self._cap.get(cv2.CAP_PROP_POS_MSEC)
+        t = msec / 1000.0 if math.isfinite(msec) and msec >= 0 else math.nan
+        if self._last is None and t == t:
+            self.clock = "container"
+            return t
+        if self._last is not None and t > self._last and self.clock == "container":
+            return t
+        self._container = False  # no clock of its own: index / fps from here on
+        self.clock = "index / fps" if self._index <= 1 else "container, then index / fps"
+        return self._index * self._period if self._last is None else self._last + self._period
 
     def close(self) -> None:
         self._cap.release()
@@ -300,6 +377,8 @@ def _natural_key(path: Path) -> list[object]:
 
 class ImageFolderSource(_Source):
     """Images of a folder in natural order (img2 before img10), stamped like `VideoFileSource`."""
+
+    frame_clock = "file"
 
     def __init__(
         self,

@@ -23,11 +23,15 @@ from drivers.camera import open_source
 from drivers.clock import Clock, MonotonicClock, SimulatedClock
 from drivers.khepera import KheperaII
 from drivers.robot import RobotLinkError
-from drivers.sim.camera import LedMarker, PinholeCamera, SimCamera
+from drivers.sim.camera import LedMarker, SimCamera
+from drivers.sim.geometry import PinholeCamera
 from drivers.sim.khepera import SimulatedKhepera
+from drivers.sim.tags import PrintedTag, TagMarker
 from drivers.sim.world import World, WorldParams
+from drivers.wire_log import WireTranscript
 from labtool.capture.link_log import LinkLog
 from labtool.capture.pose_feed import PoseFeed, SteppedFeed, ThreadedFeed
+from labtool.capture.video import FrameTap
 from labtool.errors import BadInput, device_errors
 from labtool.kinematics.marker import MarkerMount
 from labtool.kinematics.params import Params
@@ -35,7 +39,7 @@ from labtool.kinematics.profiles import RobotProfile
 from labtool.planning.arena import Arena
 from labtool.simulation.core import DEFAULT_TRUE
 from labtool.vision.camera_model import CameraModel
-from labtool.vision.tracker import MarkerGeometry, Tracker
+from labtool.vision.trackers import geometry_of, marker_record, tracker_for
 
 
 @dataclass
@@ -68,7 +72,19 @@ class Rig:
     camera_info: dict[str, Any]
     link: LinkLog
     sim: SimulatedLab | None = None
+    wire: WireTranscript | None = None  # the robot link's transcript (--log-wire)
+    tap: FrameTap | None = None  # where the raw frames can be seen before they are tracked (video)
+    source: Any = None  # the camera's frame source
     _closed: bool = field(default=False, repr=False)
+
+    def frame_times(self) -> str | None:
+        """Whose clock stamps the frames: `device` (the driver's buffer time, e.g. V4L2's),
+        `host` (when this computer received them), `file` (a video's frames.csv, or its index
+        over its rate), `simulated` (the simulated camera's exposure time); None before a live
+        camera's first frame has told."""
+        if self.sim is not None:
+            return "simulated"
+        return getattr(self.source, "frame_clock", None)
 
     def close(self) -> None:
         """Stop the robot and release everything; safe to call twice."""
@@ -79,6 +95,8 @@ class Rig:
             self.feed.close()
         with contextlib.suppress(RobotLinkError, OSError):
             self.robot.close()
+        if self.wire is not None:
+            self.wire.close()  # after the robot's last stop, which the transcript keeps
         if self.sim is not None:
             self.sim.close()
 
@@ -117,18 +135,6 @@ def camera_model_of(pinhole: PinholeCamera, marker_height: float) -> CameraModel
     )
 
 
-def marker_info(geometry: MarkerGeometry, height: float) -> dict[str, Any]:
-    """The marker as the session manifest records it, so a replay re-maps pixels the same way and the
-    estimation knows which point the poses are of: the mount (forward, left, yaw), the tracker's
-    axle_offset and heading_offset, the height and the LED colours."""
-    return {
-        **geometry.mount.record(),
-        "height": height,
-        "front": geometry.front.name,
-        "back": geometry.back.name,
-    }
-
-
 @dataclass(frozen=True)
 class RigSpec:
     """What the operator names to assemble a rig (`labtool run`'s options, the app's choices).
@@ -138,6 +144,10 @@ class RigSpec:
     replaces its true model (so that a calibration's errors reach the estimates). `marker` is
     the marker as measured on the robot, which the tracker uses (None: the profile's);
     `true_marker` is where it really sits on the simulated robot (None: where `marker` says).
+    `marker_height` is the marker's plane the tracker maps to (None: the calibration's, or the
+    simulated marker's). `rtscts` turns on the serial line's hardware flow control (the K-Team
+    radio base needs it); `log_wire` is a new file that receives the link's transcript
+    (drivers/wire_log.py).
     """
 
     robot: str = "mock"
@@ -148,9 +158,12 @@ class RigSpec:
     slip: float = 0.0
     fault_rate: float = 0.0
     baud: int = 38400
+    rtscts: bool = False
+    log_wire: Path | None = None
     calibration: Path | None = None
     marker: MarkerMount | None = None
     true_marker: MarkerMount | None = None
+    marker_height: float | None = None
     image_size: tuple[int, int] = (1024, 768)
     fps: float = 20.0
 
@@ -178,6 +191,40 @@ def open_rig(spec: RigSpec, profile: RobotProfile) -> Rig:
             f"the mock robot is a simulated Khepera II and cannot stand in for the {profile.name}: "
             "'labtool simulate --profile' simulates any profile"
         )
+    wire = open_wire_log(spec.log_wire)
+    try:
+        rig = _open(spec, profile, marker, wire)
+    except BaseException:
+        if wire is not None:
+            wire.close()
+        raise
+    rig.wire = wire
+    if wire is not None:
+        rig.robot_info["wire_log"] = str(spec.log_wire)
+    return rig
+
+
+def open_wire_log(path: Path | None) -> WireTranscript | None:
+    """The transcript file, created new: an existing file (an earlier session's fixture) or a link
+    in its place is refused, never overwritten or followed."""
+    if path is None:
+        return None
+    from labtool.files.writing import create_new
+
+    try:
+        fd = create_new(path)
+    except FileExistsError:
+        raise BadInput(
+            f"--log-wire {path} exists: give a new file name (an old transcript is kept)"
+        ) from None
+    except OSError as exc:
+        raise BadInput(
+            f"--log-wire {path}: cannot create it ({exc.strerror or exc}); check the folder"
+        ) from None
+    return WireTranscript(fd)
+
+
+def _open(spec: RigSpec, profile: RobotProfile, marker: MarkerMount, wire: WireTranscript | None) -> Rig:
     if spec.robot == "mock":
         return _simulated_rig(
             profile,
@@ -192,9 +239,20 @@ def open_rig(spec: RigSpec, profile: RobotProfile) -> Rig:
             calibration=spec.calibration,
             marker=marker,
             true_marker=spec.true_marker or marker,
+            marker_height=spec.marker_height,
+            rtscts=spec.rtscts,
+            wire=wire,
         )
     return _real_rig(
-        spec.robot, spec.camera, profile, baud=spec.baud, calibration=spec.calibration, marker=marker
+        spec.robot,
+        spec.camera,
+        profile,
+        baud=spec.baud,
+        calibration=spec.calibration,
+        marker=marker,
+        marker_height=spec.marker_height,
+        rtscts=spec.rtscts,
+        wire=wire,
     )
 
 
@@ -212,6 +270,9 @@ def _simulated_rig(
     calibration: Path | None = None,
     marker: MarkerMount | None = None,
     true_marker: MarkerMount | None = None,
+    marker_height: float | None = None,
+    rtscts: bool = False,
+    wire: WireTranscript | None = None,
 ) -> Rig:
     """The simulated lab. The tracker maps pixels with the camera's true model, or with
     `calibration` when one is given: then a calibration's errors reach the estimates, as in a lab.
@@ -221,9 +282,7 @@ def _simulated_rig(
 
     marker = marker or MarkerMount()
     true_marker = true_marker or marker
-    led = LedMarker(
-        separation=true_marker.separation, axle_offset=true_marker.axle_offset, yaw=true_marker.yaw
-    )
+    led = sim_marker(true_marker)
     pinhole = sim_pinhole(image_size)
     model = camera_model_of(pinhole, led.led_height) if calibration is None else _calibrated(calibration)
     if model.image_size != pinhole.image_size:
@@ -258,22 +317,30 @@ def _simulated_rig(
         from drivers.sim.protocol_sim import attach
 
         url = attach(sim_robot)
-    sim_cam = SimCamera(pinhole, sim_robot.pose_at, led, clock=clock, fps=fps, t0=clock.now(), seed=seed)
+    sim_cam = SimCamera(
+        pinhole, sim_robot.pose_at, led, floor_tags=distractor_tags(led), clock=clock, fps=fps,
+        t0=clock.now(), seed=seed,
+    )
     lab = SimulatedLab(world, sim_robot, sim_cam, true, seed, server, true_marker)
     link = LinkLog(clock)
     try:
         with device_errors():
             driver = KheperaII(
-                url, baud=baud, clock=clock, ticks_per_rev=profile.ticks_per_rev, on_link_event=link
+                url,
+                baud=baud,
+                clock=clock,
+                ticks_per_rev=profile.ticks_per_rev,
+                on_link_event=link,
+                rtscts=rtscts,
+                wire_log=_on_clock(wire, clock),
             )
     except BaseException:
         lab.close()
         raise
-    geometry = MarkerGeometry.of(marker, height=led.led_height)
-    tracker = Tracker(model, geometry)
-    feed: PoseFeed = (
-        ThreadedFeed(sim_cam, tracker, clock) if realtime else SteppedFeed(sim_cam, tracker, clock)
-    )
+    height = marker_height if marker_height is not None else led.led_height
+    geometry = geometry_of(marker, height=height)
+    tap = FrameTap(tracker_for(model, geometry))
+    feed: PoseFeed = ThreadedFeed(sim_cam, tap, clock) if realtime else SteppedFeed(sim_cam, tap, clock)
     return Rig(
         robot=driver,
         feed=feed,
@@ -281,7 +348,7 @@ def _simulated_rig(
         arena=Arena.from_camera(model, led.led_height),
         clock=clock,
         fast=not realtime,
-        robot_info={"port": url, "simulated": True, "baud": baud},
+        robot_info={"port": url, "simulated": True, "baud": baud, **({"rtscts": True} if rtscts else {})},
         link=link,
         camera_info={
             "source": "sim",
@@ -291,10 +358,30 @@ def _simulated_rig(
             "calibration": str(calibration)
             if calibration is not None
             else "true model of the simulated camera",
-            "marker": marker_info(geometry, led.led_height),
+            "marker": marker_record(geometry, height),
+            "frame_times": "simulated",
         },
         sim=lab,
+        tap=tap,
+        source=sim_cam,
     )
+
+
+def sim_marker(mount: MarkerMount) -> LedMarker | TagMarker:
+    """What the simulated robot carries: the LED turret, or the tag, mounted as `mount` says."""
+    if mount.tag is not None:
+        tag = mount.tag
+        return TagMarker(tag.dictionary, tag.id, tag.size, axle_offset=mount.axle_offset, yaw=mount.yaw)
+    return LedMarker(separation=mount.separation, axle_offset=mount.axle_offset, yaw=mount.yaw)
+
+
+def distractor_tags(marker: LedMarker | TagMarker) -> list[PrintedTag]:
+    """A still tag of the robot's family lying on the simulated floor, in view: another id, which the
+    tracker must ignore (as a lab's floor often has one: a second robot's, a calibration mark)."""
+    if not isinstance(marker, TagMarker):
+        return []
+    other = 1 if marker.tag_id == 0 else 0
+    return [PrintedTag(marker.dictionary, other, marker.size, x=-0.55, y=0.4, heading=0.5)]
 
 
 def _calibrated(calibration: Path) -> CameraModel:
@@ -312,6 +399,9 @@ def _real_rig(
     baud: int,
     calibration: Path | None,
     marker: MarkerMount,
+    marker_height: float | None = None,
+    rtscts: bool = False,
+    wire: WireTranscript | None = None,
 ) -> Rig:
     if calibration is None:
         raise BadInput(
@@ -319,13 +409,20 @@ def _real_rig(
             "(made by 'labtool camera calibrate' and 'labtool camera floor')"
         )
     model = _calibrated(calibration)
-    geometry = MarkerGeometry.of(marker)
-    tracker = Tracker(model, geometry)
+    geometry = geometry_of(marker, marker_height)
+    tracker = tracker_for(model, geometry)
+    tap = FrameTap(tracker)
     clock = MonotonicClock()
     link = LinkLog(clock)
     with device_errors():
         driver = KheperaII(
-            robot, baud=baud, clock=clock, ticks_per_rev=profile.ticks_per_rev, on_link_event=link
+            robot,
+            baud=baud,
+            clock=clock,
+            ticks_per_rev=profile.ticks_per_rev,
+            on_link_event=link,
+            rtscts=rtscts,
+            wire_log=_on_clock(wire, clock),
         )
     try:
         with device_errors():
@@ -337,18 +434,21 @@ def _real_rig(
     height = tracker.height
     return Rig(
         robot=driver,
-        feed=ThreadedFeed(source, tracker, clock),
+        feed=ThreadedFeed(source, tap, clock),
         camera=model,
         arena=Arena.from_camera(model, height),
         clock=clock,
         fast=False,
-        robot_info={"port": robot, "baud": baud},
+        robot_info={"port": robot, "baud": baud, **({"rtscts": True} if rtscts else {})},
         link=link,
         camera_info={
             "source": camera,
             "calibration": str(calibration),
-            "marker": marker_info(geometry, height),
+            "marker": marker_record(geometry, height),
+            "fps": getattr(source, "fps", None),
         },
+        tap=tap,
+        source=source,
     )
 
 
@@ -366,7 +466,14 @@ class RobotProbe:
         return "horizon" if self.position_targets else "speed"
 
 
-def probe_robot(port: str, *, baud: int, profile: RobotProfile) -> RobotProbe:
+def _on_clock(wire: WireTranscript | None, clock: Clock) -> WireTranscript | None:
+    """The transcript timed on the rig's clock (a simulated run's transcript is in simulated time)."""
+    if wire is not None:
+        wire.use_clock(clock)
+    return wire
+
+
+def probe_robot(port: str, *, baud: int, profile: RobotProfile, rtscts: bool = False) -> RobotProbe:
     """Open the robot's port, read its firmware and try one C target where the wheels already are.
 
     A target at the current counts moves nothing (and stops a robot a crashed host left driving);
@@ -375,7 +482,10 @@ def probe_robot(port: str, *, baud: int, profile: RobotProfile) -> RobotProbe:
     """
     from drivers.robot import RobotRejected
 
-    with device_errors(), KheperaII(port, baud=baud, ticks_per_rev=profile.ticks_per_rev) as robot:
+    with (
+        device_errors(),
+        KheperaII(port, baud=baud, ticks_per_rev=profile.ticks_per_rev, rtscts=rtscts) as robot,
+    ):
         firmware = robot.version()
         reading = robot.read_encoders()
         try:

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from labtool.errors import BadInput
-from labtool.importers.recording import ImuSeries
+from labtool.importers.recording import ImuSeries, PoseSeries, Recording, WheelSeries
 from labtool.importers.ros_streams import Stream
 
 IMU_TYPE = "sensor_msgs/msg/Imu"
@@ -85,14 +85,15 @@ def check_rate_units(series: ImuSeries, name: str) -> None:
         )
 
 
-def no_poses() -> tuple[np.ndarray, np.ndarray]:
-    """The pose rows of a bag read without a pose stream (the gyro is the reference)."""
-    return np.zeros(0, dtype=np.int64), np.zeros((0, 6))
+def without_poses(wheels: WheelSeries, ticks: int, notes: dict[str, Any]) -> Recording:
+    """A recording of the wheels and (added by the caller) the gyro, with no pose stream at all."""
+    empty = np.zeros(0)
+    poses = PoseSeries(np.zeros(0, dtype=np.int64), empty, empty, empty, np.zeros(0, dtype="<U8"))
+    source = notes.pop("wheel_source", "")
+    return Recording(wheels, poses, ticks, source, "", notes)
 
 
-def onboard_imu(
-    gyro: tuple[np.ndarray, np.ndarray], name: str, wheels: str
-) -> tuple[ImuSeries, dict[str, Any]]:
+def onboard_imu(gyro: tuple[np.ndarray, np.ndarray], name: str) -> tuple[ImuSeries, dict[str, Any]]:
     """The gyro's rows in time order (a repeated stamp keeps its first sample), checked, with its notes."""
     t, values = gyro
     order = np.argsort(t, kind="stable")
@@ -100,4 +101,4 @@ def onboard_imu(
     keep = np.concatenate(([True], np.diff(t) != 0)) if t.size else np.zeros(0, dtype=bool)
     series, notes = imu_series(t[keep], values[keep], name)
     check_rate_units(series, name)
-    return series, {"topic": name, "type": IMU_TYPE, "wheels": wheels, **notes}
+    return series, {"topic": name, "type": IMU_TYPE, **notes}
