@@ -32,8 +32,8 @@ sys.path.insert(0, str(ROOT))
 
 from labtool.estimation import estimate_session  # noqa: E402
 from labtool.estimation.methods import gyro  # noqa: E402
-from labtool.estimation.pipeline import estimation_phases  # noqa: E402
-from labtool.estimation.tracks import angles_from_counts  # noqa: E402
+from labtool.estimation.preparation import estimation_phases  # noqa: E402
+from labtool.estimation.preparation.wheels import angles_from_counts  # noqa: E402
 from labtool.kinematics.params import PARAM_NAMES, Params  # noqa: E402
 from labtool.session.reader import load  # noqa: E402
 from labtool.simulation.sessions import SimulationConfig, simulate_session  # noqa: E402
