@@ -88,7 +88,12 @@ def read_bytes(
     path: Path | str, *, limit: int, what: str = "file", inside: Path | str | None = None
 ) -> bytes:
     with open_regular(path, limit=limit, what=what, inside=inside) as fh:
-        data = fh.read(limit + 1)
+        # read(n) allocates n bytes before it reads: ask for the file's size (and one byte to see it
+        # grow), not the limit (256 MiB for an event log of a few hundred bytes).
+        size = os.fstat(fh.fileno()).st_size
+        data = fh.read(min(size, limit) + 1)
+        if len(data) <= limit and len(data) > size:  # it grew while we read: read the rest, up to the limit
+            data += fh.read(limit + 1 - len(data))
     if len(data) > limit:  # it grew while we read
         raise BadInput(f"{path}: is larger than the {limit / MiB:g} MiB a {what} may hold")
     return data

@@ -42,8 +42,6 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
-from scipy.linalg import cho_solve_banded, cholesky_banded
-from scipy.optimize import minimize, minimize_scalar
 
 from labtool.errors import BadInput, NotIdentifiable
 from labtool.estimation.identifiability import MIN_TURN_SHARE, Identifiability, assess
@@ -426,12 +424,17 @@ class _Banded:
 
     @classmethod
     def of(cls, diag: np.ndarray, sup: np.ndarray) -> _Banded:
+        from scipy.linalg import cholesky_banded  # scipy: on first use only (an estimate without a gyro
+        # does not pay its import)
+
         ab = np.zeros((2, diag.size))
         ab[0, 1:] = sup
         ab[1] = diag
         return cls(cholesky_banded(ab, lower=False))
 
     def solve(self, b: np.ndarray) -> np.ndarray:
+        from scipy.linalg import cho_solve_banded
+
         return cho_solve_banded((self.factor, False), b)
 
     @property
@@ -467,6 +470,8 @@ def _noise_levels(inc: Increments, alpha: tuple[float, float], tick: float) -> t
     the uniform tick^2/12 per wheel overstates it, by 13 % on the simulated generic path, and would
     be taken from the gyro's share. Without encoder ticks (integrated speeds) only the gyro's is.
     """
+    from scipy.optimize import minimize, minimize_scalar  # scipy: on first use only
+
     rounds = tick > 0 and float(np.sum(inc.rounded)) > 0
 
     def minus_loglik(x: np.ndarray) -> float:

@@ -128,6 +128,7 @@ def estimate(trackset: TrackSet, start: Estimate, options: MLOptions | None = No
     tried: list[dict[str, Any]] = []
     z, sigma, iterations, blocks = _start(model, whole, start, options, sigma, warnings, tried)
     if len(tracks) > len(whole):
+        blocks = None  # the whole tracks' Jacobian is let go before the windows' is built
         model, z, sigma, more, blocks = _in_windows(model, z, sigma, tracks, options)
         iterations += more
     if not options.covariance:
