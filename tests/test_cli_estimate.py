@@ -11,7 +11,14 @@ import pytest
 from estimation_cases import swap_wheel_columns
 
 from labtool.cli import main
-from labtool.export.tables import parameter_rows, render_text, text_table, title_line, validation_rows
+from labtool.export.tables import (
+    parameter_rows,
+    render_text,
+    text_table,
+    title_line,
+    validation_marker_lines,
+    validation_rows,
+)
 from labtool.session.format import RESULTS
 from labtool.session.reader import load
 from labtool.simulation.sessions import SimulationConfig, simulate_session
@@ -162,7 +169,8 @@ def test_validate_json_follows_the_contract(folder: Path, capsys) -> None:
     assert given["pos_max"] < nominal["pos_max"]
     params = f"{truth.r_right},{truth.r_left},{truth.wheelbase}"
     rc, text, _ = run(capsys, "validate", str(folder), "--params", params)
-    assert rc == 0 and text.splitlines()[1:] == text_table(*validation_rows(obj))  # the shared rows
+    shared = [*validation_marker_lines(obj), *text_table(*validation_rows(obj))]  # the shared lines
+    assert rc == 0 and text.splitlines()[1:] == shared and len(shared) == 4
 
 
 def test_validate_rejects_bad_params_and_missing_phase(folder: Path, capsys) -> None:

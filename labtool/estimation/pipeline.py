@@ -40,12 +40,14 @@ from labtool.estimation.crlb import Bound, cramer_rao
 from labtool.estimation.identifiability import Identifiability, assess
 from labtool.estimation.methods import endpoints, four_param, ml, paper, rls, umbmark, velocity
 from labtool.estimation.preparation import Prepared, estimation_phases, prepare
+from labtool.estimation.preparation.stages import session_marker
 from labtool.estimation.preparation.wheels import WheelAngles
 from labtool.estimation.result import Estimate, FourParamEstimate, jsonable
 from labtool.estimation.tracks import MIN_TRACK_POSES, TrackSet
-from labtool.estimation.trajectory import NO_MARKER, axle_from_marker
+from labtool.estimation.trajectory import axle_from_marker
 from labtool.estimation.units import units_problem
 from labtool.estimation.validation import (
+    ValidationMarker,
     ValidationResult,
     cross_validation,
     mean_square_difference,
@@ -102,6 +104,9 @@ class SessionResults:
     # A pooled estimate (labtool.estimation.pooling): the sessions' ids, and each one's validation.
     sessions: list[str] | None = None
     validation_by_session: dict[str, dict[str, ValidationResult]] | None = None
+    # The marker pose the validation (or cross-validation) moved the camera poses by; pooled, each session's.
+    validation_marker: ValidationMarker | None = None
+    validation_marker_by_session: dict[str, ValidationMarker] | None = None
     # What `checks.lateral_motion` found (None before it ran): the other checks' sentences defer to it.
     lateral: Lateral | None = None
 
@@ -180,6 +185,12 @@ class SessionResults:
             }
         if self.cross_validation is not None:
             out["cross_validation"] = self.cross_validation
+        if self.validation_marker is not None:
+            out["validation_marker"] = self.validation_marker.to_json()
+        if self.validation_marker_by_session is not None:
+            out["validation_marker"] = {
+                sid: m.to_json() for sid, m in self.validation_marker_by_session.items()
+            }
         out["checks"] = self.checks
         out["warnings"] = list(dict.fromkeys(self.warnings))
         out["data"] = self.data
@@ -704,15 +715,6 @@ def _marker_verdict(res: SessionResults) -> None:
             )
 
 
-def marker_correction(res: SessionResults) -> tuple[float, float, float]:
-    """The camera's point off the axle as the best estimate found it (ml's, else paper's), or none."""
-    for name in ("ml", "paper"):
-        est = res.estimates.get(name)
-        if est is not None and est.marker is not None and est.marker.estimated:
-            return est.marker.correction
-    return NO_MARKER
-
-
 def choose_default(res: SessionResults) -> None:
     """The default by out-of-sample evidence: the lowest held-out error, ties going to ml.
 
@@ -820,19 +822,22 @@ def _sigma_hint(est: dict[str, Estimate]) -> float | None:
 
 def _validate(data: SessionData, plan: _Plan, res: SessionResults) -> None:
     """Each method on data its fit never saw; the camera poses there moved to the axle with the marker's
-    estimated pose (the same for every method), so that what is compared is the odometry."""
+    estimated pose (the same for every method, `ValidationMarker.of_estimates`), so that what is
+    compared is the odometry, and named in `validation_marker`, so that `labtool validate` can use
+    the same."""
     models: dict[str, Params | np.ndarray] = {name: e.params for name, e in res.estimates.items()}
     if res.four is not None:
         models["four_param"] = res.four.c
-    marker = marker_correction(res)
-    if marker != NO_MARKER:
-        res.checks["validation_marker"] = "ml" if "ml" in res.estimates else "paper"
+    marker = ValidationMarker.of_estimates(res.estimates, session_marker(data))
+    if marker.source != "configured":
+        res.checks["validation_marker"] = marker.source
     if data.has_phase("validation"):
         try:
             res.validation, screened = validate_screened(
                 data, models, marker=marker, screened=plan.validation
             )
             res.held_out = dict(res.validation)
+            res.validation_marker = marker
             _record_validation_screen(screened, res)
         except BadInput as exc:
             res.warnings.append(f"no validation: {exc}")
@@ -847,6 +852,7 @@ def _validate(data: SessionData, plan: _Plan, res: SessionResults) -> None:
         fitters["ml"] = lambda ts: refit.on(np.concatenate([t.t for t in ts.tracks]))
     if fitters:
         res.cross_validation, res.held_out = cross_validation(plan.counts, fitters, marker=marker)
+        res.validation_marker = marker
 
 
 VALIDATION_CHECKS = ("heading_flips_corrected", "heading_flips_dropped", "outlier_poses_dropped")

@@ -34,12 +34,12 @@ from labtool.estimation.pipeline import (
     estimate_session,
     estimate_session_tracks,
 )
-from labtool.estimation.result import Estimate, MarkerEstimate
+from labtool.estimation.preparation.stages import session_marker
+from labtool.estimation.result import Estimate
 from labtool.estimation.slip import MODEL as SLIP_MODEL
 from labtool.estimation.stats import symmetric
 from labtool.estimation.tracks import TrackSet
-from labtool.estimation.trajectory import NO_MARKER, Marker
-from labtool.estimation.validation import ValidationResult, validate
+from labtool.estimation.validation import ValidationMarker, ValidationResult, validate
 from labtool.kinematics.params import Params
 from labtool.session.data import SessionData
 
@@ -207,35 +207,37 @@ def inverse_covariance_mean(name: str, estimates: list[tuple[str, Estimate]]) ->
     return Estimate(name, Params(*(float(v) for v in mean)), cov, diagnostics, extra)
 
 
-def _marker_of(res: SessionResults, single: SessionResults, sid: str) -> Marker:
-    """The session's marker correction as the pooled ml found it, else as its own estimate did."""
+def _marker_of(res: SessionResults, single: SessionResults, data: SessionData) -> ValidationMarker:
+    """The session's marker pose as the pooled ml found it, else as its own estimate did (named as
+    `labtool estimate` of that session alone names it), else as configured."""
+    configured = session_marker(data)
     pooled = (res.estimates.get("ml") or Estimate("", Params(1, 1, 1), np.eye(3))).extra.get("marker") or {}
-    m = pooled.get(sid)
+    m = pooled.get(data.id)
     if isinstance(m, dict) and m.get("estimated") and isinstance(m.get("correction"), dict):
         c = m["correction"]
-        return float(c["forward"]), float(c["left"]), float(c["yaw"])
-    for name in ("ml", "paper"):
-        own: MarkerEstimate | None = getattr(single.estimates.get(name), "marker", None)
-        if own is not None and own.estimated:
-            return own.correction
-    return NO_MARKER
+        return ValidationMarker("ml", configured, (float(c["forward"]), float(c["left"]), float(c["yaw"])))
+    return ValidationMarker.of_estimates(single.estimates, configured)
 
 
 def _validate(singles: list[Single], res: SessionResults) -> None:
     """Each session's validation phase with the pooled parameters; the held-out errors of all together."""
     models = {name: e.params for name, e in res.estimates.items()}
     by_session: dict[str, dict[str, ValidationResult]] = {}
+    markers: dict[str, ValidationMarker] = {}
     for data, single, _ in singles:
         if not data.has_phase("validation"):
             continue
+        marker = _marker_of(res, single, data)
         try:
-            by_session[data.id] = validate(data, models, marker=_marker_of(res, single, data.id))
+            by_session[data.id] = validate(data, models, marker=marker)
+            markers[data.id] = marker
         except BadInput as exc:
             res.warnings.append(f"session {data.id}: no validation: {exc}")
     if not by_session:
         res.warnings.append("no session has a validation phase: the pooled estimate is not validated")
         return
     res.validation_by_session = by_session
+    res.validation_marker_by_session = markers
     # Held out, all sessions together: each session's times after the previous one's, so that the
     # blocks of the error's noise estimate (`validation.mean_square_difference`) never straddle two.
     for name in ["nominal", *models]:

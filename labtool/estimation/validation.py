@@ -8,6 +8,13 @@ travelled. The start pose is the camera's, averaged over the first two
 seconds (aligning the odometry on them), so that one noisy camera frame does
 not tilt the whole validation; after that the odometry runs free.
 
+Before any of that the camera poses are moved to the axle by a marker pose, the same for every
+odometry, and that pose is named (`ValidationMarker`: ml's or paper's fit, the configured one, one
+the user gives, or the fit results.json recorded): a marker 10 mm off the axle that one validation
+corrects and another does not shows as odometry error in the second, and the same parameters then
+validate at 3 mm in `labtool estimate` and at 27 mm in `labtool validate`. `estimate` and
+`validate` both go through `validate`, each with its marker named in its output.
+
 Without a validation phase, `cross_validate` splits the identification data
 into time blocks, fits on all but one and validates on that one. Its results
 are labelled as cross-validation: they share the session's conditions and are
@@ -20,18 +27,23 @@ import itertools
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from labtool.errors import SessionError
+from labtool.errors import BadInput, SessionError
 from labtool.estimation.preparation import prepare
 from labtool.estimation.preparation.encoders import DEFAULT_MAX_GAP
+from labtool.estimation.preparation.stages import session_marker
+from labtool.estimation.result import MARKER_NAMES, Estimate, MarkerEstimate, jsonable
 from labtool.estimation.tracks import Track, TrackSet, wrap_angle
 from labtool.estimation.trajectory import NO_MARKER, Grid, Marker, axle_from_marker, make_grid
+from labtool.kinematics.marker import MarkerMount
 from labtool.kinematics.odometry import increments, integrate
 from labtool.kinematics.params import Params
 from labtool.session.data import Phase, SessionData
+from labtool.session.format import RESULTS
 
 ALIGN_SECONDS = 2.0
 CV_BLOCKS = 4
@@ -72,6 +84,137 @@ class ValidationResult:
             np.concatenate([p.heading_err for p in parts]),
             float(sum(p.distance for p in parts)),
         )
+
+
+# The methods whose fitted marker pose a validation uses, in the order it looks (ml reaches the bound).
+FITTED_MARKER = ("ml", "paper")
+_REWRITE = "delete the file or run `labtool estimate` to write it again"
+
+
+@dataclass(frozen=True)
+class ValidationMarker:
+    """The marker pose a validation moves the camera poses to the axle by, and whose it is.
+
+    `source`: "ml" or "paper" (that method's fit, in `labtool estimate`), "configured" (the
+    tracker's: the poses as recorded), "given" (`validate --marker-pose F,L,YAW`) or
+    "results.json (ml)" (the fit `estimate` recorded, which `validate` reads back). `correction`
+    is the camera's point off the axle as the tracker was told (what `axle_from_marker` undoes),
+    `configured` the mount the tracker was told; `mount` is where the marker then sits.
+    """
+
+    source: str
+    configured: MarkerMount
+    correction: Marker = NO_MARKER
+    note: str = ""
+
+    @property
+    def mount(self) -> MarkerMount:
+        return MarkerEstimate(self.configured, self.correction).mount
+
+    def to_json(self) -> dict[str, Any]:
+        """`validation_marker` of `estimate --json` and `validate --json` (docs/cli.md)."""
+        m = self.mount
+        out: dict[str, Any] = {
+            "source": self.source,
+            "forward": m.forward,
+            "left": m.left,
+            "yaw": m.yaw,
+            "correction": dict(zip(MARKER_NAMES, self.correction, strict=True)),
+        }
+        if self.note:
+            out["note"] = self.note
+        return jsonable(out)
+
+    @classmethod
+    def as_configured(cls, configured: MarkerMount, note: str = "") -> ValidationMarker:
+        return cls("configured", configured, NO_MARKER, note)
+
+    @classmethod
+    def at(cls, mount: MarkerMount, configured: MarkerMount, source: str = "given") -> ValidationMarker:
+        """The marker at `mount` on the robot (forward, left, yaw from the axle midpoint), for a tracker
+        told `configured`: the inverse of `MarkerEstimate.mount`."""
+        dyaw = math.remainder(mount.yaw - configured.yaw, 2 * math.pi)
+        cs, sn = math.cos(dyaw), math.sin(dyaw)
+        df = mount.forward - (cs * configured.forward - sn * configured.left)
+        dl = mount.left - (sn * configured.forward + cs * configured.left)
+        return cls(source, configured, (df, dl, dyaw))
+
+    @classmethod
+    def of_estimates(cls, estimates: Mapping[str, Estimate], configured: MarkerMount) -> ValidationMarker:
+        """ml's fitted marker pose, else paper's, else the configured one: what `labtool estimate` uses,
+        the same for every method, so that what the validation compares is the odometry."""
+        for name in FITTED_MARKER:
+            est = estimates.get(name)
+            if est is not None and est.marker is not None and est.marker.estimated:
+                return cls(name, configured, est.marker.correction)
+        return cls.as_configured(configured)
+
+    @classmethod
+    def of_results(
+        cls, results: Mapping[str, Any], configured: MarkerMount, *, where: str
+    ) -> ValidationMarker | None:
+        """The fitted marker pose a results.json's validation used (its `validation_marker`; in one
+        written before it had one, ml's fit, else paper's, as `of_estimates` chose), or None when no
+        method fitted it. `where` names the file in the message of a value that is not a marker pose."""
+        recorded = results.get("validation_marker")
+        if isinstance(recorded, dict) and "source" in recorded:
+            if recorded["source"] not in FITTED_MARKER:
+                return None
+            mount = _recorded_mount(recorded, f"{where}: validation_marker")
+            return cls.at(mount, configured, f"results.json ({recorded['source']})")
+        methods = results.get("methods")
+        for name in FITTED_MARKER:
+            method = methods.get(name) if isinstance(methods, dict) else None
+            marker = method.get("marker") if isinstance(method, dict) else None
+            if isinstance(marker, dict) and marker.get("estimated") is True:
+                mount = _recorded_mount(marker, f"{where}: methods.{name}.marker")
+                return cls.at(mount, configured, f"results.json ({name})")
+        return None
+
+
+def _recorded_mount(values: Mapping[str, Any], where: str) -> MarkerMount:
+    """forward, left, yaw of a marker pose in results.json, checked as one typed on the command line."""
+    numbers = [values.get(k) for k in MARKER_NAMES]
+    if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in numbers):
+        raise BadInput(f"{where} must hold forward, left and yaw as numbers; {_REWRITE}")
+    try:
+        return MarkerMount(forward=float(numbers[0]), left=float(numbers[1]), yaw=float(numbers[2]))
+    except BadInput as exc:
+        raise BadInput(f"{where}: {exc}; {_REWRITE}") from None
+
+
+def marker_for(
+    choice: str | MarkerMount | None,
+    data: SessionData,
+    results: Mapping[str, Any] | None,
+    *,
+    folder: Path,
+) -> ValidationMarker:
+    """The marker pose `labtool validate --marker-pose` asks for. `choice` None (the default): the fit
+    `results` (the session's results.json, read by the caller) recorded, where it is this session's and
+    has one, else the configured marker, with a note saying why; "estimated": that fit or BadInput;
+    "configured": the poses as recorded; a `MarkerMount`: where the marker sits."""
+    configured = session_marker(data)
+    if isinstance(choice, MarkerMount):
+        return ValidationMarker.at(choice, configured)
+    if choice == "configured":
+        return ValidationMarker.as_configured(configured)
+    path = folder / RESULTS
+    if results is None:
+        why = f"{path} is missing or records no estimate"
+    elif results.get("session") != data.id:
+        why = f"{path} is session {results.get('session')}'s, not {data.id}'s"
+    else:
+        fitted = ValidationMarker.of_results(results, configured, where=str(path))
+        if fitted is not None:
+            return fitted
+        why = f"{path} has no fitted marker pose (no method could fit it)"
+    if choice == "estimated":
+        raise BadInput(
+            f"--marker-pose estimated: {why}; run `labtool estimate {folder}` first, or give "
+            "--marker-pose configured or FORWARD,LEFT[,YAW_DEG]"
+        )
+    return ValidationMarker.as_configured(configured, why)
 
 
 def _increments(model: Odometry, phi_r: np.ndarray, phi_l: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -145,11 +288,16 @@ def validation_tracks(
 
 
 def validate(
-    data: SessionData, models: Mapping[str, Odometry], phase: str | None = None, *, marker: Marker = NO_MARKER
+    data: SessionData,
+    models: Mapping[str, Odometry],
+    phase: str | None = None,
+    *,
+    marker: ValidationMarker | None = None,
 ) -> dict[str, ValidationResult]:
     """Each odometry on the validation phase; `nominal` is always included, first.
 
-    `marker`: the camera's point off the axle (an estimate's), by which the poses are moved first.
+    `marker`: the marker pose by which the poses are moved to the axle first (None: the configured
+    one, the poses as recorded).
     """
     return validate_screened(data, models, phase, marker=marker)[0]
 
@@ -159,15 +307,18 @@ def validate_screened(
     models: Mapping[str, Odometry],
     phase: str | None = None,
     *,
-    marker: Marker = NO_MARKER,
+    marker: ValidationMarker | None = None,
     screened: TrackSet | None = None,
 ) -> tuple[dict[str, ValidationResult], TrackSet]:
     """`validate`, and the validation phase's tracks, whose screen's counts and warnings the caller reports:
     a flip or a wild pose dropped there is a camera fault too, and the operator should hear of it.
-    `screened`: the phase's tracks, where the caller's preparation made them already."""
+    `screened`: the phase's tracks, where the caller's preparation made them already. `labtool
+    estimate` (the pipeline, pooled or not) and `labtool validate` both validate here, each naming
+    its marker pose."""
     ph = validation_phase(data, phase)
     screened = validation_tracks(data, ph, screened=screened)
-    tracks = [axle_from_marker(t, marker) for t in screened.tracks]
+    correction = marker.correction if marker is not None else NO_MARKER
+    tracks = [axle_from_marker(t, correction) for t in screened.tracks]
     grids = [make_grid(t.enc_t, t.enc_r, t.enc_l, t.t) for t in tracks]
     out = {"nominal": validate_tracks(tracks, data.nominal, data.nominal, grids)}
     for name, model in models.items():
@@ -208,12 +359,14 @@ def cross_validation(
     fitters: Mapping[str, Callable[[TrackSet], Odometry]],
     blocks: int = CV_BLOCKS,
     *,
-    marker: Marker = NO_MARKER,
+    marker: ValidationMarker | None = None,
 ) -> tuple[dict[str, Any], dict[str, ValidationResult]]:
     """`cross_validate`'s summary, and each method's held-out errors (all blocks, time order).
 
-    The held-out block's poses are moved to the axle by `marker` (the fits see them as recorded).
+    The held-out block's poses are moved to the axle by `marker` (None: as configured; the fits see
+    them as recorded).
     """
+    correction = marker.correction if marker is not None else NO_MARKER
     tracks = trackset.tracks
     t0 = min(t.t[0] for t in tracks)
     t1 = max(t.t[-1] for t in tracks)
@@ -231,7 +384,7 @@ def cross_validation(
         except Exception:  # a fold whose training data cannot be fitted is left out
             continue
         used += 1
-        test = [axle_from_marker(t, marker) for t in test]
+        test = [axle_from_marker(t, correction) for t in test]
         grids = [make_grid(t.enc_t, t.enc_r, t.enc_l, t.t) for t in test]
         results["nominal"].append(validate_tracks(test, trackset.nominal, trackset.nominal, grids))
         for name, model in fitted.items():

@@ -247,6 +247,45 @@ def validation_caption(results: dict[str, Any]) -> str | None:
     return f"no validation phase: errors from {kind} over {cv.get('blocks')} blocks (optimistic)"
 
 
+_MARKER_SOURCES = {
+    "ml": "ml's fit",
+    "paper": "paper's fit",
+    "configured": "as the tracker was configured",
+    "given": "given with --marker-pose",
+}
+
+
+def validation_marker_lines(results: dict[str, Any]) -> list[str]:
+    """The marker pose the validation moved the camera poses to the axle by, and whose it is: one line
+    (a pooled estimate: one a session), none for results written before it was recorded. The same
+    parameters validate differently with another marker pose, so the text says which."""
+    recorded = results.get("validation_marker")
+    if not isinstance(recorded, dict):
+        return []
+    if "source" in recorded:
+        return [f"validated with the marker pose {_validation_marker_text(recorded)}"]
+    return [
+        f"session {sid} validated with the marker pose {_validation_marker_text(m)}"
+        for sid, m in recorded.items()
+        if isinstance(m, dict)
+    ]
+
+
+def _validation_marker_text(marker: dict[str, Any]) -> str:
+    source = str(marker.get("source"))
+    if source.startswith("results.json (") and source.endswith(")"):
+        whose = f"{_MARKER_SOURCES.get(source[14:-1], source[14:-1])} in results.json"
+    else:
+        whose = _MARKER_SOURCES.get(source, source)
+    yaw = _number(marker.get("yaw"))
+    text = (
+        f"forward {mm(marker.get('forward'), 1)} mm, left {mm(marker.get('left'), 1)} mm, "
+        f"yaw {'-' if yaw is None else _fixed(math.degrees(yaw), 2)} deg ({whose}"
+    )
+    note = marker.get("note")
+    return text + (f": {note})" if isinstance(note, str) and note else ")")
+
+
 def identifiability_line(results: dict[str, Any]) -> str:
     ident = results.get("identifiability") or {}
     cond = _number(ident.get("condition"))
@@ -454,7 +493,8 @@ def render_text(results: dict[str, Any], *, truth: Params | None = None) -> str:
     lines += legend_lines(results)
     header, rows = validation_rows(results)
     if rows:
-        lines += ["", str(validation_caption(results)), *text_table(header, rows)]
+        lines += ["", str(validation_caption(results)), *validation_marker_lines(results)]
+        lines += text_table(header, rows)
     notes = note_lines(results)
     if notes:
         lines += ["", *notes]

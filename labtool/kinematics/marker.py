@@ -261,16 +261,34 @@ class MarkerMount:
         tag = TagSpec.parse(spec)
         if not rest.strip():
             return cls(tag=tag)
-        parts = [p.strip() for p in rest.split(",")]
-        try:
-            values = [float(p) for p in parts]
-        except ValueError:
-            values = []
-        if len(values) not in (2, 3):
+        pose = _pose_values(rest)
+        if pose is None:
             raise BadInput(
                 f"'{text}' is not DICT:ID:SIZE[,FORWARD,LEFT[,YAW_DEG]]: after the tag give its centre's "
                 "offset from the axle midpoint in metres and its yaw in degrees, e.g. "
                 "DICT_4X4_50:7:0.05,0.01,0,2"
             )
-        yaw = math.radians(values[2]) if len(values) == 3 else 0.0
-        return cls(forward=values[0], left=values[1], yaw=yaw, tag=tag)
+        return cls(forward=pose[0], left=pose[1], yaw=pose[2], tag=tag)
+
+    @classmethod
+    def parse_pose(cls, text: str) -> MarkerMount:
+        """'FORWARD,LEFT[,YAW_DEG]': the marker's pose on the robot alone (metres, degrees), as `--tag`
+        takes it after the tag; for a command that needs where the marker sits but not what it is."""
+        pose = _pose_values(text)
+        if pose is None:
+            raise BadInput(
+                f"'{text}' is not FORWARD,LEFT[,YAW_DEG]: give the marker's offset from the axle midpoint "
+                "in metres and its yaw in degrees, e.g. 0.01,-0.005,2"
+            )
+        return cls(forward=pose[0], left=pose[1], yaw=pose[2])
+
+
+def _pose_values(text: str) -> tuple[float, float, float] | None:
+    """FORWARD,LEFT[,YAW_DEG] as (forward, left, yaw in radians), or None when it is not that."""
+    try:
+        values = [float(p.strip()) for p in str(text).split(",")]
+    except ValueError:
+        return None
+    if len(values) not in (2, 3):
+        return None
+    return values[0], values[1], math.radians(values[2]) if len(values) == 3 else 0.0
