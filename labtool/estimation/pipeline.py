@@ -38,7 +38,7 @@ from labtool.estimation.checks import (
 )
 from labtool.estimation.crlb import Bound, cramer_rao
 from labtool.estimation.identifiability import Identifiability, assess
-from labtool.estimation.methods import endpoints, four_param, ml, paper, rls, umbmark, velocity
+from labtool.estimation.methods import endpoints, four_param, gyro, ml, paper, rls, umbmark, velocity
 from labtool.estimation.preparation import Prepared, estimation_phases, prepare
 from labtool.estimation.preparation.stages import session_marker
 from labtool.estimation.preparation.wheels import WheelAngles
@@ -57,9 +57,9 @@ from labtool.kinematics.marker import MAX_OFFSET
 from labtool.kinematics.params import PARAM_NAMES, Params
 from labtool.session.data import Phase, SessionData
 
-METHODS = ("ml", "paper", "four_param", "rls", "velocity", "endpoints", "umbmark")
+METHODS = ("ml", "paper", "four_param", "rls", "velocity", "endpoints", "umbmark", "gyro")
 # The methods the default is chosen from, in the order ties go (ml first: it reaches the bound).
-DEFAULT_ORDER = ("ml", "paper", "endpoints", "velocity", "umbmark")
+DEFAULT_ORDER = ("ml", "paper", "endpoints", "velocity", "umbmark", "gyro")
 TIE = 2.0  # standard errors within which two held-out errors are a tie ...
 TIE_SHARE = 0.05  # ... if they also differ by less than this fraction
 NEEDS = {
@@ -70,6 +70,7 @@ NEEDS = {
     "velocity": "wheel speeds (speed_left, speed_right columns in encoders.csv) and camera poses",
     "endpoints": "phases of kind 'trajectory' with poses before and after each",
     "umbmark": "closed squares driven clockwise and counter-clockwise (path kind 'square')",
+    "gyro": "a gyro (imu.csv) and encoder counts, with a tape-measured run (--distance T0,T1,METRES)",
 }
 
 
@@ -211,6 +212,7 @@ class _Plan:
     squares: bool
     wheels: WheelAngles
     validation: TrackSet | None = None  # the validation phase's tracks, prepared in the same pass
+    gyro: bool = False  # a gyro (imu.csv) beside moving wheels: the onboard method can run
 
     @property
     def primary(self) -> TrackSet | None:
@@ -227,6 +229,8 @@ class _Plan:
             out.append("endpoints")
         if self.squares:
             out.append("umbmark")
+        if self.gyro:
+            out.append("gyro")
         return out
 
 
@@ -237,14 +241,21 @@ def _plan(data: SessionData, *, validation: bool = False) -> _Plan:
     prepared: Prepared = prepare(data, validation=phase)
     trajectory = [p for p in data.phases if p.is_trajectory]
     sq = umbmark.square_phases(data)
+    wheels = prepared.wheels
+    onboard = bool(estimation_phases(data)) and data.imu is not None and len(data.imu) > 2 and wheels.moves
     return _Plan(
         prepared.counts,
         prepared.speeds,
         trajectory,
         bool(sq["cw"] and sq["ccw"]),
-        prepared.wheels,
+        wheels,
         prepared.validation,
+        onboard,
     )
+
+
+def _gyro_spans(data: SessionData) -> list[tuple[float, float]]:
+    return [(p.t0, p.t1) for p in estimation_phases(data)]
 
 
 def _step1_rows(ts: TrackSet) -> np.ndarray:
@@ -388,7 +399,7 @@ def _wanted(data: SessionData, plan: _Plan, methods: Sequence[str] | None) -> li
 def _check_identifiable(data: SessionData, plan: _Plan, res: SessionResults) -> None:
     """Can the motion identify the parameters? Sets `res.identifiability` and the data checks."""
     primary = plan.primary
-    if primary is None and not plan.trajectory and not plan.squares:
+    if primary is None and not plan.trajectory and not plan.squares and not plan.gyro:
         res.identifiability = Identifiability(math.inf, False, "")
         raise _Unidentifiable(
             "No phase of this session has camera poses together with moving wheels"
@@ -457,6 +468,11 @@ def _check_identifiable(data: SessionData, plan: _Plan, res: SessionResults) -> 
     elif plan.trajectory:
         A, _ = endpoints.step1_rows(endpoints.motions(data, plan.wheels, plan.trajectory), data.nominal)
         ident = assess(A, data.nominal, what="motions")
+    elif plan.gyro and not plan.squares:  # the robot's own gyro is the only heading reference
+        assert data.imu is not None
+        ident = gyro.session_identifiability(
+            plan.wheels, data.imu, _gyro_spans(data), data.distances, data.nominal
+        )
     else:
         ident = Identifiability(1.0, True, "")
     res.identifiability = ident
@@ -582,6 +598,8 @@ def _fit(
             if plan.counts is None:
                 raise _Unidentifiable(degenerate(plan.speeds, "velocity", exc)) from None
             res.warnings.append(f"velocity could not run: {degenerate(plan.speeds, 'velocity', exc)}")
+    if "gyro" in wanted and data.imu is not None:
+        _fit_gyro(data, plan, est, res)
     if "umbmark" in wanted:
         try:
             est["umbmark"] = umbmark.estimate(data, plan.wheels, _sigma_hint(est))
@@ -590,6 +608,20 @@ def _fit(
         except NotIdentifiable as exc:
             res.warnings.append(f"umbmark could not run: {exc}")
     return est
+
+
+def _fit_gyro(data: SessionData, plan: _Plan, est: dict[str, Estimate], res: SessionResults) -> None:
+    """The robot's own gyro and the tape-measured runs (methods/gyro.py): where nothing else ran, its
+    failure is the session's (exit 5), else a warning."""
+    assert data.imu is not None
+    try:
+        est["gyro"] = gyro.estimate(plan.wheels, data.imu, _gyro_spans(data), data.distances, data.nominal)
+        res.warnings.extend(est["gyro"].diagnostics.get("warnings", []))
+    except (NotIdentifiable, *DEGENERATE) as exc:
+        why = str(exc) if isinstance(exc, NotIdentifiable) else f"its fit is singular ({exc})"
+        if not est and plan.primary is None:
+            raise _Unidentifiable(why) from None
+        res.warnings.append(f"gyro could not run: {why}")
 
 
 def _fit_dense(
@@ -766,6 +798,18 @@ def _reason(chosen: str, best: str, rms: dict[str, float], kind: str, held_out: 
 
 def _bound(plan: _Plan, res: SessionResults) -> None:
     """The Cramér-Rao bound of the session's own trajectory and noise, at the best estimate."""
+    if plan.counts is None and "gyro" in res.estimates:  # the gyro's model: its information at its fit
+        d = res.estimates["gyro"].diagnostics
+        res.crlb = Bound.from_cov(np.array(d.pop("crlb_cov")))
+        res.noise = {
+            "model": d["model"],
+            "gyro_sigma": d["gyro_sigma"],
+            "gyro_bias": d["gyro_bias"],
+            "gyro_noise_density": d["gyro_noise_density"],
+        }
+        if res.identifiability is not None:
+            res.identifiability.condition_full = res.crlb.condition
+        return
     if plan.counts is None or not res.estimates:
         return
     ref = res.estimates.get("ml") or res.estimates.get("paper") or next(iter(res.estimates.values()))
@@ -825,6 +869,11 @@ def _validate(data: SessionData, plan: _Plan, res: SessionResults) -> None:
     estimated pose (the same for every method, `ValidationMarker.of_estimates`), so that what is
     compared is the odometry, and named in `validation_marker`, so that `labtool validate` can use
     the same."""
+    if plan.primary is None and "gyro" in res.estimates and not np.any(data.poses.is_ok):
+        res.checks["validation"] = (
+            "none: no camera poses to validate on (the gyro's own bound is the yardstick)"
+        )
+        return
     models: dict[str, Params | np.ndarray] = {name: e.params for name, e in res.estimates.items()}
     if res.four is not None:
         models["four_param"] = res.four.c
@@ -899,4 +948,7 @@ def _data_summary(data: SessionData, plan: _Plan) -> dict[str, Any]:
         )
     if plan.trajectory:
         out["motions"] = len(plan.trajectory)
+    if data.imu is not None:
+        out["imu_samples"] = len(data.imu)
+        out["distances"] = len(data.distances)
     return out
