@@ -136,7 +136,8 @@ def test_a_marker_pose_is_the_inverse_of_a_fits_mount_for_any_configured_marker(
     ],
 )
 def test_a_bad_marker_pose_is_one_line(estimated, value: str, said: str) -> None:
-    rc, out, err = cli("validate", str(estimated[0]), "--params", "0.008,0.008,0.053", f"--marker-pose={value}")
+    params = ("--params", "0.008,0.008,0.053")
+    rc, out, err = cli("validate", str(estimated[0]), *params, f"--marker-pose={value}")
     assert rc == 2 and out == "" and err.count("\n") == 1
     assert err.startswith("labtool: --marker-pose") and said in err
 
@@ -153,7 +154,8 @@ def test_without_a_fit_of_this_session_the_configured_marker_is_used_and_said(co
         got = validate(copy, results["methods"]["ml"])
         marker = got["validation_marker"]
         assert marker["source"] == "configured" and marker["forward"] == 0.0
-        assert ("is session 20260101T000000Z-other's" if state != "missing" else "is missing") in marker["note"]
+        said = "is session 20260101T000000Z-other's" if state != "missing" else "is missing"
+        assert said in marker["note"]
         rc, _, err = cli("validate", str(copy), "--params", "0.008,0.008,0.053", "--marker-pose", "estimated")
         assert rc == 2 and err.count("\n") == 1 and "run `labtool estimate" in err
 
@@ -174,7 +176,7 @@ def test_an_older_results_json_gives_its_ml_marker_and_a_damaged_one_is_named(co
     assert rc == 0, err
 
 
-def test_a_pooled_estimate_names_each_sessions_marker_and_validate_agrees_with_it(estimated, tmp_path) -> None:
+def test_a_pooled_estimate_names_each_sessions_marker_and_validate_agrees(estimated, tmp_path) -> None:
     """Pooled, each session's validation phase is validated with that session's marker pose (the
     pooled ml's fit of it): `validation_marker` is keyed by session, and `validate` given that pose
     and the pooled parameters gives the pooled validation's numbers."""
