@@ -11,9 +11,10 @@ import pytest
 
 from labtool.estimation import estimate_session
 from labtool.estimation.methods import ml, paper
-from labtool.estimation.pooling import estimate_sessions
+from labtool.estimation.pooling import estimate_sessions, inverse_covariance_mean
 from labtool.estimation.preparation import prepare_tracks
 from labtool.estimation.preparation.wheels import angles_from_counts
+from labtool.estimation.result import Estimate
 from labtool.estimation.slip import MODEL
 from labtool.estimation.slip.factors import Noise, linearise, odometry, track_data
 from labtool.estimation.slip.fit import MIN_SLIP, bound, fit, start_poses
@@ -238,3 +239,28 @@ def test_the_odometry_weights_stay_finite_when_one_wheel_rests() -> None:
     entries, logdet = odometry_weight_entries(odo, Noise(1e-7, 0.002, 1e-4, MIN_SLIP))
     assert np.all(np.isfinite(entries)) and math.isfinite(logdet)
     assert np.all(entries[[0, 2, 3]] > 0)
+
+
+def test_the_pooled_covariance_is_widened_by_the_sessions_disagreement_and_never_narrowed() -> None:
+    # Three sessions claiming 1e-5 m of std: when they agree to a tenth of that, the pooled std is
+    # the inverse-covariance one; when they scatter 4x their claim, it grows by sqrt(chi2 / dof).
+    cov = np.diag([1e-10, 1e-10, 4e-10])
+    truth = np.array([0.033, 0.033, 0.16])
+    rng = np.random.default_rng(7)
+    unit = rng.standard_normal((3, 3))
+
+    def pooled(spread: float) -> Estimate:
+        each = [
+            (f"s{k}", Estimate("ml", Params(*(truth + spread * u * np.sqrt(np.diag(cov)))), cov))
+            for k, u in enumerate(unit)
+        ]
+        return inverse_covariance_mean("ml", each)
+
+    calm, wild = pooled(0.1), pooled(4.0)
+    assert calm.diagnostics["consistency"]["scale"] == 1.0
+    np.testing.assert_allclose(calm.cov, cov / 3)
+    c = wild.diagnostics["consistency"]
+    assert c["dof"] == 6 and c["scale"] == pytest.approx(c["chi2"] / 6) and c["scale"] > 4
+    np.testing.assert_allclose(wild.cov, cov / 3 * c["scale"])
+    mean = truth + 4.0 * unit.mean(axis=0) * np.sqrt(np.diag(cov))  # equal covariances: the plain mean
+    np.testing.assert_allclose(wild.params.as_array(), mean)

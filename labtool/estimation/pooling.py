@@ -200,7 +200,8 @@ def inverse_covariance_mean(name: str, estimates: list[tuple[str, Estimate]]) ->
     100 s each, with the slip level among the unknowns, are a little short: 0.89-0.94 of the scatter
     on figure-8s with the marker off the axle), and the pooled covariance is scaled by chi2 / dof, as
     particle physics scales a world average by its Birge ratio. Never narrowed: a chi2 below its
-    degrees of freedom is chance. Four sessions so pooled covered the truth 87-90 % before.
+    degrees of freedom is chance. Two and four sessions so pooled cover the truth 92-98 % (60 sets,
+    docs/benchmarks.md); 84-96 % before.
     """
     infos = [np.linalg.pinv(e.cov) for _, e in estimates]
     cov = symmetric(np.linalg.pinv(sum(infos)))
