@@ -437,9 +437,9 @@ async def test_a_refused_path_names_the_fields_not_the_command_line_options(tmp_
         await at_step(pilot, "path")
         app.screen.query_one("#kind").value = "square"
         await _type(pilot, "#side", "1.5", submit=True)
-        await until(pilot, lambda: app.state.path_problem is not None, "the refusal")
-        shown = screen_text(app)
-        assert "the radius, side or bound of step 3" in shown and "--radius" not in shown
+        # The state holds the refusal before the screen draws it: wait for the words.
+        await until(pilot, lambda: "the radius, side or bound of step 3" in screen_text(app), "the refusal")
+        assert "--radius" not in screen_text(app)
         # A path far outside the view is drawn along its edge, never a crash of the plot.
         await _type(pilot, "#speed", "1.5", submit=True)
         await until(pilot, lambda: "lower the speed (step 3)" in screen_text(app), "the refusal")
