@@ -17,6 +17,18 @@ against 0.0021 %), on 600 s about as large (0.0054 % against 0.0058 %).
 parameter change of the weighted least-squares fit, profiled against each
 track's start pose, for each reading's error, summed over the readings. It
 is linear in the samples (reverse cumulative sums), as the fit itself is.
+
+Two more errors of the readings enter the same way (`labtool.session.wheel_noise`):
+- a side averaged from k wheels whose counts were summed carries k roundings of
+  a wheel's count, k/12 stored counts², not 1/12;
+- wheel angles integrated from speeds carry a random walk: step j's error e_j
+  (variance q, the import's `step_angle_variance_rad2`) is in every reading k >= j
+  after it, so the parameters move by sum_j e_j S_j with S_j = sum_(k>=j) u_k,
+  u_k the influence of reading k's error, and the walk adds q sum_j S_j S_j^T.
+  Steps from the track's first reading on: what accumulated before it moves every
+  angle of the track alike, and only the angles' differences enter the model.
+  Each window of a long track (`ml.ROUNDING_WINDOW`) has its own start pose, so
+  the walk is cut there as the rounding is.
 """
 
 from __future__ import annotations
@@ -33,9 +45,8 @@ from labtool.estimation.trajectory import (
     sinc_half,
     sinc_half_derivative,
 )
+from labtool.session.wheel_noise import WheelNoise
 
-# Variance of one reading's rounding error, in ticks²: uniform over one tick.
-ROUNDING_VARIANCE = 1.0 / 12.0
 SAMPLED = 6  # tracks whose readings are summed; more are represented by these (see encoder_covariance)
 
 
@@ -45,6 +56,7 @@ def encoder_covariance(
     sigma: tuple[float, float],
     tick: float,
     *,
+    noise: WheelNoise | None = None,
     blocks: list[TrackBlock] | None = None,
     weights: list[np.ndarray] | None = None,
     normal: Normal | None = None,
@@ -52,14 +64,18 @@ def encoder_covariance(
     """Covariance of the global parameters (radii, wheelbase, [offset], [marker]) from the encoders'
     rounding, for the fit at `z` with noise levels `sigma` (the blocks and weights of the fit if
     the caller has them, and their normal equations). `tick` is one count in radians of wheel
-    angle (`TrackSet.tick`)."""
+    angle (`TrackSet.tick`; 0: no rounding); `noise` says what the counts carry
+    (`TrackSet.wheel_noise`: their rounding in counts², an integration's walk; one rounding of a
+    count each and no walk when not given)."""
+    noise = noise or WheelNoise()
     blocks = blocks if blocks is not None else model.blocks(z, sigma)
     normal = normal if normal is not None else normal_equations(blocks, weights)
     params, delta, poses = model.unpack(z)
     a = {"r": params.alpha_right, "l": params.alpha_left}
     rho = {"r": params.r_right, "l": params.r_left}
     ng = blocks[0].n_global
-    var = ROUNDING_VARIANCE * tick * tick
+    rounding = {"r": noise.rounding.right * tick * tick, "l": noise.rounding.left * tick * tick}
+    walk = {"r": noise.walk.right, "l": noise.walk.left}
     omega = np.zeros((ng, ng))
     # Tracks fitted in windows (`ml.ROUNDING_WINDOW`) are alike and independent given their start
     # poses: beyond SAMPLED of them, the sum over evenly spaced ones scaled by the samples stands for
@@ -118,7 +134,12 @@ def encoder_covariance(
             for k in range(ng):
                 per_reading[:, k] += np.bincount(hi - 1, (1.0 - frac) * on_cam[:, k], minlength=n_enc)
                 per_reading[:, k] += np.bincount(hi, frac * on_cam[:, k], minlength=n_enc)
-            omega += var * per_reading.T @ per_reading
+            omega += rounding[wheel] * per_reading.T @ per_reading
+            if walk[wheel] > 0:
+                # Step j (readings j-1 to j) moves readings j, j+1, ...: its influence is the sum of
+                # theirs; the steps from the first reading on.
+                after_step = np.cumsum(per_reading[::-1], axis=0)[::-1][1:]
+                omega += walk[wheel] * after_step.T @ after_step
     S_inv = np.linalg.pinv(normal.S)
     cov = S_inv @ (scale * omega) @ S_inv
     return 0.5 * (cov + cov.T)

@@ -22,6 +22,7 @@ from labtool.estimation.units import Scales
 from labtool.kinematics.marker import MarkerMount
 from labtool.kinematics.params import Params
 from labtool.session.pose_source import PoseSource
+from labtool.session.wheel_noise import WheelNoise
 
 if TYPE_CHECKING:
     from labtool.estimation.preparation.encoders import Glitch
@@ -121,6 +122,9 @@ class TrackSet:
     # The camera's heading and position scales against the encoders (`labtool.estimation.units`).
     scales: Scales = field(default_factory=Scales)
     tick: float = 0.0  # rad: one count of the encoders (`WheelAngles.tick`)
+    # What the wheel angles carry besides the truth: the counts' rounding (in counts of `tick`) and an
+    # import's integration walk (`WheelAngles.noise`), for `labtool.estimation.quantisation`.
+    wheel_noise: WheelNoise = field(default_factory=WheelNoise)
     # The preparation's grid stage (`preparation.grid.sample_tracks`): the increment tracks and the
     # instrument lag of a list of tracks. Given by the preparation, kept by a subset, which works its
     # own out with it when asked.
@@ -151,6 +155,7 @@ class TrackSet:
             marker=self.marker,
             scales=self.scales,
             tick=self.tick,
+            wheel_noise=self.wheel_noise,
             grid=self.grid,
             pose_source=self.pose_source,
         )

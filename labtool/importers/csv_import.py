@@ -35,6 +35,7 @@ from labtool.importers.recording import (
     Recording,
     RobotDescription,
     WheelSeries,
+    averaged_wheels,
     counts_from_angles,
     write_session,
 )
@@ -161,6 +162,9 @@ def _wheels(
     t_ns = _stamps(spec, lines, table.names[t_col[0]], t[keep], TIME_UNITS[sel.time_unit])
     left, right = (s[keep] for s in sides)
     angle_scale = _choice(sel.wheel_unit, WHEEL_UNITS, "--wheel-unit")
+    nl, nr = left.shape[1], right.shape[1]
+    k = math.lcm(nl, nr)
+    fine = None  # the counts per revolution wheel angles are whole steps of, if known
     if angle_scale is None:  # counts
         for side, cols in ((left, l_cols), (right, r_cols)):
             frac = np.flatnonzero(side != np.round(side))
@@ -173,8 +177,6 @@ def _wheels(
                 )
         if sel.increments:
             left, right = np.cumsum(left, axis=0), np.cumsum(right, axis=0)
-        nl, nr = left.shape[1], right.shape[1]
-        k = nl * nr // math.gcd(nl, nr)
         counts_l = (left.sum(axis=1) * (k // nl)).astype(np.int64)
         counts_r = (right.sum(axis=1) * (k // nr)).astype(np.int64)
         base = known_ticks
@@ -193,11 +195,13 @@ def _wheels(
         if sel.increments:
             left, right = np.cumsum(left, axis=0), np.cumsum(right, axis=0)
         ang_l, ang_r = left.mean(axis=1) * angle_scale, right.mean(axis=1) * angle_scale
-        counts_l, counts_r, ticks, note = counts_from_angles(ang_l, ang_r, known_ticks)
+        # The mean of k angles in whole steps of an N-count encoder is a whole step of k N counts.
+        fine = known_ticks * k if known_ticks else None
+        counts_l, counts_r, ticks, note = counts_from_angles(ang_l, ang_r, fine)
         notes["wheel_unit"] = sel.wheel_unit
         notes["counts"] = note
-    if l_cols and len(l_cols) + len(r_cols) > 2:
-        notes["wheels_per_side"] = {"left": len(l_cols), "right": len(r_cols), "combined": "mean"}
+    # Whole counts (or angles in whole steps) of each wheel are summed; other angles rounded once.
+    notes |= averaged_wheels(nl, nr, summed=angle_scale is None or ticks == fine)
     one = _unique(t_ns, "last")
     if one.size < t_ns.size:
         notes["duplicate_stamps"] = int(t_ns.size - one.size)

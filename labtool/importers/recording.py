@@ -25,6 +25,7 @@ import numpy as np
 from labtool.errors import BadInput
 from labtool.kinematics.params import Params
 from labtool.session.pose_source import PoseSource
+from labtool.session.wheel_noise import ROUNDED_ONCE, summed_rounding
 from labtool.session.writer import Writer
 
 # Counts per revolution for wheel angles that come as real numbers (ROS JointState positions, in
@@ -146,6 +147,26 @@ def counts_from_angles(
         + (f"; they are not whole steps of the profile's {known_ticks}-count encoder" if known_ticks else "")
     )
     return _round(left, ticks), _round(right, ticks), ticks, note
+
+
+def averaged_wheels(left: int, right: int, summed: bool) -> dict[str, Any]:
+    """The manifest's `source.wheels` keys for sides that are the means of `left` and `right` wheels
+    (none for one wheel a side): `wheels_per_side`, `averaged` (a sentence) and
+    `rounding_variance_counts2`, the variance of a stored count's rounding. Counts `summed` (each
+    wheel's whole counts, added) carry every wheel's rounding, k/12 stored counts² for k wheels a
+    side; a mean angle rounded once (to HIGH_RESOLUTION_TICKS) carries one
+    (`labtool.session.wheel_noise`)."""
+    if max(left, right) == 1:
+        return {}
+    rounding = summed_rounding(left, right) if summed else ROUNDED_ONCE
+    return {
+        "wheels_per_side": [left, right],
+        "averaged": (
+            f"each side's wheel is the mean of its {left} (left) and {right} (right) wheels: the radii are "
+            "the side's mean and the wheelbase is the effective one (skid-steer), not the track"
+        ),
+        "rounding_variance_counts2": rounding._asdict(),
+    }
 
 
 def _round(angles: np.ndarray, ticks: int) -> np.ndarray:

@@ -42,6 +42,7 @@ from labtool.importers.recording import (
     Recording,
     RobotDescription,
     WheelSeries,
+    averaged_wheels,
     counts_from_angles,
     write_session,
 )
@@ -487,12 +488,6 @@ def _wheels(
     key = "joint" if isinstance(src, JointWheels) else "field"
     notes[f"left_{key}"] = ",".join(_names(src.left if key == "joint" else src.left_field))
     notes[f"right_{key}"] = ",".join(_names(src.right if key == "joint" else src.right_field))
-    if len(left) > 1 or len(right) > 1:
-        notes["wheels_per_side"] = [len(left), len(right)]
-        notes["averaged"] = (
-            f"each side's wheel is the mean of its {len(left)} (left) and {len(right)} (right) wheels: the "
-            "radii are the side's mean and the wheelbase is the effective one (skid-steer), not the track"
-        )
     if isinstance(src, TickWheels):
         t, v = rows[0]
         side = {w.name: (v[:, w.column] * w.sign).astype(np.int64) for w in plan.wheels}
@@ -501,6 +496,7 @@ def _wheels(
         ticks = int(src.ticks_per_rev or known_ticks or 0) * k
         if k > 1:
             notes["counts"] = f"the sums of each side's counts, in {ticks} counts per revolution (their mean)"
+        notes |= averaged_wheels(len(left), len(right), summed=True)
         return t, cl, cr, ticks, notes
     quantity = "position"
     if isinstance(src, JointWheels):
@@ -520,6 +516,8 @@ def _wheels(
         fine = known_ticks * k if known_ticks and sel.gear_ratio == 1.0 else None
         cl, cr, ticks, note = counts_from_angles(al, ar, fine)
         notes["counts"] = note
+        # Whole steps of the wheels' encoders are their counts, summed; other angles are rounded once.
+        notes |= averaged_wheels(len(left), len(right), summed=ticks == fine)
         return t, cl, cr, ticks, notes
     # Speeds: each wheel integrated on its own stamps, then all on the first left wheel's stamps.
     unit = SPEED_UNITS[src.unit] if isinstance(src, SpeedWheels) else 1.0
@@ -554,6 +552,7 @@ def _wheels(
     }
     dt = np.diff(base) / NS
     notes["counts"] = note
+    notes |= averaged_wheels(len(left), len(right), summed=False)  # the mean angle, rounded once
     notes["integration"] = {
         "rule": (
             "rectangle (each speed the mean over the step before its stamp)" if mean_before else "trapezoid"

@@ -17,6 +17,7 @@ from labtool.errors import SessionError
 from labtool.kinematics.params import Params
 from labtool.session.format import MANIFEST
 from labtool.session.pose_source import PoseSource, pose_source
+from labtool.session.wheel_noise import WheelNoise, wheel_noise
 
 # --------------------------------------------------------------------------- data model
 
@@ -162,6 +163,12 @@ class SessionData:
         if src.heading and ok.any() and not np.isfinite(self.poses.theta[ok]).any():
             return PoseSource(src.kind, heading=False)
         return src
+
+    @property
+    def wheel_noise(self) -> WheelNoise:
+        """What the wheel angles carry besides the truth: the counts' rounding, an integration's walk,
+        and the wheels averaged per side (`labtool.session.wheel_noise`)."""
+        return wheel_noise(self.manifest)
 
     @property
     def duration(self) -> float:

@@ -44,6 +44,7 @@ from labtool.session.format import (
 )
 from labtool.session.pose_source import pose_source
 from labtool.session.table import Column, Table, read_table
+from labtool.session.wheel_noise import wheel_noise
 
 MAX_TICKS_PER_REV = 1e9
 # Optional manifest keys labtool uses, and the JSON type each must have when present.
@@ -210,6 +211,7 @@ def _check_manifest(m: dict[str, Any], path: Path) -> None:
     _check_robot(m["robot"], path)
     _check_phases(m["phases"], m["status"], path)
     pose_source(m, where=str(path))
+    wheel_noise(m, where=str(path))
     simulation = m.get("simulation") or {}
     if "true" in simulation:
         _check_params(simulation["true"], f"{path}: simulation.true")

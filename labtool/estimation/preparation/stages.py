@@ -105,7 +105,7 @@ def prepare(
     """The session through the six stages (see the module notes): the dense phases' tracks (unless
     `dense` is false) and the tracks of the phase `validation`, if given."""
     screen = screen_encoders(data.encoders.t, data.encoders.left, data.encoders.right)  # 1
-    wheels = angles_from_counts(data.encoders, data.ticks_per_rev, screen)  # 2
+    wheels = angles_from_counts(data.encoders, data.ticks_per_rev, screen, data.wheel_noise)  # 2
     phases = estimation_phases(data) if dense else []
     groups: list[_Group] = []
     if phases and any(wheels.window(p.t0, p.t1).moves for p in phases):
@@ -163,6 +163,7 @@ def _tracks(data: SessionData, groups: list[_Group], max_gap: float) -> dict[str
             marker=marker,
             scales=g.screened.scales,
             tick=g.wheels.tick,
+            wheel_noise=g.wheels.noise,
             pose_source=data.pose_source,
         )
         out[g.name] = grid.sample(ts) if g.name != "validation" else ts  # 6: validation only dead-reckons

@@ -9,13 +9,14 @@ the same angles, and the glitches found travel with them.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from labtool.estimation.preparation.encoders import DEFAULT_MAX_GAP, EncoderScreen, Glitch, screen_encoders
 from labtool.kinematics.odometry import wheel_angles
 from labtool.session.data import EncoderData
+from labtool.session.wheel_noise import WheelNoise
 
 # Columns with wheel speeds (encoder ticks per second) for sessions that carry velocities (Sect. 3.3).
 SPEED_COLUMNS = ("speed_left", "speed_right")
@@ -32,13 +33,23 @@ class WheelAngles:
     breaks: np.ndarray | None = None  # per reading: the interval to the next one must not be bridged
     glitches: tuple[Glitch, ...] = ()  # encoder glitches found (and left out) in the readings
     tick: float = 0.0  # rad: one count of the counters (0 for integrated speeds, which have none)
+    # The counts' rounding and an import's integration walk (the manifest's; none for the speeds,
+    # integrated here from the session's own columns).
+    noise: WheelNoise = field(default_factory=WheelNoise)
 
     def window(self, t0: float, t1: float) -> WheelAngles:
         keep = (self.t >= t0) & (self.t <= t1)
         breaks = None if self.breaks is None else self.breaks[keep]
         glitches = tuple(g for g in self.glitches if t0 <= g.t <= t1)
         return WheelAngles(
-            self.t[keep], self.right[keep], self.left[keep], self.source, breaks, glitches, self.tick
+            self.t[keep],
+            self.right[keep],
+            self.left[keep],
+            self.source,
+            breaks,
+            glitches,
+            self.tick,
+            self.noise,
         )
 
     @property
@@ -48,10 +59,14 @@ class WheelAngles:
 
 
 def angles_from_counts(
-    encoders: EncoderData, ticks_per_rev: float, screen: EncoderScreen | None = None
+    encoders: EncoderData,
+    ticks_per_rev: float,
+    screen: EncoderScreen | None = None,
+    noise: WheelNoise | None = None,
 ) -> WheelAngles:
     """Wheel angles from the counts, encoder glitches left out (`screen`: stage 1's verdict, found here
-    when not given)."""
+    when not given); `noise` is what the session's manifest says the counts carry
+    (`SessionData.wheel_noise`; one rounding a reading when not given)."""
     screen = screen or screen_encoders(encoders.t, encoders.left, encoders.right)
     keep = screen.keep
     return WheelAngles(
@@ -62,6 +77,7 @@ def angles_from_counts(
         screen.breaks if screen.glitches else None,
         screen.glitches,
         2.0 * math.pi / ticks_per_rev,
+        noise or WheelNoise(),
     )
 
 

@@ -66,6 +66,7 @@ from labtool.estimation.trajectory import (
 )
 from labtool.kinematics.marker import MarkerMount
 from labtool.kinematics.params import Params
+from labtool.session.wheel_noise import WheelNoise
 
 __all__ = ["ROUNDING_WINDOW", "MLOptions", "Refit", "estimate", "estimate_pooled"]
 
@@ -136,7 +137,15 @@ def estimate(trackset: TrackSet, start: Estimate, options: MLOptions | None = No
         est.marker = MarkerEstimate(trackset.marker, model.marker_of(z), estimated=marker, note=note)
         return est
     fit = _time_offset(_Fit(model, z, sigma, iterations, {}, blocks), tracks, options)
-    est = _result(fit, robust, warnings, configured=trackset.marker, note=note, tick=trackset.tick)
+    est = _result(
+        fit,
+        robust,
+        warnings,
+        configured=trackset.marker,
+        note=note,
+        tick=trackset.tick,
+        noise=trackset.wheel_noise,
+    )
     if est.diagnostics["slip_like"] or trackset.pose_source.odometry_like:  # a drifting source: its model
         from labtool.estimation.slip.estimate import with_slip  # scipy: on first use only
 
@@ -231,20 +240,24 @@ def _result(
     configured: MarkerMount | None = None,
     note: str = "",
     tick: float = 0.0,
+    noise: WheelNoise | None = None,
 ) -> Estimate:
     """Covariance (the white-noise information's inverse plus what the encoders' rounding of `tick`
-    radians adds), CRLB and diagnostics at z."""
+    radians and an integration's walk add, as `noise` says), CRLB and diagnostics at z."""
     model, z, sigma, iterations, offset_info = fit.model, fit.z, fit.sigma, fit.iterations, fit.offset
     blocks = fit.blocks if fit.blocks is not None else model.blocks(z, sigma)
     weights = _weights(blocks, robust)
     normal = fit.normal if fit.normal is not None else normal_equations(blocks, weights)
     white = symmetric(np.linalg.pinv(normal.S))
     cov_g = white
-    if tick > 0:
+    noise = noise or WheelNoise()
+    if tick > 0 or max(noise.walk) > 0:
         # The encoders' rounding within each window: a few percent of the white-noise variance on a
-        # 100 s session, a fifth of it on an hour's windows (`labtool.estimation.quantisation`).
+        # 100 s session, a fifth of it on an hour's windows; and the walk of wheel angles integrated
+        # from speeds, which on speeds sampled at their stamps can outgrow the white-noise variance
+        # (`labtool.estimation.quantisation`).
         cov_g = white + encoder_covariance(
-            model, z, sigma, tick, blocks=blocks, weights=weights, normal=normal
+            model, z, sigma, tick, noise=noise, blocks=blocks, weights=weights, normal=normal
         )
     if model.offset:
         std = math.sqrt(max(cov_g[3, 3], 0.0))
