@@ -36,6 +36,7 @@ from labtool.importers.rosbag import (
 from labtool.importers.wheel_speeds import SPEED_UNITS
 from labtool.kinematics.params import Params
 from labtool.kinematics.profiles import load_profile
+from labtool.session.distances import parse_distance
 from labtool.session.pose_source import OPTIONS as POSE_SOURCE_OPTIONS
 
 
@@ -118,6 +119,16 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--up",
         choices=("x", "y", "z"),
         help="the pose frame's height axis (default: found from the data; the floor is fitted either way)",
+    )
+    o = r.add_argument_group("onboard reference, instead of or beside a ground truth (docs/onboard.md)")
+    o.add_argument("--imu", metavar="TOPIC", help="sensor_msgs/Imu topic: the gyro's z rate (and yaw)")
+    o.add_argument(
+        "--distance",
+        action="append",
+        default=[],
+        metavar="T0,T1,METRES[,STD]",
+        help="a tape-measured straight run between two rests (session seconds from the first message "
+        "imported; STD default 0.001 m); repeatable",
     )
     r.add_argument(
         "--pose-source",
@@ -252,10 +263,15 @@ def _selection(args: argparse.Namespace) -> BagSelection:
         wheels = SpeedWheels(
             args.speeds or None, args.left_field, args.right_field, args.speed_unit, args.speed_mean_before
         )
-    if bool(args.pose) == bool(args.tf):
-        raise BadInput("give the ground truth with one of --pose TOPIC or --tf PARENT CHILD (see --list)")
-    truth = PoseTopic(args.pose) if args.pose else TfPair(*args.tf)
-    return BagSelection(wheels, truth, args.stamps, args.up, args.gear_ratio, args.pose_source)
+    if (args.pose and args.tf) or not (args.pose or args.tf or args.imu):
+        raise BadInput(
+            "give the ground truth with one of --pose TOPIC or --tf PARENT CHILD, or the robot's gyro with "
+            "--imu TOPIC (see --list)"
+        )
+    truth = PoseTopic(args.pose) if args.pose else TfPair(*args.tf) if args.tf else None
+    return BagSelection(
+        wheels, truth, args.stamps, args.up, args.gear_ratio, pose_source=args.pose_source, imu=args.imu
+    )
 
 
 def _robot(args: argparse.Namespace) -> RobotDescription:
@@ -299,7 +315,8 @@ def run(args: argparse.Namespace) -> int:
     selection = _selection(args)
     robot = _robot(args)
     started = time.perf_counter()
-    result = import_rosbag(args.bag, args.out, selection, robot, _phases(args))
+    distances = tuple(parse_distance(text) for text in args.distance)
+    result = import_rosbag(args.bag, args.out, selection, robot, _phases(args), distances)
     return _report(args, str(args.bag), result, time.perf_counter() - started)
 
 

@@ -28,7 +28,7 @@ from __future__ import annotations
 import math
 from collections.abc import Collection, Iterator
 from contextlib import contextmanager, suppress
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -47,6 +47,7 @@ from labtool.importers.recording import (
     write_session,
 )
 from labtool.importers.ros1_chunks import has_index, raw_messages
+from labtool.importers.ros_imu import IMU_TYPE, ImuStream, onboard_imu, without_poses
 from labtool.importers.ros_streams import (
     JOINT_STATE,
     POSE_FIELDS,
@@ -144,11 +145,12 @@ class BagSelection:
     """Which streams of the bag to read, and which clock."""
 
     wheels: JointWheels | TickWheels | SpeedWheels
-    truth: PoseTopic | TfPair
+    truth: PoseTopic | TfPair | None  # None: no poses, the gyro (`imu`) is the reference
     stamps: str = "header"  # "header" or "receive"
     up: str | None = None  # the pose frame's height axis; None: found from the data
     gear_ratio: float = 1.0  # motor turns per wheel turn, where the joint or speed is the motor's
     pose_source: str = "camera"  # what made the poses (`--pose-source`, the manifest's pose_source)
+    imu: str | None = None  # a sensor_msgs/Imu topic: the robot's gyro (ros_imu)
 
 
 # --------------------------------------------------------------------------- opening
@@ -301,7 +303,8 @@ class _Plan:
 
     wheel_streams: list[JointStream | FieldStream]
     wheels: list[_WheelColumn]
-    truth: PoseStream
+    truth: PoseStream | None
+    imu: ImuStream | None = None
     feeds: dict[tuple[str, int], Stream] = field(default_factory=dict)
     connections: list[Any] = field(default_factory=list)
     types: dict[str, str] = field(default_factory=dict)
@@ -399,21 +402,24 @@ def _plan(reader: Any, bag: Path, sel: BagSelection) -> _Plan:
     if isinstance(sel.wheels, SpeedWheels) and sel.wheels.unit not in SPEED_UNITS:
         raise BadInput(f"--speed-unit {sel.wheels.unit!r}: choose one of {', '.join(SPEED_UNITS)}")
     wconns, streams, cols = _wheel_streams(reader, bag, sel)
-    tconns, truth = _truth_stream(reader, bag, sel)
+    tconns, truth = _truth_stream(reader, bag, sel) if sel.truth is not None else ([], None)
+    iconns = _connections(reader, sel.imu, bag, {IMU_TYPE}, "--imu") if sel.imu else []
     if sel.stamps == "header":
         # A transform on /tf carries its own header; every other stream needs one in its type.
-        for conn in [*wconns, *(c for c in tconns if c.msgtype not in TF_TYPES)]:
+        for conn in [*wconns, *(c for c in tconns if c.msgtype not in TF_TYPES), *iconns]:
             if not _has_header(reader, conn.msgtype):
                 raise BadInput(
                     f"{conn.topic} ({conn.msgtype}) has no header stamp; use --stamps receive (the bag's "
                     "receive times, for every stream)"
                 )
-    plan = _Plan(streams, cols, truth, connections=wconns + tconns)
+    imu = ImuStream(iconns[0].topic, sel.stamps) if iconns else None
+    plan = _Plan(streams, cols, truth, imu, connections=wconns + tconns + iconns)
     by_topic = {s.name.lstrip("/"): s for s in streams}
     plan.feeds = {(c.topic, c.id): by_topic[c.topic.lstrip("/")] for c in wconns}
-    plan.feeds |= {(c.topic, c.id): truth for c in tconns}
-    plan.types = {"wheels": wconns[0].msgtype, "truth": tconns[0].msgtype}
-    plan.topics = {"wheels": wconns[0].topic, "truth": tconns[0].topic}  # as the bag spells them
+    plan.feeds |= {(c.topic, c.id): truth for c in tconns if truth is not None}
+    plan.feeds |= {(c.topic, c.id): imu for c in iconns if imu is not None}
+    plan.types = {"wheels": wconns[0].msgtype, "truth": tconns[0].msgtype if tconns else ""}
+    plan.topics = {"wheels": wconns[0].topic, "truth": tconns[0].topic if tconns else ""}  # as spelt
     return plan
 
 
@@ -438,7 +444,12 @@ def read_bag(bag: Path, sel: BagSelection, known_ticks: int | None = None) -> Re
             feeds[(conn.topic, conn.id)].add(raw, receive_ns, conn.msgtype)
         ros1 = not reader.is2
         rows = [s.result(reader.typestore, ros1) for s in plan.wheel_streams]
+        if plan.truth is None:  # the onboard procedure: the gyro is the only reference
+            t_w, cl, cr, ticks, notes = _wheels_only(bag, plan, sel, rows, known_ticks)
+            imu, notes["imu"] = onboard_imu(plan.imu.result(reader.typestore, ros1), plan.imu.name)
+            return replace(without_poses(WheelSeries(t_w, cl, cr), ticks, notes), imu=imu)
         t_p, values = plan.truth.result(reader.typestore, ros1)
+        gyro = plan.imu.result(reader.typestore, ros1) if plan.imu is not None else None
     duplicates = 0
     ordered = []
     for t, v in rows:
@@ -473,7 +484,30 @@ def read_bag(bag: Path, sel: BagSelection, known_ticks: int | None = None) -> Re
     if levelled is not None:
         notes["floor_frame"] = levelled.as_source()
     wheel_source = ", ".join(sorted({s.name for s in plan.wheel_streams}))
-    return Recording(WheelSeries(t_w, cl, cr), poses, ticks, wheel_source, plan.truth.name, notes)
+    rec = Recording(WheelSeries(t_w, cl, cr), poses, ticks, wheel_source, plan.truth.name, notes)
+    if gyro is not None and plan.imu is not None:  # the gyro beside the ground truth
+        imu, notes["imu"] = onboard_imu(gyro, plan.imu.name)
+        rec = replace(rec, imu=imu)
+    return rec
+
+
+def _wheels_only(
+    bag: Path, plan: _Plan, sel: BagSelection, rows: list[tuple[np.ndarray, np.ndarray]], known: int | None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, dict[str, Any]]:
+    """The wheels of a bag read without a pose stream, as `read_bag` reads them."""
+    duplicates = 0
+    ordered = []
+    for t, v in rows:
+        t, v, d = _in_time_order(t, v)
+        ordered.append((t, v))
+        duplicates += d
+    notes: dict[str, Any] = {"kind": "rosbag", "bag": bag.name, "format": bag_format(bag)}
+    notes["stamps"] = sel.stamps
+    t_w, cl, cr, ticks, wheel_notes = _wheels(plan, sel, ordered, known)
+    notes["wheels"] = {"topic": plan.topics["wheels"], "type": plan.types["wheels"], **wheel_notes}
+    notes["wheels"]["duplicate_stamps_dropped"] = duplicates
+    notes["wheel_source"] = ", ".join(sorted({s.name for s in plan.wheel_streams}))
+    return t_w, cl, cr, ticks, notes
 
 
 def _wheels(
@@ -567,11 +601,17 @@ def _wheels(
 
 
 def import_rosbag(
-    bag: Path, out: Path, sel: BagSelection, robot: RobotDescription, request: PhaseRequest
+    bag: Path,
+    out: Path,
+    sel: BagSelection,
+    robot: RobotDescription,
+    request: PhaseRequest,
+    distances: tuple[Any, ...] = (),
 ) -> ImportResult:
-    """Read the bag and write the session folder `out` (which must not exist)."""
+    """Read the bag and write the session folder `out` (which must not exist); `distances` are the
+    tape-measured runs (`--distance`) recorded with it."""
     rec = read_bag(Path(bag), sel, robot.ticks_per_rev)
-    return write_session(Path(out), rec, robot, request, {}, pose_kind=sel.pose_source)
+    return write_session(Path(out), rec, robot, request, {}, pose_kind=sel.pose_source, distances=distances)
 
 
 # --------------------------------------------------------------------------- listing
@@ -603,6 +643,8 @@ def _entry(reader: Any, bag: Path, topic: str, conns: list[Any], count: int) -> 
         return TopicEntry(topic, msgtype, count, "--joints", "joints: " + (", ".join(names) or "none"))
     if msgtype in POSE_FIELDS:
         return TopicEntry(topic, msgtype, count, "--pose")
+    if msgtype == IMU_TYPE:
+        return TopicEntry(topic, msgtype, count, "--imu", "the gyro's z rate (docs/onboard.md)")
     if msgtype in TF_TYPES:
         pairs = sorted(
             {
