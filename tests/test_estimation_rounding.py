@@ -27,6 +27,7 @@ from labtool.estimation.tracks import windows
 from labtool.estimation.trajectory import TrajectoryModel, normal_equations
 from labtool.kinematics.profiles import load_profile
 from labtool.session.reader import load
+from labtool.session.wheel_noise import NO_WALK, Sides, WheelNoise, summed_rounding
 from labtool.simulation.sessions import SimulationConfig, simulate_session
 
 PROFILE = Path(__file__).resolve().parents[1] / "labtool" / "kinematics" / "profiles" / "khepera2.toml"
@@ -131,3 +132,71 @@ def test_the_rounding_grows_with_the_session_and_windows_stop_it(fine_session) -
     assert np.all(ratio > 1.1) and np.all(ratio < 2.5), ratio
     assert np.all(out["windows"][0] < 0.5 * out["whole"][0])
     assert np.all(out["windows"][1] < 1.15 * out["whole"][1])
+
+
+def _spread(ts, truth, changed) -> np.ndarray:
+    """The relative spread of ml's one step from the truth over 20 readings `changed(tracks, rng)`."""
+    rng = np.random.default_rng(21)
+    errors = [
+        _one_step(dataclasses.replace(ts, tracks=changed(ts.tracks, rng), cache={}), truth) for _ in range(20)
+    ]
+    return np.std(np.array(errors) / truth.as_array() - 1, axis=0, ddof=1)
+
+
+def _predicted(ts, truth, tick: float, noise: WheelNoise) -> np.ndarray:
+    model = TrajectoryModel(windows(ts.tracks, ml.ROUNDING_WINDOW), marker=False)
+    z = model.pack(truth, model.initial_poses(truth))
+    return np.sqrt(np.diag(encoder_covariance(model, z, SIGMA, tick, noise=noise))) / truth.as_array()
+
+
+def test_the_walk_of_integrated_speeds_predicts_the_spread_of_fits(fine_session) -> None:
+    """Wheel angles integrated from speeds: each step's error stays in every later reading. The
+    covariance with the import's per-step variance predicts the spread of fits on 20 such walks,
+    and it is not the rounding's: the same variance per reading, uncorrelated, is far smaller."""
+    data, ts = fine_session
+    truth = data.truth
+    q = (2 * math.pi / 600) ** 2 / 12  # per step: a Khepera II tick's rounding, but accumulating
+
+    def walked(tracks, rng):
+        out = []
+        for t in tracks:
+            steps = rng.normal(0.0, math.sqrt(q), (2, t.enc_t.size))
+            steps[:, 0] = 0.0
+            walk_r, walk_l = np.cumsum(steps, axis=1)
+            out.append(dataclasses.replace(t, enc_r=t.enc_r + walk_r, enc_l=t.enc_l + walk_l))
+        return out
+
+    spread = _spread(ts, truth, walked)
+    predicted = _predicted(ts, truth, 0.0, WheelNoise(rounding=NO_WALK, walk=Sides(q, q)))
+    assert np.all(predicted / spread > 0.6) and np.all(predicted / spread < 1.6), (predicted, spread)
+    as_rounding = _predicted(ts, truth, 2 * math.pi / 600, WheelNoise())
+    assert np.all(predicted > 5 * as_rounding), (predicted, as_rounding)
+
+
+def test_two_wheels_a_side_summed_carry_both_roundings(fine_session) -> None:
+    """A skid-steer's side: two encoders of `tick`, off the side's angle by a chain's play in opposite
+    directions, their counts summed at twice the resolution (an import's mean). Each sum carries two
+    roundings, 2/12 of its counts², which the covariance says; one rounding of the finer count (1/12)
+    would claim sqrt(2) too precise."""
+    data, ts = fine_session
+    truth = data.truth
+    tick = 2 * math.pi / 600
+
+    def summed(tracks, rng):
+        out = []
+        for t in tracks:
+            play = 0.02 * np.sin(0.7 * t.enc_t + rng.uniform(0, 2 * math.pi))
+            ahead = dataclasses.replace(t, enc_r=t.enc_r + play, enc_l=t.enc_l - play)
+            behind = dataclasses.replace(t, enc_r=t.enc_r - play, enc_l=t.enc_l + play)
+            a = _rounded([ahead], tick, (float(rng.random()), float(rng.random())))[0]
+            b = _rounded([behind], tick, (float(rng.random()), float(rng.random())))[0]
+            out.append(
+                dataclasses.replace(t, enc_r=0.5 * (a.enc_r + b.enc_r), enc_l=0.5 * (a.enc_l + b.enc_l))
+            )
+        return out
+
+    spread = _spread(ts, truth, summed)
+    predicted = _predicted(ts, truth, tick / 2, WheelNoise(rounding=summed_rounding(2, 2)))
+    assert np.all(predicted / spread > 0.6) and np.all(predicted / spread < 1.6), (predicted, spread)
+    once = _predicted(ts, truth, tick / 2, WheelNoise())
+    assert np.allclose(predicted / once, math.sqrt(2))

@@ -105,3 +105,20 @@ def test_no_covariance_without_anything_that_measures_it(tmp_path):
     text = export(folder, "ros1-yaml", tmp_path / "p.yaml").read_text(encoding="utf-8")
     assert "not set" in text and "pose_covariance_diagonal:" not in text.replace("# pose_covariance", "")
     assert read_controller_yaml(tmp_path / "p.yaml")[0].is_physical()
+
+
+def test_an_early_csv_import_s_wheels_per_side_still_names_the_effective_wheelbase(slipping, tmp_path):
+    """CSV imports first wrote wheels_per_side as {left, right, combined}; the export reads both forms."""
+    import json
+    import shutil
+
+    folder = shutil.copytree(slipping[1], tmp_path / "early")
+    manifest = json.loads((folder / "session.json").read_text(encoding="utf-8"))
+    manifest["source"] = {
+        "kind": "csv",
+        "wheels": {"wheels_per_side": {"left": 2, "right": 2, "combined": "mean"}},
+    }
+    (folder / "session.json").write_text(json.dumps(manifest), encoding="utf-8")
+    (folder / "results.json").unlink(missing_ok=True)
+    text = export(folder, "ros-yaml", tmp_path / "p.yaml").read_text(encoding="utf-8")
+    assert "# 2 left and 2 right wheels averaged" in text and "effective wheelbase = " in text

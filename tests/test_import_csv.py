@@ -67,7 +67,10 @@ def test_each_example_imports_and_estimates_the_truth(layout, tmp_path, monkeypa
         frame = source["poses"]["floor_frame"]
         assert frame["up"] == "y" and frame["frame_tilt_deg"] == pytest.approx(3.0, abs=0.2)
         assert frame["body_tilt_deg"] == pytest.approx(6.2, abs=0.3)
-        assert source["wheels"]["wheels_per_side"] == {"left": 2, "right": 2, "combined": "mean"}
+        wheels = source["wheels"]
+        assert wheels["wheels_per_side"] == [2, 2] and "effective" in wheels["averaged"]
+        # Two 4096-count encoders summed: each stored count carries two roundings, 2/12 counts².
+        assert wheels["rounding_variance_counts2"] == pytest.approx({"left": 2 / 12, "right": 2 / 12})
 
 
 def test_the_same_recording_in_every_layout_gives_the_same_estimate(tmp_path, monkeypatch):

@@ -34,6 +34,8 @@ from ruamel.yaml import YAML
 from labtool.cli import main
 from labtool.errors import BadInput
 from labtool.estimation import estimate_session
+from labtool.export.formats import _session_robot, ros_yaml_text
+from labtool.export.tables import render_text
 from labtool.importers.floor_frame import level
 from labtool.importers.ros_controller import read_controller_yaml
 from labtool.kinematics.params import Params
@@ -304,6 +306,18 @@ def test_a_real_world_recording_imports_to_the_level_estimate(short, tmp_path):
     tilt = math.degrees(math.acos(math.cos(math.radians(7)) * math.cos(math.radians(6))))
     assert frame["body_tilt_deg"] == pytest.approx(tilt, abs=0.1)
     assert src["wheels"]["wheels_per_side"] == [2, 2] and "effective" in src["wheels"]["averaged"]
+    # The results name the wheelbase as what it is: JSON, the table, the ROS export's comments.
+    assert mine["data"]["wheels_per_side"] == [2, 2] and mine["data"]["wheelbase"] == "effective"
+    assert "wheelbase" not in theirs["data"]
+    table = render_text(mine)
+    assert "eff. wheelbase mm" in table and "mean of its wheels (2 left, 2 right)" in table
+    assert "eff. wheelbase" not in render_text(theirs)
+    yaml_text = ros_yaml_text(mine, robot=_session_robot(tmp_path / "four-s"))
+    assert "effective wheelbase = " in yaml_text and "2 left and 2 right wheels averaged" in yaml_text
+    configured = mine["nominal"]["wheelbase"]
+    assert f"over the configured {configured:.6g} m" in yaml_text
+    ratio = mine["methods"][mine["default"]]["wheelbase"] / configured
+    assert f"wheel_separation_multiplier: {ratio:.6f}" in yaml_text
     resent = src["poses"]["poses_duplicate_stamps"]
     assert (
         resent == src["poses"]["poses_repeated"] > 0 and src["poses"]["poses_duplicate_stamps_differing"] == 0

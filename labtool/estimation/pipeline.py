@@ -945,4 +945,8 @@ def _data_summary(data: SessionData, plan: _Plan) -> dict[str, Any]:
     if data.imu is not None:
         out["imu_samples"] = len(data.imu)
         out["distances"] = len(data.distances)
+    wheels = data.wheel_noise
+    if wheels.averaged:  # a skid-steer's sides: the wheelbase is what its turning shows, not the track
+        out["wheels_per_side"] = list(wheels.wheels_per_side)
+        out["wheelbase"] = "effective"
     return out

@@ -24,7 +24,9 @@ from typing import Any
 from labtool import __version__
 from labtool.errors import BadInput, NotIdentifiable
 from labtool.export.odometry_noise import WINDOW, OdometryNoise, odometry_noise
+from labtool.export.tables import wheelbase_label
 from labtool.files.writing import staged
+from labtool.session.wheel_noise import wheel_noise
 
 
 @dataclass(frozen=True)
@@ -86,7 +88,8 @@ def _calibration_header(results: dict[str, Any], name: str, m: dict[str, Any]) -
 
     return [
         f"# Odometry calibration by labtool {__version__}: session {results['session']}, method {name}",
-        f"# r_right = {mm('r_right')}, r_left = {mm('r_left')}, wheelbase = {mm('wheelbase')}",
+        f"# r_right = {mm('r_right')}, r_left = {mm('r_left')}, {wheelbase_label(results)} = "
+        f"{mm('wheelbase')}",
     ]
 
 
@@ -116,7 +119,10 @@ def _configured(results: dict[str, Any], robot: dict[str, Any] | None) -> tuple[
         notes.append(
             f"# {left} left and {right} right wheels averaged: the wheelbase is the effective wheelbase"
         )
-        notes.append("# (a skid-steer's turning), not the distance between the wheels.")
+        notes.append("# (a skid-steer's turning, wider than the track), which wheel_separation *")
+        notes.append(
+            f"# wheel_separation_multiplier must be: the multiplier is it over the configured {sep:.6g} m."
+        )
     return radius, sep, notes
 
 
@@ -201,9 +207,9 @@ def _session_robot(session: Path) -> dict[str, Any]:
 
     manifest = read_manifest(session)
     robot = dict(manifest.get("robot") or {})
-    wheels = (manifest.get("source") or {}).get("wheels") or {}
-    if isinstance(wheels, dict) and wheels.get("wheels_per_side"):
-        robot["wheels_per_side"] = wheels["wheels_per_side"]
+    wheels = wheel_noise(manifest, where=str(session))  # [left, right], or as early CSV imports wrote it
+    if wheels.averaged:
+        robot["wheels_per_side"] = list(wheels.wheels_per_side)
     return robot
 
 

@@ -22,6 +22,7 @@ import numpy as np
 from labtool import __version__
 from labtool.estimation import SessionResults
 from labtool.estimation.sync import interpolate_counts
+from labtool.export.tables import wheelbase_label
 from labtool.kinematics.odometry import dead_reckon_counts
 from labtool.kinematics.params import PARAM_NAMES, Params
 from labtool.session.data import Phase, SessionData
@@ -163,13 +164,18 @@ def _mm(v: Any, digits: int = 4) -> str:
     return "–" if v is None else f"{float(v) * 1000:.{digits}f}"
 
 
+def _label(obj: dict[str, Any], name: str) -> str:
+    """The column's name: a skid-steer's averaged sides have an effective wheelbase (export.tables)."""
+    return wheelbase_label(obj) if name == "wheelbase" else name
+
+
 def _parameter_table(obj: dict[str, Any]) -> str:
     rows = []
     nominal = obj["nominal"]
     errors = obj.get("validation") or obj.get("cross_validation") or {}
     head = (
         "<tr><th>method</th>"
-        + "".join(f"<th>{n} (mm)</th><th>95 % interval (mm)</th>" for n in PARAM_NAMES)
+        + "".join(f"<th>{_label(obj, n)} (mm)</th><th>95 % interval (mm)</th>" for n in PARAM_NAMES)
         + "<th>std / CRLB</th><th>validation RMS / max (mm)</th></tr>"
     )
 

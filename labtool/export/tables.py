@@ -106,6 +106,30 @@ def _nominal(results: dict[str, Any], fallback: Params | None) -> dict[str, Any]
 PARAMETER_HEADER = ["method", "r_right mm", "r_left mm", "wheelbase mm", "σ/CRLB"]
 
 
+def averaged_sides(results: dict[str, Any]) -> tuple[int, int] | None:
+    """The wheels per side (left, right) of a session whose sides are the means of several wheels
+    (results `data.wheelbase` "effective"; of any session, pooled), else None."""
+    data = results.get("data") or {}
+    candidates = [data, *(v for v in data.values() if isinstance(v, dict))]
+    for d in candidates:
+        sides = d.get("wheels_per_side")
+        if d.get("wheelbase") == "effective" and isinstance(sides, list) and len(sides) == 2:
+            return int(sides[0]), int(sides[1])
+    return None
+
+
+def wheelbase_label(results: dict[str, Any]) -> str:
+    """"effective wheelbase" where the sides are averaged wheels (a skid-steer: what its turning
+    shows, not the distance between its wheels), else "wheelbase"."""
+    return "effective wheelbase" if averaged_sides(results) else "wheelbase"
+
+
+def parameter_header(results: dict[str, Any]) -> list[str]:
+    """PARAMETER_HEADER with the wheelbase named as `wheelbase_label` names it."""
+    effective = averaged_sides(results) is not None
+    return [c.replace("wheelbase", "eff. wheelbase") if effective else c for c in PARAMETER_HEADER]
+
+
 def parameter_rows(
     results: dict[str, Any], *, truth: Params | None = None, nominal: Params | None = None
 ) -> Table:
@@ -143,7 +167,7 @@ def parameter_rows(
         rows.append(["CRLB", *cells, ""])
     if truth is not None:
         rows.append(["true (sim)", *(mm(getattr(truth, n), DIGITS[n]) for n in PARAM_NAMES), ""])
-    return list(PARAMETER_HEADER), rows
+    return parameter_header(results), rows
 
 
 NO_BOUND = "—"  # the bound does not exist: the data cannot identify the parameter
@@ -287,6 +311,13 @@ def legend_lines(results: dict[str, Any]) -> list[str]:
     scale = scale_line(results)
     if scale:
         lines.append(scale)
+    sides = averaged_sides(results)
+    if sides:
+        lines.append(
+            f"eff. wheelbase: each side is the mean of its wheels ({sides[0]} left, {sides[1]} right), so "
+            "the wheelbase is the effective one, what the robot's turning shows (wider than the track, "
+            "the wheels slide sideways in a turn): the value odometry and diff_drive_controller need"
+        )
     return lines
 
 

@@ -47,10 +47,10 @@ from scipy.optimize import minimize, minimize_scalar
 
 from labtool.errors import BadInput, NotIdentifiable
 from labtool.estimation.identifiability import MIN_TURN_SHARE, Identifiability, assess
-from labtool.estimation.quantisation import ROUNDING_VARIANCE
 from labtool.estimation.result import Estimate
 from labtool.kinematics.params import Params
 from labtool.session.data import Distance, ImuData
+from labtool.session.wheel_noise import ONE_ROUNDING as ROUNDING_VARIANCE
 
 MODEL = "gyro white noise, encoder rounding and tape-measured runs"
 SCALE_CAVEAT = (
