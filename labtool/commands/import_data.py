@@ -20,7 +20,14 @@ from typing import Any
 
 from labtool.errors import BadInput
 from labtool.importers.csv_columns import parse_spec
-from labtool.importers.csv_import import POSE_ROLES, WHEEL_ROLES, CsvSelection, import_csv
+from labtool.importers.csv_import import (
+    IMU_ROLES,
+    IMU_YAW_ROLES,
+    POSE_ROLES,
+    WHEEL_ROLES,
+    CsvSelection,
+    import_csv,
+)
 from labtool.importers.recording import ImportResult, PhaseRequest, RobotDescription
 from labtool.importers.ros_controller import read_controller_yaml
 from labtool.importers.rosbag import (
@@ -122,22 +129,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     o = r.add_argument_group("onboard reference, instead of or beside a ground truth (docs/onboard.md)")
     o.add_argument("--imu", metavar="TOPIC", help="sensor_msgs/Imu topic: the gyro's z rate (and yaw)")
-    o.add_argument(
-        "--distance",
-        action="append",
-        default=[],
-        metavar="T0,T1,METRES[,STD]",
-        help="a tape-measured straight run between two rests (session seconds from the first message "
-        "imported; STD default 0.001 m); repeatable",
-    )
-    r.add_argument(
-        "--pose-source",
-        choices=POSE_SOURCE_OPTIONS,
-        default="camera",
-        help="what made the poses, recorded in the session: camera (default), motion-capture, "
-        "scan-matcher or visual-odometry (a lidar's or a camera's odometry: its error drifts, and the "
-        "estimate models it so)",
-    )
+    distance_and_pose_source(r, o)
     r.add_argument(
         "--stamps",
         choices=("header", "receive"),
@@ -148,6 +140,26 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--json", action="store_true", help="print the listing or the summary as JSON")
     r.set_defaults(func=run)
     _register_csv(formats)
+
+
+def distance_and_pose_source(p: argparse.ArgumentParser, onboard: argparse._ArgumentGroup) -> None:
+    """The options both importers share about the reference: tape-measured runs, the pose source."""
+    onboard.add_argument(
+        "--distance",
+        action="append",
+        default=[],
+        metavar="T0,T1,METRES[,STD]",
+        help="a tape-measured straight run between two rests (session seconds from the first message "
+        "imported; STD default 0.001 m); repeatable",
+    )
+    p.add_argument(
+        "--pose-source",
+        choices=POSE_SOURCE_OPTIONS,
+        default="camera",
+        help="what made the poses, recorded in the session: camera (default), motion-capture, "
+        "scan-matcher or visual-odometry (a lidar's or a camera's odometry: its error drifts, and the "
+        "estimate models it so), positioning (UWB, a total station: positions without a heading)",
+    )
 
 
 def phase_and_robot_options(p: argparse.ArgumentParser) -> None:
@@ -193,9 +205,9 @@ def _register_csv(formats: argparse._SubParsersAction) -> None:
     )
     c.add_argument(
         "--poses",
-        required=True,
-        metavar="FILE[@TAG]:TIME,X,Y,YAW | TAKE.csv",
-        help="the poses' file and columns, or a Motive export (with --rigid-body)",
+        metavar="FILE[@TAG]:TIME,X,Y[,YAW] | TAKE.csv",
+        help="the poses' file and columns (without YAW: positions only), or a Motive export (with "
+        "--rigid-body); leave it out where the gyro (--imu) is the reference",
     )
     c.add_argument("--rigid-body", metavar="NAME", help="the robot's rigid body in a Motive export")
     c.add_argument(
@@ -230,6 +242,26 @@ def _register_csv(formats: argparse._SubParsersAction) -> None:
         metavar="N",
         help="encoder counts per wheel revolution (required for counts without --profile)",
     )
+    o = c.add_argument_group("onboard reference, instead of or beside the poses (docs/onboard.md)")
+    gyro = o.add_mutually_exclusive_group()
+    gyro.add_argument(
+        "--imu",
+        metavar="FILE[@TAG]:TIME,YAW_RATE[,YAW]",
+        help="the robot's gyro: its yaw rate about the floor's up axis (counter-clockwise positive) and "
+        "the IMU's own yaw, if logged",
+    )
+    gyro.add_argument(
+        "--imu-yaw",
+        metavar="FILE[@TAG]:TIME,YAW",
+        help="an IMU log with a yaw and no rate: the rate is the yaw's central difference",
+    )
+    o.add_argument(
+        "--imu-unit",
+        default="rad",
+        metavar="rad|deg",
+        help="the gyro's angle unit: YAW_RATE in it per second, YAW in it (default rad)",
+    )
+    distance_and_pose_source(c, o)
     phase_and_robot_options(c)
     c.add_argument("--json", action="store_true", help="print the summary as JSON")
     c.set_defaults(func=run_csv)
@@ -343,9 +375,19 @@ def _report(args: argparse.Namespace, what: str, result: ImportResult, elapsed: 
 def run_csv(args: argparse.Namespace) -> int:
     if args.out is None:
         raise BadInput("give the session folder to create with --out DIR")
+    if args.poses is None and args.imu is None and args.imu_yaw is None:
+        raise BadInput(
+            "give the reference: --poses FILE:TIME,X,Y[,YAW] (or a Motive export), or the robot's gyro "
+            "with --imu FILE:TIME,YAW_RATE[,YAW] or --imu-yaw FILE:TIME,YAW (docs/import.md)"
+        )
+    imu = None
+    if args.imu is not None:
+        imu = parse_spec(args.imu, "--imu", IMU_ROLES, optional=1)
+    elif args.imu_yaw is not None:
+        imu = parse_spec(args.imu_yaw, "--imu-yaw", IMU_YAW_ROLES)
     selection = CsvSelection(
         wheels=parse_spec(args.wheels, "--wheels", WHEEL_ROLES, several=("LEFT", "RIGHT")),
-        poses=parse_spec(args.poses, "--poses", POSE_ROLES),
+        poses=None if args.poses is None else parse_spec(args.poses, "--poses", POSE_ROLES, optional=1),
         rigid_body=args.rigid_body,
         increments=args.increments,
         time_unit=args.time_unit,
@@ -354,11 +396,15 @@ def run_csv(args: argparse.Namespace) -> int:
         wheel_unit=args.wheel_unit,
         pose_offset=args.pose_offset,
         up=args.up,
+        imu=imu,
+        imu_yaw_only=args.imu_yaw is not None,
+        imu_unit=args.imu_unit,
     )
     robot = _robot(args)
     started = time.perf_counter()
-    result = import_csv(selection, args.out, robot, _phases(args))
-    files = sorted({str(selection.wheels.path), str(selection.poses.path)})
+    distances = tuple(parse_distance(text) for text in args.distance)
+    result = import_csv(selection, args.out, robot, _phases(args), args.pose_source, distances)
+    files = sorted({str(spec.path) for spec in selection.specs()})
     return _report(args, " + ".join(files), result, time.perf_counter() - started)
 
 

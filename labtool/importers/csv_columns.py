@@ -58,9 +58,15 @@ class ColumnSpec:
     roles: tuple[tuple[str, ...], ...]  # () when the file names its own columns (a Motive export)
 
 
-def parse_spec(text: str, option: str, roles: Sequence[str], several: Sequence[str] = ()) -> ColumnSpec:
-    """`FILE[@TAG]:A,B,C` for the named roles; roles in `several` may be `a+b`."""
-    usage = f"{option} FILE[@TAG]:{','.join(roles)}"
+def parse_spec(
+    text: str, option: str, roles: Sequence[str], several: Sequence[str] = (), optional: int = 0
+) -> ColumnSpec:
+    """`FILE[@TAG]:A,B,C` for the named roles; roles in `several` may be `a+b`; the last `optional`
+    roles may be left out (a pose log without a heading column: TIME,X,Y), and the spec's roles are
+    then those given."""
+    needed = len(roles) - optional
+    shown = ",".join(roles[:needed]) + "".join(f"[,{r}]" for r in roles[needed:])
+    usage = f"{option} FILE[@TAG]:{shown}"
     file_part, sep, cols = text.rpartition(":")
     if not sep or not file_part or "/" in cols:  # no column list at all
         file_part, cols = text, ""
@@ -73,13 +79,13 @@ def parse_spec(text: str, option: str, roles: Sequence[str], several: Sequence[s
     if not cols:
         return ColumnSpec(option, text, path, tag, ())
     cells = [c.strip() for c in cols.split(",")]
-    if len(cells) != len(roles) or not all(cells):
+    if not needed <= len(cells) <= len(roles) or not all(cells):
+        count = f"{len(roles)}" if not optional else f"{needed} to {len(roles)}"
         raise BadInput(
-            f"{option} {text}: give {len(roles)} columns ({','.join(roles)}), by header name or 0-based "
-            f"index, e.g. {usage}"
+            f"{option} {text}: give {count} columns ({shown}), by header name or 0-based index, e.g. {usage}"
         )
     parsed = []
-    for role, cell in zip(roles, cells, strict=True):
+    for role, cell in zip(roles[: len(cells)], cells, strict=True):
         parts = tuple(p.strip() for p in cell.split("+"))
         if len(parts) > 1 and role not in several:
             raise BadInput(

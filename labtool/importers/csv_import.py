@@ -17,7 +17,7 @@ are counted in the manifest.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -26,10 +26,12 @@ import numpy as np
 from labtool.errors import BadInput
 from labtool.files.text import printable
 from labtool.importers.csv_columns import Columns, ColumnSpec, read_columns
+from labtool.importers.gyro import gyro_series, rate_from_yaw, without_poses
 from labtool.importers.motive import is_motive, read_take
 from labtool.importers.recording import (
     NS,
     ImportResult,
+    ImuSeries,
     PhaseRequest,
     PoseSeries,
     Recording,
@@ -44,8 +46,16 @@ TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
 LENGTH_UNITS = {"m": 1.0, "cm": 1e-2, "mm": 1e-3}
 YAW_UNITS = {"rad": 1.0, "deg": math.pi / 180.0}
 WHEEL_UNITS = {"ticks": None, "rad": 1.0, "deg": math.pi / 180.0, "rev": 2.0 * math.pi}
+IMU_UNITS = {"rad": 1.0, "deg": math.pi / 180.0}  # the gyro's angle: YAW_RATE per second, YAW
 WHEEL_ROLES = ("TIME", "LEFT", "RIGHT")
-POSE_ROLES = ("TIME", "X", "Y", "YAW")
+POSE_ROLES = ("TIME", "X", "Y", "YAW")  # YAW may be left out: positions only
+IMU_ROLES = ("TIME", "YAW_RATE", "YAW")  # YAW may be left out
+IMU_YAW_ROLES = ("TIME", "YAW")  # an IMU log with a heading and no rate
+# When the wheels and the poses do not overlap: what this importer's options offer.
+CLOCK_HINT = (
+    "record both at once, or, for files stamped by two clocks, measure the offset and give --pose-offset S "
+    "(seconds added to the pose times)"
+)
 
 
 @dataclass(frozen=True)
@@ -53,7 +63,7 @@ class CsvSelection:
     """Which columns of which files hold the wheels and the poses, and in which units."""
 
     wheels: ColumnSpec
-    poses: ColumnSpec
+    poses: ColumnSpec | None  # None: no poses, the gyro (`imu`) is the reference
     rigid_body: str | None = None  # a Motive export's rigid body (None: its only one)
     increments: bool = False  # the wheel columns hold counts since the previous row
     time_unit: str = "s"
@@ -62,6 +72,13 @@ class CsvSelection:
     wheel_unit: str = "ticks"
     pose_offset: float = 0.0  # s added to the pose stamps, to put them on the wheels' clock
     up: str | None = None  # a Motive frame's height axis, when the data cannot tell
+    imu: ColumnSpec | None = None  # the robot's gyro: TIME,YAW_RATE[,YAW] or (`imu_yaw_only`) TIME,YAW
+    imu_yaw_only: bool = False  # the IMU log has a yaw and no rate: the rate is its difference
+    imu_unit: str = "rad"  # the gyro's angle unit: YAW_RATE in it per second, YAW in it
+
+    def specs(self) -> list[ColumnSpec]:
+        """The streams named, wheels first."""
+        return [s for s in (self.wheels, self.poses, self.imu) if s is not None]
 
 
 def _choice(value: str, choices: dict[str, Any], option: str) -> Any:
@@ -103,12 +120,11 @@ class _Files:
 
     def __init__(self, sel: CsvSelection) -> None:
         self.wanted: dict[tuple[Path, str | None], list[str]] = {}
-        for spec in (sel.wheels, sel.poses):
+        for spec in sel.specs():
             if spec.roles:
                 cols = self.wanted.setdefault((spec.path, spec.tag), [])
                 cols.extend(c for role in spec.roles for c in role if c not in cols)
         self.tables: dict[tuple[Path, str | None], Columns] = {}
-        self.options = {(s.path, s.tag): s.option for s in (sel.poses, sel.wheels)}
 
     def columns(self, spec: ColumnSpec) -> tuple[Columns, list[list[int]]]:
         key = (spec.path, spec.tag)
@@ -208,20 +224,25 @@ def _wheels(
     return WheelSeries(t_ns[one], counts_l[one], counts_r[one]), ticks, notes
 
 
-def _plain_poses(sel: CsvSelection, files: _Files) -> tuple[PoseSeries, dict[str, Any]]:
-    spec = sel.poses
-    table, (t_col, x_col, y_col, yaw_col) = files.columns(spec)
+def _plain_poses(spec: ColumnSpec, sel: CsvSelection, files: _Files) -> tuple[PoseSeries, dict[str, Any]]:
+    """Poses from columns; without a YAW column, positions only (theta NaN in every ok pose: a
+    positions-only source, `recording.write_session`)."""
+    table, cols = files.columns(spec)
+    t_col, x_col, y_col = cols[:3]
+    yaw_col = cols[3] if len(cols) > 3 else None
     v = table.values
     t = v[:, t_col[0]]
     length = _choice(sel.length_unit, LENGTH_UNITS, "--length-unit")
     yaw_scale = _choice(sel.yaw_unit, YAW_UNITS, "--yaw-unit")
     x, y = v[:, x_col[0]] * length, v[:, y_col[0]] * length
-    theta = v[:, yaw_col[0]] * yaw_scale
     t_ns = _stamps(spec, table.lines, table.names[t_col[0]], t, TIME_UNITS[sel.time_unit])
-    ok = np.isfinite(x) & np.isfinite(y) & np.isfinite(theta)
-    theta = theta.copy()
-    theta[ok] = np.unwrap(theta[ok])
+    ok = np.isfinite(x) & np.isfinite(y)
     nan = np.full(t.size, np.nan)
+    theta = nan.copy()
+    if yaw_col is not None:
+        theta = v[:, yaw_col[0]] * yaw_scale
+        ok &= np.isfinite(theta)
+        theta[ok] = np.unwrap(theta[ok])
     status = np.where(ok, "ok", "missing").astype("<U8")
     poses = PoseSeries(t_ns, np.where(ok, x, nan), np.where(ok, y, nan), np.where(ok, theta, nan), status)
     notes = {
@@ -232,55 +253,87 @@ def _plain_poses(sel: CsvSelection, files: _Files) -> tuple[PoseSeries, dict[str
             "time": table.names[t_col[0]],
             "x": table.names[x_col[0]],
             "y": table.names[y_col[0]],
-            "yaw": table.names[yaw_col[0]],
+            "yaw": table.names[yaw_col[0]] if yaw_col is not None else None,
         },
         "delimiter": table.delimiter,
         "time_unit": sel.time_unit,
         "length_unit": sel.length_unit,
-        "yaw_unit": sel.yaw_unit,
         "poses_missing": int(np.count_nonzero(~ok)),
     }
+    if yaw_col is not None:
+        notes["yaw_unit"] = sel.yaw_unit
+    else:
+        notes["heading"] = "none: positions only (no YAW column)"
     return poses, notes
 
 
-def read_csv(sel: CsvSelection, known_ticks: int | None = None) -> Recording:
-    """The wheels and the poses the selection names, as a `Recording`."""
-    for spec in (sel.wheels, sel.poses):
-        _check_file(spec)
-    for value, table, option in (
-        (sel.time_unit, TIME_UNITS, "--time-unit"),
-        (sel.length_unit, LENGTH_UNITS, "--length-unit"),
-        (sel.yaw_unit, YAW_UNITS, "--yaw-unit"),
-        (sel.wheel_unit, WHEEL_UNITS, "--wheel-unit"),
-    ):
-        _choice(value, table, option)
-    if not math.isfinite(sel.pose_offset):
-        raise BadInput("--pose-offset must be a finite number of seconds")
-    files = _Files(sel)
-    motive = not sel.poses.roles and is_motive(sel.poses.path)
+def _imu(spec: ColumnSpec, sel: CsvSelection, files: _Files) -> tuple[ImuSeries, dict[str, Any]]:
+    """The gyro's rate (and yaw) from columns, in rad/s and rad, checked as every importer's gyro is
+    (`labtool.importers.gyro`); a yaw alone gives its rate by central differences."""
+    if not spec.roles:
+        columns = "TIME,YAW" if sel.imu_yaw_only else "TIME,YAW_RATE[,YAW]"
+        raise BadInput(
+            f"{spec.option} {printable(spec.text)}: name the columns, e.g. "
+            f"{spec.option} {spec.path}:{columns}"
+        )
+    table, cols = files.columns(spec)
+    v = table.values
+    t_ns = _stamps(spec, table.lines, table.names[cols[0][0]], v[:, cols[0][0]], TIME_UNITS[sel.time_unit])
+    scale = _choice(sel.imu_unit, IMU_UNITS, "--imu-unit")
+    names = {"time": table.names[cols[0][0]]}
+    one = _unique(t_ns, "first")
+    t_ns, v = t_ns[one], v[one]
+    if sel.imu_yaw_only:
+        yaw = v[:, cols[1][0]] * scale
+        rate = rate_from_yaw(t_ns, yaw)
+        names["yaw"] = table.names[cols[1][0]]
+        how = "the central difference of the unwrapped yaw (the log has no rate)"
+    else:
+        rate = v[:, cols[1][0]] * scale
+        yaw = v[:, cols[2][0]] * scale if len(cols) > 2 else None
+        names["yaw_rate"] = table.names[cols[1][0]]
+        if yaw is not None:
+            names["yaw"] = table.names[cols[2][0]]
+        how = "the log's rate column"
+    hint = f"give --imu-unit deg for a log in degrees (now {sel.imu_unit})"
+    series, notes = gyro_series(t_ns, rate, yaw, f"{spec.option} {spec.path}", hint)
+    return series, {
+        "file": spec.path.name,
+        "tag": spec.tag,
+        "columns": names,
+        "unit": sel.imu_unit,
+        "rate": how,
+        **notes,
+        "yaw": "the log's yaw column" if series.yaw is not None else "none",
+    }
+
+
+def _poses(spec: ColumnSpec, sel: CsvSelection, files: _Files) -> tuple[PoseSeries, dict[str, Any]]:
+    """The pose stream: a Motive export's rigid body or plain columns, one pose a stamp, offset."""
+    motive = not spec.roles and is_motive(spec.path)
     if sel.rigid_body is not None and not motive:
         raise BadInput(
-            f"--rigid-body is for a Motive export, and {sel.poses.path} is not one (its first line does not "
+            f"--rigid-body is for a Motive export, and {spec.path} is not one (its first line does not "
             "begin with 'Format Version'); name its columns: --poses FILE:TIME,X,Y,YAW"
         )
     if motive:
         if sel.length_unit != "m" or sel.yaw_unit != "rad":
             raise BadInput(
-                f"--length-unit and --yaw-unit are for plain columns; {sel.poses.path} is a Motive export, "
+                f"--length-unit and --yaw-unit are for plain columns; {spec.path} is a Motive export, "
                 "whose header gives its units"
             )
-        poses, _, pose_notes = read_take(sel.poses.path, sel.rigid_body, sel.up)
-        pose_notes = {"file": sel.poses.path.name, **pose_notes}
-    elif not sel.poses.roles:
+        poses, _, pose_notes = read_take(spec.path, sel.rigid_body, sel.up)
+        pose_notes = {"file": spec.path.name, **pose_notes}
+    elif not spec.roles:
         raise BadInput(
-            f"--poses {printable(sel.poses.text)}: name the columns, e.g. --poses "
-            f"{sel.poses.path}:TIME,X,Y,YAW, or give a Motive export (its first line begins with "
-            "'Format Version')"
+            f"--poses {printable(spec.text)}: name the columns, e.g. --poses "
+            f"{spec.path}:TIME,X,Y,YAW (or TIME,X,Y for positions only), or give a Motive export (its "
+            "first line begins with 'Format Version')"
         )
     else:
         if sel.up is not None:
             raise BadInput("--up is for a Motive export's 3-D poses; plain columns are planar already")
-        poses, pose_notes = _plain_poses(sel, files)
+        poses, pose_notes = _plain_poses(spec, sel, files)
     first = _unique(poses.t_ns, "first")
     if first.size < len(poses):
         pose_notes["duplicate_stamps"] = int(len(poses) - first.size)
@@ -290,14 +343,57 @@ def read_csv(sel: CsvSelection, known_ticks: int | None = None) -> Recording:
             poses.t_ns + round(sel.pose_offset * NS), poses.x, poses.y, poses.theta, poses.status
         )
         pose_notes["offset_s"] = sel.pose_offset
+    return poses, pose_notes
+
+
+def read_csv(sel: CsvSelection, known_ticks: int | None = None) -> Recording:
+    """The wheels, the poses and the gyro the selection names, as a `Recording`."""
+    if sel.poses is None and sel.imu is None:
+        raise BadInput(
+            "give the reference: --poses FILE:TIME,X,Y[,YAW] (or a Motive export), or the robot's gyro "
+            "with --imu FILE:TIME,YAW_RATE[,YAW] or --imu-yaw FILE:TIME,YAW"
+        )
+    for spec in sel.specs():
+        _check_file(spec)
+    for value, table, option in (
+        (sel.time_unit, TIME_UNITS, "--time-unit"),
+        (sel.length_unit, LENGTH_UNITS, "--length-unit"),
+        (sel.yaw_unit, YAW_UNITS, "--yaw-unit"),
+        (sel.wheel_unit, WHEEL_UNITS, "--wheel-unit"),
+        (sel.imu_unit, IMU_UNITS, "--imu-unit"),
+    ):
+        _choice(value, table, option)
+    if not math.isfinite(sel.pose_offset):
+        raise BadInput("--pose-offset must be a finite number of seconds")
+    if sel.poses is None and (sel.rigid_body is not None or sel.up is not None or sel.pose_offset):
+        raise BadInput("--rigid-body, --up and --pose-offset are for --poses, and none is given")
+    files = _Files(sel)
+    poses, pose_notes = _poses(sel.poses, sel, files) if sel.poses is not None else (None, None)
+    imu, imu_notes = _imu(sel.imu, sel, files) if sel.imu is not None else (None, None)
     wheels, ticks, wheel_notes = _wheels(sel, files, known_ticks)
-    notes = {"kind": "csv", "wheels": wheel_notes, "poses": pose_notes}
-    return Recording(
-        wheels, poses, ticks, f"{sel.wheels.path.name} (wheels)", f"{sel.poses.path.name} (poses)", notes
-    )
+    wheel_source = f"{sel.wheels.path.name} (wheels)"
+    if poses is None:  # the gyro is the reference (docs/onboard.md)
+        rec = without_poses(wheels, ticks, {"kind": "csv", "wheels": wheel_notes}, wheel_source)
+    else:
+        notes = {"kind": "csv", "wheels": wheel_notes, "poses": pose_notes}
+        rec = Recording(wheels, poses, ticks, wheel_source, f"{sel.poses.path.name} (poses)", notes)
+    if imu is not None and sel.imu is not None:
+        rec.notes["imu"] = imu_notes
+        rec = replace(rec, imu=imu, pose_source=rec.pose_source or f"{sel.imu.path.name} (gyro)")
+    return rec
 
 
-def import_csv(sel: CsvSelection, out: Path, robot: RobotDescription, request: PhaseRequest) -> ImportResult:
-    """Read the files and write the session folder `out` (which must not exist)."""
+def import_csv(
+    sel: CsvSelection,
+    out: Path,
+    robot: RobotDescription,
+    request: PhaseRequest,
+    pose_kind: str = "camera",
+    distances: tuple[Any, ...] = (),
+) -> ImportResult:
+    """Read the files and write the session folder `out` (which must not exist): `pose_kind` is what
+    made the poses (`--pose-source`), `distances` the tape-measured runs (`--distance`)."""
     rec = read_csv(sel, robot.ticks_per_rev)
-    return write_session(Path(out), rec, robot, request, {})
+    return write_session(
+        Path(out), rec, robot, request, {}, pose_kind=pose_kind, distances=distances, clock_hint=CLOCK_HINT
+    )

@@ -194,14 +194,19 @@ def _seconds(t_ns: np.ndarray | int, origin_ns: int) -> Any:
     return (np.asarray(t_ns, dtype=np.int64) - origin_ns) / NS
 
 
-def overlap(rec: Recording, origin_ns: int) -> tuple[float, float]:
-    """The session seconds where wheel readings and ok poses overlap; BadInput when they do not.
+CLOCK_HINT = "record both at once, or put them on one clock"
+
+
+def overlap(rec: Recording, origin_ns: int, clock_hint: str = CLOCK_HINT) -> tuple[float, float]:
+    """The session seconds where wheel readings and ok poses overlap; BadInput when they do not,
+    ending with `clock_hint`: what the importer's own options offer for two clocks.
 
     A recording with a gyro and no poses (the onboard procedure, docs/onboard.md) overlaps the
     wheels with the gyro instead."""
     ok_t = rec.poses.t_ns[rec.poses.ok]
+    what = "poses"
     if not len(rec.poses) and rec.imu is not None:
-        ok_t = rec.imu.t_ns
+        ok_t, what = rec.imu.t_ns, "gyro"
     if ok_t.size < 2:
         raise BadInput(
             f"{rec.pose_source} holds {ok_t.size} usable pose(s); a calibration needs the robot's pose "
@@ -217,9 +222,8 @@ def overlap(rec: Recording, origin_ns: int) -> tuple[float, float]:
     inside = int(np.count_nonzero((rec.wheels.t_ns >= t0) & (rec.wheels.t_ns <= t1)))
     if t1 <= t0 or inside < 2:
         raise BadInput(
-            f"the wheels ({rec.wheel_source}, {_span(w0, w1, origin_ns)}) and the poses ({rec.pose_source}, "
-            f"{_span(p0, p1, origin_ns)}) do not overlap in time; record both at once, or compare their "
-            "clocks (--stamps receive uses the bag's receive times instead of the header stamps)"
+            f"the wheels ({rec.wheel_source}, {_span(w0, w1, origin_ns)}) and the {what} ({rec.pose_source}, "
+            f"{_span(p0, p1, origin_ns)}) do not overlap in time; {clock_hint}"
         )
     return float(_seconds(t0, origin_ns)), float(_seconds(t1, origin_ns))
 
@@ -332,15 +336,17 @@ def write_session(
     source: dict[str, Any],
     pose_kind: str = "camera",
     distances: tuple[Any, ...] = (),
+    clock_hint: str = CLOCK_HINT,
 ) -> ImportResult:
     """Write `rec` as a complete session in the new folder `out`; t = 0 at the first message imported.
     `pose_kind` is what made the poses (docs/session-format.md `pose_source`); poses without any
-    heading (an orientation never set) are a positions-only source. `distances`
-    (`labtool.session.data.Distance`, session seconds) go into session.json."""
+    heading (an orientation never set, a log without a yaw column) are a positions-only source.
+    `distances` (`labtool.session.data.Distance`, session seconds) go into session.json.
+    `clock_hint` ends the sentence when wheels and poses do not overlap (`overlap`)."""
     origin_ns = int(min(rec.wheels.t_ns[0], rec.poses.t_ns[0])) if len(rec.poses) else int(rec.wheels.t_ns[0])
     if rec.imu is not None and len(rec.imu):
         origin_ns = min(origin_ns, int(rec.imu.t_ns[0]))
-    span = overlap(rec, origin_ns)
+    span = overlap(rec, origin_ns, clock_hint)
     phases = plan_phases(rec, origin_ns, span, request)
     robot_json = {
         "model": robot.model,

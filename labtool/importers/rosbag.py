@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from labtool.errors import BadInput
+from labtool.importers.gyro import without_poses
 from labtool.importers.recording import (
     NS,
     ImportResult,
@@ -47,7 +48,7 @@ from labtool.importers.recording import (
     write_session,
 )
 from labtool.importers.ros1_chunks import has_index, raw_messages
-from labtool.importers.ros_imu import IMU_TYPE, ImuStream, onboard_imu, without_poses
+from labtool.importers.ros_imu import IMU_TYPE, ImuStream, onboard_imu
 from labtool.importers.ros_streams import (
     JOINT_STATE,
     POSE_FIELDS,
@@ -62,6 +63,11 @@ from labtool.importers.ros_streams import (
 from labtool.importers.wheel_speeds import SPEED_UNITS, integrate_speeds
 
 TF_TOPICS = ("/tf",)
+# When the wheels and the poses do not overlap: what this importer's options offer.
+CLOCK_HINT = (
+    "record both at once, or compare their clocks (--stamps receive uses the bag's receive times instead "
+    "of the header stamps)"
+)
 
 
 def _names(value: str | tuple[str, ...]) -> tuple[str, ...]:
@@ -447,7 +453,8 @@ def read_bag(bag: Path, sel: BagSelection, known_ticks: int | None = None) -> Re
         if plan.truth is None:  # the onboard procedure: the gyro is the only reference
             t_w, cl, cr, ticks, notes = _wheels_only(bag, plan, sel, rows, known_ticks)
             imu, notes["imu"] = onboard_imu(plan.imu.result(reader.typestore, ros1), plan.imu.name)
-            return replace(without_poses(WheelSeries(t_w, cl, cr), ticks, notes), imu=imu)
+            source = notes.pop("wheel_source")
+            return replace(without_poses(WheelSeries(t_w, cl, cr), ticks, notes, source), imu=imu)
         t_p, values = plan.truth.result(reader.typestore, ros1)
         gyro = plan.imu.result(reader.typestore, ros1) if plan.imu is not None else None
     duplicates = 0
@@ -611,7 +618,16 @@ def import_rosbag(
     """Read the bag and write the session folder `out` (which must not exist); `distances` are the
     tape-measured runs (`--distance`) recorded with it."""
     rec = read_bag(Path(bag), sel, robot.ticks_per_rev)
-    return write_session(Path(out), rec, robot, request, {}, pose_kind=sel.pose_source, distances=distances)
+    return write_session(
+        Path(out),
+        rec,
+        robot,
+        request,
+        {},
+        pose_kind=sel.pose_source,
+        distances=distances,
+        clock_hint=CLOCK_HINT,
+    )
 
 
 # --------------------------------------------------------------------------- listing

@@ -29,7 +29,7 @@ KINDS = {
     "visual-odometry": "visual odometry",
     "positioning": "positioning system",
 }
-OPTIONS = ("camera", "motion-capture", "scan-matcher", "visual-odometry")  # `--pose-source` of the importers
+OPTIONS = tuple(KINDS)  # `--pose-source` of the importers
 ODOMETRY_LIKE = ("scan-matcher", "visual-odometry")  # chained relative motions: the error drifts
 DEFAULT_KIND = "camera"
 _WORD = re.compile(r"\b(the |a |no )?camera(?!\.json| calibration|'s floor| floor)('s)?\b")
