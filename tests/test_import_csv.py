@@ -10,6 +10,7 @@ no folder.
 from __future__ import annotations
 
 import json
+import math
 import shutil
 from pathlib import Path
 
@@ -226,3 +227,138 @@ def test_motive_euler_export_gives_the_quaternion_export_s_poses(tmp_path, monke
     assert np.allclose(q.poses.x, e.poses.x, atol=1e-6, equal_nan=True)
     assert np.allclose(q.poses.y, e.poses.y, atol=1e-6, equal_nan=True)
     assert np.allclose(q.poses.theta, e.poses.theta, atol=1e-6, equal_nan=True)
+
+
+def test_positions_without_a_heading_column_make_a_positions_only_session(tmp_path, monkeypatch, capsys):
+    """--poses FILE:TIME,X,Y: the same positions as with the heading, theta empty, pose_source.heading
+    false, the kind as --pose-source names it; the estimate then says why step 1 cannot run."""
+    command = json.loads((FIXTURES / "plain" / "expected.json").read_text())["command"]
+    positions = list(command)
+    positions[positions.index("--poses") + 1] = "tracker.csv:stamp_ms,x_mm,y_mm"
+    full, only = tmp_path / "full", tmp_path / "only"
+    assert _run("plain", full, monkeypatch) == 0
+    capsys.readouterr()
+    assert _run("plain", only, monkeypatch, "--pose-source", "positioning", "--json", command=positions) == 0
+    summary = json.loads(capsys.readouterr().out)
+    a, b = load(full), load(only)
+    assert b.manifest["pose_source"] == {"kind": "positioning", "heading": False}
+    assert a.manifest["pose_source"] == {"kind": "camera", "heading": True}
+    assert b.manifest["source"]["poses"]["columns"]["yaw"] is None
+    assert np.all(np.isnan(b.poses.theta))
+    # Rows whose heading cell was empty but whose position was not are positions now.
+    assert summary["poses_ok"] >= 806 and np.isin(a.poses.t[a.poses.is_ok], b.poses.t[b.poses.is_ok]).all()
+    same = np.isin(b.poses.t, a.poses.t[a.poses.is_ok])
+    assert np.allclose(b.poses.x[same], a.poses.x[a.poses.is_ok]) and same.sum() == 806
+    assert main(["estimate", str(only), "--no-write"]) == 5
+    assert "positions only" in capsys.readouterr().err
+
+
+def test_wheels_and_poses_on_two_clocks_name_this_importer_s_option(tmp_path, monkeypatch, capsys):
+    late = "t,x,y,yaw\n" + "".join(f"{100 + i * 0.1:.1f},{i * 0.01},0,{i * 0.02}\n" for i in range(50))
+    _write(tmp_path, "w.csv", GOOD_WHEELS)
+    _write(tmp_path, "p.csv", late)
+    monkeypatch.chdir(tmp_path)
+    code = main(
+        ["import", "csv", "--out", "s", "--wheels", "w.csv:t,l,r", "--poses", "p.csv:t,x,y,yaw",
+         "--ticks-per-rev", "100", "--nominal", "0.03,0.03,0.2"]
+    )  # fmt: skip
+    line = _one_line_error(capsys, code, "do not overlap in time", "w.csv", "p.csv", "--pose-offset")
+    assert "--stamps" not in line and not (tmp_path / "s").exists()
+
+
+# --------------------------------------------------------------------------- the gyro from a CSV log
+
+
+@pytest.fixture(scope="module")
+def gyro_session(tmp_path_factory) -> Path:
+    """40 s of a simulated Khepera II with a gyro (bias -0.4 deg/s) and a taped metre, no camera."""
+    from labtool.simulation.sessions import SimulationConfig, simulate_session
+
+    out = tmp_path_factory.mktemp("gyro") / "imu"
+    config = SimulationConfig(reference="imu", duration=40.0, validation=0.0, seed=4, gyro_bias=-0.007)
+    return simulate_session(out, config)
+
+
+def _gyro_import(session: Path, out: Path, imu: list[str], capsys) -> tuple[int, dict]:
+    """The session's own encoders.csv and a gyro log imported as CSV, its taped run moved to the
+    import's clock (t = 0 at the first row of any file)."""
+    data = load(session)
+    origin = min(float(data.encoders.t[0]), float(data.imu.t[0]))
+    d = data.distances[0]
+    run = f"{d.t0 - origin:.6f},{d.t1 - origin:.6f},{d.metres},{d.std}"
+    code = main(
+        ["import", "csv", "--out", str(out), "--wheels", f"{session / 'encoders.csv'}:t,left,right", *imu,
+         "--distance", run, "--profile", "khepera2"]
+    )  # fmt: skip
+    capsys.readouterr()
+    return code, estimate_session(load(out)).to_json() if code == 0 else {}
+
+
+def test_a_gyro_log_imports_to_the_session_s_own_estimate(gyro_session, tmp_path, capsys):
+    """--imu FILE:TIME,YAW_RATE on the simulated session's own files: the gyro method's estimate of
+    the session itself, and imu.csv written as import rosbag --imu writes it."""
+    theirs = estimate_session(load(gyro_session)).to_json()["methods"]["gyro"]
+    code, mine = _gyro_import(
+        gyro_session, tmp_path / "s", ["--imu", f"{gyro_session / 'imu.csv'}:t,yaw_rate"], capsys
+    )
+    assert code == 0 and mine["default"] == "gyro" and list(mine["methods"]) == ["gyro"]
+    ours = mine["methods"]["gyro"]
+    for key in KEYS:
+        assert abs(ours[key] - theirs[key]) < 0.01 * theirs["std"][key], key
+    data = load(tmp_path / "s")
+    assert not (tmp_path / "s" / "poses.csv").exists() and len(data.imu) == len(load(gyro_session).imu)
+    imu = data.manifest["source"]["imu"]
+    assert imu["columns"] == {"time": "t", "yaw_rate": "yaw_rate"} and imu["unit"] == "rad"
+    assert imu["rate_hz"] == pytest.approx(100.0) and imu["yaw"] == "none"
+
+
+def test_a_yaw_in_degrees_alone_gives_the_rate_s_estimate(gyro_session, tmp_path, capsys):
+    """--imu-yaw FILE:TIME,YAW --imu-unit deg: an IMU that logs its heading (wrapped, in degrees) and
+    no rate. Its central difference integrates back to the yaw: within 0.3 std of the rate's
+    estimate. The rate in degrees per second without --imu-unit deg is refused, naming the option."""
+    source = load(gyro_session).imu
+    t, rate = source.t, source.yaw_rate
+    yaw = np.concatenate(([0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * np.diff(t))))
+    wrapped = (np.degrees(yaw) + 180.0) % 360.0 - 180.0
+    log = tmp_path / "heading.csv"
+    log.write_text("time,yaw_deg\n" + "".join(f"{a:.6f},{b:.6f}\n" for a, b in zip(t, wrapped, strict=True)))
+    rate_code, by_rate = _gyro_import(
+        gyro_session, tmp_path / "r", ["--imu", f"{gyro_session / 'imu.csv'}:t,yaw_rate"], capsys
+    )
+    code, by_yaw = _gyro_import(
+        gyro_session, tmp_path / "y", ["--imu-yaw", f"{log}:time,yaw_deg", "--imu-unit", "deg"], capsys
+    )
+    assert rate_code == code == 0
+    a, b = by_rate["methods"]["gyro"], by_yaw["methods"]["gyro"]
+    for key in KEYS:
+        assert abs(a[key] - b[key]) < 0.3 * a["std"][key], (key, (b[key] - a[key]) / a["std"][key])
+    assert load(tmp_path / "y").manifest["source"]["imu"]["rate"].startswith("the central difference")
+    degrees = tmp_path / "deg.csv"
+    degrees.write_text(
+        "t,w\n" + "".join(f"{a:.6f},{math.degrees(b):.6f}\n" for a, b in zip(t, rate, strict=True))
+    )
+    wheels = f"{gyro_session / 'encoders.csv'}:t,left,right"
+    code = main(
+        ["import", "csv", "--out", str(tmp_path / "d"), "--wheels", wheels, "--imu", f"{degrees}:t,w",
+         "--profile", "khepera2"]
+    )  # fmt: skip
+    _one_line_error(capsys, code, "degrees per second", "--imu-unit deg")
+
+
+@pytest.mark.parametrize(
+    ("args", "words"),
+    [
+        ([], "give the reference: --poses"),
+        (["--imu", "w.csv"], "--imu w.csv: name the columns"),
+        (["--imu", "w.csv:t,l,r,l"], "give 2 to 3 columns (TIME,YAW_RATE[,YAW])"),
+        (["--imu", "w.csv:t,l", "--imu-unit", "grad"], "--imu-unit 'grad': choose rad, deg"),
+        (["--imu", "w.csv:t,l", "--rigid-body", "robot"], "are for --poses, and none is given"),
+    ],
+)
+def test_bad_gyro_options(args, words, tmp_path, monkeypatch, capsys):
+    _write(tmp_path, "w.csv", GOOD_WHEELS)
+    monkeypatch.chdir(tmp_path)
+    code = main(["import", "csv", "--out", "s", "--wheels", "w.csv:t,l,r", "--ticks-per-rev", "100",
+                 "--nominal", "0.03,0.03,0.2", *args])  # fmt: skip
+    _one_line_error(capsys, code, words)
+    assert not (tmp_path / "s").exists()

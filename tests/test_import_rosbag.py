@@ -657,7 +657,10 @@ def bags_drifting_tilt(original: Path, tmp_path: Path) -> Path:
 def test_bags_whose_data_cannot_make_a_session(original, tmp_path, capsys):
     late = session_to_bag(original, tmp_path / "late", "mcap", pose_offset_ns=1000 * NS)
     code = _import(late, tmp_path / "a", *JOINTS, *POSE, "--profile", "khepera2")
-    _one_line_error(capsys, code, "do not overlap in time", "/joint_states", "/mocap/pose")
+    line = _one_line_error(
+        capsys, code, "do not overlap in time", "/joint_states", "/mocap/pose", "--stamps receive"
+    )
+    assert "--pose-offset" not in line  # that is import csv's
     code = _import(
         bags_drifting_tilt(original, tmp_path), tmp_path / "b", *JOINTS, *POSE, "--profile", "khepera2"
     )
