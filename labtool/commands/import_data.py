@@ -191,9 +191,9 @@ def _register_csv(formats: argparse._SubParsersAction) -> None:
     c = formats.add_parser(
         "csv",
         help="wheels and poses from CSV, tab- or space-separated text, tagged logs or a Motive export",
-        description="Import wheel counts and a ground-truth pose from text files: a CSV with or without a "
-        "header, tab- or space-separated columns, lines that begin with a record tag, or an OptiTrack "
-        "Motive export. See docs/import.md.",
+        description="Import wheel counts and a ground-truth pose (or positions, or the robot's gyro) from "
+        "text files: a CSV with or without a header, tab- or space-separated columns, lines that begin "
+        "with a record tag, or an OptiTrack Motive export. See docs/import.md.",
     )
     c.add_argument("--out", type=Path, help="session folder to create")
     c.add_argument(

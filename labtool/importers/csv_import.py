@@ -1,9 +1,12 @@
-"""Wheels and poses from text files (CSV, tab or space separated, tagged logs, Motive exports) into a session.
+"""Wheels, poses and a gyro from text files (CSV, tab or space separated, tagged logs, Motive exports).
 
 The user names where each stream is (`--wheels FILE[@TAG]:TIME,LEFT,RIGHT`, `--poses
-FILE[@TAG]:TIME,X,Y,YAW` or `--poses TAKE.csv` for a Motive export) and its units; this module
-turns the numbers into labtool's `Recording` -- integer counts and planar poses on one clock, in
-SI units -- and `recording.write_session` writes the folder, as for a ROS bag (docs/import.md).
+FILE[@TAG]:TIME,X,Y[,YAW]` or `--poses TAKE.csv` for a Motive export, `--imu
+FILE[@TAG]:TIME,YAW_RATE[,YAW]`) and its units; this module turns the numbers into labtool's
+`Recording` -- integer counts, planar poses and the gyro on one clock, in SI units -- and
+`recording.write_session` writes the folder, as for a ROS bag (docs/import.md). Poses without a
+YAW column are positions only; the gyro goes through the checks every importer's does
+(`labtool.importers.gyro`), with or without poses.
 
 Wheels: counts (or angles with `wheel_unit`), cumulative or, with `increments`, counts since the
 previous row (summed here). Several wheels per side (`a+b`) are averaged: the mean of k encoders
