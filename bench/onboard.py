@@ -11,8 +11,12 @@ identification, no validation phase, truths drawn 1-3 % off nominal per seed):
   slip, no white noise worth the name: `slip.fit.bound`), with the mount estimated. Printed: ml's
   RMSE over that bound, its std over its RMSE, the mount's RMS error, and the share of poses the
   screen dropped.
-- positions: a point's position at 5 Hz with 2 mm of white noise and no heading, over 60 s that turn
-  both ways. The yardstick is the bound of the positions-only model.
+- positions: a point's position at 5 Hz with 2 mm of white noise and no heading, over 60 s of the
+  generic path (which turns both ways). The yardstick is the Cramer-Rao bound of the positions-only
+  model (`crlb.cramer_rao` on tracks without a heading: x and y rows only, each track's start heading
+  a nuisance) at the truth and the true noise, with the point's offset from the axle estimated where
+  ml estimated it. Printed: ml's RMSE over that bound, its std over its RMSE, the coverage, and the
+  point's offset error (its yaw means nothing: a point has none).
 
 Figures in docs/benchmarks.md ("Onboard references").
 """
@@ -34,13 +38,18 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from labtool.estimation import estimate_session  # noqa: E402
-from labtool.estimation.pipeline import estimation_phases  # noqa: E402
+from labtool.estimation.crlb import cramer_rao  # noqa: E402
+from labtool.estimation.preparation import prepare  # noqa: E402
 from labtool.estimation.slip.factors import Noise  # noqa: E402
 from labtool.estimation.slip.fit import MIN_SLIP, bound  # noqa: E402
-from labtool.estimation.tracks import angles_from_counts, build_tracks  # noqa: E402
 from labtool.kinematics.params import Params  # noqa: E402
 from labtool.session.reader import load  # noqa: E402
-from labtool.simulation.references import LIDAR_DRIFT, LIDAR_MOUNT, REFERENCE_PERIODS  # noqa: E402
+from labtool.simulation.references import (  # noqa: E402
+    LIDAR_DRIFT,
+    LIDAR_MOUNT,
+    POSITIONS_NOISE,
+    REFERENCE_PERIODS,
+)
 from labtool.simulation.sessions import SimulationConfig, simulate_session  # noqa: E402
 
 NOMINAL = np.array([0.033, 0.033, 0.160])
@@ -68,7 +77,8 @@ def lidar(seed: int) -> dict[str, Any]:
         data = load(simulate_session(Path(tmp) / "s", cfg))
     res = estimate_session(data, ["ml"], validation=False)
     est = res.estimates["ml"]
-    ts = build_tracks(data, estimation_phases(data), angles_from_counts(data.encoders, data.ticks_per_rev))
+    ts = prepare(data).counts  # the tracks the estimate fitted
+    assert ts is not None
     dx, dth = LIDAR_DRIFT
     noise = Noise(1e-6, 1e-6, MIN_SLIP, MIN_SLIP, dx**2, dth**2)
     crlb = np.sqrt(np.diag(bound(ts.tracks, true, noise, marker=LIDAR_MOUNT.offsets)))
@@ -84,6 +94,40 @@ def lidar(seed: int) -> dict[str, Any]:
         + int(res.checks.get("heading_flips_dropped", 0))
         + int(res.checks.get("undecided_headings_dropped", 0)),
         "poses": poses,
+        "model": est.diagnostics.get("model"),
+    }
+
+
+def positions(seed: int) -> dict[str, Any]:
+    true = truth_for(seed)
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg = SimulationConfig(
+            duration=60.0,
+            validation=0,
+            seed=seed,
+            true=true,
+            profile=PROFILE,
+            reference="positions",
+            camera_period=REFERENCE_PERIODS["positions"],
+        )
+        data = load(simulate_session(Path(tmp) / "s", cfg))
+    res = estimate_session(data, ["ml"], validation=False)
+    est = res.estimates["ml"]
+    ts = prepare(data).counts  # the tracks the estimate fitted
+    assert ts is not None
+    fitted = est.marker is not None and est.marker.estimated
+    # The simulated point is the configured one (the axle): its true correction is none.
+    bound = cramer_rao(ts.tracks, true, POSITIONS_NOISE, 1.0, marker=(0.0, 0.0, 0.0) if fitted else None)
+    m = est.marker
+    mount = np.array(m.correction) if m is not None and fitted else np.full(3, np.nan)
+    mount[2] = 0.0  # a point's yaw: none to get wrong
+    return {
+        "err": (est.params.as_array() - true.as_array()).tolist(),
+        "std": est.std.tolist(),
+        "crlb": bound.std.tolist(),
+        "mount": mount.tolist(),
+        "dropped": int(res.checks.get("outlier_poses_dropped", 0)),
+        "poses": int(np.sum(data.poses.is_ok)),
         "model": est.diagnostics.get("model"),
     }
 
@@ -127,7 +171,7 @@ def main() -> int:
         "| reference | sessions | ml RMSE / bound (rR, rL, b) | std / RMSE | 95 % coverage | poses dropped |"
     )
     print("|---|---|---|---|---|---|")
-    jobs = [("lidar", lidar)]
+    jobs = [("lidar", lidar), ("positions", positions)]
     with mp.Pool(args.workers) as pool:
         for name, fn in jobs:
             if args.only and args.only != name:

@@ -10,6 +10,14 @@ are from the three ways it degenerates:
 
 Censi et al. (2013) reject data whose condition number exceeds 75; so does
 this module, and it says in words which of the three it is and what to drive.
+
+Positions without a heading (`assess_positions`) have no step 1: the heading is
+seen only in the direction of travel, so what fixes the wheelbase is the path's
+turning as the positions show it. Their yardstick is the information of the
+position-only trajectory model itself (`labtool.estimation.trajectory`) at the
+nominal parameters, profiled against each track's start pose: its normalised
+condition number says whether the three parameters are told apart, and the
+wheel-angle increments say in words which motion is missing.
 """
 
 from __future__ import annotations
@@ -20,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from labtool.estimation.tracks import Track
 from labtool.kinematics.params import Params
 
 CONDITION_LIMIT = 75.0
@@ -38,6 +47,10 @@ MARKER_YAW_STD = math.radians(0.5)
 # sessions hid it in 13 of 24 runs and 40-45 s ones in 11 of 36, 60 s ones (59.9 s of poses) never did
 # (docs/estimation.md, ml). The one threshold of `labtool plan`, the app's Path step and ml's warning.
 SLIP_VISIBLE = 55.0
+# rad of turning (nominally, both ways together) below which positions without a heading are said to
+# have never turned: their heading is the direction of travel, and a path that does not turn leaves the
+# wheelbase to nothing (the condition alone can pass a long straight run's last wobble).
+POSITIONS_MIN_TURNING = 0.5
 
 
 def marker_identified(std: Any) -> bool:
@@ -185,5 +198,83 @@ def assess(A: np.ndarray, nominal: Params, *, what: str = "pose increments") -> 
         warnings.append(
             f"the robot turned almost only {way}; turns both ways make the estimate robust to a camera "
             "heading error (e.g. the figure8 or generic path)"
+        )
+    return Identifiability(cond, True, "", motion=motion, warnings=warnings)
+
+
+def wheel_increments(tracks: list[Track]) -> np.ndarray:
+    """The wheel-angle increments (dphi_R, dphi_L) between consecutive camera samples of each track:
+    step 1's rows without its headings, what the motion summary reads."""
+    rows = [np.column_stack([np.diff(t.phi_r), np.diff(t.phi_l)]) for t in tracks if len(t) > 1]
+    return np.vstack(rows) if rows else np.empty((0, 2))
+
+
+def positions_condition(tracks: list[Track], nominal: Params) -> float:
+    """The normalised condition number of the position-only model's information on (r_right, r_left,
+    wheelbase) at `nominal`, each track's start pose profiled out (scale-free: the noise level
+    cancels). Infinite where a direction is not seen at all."""
+    from labtool.estimation.trajectory import TrajectoryModel, normal_equations
+
+    model = TrajectoryModel(tracks, heading=False)
+    if not model.tracks:
+        return math.inf
+    z = model.pack(nominal, [(0.0, 0.0, 0.0)] * len(model.tracks))
+    try:
+        info = normal_equations(model.blocks(z, (1.0, 1.0))).S
+    except np.linalg.LinAlgError:
+        return math.inf
+    d = np.sqrt(np.diag(info))
+    if not np.all(d > 0) or not np.all(np.isfinite(info)):
+        return math.inf
+    s = np.linalg.svd(info / np.outer(d, d), compute_uv=False)
+    # The information is the square of a regressor's: its root is comparable with step 1's condition.
+    return float(math.sqrt(s[0] / s[-1])) if s[-1] > 0 else math.inf
+
+
+def _missing_positions_motion(motion: dict[str, float]) -> str:
+    """What a position-only session lacks, in one clause (for `assess_positions`)."""
+    turning = motion["turn_left"] + motion["turn_right"]
+    if motion["spin_index"] > 0.88:
+        return (
+            "the robot only turned on the spot, where positions without a heading hardly move, so they "
+            "fix no radius and no wheelbase: add straight travel and turns both ways while driving "
+            "(e.g. the generic or figure8 path)"
+        )
+    if turning < 0.5 * max(motion["distance"], 1e-9) or turning < POSITIONS_MIN_TURNING:
+        return (
+            "the robot never turned while it drove, and positions without a heading see the heading only "
+            "in the direction of travel, so the wheelbase and the two radii apart are not fixed: add turns "
+            "in both directions while driving (e.g. the generic or figure8 path)"
+        )
+    return (
+        "the robot drove arcs of a single curvature, which positions without a heading cannot tell the two "
+        "wheels apart on: vary the curvature with straight travel and turns both ways (e.g. the generic or "
+        "figure8 path)"
+    )
+
+
+def assess_positions(tracks: list[Track], nominal: Params) -> Identifiability:
+    """Identifiability of positions without a heading: the position-only model's information at nominal
+    (`positions_condition`), and one sentence naming the motion that is missing."""
+    A = wheel_increments(tracks)
+    base = assess(A, nominal, what="position increments")
+    if A.shape[0] < MIN_INCREMENTS or float(np.sum(np.abs(A))) <= 1e-9:  # too few, or no wheel motion
+        return base
+    motion = base.motion
+    cond = positions_condition(tracks, nominal)
+    left, right = motion.get("turn_left", 0.0), motion.get("turn_right", 0.0)
+    never_turned = left + right < POSITIONS_MIN_TURNING
+    if never_turned or not cond <= CONDITION_LIMIT:
+        message = _missing_positions_motion(motion)
+        said = f"condition {cond:.0f}" if math.isfinite(cond) else "not identified at all"
+        return Identifiability(
+            cond, False, message[0].upper() + message[1:] + f" (position-only {said}).", motion=motion
+        )
+    warnings = [w for w in base.warnings if not w.startswith("the data are weakly exciting")]
+    if cond > CONDITION_WARN:
+        warnings.insert(
+            0,
+            f"the data are weakly exciting (position-only condition {cond:.0f}, limit "
+            f"{CONDITION_LIMIT:.0f}): " + _missing_positions_motion(motion).split(": ", 1)[-1],
         )
     return Identifiability(cond, True, "", motion=motion, warnings=warnings)

@@ -37,7 +37,7 @@ from labtool.estimation.checks import (
     wiring_problem,
 )
 from labtool.estimation.crlb import Bound, cramer_rao
-from labtool.estimation.identifiability import Identifiability, assess
+from labtool.estimation.identifiability import Identifiability, assess, assess_positions
 from labtool.estimation.methods import endpoints, four_param, ml, paper, rls, umbmark, velocity
 from labtool.estimation.preparation import Prepared, estimation_phases, prepare
 from labtool.estimation.preparation.wheels import WheelAngles
@@ -69,6 +69,8 @@ NEEDS = {
     "endpoints": "phases of kind 'trajectory' with poses before and after each",
     "umbmark": "closed squares driven clockwise and counter-clockwise (path kind 'square')",
 }
+# The methods that fit positions without a heading (a positioning system's): the others need a heading.
+POSITIONS_ONLY = ("ml",)
 
 
 @dataclass
@@ -200,6 +202,7 @@ class _Plan:
     squares: bool
     wheels: WheelAngles
     validation: TrackSet | None = None  # the validation phase's tracks, prepared in the same pass
+    heading: bool = True  # False: the poses are positions only, which only POSITIONS_ONLY can fit
 
     @property
     def primary(self) -> TrackSet | None:
@@ -216,7 +219,13 @@ class _Plan:
             out.append("endpoints")
         if self.squares:
             out.append("umbmark")
-        return out
+        return out if self.heading else [m for m in out if m in POSITIONS_ONLY]
+
+    def skipped(self) -> list[str]:
+        """The methods that would run here with a heading, and cannot on positions only."""
+        if self.heading:
+            return []
+        return [m for m in replace(self, heading=True).available() if m not in POSITIONS_ONLY]
 
 
 def _plan(data: SessionData, *, validation: bool = False) -> _Plan:
@@ -233,6 +242,7 @@ def _plan(data: SessionData, *, validation: bool = False) -> _Plan:
         bool(sq["cw"] and sq["ccw"]),
         prepared.wheels,
         prepared.validation,
+        data.pose_source.heading,
     )
 
 
@@ -284,12 +294,6 @@ def estimate_session_tracks(
     the session's pose source (a scan matcher's poses are not a camera's: `PoseSource.reword`).
     """
     source = data.pose_source
-    if not source.heading:
-        raise NotIdentifiable(
-            f"the {source.noun}'s poses have positions only (no heading): this labtool's methods need a "
-            "heading (the paper's step 1 is the heading's; ml's positions-only fit is not built yet), so "
-            "nothing was fitted; record the heading too (two markers, or the orientation of the pose topic)"
-        )
     res, tracks = _estimate_session_tracks(data, methods, time_offset, validation, scale_std, carry_scale)
     res.warnings = [source.reword(w) for w in res.warnings]
     if res.identifiability is not None and res.identifiability.message:
@@ -312,6 +316,9 @@ def _estimate_session_tracks(
     wanted = _wanted(data, plan, methods)
     res.data = _data_summary(data, plan)
     res.camera = _camera_clock(data)
+    skipped = _skipped_sentence(plan, data.pose_source.noun)
+    if skipped:
+        res.warnings.append(skipped)
     try:
         _check_identifiable(data, plan, res)
         _check_wiring(plan, wanted, res, data.ticks_per_rev)
@@ -369,6 +376,11 @@ def _wanted(data: SessionData, plan: _Plan, methods: Sequence[str] | None) -> li
     if unknown:
         raise BadInput(f"unknown method '{unknown[0]}'; choose one of {', '.join(METHODS)}")
     missing = [m for m in methods if m not in available]
+    if missing and missing[0] in plan.skipped():
+        raise BadInput(
+            f"method '{missing[0]}' cannot run on session {data.id}: it needs a heading, and the "
+            f"{data.pose_source.noun}'s poses are positions only; ml fits them ({', '.join(POSITIONS_ONLY)})"
+        )
     if missing:
         raise BadInput(f"method '{missing[0]}' cannot run on session {data.id}: it needs {NEEDS[missing[0]]}")
     return list(methods)
@@ -419,7 +431,12 @@ def _check_identifiable(data: SessionData, plan: _Plan, res: SessionResults) -> 
                 "frozen_seconds": round(float(s.get("frozen_seconds", 0.0)), 3),
             }
         )
-        ident = assess(_step1_rows(primary), data.nominal)
+        heading = plan.heading  # positions only: no step 1, the position-only model's information
+        ident = (
+            assess(_step1_rows(primary), data.nominal)
+            if heading
+            else assess_positions(primary.tracks, data.nominal)
+        )
         if not ident.ok and s.get("frozen_stretches", 0):  # the cut left too little: say why first
             ident = replace(ident, message=(
                 f"the pose stream froze {int(s['frozen_stretches'])} time(s), {s['frozen_seconds']:.1f} s in "
@@ -432,7 +449,7 @@ def _check_identifiable(data: SessionData, plan: _Plan, res: SessionResults) -> 
             raise _Unidentifiable(still)
         fault = screening_fault(primary)
         problem = fault[1] if fault else None
-        if (fault is None or fault[0] == "wild_positions") and not units_problem(
+        if heading and (fault is None or fault[0] == "wild_positions") and not units_problem(
             primary.scales, data.ticks_per_rev
         ):  # sideways travel is measured along headings and in metres: only where both are right
             lateral = _check_lateral(primary, ident, res)
@@ -506,8 +523,8 @@ def _check_wiring(plan: _Plan, wanted: list[str], res: SessionResults, ticks_per
     """
     if plan.primary is None:
         return
-    try:
-        four: FourParamEstimate | None = four_param.estimate(plan.primary)
+    try:  # the 4-parameter fit regresses headings: positions only have none to tell the wiring by
+        four: FourParamEstimate | None = four_param.estimate(plan.primary) if plan.heading else None
     except np.linalg.LinAlgError:
         four = None
     problem = wiring_problem(four) if four is not None else None
@@ -595,10 +612,14 @@ def _fit_dense(
     whole arrays releases the GIL, and on a machine with a free core an hour's session is 0.1 s
     sooner (bench/speed.py). The results are the same numbers either way, and in the same order.
     """
-    try:
-        est = {"paper": paper.estimate(counts)}
-    except DEGENERATE as exc:
-        raise _Unidentifiable(degenerate(counts, "paper", exc)) from None
+    if not counts.pose_source.heading:  # positions only: no paper (its step 1 is the heading's)
+        est = {"paper": ml.start_at(*starts[0])}
+        starts = starts[1:]
+    else:
+        try:
+            est = {"paper": paper.estimate(counts)}
+        except DEGENERATE as exc:
+            raise _Unidentifiable(degenerate(counts, "paper", exc)) from None
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="labtool-rls") as pool:
         rls_run = pool.submit(rls.estimate, counts) if "rls" in wanted else None
         if "ml" in wanted:
@@ -607,6 +628,8 @@ def _fit_dense(
                 est["ml"] = ml.estimate(counts, est["paper"], options)
                 res.warnings.extend(est["ml"].diagnostics.get("warnings", []))
             except (ValueError, *DEGENERATE) as exc:
+                if not counts.pose_source.heading:  # nothing else fits positions only
+                    raise _Unidentifiable(degenerate(counts, "ml", exc)) from None
                 res.warnings.append(f"ml could not run ({exc or type(exc).__name__}); paper is the default")
         if rls_run is not None:
             try:
@@ -617,6 +640,21 @@ def _fit_dense(
     if "paper" not in wanted:
         del est["paper"]
     return est
+
+
+def _skipped_sentence(plan: _Plan, noun: str) -> str | None:
+    """What positions only leave out, for the warnings: the paper's step 1 and every method that needs
+    a heading, and how ml fits them instead."""
+    skipped = plan.skipped()
+    if plan.heading:
+        return None
+    others = [m for m in skipped if m != "paper"]
+    also = f"; {', '.join(others)} need a heading too and were skipped" if others else ""
+    return (
+        f"the {noun}'s poses are positions only (no heading): the paper's step 1 regresses heading "
+        f"changes, so paper was skipped{also}; ml fitted the positions alone, with each track's start "
+        "heading as a nuisance and no heading residual, started from the nominal parameters"
+    )
 
 
 def _judge(est: dict[str, Estimate], nominal: Params, res: SessionResults) -> None:
@@ -769,14 +807,14 @@ def _bound(plan: _Plan, res: SessionResults) -> None:
     ref = res.estimates.get("ml") or res.estimates.get("paper") or next(iter(res.estimates.values()))
     sxy = float(ref.diagnostics.get("sigma_xy") or 0.0)
     sth = float(ref.diagnostics.get("sigma_theta") or 0.0)
-    if sxy <= 0 or sth <= 0:
+    if sxy <= 0 or (sth <= 0 and "crlb_cov" not in ref.diagnostics):  # positions only: no sigma_theta
         return
     if "crlb_cov" in ref.diagnostics:  # ml computed it at its estimate already
         res.crlb = Bound.from_cov(np.array(ref.diagnostics.pop("crlb_cov")))
     else:
         fitted = ref.marker.correction if ref.marker is not None and ref.marker.estimated else None
         res.crlb = cramer_rao(plan.counts.tracks, ref.params, sxy, sth, marker=fitted)
-    res.crlb_noise = (sxy, sth)
+    res.crlb_noise = (sxy, sth if sth > 0 else math.nan)  # positions only: no heading noise (null)
     res.noise = noise_summary(ref)
     if res.identifiability is not None:
         res.identifiability.condition_full = res.crlb.condition
@@ -840,7 +878,7 @@ def _validate(data: SessionData, plan: _Plan, res: SessionResults) -> None:
     if plan.counts is None:
         return
     fitters: dict[str, Any] = {}
-    if "paper" in res.estimates or "ml" in res.estimates:
+    if plan.heading and ("paper" in res.estimates or "ml" in res.estimates):  # paper needs a heading
         fitters["paper"] = _paper_refit(res.estimates.get("paper"))
     refit = res.estimates["ml"].refit if "ml" in res.estimates else None
     if refit is not None:

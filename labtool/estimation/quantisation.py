@@ -69,10 +69,11 @@ def encoder_covariance(
     for i in chosen:
         track, b = model.tracks[i], blocks[i]
         n = len(track)
-        w = np.ones(3 * n) if weights is None else weights[i]
+        w = np.ones(b.J.shape[0]) if weights is None else weights[i]
         # The residuals' influence on the global parameters, profiled against the track's start pose.
         M = (b.Jg - b.Jp @ (normal.Hgp[i] @ normal.Hpp_inv[i]).T) * w[:, None]
-        mx, my, mt = M[:n] / sigma[0], M[n : 2 * n] / sigma[0], M[2 * n :] / sigma[1]
+        mx, my = M[:n] / sigma[0], M[n : 2 * n] / sigma[0]
+        mt = M[2 * n :] / sigma[1] if b.rows == 3 else np.zeros((n, ng))  # positions only: no heading
         cam_t = np.clip(track.t - delta, track.enc_t[0], track.enc_t[-1])
         grid = make_grid(track.enc_t, track.enc_r, track.enc_l, cam_t)
         _, _, theta = dead_reckon_grid(grid, params, poses[i])

@@ -69,7 +69,12 @@ class MarkerEstimate:
         return MarkerMount(c.separation, forward, left, yaw)
 
     def _mount_cov(self, cov: np.ndarray) -> np.ndarray:
-        """The covariance of `mount`'s (forward, left, yaw) from that of the correction."""
+        """The covariance of `mount`'s (forward, left, yaw) from that of the correction; a point's
+        (positions without a heading: yaw NaN, not estimated) keeps its offsets' and no yaw."""
+        if not np.isfinite(cov[2, 2]):
+            out = np.full((3, 3), np.nan)
+            out[:2, :2] = cov[:2, :2]
+            return out
         _, _, dyaw = self.correction
         c = self.configured
         cs, sn = math.cos(dyaw), math.sin(dyaw)

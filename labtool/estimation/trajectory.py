@@ -23,6 +23,13 @@ three more global columns whose derivatives are closed-form, so the cost stays
 linear in the samples. A constant offset is hidden by the start pose while the
 heading stays put; turning makes it visible (`labtool.estimation.methods.ml` fits
 it only where the data identify it).
+
+A reference of positions only (UWB anchors, a total station, a tracker of one
+LED: `pose_source.heading` false, theta NaN) has no heading rows: each sample is
+two residuals, x and y. The start heading of each track stays a nuisance
+column, which the direction of travel identifies, and the marker is a point:
+its forward and left offsets are two global columns, its yaw none (a point has
+no heading to turn). The model reads which it is from its tracks (`heading`).
 """
 
 from __future__ import annotations
@@ -140,6 +147,11 @@ def param_jacobian(
     return jx, jy, jt
 
 
+def has_heading(track: Track) -> bool:
+    """Whether a track's camera samples carry a heading (a positioning system's have NaN)."""
+    return bool(np.isfinite(track.theta).any())
+
+
 def align_pose0(
     x_rel: np.ndarray,
     y_rel: np.ndarray,
@@ -150,13 +162,21 @@ def align_pose0(
     """Initial pose that best lays a trajectory dead-reckoned from (0, 0, 0) onto the camera samples.
 
     Heading: the circular mean of the heading differences; position: the mean
-    offset after that rotation. `select` restricts the camera samples used
-    (validation aligns on the first seconds only).
+    offset after that rotation. Positions without a heading: the rotation that
+    lays the centred dead-reckoned points best onto the centred camera points
+    (2-D Procrustes, closed form), which the direction of travel fixes.
+    `select` restricts the camera samples used (validation aligns on the first
+    seconds only).
     """
-    dth = wrap_angle(track.theta[select] - th_rel[select])
-    th0 = float(np.arctan2(np.mean(np.sin(dth)), np.mean(np.cos(dth))))
-    c, s = np.cos(th0), np.sin(th0)
     xr, yr = x_rel[select], y_rel[select]
+    if has_heading(track):
+        dth = wrap_angle(track.theta[select] - th_rel[select])
+        th0 = float(np.arctan2(np.mean(np.sin(dth)), np.mean(np.cos(dth))))
+    else:
+        px, py = xr - np.mean(xr), yr - np.mean(yr)
+        qx, qy = track.x[select] - np.mean(track.x[select]), track.y[select] - np.mean(track.y[select])
+        th0 = float(np.arctan2(np.sum(px * qy - py * qx), np.sum(px * qx + py * qy)))
+    c, s = np.cos(th0), np.sin(th0)
     x0 = float(np.mean(track.x[select] - (c * xr - s * yr)))
     y0 = float(np.mean(track.y[select] - (s * xr + c * yr)))
     return x0, y0, th0
@@ -189,12 +209,21 @@ def axle_from_marker(track: Track, marker: Marker) -> Track:
     return Track(t.phase, t.enc_t, t.enc_r, t.enc_l, t.t, x, y, th, t.phi_r, t.phi_l)
 
 
+def to_axle(tracks: list[Track], marker: Marker) -> tuple[list[Track], Marker]:
+    """The tracks' camera poses moved to the axle by `marker`, and NO_MARKER; positions without a heading
+    cannot be moved (the offset turns with a heading they lack), so they stay, and the marker is
+    returned for the caller to move its dead-reckoned poses to the point instead (`marker_point`)."""
+    if marker == NO_MARKER or all(has_heading(t) for t in tracks):
+        return [axle_from_marker(t, marker) for t in tracks], NO_MARKER
+    return list(tracks), marker
+
+
 @dataclass
 class TrackBlock:
     """One track's scaled residuals and Jacobian: global columns and its own three pose columns."""
 
-    r: np.ndarray  # (3n,) [x..., y..., theta...] / sigma, camera minus model
-    J: np.ndarray  # (3n, n_global + 3): the global columns, then the track's pose columns
+    r: np.ndarray  # (3n,) [x..., y..., theta...] / sigma, camera minus model; (2n,) without headings
+    J: np.ndarray  # (3n or 2n, n_global + 3): the global columns, then the track's pose columns
     n_global: int
     t: np.ndarray  # camera times of the n samples
 
@@ -206,21 +235,36 @@ class TrackBlock:
     def Jp(self) -> np.ndarray:
         return self.J[:, self.n_global :]
 
+    @property
+    def rows(self) -> int:
+        """Residuals per sample: 3 (x, y, heading), or 2 for positions without a heading."""
+        return self.J.shape[0] // max(self.t.size, 1)
+
 
 class TrajectoryModel:
     """Residuals and Jacobian of the camera poses given (params, [offset], [marker], pose0 of each track).
 
     Parameter vector: r_right, r_left, wheelbase, then the time offset if
-    `offset`, then the marker's forward, left and yaw if `marker`, then x0,
-    y0, theta0 for each track. Residuals are stacked per
-    track as [x..., y..., theta...], each divided by its noise level. The
-    Jacobian is returned per track (`blocks`): the pose columns of different
-    tracks never overlap, so normal equations are solved by a Schur
-    complement and memory stays linear in the number of samples.
+    `offset`, then the marker's forward, left and yaw if `marker` (forward and
+    left only without headings), then x0, y0, theta0 for each track. Residuals
+    are stacked per track as [x..., y..., theta...] ([x..., y...] without
+    headings), each divided by its noise level. The Jacobian is returned per
+    track (`blocks`): the pose columns of different tracks never overlap, so
+    normal equations are solved by a Schur complement and memory stays linear
+    in the number of samples.
+
+    `heading`: whether the camera samples carry a heading; None reads it from the tracks (a
+    positioning system's theta is NaN throughout).
     """
 
     def __init__(
-        self, tracks: list[Track], *, offset: bool = False, max_offset: float = 0.0, marker: bool = False
+        self,
+        tracks: list[Track],
+        *,
+        offset: bool = False,
+        max_offset: float = 0.0,
+        marker: bool = False,
+        heading: bool | None = None,
     ) -> None:
         self.offset = offset
         self.marker = marker
@@ -231,18 +275,23 @@ class TrajectoryModel:
                 t = t.cut(keep)
             if len(t) >= 3:
                 self.tracks.append(t)
-        self.n_global = 3 + (1 if offset else 0) + (3 if marker else 0)
+        known = self.tracks or tracks
+        self.heading = all(has_heading(t) for t in known) if heading is None else heading
+        self.rows = 3 if self.heading else 2  # residuals per camera sample
+        self.n_marker = (3 if self.heading else 2) if marker else 0
+        self.n_global = 3 + (1 if offset else 0) + self.n_marker
         self.n_params = self.n_global + 3 * len(self.tracks)
         self._grids: dict[int, tuple[float, Grid]] = {}
         self._dr: dict[int, tuple[tuple[Params, float], tuple[np.ndarray, np.ndarray, np.ndarray]]] = {}
 
     def heading_rows(self) -> list[slice]:
-        """Where each track's headings sit in the stacked residual vector (its positions just before)."""
+        """Where each track's headings sit in the stacked residual vector (its positions just before);
+        empty slices without headings."""
         out, start = [], 0
         for t in self.tracks:
             n = len(t)
-            out.append(slice(start + 2 * n, start + 3 * n))
-            start += 3 * n
+            out.append(slice(start + 2 * n, start + self.rows * n))
+            start += self.rows * n
         return out
 
     def split(self, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -250,20 +299,21 @@ class TrajectoryModel:
         heads = self.heading_rows()
         if len(heads) == 1:
             return r[: heads[0].start], r[heads[0]]
-        positions = [r[h.start - 2 * (h.stop - h.start) : h.start] for h in heads]
+        positions = [r[h.start - 2 * len(t) : h.start] for h, t in zip(heads, self.tracks, strict=True)]
         return np.concatenate(positions), np.concatenate([r[h] for h in heads])
 
     @property
     def marker_slice(self) -> slice:
-        """Where (forward, left, yaw) sit in the parameter vector (empty without `marker`)."""
+        """Where (forward, left[, yaw]) sit in the parameter vector (empty without `marker`)."""
         start = 4 if self.offset else 3
-        return slice(start, start + 3) if self.marker else slice(start, start)
+        return slice(start, start + self.n_marker)
 
     def marker_of(self, z: np.ndarray) -> Marker:
+        """The marker's (forward, left, yaw); a point's yaw (positions only) is 0: it has none."""
         if not self.marker:
             return NO_MARKER
-        f, lt, yaw = (float(v) for v in z[self.marker_slice])
-        return f, lt, yaw
+        v = [float(x) for x in z[self.marker_slice]]
+        return v[0], v[1], (v[2] if self.heading else 0.0)
 
     def pose_slice(self, i: int) -> slice:
         start = self.n_global + 3 * i
@@ -315,7 +365,7 @@ class TrajectoryModel:
         if self.offset:
             z.append(delta)
         if self.marker:
-            z.extend(marker)
+            z.extend(marker[: self.n_marker])
         for p in poses:
             z.extend(p)
         return np.array(z, dtype=float)
@@ -337,26 +387,31 @@ class TrajectoryModel:
             out.append(align_pose0(*marker_point(x, y, th, marker), t))
         return out
 
-    def _camera_minus_model(self, z: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-        """Per track: camera minus model in x, y and (wrapped) heading, unscaled."""
+    def _camera_minus_model(self, z: np.ndarray) -> list[tuple[np.ndarray, ...]]:
+        """Per track: camera minus model in x, y and (wrapped) heading, unscaled; x and y only without
+        headings."""
         params, delta, poses = self.unpack(z)
         marker = self.marker_of(z)
-        out = []
+        out: list[tuple[np.ndarray, ...]] = []
         for i, t in enumerate(self.tracks):
             g = self._grid(i, delta)
             xc, yc, thc = marker_point(*self._dead_reckon(i, g, params, poses[i], delta, at=g.cam), marker)
-            out.append((t.x - xc, t.y - yc, wrap_angle(t.theta - thc)))
+            if self.heading:
+                out.append((t.x - xc, t.y - yc, wrap_angle(t.theta - thc)))
+            else:
+                out.append((t.x - xc, t.y - yc))
         return out
 
     def raw_residuals(self, z: np.ndarray) -> list[np.ndarray]:
-        """Per track an (n, 3) array of camera minus model (x, y, wrapped heading), unscaled."""
+        """Per track an (n, 3) array of camera minus model (x, y, wrapped heading), unscaled; (n, 2)
+        without headings."""
         return [np.column_stack(r) for r in self._camera_minus_model(z)]
 
     def residuals(self, z: np.ndarray, sigma: tuple[float, float]) -> np.ndarray:
         """The stacked residual vector, [x..., y..., theta...] per track, each over its noise level."""
         parts = []
-        for dx, dy, dth in self._camera_minus_model(z):
-            parts += [dx / sigma[0], dy / sigma[0], dth / sigma[1]]
+        for r in self._camera_minus_model(z):
+            parts += [r[0] / sigma[0], r[1] / sigma[0], *(h / sigma[1] for h in r[2:])]
         return np.concatenate(parts)
 
     def offset_columns(self, z: np.ndarray, sigma: tuple[float, float]) -> list[np.ndarray]:
@@ -372,7 +427,8 @@ class TrajectoryModel:
             g = self._grid(i, delta)
             _, _, th = self._dead_reckon(i, g, params, poses[i], delta, at=g.cam)
             vx, vy, w = _point_velocity(g, params, th, marker)
-            out.append(np.concatenate([vx / sigma[0], vy / sigma[0], w / sigma[1]]))
+            parts = [vx / sigma[0], vy / sigma[0]] + ([w / sigma[1]] if self.heading else [])
+            out.append(np.concatenate(parts))
         return out
 
     def blocks(self, z: np.ndarray, sigma: tuple[float, float]) -> list[TrackBlock]:
@@ -389,7 +445,7 @@ class TrajectoryModel:
             jx, jy, jt = param_jacobian(g, params, th)
             xc, yc, thc = marker_point(x[c], y[c], tc, marker)
             ng = self.n_global
-            J = np.zeros((3 * n, ng + 3))
+            J = np.zeros((self.rows * n, ng + 3))
             if self.marker:
                 # The offset turns with the heading: d(offset vector)/d theta = (-(y_c - y), x_c - x).
                 jx -= (yc - y[c])[:, None] * jt
@@ -397,19 +453,25 @@ class TrajectoryModel:
                 cs, sn = np.cos(tc), np.sin(tc)
                 J[:n, ms.start], J[n : 2 * n, ms.start] = cs, sn
                 J[:n, ms.start + 1], J[n : 2 * n, ms.start + 1] = -sn, cs
-                J[2 * n :, ms.start + 2] = 1.0
-            J[:n, :3], J[n : 2 * n, :3], J[2 * n :, :3] = jx, jy, jt
+                if self.heading:
+                    J[2 * n :, ms.start + 2] = 1.0
+            J[:n, :3], J[n : 2 * n, :3] = jx, jy
             if self.offset:
                 vx, vy, w = _point_velocity(g, params, tc, marker)
-                J[:n, 3], J[n : 2 * n, 3], J[2 * n :, 3] = -vx, -vy, -w
+                J[:n, 3], J[n : 2 * n, 3] = -vx, -vy
+                if self.heading:
+                    J[2 * n :, 3] = -w
             x0, y0, _ = poses[i]
             J[:n, ng] = 1.0
             J[n : 2 * n, ng + 1] = 1.0
             J[:n, ng + 2] = -(yc - y0)
             J[n : 2 * n, ng + 2] = xc - x0
-            J[2 * n :, ng + 2] = 1.0
-            dth = wrap_angle(t.theta - thc)
-            r = np.concatenate([(t.x - xc) / sigma[0], (t.y - yc) / sigma[0], dth / sigma[1]])
+            parts = [(t.x - xc) / sigma[0], (t.y - yc) / sigma[0]]
+            if self.heading:
+                J[2 * n :, :3] = jt
+                J[2 * n :, ng + 2] = 1.0
+                parts.append(wrap_angle(t.theta - thc) / sigma[1])
+            r = np.concatenate(parts)
             # Residuals are camera minus model: their derivative is minus the model's.
             J[: 2 * n] /= -sigma[0]
             J[2 * n :] /= -sigma[1]

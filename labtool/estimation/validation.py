@@ -28,7 +28,15 @@ from labtool.errors import SessionError
 from labtool.estimation.preparation import prepare
 from labtool.estimation.preparation.encoders import DEFAULT_MAX_GAP
 from labtool.estimation.tracks import Track, TrackSet, wrap_angle
-from labtool.estimation.trajectory import NO_MARKER, Grid, Marker, axle_from_marker, make_grid
+from labtool.estimation.trajectory import (
+    NO_MARKER,
+    Grid,
+    Marker,
+    align_pose0,
+    make_grid,
+    marker_point,
+    to_axle,
+)
 from labtool.kinematics.odometry import increments, integrate
 from labtool.kinematics.params import Params
 from labtool.session.data import Phase, SessionData
@@ -83,11 +91,18 @@ def _increments(model: Odometry, phi_r: np.ndarray, phi_l: np.ndarray) -> tuple[
 
 
 def validate_track(
-    track: Track, model: Odometry, nominal: Params, align: float = ALIGN_SECONDS, grid: Grid | None = None
+    track: Track,
+    model: Odometry,
+    nominal: Params,
+    align: float = ALIGN_SECONDS,
+    grid: Grid | None = None,
+    point: Marker = NO_MARKER,
 ) -> ValidationResult:
     """Dead-reckon one track from its first pose (aligned on the first `align` seconds).
 
-    `grid` is the track's `make_grid`, when the caller validates several models on it.
+    `grid` is the track's `make_grid`, when the caller validates several models on it. `point`: where
+    the poses are of, off the axle, when they cannot be moved to it (positions without a heading,
+    `trajectory.to_axle`): the odometry is moved to that point instead, and aligned on positions.
     """
     grid = grid or make_grid(track.enc_t, track.enc_r, track.enc_l, track.t)
     ds, dth = _increments(model, grid.phi_r, grid.phi_l)
@@ -96,13 +111,11 @@ def validate_track(
     first = track.t <= track.t[0] + align
     if first.sum() < 1:
         first[0] = True
-    d = wrap_angle(track.theta[first] - th[c][first])
-    th0 = float(np.arctan2(np.mean(np.sin(d)), np.mean(np.cos(d))))
+    xc, yc, thc = marker_point(x[c], y[c], th[c], point)
+    x0, y0, th0 = align_pose0(xc, yc, thc, track, first)
     cs, sn = np.cos(th0), np.sin(th0)
-    xr = cs * x[c] - sn * y[c]
-    yr = sn * x[c] + cs * y[c]
-    x0 = float(np.mean(track.x[first] - xr[first]))
-    y0 = float(np.mean(track.y[first] - yr[first]))
+    xr = cs * xc - sn * yc
+    yr = sn * xc + cs * yc
     pos = np.hypot(track.x - (x0 + xr), track.y - (y0 + yr))
     head = wrap_angle(track.theta - (th[c] + th0))
     nominal_ds, _ = increments(theta_right=grid.phi_r, theta_left=grid.phi_l, params=nominal)
@@ -110,11 +123,15 @@ def validate_track(
 
 
 def validate_tracks(
-    tracks: list[Track], model: Odometry, nominal: Params, grids: list[Grid] | None = None
+    tracks: list[Track],
+    model: Odometry,
+    nominal: Params,
+    grids: list[Grid] | None = None,
+    point: Marker = NO_MARKER,
 ) -> ValidationResult:
     grids = grids or [make_grid(t.enc_t, t.enc_r, t.enc_l, t.t) for t in tracks]
     return ValidationResult.combine(
-        [validate_track(t, model, nominal, grid=g) for t, g in zip(tracks, grids, strict=True)]
+        [validate_track(t, model, nominal, grid=g, point=point) for t, g in zip(tracks, grids, strict=True)]
     )
 
 
@@ -167,11 +184,11 @@ def validate_screened(
     `screened`: the phase's tracks, where the caller's preparation made them already."""
     ph = validation_phase(data, phase)
     screened = validation_tracks(data, ph, screened=screened)
-    tracks = [axle_from_marker(t, marker) for t in screened.tracks]
+    tracks, point = to_axle(screened.tracks, marker)
     grids = [make_grid(t.enc_t, t.enc_r, t.enc_l, t.t) for t in tracks]
-    out = {"nominal": validate_tracks(tracks, data.nominal, data.nominal, grids)}
+    out = {"nominal": validate_tracks(tracks, data.nominal, data.nominal, grids, point)}
     for name, model in models.items():
-        out[name] = validate_tracks(tracks, model, data.nominal, grids)
+        out[name] = validate_tracks(tracks, model, data.nominal, grids, point)
     return out, screened
 
 
@@ -231,11 +248,11 @@ def cross_validation(
         except Exception:  # a fold whose training data cannot be fitted is left out
             continue
         used += 1
-        test = [axle_from_marker(t, marker) for t in test]
+        test, point = to_axle(test, marker)
         grids = [make_grid(t.enc_t, t.enc_r, t.enc_l, t.t) for t in test]
-        results["nominal"].append(validate_tracks(test, trackset.nominal, trackset.nominal, grids))
+        results["nominal"].append(validate_tracks(test, trackset.nominal, trackset.nominal, grids, point))
         for name, model in fitted.items():
-            results[name].append(validate_tracks(test, model, trackset.nominal, grids))
+            results[name].append(validate_tracks(test, model, trackset.nominal, grids, point))
     out: dict[str, Any] = {
         "kind": "time-blocked cross-validation",
         "note": "no validation phase: each time block is validated with parameters fitted on the others",

@@ -51,7 +51,7 @@ from labtool.estimation.methods.ml.gauss_newton import (
 from labtool.estimation.methods.ml.options import ROUNDING_WINDOW, MLOptions
 from labtool.estimation.methods.ml.pooled import estimate_pooled
 from labtool.estimation.methods.ml.robust import CORRELATED, LONG_RANGE, _correlation, _weights
-from labtool.estimation.methods.ml.starts import _marker_choice, _start
+from labtool.estimation.methods.ml.starts import _marker_choice, _start, start_at
 from labtool.estimation.quantisation import encoder_covariance
 from labtool.estimation.result import Estimate, MarkerEstimate
 from labtool.estimation.stats import symmetric
@@ -67,7 +67,18 @@ from labtool.estimation.trajectory import (
 from labtool.kinematics.marker import MarkerMount
 from labtool.kinematics.params import Params
 
-__all__ = ["ROUNDING_WINDOW", "MLOptions", "Refit", "estimate", "estimate_pooled"]
+__all__ = [
+    "POSITIONS_MODEL",
+    "ROUNDING_WINDOW",
+    "MLOptions",
+    "Refit",
+    "estimate",
+    "estimate_pooled",
+    "start_at",
+]
+
+# `model` of a fit to positions without a heading (results.json `noise.model`): x and y residuals only.
+POSITIONS_MODEL = "white position noise, no heading"
 
 
 @dataclass
@@ -283,12 +294,13 @@ def _result(
     marker = MarkerEstimate(
         configured or MarkerMount(),
         model.marker_of(z),
-        symmetric(cov_g[ms, ms]) if model.marker else None,
-        symmetric(crlb_all[ms, ms]) if model.marker else None,
+        _marker_cov(cov_g[ms, ms]) if model.marker else None,
+        _marker_cov(crlb_all[ms, ms]) if model.marker else None,
         estimated=model.marker,
         note=note,
     )
     outliers = float(np.mean(np.concatenate(weights) < 1.0))
+    heading = model.heading  # False: a positioning system's positions, no heading residual
     if outliers > 0.05:
         warnings.append(
             f"{outliers * 100:.0f} % of the camera samples are more than 3 sigma from the fitted trajectory; "
@@ -297,7 +309,8 @@ def _result(
     allraw = np.vstack(raw)
     diagnostics = {
         "sigma_xy": sigma[0],
-        "sigma_theta": sigma[1],
+        "sigma_theta": sigma[1] if heading else None,
+        "heading": heading,
         "iterations": iterations,
         "tracks": len(model.tracks),
         "n_poses": sum(len(t) for t in model.tracks),
@@ -307,10 +320,10 @@ def _result(
         "serially_correlated": serial,
         "long_range_correlation": far,
         "slip_like": bool(serial and far > LONG_RANGE and not ticks),
-        "model": "white camera noise",
+        "model": "white camera noise" if heading else POSITIONS_MODEL,
         "covariance": "inverse information",
         "residual_rms_xy": float(np.sqrt(np.mean(allraw[:, :2] ** 2))),
-        "residual_rms_theta": float(np.sqrt(np.mean(allraw[:, 2] ** 2))),
+        "residual_rms_theta": float(np.sqrt(np.mean(allraw[:, 2] ** 2))) if heading else None,
         "robust_loss": "huber" if robust else "none",
         "crlb_cov": symmetric(crlb).tolist(),
         "marker_fitted": model.marker,
@@ -318,10 +331,20 @@ def _result(
     }
     extra = {
         "sigma_xy": sigma[0],
-        "sigma_theta": sigma[1],
+        "sigma_theta": sigma[1] if heading else None,
         "time_offset": float(z[3]) if model.offset else 0.0,
         "time_offset_fitted": bool(offset_info["fitted"]),
         "time_offset_probe": offset_info["value"],
         "time_offset_std": offset_info["std"],
     }
     return Estimate("ml", params, symmetric(cov), diagnostics, extra, Refit(z, blocks, weights), marker)
+
+
+def _marker_cov(cov: np.ndarray) -> np.ndarray:
+    """The marker's covariance over (forward, left, yaw) from the fit's; a point's (positions only: two
+    columns, forward and left) with the yaw unknown (NaN), which it is: a point has no heading."""
+    if cov.shape[0] == 3:
+        return symmetric(cov)
+    out = np.full((3, 3), np.nan)
+    out[:2, :2] = symmetric(cov)
+    return out

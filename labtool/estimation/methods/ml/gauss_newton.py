@@ -67,6 +67,8 @@ def _rescale(
 def _noise_levels(model: TrajectoryModel, r: np.ndarray, sigma: tuple[float, float]) -> tuple[float, float]:
     """The noise levels (position, heading) the residuals `r`, scaled by `sigma`, show."""
     positions, headings = model.split(r)
+    if not headings.size:  # positions without a heading: the heading's level is not a noise level
+        return max(sigma[0] * _robust_sigma(positions), 1e-7), sigma[1]
     return max(sigma[0] * _robust_sigma(positions), 1e-7), max(sigma[1] * _robust_sigma(headings), 1e-6)
 
 
@@ -83,12 +85,12 @@ def _with_residuals(
     out, start = [], 0
     fx, ft = j_sigma[0] / sigma[0], j_sigma[1] / sigma[1]
     for b in blocks:
-        n = b.t.size
+        n, m = b.t.size, b.J.shape[0]
         if fx != 1.0 or ft != 1.0:
             b.J[: 2 * n] *= fx
             b.J[2 * n :] *= ft
-        out.append(TrackBlock(r[start : start + 3 * n], b.J, b.n_global, b.t))
-        start += 3 * n
+        out.append(TrackBlock(r[start : start + m], b.J, b.n_global, b.t))
+        start += m
     return out
 
 
@@ -188,13 +190,12 @@ def _batch_means_covariance(
     ng = cov.shape[0]
     omega = np.zeros((ng, ng))
     for b, w, Hgp, Hinv in zip(blocks, weights, normal.Hgp, normal.Hpp_inv, strict=True):
-        n = b.t.size
+        n, k = b.t.size, b.rows
         wr = w * b.r
-        sg = b.Jg * wr[:, None]
-        sp = b.Jp * wr[:, None]
-        profiled = (sg[:n] + sg[n : 2 * n] + sg[2 * n :]) - (sp[:n] + sp[n : 2 * n] + sp[2 * n :]) @ (
-            Hgp @ Hinv
-        ).T
+        # Each sample's score: its x, y (and heading) rows summed.
+        sg = (b.Jg * wr[:, None]).reshape(k, n, ng).sum(axis=0)
+        sp = (b.Jp * wr[:, None]).reshape(k, n, -1).sum(axis=0)
+        profiled = sg - sp @ (Hgp @ Hinv).T
         block = np.floor((b.t - b.t[0]) / block_s).astype(int)
         sums = np.zeros((int(block.max()) + 1, ng))
         np.add.at(sums, block, profiled)
@@ -266,10 +267,11 @@ class Refit:
             for i0, i1 in zip(edges[::2], edges[1::2], strict=True):
                 if i1 - i0 < 3:
                     continue
-                # The x, y and heading rows of the stretch: three contiguous slices (views, no copy).
+                # The x, y and heading rows of the stretch: three contiguous slices (views, no copy),
+                # two for positions without a heading.
                 H = np.zeros((wj.shape[1], wj.shape[1]))
                 g = np.zeros(wj.shape[1])
-                for k in range(3):
+                for k in range(b.rows):
                     rows = slice(k * n + i0, k * n + i1)
                     H += wj[rows].T @ b.J[rows]
                     g += wj[rows].T @ b.r[rows]

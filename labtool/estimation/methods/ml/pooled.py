@@ -58,7 +58,7 @@ def _part(name: str, trackset: TrackSet, own: Estimate, params: Params) -> _Part
     delta = float(own.extra.get("time_offset") or 0.0)
     m0 = own.marker.correction if (marker and own.marker is not None) else NO_MARKER
     z = model.pack(params, model.initial_poses(params, delta, m0), delta, m0)
-    sigma = (float(own.extra["sigma_xy"]), float(own.extra["sigma_theta"]))
+    sigma = (float(own.extra["sigma_xy"]), float(own.extra["sigma_theta"] or 0.02))  # None: no heading
     return _Part(name, model, z, sigma, own, trackset.marker)
 
 

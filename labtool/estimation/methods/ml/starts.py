@@ -46,6 +46,12 @@ class _Start:
     iterations: int = 0
 
 
+def start_at(name: str, params: Params) -> Estimate:
+    """A start that is only parameters (nominal, or another method's): what ml starts from where paper
+    cannot run (positions without a heading, whose paper step 1 has nothing to regress)."""
+    return Estimate(name, params, np.full((3, 3), np.nan), {})
+
+
 def _decimated(tracks: list, stride: int) -> list:
     """Every `stride`-th camera sample, with the wheel angles at those samples as the only encoder grid.
 
@@ -230,7 +236,8 @@ def _marker_choice(
     except (ValueError, np.linalg.LinAlgError):
         return False, ""
     std = np.sqrt(np.clip(np.diag(cov)[probe.marker_slice], 0.0, None))
-    if std[0] <= MARKER_OFFSET_STD and std[1] <= MARKER_OFFSET_STD and std[2] <= MARKER_YAW_STD:
+    yaw_known = std.size < 3 or std[2] <= MARKER_YAW_STD  # a point (positions only) has no yaw to know
+    if std[0] <= MARKER_OFFSET_STD and std[1] <= MARKER_OFFSET_STD and yaw_known:
         return True, ""
     offset = max(std[0], std[1])
     return False, (
