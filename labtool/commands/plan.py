@@ -28,7 +28,7 @@ from labtool.errors import BadInput, CheckFailed
 from labtool.planning.arena import Arena
 from labtool.planning.bound import DEFAULT_SIGMA_THETA, DEFAULT_SIGMA_XY, planned_bound
 from labtool.planning.paths import PATH_KINDS, PathRejected, check_path
-from labtool.simulation.references import PLAN_NOTES, REFERENCES
+from labtool.simulation.references import PLAN_NOTES, REFERENCE_PERIODS, REFERENCES
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -120,6 +120,12 @@ def run(args: argparse.Namespace) -> int:
         raise BadInput(f"--slip {slip:g}: give metres per root metre rolled, e.g. 0.001.")
     if args.noise_from is not None:
         sigma_xy, sigma_deg, slip = _noise_from(args.noise_from)
+    heading = args.reference != "positions"  # positions only: the bound of the positions-only model
+    if not heading and slip > 0:
+        raise BadInput(
+            "--reference positions with wheel slip: the bound of positions without a heading is built for "
+            "white position noise only; plan without --slip (and --noise-from a session without slip)."
+        )
     kinds = [args.path] if args.path else list(PATH_KINDS)
     chosen = replace(path_plan_from(args), validation=0.0)  # a number out of range: exit 2 at once
     rows: list[dict[str, Any]] = []
@@ -140,7 +146,13 @@ def run(args: argparse.Namespace) -> int:
             rows.append(row)
             continue
         bound = planned_bound(
-            [prediction], profile, sigma_xy=sigma_xy, sigma_theta=math.radians(sigma_deg), slip=slip
+            [prediction],
+            profile,
+            sigma_xy=sigma_xy,
+            sigma_theta=math.radians(sigma_deg),
+            slip=slip,
+            heading=heading,
+            **({"camera_period": REFERENCE_PERIODS["positions"]} if not heading else {}),
         )
         warnings = [note for note in (bound.marker_note, bound.slip_note) if note]
         row.update(
@@ -179,8 +191,13 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(obj, indent=2))
     else:
         w, h = arena.size
+        noise = (
+            f"{sigma_xy * 1000:.3g} mm, {sigma_deg:.3g} deg"
+            if heading
+            else f"{sigma_xy * 1000:.3g} mm, positions only at {1 / REFERENCE_PERIODS['positions']:.3g} Hz"
+        )
         print(
-            f"arena: {arena_source}, {w:.2f} x {h:.2f} m; noise {sigma_xy * 1000:.3g} mm, {sigma_deg:.3g} deg"
+            f"arena: {arena_source}, {w:.2f} x {h:.2f} m; noise {noise}"
             f"{f', slip {slip * 1000:.3g} mm per root metre' if slip > 0 else ''}; robot: {profile.name}"
         )
         crlb_head = "CRLB r_right / r_left / b  um"

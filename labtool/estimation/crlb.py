@@ -3,6 +3,9 @@
 For white pose noise (sigma_xy, sigma_theta) and exact encoders, the Fisher
 information of (r_right, r_left, wheelbase, initial pose of each track) is
 J^T W J, with J the Jacobian of the dead-reckoned poses at the camera times.
+Tracks without a heading (theta NaN: positions only) give the bound of the
+positions-only model: x and y rows only, sigma_theta unused, each track's start
+heading still a nuisance (`trajectory.TrajectoryModel`).
 Its inverse bounds the covariance of any unbiased estimator, so std / CRLB
 says how much of the data's information a method leaves unused. The
 normalised 3x3 information (the nuisance poses profiled out) also gives the
@@ -60,7 +63,8 @@ class MarkerBound:
 
     `bound` is that of (r_right, r_left, wheelbase) with the marker's three unknowns (forward, left,
     yaw: `TrajectoryModel(marker=True)`) profiled out, as ml fits them; `marker_std` the marker's
-    (m, m, rad), infinite where the information does not fix them at all.
+    (m, m, rad), infinite where the information does not fix them at all. Positions without a heading
+    make the marker a point: two unknowns, and its yaw's std NaN.
     """
 
     bound: Bound
@@ -85,5 +89,7 @@ def cramer_rao_with_marker(
     marker_var = np.diag(cov)[model.marker_slice]
     # A direction the information does not see has no bound: the pseudo-inverse's 0 is not one.
     seen = np.linalg.matrix_rank(profiled) == profiled.shape[0]
-    std = np.sqrt(np.clip(marker_var, 0.0, None)) if seen else np.full(3, np.inf)
+    std = np.sqrt(np.clip(marker_var, 0.0, None)) if seen else np.full(marker_var.size, np.inf)
+    if std.size == 2:  # positions without a heading: the marker is a point, whose yaw is nothing (NaN)
+        std = np.append(std, np.nan)
     return MarkerBound(Bound.from_cov(cov[:3, :3]), std)

@@ -38,7 +38,7 @@ from labtool.estimation.checks import (
 )
 from labtool.estimation.crlb import Bound, cramer_rao
 from labtool.estimation.identifiability import Identifiability, assess, assess_positions
-from labtool.estimation.methods import endpoints, four_param, ml, paper, rls, umbmark, velocity
+from labtool.estimation.methods import endpoints, four_param, gyro, ml, paper, rls, umbmark, velocity
 from labtool.estimation.preparation import Prepared, estimation_phases, prepare
 from labtool.estimation.preparation.wheels import WheelAngles
 from labtool.estimation.result import Estimate, FourParamEstimate, jsonable
@@ -55,9 +55,9 @@ from labtool.kinematics.marker import MAX_OFFSET
 from labtool.kinematics.params import PARAM_NAMES, Params
 from labtool.session.data import Phase, SessionData
 
-METHODS = ("ml", "paper", "four_param", "rls", "velocity", "endpoints", "umbmark")
+METHODS = ("ml", "paper", "four_param", "rls", "velocity", "endpoints", "umbmark", "gyro")
 # The methods the default is chosen from, in the order ties go (ml first: it reaches the bound).
-DEFAULT_ORDER = ("ml", "paper", "endpoints", "velocity", "umbmark")
+DEFAULT_ORDER = ("ml", "paper", "endpoints", "velocity", "umbmark", "gyro")
 TIE = 2.0  # standard errors within which two held-out errors are a tie ...
 TIE_SHARE = 0.05  # ... if they also differ by less than this fraction
 NEEDS = {
@@ -68,9 +68,19 @@ NEEDS = {
     "velocity": "wheel speeds (speed_left, speed_right columns in encoders.csv) and camera poses",
     "endpoints": "phases of kind 'trajectory' with poses before and after each",
     "umbmark": "closed squares driven clockwise and counter-clockwise (path kind 'square')",
+    "gyro": "a gyro (imu.csv) and encoder counts, with a tape-measured run (--distance T0,T1,METRES)",
 }
-# The methods that fit positions without a heading (a positioning system's): the others need a heading.
-POSITIONS_ONLY = ("ml",)
+# The methods that run on positions without a heading (a positioning system's): ml fits them, the gyro
+# takes its heading from imu.csv; the others regress the poses' headings, and say why they did not run.
+POSITIONS_ONLY = ("ml", "gyro")
+NO_HEADING = {
+    "paper": "the paper's step 1 regresses the poses' heading changes, and these poses have no heading",
+    "four_param": "it regresses the poses' heading changes (the wiring check), and these poses have none",
+    "rls": "it runs the paper's two steps recursively, and step 1 regresses heading changes these poses lack",
+    "velocity": "it regresses the poses' heading rates, and these poses have no heading",
+    "endpoints": "it fits the heading at each rest, and these poses have no heading",
+    "umbmark": "it reads the heading error at the end of each square, and these poses have no heading",
+}
 
 
 @dataclass
@@ -106,6 +116,9 @@ class SessionResults:
     validation_by_session: dict[str, dict[str, ValidationResult]] | None = None
     # What `checks.lateral_motion` found (None before it ran): the other checks' sentences defer to it.
     lateral: Lateral | None = None
+    # The methods the session would feed but that cannot run on its kind of poses, each with why in a
+    # sentence (positions without a heading: NO_HEADING); not an error: the others ran.
+    not_run: dict[str, str] = field(default_factory=dict)
 
     @property
     def message(self) -> str:
@@ -154,6 +167,7 @@ class SessionResults:
             "default": self.default,
             "default_reason": self.default_reason,
             "methods": methods,
+            **({"not_run": dict(self.not_run)} if self.not_run else {}),
             "nominal": self.nominal.as_dict(),
         }
         if self.crlb is not None:
@@ -202,6 +216,7 @@ class _Plan:
     squares: bool
     wheels: WheelAngles
     validation: TrackSet | None = None  # the validation phase's tracks, prepared in the same pass
+    gyro: bool = False  # a gyro (imu.csv) beside moving wheels: the onboard method can run
     heading: bool = True  # False: the poses are positions only, which only POSITIONS_ONLY can fit
 
     @property
@@ -219,6 +234,8 @@ class _Plan:
             out.append("endpoints")
         if self.squares:
             out.append("umbmark")
+        if self.gyro:
+            out.append("gyro")
         return out if self.heading else [m for m in out if m in POSITIONS_ONLY]
 
     def skipped(self) -> list[str]:
@@ -235,15 +252,22 @@ def _plan(data: SessionData, *, validation: bool = False) -> _Plan:
     prepared: Prepared = prepare(data, validation=phase)
     trajectory = [p for p in data.phases if p.is_trajectory]
     sq = umbmark.square_phases(data)
+    wheels = prepared.wheels
+    onboard = bool(estimation_phases(data)) and data.imu is not None and len(data.imu) > 2 and wheels.moves
     return _Plan(
         prepared.counts,
         prepared.speeds,
         trajectory,
         bool(sq["cw"] and sq["ccw"]),
-        prepared.wheels,
+        wheels,
         prepared.validation,
+        onboard,
         data.pose_source.heading,
     )
+
+
+def _gyro_spans(data: SessionData) -> list[tuple[float, float]]:
+    return [(p.t0, p.t1) for p in estimation_phases(data)]
 
 
 def _step1_rows(ts: TrackSet) -> np.ndarray:
@@ -319,6 +343,7 @@ def _estimate_session_tracks(
     skipped = _skipped_sentence(plan, data.pose_source.noun)
     if skipped:
         res.warnings.append(skipped)
+        res.not_run = {m: NO_HEADING[m] for m in plan.skipped()}
     try:
         _check_identifiable(data, plan, res)
         _check_wiring(plan, wanted, res, data.ticks_per_rev)
@@ -379,7 +404,7 @@ def _wanted(data: SessionData, plan: _Plan, methods: Sequence[str] | None) -> li
     if missing and missing[0] in plan.skipped():
         raise BadInput(
             f"method '{missing[0]}' cannot run on session {data.id}: it needs a heading, and the "
-            f"{data.pose_source.noun}'s poses are positions only; ml fits them ({', '.join(POSITIONS_ONLY)})"
+            f"{data.pose_source.noun}'s poses are positions only; use --method ml, which fits them"
         )
     if missing:
         raise BadInput(f"method '{missing[0]}' cannot run on session {data.id}: it needs {NEEDS[missing[0]]}")
@@ -389,7 +414,7 @@ def _wanted(data: SessionData, plan: _Plan, methods: Sequence[str] | None) -> li
 def _check_identifiable(data: SessionData, plan: _Plan, res: SessionResults) -> None:
     """Can the motion identify the parameters? Sets `res.identifiability` and the data checks."""
     primary = plan.primary
-    if primary is None and not plan.trajectory and not plan.squares:
+    if primary is None and not plan.trajectory and not plan.squares and not plan.gyro:
         res.identifiability = Identifiability(math.inf, False, "")
         raise _Unidentifiable(
             "No phase of this session has camera poses together with moving wheels"
@@ -463,6 +488,11 @@ def _check_identifiable(data: SessionData, plan: _Plan, res: SessionResults) -> 
     elif plan.trajectory:
         A, _ = endpoints.step1_rows(endpoints.motions(data, plan.wheels, plan.trajectory), data.nominal)
         ident = assess(A, data.nominal, what="motions")
+    elif plan.gyro and not plan.squares:  # the robot's own gyro is the only heading reference
+        assert data.imu is not None
+        ident = gyro.session_identifiability(
+            plan.wheels, data.imu, _gyro_spans(data), data.distances, data.nominal
+        )
     else:
         ident = Identifiability(1.0, True, "")
     res.identifiability = ident
@@ -588,6 +618,8 @@ def _fit(
             if plan.counts is None:
                 raise _Unidentifiable(degenerate(plan.speeds, "velocity", exc)) from None
             res.warnings.append(f"velocity could not run: {degenerate(plan.speeds, 'velocity', exc)}")
+    if "gyro" in wanted and data.imu is not None:
+        _fit_gyro(data, plan, est, res)
     if "umbmark" in wanted:
         try:
             est["umbmark"] = umbmark.estimate(data, plan.wheels, _sigma_hint(est))
@@ -596,6 +628,20 @@ def _fit(
         except NotIdentifiable as exc:
             res.warnings.append(f"umbmark could not run: {exc}")
     return est
+
+
+def _fit_gyro(data: SessionData, plan: _Plan, est: dict[str, Estimate], res: SessionResults) -> None:
+    """The robot's own gyro and the tape-measured runs (methods/gyro.py): where nothing else ran, its
+    failure is the session's (exit 5), else a warning."""
+    assert data.imu is not None
+    try:
+        est["gyro"] = gyro.estimate(plan.wheels, data.imu, _gyro_spans(data), data.distances, data.nominal)
+        res.warnings.extend(est["gyro"].diagnostics.get("warnings", []))
+    except (NotIdentifiable, *DEGENERATE) as exc:
+        why = str(exc) if isinstance(exc, NotIdentifiable) else f"its fit is singular ({exc})"
+        if not est and plan.primary is None:
+            raise _Unidentifiable(why) from None
+        res.warnings.append(f"gyro could not run: {why}")
 
 
 def _fit_dense(
@@ -643,16 +689,16 @@ def _fit_dense(
 
 
 def _skipped_sentence(plan: _Plan, noun: str) -> str | None:
-    """What positions only leave out, for the warnings: the paper's step 1 and every method that needs
-    a heading, and how ml fits them instead."""
+    """What positions only leave out, in one sentence for the warnings: the paper's step 1 and every
+    other method that needs a heading, and how ml fits the positions instead."""
     skipped = plan.skipped()
     if plan.heading:
         return None
     others = [m for m in skipped if m != "paper"]
-    also = f"; {', '.join(others)} need a heading too and were skipped" if others else ""
+    also = f"; {', '.join(others)} need a heading too and did not run" if others else ""
     return (
         f"the {noun}'s poses are positions only (no heading): the paper's step 1 regresses heading "
-        f"changes, so paper was skipped{also}; ml fitted the positions alone, with each track's start "
+        f"changes, so paper did not run{also}; ml fitted the positions alone, with each track's start "
         "heading as a nuisance and no heading residual, started from the nominal parameters"
     )
 
@@ -802,6 +848,18 @@ def _reason(chosen: str, best: str, rms: dict[str, float], kind: str, held_out: 
 
 def _bound(plan: _Plan, res: SessionResults) -> None:
     """The Cramér-Rao bound of the session's own trajectory and noise, at the best estimate."""
+    if plan.counts is None and "gyro" in res.estimates:  # the gyro's model: its information at its fit
+        d = res.estimates["gyro"].diagnostics
+        res.crlb = Bound.from_cov(np.array(d.pop("crlb_cov")))
+        res.noise = {
+            "model": d["model"],
+            "gyro_sigma": d["gyro_sigma"],
+            "gyro_bias": d["gyro_bias"],
+            "gyro_noise_density": d["gyro_noise_density"],
+        }
+        if res.identifiability is not None:
+            res.identifiability.condition_full = res.crlb.condition
+        return
     if plan.counts is None or not res.estimates:
         return
     ref = res.estimates.get("ml") or res.estimates.get("paper") or next(iter(res.estimates.values()))
@@ -859,6 +917,11 @@ def _sigma_hint(est: dict[str, Estimate]) -> float | None:
 def _validate(data: SessionData, plan: _Plan, res: SessionResults) -> None:
     """Each method on data its fit never saw; the camera poses there moved to the axle with the marker's
     estimated pose (the same for every method), so that what is compared is the odometry."""
+    if plan.primary is None and "gyro" in res.estimates and not np.any(data.poses.is_ok):
+        res.checks["validation"] = (
+            "none: no camera poses to validate on (the gyro's own bound is the yardstick)"
+        )
+        return
     models: dict[str, Params | np.ndarray] = {name: e.params for name, e in res.estimates.items()}
     if res.four is not None:
         models["four_param"] = res.four.c
@@ -931,4 +994,7 @@ def _data_summary(data: SessionData, plan: _Plan) -> dict[str, Any]:
         )
     if plan.trajectory:
         out["motions"] = len(plan.trajectory)
+    if data.imu is not None:
+        out["imu_samples"] = len(data.imu)
+        out["distances"] = len(data.distances)
     return out

@@ -84,6 +84,11 @@ class MarkerEstimate:
         return g @ cov @ g.T
 
     @property
+    def point(self) -> bool:
+        """Whether what was estimated is a point (positions without a heading): no yaw was fitted."""
+        return self.cov is not None and not np.isfinite(self.cov[2, 2])
+
+    @property
     def std(self) -> np.ndarray | None:
         if self.cov is None:
             return None
@@ -103,6 +108,8 @@ class MarkerEstimate:
         if self.estimated and self.cov is not None:
             out["std"] = dict(zip(MARKER_NAMES, self._std_list(self.cov), strict=True))
             out["correction"] = dict(zip(MARKER_NAMES, self.correction, strict=True))
+            if self.point:  # positions without a heading: the fit found a point, which has no yaw
+                out["yaw"] = None
         if self.estimated and self.crlb is not None:
             out["crlb"] = dict(zip(MARKER_NAMES, self._std_list(self.crlb), strict=True))
         if self.note:

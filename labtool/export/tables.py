@@ -429,6 +429,8 @@ def _marker_text(marker: dict[str, Any]) -> str:
     if yaw is not None:
         yaw_deg = None if yaw_std is None else math.degrees(yaw_std)
         text += f", yaw {plus_minus(math.degrees(yaw), yaw_deg, 2)} deg"
+    elif marker.get("estimated"):
+        text += " (a point: the positions have no heading, so no yaw)"
     conf = marker.get("configured") or {}
     if any(_number(conf.get(k)) for k in ("forward", "left", "yaw")):
         text += f" (the tracker was told {mm(conf.get('forward'), 1)}, {mm(conf.get('left'), 1)} mm"

@@ -24,7 +24,10 @@ import numpy as np
 from labtool.kinematics.marker import MarkerMount
 from labtool.session.pose_source import PoseSource
 
-REFERENCES = ("camera", "lidar", "positions")  # `--reference` choices; camera is the default
+# `--reference` choices; camera is the default; imu has no pose stream (the gyro and a tape:
+# `simulation.core._Onboard`).
+REFERENCES = ("camera", "lidar", "positions", "imu")
+OTHER_POSES = ("lidar", "positions")  # the references whose pose stream is not the camera's
 # What each reference's stream is, as the manifest's pose_source records it.
 SOURCES = {
     "camera": PoseSource("camera"),
@@ -38,7 +41,7 @@ LIDAR_DRIFT = (0.0005, math.radians(0.05))
 LIDAR_MOUNT = MarkerMount(forward=-0.032, left=0.004, yaw=math.radians(1.0))
 POSITIONS_PERIOD = 0.2  # 5 Hz
 POSITIONS_NOISE = 0.002  # m
-REFERENCE_PERIODS = {"camera": 0.050, "lidar": LIDAR_PERIOD, "positions": POSITIONS_PERIOD}
+REFERENCE_PERIODS = {"camera": 0.050, "lidar": LIDAR_PERIOD, "positions": POSITIONS_PERIOD, "imu": 0.050}
 
 
 # What a path identifies with each reference: `labtool plan --reference` says it under its table.
@@ -51,7 +54,12 @@ PLAN_NOTES = {
     "positions": "positions without a heading (UWB, a total station): the paper's step 1 cannot run, and "
     "ml's heading comes only from the direction of travel, so the path must turn both ways (generic or "
     "figure8); a straight line or a circle one way identifies neither the wheelbase nor the radii apart; "
-    "the CRLB above is the camera's, with a heading",
+    "the CRLB above is that of positions only (x and y, each track's start heading a nuisance), at "
+    f"{1 / POSITIONS_PERIOD:.0f} Hz",
+    "imu": "the robot's gyro and tape-measured straight runs (docs/onboard.md): the gyro's bias is told "
+    "from the radii's ratios to the wheelbase only where the wheel speeds vary or the robot rests, so "
+    "drive a path that turns both ways at changing speeds (generic), and start with a measured straight "
+    "run; the CRLB above is the camera's",
 }
 
 
