@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from labtool.cli import main
-from labtool.errors import NotIdentifiable, SessionError
+from labtool.errors import SessionError
 from labtool.estimation import estimate_session
 from labtool.importers.ros_streams import planar_poses
 from labtool.session.pose_source import PoseSource, pose_source
@@ -63,7 +63,7 @@ def test_lidar_odometry_is_fitted_with_its_drift(lidar: Path) -> None:
     assert not any("camera" in w for w in res.warnings), res.warnings
 
 
-def test_positions_only_session_round_trips_and_says_what_is_missing(tmp_path: Path, capsys) -> None:
+def test_positions_only_session_round_trips_and_says_what_is_missing(tmp_path: Path) -> None:
     cfg = SimulationConfig(duration=20.0, validation=0, reference="positions", camera_period=0.2)
     folder = simulate_session(tmp_path / "p", cfg)
     rows = (folder / "poses.csv").read_text().splitlines()
@@ -71,11 +71,10 @@ def test_positions_only_session_round_trips_and_says_what_is_missing(tmp_path: P
     data = load(folder)
     assert data.pose_source == PoseSource("positioning", heading=False)
     assert np.isnan(data.poses.theta).all() and np.isfinite(data.poses.x[data.poses.is_ok]).all()
-    with pytest.raises(NotIdentifiable, match="positions only"):
-        estimate_session(data)
-    assert main(["estimate", str(folder), "--no-write"]) == 5
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "no heading" in err[0]
+    # ml fits them (tests/test_onboard_positions.py); what needs a heading says why it did not run.
+    res = estimate_session(data, validation=False)
+    assert list(res.estimates) == ["ml"] and "paper" in res.not_run
+    assert any("positions only (no heading)" in w for w in res.warnings)
 
 
 def test_a_pose_topic_without_orientation_is_positions_only() -> None:

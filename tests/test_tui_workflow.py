@@ -349,3 +349,43 @@ async def test_the_operator_drives_a_phase_with_the_arrow_keys_and_ends_it(tmp_p
         ident.encoders.right[-1] - ident.encoders.right[0] > ident.encoders.left[-1] - ident.encoders.left[0]
     )
     assert (data.commands.left[-1], data.commands.right[-1]) == (0, 0)
+
+
+@pytest.mark.timeout(60)
+@sync
+async def test_a_session_of_positions_without_a_heading_replays_and_shows_mls_estimate(
+    tmp_path, make_session, monkeypatch
+):
+    """Positions only (theta NaN throughout): the Run view draws them, the Results view shows ml and
+    the methods that did not run, nothing raises."""
+    _ports(monkeypatch)
+    root = tmp_path / "sessions"
+    root.mkdir()
+    folder = make_session(
+        "sessions/20261213T111500Z-positions",
+        duration=20.0,
+        validation=10.0,
+        seed=5,
+        reference="positions",
+        camera_period=0.2,
+    )
+    data = load(folder)
+    app = LabtoolApp(sessions_root=root)
+    async with app.run_test(size=SIZE) as pilot:
+        await pilot.press("6")
+        await until(pilot, lambda: "20261213T111500Z-positions" in screen_text(app), "the session in the list")
+        await pilot.press("o")
+        await until(pilot, lambda: app.state.results is not None, "the replay's estimates", timeout=40)
+        await at_step(pilot, "results")
+        run = app.state.run
+        assert run.replay and run.status == "complete"
+        assert len(run.camera_x) == int(data.poses.is_ok.sum())
+        results = app.state.results
+        assert list(results["methods"]) == ["ml"] and "paper" in results["not_run"]
+        ml = results["methods"]["ml"]
+        assert abs(ml["wheelbase"] - data.truth.wheelbase) < 3.5 * ml["std"]["wheelbase"]
+        text = screen_text(app)
+        assert "positions only" in text
+        await pilot.press("4")  # back to the Run view: the positions without headings drawn
+        await at_step(pilot, "run")
+        assert app.state.run is run and "Traceback" not in screen_text(app)

@@ -469,8 +469,8 @@ class RecursiveEstimator:
     def add_pose(
         self, t: float, x: float | None, y: float | None, theta: float | None, ok: bool = True
     ) -> None:
-        if not ok or x is None or y is None or theta is None:
-            return
+        if not ok or x is None or y is None or theta is None or not math.isfinite(theta):
+            return  # positions without a heading feed no recursion: its step 1 regresses the heading
         if self._warm is not None:
             self._warm.append(("p", float(t), float(x), float(y), float(theta)))
             self._warm_poses += 1

@@ -1,0 +1,142 @@
+"""Positions without a heading (issue 23): UWB anchors, a total station, one LED.
+
+ml fits the positions alone, each track's start heading a nuisance; paper, four_param and rls need a
+heading and say so in `not_run`; identifiability asks for turning in words (exit 5); the bound is that
+of the positions-only model, checked here against a Fisher information built by finite differences of
+the simulator-independent odometry (`kinematics.odometry`), and `labtool plan --reference positions`
+gives it before driving.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from estimation_cases import single_phase
+
+from labtool.cli import main
+from labtool.estimation.crlb import cramer_rao
+from labtool.estimation.preparation import prepare
+from labtool.kinematics.odometry import dead_reckon
+from labtool.kinematics.params import Params
+from labtool.session.reader import load
+from labtool.session.results import read_results
+from labtool.simulation.references import POSITIONS_NOISE, POSITIONS_PERIOD
+from labtool.simulation.segments import straight
+from labtool.simulation.sessions import SimulationConfig, simulate_session
+
+
+@pytest.fixture(scope="module")
+def positions(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """60 s of the generic path seen by a positioning system: 5 Hz, 2 mm, no heading."""
+    cfg = SimulationConfig(
+        duration=60.0, validation=20.0, seed=3, reference="positions", camera_period=POSITIONS_PERIOD
+    )
+    return simulate_session(tmp_path_factory.mktemp("positions") / "p", cfg)
+
+
+def _run(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str, str]:
+    rc = main(list(args))
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def test_ml_recovers_the_truth_from_positions_alone_and_says_what_did_not_run(
+    positions: Path, capsys
+) -> None:
+    rc, _, err = _run(capsys, "estimate", str(positions))
+    assert rc == 0 and "Traceback" not in err, err
+    res = read_results(positions)  # what a fresh reader of the folder finds
+    assert res is not None and res["ok"] and res["default"] == "ml"
+    assert set(res["methods"]) == {"ml"}
+    assert set(res["not_run"]) == {"paper", "four_param", "rls"}
+    assert "heading" in res["not_run"]["paper"] and "step 1" in res["not_run"]["paper"]
+    assert any("paper did not run" in w for w in res["warnings"]), res["warnings"]
+    ml = res["methods"]["ml"]
+    truth = load(positions).truth
+    z = [(ml[n] - getattr(truth, n)) / ml["std"][n] for n in ("r_right", "r_left", "wheelbase")]
+    assert np.all(np.abs(z) < 3.5), z
+    assert ml["diagnostics"]["model"] == "white position noise, no heading"
+    assert ml["sigma_theta"] is None and 0.0017 < ml["sigma_xy"] < 0.0023  # true 2 mm
+    assert res["crlb"]["sigma_theta"] is None and res["crlb"]["model"] == ml["diagnostics"]["model"]
+    ratio = [ml["std"][n] / res["crlb"][n] for n in ("r_right", "r_left", "wheelbase")]
+    assert np.allclose(ratio, 1.0, atol=0.05), ratio
+    if ml["marker"]["estimated"]:  # the point's offset; a point has no yaw
+        assert ml["marker"]["yaw"] is None and ml["marker"]["std"]["yaw"] is None
+    val = res["validation"]["ml"]
+    assert val["heading_rms"] is None and val["pos_rms"] < 0.01 < res["validation"]["nominal"]["pos_rms"]
+
+
+def test_a_method_that_needs_a_heading_is_refused_in_one_line(positions: Path, capsys) -> None:
+    rc, _, err = _run(capsys, "estimate", str(positions), "--method", "paper", "--no-write")
+    assert rc == 2 and err.count("\n") == 1, err
+    assert "needs a heading" in err and "--method ml" in err
+
+
+def test_a_straight_line_of_positions_is_refused_with_the_turning_sentence(tmp_path: Path, capsys) -> None:
+    folder = single_phase(tmp_path / "line", straight(20.0), reference="positions", camera_period=0.2)
+    for extra in ([], ["--method", "ml"]):
+        rc, out, err = _run(capsys, "estimate", str(folder), "--json", "--no-write", *extra)
+        obj = json.loads(out)
+        message = obj["identifiability"]["message"]
+        assert rc == 5 and obj["ok"] is False and obj["methods"] == {}, (rc, err)
+        assert "never turned" in message and "add turns in both directions" in message, message
+        assert err.splitlines()[-1] == f"labtool: {message}" and "Traceback" not in err
+
+
+def _numeric_bound(folder: Path, params: Params, sigma: float) -> tuple[np.ndarray, np.ndarray]:
+    """The positions-only bound by brute force, and cramer_rao's, on the same tracks.
+
+    Each track is dead-reckoned over its encoder readings and camera times together (wheel angles
+    interpolated at the camera times) from a start pose (x0, y0, theta0) at its first reading; the
+    Jacobian of the positions at the camera times in (r_right, r_left, wheelbase, and every track's
+    start pose) is taken by central differences, and the inverse of J^T J / sigma^2 is the bound.
+    """
+    tracks = prepare(load(folder)).counts.tracks
+    grids = []
+    for t in tracks:
+        nodes = np.union1d(t.enc_t, t.t)
+        at = np.searchsorted(nodes, t.t)
+        grids.append((np.interp(nodes, t.enc_t, t.enc_r), np.interp(nodes, t.enc_t, t.enc_l), at))
+
+    def positions(p: np.ndarray) -> np.ndarray:
+        out = []
+        for i, (phi_r, phi_l, at) in enumerate(grids):
+            x0, y0, th0 = p[3 + 3 * i : 6 + 3 * i]
+            x, y, _ = dead_reckon(theta_right=phi_r, theta_left=phi_l, params=Params(*p[:3]))
+            c, s = math.cos(th0), math.sin(th0)
+            out += [x0 + c * x[at] - s * y[at], y0 + s * x[at] + c * y[at]]
+        return np.concatenate(out)
+
+    p0 = np.concatenate([params.as_array(), np.zeros(3 * len(tracks))])
+    steps = np.concatenate([1e-7 * params.as_array(), np.tile([1e-5, 1e-5, 1e-6], len(tracks))])
+    columns = zip(steps, np.eye(p0.size), strict=True)
+    J = np.column_stack([(positions(p0 + h * e) - positions(p0 - h * e)) / (2 * h) for h, e in columns])
+    numeric = np.linalg.inv(J.T @ J / sigma**2)[:3, :3]
+    return numeric, cramer_rao(tracks, params, sigma, 1.0).cov
+
+
+def test_the_bound_of_positions_is_the_right_size(positions: Path) -> None:
+    truth = load(positions).truth
+    numeric, analytic = _numeric_bound(positions, truth, POSITIONS_NOISE)
+    assert np.allclose(np.sqrt(np.diag(analytic)), np.sqrt(np.diag(numeric)), rtol=0.01), (analytic, numeric)
+    assert np.allclose(analytic, numeric, rtol=0.02, atol=1e-3 * np.abs(numeric).max())
+
+
+def test_plan_gives_the_bound_of_positions_and_refuses_a_circle(capsys) -> None:
+    rc, out, _ = _run(capsys, "plan", "--reference", "positions", "--json", "--duration", "60")
+    assert rc == 0
+    rows = {r["path"]: r for r in json.loads(out)["paths"]}
+    rc, out, _ = _run(capsys, "plan", "--json", "--duration", "60")
+    camera = {r["path"]: r for r in json.loads(out)["paths"]}
+    generic, circle = rows["generic"], rows["circle"]
+    assert generic["ok"] and circle["ok"] is False and "single curvature" in circle["message"]
+    # Positions at 5 Hz without a heading know less than a camera at 20 Hz with one, per parameter.
+    for name in ("r_right", "r_left", "wheelbase"):
+        assert generic["crlb"][name] > camera["generic"]["crlb"][name]
+    assert generic["marker"]["crlb"]["yaw"] is None  # a point
+    rc, _, err = _run(capsys, "plan", "--reference", "positions", "--slip", "0.001")
+    assert rc == 2 and "white position noise only" in err
