@@ -140,3 +140,25 @@ def test_plan_gives_the_bound_of_positions_and_refuses_a_circle(capsys) -> None:
     assert generic["marker"]["crlb"]["yaw"] is None  # a point
     rc, _, err = _run(capsys, "plan", "--reference", "positions", "--slip", "0.001")
     assert rc == 2 and "white position noise only" in err
+
+
+def test_plan_takes_the_noise_of_a_session_of_positions(positions: Path, capsys) -> None:
+    _run(capsys, "estimate", str(positions))  # results.json with the noise it measured
+    rc, out, _ = _run(capsys, "plan", "--reference", "positions", "--noise-from", str(positions), "--json")
+    assert rc == 0 and 0.0017 < json.loads(out)["noise"][0] < 0.0023
+    rc, _, err = _run(capsys, "plan", "--noise-from", str(positions), "--path", "generic")
+    assert rc == 2 and "no heading" in err and "--reference positions" in err
+
+
+def test_two_sessions_of_positions_pool(positions: Path, tmp_path: Path, capsys) -> None:
+    """The pooled fit carries each session's point (no yaw) and judges identifiability on positions."""
+    cfg = SimulationConfig(duration=40.0, validation=10.0, seed=8, reference="positions", camera_period=0.2)
+    other = simulate_session(tmp_path / "q", cfg)
+    rc, out, err = _run(capsys, "estimate", str(positions), str(other), "--json")
+    assert rc == 0 and "Traceback" not in err, err
+    obj = json.loads(out)
+    ml, truth = obj["methods"]["ml"], load(other).truth
+    z = [(ml[n] - getattr(truth, n)) / ml["std"][n] for n in ("r_right", "r_left", "wheelbase")]
+    assert np.all(np.abs(z) < 3.5), z
+    assert all(m["yaw"] is None for m in ml["marker"].values())
+    assert 5 < obj["identifiability"]["condition"] < 75

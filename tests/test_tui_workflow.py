@@ -373,7 +373,8 @@ async def test_a_session_of_positions_without_a_heading_replays_and_shows_mls_es
     app = LabtoolApp(sessions_root=root)
     async with app.run_test(size=SIZE) as pilot:
         await pilot.press("6")
-        await until(pilot, lambda: "20261213T111500Z-positions" in screen_text(app), "the session in the list")
+        name = "20261213T111500Z-positions"
+        await until(pilot, lambda: name in screen_text(app), "the session in the list")
         await pilot.press("o")
         await until(pilot, lambda: app.state.results is not None, "the replay's estimates", timeout=40)
         await at_step(pilot, "results")

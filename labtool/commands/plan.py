@@ -71,12 +71,21 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _noise_from(folder: Path) -> tuple[float, float, float]:
-    """(sigma_xy m, sigma_theta deg, slip m/sqrt(m)) that a session's estimate measured."""
+def _noise_from(folder: Path, heading: bool) -> tuple[float, float, float]:
+    """(sigma_xy m, sigma_theta deg, slip m/sqrt(m)) that a session's estimate measured. A session of
+    positions without a heading measured no heading noise: for a plan with positions too (`heading`
+    false) none is needed, and the default stands in for the unused value."""
     from labtool.session.results import read_results
 
     results = read_results(folder)
-    noise = (results or {}).get("noise") or {}
+    noise = dict((results or {}).get("noise") or {})
+    if noise.get("sigma_theta") is None and isinstance(noise.get("sigma_xy"), int | float):
+        if heading:
+            raise BadInput(
+                f"{folder}'s poses had no heading, so its estimate measured no heading noise: plan with "
+                "--reference positions, or give the camera's noise with --noise instead of --noise-from."
+            )
+        noise["sigma_theta"] = DEFAULT_SIGMA_THETA
     values = [noise.get(k) for k in ("sigma_xy", "sigma_theta", "slip_m_per_sqrt_m")]
     if not all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in values):
         raise BadInput(
@@ -118,9 +127,9 @@ def run(args: argparse.Namespace) -> int:
     slip = args.slip
     if not (math.isfinite(slip) and 0 <= slip < 0.1):
         raise BadInput(f"--slip {slip:g}: give metres per root metre rolled, e.g. 0.001.")
-    if args.noise_from is not None:
-        sigma_xy, sigma_deg, slip = _noise_from(args.noise_from)
     heading = args.reference != "positions"  # positions only: the bound of the positions-only model
+    if args.noise_from is not None:
+        sigma_xy, sigma_deg, slip = _noise_from(args.noise_from, heading)
     if not heading and slip > 0:
         raise BadInput(
             "--reference positions with wheel slip: the bound of positions without a heading is built for "

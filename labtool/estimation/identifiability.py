@@ -273,7 +273,8 @@ def _missing_positions_motion(motion: dict[str, float]) -> str:
         return (
             f"the robot turned only {turning:.1f} rad in all while it drove, too little for positions "
             "without a heading (which see the heading only as the direction of travel) to fix the "
-            "wheelbase: add turns of a full turn or more in both directions (e.g. the generic or figure8 path)"
+            "wheelbase: add turns of a full turn or more in both directions (e.g. the generic or figure8 "
+            "path)"
         )
     if min(left, right) < MIN_TURN_SHARE * turning and motion["curvature_spread"] > SINGLE_CURVATURE_SPREAD:
         return (
@@ -302,9 +303,8 @@ def assess_positions(tracks: list[Track], nominal: Params) -> Identifiability:
     if never_turned or not cond <= CONDITION_LIMIT:
         message = _missing_positions_motion(motion)
         said = f"{cond:.0f}, limit {CONDITION_LIMIT:.0f}" if math.isfinite(cond) else "infinite"
-        return Identifiability(
-            cond, False, message[0].upper() + message[1:] + f" (position-only condition {said}).", motion=motion
-        )
+        message = message[0].upper() + message[1:] + f" (position-only condition {said})."
+        return Identifiability(cond, False, message, motion=motion)
     warnings = [w for w in base.warnings if not w.startswith("the data are weakly exciting")]
     if cond > CONDITION_WARN:
         warnings.insert(

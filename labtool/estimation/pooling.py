@@ -24,7 +24,7 @@ import numpy as np
 from labtool.errors import BadInput
 from labtool.estimation.calibration_scale import session_scale
 from labtool.estimation.crlb import Bound
-from labtool.estimation.identifiability import Identifiability, assess
+from labtool.estimation.identifiability import Identifiability, assess, assess_positions
 from labtool.estimation.methods import ml, paper
 from labtool.estimation.pipeline import (
     METHODS,
@@ -123,8 +123,11 @@ def _check_one_robot(datas: Sequence[SessionData]) -> None:
 
 
 def _identifiability(singles: list[Single]) -> Identifiability:
-    """The step-1 condition of all the sessions' increments together."""
+    """The step-1 condition of all the sessions' increments together; where a session's poses are
+    positions only, that of the positions-only information of all the tracks together."""
     tracksets = [ts for _, _, ts in singles if ts is not None and ts.tracks]
+    if not all(ts.pose_source.heading for ts in tracksets):
+        return assess_positions([t for ts in tracksets for t in ts.tracks], singles[0][0].nominal)
     rows = [np.vstack(paper.heading_increments(ts.tracks)[0]) for ts in tracksets]
     if not rows:
         first = singles[0][1].identifiability

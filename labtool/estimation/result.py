@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from labtool.estimation.stats import Z95
+from labtool.estimation.stats import Z95, symmetric
 from labtool.kinematics.marker import MarkerMount
 from labtool.kinematics.params import PARAM_NAMES, Params
 
@@ -37,6 +37,17 @@ def jsonable(value: Any) -> Any:
         v = float(value)
         return v if math.isfinite(v) else None
     return value
+
+
+def marker_cov(cov: np.ndarray) -> np.ndarray:
+    """A fit's covariance of the marker's (forward, left, yaw); a point's (positions without a heading:
+    two columns, forward and left) with the yaw's rows NaN, which `MarkerEstimate.point` reads: a point
+    has no heading, so no yaw is estimated."""
+    if cov.shape[0] == 3:
+        return symmetric(cov)
+    out = np.full((3, 3), np.nan)
+    out[:2, :2] = symmetric(cov)
+    return out
 
 
 @dataclass

@@ -53,7 +53,7 @@ from labtool.estimation.methods.ml.pooled import estimate_pooled
 from labtool.estimation.methods.ml.robust import CORRELATED, LONG_RANGE, _correlation, _weights
 from labtool.estimation.methods.ml.starts import _marker_choice, _start, start_at
 from labtool.estimation.quantisation import encoder_covariance
-from labtool.estimation.result import Estimate, MarkerEstimate
+from labtool.estimation.result import Estimate, MarkerEstimate, marker_cov
 from labtool.estimation.stats import symmetric
 from labtool.estimation.tracks import Track, TrackSet, windows
 from labtool.estimation.trajectory import (
@@ -148,7 +148,9 @@ def estimate(trackset: TrackSet, start: Estimate, options: MLOptions | None = No
         return est
     fit = _time_offset(_Fit(model, z, sigma, iterations, {}, blocks), tracks, options)
     est = _result(fit, robust, warnings, configured=trackset.marker, note=note, tick=trackset.tick)
-    if est.diagnostics["slip_like"] or trackset.pose_source.odometry_like:  # a drifting source: its model
+    if est.diagnostics["slip_like"] and not model.heading:
+        _slip_not_modelled(est, _correlation_causes(sigma[0], _tick_travel(trackset.tick, est.params)))
+    elif est.diagnostics["slip_like"] or trackset.pose_source.odometry_like:  # a drifting source: its model
         from labtool.estimation.slip.estimate import with_slip  # scipy: on first use only
 
         causes = _correlation_causes(sigma[0], _tick_travel(trackset.tick, est.params))
@@ -175,6 +177,18 @@ def _in_windows(
     zw = windowed.pack(params, windowed.initial_poses(params, delta, marker), delta, marker)
     zw, sigma, it, blocks = _fit(windowed, zw, sigma, options.robust, options.max_iter)
     return windowed, zw, sigma, it, blocks
+
+
+def _slip_not_modelled(est: Estimate, causes: str) -> None:
+    """Positions without a heading whose residuals look like slip: the model with slip
+    (`labtool.estimation.slip`) has a heading row in every pose factor, so it is not fitted, and the
+    warning says that the white-noise interval is then too narrow."""
+    rho = float(est.diagnostics["lag1_xy"])
+    est.diagnostics["warnings"].append(
+        f"the ml residuals are serially correlated (lag-1 {rho:.2f}: {causes}), and the model with slip is "
+        "not built for positions without a heading, so ml's white-noise uncertainty is optimistic: take "
+        "it as a lower limit, or record a heading too (two markers, or the pose topic's orientation)"
+    )
 
 
 def _slip_unseen(tracks: list[Track], est: Estimate) -> None:
@@ -294,8 +308,8 @@ def _result(
     marker = MarkerEstimate(
         configured or MarkerMount(),
         model.marker_of(z),
-        _marker_cov(cov_g[ms, ms]) if model.marker else None,
-        _marker_cov(crlb_all[ms, ms]) if model.marker else None,
+        marker_cov(cov_g[ms, ms]) if model.marker else None,
+        marker_cov(crlb_all[ms, ms]) if model.marker else None,
         estimated=model.marker,
         note=note,
     )
@@ -339,12 +353,3 @@ def _result(
     }
     return Estimate("ml", params, symmetric(cov), diagnostics, extra, Refit(z, blocks, weights), marker)
 
-
-def _marker_cov(cov: np.ndarray) -> np.ndarray:
-    """The marker's covariance over (forward, left, yaw) from the fit's; a point's (positions only: two
-    columns, forward and left) with the yaw unknown (NaN), which it is: a point has no heading."""
-    if cov.shape[0] == 3:
-        return symmetric(cov)
-    out = np.full((3, 3), np.nan)
-    out[:2, :2] = symmetric(cov)
-    return out

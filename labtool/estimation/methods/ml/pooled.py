@@ -18,7 +18,7 @@ from labtool.estimation.methods.ml.gauss_newton import (
 )
 from labtool.estimation.methods.ml.options import ROUNDING_WINDOW, MLOptions
 from labtool.estimation.methods.ml.robust import _cost, _weights
-from labtool.estimation.result import Estimate, MarkerEstimate
+from labtool.estimation.result import Estimate, MarkerEstimate, marker_cov
 from labtool.estimation.stats import symmetric
 from labtool.estimation.tracks import TrackSet, windows
 from labtool.estimation.trajectory import (
@@ -173,7 +173,7 @@ def estimate_pooled(
         "sessions": [p.name for p in parts],
         "iterations": iterations,
         "sigma_xy": {p.name: p.sigma[0] for p in parts},
-        "sigma_theta": {p.name: p.sigma[1] for p in parts},
+        "sigma_theta": {p.name: p.sigma[1] if p.model.heading else None for p in parts},
         "tracks": sum(len(p.model.tracks) for p in parts),
         "n_poses": sum(sum(len(t) for t in p.model.tracks) for p in parts),
         "covariance": "sandwich of the sessions' own covariances",
@@ -197,5 +197,5 @@ def _pooled_marker(
         _, Ssn, Snn, _, _ = nm.split(3)
         n_inv = np.linalg.inv(Snn)
         B = n_inv @ Ssn.T
-        out.append(symmetric((n_inv + B @ c @ B.T)[ms, ms]))
+        out.append(marker_cov((n_inv + B @ c @ B.T)[ms, ms]))
     return MarkerEstimate(p.configured, p.model.marker_of(p.z), out[0], out[1], estimated=True)
