@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from labtool.errors import BadInput
+from labtool.importers.gyro import without_poses
 from labtool.importers.recording import (
     NS,
     ImportResult,
@@ -42,11 +43,12 @@ from labtool.importers.recording import (
     Recording,
     RobotDescription,
     WheelSeries,
+    averaged_wheels,
     counts_from_angles,
     write_session,
 )
 from labtool.importers.ros1_chunks import has_index, raw_messages
-from labtool.importers.ros_imu import IMU_TYPE, ImuStream, onboard_imu, without_poses
+from labtool.importers.ros_imu import IMU_TYPE, ImuStream, onboard_imu
 from labtool.importers.ros_streams import (
     JOINT_STATE,
     POSE_FIELDS,
@@ -61,6 +63,11 @@ from labtool.importers.ros_streams import (
 from labtool.importers.wheel_speeds import SPEED_UNITS, integrate_speeds
 
 TF_TOPICS = ("/tf",)
+# When the wheels and the poses do not overlap: what this importer's options offer.
+CLOCK_HINT = (
+    "record both at once, or compare their clocks (--stamps receive uses the bag's receive times instead "
+    "of the header stamps)"
+)
 
 
 def _names(value: str | tuple[str, ...]) -> tuple[str, ...]:
@@ -446,7 +453,8 @@ def read_bag(bag: Path, sel: BagSelection, known_ticks: int | None = None) -> Re
         if plan.truth is None:  # the onboard procedure: the gyro is the only reference
             t_w, cl, cr, ticks, notes = _wheels_only(bag, plan, sel, rows, known_ticks)
             imu, notes["imu"] = onboard_imu(plan.imu.result(reader.typestore, ros1), plan.imu.name)
-            return replace(without_poses(WheelSeries(t_w, cl, cr), ticks, notes), imu=imu)
+            source = notes.pop("wheel_source")
+            return replace(without_poses(WheelSeries(t_w, cl, cr), ticks, notes, source), imu=imu)
         t_p, values = plan.truth.result(reader.typestore, ros1)
         gyro = plan.imu.result(reader.typestore, ros1) if plan.imu is not None else None
     duplicates = 0
@@ -521,12 +529,6 @@ def _wheels(
     key = "joint" if isinstance(src, JointWheels) else "field"
     notes[f"left_{key}"] = ",".join(_names(src.left if key == "joint" else src.left_field))
     notes[f"right_{key}"] = ",".join(_names(src.right if key == "joint" else src.right_field))
-    if len(left) > 1 or len(right) > 1:
-        notes["wheels_per_side"] = [len(left), len(right)]
-        notes["averaged"] = (
-            f"each side's wheel is the mean of its {len(left)} (left) and {len(right)} (right) wheels: the "
-            "radii are the side's mean and the wheelbase is the effective one (skid-steer), not the track"
-        )
     if isinstance(src, TickWheels):
         t, v = rows[0]
         side = {w.name: (v[:, w.column] * w.sign).astype(np.int64) for w in plan.wheels}
@@ -535,6 +537,7 @@ def _wheels(
         ticks = int(src.ticks_per_rev or known_ticks or 0) * k
         if k > 1:
             notes["counts"] = f"the sums of each side's counts, in {ticks} counts per revolution (their mean)"
+        notes |= averaged_wheels(len(left), len(right), summed=True)
         return t, cl, cr, ticks, notes
     quantity = "position"
     if isinstance(src, JointWheels):
@@ -554,6 +557,8 @@ def _wheels(
         fine = known_ticks * k if known_ticks and sel.gear_ratio == 1.0 else None
         cl, cr, ticks, note = counts_from_angles(al, ar, fine)
         notes["counts"] = note
+        # Whole steps of the wheels' encoders are their counts, summed; other angles are rounded once.
+        notes |= averaged_wheels(len(left), len(right), summed=ticks == fine)
         return t, cl, cr, ticks, notes
     # Speeds: each wheel integrated on its own stamps, then all on the first left wheel's stamps.
     unit = SPEED_UNITS[src.unit] if isinstance(src, SpeedWheels) else 1.0
@@ -588,6 +593,7 @@ def _wheels(
     }
     dt = np.diff(base) / NS
     notes["counts"] = note
+    notes |= averaged_wheels(len(left), len(right), summed=False)  # the mean angle, rounded once
     notes["integration"] = {
         "rule": (
             "rectangle (each speed the mean over the step before its stamp)" if mean_before else "trapezoid"
@@ -612,7 +618,16 @@ def import_rosbag(
     """Read the bag and write the session folder `out` (which must not exist); `distances` are the
     tape-measured runs (`--distance`) recorded with it."""
     rec = read_bag(Path(bag), sel, robot.ticks_per_rev)
-    return write_session(Path(out), rec, robot, request, {}, pose_kind=sel.pose_source, distances=distances)
+    return write_session(
+        Path(out),
+        rec,
+        robot,
+        request,
+        {},
+        pose_kind=sel.pose_source,
+        distances=distances,
+        clock_hint=CLOCK_HINT,
+    )
 
 
 # --------------------------------------------------------------------------- listing
