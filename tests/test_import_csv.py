@@ -231,7 +231,8 @@ def test_motive_euler_export_gives_the_quaternion_export_s_poses(tmp_path, monke
 
 def test_positions_without_a_heading_column_make_a_positions_only_session(tmp_path, monkeypatch, capsys):
     """--poses FILE:TIME,X,Y: the same positions as with the heading, theta empty, pose_source.heading
-    false, the kind as --pose-source names it; the estimate then says why step 1 cannot run."""
+    false, the kind as --pose-source names it; ml then fits the positions alone, and paper says why it
+    did not run."""
     command = json.loads((FIXTURES / "plain" / "expected.json").read_text())["command"]
     positions = list(command)
     positions[positions.index("--poses") + 1] = "tracker.csv:stamp_ms,x_mm,y_mm"
@@ -249,8 +250,15 @@ def test_positions_without_a_heading_column_make_a_positions_only_session(tmp_pa
     assert summary["poses_ok"] >= 806 and np.isin(a.poses.t[a.poses.is_ok], b.poses.t[b.poses.is_ok]).all()
     same = np.isin(b.poses.t, a.poses.t[a.poses.is_ok])
     assert np.allclose(b.poses.x[same], a.poses.x[a.poses.is_ok]) and same.sum() == 806
-    assert main(["estimate", str(only), "--no-write"]) == 5
-    assert "positions only" in capsys.readouterr().err
+    # ml fits the positions alone (tests/test_onboard_positions.py): near the fit with the heading.
+    assert main(["estimate", str(full), "--json", "--no-write"]) == 0
+    with_heading = json.loads(capsys.readouterr().out)["methods"]["ml"]
+    assert main(["estimate", str(only), "--json", "--no-write"]) == 0
+    obj = json.loads(capsys.readouterr().out)
+    assert "paper" in obj["not_run"] and list(obj["methods"]) == ["ml"]
+    ml = obj["methods"]["ml"]
+    for name in ("r_right", "r_left", "wheelbase"):
+        assert abs(ml[name] - with_heading[name]) < 3.5 * ml["std"][name], name
 
 
 def test_wheels_and_poses_on_two_clocks_name_this_importer_s_option(tmp_path, monkeypatch, capsys):

@@ -28,7 +28,7 @@ from labtool.errors import BadInput, CheckFailed
 from labtool.planning.arena import Arena
 from labtool.planning.bound import DEFAULT_SIGMA_THETA, DEFAULT_SIGMA_XY, planned_bound
 from labtool.planning.paths import PATH_KINDS, PathRejected, check_path
-from labtool.simulation.references import PLAN_NOTES, REFERENCES
+from labtool.simulation.references import PLAN_NOTES, REFERENCE_PERIODS, REFERENCES
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -71,12 +71,21 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _noise_from(folder: Path) -> tuple[float, float, float]:
-    """(sigma_xy m, sigma_theta deg, slip m/sqrt(m)) that a session's estimate measured."""
+def _noise_from(folder: Path, heading: bool) -> tuple[float, float, float]:
+    """(sigma_xy m, sigma_theta deg, slip m/sqrt(m)) that a session's estimate measured. A session of
+    positions without a heading measured no heading noise: for a plan with positions too (`heading`
+    false) none is needed, and the default stands in for the unused value."""
     from labtool.session.results import read_results
 
     results = read_results(folder)
-    noise = (results or {}).get("noise") or {}
+    noise = dict((results or {}).get("noise") or {})
+    if noise.get("sigma_theta") is None and isinstance(noise.get("sigma_xy"), int | float):
+        if heading:
+            raise BadInput(
+                f"{folder}'s poses had no heading, so its estimate measured no heading noise: plan with "
+                "--reference positions, or give the camera's noise with --noise instead of --noise-from."
+            )
+        noise["sigma_theta"] = DEFAULT_SIGMA_THETA
     values = [noise.get(k) for k in ("sigma_xy", "sigma_theta", "slip_m_per_sqrt_m")]
     if not all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in values):
         raise BadInput(
@@ -118,8 +127,14 @@ def run(args: argparse.Namespace) -> int:
     slip = args.slip
     if not (math.isfinite(slip) and 0 <= slip < 0.1):
         raise BadInput(f"--slip {slip:g}: give metres per root metre rolled, e.g. 0.001.")
+    heading = args.reference != "positions"  # positions only: the bound of the positions-only model
     if args.noise_from is not None:
-        sigma_xy, sigma_deg, slip = _noise_from(args.noise_from)
+        sigma_xy, sigma_deg, slip = _noise_from(args.noise_from, heading)
+    if not heading and slip > 0:
+        raise BadInput(
+            "--reference positions with wheel slip: the bound of positions without a heading is built for "
+            "white position noise only; plan without --slip (and --noise-from a session without slip)."
+        )
     kinds = [args.path] if args.path else list(PATH_KINDS)
     chosen = replace(path_plan_from(args), validation=0.0)  # a number out of range: exit 2 at once
     rows: list[dict[str, Any]] = []
@@ -140,7 +155,13 @@ def run(args: argparse.Namespace) -> int:
             rows.append(row)
             continue
         bound = planned_bound(
-            [prediction], profile, sigma_xy=sigma_xy, sigma_theta=math.radians(sigma_deg), slip=slip
+            [prediction],
+            profile,
+            sigma_xy=sigma_xy,
+            sigma_theta=math.radians(sigma_deg),
+            slip=slip,
+            heading=heading,
+            **({"camera_period": REFERENCE_PERIODS["positions"]} if not heading else {}),
         )
         warnings = [note for note in (bound.marker_note, bound.slip_note) if note]
         row.update(
@@ -179,8 +200,13 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(obj, indent=2))
     else:
         w, h = arena.size
+        noise = (
+            f"{sigma_xy * 1000:.3g} mm, {sigma_deg:.3g} deg"
+            if heading
+            else f"{sigma_xy * 1000:.3g} mm, positions only at {1 / REFERENCE_PERIODS['positions']:.3g} Hz"
+        )
         print(
-            f"arena: {arena_source}, {w:.2f} x {h:.2f} m; noise {sigma_xy * 1000:.3g} mm, {sigma_deg:.3g} deg"
+            f"arena: {arena_source}, {w:.2f} x {h:.2f} m; noise {noise}"
             f"{f', slip {slip * 1000:.3g} mm per root metre' if slip > 0 else ''}; robot: {profile.name}"
         )
         crlb_head = "CRLB r_right / r_left / b  um"

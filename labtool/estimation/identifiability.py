@@ -10,6 +10,16 @@ are from the three ways it degenerates:
 
 Censi et al. (2013) reject data whose condition number exceeds 75; so does
 this module, and it says in words which of the three it is and what to drive.
+
+Positions without a heading (`assess_positions`) have no step 1: the heading is
+seen only in the direction of travel, so what fixes the wheelbase is the path's
+turning as the positions show it. Their yardstick is the information of the
+position-only trajectory model itself (`labtool.estimation.trajectory`) at the
+nominal parameters on step 1's two unknowns (alpha_R, alpha_L), the start poses
+and the scale profiled out: the same three degeneracies make it singular, the
+same limit applies (60 s of the generic path: 10-30; figure8 13; a circle one way
+1.6e5; a straight line or a spin: not seen at all), and the wheel-angle
+increments say in words which motion is missing.
 """
 
 from __future__ import annotations
@@ -20,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from labtool.estimation.tracks import Track
 from labtool.kinematics.params import Params
 
 CONDITION_LIMIT = 75.0
@@ -38,13 +49,22 @@ MARKER_YAW_STD = math.radians(0.5)
 # sessions hid it in 13 of 24 runs and 40-45 s ones in 11 of 36, 60 s ones (59.9 s of poses) never did
 # (docs/estimation.md, ml). The one threshold of `labtool plan`, the app's Path step and ml's warning.
 SLIP_VISIBLE = 55.0
+# rad of turning (nominally, both ways together) below which positions without a heading are said to
+# have never turned: their heading is the direction of travel, and a path that does not turn leaves the
+# wheelbase to nothing (the condition alone can pass a long straight run's last wobble).
+POSITIONS_MIN_TURNING = 0.5
+# `curvature_spread` (the spread of the spin index) below which the robot drove one curvature throughout:
+# a circle's is 0.00, a square's (straight sides, turns on the spot) 0.29, the generic path's 0.15.
+SINGLE_CURVATURE_SPREAD = 0.05
 
 
 def marker_identified(std: Any) -> bool:
     """Whether a marker pose known to these standard deviations (forward m, left m, yaw rad) is one ml
-    fits: where the information pins it down to MARKER_OFFSET_STD and MARKER_YAW_STD."""
+    fits: where the information pins it down to MARKER_OFFSET_STD and MARKER_YAW_STD (a yaw of NaN:
+    a point, which positions without a heading see, has none)."""
     f, lt, yaw = (float(v) for v in std)
-    return f <= MARKER_OFFSET_STD and lt <= MARKER_OFFSET_STD and yaw <= MARKER_YAW_STD
+    point = math.isnan(yaw)  # positions without a heading: a point, with no yaw to know
+    return f <= MARKER_OFFSET_STD and lt <= MARKER_OFFSET_STD and (point or yaw <= MARKER_YAW_STD)
 
 
 def slip_unseen(seconds: float) -> str | None:
@@ -185,5 +205,111 @@ def assess(A: np.ndarray, nominal: Params, *, what: str = "pose increments") -> 
         warnings.append(
             f"the robot turned almost only {way}; turns both ways make the estimate robust to a camera "
             "heading error (e.g. the figure8 or generic path)"
+        )
+    return Identifiability(cond, True, "", motion=motion, warnings=warnings)
+
+
+def wheel_increments(tracks: list[Track]) -> np.ndarray:
+    """The wheel-angle increments (dphi_R, dphi_L) between consecutive camera samples of each track:
+    step 1's rows without its headings, what the motion summary reads."""
+    rows = [np.column_stack([np.diff(t.phi_r), np.diff(t.phi_l)]) for t in tracks if len(t) > 1]
+    return np.vstack(rows) if rows else np.empty((0, 2))
+
+
+def positions_condition(tracks: list[Track], nominal: Params) -> float:
+    """Step 1's condition number for positions without a heading: that of the position-only model's
+    information on (alpha_R, alpha_L) at `nominal`, each track's start pose and the scale (r_left)
+    profiled out, normalised and square-rooted so that it reads as `normalised_condition` of step 1's
+    regressor does (the same limit holds). Infinite where a direction is not seen at all.
+
+    Not the condition of the information on (r_right, r_left, wheelbase) itself: the three are
+    0.96-0.99 correlated on any path, with a camera too, and that condition grows with the session's
+    length (56 for 60 s of the generic path, 115 for 100 s), so no limit on it separates a good path
+    from a circle."""
+    from labtool.estimation.trajectory import TrajectoryModel, normal_equations
+
+    model = TrajectoryModel(tracks, heading=False)
+    if not model.tracks:
+        return math.inf
+    z = model.pack(nominal, model.initial_poses(nominal, 0.0, (0.0, 0.0, 0.0)))
+    try:
+        info = normal_equations(model.blocks(z, (1.0, 1.0))).S
+    except np.linalg.LinAlgError:
+        return math.inf
+    r_l, a_r, a_l = nominal.r_left, nominal.alpha_right, nominal.alpha_left
+    # d(r_right, r_left, wheelbase) / d(alpha_R, alpha_L, r_left), from Params.from_alphas.
+    jac = np.array(
+        [[-r_l / a_l, a_r * r_l / a_l**2, -a_r / a_l], [0.0, 0.0, 1.0], [0.0, r_l / a_l**2, -1.0 / a_l]]
+    )
+    q = jac.T @ info @ jac
+    if not np.all(np.isfinite(q)) or q[2, 2] <= 0:
+        return math.inf
+    alphas = q[:2, :2] - np.outer(q[:2, 2], q[2, :2]) / q[2, 2]
+    d = np.sqrt(np.clip(np.diag(alphas), 0.0, None))
+    if not np.all(d > 0):
+        return math.inf
+    e = np.linalg.eigvalsh(alphas / np.outer(d, d))
+    return float(math.sqrt(e[-1] / e[0])) if e[0] > 0 else math.inf
+
+
+def _missing_positions_motion(motion: dict[str, float]) -> str:
+    """What a position-only session lacks, in one clause (for `assess_positions`): every case is some
+    turning missing, since the turning as the positions show it is all that fixes the wheelbase."""
+    left, right = motion["turn_left"], motion["turn_right"]
+    turning = left + right
+    if motion["spin_index"] > 0.88:
+        return (
+            "the robot only turned on the spot, where positions without a heading hardly move, so they "
+            "fix no radius and no wheelbase: add straight travel and turns both ways while driving "
+            "(e.g. the generic or figure8 path)"
+        )
+    if turning < 0.5 * max(motion["distance"], 1e-9) or turning < POSITIONS_MIN_TURNING:
+        return (
+            "the robot never turned while it drove, and positions without a heading see the heading only "
+            "as the direction of travel, so without turning they fix neither the wheelbase nor the two "
+            "radii apart: add turns in both directions while driving (e.g. the generic or figure8 path)"
+        )
+    if turning < MIN_TURNING and min(left, right) >= MIN_TURN_SHARE * turning:
+        return (
+            f"the robot turned only {turning:.1f} rad in all while it drove, too little for positions "
+            "without a heading (which see the heading only as the direction of travel) to fix the "
+            "wheelbase: add turns of a full turn or more in both directions (e.g. the generic or figure8 "
+            "path)"
+        )
+    if min(left, right) < MIN_TURN_SHARE * turning and motion["curvature_spread"] > SINGLE_CURVATURE_SPREAD:
+        return (
+            f"the robot turned one way only ({left:.1f} rad counter-clockwise, {right:.1f} clockwise), "
+            "which positions without a heading cannot tell the two wheels apart on: add turns the other "
+            "way and vary the turning with straight travel (e.g. the generic or figure8 path)"
+        )
+    return (
+        "the robot drove arcs of a single curvature, which positions without a heading cannot tell the "
+        "two wheels apart on: vary the turning with straight travel and turns both ways (e.g. the "
+        "generic or figure8 path)"
+    )
+
+
+def assess_positions(tracks: list[Track], nominal: Params) -> Identifiability:
+    """Identifiability of positions without a heading: the position-only model's information at nominal
+    (`positions_condition`), and one sentence naming the motion that is missing."""
+    A = wheel_increments(tracks)
+    base = assess(A, nominal, what="position increments")
+    if A.shape[0] < MIN_INCREMENTS or float(np.sum(np.abs(A))) <= 1e-9:  # too few, or no wheel motion
+        return base
+    motion = base.motion
+    cond = positions_condition(tracks, nominal)
+    left, right = motion.get("turn_left", 0.0), motion.get("turn_right", 0.0)
+    never_turned = left + right < POSITIONS_MIN_TURNING
+    if never_turned or not cond <= CONDITION_LIMIT:
+        message = _missing_positions_motion(motion)
+        said = f"{cond:.0f}, limit {CONDITION_LIMIT:.0f}" if math.isfinite(cond) else "infinite"
+        message = message[0].upper() + message[1:] + f" (position-only condition {said})."
+        return Identifiability(cond, False, message, motion=motion)
+    warnings = [w for w in base.warnings if not w.startswith("the data are weakly exciting")]
+    if cond > CONDITION_WARN:
+        warnings.insert(
+            0,
+            f"the data are weakly exciting (position-only condition {cond:.0f}, limit "
+            f"{CONDITION_LIMIT:.0f}): " + _missing_positions_motion(motion).split(": ", 1)[-1],
         )
     return Identifiability(cond, True, "", motion=motion, warnings=warnings)

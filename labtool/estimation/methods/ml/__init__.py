@@ -51,9 +51,9 @@ from labtool.estimation.methods.ml.gauss_newton import (
 from labtool.estimation.methods.ml.options import ROUNDING_WINDOW, MLOptions
 from labtool.estimation.methods.ml.pooled import estimate_pooled
 from labtool.estimation.methods.ml.robust import CORRELATED, LONG_RANGE, _correlation, _weights
-from labtool.estimation.methods.ml.starts import _marker_choice, _start
+from labtool.estimation.methods.ml.starts import _marker_choice, _start, start_at
 from labtool.estimation.quantisation import encoder_covariance
-from labtool.estimation.result import Estimate, MarkerEstimate
+from labtool.estimation.result import Estimate, MarkerEstimate, marker_cov
 from labtool.estimation.stats import symmetric
 from labtool.estimation.tracks import Track, TrackSet, windows
 from labtool.estimation.trajectory import (
@@ -68,7 +68,18 @@ from labtool.kinematics.marker import MarkerMount
 from labtool.kinematics.params import Params
 from labtool.session.wheel_noise import WheelNoise
 
-__all__ = ["ROUNDING_WINDOW", "MLOptions", "Refit", "estimate", "estimate_pooled"]
+__all__ = [
+    "POSITIONS_MODEL",
+    "ROUNDING_WINDOW",
+    "MLOptions",
+    "Refit",
+    "estimate",
+    "estimate_pooled",
+    "start_at",
+]
+
+# `model` of a fit to positions without a heading (results.json `noise.model`): x and y residuals only.
+POSITIONS_MODEL = "white position noise, no heading"
 
 
 @dataclass
@@ -147,7 +158,9 @@ def estimate(trackset: TrackSet, start: Estimate, options: MLOptions | None = No
         tick=trackset.tick,
         noise=trackset.wheel_noise,
     )
-    if est.diagnostics["slip_like"] or trackset.pose_source.odometry_like:  # a drifting source: its model
+    if est.diagnostics["slip_like"] and not model.heading:
+        _slip_not_modelled(est, _correlation_causes(sigma[0], _tick_travel(trackset.tick, est.params)))
+    elif est.diagnostics["slip_like"] or trackset.pose_source.odometry_like:  # a drifting source: its model
         from labtool.estimation.slip.estimate import with_slip  # scipy: on first use only
 
         causes = _correlation_causes(sigma[0], _tick_travel(trackset.tick, est.params))
@@ -174,6 +187,18 @@ def _in_windows(
     zw = windowed.pack(params, windowed.initial_poses(params, delta, marker), delta, marker)
     zw, sigma, it, blocks = _fit(windowed, zw, sigma, options.robust, options.max_iter)
     return windowed, zw, sigma, it, blocks
+
+
+def _slip_not_modelled(est: Estimate, causes: str) -> None:
+    """Positions without a heading whose residuals look like slip: the model with slip
+    (`labtool.estimation.slip`) has a heading row in every pose factor, so it is not fitted, and the
+    warning says that the white-noise interval is then too narrow."""
+    rho = float(est.diagnostics["lag1_xy"])
+    est.diagnostics["warnings"].append(
+        f"the ml residuals are serially correlated (lag-1 {rho:.2f}: {causes}), and the model with slip is "
+        "not built for positions without a heading, so ml's white-noise uncertainty is optimistic: take "
+        "it as a lower limit, or record a heading too (two markers, or the pose topic's orientation)"
+    )
 
 
 def _slip_unseen(tracks: list[Track], est: Estimate) -> None:
@@ -297,12 +322,13 @@ def _result(
     marker = MarkerEstimate(
         configured or MarkerMount(),
         model.marker_of(z),
-        symmetric(cov_g[ms, ms]) if model.marker else None,
-        symmetric(crlb_all[ms, ms]) if model.marker else None,
+        marker_cov(cov_g[ms, ms]) if model.marker else None,
+        marker_cov(crlb_all[ms, ms]) if model.marker else None,
         estimated=model.marker,
         note=note,
     )
     outliers = float(np.mean(np.concatenate(weights) < 1.0))
+    heading = model.heading  # False: a positioning system's positions, no heading residual
     if outliers > 0.05:
         warnings.append(
             f"{outliers * 100:.0f} % of the camera samples are more than 3 sigma from the fitted trajectory; "
@@ -311,7 +337,8 @@ def _result(
     allraw = np.vstack(raw)
     diagnostics = {
         "sigma_xy": sigma[0],
-        "sigma_theta": sigma[1],
+        "sigma_theta": sigma[1] if heading else None,
+        "heading": heading,
         "iterations": iterations,
         "tracks": len(model.tracks),
         "n_poses": sum(len(t) for t in model.tracks),
@@ -321,10 +348,10 @@ def _result(
         "serially_correlated": serial,
         "long_range_correlation": far,
         "slip_like": bool(serial and far > LONG_RANGE and not ticks),
-        "model": "white camera noise",
+        "model": "white camera noise" if heading else POSITIONS_MODEL,
         "covariance": "inverse information",
         "residual_rms_xy": float(np.sqrt(np.mean(allraw[:, :2] ** 2))),
-        "residual_rms_theta": float(np.sqrt(np.mean(allraw[:, 2] ** 2))),
+        "residual_rms_theta": float(np.sqrt(np.mean(allraw[:, 2] ** 2))) if heading else None,
         "robust_loss": "huber" if robust else "none",
         "crlb_cov": symmetric(crlb).tolist(),
         "marker_fitted": model.marker,
@@ -332,10 +359,11 @@ def _result(
     }
     extra = {
         "sigma_xy": sigma[0],
-        "sigma_theta": sigma[1],
+        "sigma_theta": sigma[1] if heading else None,
         "time_offset": float(z[3]) if model.offset else 0.0,
         "time_offset_fitted": bool(offset_info["fitted"]),
         "time_offset_probe": offset_info["value"],
         "time_offset_std": offset_info["std"],
     }
     return Estimate("ml", params, symmetric(cov), diagnostics, extra, Refit(z, blocks, weights), marker)
+
