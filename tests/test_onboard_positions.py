@@ -68,6 +68,16 @@ def test_ml_recovers_the_truth_from_positions_alone_and_says_what_did_not_run(
         assert ml["marker"]["yaw"] is None and ml["marker"]["std"]["yaw"] is None
     val = res["validation"]["ml"]
     assert val["heading_rms"] is None and val["pos_rms"] < 0.01 < res["validation"]["nominal"]["pos_rms"]
+    assert res["validation_marker"]["yaw"] is None
+    # validate reads the point's pose back from results.json and agrees, without a yaw to name.
+    given = ",".join(repr(ml[n]) for n in ("r_right", "r_left", "wheelbase"))
+    rc, out, err = _run(capsys, "validate", str(positions), "--params", given, "--json")
+    assert rc == 0, err
+    checked = json.loads(out, parse_constant=lambda c: pytest.fail(f"{c} in validate --json"))
+    assert checked["validation_marker"]["yaw"] is None, checked["validation_marker"]
+    assert checked["validation"]["given"] == pytest.approx(val, rel=1e-9)  # headings: None in both
+    rc, out, err = _run(capsys, "validate", str(positions), "--params", given)
+    assert rc == 0 and "a point: no yaw" in out and "yaw 0.00" not in out, out
 
 
 def test_a_method_that_needs_a_heading_is_refused_in_one_line(positions: Path, capsys) -> None:

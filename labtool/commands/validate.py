@@ -67,6 +67,7 @@ def marker_pose_option(text: str) -> str | MarkerMount:
 
 
 def run(args: argparse.Namespace) -> int:
+    from labtool.estimation.result import jsonable
     from labtool.estimation.validation import marker_for, validate, validation_phase
     from labtool.session.reader import load
     from labtool.session.results import read_results
@@ -86,8 +87,8 @@ def run(args: argparse.Namespace) -> int:
         "validation": {name: validated[name].summary() for name in ("given", "nominal")},
         "validation_marker": marker.to_json(),
     }
-    if args.json:
-        print(json.dumps(obj, indent=2))
+    if args.json:  # strict JSON: a positions-only session's heading errors are null, not NaN
+        print(json.dumps(jsonable(obj), indent=2, allow_nan=False))
         return 0
     print(
         f"session {data.id}, phase '{phase.name}', {obj['validation']['nominal']['distance']:.2f} m travelled"

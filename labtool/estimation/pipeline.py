@@ -929,7 +929,7 @@ def _validate(data: SessionData, plan: _Plan, res: SessionResults) -> None:
     models: dict[str, Params | np.ndarray] = {name: e.params for name, e in res.estimates.items()}
     if res.four is not None:
         models["four_param"] = res.four.c
-    marker = ValidationMarker.of_estimates(res.estimates, session_marker(data))
+    marker = ValidationMarker.of_estimates(res.estimates, session_marker(data)).of_session(data)
     if marker.source != "configured":
         res.checks["validation_marker"] = marker.source
     if data.has_phase("validation"):

@@ -246,7 +246,7 @@ def _validate(singles: list[Single], res: SessionResults) -> None:
     for data, single, _ in singles:
         if not data.has_phase("validation"):
             continue
-        marker = _marker_of(res, single, data)
+        marker = _marker_of(res, single, data).of_session(data)
         try:
             by_session[data.id] = validate(data, models, marker=marker)
             markers[data.id] = marker

@@ -26,7 +26,7 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -114,6 +114,11 @@ class ValidationMarker:
     configured: MarkerMount
     correction: Marker = NO_MARKER
     note: str = ""
+    point: bool = False  # a pose source of positions only: its marker is a point, its yaw nothing
+
+    def of_session(self, data: SessionData) -> ValidationMarker:
+        """This marker pose, said of a point where the session's poses have no heading."""
+        return self if data.pose_source.heading else replace(self, point=True)
 
     @property
     def mount(self) -> MarkerMount:
@@ -126,7 +131,7 @@ class ValidationMarker:
             "source": self.source,
             "forward": m.forward,
             "left": m.left,
-            "yaw": m.yaw,
+            "yaw": None if self.point else m.yaw,
             "correction": dict(zip(MARKER_NAMES, self.correction, strict=True)),
         }
         if self.note:
@@ -183,6 +188,8 @@ class ValidationMarker:
 def _recorded_mount(values: Mapping[str, Any], where: str) -> MarkerMount:
     """forward, left, yaw of a marker pose in results.json, checked as one typed on the command line."""
     numbers = [values.get(k) for k in MARKER_NAMES]
+    if numbers[2] is None:  # a point's (positions without a heading): no yaw to move the headings by
+        numbers[2] = 0.0
     if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in numbers):
         raise BadInput(f"{where} must hold forward, left and yaw as numbers; {_REWRITE}")
     try:
@@ -197,6 +204,12 @@ def marker_for(
     results: Mapping[str, Any] | None,
     *,
     folder: Path,
+) -> ValidationMarker:
+    return _marker_for(choice, data, results, folder).of_session(data)
+
+
+def _marker_for(
+    choice: str | MarkerMount | None, data: SessionData, results: Mapping[str, Any] | None, folder: Path
 ) -> ValidationMarker:
     """The marker pose `labtool validate --marker-pose` asks for. `choice` None (the default): the fit
     `results` (the session's results.json, read by the caller) recorded, where it is this session's and

@@ -302,10 +302,9 @@ def _validation_marker_text(marker: dict[str, Any]) -> str:
     else:
         whose = _MARKER_SOURCES.get(source, source)
     yaw = _number(marker.get("yaw"))
-    text = (
-        f"forward {mm(marker.get('forward'), 1)} mm, left {mm(marker.get('left'), 1)} mm, "
-        f"yaw {'-' if yaw is None else _fixed(math.degrees(yaw), 2)} deg ({whose}"
-    )
+    text = f"forward {mm(marker.get('forward'), 1)} mm, left {mm(marker.get('left'), 1)} mm, " + (
+        "a point: no yaw" if yaw is None else f"yaw {_fixed(math.degrees(yaw), 2)} deg"
+    ) + f" ({whose}"
     note = marker.get("note")
     return text + (f": {note})" if isinstance(note, str) and note else ")")
 
