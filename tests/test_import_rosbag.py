@@ -2,7 +2,8 @@
 
 The estimate from an imported bag must equal the estimate from the session the bag was made
 from (to 1e-6 relative), in ROS 1 and in both ROS 2 storages; every option is checked against
-what the bag holds, and every bad input ends in one line on stderr and exit 2.
+what the bag holds, and every bad input ends in one line on stderr and exit 2. The example bag of
+tests/fixtures/ros runs through the commands docs/ros.md shows for it.
 """
 
 from __future__ import annotations
@@ -132,6 +133,53 @@ def test_every_other_command_reads_the_import(original, bags, tmp_path, capsys):
     assert est["ok"] and set(est["validation"]) >= {"nominal", est["default"]}
     assert main(["export", str(out), "--format", "ros-yaml", "--out", "-"]) == 0
     assert "wheel_separation_multiplier" in capsys.readouterr().out
+
+
+# --------------------------------------------------------------------------- the example bag
+
+EXAMPLE = Path(__file__).parent / "fixtures" / "ros"
+KEYS = ("r_right", "r_left", "wheelbase")
+
+
+def test_the_example_bag_gives_the_truth_and_the_controller_file(tmp_path, monkeypatch, capsys):
+    """docs/ros.md's "Try it on the example": its three commands, typed in tests/fixtures/ros."""
+    expected = json.loads((EXAMPLE / "expected.json").read_text())
+    session, exported = tmp_path / "calib", tmp_path / "calib.yaml"
+    monkeypatch.chdir(EXAMPLE)  # the commands name the bag and the controller file from there
+
+    def run(command: list[str], *extra: str) -> str:
+        scratch = {"SESSION": str(session), "calib.yaml": str(exported)}
+        words = [scratch.get(w, w) for w in command]
+        assert words[0] == "labtool" and main([*words[1:], *extra]) == 0
+        return capsys.readouterr().out
+
+    import_command, estimate_command, export_command = expected["commands"]
+    summary = json.loads(run(import_command, "--json"))
+    assert {k: summary[k] for k in expected["import"]} == expected["import"]
+    assert [p["name"] for p in summary["phases"]] == ["identification", "validation"]
+    data = load(session)
+    assert data.manifest["pose_source"]["kind"] == "motion-capture"
+    assert data.nominal == Params(0.033, 0.033, 0.160)  # my_robot_controllers.yaml's geometry
+
+    results = json.loads(run(estimate_command, "--json"))
+    assert results["ok"] and results["default"] == expected["estimate"]["method"]
+    est = results["methods"][results["default"]]
+    got = np.array([est[k] for k in KEYS])
+    std = np.array([est["std"][k] for k in KEYS])
+    truth = np.array([expected["truth"][k] for k in KEYS])
+    assert np.all(np.abs(got - truth) < 3.5 * std), (got - truth) / std
+    recorded = np.array([expected["estimate"][k] for k in KEYS])  # what docs/ros.md prints
+    assert np.all(np.abs(got - recorded) < expected["estimate"]["tolerance_std"] * std)
+    validation = results["validation"]
+    assert validation[results["default"]]["pos_rms"] < validation["nominal"]["pos_rms"] / 10
+
+    run(export_command)
+    node = YAML(typ="safe").load(exported.read_text())["diff_drive_controller"]["ros__parameters"]
+    assert (node["wheel_separation"], node["wheel_radius"]) == (0.16, 0.033)  # the controller file's own
+    for key, value in expected["export"].items():
+        assert node[key] == pytest.approx(value, abs=2e-6), key
+    # The file is one the importer reads back: the next session's nominal is this calibration.
+    assert np.allclose(read_controller_yaml(exported)[0].as_array(), got, rtol=1e-6)
 
 
 # --------------------------------------------------------------------------- wheels
