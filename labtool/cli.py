@@ -33,6 +33,7 @@ COMMAND_MODULES = (
     "plan",
     "run",
     "sessions",
+    "session",
     "estimate",
     "replay",
     "validate",

@@ -2,7 +2,9 @@
 
 A gyro gives the heading but no length; one run the operator measured with a tape gives the
 scale (docs/onboard.md). The same record is read from the manifest (by the session reader) and
-from the command line (`import`, `estimate`), and checked alike, each problem in one sentence.
+from the command line (`import`, `estimate`, `session add-distance`, the app), and checked alike,
+each problem in one sentence. Against the wheels a run is checked here too, once for every
+caller: inside their data, at rest at both ends (the tape's marks were made there), moving between.
 """
 
 from __future__ import annotations
@@ -10,12 +12,20 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numpy as np
+
 from labtool.errors import BadInput, SessionError
+from labtool.kinematics.params import Params
 from labtool.session.data import Distance
 
 # A tape measure read to the millimetre over a metre or two, its ends marked on the floor by eye.
 DEFAULT_STD = 0.001  # m
 MAX_METRES = 1000.0
+REST_WINDOW = 0.25  # s either side of a run's ends in which the wheels must be still
+REST_TRAVEL = 0.0005  # m of travel (nominal radius) that still counts as still
+# s before the wheels first turn (after they last turn) at which a recorded run's ends are stamped:
+# twice the rest window, so that a reading late by a robot period still finds the wheels still.
+MARK = 2.0 * REST_WINDOW
 _FORM = "T0,T1,METRES[,STD] (session seconds, metres), e.g. 2.0,19.5,1.000,0.001"
 
 
@@ -76,3 +86,63 @@ def read_distances(raw: object, where: str) -> tuple[Distance, ...]:
 def records(distances: tuple[Distance, ...] | list[Distance]) -> list[dict[str, Any]]:
     """The manifest's `distances` for these runs."""
     return [d.record() for d in distances]
+
+
+# --------------------------------------------------------------------------- a run against the wheels
+
+
+def rolled(
+    t: np.ndarray, right: np.ndarray, left: np.ndarray, t0: float, t1: float, nominal: Params
+) -> float:
+    """How far (m, nominal radii) the wheel that moved most rolled within [t0, t1]; angles in rad."""
+    a, b = max(t0, t[0]), min(t1, t[-1])
+    moves = []
+    for angles, r in ((right, nominal.r_right), (left, nominal.r_left)):
+        inside = angles[(t >= a) & (t <= b)]
+        ends = np.interp([a, b], t, angles)
+        moves.append(r * float(np.ptp(np.concatenate((inside, ends)))))
+    return max(moves)
+
+
+def check_run(
+    t: np.ndarray, right: np.ndarray, left: np.ndarray, d: Distance, nominal: Params, name: str
+) -> None:
+    """Refuse (BadInput, naming the run as `name`) a run the wheels cannot have driven as measured:
+    outside their data, moving at either end, or rolling less than ten times the tape's std."""
+    if t.size < 2 or d.t0 < t[0] or d.t1 > t[-1]:
+        span = f"{t[0]:g} s to {t[-1]:g} s" if t.size else "no readings"
+        raise BadInput(f"{name}: {d.t0:g} s to {d.t1:g} s lies outside the encoder data ({span})")
+    for end in (d.t0, d.t1):
+        moved = rolled(t, right, left, end - REST_WINDOW, end + REST_WINDOW, nominal)
+        if moved > REST_TRAVEL:
+            raise BadInput(
+                f"{name}: the robot was moving at {end:g} s (its wheels rolled {moved * 1000:.1f} mm "
+                f"within {REST_WINDOW:g} s of it); give T0 and T1 where it stood still, before and "
+                "after the measured run"
+            )
+    d_right, d_left = (float(np.ptp(np.interp([d.t0, d.t1], t, angles))) for angles in (right, left))
+    travel = 0.5 * (nominal.r_right * d_right + nominal.r_left * d_left)
+    if travel < 10.0 * d.std:
+        raise BadInput(
+            f"{name}: the wheels rolled only {travel * 1000:.1f} mm between {d.t0:g} s and {d.t1:g} s, "
+            f"not the {d.metres:g} m measured; check T0 and T1 (session seconds)"
+        )
+
+
+def run_stamps(
+    t: np.ndarray, left: np.ndarray, right: np.ndarray, t_from: float, t_to: float
+) -> tuple[float, float] | None:
+    """T0 and T1 of the one motion between `t_from` and `t_to` (encoder counts): `MARK` s before the
+    wheels first turn and after they last turn, or None if they never turned.
+
+    A recorded straight run is stamped from the counts, not from the commands: a real robot starts
+    a period or two after it is told to, and a stamp must fall where the wheels stood still."""
+    inside = np.flatnonzero((t >= t_from) & (t <= t_to))
+    if inside.size < 2:
+        return None
+    changed = (np.diff(left[inside]) != 0) | (np.diff(right[inside]) != 0)
+    if not changed.any():
+        return None
+    first = int(inside[int(np.argmax(changed))])  # the last reading before the wheels turned
+    last = int(inside[int(changed.size - np.argmax(changed[::-1]))])  # the first reading once still
+    return round(float(t[first]) - MARK, 6), round(float(t[last]) + MARK, 6)

@@ -29,6 +29,7 @@ FRAMES = "frames.csv"
 RESULTS = "results.json"
 IMU = "imu.csv"  # the robot's own gyro: a heading reference without a camera (an addition)
 DISTANCES = "distances"  # session.json key: tape-measured straight runs (an addition)
+TAPE_PHASE = "tape"  # a phase of the app's: one straight run between two rests, for the tape to measure
 
 # The most a reader takes of each file (docs/session-format.md, "Limits"): a day of recording
 # fits with room to spare (encoders at 100 Hz, about 300 MB a day; poses with pixels at 50 Hz,

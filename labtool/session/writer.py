@@ -549,7 +549,19 @@ def write_results(folder: Path | str, results: dict[str, Any]) -> Path:
     Raises `WriteFailed` (a full disk, a read-only folder) or `BadInput` (a link or a folder in
     the way), naming the file.
     """
-    folder = Path(folder)
-    path = folder / RESULTS
-    write_atomic(path, json.dumps(results, indent=2, allow_nan=False) + "\n", inside=folder)
+    return _replace_json(Path(folder), RESULTS, results)
+
+
+def rewrite_manifest(folder: Path | str, manifest: dict[str, Any]) -> Path:
+    """session.json of a session no writer holds, replaced whole (what was measured after the run:
+    labtool/session/amend.py), so that a reader sees the old manifest or the new one, never half.
+
+    Raises as `write_results` does; the recorded rows are never touched.
+    """
+    return _replace_json(Path(folder), MANIFEST, manifest)
+
+
+def _replace_json(folder: Path, name: str, data: dict[str, Any]) -> Path:
+    path = folder / name
+    write_atomic(path, json.dumps(data, indent=2, allow_nan=False) + "\n", inside=folder)
     return path

@@ -45,12 +45,13 @@ import numpy as np
 from scipy.linalg import cho_solve_banded, cholesky_banded
 from scipy.optimize import minimize, minimize_scalar
 
-from labtool.errors import BadInput, NotIdentifiable
+from labtool.errors import NotIdentifiable
 from labtool.estimation.identifiability import MIN_TURN_SHARE, Identifiability, assess
 from labtool.estimation.quantisation import ROUNDING_VARIANCE
 from labtool.estimation.result import Estimate
 from labtool.kinematics.params import Params
 from labtool.session.data import Distance, ImuData
+from labtool.session.distances import check_run
 
 MODEL = "gyro white noise, encoder rounding and tape-measured runs"
 SCALE_CAVEAT = (
@@ -59,8 +60,6 @@ SCALE_CAVEAT = (
 )
 GAP_PERIODS = 5.0  # a gyro gap longer than this many sample periods is not bridged
 MIN_KNOT_SAMPLES = 2  # gyro samples between two knots at least: keeps the covariance tridiagonal
-REST_WINDOW = 0.25  # s either side of a distance's ends in which the wheels must be still
-REST_TRAVEL = 0.0005  # m of travel (nominal radius) that still counts as still
 TURN_WARNING = math.radians(5.0)  # a measured run that turned more than this draws a warning
 BIAS_INFLATION_LIMIT = 10.0  # the bias may triple alpha's std, no more
 
@@ -284,17 +283,7 @@ def measured_runs(
     t = wheels.t
     for i, d in enumerate(distances):
         name = _name(d, i)
-        if t.size < 2 or d.t0 < t[0] or d.t1 > t[-1]:
-            span = f"{t[0]:g} s to {t[-1]:g} s" if t.size else "no readings"
-            raise BadInput(f"{name}: {d.t0:g} s to {d.t1:g} s lies outside the encoder data ({span})")
-        for end in (d.t0, d.t1):
-            rolled = _rolled(wheels, end - REST_WINDOW, end + REST_WINDOW, nominal)
-            if rolled > REST_TRAVEL:
-                raise BadInput(
-                    f"{name}: the robot was moving at {end:g} s (its wheels rolled {rolled * 1000:.1f} mm "
-                    f"within {REST_WINDOW:g} s of it); give T0 and T1 where it stood still, before and "
-                    "after the measured run"
-                )
+        check_run(t, wheels.right, wheels.left, d, nominal, name)
         inside = (t > d.t0) & (t < d.t1)
         right = np.concatenate(
             ([np.interp(d.t0, t, wheels.right)], wheels.right[inside], [np.interp(d.t1, t, wheels.right)])
@@ -303,14 +292,6 @@ def measured_runs(
             ([np.interp(d.t0, t, wheels.left)], wheels.left[inside], [np.interp(d.t1, t, wheels.left)])
         )
         run = Run(d, np.diff(right), np.diff(left), ROUNDING_VARIANCE * wheels.tick**2)
-        travel = 0.5 * (
-            nominal.r_right * abs(right[-1] - right[0]) + nominal.r_left * abs(left[-1] - left[0])
-        )
-        if travel < 10.0 * d.std:
-            raise BadInput(
-                f"{name}: the wheels rolled only {travel * 1000:.1f} mm between {d.t0:g} s and {d.t1:g} s, "
-                f"not the {d.metres:g} m measured; check T0 and T1 (session seconds)"
-            )
         turned = abs(nominal.alpha_right * (right[-1] - right[0]) + nominal.alpha_left * (left[-1] - left[0]))
         if turned > TURN_WARNING:
             warnings.append(
@@ -325,18 +306,6 @@ def measured_runs(
 def _name(d: Distance, i: int) -> str:
     where = "--distance" if d.source == "option" else f"distances[{i}]"
     return f"{where} {d.t0:g},{d.t1:g},{d.metres:g}"
-
-
-def _rolled(wheels: Wheels, t0: float, t1: float, nominal: Params) -> float:
-    t = wheels.t
-    a, b = max(t0, t[0]), min(t1, t[-1])
-    moves = []
-    for angles, r in ((wheels.right, nominal.r_right), (wheels.left, nominal.r_left)):
-        inside = angles[(t >= a) & (t <= b)]
-        ends = np.interp([a, b], t, angles)
-        values = np.concatenate((inside, ends))
-        moves.append(r * float(np.ptp(values)))
-    return max(moves)
 
 
 # --------------------------------------------------------------------------- identifiability

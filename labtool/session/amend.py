@@ -1,0 +1,73 @@
+"""What is measured after a session was recorded: a tape-measured straight run added to its manifest.
+
+The tape is read once the robot has stopped, so the length comes after the recording: `labtool
+session add-distance` and the app's Run step both add it here, checked as the estimate will check
+it (labtool/session/distances.py), so that a typo is refused now and not at the next estimate.
+Only session.json changes, replaced atomically through the session writer; the recorded rows are
+never touched, and a session still being recorded is refused (its writer owns the manifest).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import replace
+from pathlib import Path
+
+from labtool.errors import BadInput
+from labtool.kinematics.odometry import wheel_angles
+from labtool.session.data import Distance, Phase, SessionData
+from labtool.session.distances import check_run, records, run_stamps
+from labtool.session.format import DISTANCES, TAPE_PHASE
+from labtool.session.reader import effective_status, load, read_manifest
+from labtool.session.writer import rewrite_manifest
+
+
+def add_distances(
+    folder: Path | str, distances: Sequence[Distance], names: Sequence[str] | None = None
+) -> tuple[Distance, ...]:
+    """Add tape-measured runs to the session in `folder`; returns every run it now holds.
+
+    Each run is checked against the session's wheels (inside their data, at rest at both ends,
+    moving between) and against the runs already there and given before it (a run between two
+    rests is measured once: two overlapping runs would count one stretch of wheel data twice).
+    `names` say each run in the sentences (default `T0,T1,METRES`). Nothing is written unless
+    every run passes. Raises `BadInput` (a bad run, a live session), `SessionError` (an unreadable
+    folder) or `WriteFailed` (a full disk, a read-only folder).
+    """
+    folder = Path(folder)
+    manifest = read_manifest(folder)
+    if effective_status(folder, manifest) == "recording":  # before its rows: they are still coming
+        raise BadInput(
+            f"{folder}: session {manifest['id']} is still being recorded; add the distance once its run "
+            "has ended"
+        )
+    data = load(folder)
+    if not distances:
+        return data.distances
+    enc = data.encoders
+    right, left = wheel_angles(enc.right, data.ticks_per_rev), wheel_angles(enc.left, data.ticks_per_rev)
+    runs = list(data.distances)
+    for i, d in enumerate(distances):
+        name = names[i] if names is not None else f"{d.t0:g},{d.t1:g},{d.metres:g}"
+        check_run(enc.t, right, left, d, data.nominal, name)
+        for other in runs:
+            if d.t0 < other.t1 and other.t0 < d.t1:
+                raise BadInput(
+                    f"{name}: overlaps the run from {other.t0:g} s to {other.t1:g} s "
+                    f"({other.metres:g} m) already given; each straight run between two rests is "
+                    "measured once"
+                )
+        runs.append(replace(d, source="session"))
+    manifest = dict(data.manifest)
+    manifest[DISTANCES] = records(runs)
+    rewrite_manifest(folder, manifest)
+    return tuple(runs)
+
+
+def recorded_runs(data: SessionData) -> list[tuple[Phase, tuple[float, float] | None]]:
+    """The straight runs the app drove for the tape (its `tape` phases), each with its T0 and T1 at
+    rest, or None where the operator skipped it (the wheels never turned)."""
+    enc = data.encoders
+    return [
+        (p, run_stamps(enc.t, enc.left, enc.right, p.t0, p.t1)) for p in data.phases if p.name == TAPE_PHASE
+    ]

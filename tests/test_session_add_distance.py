@@ -1,0 +1,153 @@
+"""`labtool session add-distance` (issue 23): a tape-measured run recorded in a saved session.
+
+A simulated session without a camera (`simulate --reference imu`), its measured run taken out of
+session.json, then given back with the command: a fresh reader loads it, the gyro estimate takes
+its scale from it and recovers the truth, and every bad run is one line, exit 2, and leaves
+session.json as it was.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from full_disk import InjectedDisk
+
+from labtool.cli import main
+from labtool.errors import BadInput, WriteFailed
+from labtool.session.amend import add_distances
+from labtool.session.data import Distance
+from labtool.session.reader import load
+from labtool.session.writer import Writer
+from labtool.simulation.sessions import SimulationConfig, simulate_session
+
+
+@pytest.fixture(scope="module")
+def measured(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("tape") / "imu"
+    return simulate_session(out, SimulationConfig(reference="imu", duration=30.0, validation=0.0, seed=5))
+
+
+@pytest.fixture
+def untaped(measured: Path, tmp_path: Path) -> Path:
+    """The session with its measured run taken out of session.json, as if the tape came later."""
+    folder = tmp_path / "untaped"
+    shutil.copytree(measured, folder)
+    manifest = json.loads((folder / "session.json").read_text())
+    manifest.pop("distances")
+    manifest["id"] = folder.name
+    (folder / "session.json").write_text(json.dumps(manifest, indent=2))
+    return folder
+
+
+def _run(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str, str]:
+    rc = main(list(args))
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def _text(d: Distance) -> str:
+    return f"{d.t0},{d.t1},{d.metres},{d.std}"
+
+
+def test_the_added_run_is_loaded_and_gives_the_gyro_its_scale(
+    measured: Path, untaped: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    tape = load(measured).distances[0]
+    rc, _, err = _run(capsys, "estimate", str(untaped), "--no-write")
+    assert rc == 5 and "No tape-measured distance" in err
+    before = json.loads((untaped / "session.json").read_text())
+    rc, out, err = _run(capsys, "session", "add-distance", str(untaped), _text(tape), "--json")
+    assert rc == 0 and not err
+    assert json.loads(out)["distances"] == [tape.record()]
+    after = json.loads((untaped / "session.json").read_text())
+    assert after == {**before, "distances": [tape.record()]}  # nothing else changed
+    assert sorted(p.name for p in untaped.iterdir()) == sorted(p.name for p in measured.iterdir())
+    data = load(untaped)  # a fresh reader
+    assert data.distances == (tape,)
+    rc, out, _ = _run(capsys, "estimate", str(untaped), "--no-write", "--json", "--method", "gyro")
+    gyro = json.loads(out)["methods"]["gyro"]
+    assert rc == 0 and gyro["diagnostics"]["distances"][0]["source"] == "session"
+    truth = data.truth
+    assert truth is not None
+    est = np.array([gyro["r_right"], gyro["r_left"], gyro["wheelbase"]])
+    std = np.array([gyro["std"][k] for k in ("r_right", "r_left", "wheelbase")])
+    z = (est - truth.as_array()) / std
+    assert np.all(np.abs(z) < 3.5), z
+
+
+def test_the_table_lists_every_run_and_a_stale_results_file_is_named(
+    measured: Path, untaped: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    tape = load(measured).distances[0]
+    (untaped / "results.json").write_text("{}")
+    rc, out, err = _run(capsys, "session", "add-distance", str(untaped), f"{tape.t0},{tape.t1},{tape.metres}")
+    assert rc == 0
+    assert out == f"distances[0]: {tape.t0:g} s to {tape.t1:g} s, {tape.metres:.10g} m (std 0.001 m)\n"
+    assert "results.json was estimated without the new run" in err and err.count("\n") == 1
+
+
+@pytest.mark.parametrize(
+    ("distance", "words"),
+    [
+        ("5,16,1.0", "was moving at 5 s"),
+        ("1.5,1.6,1.0", "rolled only"),
+        ("1.5,16", "is not T0,T1,METRES"),
+        ("1.5,16,1.0,0", "std 0 must be a positive"),
+        ("16,1.5,1.0", "must be before t1"),
+        ("1.5,999,1.0", "outside the encoder data"),
+        ("1.5,16,nan", "is not T0,T1,METRES"),
+    ],
+)
+def test_a_bad_run_is_one_line_exit_2_and_writes_nothing(
+    untaped: Path, capsys: pytest.CaptureFixture[str], distance: str, words: str
+) -> None:
+    before = (untaped / "session.json").read_bytes()
+    rc, out, err = _run(capsys, "session", "add-distance", str(untaped), distance)
+    assert rc == 2 and not out and words in err and err.count("\n") == 1, err
+    assert (untaped / "session.json").read_bytes() == before
+
+
+def test_a_run_is_measured_once_and_all_or_nothing_is_written(
+    measured: Path, untaped: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    tape = load(measured).distances[0]
+    before = (untaped / "session.json").read_bytes()
+    # Two runs given at once, the second bad: neither is written.
+    rc, _, err = _run(capsys, "session", "add-distance", str(untaped), _text(tape), "5,16,1.0")
+    assert rc == 2 and "distance 5,16,1.0: the robot was moving" in err
+    assert (untaped / "session.json").read_bytes() == before
+    assert _run(capsys, "session", "add-distance", str(untaped), _text(tape))[0] == 0
+    rc, _, err = _run(capsys, "session", "add-distance", str(untaped), _text(tape))
+    assert rc == 2 and "overlaps the run from 1.5 s to 16 s" in err and err.count("\n") == 1
+    assert len(load(untaped).distances) == 1
+
+
+def test_a_session_being_recorded_or_missing_is_refused(tmp_path: Path, capsys) -> None:
+    nominal = {"r_right": 0.008, "r_left": 0.008, "wheelbase": 0.053}
+    tape = Distance(0.5, 4.8, 0.05, 0.001)
+    with Writer(tmp_path / "live", robot={"ticks_per_rev": 600, "nominal": nominal}) as writer:
+        writer.begin_phase("identification", 0.0, {"kind": "straight"})
+        for k in range(100):  # still for 1 s, 3 s straight, still again
+            counts = 10 * min(max(k - 20, 0), 60)
+            writer.encoder(0.05 * k, counts, counts)
+        with pytest.raises(BadInput, match="is still being recorded; add the distance once its run"):
+            add_distances(tmp_path / "live", [tape])
+    assert load(tmp_path / "live").distances == ()
+    assert add_distances(tmp_path / "live", [tape]) == (tape,)
+    rc, _, err = _run(capsys, "session", "add-distance", str(tmp_path / "nowhere"), "1,2,3")
+    assert rc == 2 and "is not a session folder" in err
+
+
+def test_a_full_disk_leaves_the_old_manifest(measured: Path, untaped: Path) -> None:
+    tape = load(measured).distances[0]
+    before = (untaped / "session.json").read_bytes()
+    with InjectedDisk(untaped) as disk:
+        disk.fill()
+        with pytest.raises(WriteFailed, match="could not write"):
+            add_distances(untaped, [tape])
+    assert (untaped / "session.json").read_bytes() == before
+    assert sorted(p.name for p in untaped.iterdir()) == sorted(p.name for p in measured.iterdir())
