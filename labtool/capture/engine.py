@@ -54,7 +54,7 @@ from labtool.errors import (
 from labtool.kinematics.profiles import RobotProfile
 from labtool.planning.arena import Arena
 from labtool.planning.choice import PhasePlan
-from labtool.planning.paths import SpeedSchedule, check_path, slew
+from labtool.planning.paths import check_path, planned_schedule, slew
 from labtool.session.events import (
     CommandSent,
     EncoderSample,
@@ -201,6 +201,7 @@ class Experiment:
         self._last_status = "missing"
         self._counts = _Counters()
         self._phase_name = ""
+        self._schedule: object = None  # the phase's schedule while it is driven
         self._phase_t0 = 0.0
         self._phase_duration = 0.0
         self._next_progress = 0.0
@@ -313,18 +314,20 @@ class Experiment:
         pose0 = self._last_ok[1:]
         schedule = plan.schedule
         follower = None
-        if isinstance(schedule, SpeedSchedule):
+        planned = planned_schedule(schedule)  # an operator-paced straight run: checked all the same
+        if planned is not None:
             prediction = check_path(
-                schedule,
+                planned,
                 self.profile,
                 arena=self.config.arena,
                 pose0=pose0,
                 margin=opts.arena_margin,
                 period=opts.period,
             )
-            if plan.follow:
+            if plan.follow and planned is schedule:
                 follower = PathFollower(prediction, self.profile)
         t0 = self.now()
+        self._schedule = schedule
         self._phase_name, self._phase_t0, self._phase_duration = plan.name, t0, schedule.duration
         self._emit(
             PhaseStarted(
@@ -366,6 +369,7 @@ class Experiment:
                 self._counts.late += behind - next_tick
                 next_tick = behind
             tick = next_tick
+        self._schedule = None
         self._emit(PhaseEnded(self.now(), plan.name))
 
     def _settle(self, seconds: float) -> None:
@@ -461,7 +465,9 @@ class Experiment:
             request = self._stop_request
         if request is not None:
             raise _Stop(*request)
-        if self._phase_name and self._last_ok is not None:
+        # A phase that stands still for the operator (a taped run's wait, while the floor is marked
+        # beside the robot) is not stopped for a marker out of sight: the robot goes nowhere.
+        if self._phase_name and self._last_ok is not None and not getattr(self._schedule, "waiting", False):
             lost_for = self.now() - self._last_ok[0]
             if lost_for > self.options.marker_timeout:
                 raise _Stop(

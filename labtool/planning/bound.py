@@ -35,7 +35,7 @@ from labtool.kinematics.params import PARAM_NAMES
 from labtool.kinematics.profiles import RobotProfile
 from labtool.planning.arena import Arena
 from labtool.planning.choice import PhasePlan
-from labtool.planning.paths import Prediction, SpeedSchedule, check_path, predict
+from labtool.planning.paths import Prediction, check_path, planned_schedule, predict
 
 DEFAULT_SIGMA_XY = 0.002  # m, a good overhead camera (docs/background/estimation.md)
 DEFAULT_SIGMA_THETA = math.radians(1.5)
@@ -162,12 +162,13 @@ def predict_phases(
     out: list[tuple[str, Prediction]] = []
     start = pose0
     for plan in plans:
-        if not isinstance(plan.schedule, SpeedSchedule):
+        schedule = planned_schedule(plan.schedule)
+        if schedule is None:
             continue  # the operator's arrow keys cannot be predicted
         if checked:
-            prediction = check_path(plan.schedule, profile, arena=arena, pose0=start, period=period)
+            prediction = check_path(schedule, profile, arena=arena, pose0=start, period=period)
         else:
-            prediction = predict(plan.schedule, profile, pose0=start, period=period)
+            prediction = predict(schedule, profile, pose0=start, period=period)
         out.append((plan.name, prediction))
         start = (float(prediction.x[-1]), float(prediction.y[-1]), float(prediction.theta[-1]))
     return out

@@ -63,6 +63,12 @@ PATH_NUMBERS = (
     PathNumber("side", "side", "m", 0.02, 10.0, "square side and spin-and-line line length"),
     PathNumber("bound", "bound", "m", 0.05, 10.0, "radius around the start the generic path stays within"),
 )
+# The app's straight runs for a tape after the other phases (labtool/planning/taped.py): paced by the
+# operator's keys, so the app's alone; a recording's runs are added afterwards by `session add-distance`.
+MAX_TAPED_RUNS = 10
+TAPED_LENGTH = PathNumber(
+    "taped_length", "taped run", "m", 0.05, 20.0, "length of each straight run measured with a tape"
+)
 # The ways round a closed path goes (labtool.planning.paths.SQUARE_DIRECTIONS), in words.
 DIRECTION_WORDS = {"ccw": "counter-clockwise", "cw": "clockwise", "both": "both ways (square only)"}
 
@@ -85,6 +91,8 @@ class PathPlan:
     direction: str = "ccw"
     seed: int = 0
     follow: bool = True
+    taped_runs: int = 0  # straight runs after the others, for the tape (the app's Run step paces them)
+    taped_length: float = 0.5
 
     def check(self) -> None:
         """Refuse numbers, kinds and directions no front end accepts, with what to change.
@@ -106,6 +114,15 @@ class PathPlan:
             raise BadInput(f"the seed is a whole number from 0 (not {self.seed})")
         if self.direction not in SQUARE_DIRECTIONS:
             raise BadInput(f"the direction is one of {', '.join(SQUARE_DIRECTIONS)}, not '{self.direction}'")
+        runs = self.taped_runs
+        if isinstance(runs, bool) or not isinstance(runs, int) or not 0 <= runs <= MAX_TAPED_RUNS:
+            raise BadInput(f"the taped runs are a whole number from 0 to {MAX_TAPED_RUNS} (not {runs})")
+        length = self.taped_length
+        if not isinstance(length, int | float) or not TAPED_LENGTH.minimum <= length <= TAPED_LENGTH.maximum:
+            raise BadInput(
+                f"the {TAPED_LENGTH.label} must be from {TAPED_LENGTH.minimum:g} to {TAPED_LENGTH.maximum:g} "
+                f"{TAPED_LENGTH.unit}"
+            )
 
     @property
     def validation_path(self) -> str:
@@ -138,7 +155,7 @@ class PathPlan:
 
     def plans(self, profile: RobotProfile) -> list[PhasePlan]:
         if OPERATOR in (self.kind, self.validation_path):
-            return self._with_operator(profile)
+            return self._with_operator(profile) + self._taped(profile)
         return phase_plans(
             profile,
             path=self.kind,
@@ -148,7 +165,18 @@ class PathPlan:
             seed=self.seed,
             follow=self.follow,
             shape=self._shape(),
-        )
+        ) + self._taped(profile)
+
+    def _taped(self, profile: RobotProfile) -> list[PhasePlan]:
+        """The straight runs for the tape, forward and back in turn: each starts where the one before
+        ended, so they stay on one line and in the camera's view."""
+        from labtool.planning.taped import TapedRun
+        from labtool.session.format import TAPE_PHASE
+
+        return [
+            PhasePlan(TAPE_PHASE, TapedRun(profile, self.taped_length, self.speed, backward=k % 2 == 1))
+            for k in range(self.taped_runs)
+        ]
 
     def _shape(self) -> dict[str, Any]:
         return {

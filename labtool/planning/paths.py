@@ -145,6 +145,16 @@ class OperatorDrive:
             return wheel_units(self.v, self.w, self._profile.nominal, self._profile)
 
 
+def planned_schedule(schedule: object) -> SpeedSchedule | None:
+    """What of a phase's schedule can be predicted and checked before the robot moves: a schedule
+    itself, the run of an operator-paced straight run (labtool/planning/taped.py), nothing of the
+    arrow keys."""
+    if isinstance(schedule, SpeedSchedule):
+        return schedule
+    planned = getattr(schedule, "planned", None)
+    return planned if isinstance(planned, SpeedSchedule) else None
+
+
 def wheel_units(v: float, w: float, params: Params, profile: RobotProfile) -> tuple[float, float]:
     """Body speed v (m/s), turn rate w (rad/s) -> (left, right) commands in robot units."""
     w_right = (v + 0.5 * w * params.wheelbase) / params.r_right

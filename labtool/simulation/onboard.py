@@ -9,37 +9,12 @@ stretch for the gyro), so the phases are all named `identification`.
 
 from __future__ import annotations
 
-import numpy as np
-
-from labtool.errors import BadInput
 from labtool.kinematics.profiles import RobotProfile
-from labtool.planning.paths import SpeedSchedule, wheel_units
+from labtool.planning.taped import measured_run, rest
+from labtool.session.distances import MARK  # s into a rest (or before its end): the run's stamps
 from labtool.simulation.core import Segment
 
 REST = 2.0  # s still before and after the measured run: the tape's marks, and the gyro's bias alone
-MARK = 0.5  # s into a rest (or before its end) at which the run's ends are stamped
-
-
-def rest(duration: float) -> SpeedSchedule:
-    zero = np.array([0.0])
-    return SpeedSchedule("rest", zero, zero, zero, duration, hold=True, description={"kind": "rest"})
-
-
-def measured_run(profile: RobotProfile, metres: float, speed: float) -> SpeedSchedule:
-    """Straight ahead for `metres` at `speed` (planned with nominal parameters, as the operator drives it)."""
-    if not 0 < metres <= 20.0:
-        raise BadInput(f"the measured run is longer than 0 and at most 20 m, not {metres:g} m")
-    left, right = wheel_units(speed, 0.0, profile.nominal, profile)
-    duration = metres / speed
-    return SpeedSchedule(
-        "straight",
-        np.array([0.0]),
-        np.array([left]),
-        np.array([right]),
-        duration,
-        hold=True,
-        description={"kind": "straight", "measured": True, "length": metres},
-    )
 
 
 def onboard_segments(
