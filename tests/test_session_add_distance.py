@@ -100,6 +100,7 @@ def test_the_table_lists_every_run_and_a_stale_results_file_is_named(
         ("16,1.5,1.0", "must be before t1"),
         ("1.5,999,1.0", "outside the encoder data"),
         ("1.5,16,nan", "is not T0,T1,METRES"),
+        ("1.5,16,104.46", "104.46 m is more than 50% off the 1.04"),  # centimetres typed as metres
     ],
 )
 def test_a_bad_run_is_one_line_exit_2_and_writes_nothing(

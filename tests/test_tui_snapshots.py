@@ -164,6 +164,28 @@ def test_run_screen_after_a_replay(lab, snap_compare):
 
 
 @pytest.mark.timeout(60)
+def test_run_screen_asking_a_taped_length_at_80x24(lab, snap_compare):
+    """After a run with taped runs: what the tape should read, the field, one refusal."""
+    from labtool.tui.lab import TapedStamp
+
+    async def asking(pilot: Pilot) -> None:
+        await back_to_run(pilot)
+        app = pilot.app
+        assert isinstance(app, LabtoolApp)
+        app.state.taped, app.state.taped_total = [TapedStamp(1, 61.52, 69.37, 0.5003)], 2
+        app.state.taped_error = "taped run 1: the length 0 must be a positive number of metres, at most 1000"
+        app.screen.refresh_view()
+        await pilot.pause()
+
+    async def back_to_run(pilot: Pilot) -> None:
+        await _replayed(pilot)
+        await pilot.press("4")
+        await at_step(pilot, "run")
+
+    assert snap_compare(_app(), terminal_size=(80, 24), run_before=asking)
+
+
+@pytest.mark.timeout(60)
 def test_results_screen(lab, snap_compare):
     assert snap_compare(_app(), terminal_size=SIZE, run_before=_replayed)
 

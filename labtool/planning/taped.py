@@ -55,8 +55,8 @@ class TapedRun:
 
     The robot stands still until `go()` -- the operator has marked the floor under the axle
     midpoint -- then rests `REST` s, drives the run, rests `REST` s, and the phase ends. The phase
-    lasts until then (`duration` is infinite before `go()`). `finish()` ends it at once: before
-    `go()` the run is skipped, during it the robot slows to a stop where it is (a shorter run,
+    lasts until then (`duration` is infinite before `go()`). `finish()` ends it: before `go()` the
+    run is skipped, during it the robot slows to a stop where it is and rests (a shorter run,
     still from rest to rest). While it waits the engine does not stop the run for a marker the
     camera lost: the operator bends over the robot to mark the floor. Thread-safe: the app calls
     `go()` while the engine samples `at()`.
@@ -102,6 +102,7 @@ class TapedRun:
         self._lock = threading.Lock()
         self.duration = math.inf
         self._go: float | None = None
+        self._cut: float | None = None  # where finish() cut the run short
         self._entered = False  # the engine has begun this phase
         self._last_t = 0.0
 
@@ -130,14 +131,19 @@ class TapedRun:
             return True
 
     def finish(self) -> None:
-        """End the phase now: the engine ramps the wheels down, and the next phase begins."""
+        """End the phase now: skipped before `go()`; during the run the wheels ramp down where the
+        robot is and it rests before the next phase (a shorter run, still measurable)."""
         with self._lock:
-            self.duration = min(self.duration, self._last_t)
+            if self._go is None:
+                self.duration = min(self.duration, self._last_t)
+            elif self._cut is None:
+                self._cut = self._last_t
+                self.duration = min(self.duration, self._cut + 1.5 * REST)  # the ramp down, then rest
 
     def at(self, t: float) -> tuple[float, float]:
         with self._lock:
             self._entered = True
             self._last_t = max(self._last_t, t)
-            if t >= self.duration or self._go is None:
+            if t >= self.duration or self._go is None or (self._cut is not None and t >= self._cut):
                 return 0.0, 0.0
             return self.planned.at(t - self._go)

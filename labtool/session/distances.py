@@ -26,6 +26,9 @@ REST_TRAVEL = 0.0005  # m of travel (nominal radius) that still counts as still
 # s before the wheels first turn (after they last turn) at which a recorded run's ends are stamped:
 # twice the rest window, so that a reading late by a robot period still finds the wheels still.
 MARK = 2.0 * REST_WINDOW
+# How far a measured length may be from what the wheels rolled by the nominal radii: nominal values
+# are never 50 % off (labtool's own rule for --params), millimetres typed as metres are 1000x.
+MAX_OFF = 0.5
 _FORM = "T0,T1,METRES[,STD] (session seconds, metres), e.g. 2.0,19.5,1.000,0.001"
 
 
@@ -45,6 +48,12 @@ def _checked(t0: float, t1: float, metres: float, std: float, where: str, error:
             f"{where}: the std {std:g} must be a positive number of metres, smaller than the length "
             f"(a tape read to the millimetre: {DEFAULT_STD:g})"
         )
+
+
+def checked(d: Distance, where: str) -> Distance:
+    """`d` if its times, length and std are possible (what the app's fields give), else a BadInput."""
+    _checked(d.t0, d.t1, d.metres, d.std, where, BadInput)
+    return d
 
 
 def parse_distance(text: str, option: str = "--distance") -> Distance:
@@ -104,6 +113,14 @@ def rolled(
     return max(moves)
 
 
+def rolled_between(
+    t: np.ndarray, right: np.ndarray, left: np.ndarray, t0: float, t1: float, nominal: Params
+) -> float:
+    """The axle midpoint's travel (m, nominal radii) from t0 to t1: what a straight run measures."""
+    d_right, d_left = (float(np.ptp(np.interp([t0, t1], t, angles))) for angles in (right, left))
+    return 0.5 * (nominal.r_right * d_right + nominal.r_left * d_left)
+
+
 def check_run(
     t: np.ndarray, right: np.ndarray, left: np.ndarray, d: Distance, nominal: Params, name: str
 ) -> None:
@@ -120,12 +137,17 @@ def check_run(
                 f"within {REST_WINDOW:g} s of it); give T0 and T1 where it stood still, before and "
                 "after the measured run"
             )
-    d_right, d_left = (float(np.ptp(np.interp([d.t0, d.t1], t, angles))) for angles in (right, left))
-    travel = 0.5 * (nominal.r_right * d_right + nominal.r_left * d_left)
+    travel = rolled_between(t, right, left, d.t0, d.t1, nominal)
     if travel < 10.0 * d.std:
         raise BadInput(
             f"{name}: the wheels rolled only {travel * 1000:.1f} mm between {d.t0:g} s and {d.t1:g} s, "
             f"not the {d.metres:g} m measured; check T0 and T1 (session seconds)"
+        )
+    if abs(d.metres / travel - 1.0) > MAX_OFF:  # millimetres typed as metres, or the wrong run
+        raise BadInput(
+            f"{name}: {d.metres:g} m is more than {MAX_OFF:.0%} off the {travel:.3f} m the wheels rolled "
+            f"between {d.t0:g} s and {d.t1:g} s (nominal radii); a length is in metres (for 152 mm: "
+            "0.152), and T0 and T1 are the rests around the run measured"
         )
 
 
@@ -133,7 +155,7 @@ def run_stamps(
     t: np.ndarray, left: np.ndarray, right: np.ndarray, t_from: float, t_to: float
 ) -> tuple[float, float] | None:
     """T0 and T1 of the one motion between `t_from` and `t_to` (encoder counts): `MARK` s before the
-    wheels first turn and after they last turn, or None if they never turned.
+    wheels first turn and after they last turn, or None if they never turned (or these fall outside).
 
     A recorded straight run is stamped from the counts, not from the commands: a real robot starts
     a period or two after it is told to, and a stamp must fall where the wheels stood still."""
@@ -145,4 +167,5 @@ def run_stamps(
         return None
     first = int(inside[int(np.argmax(changed))])  # the last reading before the wheels turned
     last = int(inside[int(changed.size - np.argmax(changed[::-1]))])  # the first reading once still
-    return round(float(t[first]) - MARK, 6), round(float(t[last]) + MARK, 6)
+    t0, t1 = round(float(t[first]) - MARK, 6), round(float(t[last]) + MARK, 6)
+    return (t0, t1) if t_from <= t0 and t1 <= t_to else None  # a run cut short has no rest to stamp

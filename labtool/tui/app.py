@@ -40,6 +40,7 @@ from labtool.capture.recording import DEFAULT_ROOT
 from labtool.errors import Interrupted, LabtoolError
 from labtool.kinematics.profiles import RobotProfile, load_profile
 from labtool.planning.choice import DEMO_PLAN
+from labtool.session.format import TAPE_PHASE
 from labtool.session.reader import load
 from labtool.session.writer import write_results
 from labtool.tui.choices import PathChoice
@@ -48,6 +49,8 @@ from labtool.tui.messages import (
     RunBatch,
     RunEnded,
     RunStarted,
+    TapedLengthSaved,
+    TapedRunsRecorded,
     TrackerPreview,
     WorkFailed,
     app_words,
@@ -62,8 +65,10 @@ if TYPE_CHECKING:
     from labtool.capture.run import LabRun
     from labtool.planning.choice import PhasePlan
     from labtool.planning.paths import OperatorDrive
+    from labtool.planning.taped import TapedRun
     from labtool.tui.bridge import EngineBridge
     from labtool.tui.choices import CameraChoice, RobotChoice
+    from labtool.tui.lab import TapedStamp
 
 # Each step's screen, imported when the operator first goes there: the first screen must not wait
 # for OpenCV, SciPy and the plots (bench/tui_startup.py); a thread warms them up meanwhile.
@@ -118,6 +123,8 @@ class LabtoolApp(App[int]):
             self.state.path = replace(DEMO_PATH)
         self._handle: RunHandle | None = None
         self._drives: list[OperatorDrive] = []  # the run's hand-driven phases, in order
+        self._tapes: list[TapedRun] = []  # the run's straight runs for the tape, in order
+        self._tape_waiting = False  # whether one waited for `g` at the last batch (its keys shown)
         self.steps: dict[str, StepScreen] = {}  # the step screens created so far
 
     # -- start and stop
@@ -259,8 +266,14 @@ class LabtoolApp(App[int]):
         """Behind the "too small" message only stopping works; driving keys only in an operator phase."""
         if self.too_small and action not in ALLOWED_WHEN_TOO_SMALL:
             return False
-        if action in ("drive", "end_phase"):
+        if action == "drive":
             return self.state.run.active and self._operator_drive() is not None
+        if action == "end_phase":
+            return self.state.run.active and (
+                self._operator_drive() is not None or self.waiting_tape() is not None
+            )
+        if action == "go_taped":
+            return self.state.run.active and self.waiting_tape() is not None
         if action == "start_run":
             return not self.state.run.active
         return True
@@ -313,6 +326,10 @@ class LabtoolApp(App[int]):
             yield SystemCommand(title, help_, lambda s=step, m=method, a=args: self.on_step(s, m, *a))
         yield SystemCommand("Start run", "drive the planned path and record a session", self.action_start_run)
         yield SystemCommand("Stop the robot", "stop the run (or replay) at once", self.action_stop_robot)
+        yield SystemCommand(
+            "Drive the taped run", "the straight run waiting for the tape (g on the Run step)",
+            self.action_go_taped,
+        )
         yield SystemCommand("Save results", "write results.json into the session", self.save_results)
         for fmt, label in (("ros-yaml", "ROS YAML"), ("mat", "MATLAB .mat"), ("report", "HTML report")):
             yield SystemCommand(
@@ -381,6 +398,40 @@ class LabtoolApp(App[int]):
         if drive is not None:
             drive.finish()
             self.notify("ending the phase: the robot slows to a stop", timeout=3)
+            return
+        waiting = self.waiting_tape()
+        if waiting is not None:
+            waiting[1].finish()
+            self.notify(f"taped run {waiting[0]} skipped", timeout=3)
+
+    @property
+    def taped_runs(self) -> list[TapedRun]:
+        return self._tapes
+
+    def waiting_tape(self) -> tuple[int, TapedRun] | None:
+        """The taped run (1, 2, ...) standing still for the operator's `g`, if the run is at one."""
+        if not self.state.run.active:
+            return None
+        return next(((k, t) for k, t in enumerate(self._tapes, 1) if t.waiting), None)
+
+    def action_go_taped(self) -> None:
+        """Drive the waiting taped run, once the camera sees the marker again: the operator who marked
+        the floor beside the robot may still be over it, and a run out of sight stops at once."""
+        waiting = self.waiting_tape()
+        if waiting is None:
+            return
+        progress = self.state.run.progress
+        if progress is None or progress.marker != "ok":
+            self.notify(
+                "the camera does not see the marker: step back from the robot, then press g again",
+                severity="warning",
+                timeout=5,
+            )
+            return
+        k, tape = waiting
+        if tape.go():
+            self.notify(f"taped run {k}: driving {tape.metres:g} m straight", timeout=4)
+        self.refresh_bindings()
 
     def action_start_run(self) -> None:
         from labtool.tui.lab import arena_for
@@ -403,8 +454,10 @@ class LabtoolApp(App[int]):
             self.report_failure(WorkFailed("run", str(exc)))
             return
         from labtool.planning.paths import OperatorDrive
+        from labtool.planning.taped import TapedRun
 
         self._drives = [p.schedule for p in plans if isinstance(p.schedule, OperatorDrive)]
+        self._tapes = [p.schedule for p in plans if isinstance(p.schedule, TapedRun)]
         if (calibration := self.steps.get("camera")) is not None:
             calibration.action_stop_preview()  # type: ignore[attr-defined]  # the run needs the camera
         self._begin(RunModel(status="starting", arena=arena_for(state.camera, state.calibration)))
@@ -433,6 +486,8 @@ class LabtoolApp(App[int]):
         self.state.results = None
         self.state.series = None
         self.state.truth = None
+        self.state.taped, self.state.taped_folder, self.state.taped_total = [], None, 0
+        self.state.taped_error = None
         self.action_goto("run")
         self._redraw("run")
 
@@ -485,7 +540,21 @@ class LabtoolApp(App[int]):
         self.post_message(RunEnded(outcome, outcome.folder, outcome.status, outcome.reason))
         if outcome.error is not None and outcome.reason and not isinstance(outcome.error, Interrupted):
             self.post_message(WorkFailed("run", outcome.reason))  # a stop asked for is no failure
+        if any(p.name == TAPE_PHASE for p in plans):
+            self._stamp_taped_runs(outcome.folder)
         self._estimate(outcome.folder)
+
+    def _stamp_taped_runs(self, folder: Path) -> None:
+        """On the run worker's thread: the taped runs' rests from the recorded counts, for the Run
+        step to ask each length."""
+        from labtool.tui.lab import taped_stamps
+
+        try:
+            stamps = taped_stamps(folder)
+        except Exception as exc:
+            self.post_message(WorkFailed.of("taped runs", exc))
+            return
+        self.post_message(TapedRunsRecorded(folder, stamps))
 
     @work(thread=True, group="run")
     def _replay_worker(self, handle: RunHandle, folder: Path, speed: float | None) -> None:
@@ -530,8 +599,10 @@ class LabtoolApp(App[int]):
         for notice in self.state.run.apply(message):
             severity = "error" if notice.level == "error" else "warning"
             self.notify(app_words(notice.message), severity=severity, timeout=8)
-        if message.phases or message.finished:
-            self.refresh_bindings()  # the driving keys come and go with operator phases
+        waiting = self.waiting_tape() is not None
+        if message.phases or message.finished or waiting != self._tape_waiting:
+            self._tape_waiting = waiting
+            self.refresh_bindings()  # the driving keys come and go with operator phases, g with a wait
         self._redraw("run")
 
     def on_run_ended(self, message: RunEnded) -> None:
@@ -549,6 +620,41 @@ class LabtoolApp(App[int]):
         self._redraw("run")
         self._redraw("results")
 
+    def on_taped_runs_recorded(self, message: TapedRunsRecorded) -> None:
+        state = self.state
+        state.taped_folder, state.taped = message.folder, list(message.stamps)
+        state.taped_total = len(message.stamps)
+        if not message.stamps:
+            self.notify("no taped run came to rest after driving: there is no length to measure", timeout=6)
+        self._redraw("run")
+
+    def save_taped_length(self, metres: str, std: str) -> None:
+        """The length typed for the taped run asked, checked and added to its session in a worker."""
+        state = self.state
+        if not state.taped or state.taped_folder is None:
+            return
+        self._taped_worker(state.taped_folder, state.taped[0], metres, std)
+
+    @work(thread=True, group="taped", exclusive=True)
+    def _taped_worker(self, folder: Path, stamp: TapedStamp, metres: str, std: str) -> None:
+        from labtool.tui.lab import save_taped_length
+
+        try:
+            distance = save_taped_length(folder, stamp, metres, std)
+        except Exception as exc:
+            self.post_message(TapedLengthSaved(stamp, None, failure_text(exc)))
+            return
+        self.post_message(TapedLengthSaved(stamp, distance, None))
+
+    def on_taped_length_saved(self, message: TapedLengthSaved) -> None:
+        state = self.state
+        state.taped_error = message.error
+        if message.distance is not None and state.taped and state.taped[0] == message.stamp:
+            state.taped.pop(0)
+            saved = f"{message.stamp.name}: {message.distance.metres:g} m saved in session.json"
+            self.notify(saved, timeout=5)
+        self._redraw("run")
+
     def on_estimates_ready(self, message: EstimatesReady) -> None:
         self.state.estimating = False
         if message.results:
@@ -558,7 +664,12 @@ class LabtoolApp(App[int]):
             self.state.truth = message.truth
             self.mark_done("results")
             if self.current_step == "run":  # the operator watched the run end: show what it gave
-                if self.state.run.status == "complete" or self.state.run.replay:
+                if self.state.taped:  # the lengths first: the Run step asks them
+                    self.notify(
+                        "type each taped run's length on the Run step; the estimates are on Results (5)",
+                        timeout=6,
+                    )
+                elif self.state.run.status == "complete" or self.state.run.replay:
                     self.action_goto("results")
                 else:
                     self.notify("the estimates of what was recorded are on the Results step (5)", timeout=6)

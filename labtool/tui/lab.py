@@ -9,11 +9,12 @@ folder of images) mean what they mean to `labtool run`.
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import stat
 import threading
 from collections.abc import Callable, Sequence
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +39,7 @@ from labtool.kinematics.params import Params
 from labtool.kinematics.profiles import RobotProfile, profile_toml
 from labtool.planning.arena import Arena
 from labtool.planning.choice import PhasePlan
+from labtool.session.data import Distance
 from labtool.session.events import Subscriber
 from labtool.session.reader import load
 from labtool.session.writer import write_results
@@ -396,3 +398,65 @@ def export_session(folder: Path, fmt: str) -> Path:
     from labtool.export.formats import export  # matplotlib and scipy.io: only when asked
 
     return export(folder, fmt)
+
+
+# --------------------------------------------------------------------------- the taped runs
+
+
+@dataclass(frozen=True)
+class TapedStamp:
+    """One straight run the app drove for the tape: its rests and how far the wheels say it went."""
+
+    index: int  # 1, 2, ... among the run's taped runs, as the operator counted them
+    t0: float  # session s, at rest before the run
+    t1: float  # at rest after it
+    rolled: float  # m by the nominal radii: about what the tape should read
+
+    @property
+    def name(self) -> str:
+        return f"taped run {self.index}"
+
+
+def taped_stamps(folder: Path) -> list[TapedStamp]:
+    """The taped runs of a session just recorded, stamped at rest from its counts; a run skipped, or
+    cut short by a stop before it came to rest, is left out (nothing there to measure)."""
+    from labtool.kinematics.odometry import wheel_angles
+    from labtool.session.amend import recorded_runs
+    from labtool.session.distances import rolled_between
+
+    data = load(folder)
+    enc = data.encoders
+    right, left = wheel_angles(enc.right, data.ticks_per_rev), wheel_angles(enc.left, data.ticks_per_rev)
+    out = []
+    for k, (_, stamps) in enumerate(recorded_runs(data), 1):
+        if stamps is not None:
+            out.append(TapedStamp(k, *stamps, rolled_between(enc.t, right, left, *stamps, data.nominal)))
+    return out
+
+
+def save_taped_length(folder: Path, stamp: TapedStamp, metres: str, std: str) -> Distance:
+    """The length the operator read on the tape (and its std, default 1 mm), checked and added to the
+    session as `labtool session add-distance` adds it; one sentence for what is not a length."""
+    from labtool.session.amend import add_distances
+    from labtool.session.distances import DEFAULT_STD, checked
+
+    def number(text: str, what: str, default: float | None = None) -> float:
+        text = text.strip()
+        if not text and default is not None:
+            return default
+        try:
+            value = float(text)
+        except ValueError:
+            value = math.nan
+        if not math.isfinite(value):
+            raise BadInput(
+                f"{stamp.name}: the {what} {text!r} is not a number of metres; type what the tape reads "
+                f"between the marks, e.g. {stamp.rolled:.3f}"
+            )
+        return value
+
+    distance = checked(
+        Distance(stamp.t0, stamp.t1, number(metres, "length"), number(std, "std", DEFAULT_STD)), stamp.name
+    )
+    add_distances(folder, [distance], names=[stamp.name])
+    return distance

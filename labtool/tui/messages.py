@@ -14,7 +14,9 @@ if TYPE_CHECKING:  # annotations only: the first screen must not wait for OpenCV
     from labtool.capture.engine import RunOutcome
     from labtool.kinematics.params import Params
     from labtool.planning.paths import Prediction
+    from labtool.session.data import Distance
     from labtool.session.events import Finished, Notice, PhaseEnded, PhaseStarted, Progress
+    from labtool.tui.lab import TapedStamp
     from labtool.vision.calibration import FloorCalibration, IntrinsicCalibration
     from labtool.vision.tracker import TrackResult
 
@@ -149,6 +151,23 @@ class RunEnded(Message):
     folder: Path
     status: str
     reason: str | None
+
+
+@dataclass
+class TapedRunsRecorded(Message):
+    """The straight runs a run just drove for the tape, stamped at rest: their lengths are asked next."""
+
+    folder: Path
+    stamps: list[TapedStamp]
+
+
+@dataclass
+class TapedLengthSaved(Message):
+    """A taped run's length added to its session (`distance`), or the sentence why it was not."""
+
+    stamp: TapedStamp
+    distance: Distance | None
+    error: str | None
 
 
 @dataclass

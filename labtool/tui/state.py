@@ -10,12 +10,15 @@ import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from labtool.kinematics.params import Params
 from labtool.kinematics.profiles import RobotProfile
 from labtool.tui.choices import CalibrationWork, CameraChoice, PathChoice, RobotChoice
 from labtool.tui.run_model import RunModel
+
+if TYPE_CHECKING:
+    from labtool.tui.lab import TapedStamp
 
 
 @dataclass
@@ -38,6 +41,10 @@ class LabState:
     last_pose: tuple[float, float, float] | None = None  # where the tracker preview last saw the robot
     estimating: bool = False
     done: set[str] = field(default_factory=set)
+    taped_folder: Path | None = None  # the session whose taped runs wait for their lengths
+    taped: list[TapedStamp] = field(default_factory=list)  # still to be typed, the first asked now
+    taped_total: int = 0  # taped runs recorded in that session
+    taped_error: str | None = None  # why the length typed last was refused
 
 
 class RunHandle:

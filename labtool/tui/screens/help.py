@@ -24,6 +24,7 @@ HELP = """\
 | `Esc` in a field | leave it: the step keys work again |
 | `Space` / `Esc` | on the Run step: **stop the robot at once** |
 | `↑↓` `←→`, `e` | on the Run step, in a phase you drive: speed, turn, end the phase |
+| `g`, `e` | on the Run step, at a taped run: drive it straight (the floor marked), skip it |
 | `Ctrl+P` | command palette: every action by name (connect, capture, floor, profile, export, replay) |
 | `?` / `F1` | this help; `Esc` closes it |
 | `q` / `Ctrl+Q` | quit; during a run it stops the robot at once, then asks (`y` quit, `n` stay) |
@@ -56,11 +57,14 @@ robot.
    (figure8, circle, square, spin-and-line), its duration and speed, and the
    validation path. The preview shows the path in the camera's view and its
    predicted uncertainty; a path that would leave the view is refused with
-   the reason. A circle alone cannot separate the parameters.
+   the reason. A circle alone cannot separate the parameters. *Taped runs*
+   add straight runs after the others, for a tape measure (docs/procedure.md).
 4. **Run** — `s` starts. The camera trajectory and the nominal odometry are
    drawn as the robot drives, with the live estimate (the paper's Fig. 4),
    progress, sample rates, drops and the marker status. `Space` or `Esc`
-   stops the robot at once; the session is saved either way.
+   stops the robot at once; the session is saved either way. A taped run
+   waits: mark the floor under the axle midpoint, press `g`; once the run is
+   over, type what the tape reads between the marks.
 5. **Results** — wheel radii and wheelbase per method with ± one standard
    deviation σ and σ/CRLB, the ratio to the Cramér–Rao bound of the
    session's own path and noise (1.0: all the information used; `—`: no

@@ -24,7 +24,7 @@ from labtool.errors import BadInput, LabtoolError
 from labtool.kinematics.profiles import RobotProfile
 from labtool.planning.arena import Arena
 from labtool.planning.bound import planned_bound, predict_phases
-from labtool.planning.choice import DIRECTION_WORDS, OPERATOR, PATH_NUMBERS
+from labtool.planning.choice import DIRECTION_WORDS, OPERATOR, PATH_NUMBERS, TAPED_LENGTH
 from labtool.planning.paths import CLOSED_LOOP_KINDS, PATH_KINDS, SQUARE_DIRECTIONS, PathRejected
 from labtool.tui.choices import PathChoice
 from labtool.tui.lab import arena_for
@@ -114,6 +114,13 @@ class PathScreen(StepScreen):
                     yield Label("seed", classes="label")
                     yield Input(str(choice.seed), id="seed", compact=True, type="integer")
                 yield Check("follow with the camera", choice.follow, id="follow", compact=True)
+                # Straight runs for a tape after the others (docs/procedure.md): each waits for g.
+                with Horizontal(classes="row"):
+                    yield Label("taped runs", classes="label")
+                    yield Input(str(choice.taped_runs), id="taped-runs", compact=True, type="integer")
+                with Horizontal(classes="row"):
+                    yield Label(f"{TAPED_LENGTH.label} {TAPED_LENGTH.unit}", classes="label")
+                    yield Input(f"{choice.taped_length:g}", id="taped-length", compact=True, type="number")
             with Vertical(classes="panel", id="path-preview") as panel:
                 panel.border_title = "Planned path in the arena"
                 yield FloorPlot(id="path-plot")
@@ -165,8 +172,20 @@ class PathScreen(StepScreen):
             seed = int(text or 0)
         except ValueError:
             raise BadInput(f"the seed {text!r} is a whole number from 0") from None
+        text = self.query_one("#taped-runs", Input).value.strip()
+        try:
+            taped_runs = int(text or 0)
+        except ValueError:
+            raise BadInput(f"the taped runs {text!r} are a whole number from 0") from None
+        text = self.query_one("#taped-length", Input).value
+        try:
+            taped_length = float(text)
+        except ValueError:
+            raise BadInput(f"the {TAPED_LENGTH.label}: '{text}' is not a number") from None
         choice = replace(
             self.state.path,
+            taped_runs=taped_runs,
+            taped_length=taped_length,
             kind=str(self.query_one("#kind", Select).value),
             validation_kind=str(self.query_one("#validation-kind", Select).value),
             direction=str(self.query_one("#direction", Select).value),
@@ -241,6 +260,11 @@ class PathScreen(StepScreen):
             parts.append(
                 "you drive the operator phase on the Run step: ↑ ↓ speed, ← → turn, e ends the phase; "
                 "turn both ways and drive straight too"
+            )
+        if self.state.path.taped_runs:
+            parts.append(
+                "after the last phase each taped run waits on the Run step: mark the floor under the "
+                "axle midpoint, press g, and type what the tape reads once the run is over"
             )
         ident = message.identifiability or {}
         std = ident.get("std") or {}
