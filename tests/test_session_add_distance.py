@@ -62,7 +62,7 @@ def test_the_added_run_is_loaded_and_gives_the_gyro_its_scale(
     before = json.loads((untaped / "session.json").read_text())
     rc, out, err = _run(capsys, "session", "add-distance", str(untaped), _text(tape), "--json")
     assert rc == 0 and not err
-    assert json.loads(out)["distances"] == [tape.record()]
+    assert json.loads(out) == {"session": "untaped", "added": 1, "distances": [tape.record()]}
     after = json.loads((untaped / "session.json").read_text())
     assert after == {**before, "distances": [tape.record()]}  # nothing else changed
     assert sorted(p.name for p in untaped.iterdir()) == sorted(p.name for p in measured.iterdir())

@@ -39,12 +39,14 @@ def run_add_distance(args: argparse.Namespace) -> int:
     from labtool.session.amend import add_distances
     from labtool.session.distances import parse_distance
     from labtool.session.format import IMU, RESULTS
+    from labtool.session.reader import read_manifest
 
     given = [parse_distance(text, option="distance") for text in args.distance]
     runs = add_distances(args.session, given, names=[f"distance {text}" for text in args.distance])
     if args.json:
         records = [d.record() for d in runs]
-        print(json.dumps({"session": str(args.session), "added": len(given), "distances": records}))
+        session = read_manifest(args.session)["id"]
+        print(json.dumps({"session": session, "added": len(given), "distances": records}))
     else:
         for i, d in enumerate(runs):
             print(f"distances[{i}]: {d.t0:.10g} s to {d.t1:.10g} s, {d.metres:.10g} m (std {d.std:.10g} m)")
