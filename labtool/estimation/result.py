@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from labtool.estimation.stats import Z95
+from labtool.estimation.stats import Z95, symmetric
 from labtool.kinematics.marker import MarkerMount
 from labtool.kinematics.params import PARAM_NAMES, Params
 
@@ -37,6 +37,17 @@ def jsonable(value: Any) -> Any:
         v = float(value)
         return v if math.isfinite(v) else None
     return value
+
+
+def marker_cov(cov: np.ndarray) -> np.ndarray:
+    """A fit's covariance of the marker's (forward, left, yaw); a point's (positions without a heading:
+    two columns, forward and left) with the yaw's rows NaN, which `MarkerEstimate.point` reads: a point
+    has no heading, so no yaw is estimated."""
+    if cov.shape[0] == 3:
+        return symmetric(cov)
+    out = np.full((3, 3), np.nan)
+    out[:2, :2] = symmetric(cov)
+    return out
 
 
 @dataclass
@@ -69,7 +80,12 @@ class MarkerEstimate:
         return MarkerMount(c.separation, forward, left, yaw)
 
     def _mount_cov(self, cov: np.ndarray) -> np.ndarray:
-        """The covariance of `mount`'s (forward, left, yaw) from that of the correction."""
+        """The covariance of `mount`'s (forward, left, yaw) from that of the correction; a point's
+        (positions without a heading: yaw NaN, not estimated) keeps its offsets' and no yaw."""
+        if not np.isfinite(cov[2, 2]):
+            out = np.full((3, 3), np.nan)
+            out[:2, :2] = cov[:2, :2]
+            return out
         _, _, dyaw = self.correction
         c = self.configured
         cs, sn = math.cos(dyaw), math.sin(dyaw)
@@ -77,6 +93,11 @@ class MarkerEstimate:
         g[0, 2] = -sn * c.forward - cs * c.left
         g[1, 2] = cs * c.forward - sn * c.left
         return g @ cov @ g.T
+
+    @property
+    def point(self) -> bool:
+        """Whether what was estimated is a point (positions without a heading): no yaw was fitted."""
+        return self.cov is not None and not np.isfinite(self.cov[2, 2])
 
     @property
     def std(self) -> np.ndarray | None:
@@ -98,6 +119,8 @@ class MarkerEstimate:
         if self.estimated and self.cov is not None:
             out["std"] = dict(zip(MARKER_NAMES, self._std_list(self.cov), strict=True))
             out["correction"] = dict(zip(MARKER_NAMES, self.correction, strict=True))
+            if self.point:  # positions without a heading: the fit found a point, which has no yaw
+                out["yaw"] = None
         if self.estimated and self.crlb is not None:
             out["crlb"] = dict(zip(MARKER_NAMES, self._std_list(self.crlb), strict=True))
         if self.note:

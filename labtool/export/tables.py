@@ -106,6 +106,30 @@ def _nominal(results: dict[str, Any], fallback: Params | None) -> dict[str, Any]
 PARAMETER_HEADER = ["method", "r_right mm", "r_left mm", "wheelbase mm", "σ/CRLB"]
 
 
+def averaged_sides(results: dict[str, Any]) -> tuple[int, int] | None:
+    """The wheels per side (left, right) of a session whose sides are the means of several wheels
+    (results `data.wheelbase` "effective"; of any session, pooled), else None."""
+    data = results.get("data") or {}
+    candidates = [data, *(v for v in data.values() if isinstance(v, dict))]
+    for d in candidates:
+        sides = d.get("wheels_per_side")
+        if d.get("wheelbase") == "effective" and isinstance(sides, list) and len(sides) == 2:
+            return int(sides[0]), int(sides[1])
+    return None
+
+
+def wheelbase_label(results: dict[str, Any]) -> str:
+    """"effective wheelbase" where the sides are averaged wheels (a skid-steer: what its turning
+    shows, not the distance between its wheels), else "wheelbase"."""
+    return "effective wheelbase" if averaged_sides(results) else "wheelbase"
+
+
+def parameter_header(results: dict[str, Any]) -> list[str]:
+    """PARAMETER_HEADER with the wheelbase named as `wheelbase_label` names it."""
+    effective = averaged_sides(results) is not None
+    return [c.replace("wheelbase", "eff. wheelbase") if effective else c for c in PARAMETER_HEADER]
+
+
 def parameter_rows(
     results: dict[str, Any], *, truth: Params | None = None, nominal: Params | None = None
 ) -> Table:
@@ -143,7 +167,7 @@ def parameter_rows(
         rows.append(["CRLB", *cells, ""])
     if truth is not None:
         rows.append(["true (sim)", *(mm(getattr(truth, n), DIGITS[n]) for n in PARAM_NAMES), ""])
-    return list(PARAMETER_HEADER), rows
+    return parameter_header(results), rows
 
 
 NO_BOUND = "—"  # the bound does not exist: the data cannot identify the parameter
@@ -247,6 +271,45 @@ def validation_caption(results: dict[str, Any]) -> str | None:
     return f"no validation phase: errors from {kind} over {cv.get('blocks')} blocks (optimistic)"
 
 
+_MARKER_SOURCES = {
+    "ml": "ml's fit",
+    "paper": "paper's fit",
+    "configured": "as the tracker was configured",
+    "given": "given with --marker-pose",
+}
+
+
+def validation_marker_lines(results: dict[str, Any]) -> list[str]:
+    """The marker pose the validation moved the camera poses to the axle by, and whose it is: one line
+    (a pooled estimate: one a session), none for results written before it was recorded. The same
+    parameters validate differently with another marker pose, so the text says which."""
+    recorded = results.get("validation_marker")
+    if not isinstance(recorded, dict):
+        return []
+    if "source" in recorded:
+        return [f"validated with the marker pose {_validation_marker_text(recorded)}"]
+    return [
+        f"session {sid} validated with the marker pose {_validation_marker_text(m)}"
+        for sid, m in recorded.items()
+        if isinstance(m, dict)
+    ]
+
+
+def _validation_marker_text(marker: dict[str, Any]) -> str:
+    source = str(marker.get("source"))
+    if source.startswith("results.json (") and source.endswith(")"):
+        whose = f"{_MARKER_SOURCES.get(source[14:-1], source[14:-1])} in results.json"
+    else:
+        whose = _MARKER_SOURCES.get(source, source)
+    yaw = _number(marker.get("yaw"))
+    text = (
+        f"forward {mm(marker.get('forward'), 1)} mm, left {mm(marker.get('left'), 1)} mm, "
+        f"yaw {'-' if yaw is None else _fixed(math.degrees(yaw), 2)} deg ({whose}"
+    )
+    note = marker.get("note")
+    return text + (f": {note})" if isinstance(note, str) and note else ")")
+
+
 def identifiability_line(results: dict[str, Any]) -> str:
     ident = results.get("identifiability") or {}
     cond = _number(ident.get("condition"))
@@ -287,6 +350,13 @@ def legend_lines(results: dict[str, Any]) -> list[str]:
     scale = scale_line(results)
     if scale:
         lines.append(scale)
+    sides = averaged_sides(results)
+    if sides:
+        lines.append(
+            f"eff. wheelbase: each side is the mean of its wheels ({sides[0]} left, {sides[1]} right), so "
+            "the wheelbase is the effective one, what the robot's turning shows (wider than the track, "
+            "the wheels slide sideways in a turn): the value odometry and diff_drive_controller need"
+        )
     return lines
 
 
@@ -429,6 +499,8 @@ def _marker_text(marker: dict[str, Any]) -> str:
     if yaw is not None:
         yaw_deg = None if yaw_std is None else math.degrees(yaw_std)
         text += f", yaw {plus_minus(math.degrees(yaw), yaw_deg, 2)} deg"
+    elif marker.get("estimated"):
+        text += " (a point: the positions have no heading, so no yaw)"
     conf = marker.get("configured") or {}
     if any(_number(conf.get(k)) for k in ("forward", "left", "yaw")):
         text += f" (the tracker was told {mm(conf.get('forward'), 1)}, {mm(conf.get('left'), 1)} mm"
@@ -454,7 +526,8 @@ def render_text(results: dict[str, Any], *, truth: Params | None = None) -> str:
     lines += legend_lines(results)
     header, rows = validation_rows(results)
     if rows:
-        lines += ["", str(validation_caption(results)), *text_table(header, rows)]
+        lines += ["", str(validation_caption(results)), *validation_marker_lines(results)]
+        lines += text_table(header, rows)
     notes = note_lines(results)
     if notes:
         lines += ["", *notes]

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from labtool.estimation.crlb import Bound, cramer_rao, cramer_rao_with_marker
-from labtool.estimation.identifiability import marker_identified, slip_unseen
+from labtool.estimation.identifiability import assess_positions, marker_identified, slip_unseen
 from labtool.estimation.tracks import Track
 from labtool.kinematics.params import PARAM_NAMES
 from labtool.kinematics.profiles import RobotProfile
@@ -65,10 +65,12 @@ class PlannedBound:
     slip: float = 0.0  # m per root metre rolled: the slip `std` assumes (0: the white-noise bound)
 
 
-def prediction_track(prediction: Prediction, phase: str, camera_period: float) -> Track:
-    """The prediction as a noise-free track seen by a camera every `camera_period` seconds."""
+def prediction_track(prediction: Prediction, phase: str, camera_period: float, heading: bool = True) -> Track:
+    """The prediction as a noise-free track seen by a camera every `camera_period` seconds; without
+    `heading`, as a positioning system sees it (theta NaN: the positions-only model's rows)."""
     t = prediction.t
     cam_t = np.arange(t[0], t[-1], camera_period)
+    theta = np.interp(cam_t, t, prediction.theta) if heading else np.full(cam_t.size, np.nan)
     return Track(
         phase,
         t,
@@ -77,7 +79,7 @@ def prediction_track(prediction: Prediction, phase: str, camera_period: float) -
         cam_t,
         np.interp(cam_t, t, prediction.x),
         np.interp(cam_t, t, prediction.y),
-        np.interp(cam_t, t, prediction.theta),
+        theta,
         np.interp(cam_t, t, prediction.right),
         np.interp(cam_t, t, prediction.left),
     )
@@ -91,15 +93,21 @@ def planned_bound(
     sigma_theta: float = DEFAULT_SIGMA_THETA,
     camera_period: float = DEFAULT_CAMERA_PERIOD,
     slip: float = 0.0,
+    heading: bool = True,
 ) -> PlannedBound:
     """The CRLB of the identification data these predictions would give, for the model ml would fit
     on them (the marker's pose estimated where the information pins it down; the wheels' slip, m per
-    root metre, where `slip` > 0)."""
-    tracks = [prediction_track(p, "identification", camera_period) for p in predictions]
+    root metre, where `slip` > 0). Without `heading`, for positions only (a UWB tag, a total station):
+    the bound of the positions-only model, and whether the path turns enough is what ml's
+    identifiability check (`assess_positions`) would say, which the full condition cannot tell."""
+    tracks = [prediction_track(p, "identification", camera_period, heading) for p in predictions]
     known = cramer_rao(tracks, profile.nominal, sigma_xy, sigma_theta)
     with_marker = cramer_rao_with_marker(tracks, profile.nominal, sigma_xy, sigma_theta)
     marker_std = [float(v) for v in with_marker.marker_std]
+    positions = None if heading else assess_positions(tracks, profile.nominal)
     known_ok = math.isfinite(known.condition) and known.condition < MAX_CONDITION
+    if positions is not None:
+        known_ok = known_ok and positions.ok
     fitted = known_ok and marker_identified(marker_std)
     bound = with_marker.bound if fitted else known
     if slip > 0 and known_ok:
@@ -119,6 +127,8 @@ def planned_bound(
         else "the path cannot separate the parameters: add turns both ways and straight travel "
         "(a generic or figure8 path does both)"
     )
+    if positions is not None and not positions.ok:  # the turning positions without a heading need
+        ok, message = False, positions.message[0].lower() + positions.message[1:].rstrip(".")
     note = ""
     if ok and not fitted:
         offset = max(marker_std[0], marker_std[1])
