@@ -90,6 +90,32 @@ def test_the_table_lists_every_run_and_a_stale_results_file_is_named(
     assert "results.json was estimated without the new run" in err and err.count("\n") == 1
 
 
+def test_info_lists_the_added_run_and_the_gyro(
+    measured: Path, untaped: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`info` shows what the gyro method needs: imu.csv's span, and each run as add-distance says it."""
+    tape = load(measured).distances[0]
+    rc, before, _ = _run(capsys, "info", str(untaped), "--json")
+    assert rc == 0 and json.loads(before)["distances"] == []
+    _run(capsys, "session", "add-distance", str(untaped), _text(tape))
+    rc, out, _ = _run(capsys, "info", str(untaped))
+    imu = load(untaped).imu
+    assert rc == 0 and imu is not None
+    lines = out.splitlines()
+    said = f"distances[0]: {tape.t0:g} s to {tape.t1:g} s, {tape.metres:.10g} m (std 0.001 m)"
+    assert f"taped     {said}" in lines  # as add-distance prints it
+    span = f"{imu.t[0]:.2f} s to {imu.t[-1]:.2f} s"
+    assert f"imu       imu.csv: {len(imu)} yaw-rate samples, {span}" in lines
+    rc, out, _ = _run(capsys, "info", str(untaped), "--json")
+    summary, old = json.loads(out), json.loads(before)
+    assert summary["distances"] == [tape.record()]
+    assert summary["imu"] == {"samples": len(imu), "t0": imu.t[0], "t1": imu.t[-1], "yaw": False}
+    summary.pop("distances"), old.pop("distances")
+    assert summary == old  # the run added, nothing else changed
+    contract = "session status reason ticks_per_rev nominal phases encoders poses poses_ok commands camera"
+    assert {*contract.split(), "truth", "warnings"} <= set(summary)  # additions only
+
+
 @pytest.mark.parametrize(
     ("distance", "words"),
     [

@@ -14,6 +14,8 @@ from pathlib import Path
 import numpy as np
 
 from labtool.files.text import printable
+from labtool.session.data import ImuData
+from labtool.session.distances import run_line
 from labtool.session.reader import load
 
 
@@ -27,6 +29,16 @@ def register(sub: argparse._SubParsersAction) -> None:
 def _count(t: np.ndarray, t0: float, t1: float) -> int:
     """Rows with t0 <= t <= t1 (t is in time order: the reader checked)."""
     return int(np.searchsorted(t, t1, side="right") - np.searchsorted(t, t0, side="left"))
+
+
+def _imu(imu: ImuData | None) -> dict[str, object] | None:
+    """imu.csv in a line's worth: a gyro is a heading reference, so whether one is there (and over which
+    span) decides which estimate the session can give (docs/onboard.md)."""
+    if imu is None:
+        return None
+    span = (float(imu.t[0]), float(imu.t[-1])) if len(imu) else (None, None)
+    yaw = imu.yaw is not None and bool(np.isfinite(imu.yaw).any())
+    return {"samples": len(imu), "t0": span[0], "t1": span[1], "yaw": yaw}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -54,6 +66,8 @@ def run(args: argparse.Namespace) -> int:
         "poses_ok": int(ok.sum()),
         "commands": 0 if data.commands is None else len(data.commands),
         "camera": data.camera is not None,
+        "imu": _imu(data.imu),
+        "distances": [d.record() for d in data.distances],
         "truth": None if data.truth is None else data.truth.as_dict(),
         "warnings": list(data.warnings),
     }
@@ -72,6 +86,13 @@ def run(args: argparse.Namespace) -> int:
             f"phase     {printable(p['name']):<15} {p['t0']:8.2f} s to {p['t1']:8.2f} s  "
             f"{printable(p['path'].get('kind', '-')):<14} {p['encoders']} encoder rows, {p['poses_ok']} poses"
         )
+    imu = summary["imu"]
+    if imu is not None:
+        span = f", {imu['t0']:.2f} s to {imu['t1']:.2f} s" if imu["samples"] else ""
+        yaw = " and yaw" if imu["yaw"] else ""
+        print(f"imu       imu.csv: {imu['samples']} yaw-rate{yaw} samples{span}")
+    for i, d in enumerate(data.distances):
+        print(f"taped     {run_line(i, d)}")
     if summary["truth"]:
         print("truth     " + ", ".join(f"{k} {v * 1000:.3f} mm" for k, v in summary["truth"].items()))
     for w in data.warnings:

@@ -37,7 +37,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run_add_distance(args: argparse.Namespace) -> int:
     from labtool.session.amend import add_distances
-    from labtool.session.distances import parse_distance
+    from labtool.session.distances import parse_distance, run_line
     from labtool.session.format import IMU, RESULTS
     from labtool.session.reader import read_manifest
 
@@ -49,7 +49,7 @@ def run_add_distance(args: argparse.Namespace) -> int:
         print(json.dumps({"session": session, "added": len(given), "distances": records}))
     else:
         for i, d in enumerate(runs):
-            print(f"distances[{i}]: {d.t0:.10g} s to {d.t1:.10g} s, {d.metres:.10g} m (std {d.std:.10g} m)")
+            print(run_line(i, d))
     folder = args.session
     if os.path.lexists(folder / RESULTS) and os.path.lexists(folder / IMU):
         print(

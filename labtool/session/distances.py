@@ -97,6 +97,12 @@ def records(distances: tuple[Distance, ...] | list[Distance]) -> list[dict[str, 
     return [d.record() for d in distances]
 
 
+def run_line(i: int, d: Distance) -> str:
+    """One run as `session add-distance` and `info` print it, named by its place in the manifest, so
+    that an error naming `distances[1]` points at the line that says it."""
+    return f"distances[{i}]: {d.t0:.10g} s to {d.t1:.10g} s, {d.metres:.10g} m (std {d.std:.10g} m)"
+
+
 # --------------------------------------------------------------------------- a run against the wheels
 
 
