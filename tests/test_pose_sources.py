@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +13,7 @@ import pytest
 from labtool.cli import main
 from labtool.errors import SessionError
 from labtool.estimation import estimate_session
+from labtool.export.tables import legend_lines
 from labtool.importers.ros_streams import planar_poses
 from labtool.session.pose_source import PoseSource, pose_source
 from labtool.session.reader import load
@@ -63,6 +65,21 @@ def test_lidar_odometry_is_fitted_with_its_drift(lidar: Path) -> None:
     assert not any("camera" in w for w in res.warnings), res.warnings
 
 
+def test_the_table_names_the_pose_source_where_it_said_camera(lidar: Path, tmp_path: Path, capsys) -> None:
+    """`estimate`'s legend says whose noise the bound is of, from what results.json records."""
+    out = tmp_path / "results.json"
+    assert main(["estimate", str(lidar), "--no-write", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    results = json.loads(out.read_text())  # what a fresh reader (the app, an export) has
+    assert results["data"]["pose_source"] == {"kind": "scan-matcher", "heading": True}
+    legend = next(line for line in text.splitlines() if line.startswith("± one standard deviation"))
+    level = re.search(r"scan matcher noise \(([\d.]+) mm, ([\d.]+)°\)", legend)
+    assert level is not None, legend
+    assert float(level[1]) == pytest.approx(results["noise"]["sigma_xy"] * 1000, rel=0.05)
+    assert "scan matcher: its stamps lag the encoders" in text
+    assert "camera" not in text, text  # no line of the table speaks of a camera
+
+
 def test_positions_only_session_round_trips_and_says_what_is_missing(tmp_path: Path) -> None:
     cfg = SimulationConfig(duration=20.0, validation=0, reference="positions", camera_period=0.2)
     folder = simulate_session(tmp_path / "p", cfg)
@@ -75,6 +92,10 @@ def test_positions_only_session_round_trips_and_says_what_is_missing(tmp_path: P
     res = estimate_session(data, validation=False)
     assert list(res.estimates) == ["ml"] and "paper" in res.not_run
     assert any("positions only (no heading)" in w for w in res.warnings)
+    # The bound is of the positioning system's noise: 2 mm simulated, no heading noise to show.
+    legend = legend_lines(res.to_json())[1]
+    level = re.search(r"positioning system noise \(([\d.]+) mm\)", legend)
+    assert level is not None and 1.5 < float(level[1]) < 2.5, legend
 
 
 def test_a_pose_topic_without_orientation_is_positions_only() -> None:

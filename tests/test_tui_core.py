@@ -308,6 +308,16 @@ def test_under_the_table_what_the_star_and_the_bound_mean_and_why_the_default():
     assert text.index(reason) > table_end  # under the table, in every front end's text
 
 
+def test_the_bounds_noise_is_named_by_the_pose_source_the_results_record():
+    noise = {"sigma_xy": 0.00049, "sigma_theta": math.radians(0.32)}
+    # A results.json written before data.pose_source: every session then had a camera.
+    assert "camera noise (0.49 mm, 0.32°)" in legend_lines({**RESULTS, "noise": noise})[1]
+    mocap = {"pose_source": {"kind": "motion-capture", "heading": True}}
+    pooled = {**RESULTS, "noise": noise, "data": {"s1": mocap, "s2": mocap}}  # each session's own
+    assert "motion capture noise (0.49 mm, 0.32°)" in legend_lines(pooled)[1]
+    assert "camera" not in legend_lines(pooled)[1]
+
+
 def test_the_serial_correlation_warning_is_said_once():
     results = {
         **RESULTS,

@@ -998,6 +998,8 @@ def _data_summary(data: SessionData, plan: _Plan) -> dict[str, Any]:
                 "identification_seconds": ts.duration,
             }
         )
+    if len(data.poses):  # what recorded them: the tables name it (a scan matcher's noise is no camera's)
+        out["pose_source"] = data.pose_source.record()
     if plan.trajectory:
         out["motions"] = len(plan.trajectory)
     if data.imu is not None:

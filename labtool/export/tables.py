@@ -19,6 +19,7 @@ import math
 from typing import Any
 
 from labtool.kinematics.params import PARAM_NAMES, Params
+from labtool.session.pose_source import PoseSource
 
 DIGITS = {"r_right": 4, "r_left": 4, "wheelbase": 3}
 METHOD_ORDER = ("paper", "four_param", "ml")
@@ -106,12 +107,16 @@ def _nominal(results: dict[str, Any], fallback: Params | None) -> dict[str, Any]
 PARAMETER_HEADER = ["method", "r_right mm", "r_left mm", "wheelbase mm", "σ/CRLB"]
 
 
+def _data_blocks(results: dict[str, Any]) -> list[dict[str, Any]]:
+    """The results' `data`, and each session's under it where the estimate is pooled."""
+    data = results.get("data") or {}
+    return [data, *(v for v in data.values() if isinstance(v, dict))]
+
+
 def averaged_sides(results: dict[str, Any]) -> tuple[int, int] | None:
     """The wheels per side (left, right) of a session whose sides are the means of several wheels
     (results `data.wheelbase` "effective"; of any session, pooled), else None."""
-    data = results.get("data") or {}
-    candidates = [data, *(v for v in data.values() if isinstance(v, dict))]
-    for d in candidates:
+    for d in _data_blocks(results):
         sides = d.get("wheels_per_side")
         if d.get("wheelbase") == "effective" and isinstance(sides, list) and len(sides) == 2:
             return int(sides[0]), int(sides[1])
@@ -376,23 +381,39 @@ def scale_line(results: dict[str, Any]) -> str:
     return text
 
 
+def pose_source_noun(results: dict[str, Any]) -> str:
+    """What recorded the poses, as sentences name it ("camera", "scan matcher", ...): the results'
+    `data.pose_source` (a pooled estimate's, each session's), the camera where it is not recorded
+    (results written before it was, of sessions that all had a camera or motion capture)."""
+    recorded = [d.get("pose_source") for d in _data_blocks(results)]
+    kinds = [r.get("kind") for r in recorded if isinstance(r, dict)]
+    nouns = dict.fromkeys(PoseSource(k).noun for k in kinds if isinstance(k, str) and k)
+    return " and ".join(nouns) if nouns else PoseSource().noun
+
+
 def noise_words(results: dict[str, Any]) -> str:
-    """The noise the bound is of, with its levels: the camera's, and the wheels' slip where ml's
-    residuals showed it and ml fitted it (`noise` in results.json)."""
+    """The noise the bound is of, with its levels: the pose source's (`pose_source_noun`: a scan
+    matcher's noise is not a camera's), and the wheels' slip where ml's residuals showed it and ml
+    fitted it (`noise` in results.json); a gyro's where the gyro is the reference."""
     noise = results.get("noise") or {}
+    gyro = _number(noise.get("gyro_sigma"))
+    if gyro is not None:  # no poses: the gyro's samples and the taped runs are the data
+        return f"the gyro's noise ({math.degrees(gyro):.2g}°/s a sample), encoder rounding and the taped runs"
     sxy, sth = _number(noise.get("sigma_xy")), _number(noise.get("sigma_theta"))
-    camera = "camera noise"
+    poses = f"{pose_source_noun(results)} noise"
     if sxy is not None and sth is not None:
-        camera += f" ({sxy * 1000:.2g} mm, {math.degrees(sth):.2g}°)"
+        poses += f" ({sxy * 1000:.2g} mm, {math.degrees(sth):.2g}°)"
+    elif sxy is not None:  # positions only: no heading, no heading noise
+        poses += f" ({sxy * 1000:.2g} mm)"
     slip = noise.get("slip_m_per_sqrt_m")
     if isinstance(slip, dict):  # pooled: each session its own
         values = [v for v in (_number(x) for x in slip.values()) if v is not None]
         slip = max(values) if values else None
-        return f"{camera} and wheel slip (up to {slip * 1000:.2g} mm per root metre rolled, estimated)"
+        return f"{poses} and wheel slip (up to {slip * 1000:.2g} mm per root metre rolled, estimated)"
     slip = _number(slip)
     if slip is not None and slip > 0 and "slip" in str(noise.get("model")):
-        return f"{camera} and wheel slip ({slip * 1000:.2g} mm per root metre rolled, estimated)"
-    return camera
+        return f"{poses} and wheel slip ({slip * 1000:.2g} mm per root metre rolled, estimated)"
+    return poses
 
 
 def note_lines(results: dict[str, Any]) -> list[str]:
@@ -456,7 +477,8 @@ FRAME_TIMES = {
 
 def camera_lines(results: dict[str, Any]) -> list[str]:
     """Whose clock stamped the frames, beside the latency ml measured against the encoders: a
-    constant latency is what the time offset absorbs, so a host-stamped camera's shows here."""
+    constant latency is what the time offset absorbs, so a host-stamped camera's shows here. The
+    line is named by the pose source: a scan matcher's stamps lag as a camera's do."""
     camera = results.get("camera") or {}
     clock, offset = camera.get("frame_times"), _number(camera.get("time_offset"))
     if offset is None and not clock:
@@ -467,7 +489,7 @@ def camera_lines(results: dict[str, Any]) -> list[str]:
         lag = plus_minus(offset * 1000, None if std is None else std * 1000, 1)
         how = "fitted" if camera.get("time_offset_fitted") else "too small to fit"
         parts.append(f"its stamps lag the encoders by {lag} ms ({camera.get('method') or 'ml'}, {how})")
-    return ["camera: " + "; ".join(parts)]
+    return [f"{pose_source_noun(results)}: " + "; ".join(parts)]
 
 
 def umbmark_lines(results: dict[str, Any]) -> list[str]:
