@@ -12,11 +12,17 @@ import json
 import re
 
 import pytest
-from textual.widgets import DataTable, Input
+from textual.widgets import DataTable, Input, Static
 from tui_pilot import at_step, run_over, screen_text, sync, tap, until
 
 from labtool.cli import main
-from labtool.export.tables import parameter_rows, title_line, validation_rows
+from labtool.export.tables import (
+    parameter_header,
+    parameter_rows,
+    title_line,
+    validation_marker_lines,
+    validation_rows,
+)
 from labtool.kinematics.profiles import load_profile
 from labtool.session.reader import load
 from labtool.tui.app import LabtoolApp
@@ -390,3 +396,45 @@ async def test_a_session_of_positions_without_a_heading_replays_and_shows_mls_es
         await pilot.press("4")  # back to the Run view: the positions without headings drawn
         await at_step(pilot, "run")
         assert app.state.run is run and "Traceback" not in screen_text(app)
+
+
+@pytest.mark.timeout(60)
+@sync
+async def test_results_of_a_skid_steer_s_lidar_name_its_wheelbase_marker_and_pose_source(
+    tmp_path, make_session, monkeypatch
+):
+    """A saved session of a scan matcher on a robot with two wheels a side: the Results step's table
+    says "eff. wheelbase mm" as `labtool estimate` does, its lines the marker pose the validation
+    used and the scan matcher's noise; without the averaged sides the plain header is back."""
+    _ports(monkeypatch)
+    root = tmp_path / "sessions"
+    cfg = {"duration": 12.0, "validation": 6.0, "seed": 4, "reference": "lidar", "camera_period": 0.1}
+    lidar = make_session("sessions/20261213T121500Z-lidar", **cfg)
+    manifest = json.loads((lidar / "session.json").read_text())
+    manifest["source"] = {"kind": "csv", "wheels": {"wheels_per_side": [2, 2]}}  # averaged sides
+    (lidar / "session.json").write_text(json.dumps(manifest))
+    app = LabtoolApp(sessions_root=root)
+    async with app.run_test(size=SIZE) as pilot:
+        await tap(pilot, "6")
+        await until(pilot, lambda: getattr(app.screen, "_rows", None), "the session list")
+        await tap(pilot, "o")
+        await until(pilot, lambda: app.state.results is not None, "the estimates", timeout=40)
+        await at_step(pilot, "results")
+        results = app.state.results
+        table = app.screen.query_one("#params", DataTable)
+        header = [str(c.label) for c in table.ordered_columns]
+        assert header == parameter_header(results) and header[3] == "eff. wheelbase mm"
+        lines = str(app.screen.query_one("#warnings", Static).render()).splitlines()
+        assert validation_marker_lines(results)[0] in lines
+        assert "(ml's fit)" in validation_marker_lines(results)[0]
+        assert any("scan matcher noise (" in line for line in lines) and not any("camera" in x for x in lines)
+        text = screen_text(app)
+        assert "eff. wheelbase mm" in text  # drawn, its cells as wide as the column's widest
+        assert parameter_rows(results)[1][1][3] in text  # paper's wheelbase ± its std, whole
+
+        # The same results of one wheel a side (as the camera sessions are): the plain header back.
+        app.state.results = {**results, "data": {**results["data"], "wheelbase": None}}
+        app.screen.refresh_view()
+        await pilot.pause()
+        header = [str(c.label) for c in table.ordered_columns]
+        assert header[3] == "wheelbase mm" and "eff." not in screen_text(app)

@@ -51,6 +51,8 @@ RESULTS = {
 }
 RESULTS["identifiability"] = {"condition": 8.1, "ok": True, "message": ""}
 RESULTS["warnings"] = ["the robot turned almost only counter-clockwise (a fixed warning for the layout)"]
+# The marker pose the validation used, as ml fitted it (the Results step says it under the tables).
+RESULTS["validation_marker"] = {"source": "ml", "forward": 0.0104, "left": -0.0003, "yaw": 0.0017}
 
 _TEXT = re.compile(r'<text class="[^"]*" x="([\d.]+)" y="([\d.]+)"[^>]*>(.*?)</text>')
 

@@ -1,15 +1,18 @@
 """Step 5, Results: the parameters per method with their uncertainty, the validation error, exports.
 
-The tables are labtool/export/tables.py's rows, the same `labtool estimate` prints, and so
-are the lines under them: what `*` marks and why that method is the default, what ± and
-σ/CRLB mean, the 4-parameter consistency and every warning. Those lines scroll (Tab to
-them, then the arrows) when a terminal of 80x24 cannot show them all.
+The tables are labtool/export/tables.py's rows and headers, the same `labtool estimate` prints
+(a skid-steer's "eff. wheelbase mm" included), and so are the lines under them: what `*` marks
+and why that method is the default, the marker pose the validation used, what ± and σ/CRLB
+mean, the 4-parameter consistency and every warning. Those lines scroll (Tab to them, then the
+arrows) when a terminal of 80x24 cannot show them all.
 """
 
 from __future__ import annotations
 
 from typing import Any, ClassVar
 
+from rich.cells import cell_len
+from rich.text import Text
 from textual import on
 from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
@@ -24,6 +27,7 @@ from labtool.export.tables import (
     parameter_rows,
     title_line,
     validation_caption,
+    validation_marker_lines,
     validation_rows,
 )
 from labtool.tui.messages import app_words
@@ -82,11 +86,10 @@ class ResultsScreen(StepScreen):
         title = self.query_one("#results-title", Static)
         params = self.query_one("#params", DataTable)
         validation = self.query_one("#validation", DataTable)
-        # Fixed columns, rows replaced: DataTable.clear(columns=True) leaves a stale render cache.
-        params.clear()
-        validation.clear()
         results = state.results
         if results is None:
+            _fill(params, PARAMETER_HEADER, [])
+            _fill(validation, VALIDATION_HEADER, [])
             title.update(
                 "estimating the parameters..."
                 if state.estimating
@@ -96,8 +99,8 @@ class ResultsScreen(StepScreen):
             self.query_one("#warnings", Static).update("")
             return
         title.update(title_line(results))
-        params.add_rows(parameter_rows(results, truth=state.truth, nominal=self.lab.profile.nominal)[1])
-        validation.add_rows(validation_rows(results)[1])
+        _fill(params, *parameter_rows(results, truth=state.truth, nominal=self.lab.profile.nominal))
+        _fill(validation, *validation_rows(results))
         series = []
         for method, data in (state.series or {}).items():
             series.append(
@@ -110,7 +113,8 @@ class ResultsScreen(StepScreen):
         # default, the warnings, then what the table's marks mean.
         legend, notes = legend_lines(results), note_lines(results)
         warnings = [line for line in notes if line.startswith("warning:")] or ["no warnings"]
-        lines = [*legend[:1], *warnings, *(n for n in notes if not n.startswith("warning:")), *legend[1:]]
+        others = [n for n in notes if not n.startswith("warning:")]
+        lines = [*legend[:1], *warnings, *validation_marker_lines(results), *others, *legend[1:]]
         # Fig. 10 beside the table says it is the validation phase; say so when it is not.
         if not results.get("validation") and validation_caption(results):
             lines.insert(0, str(validation_caption(results)))
@@ -129,3 +133,16 @@ class ResultsScreen(StepScreen):
             return "no validation: the run stopped before it"
         cross = "; cross-validated (beside)" if results.get("cross_validation") else ""
         return "no validation phase" + cross
+
+
+def _fill(table: DataTable, header: list[str], rows: list[list[str]]) -> None:
+    """`rows` under `header` (a skid-steer's names the wheelbase "eff. wheelbase mm"), in the table's
+    fixed columns: DataTable.clear(columns=True) leaves a stale render cache. Each column is as wide
+    as its widest cell at once: the table measures new rows only when idle, and a row drawn before
+    that keeps its cells cut to the old width (its render cache does not know the width)."""
+    for i, (column, label) in enumerate(zip(table.ordered_columns, header, strict=True)):
+        if column.label.plain != label:
+            column.label = Text(label)
+        column.content_width = max(cell_len(cell) for cell in [label, *(row[i] for row in rows)])
+    table.clear()  # after the labels: it drops the cached header row with the rows
+    table.add_rows(rows)
