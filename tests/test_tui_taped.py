@@ -49,16 +49,19 @@ async def test_a_taped_run_is_driven_on_g_measured_typed_and_saved(tmp_path, mon
             app.screen.query_one(selector, Input).value = text  # typed at once: one plan after them
         planned = lambda: state.path.taped_length == 0.1 and state.path.validation == 0 and state.path_ok  # noqa: E731
         await until(pilot, planned, "the path with taped runs")
-        verdict = app.screen.query_one("#path-verdict", Static).render().plain
-        assert "tape 0.1 m" in verdict and "each taped run waits on the Run step" in verdict
+        verdict = lambda: app.screen.query_one("#path-verdict", Static).render().plain  # noqa: E731
+        await until(pilot, lambda: "tape 0.1 m" in verdict(), "the verdict drawn for the new plan")
+        assert "each taped run waits on the Run step" in verdict()
         await tap(pilot, "4")
         await at_step(pilot, "run")
         await tap(pilot, "s")
         await until(pilot, lambda: app.waiting_tape() is not None, "the first taped run to wait", timeout=30)
         await until(pilot, lambda: "1 of 2: mark the floor under the axle midpoint" in screen_text(app),
                     "the operator told what to do")
-        footer = screen_text(app).splitlines()[-1].replace(" ", "")
-        assert "gDrivestraight" in footer and "eEndphase" in footer
+        footer = lambda: screen_text(app).splitlines()[-1].replace(" ", "")  # noqa: E731
+        # The footer shows the step's keys once it has redrawn: waited for, not read at once.
+        await until(pilot, lambda: "gDrivestraight" in footer(), "the footer's g key")
+        assert "eEndphase" in footer()
         await tap(pilot, "g")
         await until(pilot, lambda: (app.waiting_tape() or (0,))[0] == 2, "the second taped run", timeout=30)
         await tap(pilot, "e")
@@ -67,8 +70,8 @@ async def test_a_taped_run_is_driven_on_g_measured_typed_and_saved(tmp_path, mon
         assert app.current_step == "run" and "taped run 2 skipped" in toasts
         folder = state.taped_folder
         stamp = state.taped[0]
-        asked = screen_text(app)
-        assert "taped run 1 of 1: the robot stood still at" in asked and "rolled 0.10" in asked
+        await until(pilot, lambda: "taped run 1 of 1: the robot stood still at" in screen_text(app), "the ask")
+        assert "rolled 0.10" in screen_text(app)
         assert app.focused is app.screen.query_one("#tape-metres")
         for typed, words in (("0", "the length 0 must be a positive number of metres"),
                              ("100", "100 m is more than 50% off the 0.10")):
