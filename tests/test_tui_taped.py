@@ -70,7 +70,8 @@ async def test_a_taped_run_is_driven_on_g_measured_typed_and_saved(tmp_path, mon
         assert app.current_step == "run" and "taped run 2 skipped" in toasts
         folder = state.taped_folder
         stamp = state.taped[0]
-        await until(pilot, lambda: "taped run 1 of 1: the robot stood still at" in screen_text(app), "the ask")
+        asked = "taped run 1 of 1: the robot stood still at"
+        await until(pilot, lambda: asked in screen_text(app), "the length asked on the screen")
         assert "rolled 0.10" in screen_text(app)
         assert app.focused is app.screen.query_one("#tape-metres")
         for typed, words in (("0", "the length 0 must be a positive number of metres"),
