@@ -22,7 +22,8 @@ demo: $(STAMP)
 
 # Three workers on two cores: the terminal, pty and socket tests wait on a real clock part of the
 # time, and a third worker fills it; worksteal keeps the long app tests from ending the run alone.
-# On a 2.0 GHz 2-core EPYC at a load below 1: 909 tests in 175-179 s of wall time, 286 s of CPU.
+# On the 2-core machine of 2026-12-25 at a load below 2: 1143 tests in 157 s of wall time, 284 s
+# of CPU (the virtual environment's first build adds about 30 s).
 test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/lint-imports --no-cache
