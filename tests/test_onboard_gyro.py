@@ -163,3 +163,33 @@ def test_example_bag_imports_with_its_gyro_and_run(
     assert main(words) == 2
     err = capsys.readouterr().err
     assert "which --imu does not take" in err and err.count("\n") == 1
+
+
+def test_a_taped_run_given_twice_or_while_moving_is_refused_wherever_it_comes_in(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # The same run twice would count its wheel data twice and narrow the interval by sqrt 2; one whose
+    # ends are not at rest is not what a tape measured. import, estimate and add-distance refuse alike.
+    expected = json.loads((FIXTURE / "expected.json").read_text())
+    words = expected["command"].split()[1:]
+    words[words.index("turtlebot-imu")] = str(FIXTURE / "turtlebot-imu")
+    run = words[words.index("--distance") + 1]
+    twice = [*words, "--distance", run]
+    twice[twice.index("SESSION")] = str(tmp_path / "twice")
+    assert main(twice) == 2
+    err = capsys.readouterr().err
+    assert "overlaps --distance" in err and err.count("\n") == 1, err
+    assert not (tmp_path / "twice").exists()
+    moving = [*words]
+    moving[moving.index(run)] = "5,13.4651,0.6"
+    moving[moving.index("SESSION")] = str(tmp_path / "moving")
+    assert main(moving) == 2
+    err = capsys.readouterr().err
+    assert "the robot was moving at 5 s" in err and err.count("\n") == 1, err
+    once = [*words]
+    once[once.index("SESSION")] = str(tmp_path / "once")
+    assert main(once) == 0
+    capsys.readouterr()
+    assert main(["estimate", str(tmp_path / "once"), "--distance", run, "--no-write"]) == 2
+    err = capsys.readouterr().err
+    assert "overlaps distances[0]" in err and err.count("\n") == 1, err

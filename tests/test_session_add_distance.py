@@ -149,7 +149,8 @@ def test_a_run_is_measured_once_and_all_or_nothing_is_written(
     assert (untaped / "session.json").read_bytes() == before
     assert _run(capsys, "session", "add-distance", str(untaped), _text(tape))[0] == 0
     rc, _, err = _run(capsys, "session", "add-distance", str(untaped), _text(tape))
-    assert rc == 2 and "overlaps the run from 1.5 s to 16 s" in err and err.count("\n") == 1
+    assert rc == 2 and err.count("\n") == 1
+    assert "overlaps distances[0], already in the session (1.5 s to 16 s" in err
     assert len(load(untaped).distances) == 1
 
 

@@ -23,7 +23,9 @@ from typing import Any
 import numpy as np
 
 from labtool.errors import BadInput
+from labtool.kinematics.odometry import wheel_angles
 from labtool.kinematics.params import Params
+from labtool.session.distances import check_runs
 from labtool.session.pose_source import PoseSource
 from labtool.session.wheel_noise import ROUNDED_ONCE, summed_rounding
 from labtool.session.writer import Writer
@@ -372,13 +374,14 @@ def write_session(
     wheels, poses = rec.wheels, rec.poses
     t_enc = _seconds(wheels.t_ns, origin_ns).tolist()
     t_pose = _seconds(poses.t_ns, origin_ns).tolist()
-    for d in distances:  # checked before anything is written: a run the wheels did not see is a typo
-        if d.t0 < t_enc[0] or d.t1 > t_enc[-1]:
-            raise BadInput(
-                f"--distance {d.t0:g},{d.t1:g},{d.metres:g} lies outside the wheel data ({t_enc[0]:.1f} s to "
-                f"{t_enc[-1]:.1f} s, session seconds from the first message imported)"
-            )
-    if distances:
+    if distances:  # checked before anything is written, as the estimate will check them
+        check_runs(
+            np.asarray(t_enc),
+            wheel_angles(wheels.right, rec.ticks_per_rev),
+            wheel_angles(wheels.left, rec.ticks_per_rev),
+            [(f"--distance {d.t0:g},{d.t1:g},{d.metres:g}", d) for d in distances],
+            robot.nominal,
+        )
         manifest["distances"] = [d.record() for d in distances]
     imu = rec.imu
     with Writer(

@@ -16,7 +16,7 @@ from pathlib import Path
 from labtool.errors import BadInput
 from labtool.kinematics.odometry import wheel_angles
 from labtool.session.data import Distance, Phase, SessionData
-from labtool.session.distances import check_run, records, run_stamps
+from labtool.session.distances import check_runs, records, run_stamps
 from labtool.session.format import DISTANCES, TAPE_PHASE
 from labtool.session.reader import effective_status, load, read_manifest
 from labtool.session.writer import rewrite_manifest
@@ -46,18 +46,11 @@ def add_distances(
         return data.distances
     enc = data.encoders
     right, left = wheel_angles(enc.right, data.ticks_per_rev), wheel_angles(enc.left, data.ticks_per_rev)
-    runs = list(data.distances)
+    given = [(f"distances[{i}], already in the session", d) for i, d in enumerate(data.distances)]
     for i, d in enumerate(distances):
-        name = names[i] if names is not None else f"{d.t0:g},{d.t1:g},{d.metres:g}"
-        check_run(enc.t, right, left, d, data.nominal, name)
-        for other in runs:
-            if d.t0 < other.t1 and other.t0 < d.t1:
-                raise BadInput(
-                    f"{name}: overlaps the run from {other.t0:g} s to {other.t1:g} s "
-                    f"({other.metres:g} m) already given; each straight run between two rests is "
-                    "measured once"
-                )
-        runs.append(replace(d, source="session"))
+        given.append((names[i] if names is not None else f"{d.t0:g},{d.t1:g},{d.metres:g}", d))
+    check_runs(enc.t, right, left, given, data.nominal)
+    runs = [*data.distances, *(replace(d, source="session") for d in distances)]
     manifest = dict(data.manifest)
     manifest[DISTANCES] = records(runs)
     rewrite_manifest(folder, manifest)

@@ -10,6 +10,7 @@ caller: inside their data, at rest at both ends (the tape's marks were made ther
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -155,6 +156,27 @@ def check_run(
             f"between {d.t0:g} s and {d.t1:g} s (nominal radii); a length is in metres (for 152 mm: "
             "0.152), and T0 and T1 are the rests around the run measured"
         )
+
+
+def check_runs(
+    t: np.ndarray,
+    right: np.ndarray,
+    left: np.ndarray,
+    runs: Sequence[tuple[str, Distance]],
+    nominal: Params,
+) -> None:
+    """`check_run` on each (name, run), and no two overlapping: a stretch between two rests is measured
+    once (two runs over it would count its wheel data twice and narrow the interval by sqrt 2). The
+    one check of every way a run comes in: `import --distance`, `estimate --distance`, session.json,
+    `session add-distance` and the app."""
+    for i, (name, d) in enumerate(runs):
+        check_run(t, right, left, d, nominal, name)
+        for other_name, other in runs[:i]:
+            if d.t0 < other.t1 and other.t0 < d.t1:
+                raise BadInput(
+                    f"{name}: overlaps {other_name} ({other.t0:g} s to {other.t1:g} s, {other.metres:g} m); "
+                    "each straight run between two rests is measured once"
+                )
 
 
 def run_stamps(

@@ -48,7 +48,7 @@ from labtool.estimation.identifiability import MIN_TURN_SHARE, Identifiability, 
 from labtool.estimation.result import Estimate
 from labtool.kinematics.params import Params
 from labtool.session.data import Distance, ImuData
-from labtool.session.distances import check_run
+from labtool.session.distances import check_runs
 from labtool.session.wheel_noise import ONE_ROUNDING as ROUNDING_VARIANCE
 
 MODEL = "gyro white noise, encoder rounding and tape-measured runs"
@@ -271,7 +271,8 @@ class Run:
 def measured_runs(
     wheels: Wheels, distances: Sequence[Distance], nominal: Params
 ) -> tuple[list[Run], list[str]]:
-    """Each distance as a `Run`, checked: inside the encoder data, at rest at both ends, moving between.
+    """Each distance as a `Run`, checked: inside the encoder data, at rest at both ends, moving between,
+    no two over the same stretch (`distances.check_runs`).
 
     A run that breaks these is the user's input at fault (a BadInput naming it); one that turned
     draws a warning, since the tape then measures the axle midpoint's chord only if that is where
@@ -279,9 +280,9 @@ def measured_runs(
     """
     runs, warnings = [], []
     t = wheels.t
+    check_runs(t, wheels.right, wheels.left, [(_name(d, i), d) for i, d in enumerate(distances)], nominal)
     for i, d in enumerate(distances):
         name = _name(d, i)
-        check_run(t, wheels.right, wheels.left, d, nominal, name)
         inside = (t > d.t0) & (t < d.t1)
         right = np.concatenate(
             ([np.interp(d.t0, t, wheels.right)], wheels.right[inside], [np.interp(d.t1, t, wheels.right)])
