@@ -200,3 +200,22 @@ def test_two_wheels_a_side_summed_carry_both_roundings(fine_session) -> None:
     assert np.all(predicted / spread > 0.6) and np.all(predicted / spread < 1.6), (predicted, spread)
     once = _predicted(ts, truth, tick / 2, WheelNoise())
     assert np.allclose(predicted / once, math.sqrt(2))
+
+
+@pytest.mark.parametrize(
+    "wheels",
+    [
+        {"rounding_variance_counts2": {"left": 1e300, "right": 1.0}},
+        {"rounding_variance_counts2": {"left": -1.0, "right": 1.0}},
+        {"integration": {"step_angle_variance_rad2": {"left": 0.0, "right": 5.0}}},
+    ],
+)
+def test_a_wheel_noise_no_import_writes_is_an_error_naming_its_key(wheels) -> None:
+    # 1e300 counts² overflowed the covariances: a pooled estimate of two such sessions ended in a
+    # LinAlgError traceback. Out of its range, the value is the manifest's error, found on reading.
+    from labtool.errors import SessionError
+    from labtool.session.wheel_noise import wheel_noise
+
+    key = next(iter(wheels))
+    with pytest.raises(SessionError, match=rf"source\.wheels\.{key}.* must be an object of two numbers from"):
+        wheel_noise({"source": {"wheels": wheels}})

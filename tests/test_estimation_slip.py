@@ -264,3 +264,12 @@ def test_the_pooled_covariance_is_widened_by_the_sessions_disagreement_and_never
     np.testing.assert_allclose(wild.cov, cov / 3 * c["scale"])
     mean = truth + 4.0 * unit.mean(axis=0) * np.sqrt(np.diag(cov))  # equal covariances: the plain mean
     np.testing.assert_allclose(wild.params.as_array(), mean)
+
+
+def test_a_session_without_a_finite_covariance_is_named_not_pooled() -> None:
+    from labtool.errors import NotIdentifiable
+
+    good = Estimate("ml", Params(0.033, 0.033, 0.16), np.diag([1e-10, 1e-10, 4e-10]))
+    blind = Estimate("ml", Params(0.033, 0.033, 0.16), np.full((3, 3), np.nan))
+    with pytest.raises(NotIdentifiable, match="session b: ml has no finite covariance"):
+        inverse_covariance_mean("ml", [("a", good), ("b", blind)])

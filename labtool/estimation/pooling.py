@@ -21,7 +21,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from labtool.errors import BadInput
+from labtool.errors import BadInput, NotIdentifiable
 from labtool.estimation.calibration_scale import session_scale
 from labtool.estimation.crlb import Bound
 from labtool.estimation.identifiability import Identifiability, assess, assess_positions
@@ -206,6 +206,12 @@ def inverse_covariance_mean(name: str, estimates: list[tuple[str, Estimate]]) ->
     degrees of freedom is chance. Two and four sessions so pooled cover the truth 92-98 % (60 sets,
     docs/benchmarks.md); 84-96 % before.
     """
+    for sid, e in estimates:
+        if not np.all(np.isfinite(e.cov)):
+            raise NotIdentifiable(
+                f"session {sid}: {name} has no finite covariance, so it cannot be weighed against the "
+                f"others; estimate {sid} alone to see why, and pool it once it has one"
+            )
     infos = [np.linalg.pinv(e.cov) for _, e in estimates]
     cov = symmetric(np.linalg.pinv(sum(infos)))
     mean = cov @ sum(i @ e.params.as_array() for i, (_, e) in zip(infos, estimates, strict=True))

@@ -59,15 +59,24 @@ def summed_rounding(left: int, right: int) -> Sides:
     return Sides(k * k * ONE_ROUNDING / left, k * k * ONE_ROUNDING / right)
 
 
-def _sides(value: object, key: str, where: str) -> Sides:
+# Beyond these no import writes a value, and past them the covariances it feeds overflow: a rounding of
+# a thousand counts' std, a step's angle uncertain by a radian.
+MOST_ROUNDING = 1e6  # counts²
+MOST_WALK = 1.0  # rad² a step
+
+
+def _sides(value: object, key: str, where: str, most: float) -> Sides:
     if not isinstance(value, dict) or not all(
         isinstance(value.get(s), int | float)
         and not isinstance(value.get(s), bool)
         and math.isfinite(value[s])
-        and value[s] >= 0
+        and 0 <= value[s] <= most
         for s in ("left", "right")
     ):
-        raise SessionError(f"{where}: {key} must be an object of two numbers >= 0, left and right")
+        raise SessionError(
+            f"{where}: {key} must be an object of two numbers from 0 to {most:g}, left and right; "
+            "import the recording again"
+        )
     return Sides(float(value["left"]), float(value["right"]))
 
 
@@ -97,12 +106,12 @@ def wheel_noise(manifest: dict[str, Any], where: str = "session.json") -> WheelN
     rounding = ROUNDED_ONCE
     if "rounding_variance_counts2" in wheels:
         key = "source.wheels.rounding_variance_counts2"
-        rounding = _sides(wheels["rounding_variance_counts2"], key, where)
+        rounding = _sides(wheels["rounding_variance_counts2"], key, where, MOST_ROUNDING)
     elif max(per_side) > 1:  # imported before the key: the counts of several wheels were summed
         rounding = summed_rounding(*per_side)
     walk = NO_WALK
     integration = wheels.get("integration")
     if isinstance(integration, dict) and "step_angle_variance_rad2" in integration:
         key = "source.wheels.integration.step_angle_variance_rad2"
-        walk = _sides(integration["step_angle_variance_rad2"], key, where)
+        walk = _sides(integration["step_angle_variance_rad2"], key, where, MOST_WALK)
     return WheelNoise(rounding, walk, per_side)
