@@ -56,7 +56,7 @@ def _without_walk(data: SessionData) -> SessionData:
     """The same session with the manifest's integration variance set to zero: ml as it was."""
     manifest = data.manifest
     wheels = dict(manifest["source"]["wheels"])
-    wheels["integration"] = {**wheels["integration"], "step_angle_variance_rad2": NO_WALK._asdict()}
+    wheels["integration"] = {**wheels["integration"], "walk_variance_rad2_per_s": NO_WALK._asdict()}
     source = {**manifest["source"], "wheels": wheels}
     return dataclasses.replace(data, manifest={**manifest, "source": source})
 

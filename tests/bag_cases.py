@@ -342,3 +342,44 @@ def real_world_bag(
                 header = w.header(BASE_NS + round(stamp * NS))
                 w.write(topic, w.t(MOTOR_TYPE)(header=header, rpm=float(rpm)), ns + 2_000_000 + j)
     return bag
+
+
+def speed_stamps(session: Path, hz: float) -> np.ndarray:
+    """The header stamps (ns) of a wheel's speed topic at `hz` over the session's encoder span."""
+    t_enc = load(session).encoders.t.astype(float)
+    return np.array(
+        [BASE_NS + round(float(t) * NS) for t in np.arange(t_enc[0] + 1.0 / hz, t_enc[-1], 1.0 / hz)]
+    )
+
+
+def two_rate_bag(session: Path, bag: Path, left_hz: float = 20.0, right_hz: float = 100.0) -> Path:
+    """The session's wheels as two motor-rpm topics at different rates (/motor/left at `left_hz`,
+    /motor/right at `right_hz`; Header + float64 rpm, gear 30, whole rpm, each speed the mean over
+    the step before its stamp) and its poses on /mocap/pose, level and z-up."""
+    data = load(session)
+    k = 2.0 * math.pi / data.ticks_per_rev
+    t_enc = data.encoders.t.astype(float)
+    angle = {"left": data.encoders.left * k, "right": data.encoders.right * k}
+    events: list[tuple[int, str]] = [(int(ns), "left") for ns in speed_stamps(session, left_hz)]
+    events += [(int(ns), "right") for ns in speed_stamps(session, right_hz)]
+    events += [
+        (BASE_NS + round(float(data.poses.t[i]) * NS), str(i)) for i in np.flatnonzero(data.poses.is_ok)
+    ]
+    events.sort()
+    step = {"left": 1.0 / left_hz, "right": 1.0 / right_hz}
+    writer = BagWriter(bag, "mcap")
+    writer.store.register(get_types_from_msg(MOTOR_DEF, MOTOR_TYPE))
+    with writer as w:
+        for ns, what in events:
+            t = (ns - BASE_NS) / NS
+            if what not in step:
+                i = int(what)
+                q = yaw_quaternion(float(data.poses.theta[i]))
+                w.write(
+                    "/mocap/pose", w.pose("pose", ns, float(data.poses.x[i]), float(data.poses.y[i]), q), ns
+                )
+                continue
+            a, b = np.interp([t - step[what], t], t_enc, angle[what])
+            rpm = round((b - a) / step[what] * 30.0 * 60.0 / (2.0 * math.pi))
+            w.write(f"/motor/{what}", w.t(MOTOR_TYPE)(header=w.header(ns), rpm=float(rpm)), ns)
+    return bag

@@ -134,11 +134,12 @@ def test_the_rounding_grows_with_the_session_and_windows_stop_it(fine_session) -
     assert np.all(out["windows"][1] < 1.15 * out["whole"][1])
 
 
-def _spread(ts, truth, changed) -> np.ndarray:
-    """The relative spread of ml's one step from the truth over 20 readings `changed(tracks, rng)`."""
+def _spread(ts, truth, changed, draws: int = 20) -> np.ndarray:
+    """The relative spread of ml's one step from the truth over `draws` readings `changed(tracks, rng)`."""
     rng = np.random.default_rng(21)
     errors = [
-        _one_step(dataclasses.replace(ts, tracks=changed(ts.tracks, rng), cache={}), truth) for _ in range(20)
+        _one_step(dataclasses.replace(ts, tracks=changed(ts.tracks, rng), cache={}), truth)
+        for _ in range(draws)
     ]
     return np.std(np.array(errors) / truth.as_array() - 1, axis=0, ddof=1)
 
@@ -151,23 +152,24 @@ def _predicted(ts, truth, tick: float, noise: WheelNoise) -> np.ndarray:
 
 def test_the_walk_of_integrated_speeds_predicts_the_spread_of_fits(fine_session) -> None:
     """Wheel angles integrated from speeds: each step's error stays in every later reading. The
-    covariance with the import's per-step variance predicts the spread of fits on 20 such walks,
+    covariance with the import's walk per second predicts the spread of fits on 20 such walks,
     and it is not the rounding's: the same variance per reading, uncorrelated, is far smaller."""
     data, ts = fine_session
     truth = data.truth
-    q = (2 * math.pi / 600) ** 2 / 12  # per step: a Khepera II tick's rounding, but accumulating
+    step = float(np.median(np.diff(ts.tracks[0].enc_t)))
+    q = (2 * math.pi / 600) ** 2 / 12 / step  # a Khepera II tick's rounding a reading, accumulating
 
     def walked(tracks, rng):
         out = []
         for t in tracks:
-            steps = rng.normal(0.0, math.sqrt(q), (2, t.enc_t.size))
-            steps[:, 0] = 0.0
+            dt = np.diff(t.enc_t, prepend=t.enc_t[0])  # no step before the first reading
+            steps = rng.normal(0.0, 1.0, (2, t.enc_t.size)) * np.sqrt(q * dt)
             walk_r, walk_l = np.cumsum(steps, axis=1)
             out.append(dataclasses.replace(t, enc_r=t.enc_r + walk_r, enc_l=t.enc_l + walk_l))
         return out
 
     spread = _spread(ts, truth, walked)
-    predicted = _predicted(ts, truth, 0.0, WheelNoise(rounding=NO_WALK, walk=Sides(q, q)))
+    predicted = _predicted(ts, truth, 0.0, WheelNoise(rounding=NO_WALK, walk_rate=Sides(q, q)))
     assert np.all(predicted / spread > 0.6) and np.all(predicted / spread < 1.6), (predicted, spread)
     as_rounding = _predicted(ts, truth, 2 * math.pi / 600, WheelNoise())
     assert np.all(predicted > 5 * as_rounding), (predicted, as_rounding)
@@ -177,7 +179,8 @@ def test_two_wheels_a_side_summed_carry_both_roundings(fine_session) -> None:
     """A skid-steer's side: two encoders of `tick`, off the side's angle by a chain's play in opposite
     directions, their counts summed at twice the resolution (an import's mean). Each sum carries two
     roundings, 2/12 of its counts², which the covariance says; one rounding of the finer count (1/12)
-    would claim sqrt(2) too precise."""
+    would claim sqrt(2) too precise. 250 draws give the spread to about +-4.5 %: the band holds the
+    summed model (measured 1.00-1.12; 400 draws 1.03-1.09) and not the one rounding (0.71-0.79)."""
     data, ts = fine_session
     truth = data.truth
     tick = 2 * math.pi / 600
@@ -195,10 +198,11 @@ def test_two_wheels_a_side_summed_carry_both_roundings(fine_session) -> None:
             )
         return out
 
-    spread = _spread(ts, truth, summed)
+    spread = _spread(ts, truth, summed, draws=250)
     predicted = _predicted(ts, truth, tick / 2, WheelNoise(rounding=summed_rounding(2, 2)))
-    assert np.all(predicted / spread > 0.6) and np.all(predicted / spread < 1.6), (predicted, spread)
+    assert np.all(predicted / spread > 0.9) and np.all(predicted / spread < 1.25), (predicted, spread)
     once = _predicted(ts, truth, tick / 2, WheelNoise())
+    assert np.all(once / spread < 0.85), (once, spread)
     assert np.allclose(predicted / once, math.sqrt(2))
 
 
@@ -208,6 +212,7 @@ def test_two_wheels_a_side_summed_carry_both_roundings(fine_session) -> None:
         {"rounding_variance_counts2": {"left": 1e300, "right": 1.0}},
         {"rounding_variance_counts2": {"left": -1.0, "right": 1.0}},
         {"integration": {"step_angle_variance_rad2": {"left": 0.0, "right": 5.0}}},
+        {"integration": {"walk_variance_rad2_per_s": {"left": 0.0, "right": 5.0}}},
     ],
 )
 def test_a_wheel_noise_no_import_writes_is_an_error_naming_its_key(wheels) -> None:
@@ -218,4 +223,50 @@ def test_a_wheel_noise_no_import_writes_is_an_error_naming_its_key(wheels) -> No
 
     key = next(iter(wheels))
     with pytest.raises(SessionError, match=rf"source\.wheels\.{key}.* must be an object of two numbers from"):
-        wheel_noise({"source": {"wheels": wheels}})
+        wheel_noise(
+            {
+                "source": {
+                    "wheels": {**wheels, "integration": {"step_s": 0.05, **wheels.get("integration", {})}}
+                }
+            }
+        )
+
+
+def test_the_walk_per_step_of_older_imports_is_read_per_second_of_its_step() -> None:
+    """Imports before `walk_variance_rad2_per_s` wrote `step_angle_variance_rad2`, which estimates
+    applied per row of encoders.csv: it is read as that variance over the rows' step (`step_s`)."""
+    from labtool.errors import SessionError
+    from labtool.session.wheel_noise import wheel_noise
+
+    old = {"step_s": 0.05, "step_angle_variance_rad2": {"left": 2.5e-9, "right": 1e-10}}
+    rate = wheel_noise({"source": {"wheels": {"integration": old}}}).walk_rate
+    assert rate.left == pytest.approx(5e-8, rel=1e-12) and rate.right == pytest.approx(2e-9, rel=1e-12)
+    new = {**old, "walk_variance_rad2_per_s": {"left": 3e-8, "right": 4e-8}}
+    assert wheel_noise({"source": {"wheels": {"integration": new}}}).walk_rate == Sides(3e-8, 4e-8)
+    for step in (None, 0.0, "0.05", True):
+        broken = (
+            {**old, "step_s": step}
+            if step is not None
+            else {"step_angle_variance_rad2": old["step_angle_variance_rad2"]}
+        )
+        with pytest.raises(SessionError, match=r"source\.wheels\.integration\.step_s must be a positive"):
+            wheel_noise({"source": {"wheels": {"integration": broken}}})
+
+
+def test_the_walk_is_a_rate_the_same_on_readings_half_as_dense(fine_session) -> None:
+    """The import's walk is per second (issue 21 review: a wheel published at 100 Hz resampled onto
+    20 Hz rows adds five of its steps a row): the same rate on every other reading predicts the same
+    covariance, where a variance per reading would halve it."""
+    data, ts = fine_session
+    truth = data.truth
+
+    def sparse(t):
+        keep = np.unique(np.r_[np.arange(0, t.enc_t.size, 2), t.enc_t.size - 1])
+        return dataclasses.replace(t, enc_t=t.enc_t[keep], enc_r=t.enc_r[keep], enc_l=t.enc_l[keep])
+
+    noise = WheelNoise(rounding=NO_WALK, walk_rate=Sides(1e-8, 2e-8))
+    dense = _predicted(ts, truth, 0.0, noise)
+    thinned = _predicted(
+        dataclasses.replace(ts, tracks=[sparse(t) for t in ts.tracks], cache={}), truth, 0.0, noise
+    )
+    assert np.allclose(thinned / dense, 1.0, atol=0.005), thinned / dense  # 1.0002; per reading: 0.707

@@ -28,6 +28,8 @@ from bag_cases import (
     bag_path,
     real_world_bag,
     session_to_bag,
+    speed_stamps,
+    two_rate_bag,
     yaw_quaternion,
 )
 from ruamel.yaml import YAML
@@ -390,8 +392,42 @@ def test_a_real_world_recording_imports_to_the_level_estimate(short, tmp_path):
     )
     # One rpm of the motor, 1/30 of it at the wheel: the resolution, and its variance per step.
     assert integration["speed_resolution_rad_s"][f"{MOTORS[2]}:rpm"] == pytest.approx(2 * math.pi / 60 / 30)
-    q_dt = 2 * math.pi / 60 / 30 * integration["step_s"]
-    assert 0.3 < integration["step_angle_variance_rad2"]["right"] / (q_dt**2 / 12 / 2) < 3
+    # Exactly: each motor's steps (q dt)² / 12 summed over its span, a second's worth; a side, the
+    # sum of its two motors' over 2².
+    q = 2 * math.pi / 60 / 30
+    for side, motors in (("left", MOTORS[:2]), ("right", MOTORS[2:])):
+        rates = []
+        for j, motor in enumerate(MOTORS):
+            if motor in motors:
+                stamps = np.array(
+                    [BASE_NS + round((float(t) + 0.001 * j) * NS) for t in load(short).encoders.t]
+                )
+                dt = np.diff(stamps - stamps[0]) / NS
+                rates.append(q**2 * np.sum(dt**2) / 12 / np.sum(dt))
+        expected = sum(rates) / 4
+        assert integration["walk_variance_rad2_per_s"][side] == pytest.approx(expected, rel=1e-6)
+        assert getattr(data.wheel_noise.walk_rate, side) == pytest.approx(expected, rel=1e-6)
+
+
+def test_wheel_speeds_at_different_rates_walk_the_same_per_second(short, tmp_path):
+    """A left motor at 20 Hz and a right one at 100 Hz, resampled onto the left's stamps (the rows of
+    encoders.csv): each row holds five of the right's steps, and the walk the manifest gives the
+    right side adds their five variances a row (a variance per step of its own topic, as imports
+    wrote before, said one: five times too small)."""
+    bag = two_rate_bag(short, tmp_path / "rates")
+    fields = ["--left-field", "/motor/left:rpm", "--right-field", "/motor/right:rpm"]
+    speeds = ["--speeds", *fields, "--speed-unit", "rpm", "--gear-ratio", "30", "--speed-mean-before"]
+    assert _import(bag, tmp_path / "rates-s", *speeds, *POSE, "--profile", "khepera2") == 0
+    data = load(tmp_path / "rates-s")
+    q = 2 * math.pi / 60 / 30  # one motor rpm at the wheel: each step uncertain by (q dt)² / 12
+    walk = data.wheel_noise.walk_rate
+    for side, hz in (("left", 20.0), ("right", 100.0)):
+        dt = np.diff(speed_stamps(short, hz)) / NS
+        assert getattr(walk, side) == pytest.approx(q**2 * np.sum(dt**2) / 12 / np.sum(dt), rel=1e-6)
+    row = float(np.median(np.diff(data.encoders.t)))
+    assert row == pytest.approx(0.05, rel=1e-6)
+    assert walk.right * row == pytest.approx(5 * (q * 0.01) ** 2 / 12, rel=1e-5)
+    assert walk.left * row == pytest.approx((q * 0.05) ** 2 / 12, rel=1e-5)
 
 
 def test_joint_state_velocities_are_integrated_on_their_stamps(short, tmp_path):

@@ -19,12 +19,15 @@ track's start pose, for each reading's error, summed over the readings. It
 is linear in the samples (reverse cumulative sums), as the fit itself is.
 
 Two more errors of the readings enter the same way (`labtool.session.wheel_noise`):
-- a side averaged from k wheels whose counts were summed carries k roundings of
-  a wheel's count, k/12 stored counts², not 1/12;
+- a side averaged from n wheels whose counts were summed and scaled to k =
+  lcm(n_left, n_right) wheels carries n roundings of a wheel's count times k/n,
+  k²/(12 n) stored counts² (k/12 for k wheels a side), not 1/12;
 - wheel angles integrated from speeds carry a random walk: step j's error e_j
-  (variance q, the import's `step_angle_variance_rad2`) is in every reading k >= j
-  after it, so the parameters move by sum_j e_j S_j with S_j = sum_(k>=j) u_k,
-  u_k the influence of reading k's error, and the walk adds q sum_j S_j S_j^T.
+  (variance q dt_j over the dt_j from reading j-1 to j, q the import's
+  `walk_variance_rad2_per_s`) is in every reading k >= j after it, so the
+  parameters move by sum_j e_j S_j with S_j = sum_(k>=j) u_k, u_k the influence
+  of reading k's error, and the walk adds q sum_j dt_j S_j S_j^T. A rate, not a
+  variance per reading: the readings' steps need not be the speeds' own.
   Steps from the track's first reading on: what accumulated before it moves every
   angle of the track alike, and only the angles' differences enter the model.
   Each window of a long track (`ml.ROUNDING_WINDOW`) has its own start pose, so
@@ -75,7 +78,7 @@ def encoder_covariance(
     rho = {"r": params.r_right, "l": params.r_left}
     ng = blocks[0].n_global
     rounding = {"r": noise.rounding.right * tick * tick, "l": noise.rounding.left * tick * tick}
-    walk = {"r": noise.walk.right, "l": noise.walk.left}
+    walk = {"r": noise.walk_rate.right, "l": noise.walk_rate.left}
     omega = np.zeros((ng, ng))
     # Tracks fitted in windows (`ml.ROUNDING_WINDOW`) are alike and independent given their start
     # poses: beyond SAMPLED of them, the sum over evenly spaced ones scaled by the samples stands for
@@ -138,9 +141,9 @@ def encoder_covariance(
             omega += rounding[wheel] * per_reading.T @ per_reading
             if walk[wheel] > 0:
                 # Step j (readings j-1 to j) moves readings j, j+1, ...: its influence is the sum of
-                # theirs; the steps from the first reading on.
+                # theirs, its variance the rate times its time; the steps from the first reading on.
                 after_step = np.cumsum(per_reading[::-1], axis=0)[::-1][1:]
-                omega += walk[wheel] * after_step.T @ after_step
+                omega += walk[wheel] * after_step.T @ (np.diff(track.enc_t)[:, None] * after_step)
     S_inv = np.linalg.pinv(normal.S)
     cov = S_inv @ (scale * omega) @ S_inv
     return 0.5 * (cov + cov.T)

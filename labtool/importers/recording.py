@@ -169,9 +169,9 @@ def averaged_wheels(left: int, right: int, summed: bool) -> dict[str, Any]:
     """The manifest's `source.wheels` keys for sides that are the means of `left` and `right` wheels
     (none for one wheel a side): `wheels_per_side`, `averaged` (a sentence) and
     `rounding_variance_counts2`, the variance of a stored count's rounding. Counts `summed` (each
-    wheel's whole counts, added) carry every wheel's rounding, k/12 stored counts² for k wheels a
-    side; a mean angle rounded once (to HIGH_RESOLUTION_TICKS) carries one
-    (`labtool.session.wheel_noise`)."""
+    wheel's whole counts, added) carry every wheel's rounding, k²/(12 n) stored counts² for n wheels
+    scaled to k = lcm(left, right) (`summed_rounding`); a mean angle rounded once (to
+    HIGH_RESOLUTION_TICKS) carries one (`labtool.session.wheel_noise`)."""
     if max(left, right) == 1:
         return {}
     rounding = summed_rounding(left, right) if summed else ROUNDED_ONCE

@@ -587,8 +587,9 @@ def _wheels(
     al = _side_mean([on_base(w) for w in left])
     ar = _side_mean([on_base(w) for w in right])
     cl, cr, ticks, note = counts_from_angles(al, ar, None)
+    # Per second, whatever each wheel's rate: the mean of n independent walks adds 1/n² of their sum.
     per_side = {
-        side: float(np.mean([integrated[w.name][1].step_variance for w in group]) / len(group))
+        side: float(np.sum([integrated[w.name][1].variance_per_s for w in group]) / len(group) ** 2)
         for side, group in (("left", left), ("right", right))
     }
     dt = np.diff(base) / NS
@@ -600,9 +601,9 @@ def _wheels(
         )
         + " on each wheel's stamps, then interpolated to the first left wheel's stamps",
         "step_s": float(np.median(dt)),
-        "step_angle_variance_rad2": per_side,
+        "walk_variance_rad2_per_s": per_side,
         "speed_resolution_rad_s": {w.name: integrated[w.name][1].resolution for w in plan.wheels},
-        "note": "the angle error of integrated speeds is a random walk: each step adds this variance",
+        "note": "the angle error of integrated speeds is a random walk: each second adds this variance",
     }
     return base, cl, cr, ticks, notes
 

@@ -13,8 +13,10 @@ unknown moment of the step leaves each step's increment uncertain by up to half 
 change times the step, |w_k - w_(k-1)| dt / 2, taken as uniform (variance e^2 / 3). A speed
 published with a resolution q (integer rpm) adds q dt, uniform (variance (q dt)^2 / 12). Unlike
 an encoder's rounding, which each reading has afresh, these errors add up from step to step:
-the angle's error is a random walk, whose per-step variance the manifest records
-(`source.wheels.integration`) so that an estimator can widen the encoders' covariance by it.
+the angle's error is a random walk. The manifest records its variance per second
+(`source.wheels.integration.walk_variance_rad2_per_s`), not per step: wheels published at
+different rates are resampled onto one wheel's stamps, and only a rate means the same there
+(a wheel at 100 Hz adds five of its steps to each row of a 20 Hz one).
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ class Integrated:
     """Wheel angles (rad) at the speeds' stamps, and the integration's error per step."""
 
     angle: np.ndarray
-    step_variance: float  # rad^2: mean variance one step adds to the angle (a random walk)
+    variance_per_s: float  # rad^2/s: the variance the steps add to the angle per second (a random walk)
     resolution: float  # rad/s: the smallest change the speed stream shows (0 if it never changes)
 
 
@@ -66,4 +68,4 @@ def integrate_speeds(t: np.ndarray, w: np.ndarray, mean_before: bool = False) ->
     # A mean over the step leaves only its own resolution; a speed at the stamp, the moment of change.
     half_change = 0.0 if mean_before else 0.5 * np.diff(w) * dt
     per_step = half_change**2 / 3.0 + (q * dt) ** 2 / 12.0
-    return Integrated(angle, float(np.mean(per_step)), q)
+    return Integrated(angle, float(np.sum(per_step) / (t[-1] - t[0])), q)  # t increases: a span > 0

@@ -277,7 +277,7 @@ def _result(
     white = symmetric(np.linalg.pinv(normal.S))
     cov_g = white
     noise = noise or WheelNoise()
-    if tick > 0 or max(noise.walk) > 0:
+    if tick > 0 or max(noise.walk_rate) > 0:
         # The encoders' rounding within each window: a few percent of the white-noise variance on a
         # 100 s session, a fifth of it on an hour's windows; and the walk of wheel angles integrated
         # from speeds, which on speeds sampled at their stamps can outgrow the white-noise variance
