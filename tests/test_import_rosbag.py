@@ -144,7 +144,7 @@ KEYS = ("r_right", "r_left", "wheelbase")
 
 
 def test_the_example_bag_gives_the_truth_and_the_controller_file(tmp_path, monkeypatch, capsys):
-    """docs/ros.md's "Try it on the example": its three commands, typed in tests/fixtures/ros."""
+    """docs/ros.md's "Try it on the example": its four commands, typed in tests/fixtures/ros."""
     expected = json.loads((EXAMPLE / "expected.json").read_text())
     session, exported = tmp_path / "calib", tmp_path / "calib.yaml"
     monkeypatch.chdir(EXAMPLE)  # the commands name the bag and the controller file from there
@@ -155,7 +155,17 @@ def test_the_example_bag_gives_the_truth_and_the_controller_file(tmp_path, monke
         assert words[0] == "labtool" and main([*words[1:], *extra]) == 0
         return capsys.readouterr().out
 
-    import_command, estimate_command, export_command = expected["commands"]
+    list_command, import_command, estimate_command, export_command = expected["commands"]
+    # --list, as typed: the two topics, their types, counts and the options that take them.
+    assert run(list_command).splitlines() == expected["list"]
+    listed = json.loads(run(list_command, "--json"))
+    assert listed["format"] == "ros2-mcap" and [
+        (t["topic"], t["msgtype"], t["count"], t["option"]) for t in listed["topics"]
+    ] == [
+        ("/joint_states", "sensor_msgs/msg/JointState", expected["import"]["encoder_rows"], "--joints"),
+        ("/mocap/pose", "geometry_msgs/msg/PoseStamped", expected["import"]["poses_ok"], "--pose"),
+    ]
+    assert listed["topics"][0]["detail"] == "joints: left_wheel_joint, right_wheel_joint"
     summary = json.loads(run(import_command, "--json"))
     assert {k: summary[k] for k in expected["import"]} == expected["import"]
     assert [p["name"] for p in summary["phases"]] == ["identification", "validation"]

@@ -44,6 +44,7 @@ from labtool.importers.recording import (
     counts_from_angles,
     write_session,
 )
+from labtool.importers.summed_counts import summed_counts
 
 TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
 LENGTH_UNITS = {"m": 1.0, "cm": 1e-2, "mm": 1e-3}
@@ -196,8 +197,7 @@ def _wheels(
                 )
         if sel.increments:
             left, right = np.cumsum(left, axis=0), np.cumsum(right, axis=0)
-        counts_l = (left.sum(axis=1) * (k // nl)).astype(np.int64)
-        counts_r = (right.sum(axis=1) * (k // nr)).astype(np.int64)
+        counts_l, counts_r = summed_counts(left.T, k), summed_counts(right.T, k)  # whole counts (checked)
         base = known_ticks
         if not base:
             raise BadInput(

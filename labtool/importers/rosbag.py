@@ -60,6 +60,7 @@ from labtool.importers.ros_streams import (
     integer_fields,
     planar_poses,
 )
+from labtool.importers.summed_counts import summed_counts
 from labtool.importers.wheel_speeds import SPEED_UNITS, integrate_speeds
 
 TF_TOPICS = ("/tf",)
@@ -433,11 +434,6 @@ def _side_mean(values: list[np.ndarray]) -> np.ndarray:
     return values[0] if len(values) == 1 else np.mean(values, axis=0)
 
 
-def _integer_mean(counts: list[np.ndarray], k: int) -> np.ndarray:
-    """The sum of a side's counts scaled to `k` wheels: the mean in counts of ticks_per_rev * k."""
-    return np.sum(counts, axis=0).astype(np.int64) * (k // len(counts))
-
-
 def read_bag(bag: Path, sel: BagSelection, known_ticks: int | None = None) -> Recording:
     """The wheels and the ground truth of a bag, as a `Recording` (counts and planar poses)."""
     bag = Path(bag)
@@ -451,28 +447,13 @@ def read_bag(bag: Path, sel: BagSelection, known_ticks: int | None = None) -> Re
         ros1 = not reader.is2
         rows = [s.result(reader.typestore, ros1) for s in plan.wheel_streams]
         if plan.truth is None:  # the onboard procedure: the gyro is the only reference
-            t_w, cl, cr, ticks, notes = _wheels_only(bag, plan, sel, rows, known_ticks)
+            wheels, ticks, notes = _read_wheels(bag, plan, sel, rows, known_ticks)
             imu, notes["imu"] = onboard_imu(plan.imu.result(reader.typestore, ros1), plan.imu.name)
-            source = notes.pop("wheel_source")
-            return replace(without_poses(WheelSeries(t_w, cl, cr), ticks, notes, source), imu=imu)
+            return replace(without_poses(wheels, ticks, notes, _wheel_source(plan)), imu=imu)
         t_p, values = plan.truth.result(reader.typestore, ros1)
         gyro = plan.imu.result(reader.typestore, ros1) if plan.imu is not None else None
-    duplicates = 0
-    ordered = []
-    for t, v in rows:
-        t, v, d = _in_time_order(t, v)
-        ordered.append((t, v))
-        duplicates += d
     t_p, values, repeats = _pose_order(t_p, values)
-    notes: dict[str, Any] = {
-        "kind": "rosbag",
-        "bag": bag.name,
-        "format": bag_format(bag),
-        "stamps": sel.stamps,
-    }
-    t_w, cl, cr, ticks, wheel_notes = _wheels(plan, sel, ordered, known_ticks)
-    notes["wheels"] = {"topic": plan.topics["wheels"], "type": plan.types["wheels"], **wheel_notes}
-    notes["wheels"]["duplicate_stamps_dropped"] = duplicates
+    wheels, ticks, notes = _read_wheels(bag, plan, sel, rows, known_ticks)
     poses, levelled = planar_poses(t_p, values, plan.truth.name, sel.up)
     if levelled is None:  # positions without a heading
         placed = int(np.count_nonzero(poses.status == "ok"))
@@ -490,18 +471,18 @@ def read_bag(bag: Path, sel: BagSelection, known_ticks: int | None = None) -> Re
         notes["poses"] = {"tf": [sel.truth.parent, sel.truth.child], **counts}
     if levelled is not None:
         notes["floor_frame"] = levelled.as_source()
-    wheel_source = ", ".join(sorted({s.name for s in plan.wheel_streams}))
-    rec = Recording(WheelSeries(t_w, cl, cr), poses, ticks, wheel_source, plan.truth.name, notes)
+    rec = Recording(wheels, poses, ticks, _wheel_source(plan), plan.truth.name, notes)
     if gyro is not None and plan.imu is not None:  # the gyro beside the ground truth
         imu, notes["imu"] = onboard_imu(gyro, plan.imu.name)
         rec = replace(rec, imu=imu)
     return rec
 
 
-def _wheels_only(
+def _read_wheels(
     bag: Path, plan: _Plan, sel: BagSelection, rows: list[tuple[np.ndarray, np.ndarray]], known: int | None
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, dict[str, Any]]:
-    """The wheels of a bag read without a pose stream, as `read_bag` reads them."""
+) -> tuple[WheelSeries, int, dict[str, Any]]:
+    """The side means of the wheel streams' rows put in time order, their ticks_per_rev, and the
+    manifest's source notes so far (the bag, the stamps, `wheels`): with poses or without."""
     duplicates = 0
     ordered = []
     for t, v in rows:
@@ -513,8 +494,11 @@ def _wheels_only(
     t_w, cl, cr, ticks, wheel_notes = _wheels(plan, sel, ordered, known)
     notes["wheels"] = {"topic": plan.topics["wheels"], "type": plan.types["wheels"], **wheel_notes}
     notes["wheels"]["duplicate_stamps_dropped"] = duplicates
-    notes["wheel_source"] = ", ".join(sorted({s.name for s in plan.wheel_streams}))
-    return t_w, cl, cr, ticks, notes
+    return WheelSeries(t_w, cl, cr), ticks, notes
+
+
+def _wheel_source(plan: _Plan) -> str:
+    return ", ".join(sorted({s.name for s in plan.wheel_streams}))
 
 
 def _wheels(
@@ -532,8 +516,8 @@ def _wheels(
     if isinstance(src, TickWheels):
         t, v = rows[0]
         side = {w.name: (v[:, w.column] * w.sign).astype(np.int64) for w in plan.wheels}
-        cl = _integer_mean([side[w.name] for w in left], k)
-        cr = _integer_mean([side[w.name] for w in right], k)
+        cl = summed_counts([side[w.name] for w in left], k)
+        cr = summed_counts([side[w.name] for w in right], k)
         ticks = int(src.ticks_per_rev or known_ticks or 0) * k
         if k > 1:
             notes["counts"] = f"the sums of each side's counts, in {ticks} counts per revolution (their mean)"
