@@ -136,6 +136,23 @@ class BagWriter:
     def tf(self, transforms: list[Any]) -> Any:
         return self.t("tf2_msgs/msg/TFMessage")(transforms=transforms)
 
+    def imu(self, ns: int, rate: float) -> Any:
+        """A sensor_msgs/Imu with the yaw rate `rate` (rad/s) and no orientation, as a ROBOTIS driver
+        publishes it (orientation_covariance[0] = -1, REP 145)."""
+        vec = self.t("geometry_msgs/msg/Vector3")
+        quat = self.t("geometry_msgs/msg/Quaternion")(x=0.0, y=0.0, z=0.0, w=1.0)
+        no_orientation = np.zeros(9)
+        no_orientation[0] = -1.0
+        return self.t("sensor_msgs/msg/Imu")(
+            header=self.header(ns, "imu_link"),
+            orientation=quat,
+            orientation_covariance=no_orientation,
+            angular_velocity=vec(x=0.001, y=-0.002, z=rate),
+            angular_velocity_covariance=np.zeros(9),
+            linear_acceleration=vec(x=0.0, y=0.0, z=9.81),
+            linear_acceleration_covariance=np.zeros(9),
+        )
+
 
 def yaw_quaternion(theta: float, tilt: float = 0.0) -> tuple[float, float, float, float]:
     """The quaternion of heading theta about z, then `tilt` rad of roll about the body's x."""

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from bag_cases import BASE_NS, LEFT, NS, RIGHT, BagWriter
 
 from labtool.cli import main
 from labtool.errors import SessionError
@@ -163,3 +164,20 @@ def test_example_bag_imports_with_its_gyro_and_run(
     assert main(words) == 2
     err = capsys.readouterr().err
     assert "which --imu does not take" in err and err.count("\n") == 1
+
+
+def test_a_gyro_that_misses_the_wheels_is_named_by_its_topic(tmp_path: Path, capsys) -> None:
+    """A gyro-only bag whose IMU was stamped on another clock: the one line names the IMU's topic and
+    span beside the wheels', as it names a pose topic's (issue: it read "the gyro (, 1000.0 s ...)")."""
+    bag = tmp_path / "apart"
+    with BagWriter(bag, "mcap") as w:
+        for i in range(41):  # 2 s of both streams at 20 Hz, the gyro's 1000 s later
+            ns = BASE_NS + i * NS // 20
+            w.write("/joint_states", w.joint_state(ns, [LEFT, RIGHT], [0.1 * i, 0.1 * i]), ns)
+            w.write("/imu", w.imu(ns + 1000 * NS, 0.0), ns + 1000 * NS)
+    wheels = ("--joints", "/joint_states", "--left-joint", LEFT, "--right-joint", RIGHT)
+    robot = ("--profile", "turtlebot3_burger", "--out", str(tmp_path / "s"))
+    rc, out, err = run(capsys, "import", "rosbag", str(bag), *wheels, "--imu", "/imu", *robot)
+    assert rc == 2 and out == "" and err.count("\n") == 1, err
+    assert "the wheels (/joint_states, 0.0 s to 2.0 s) and the gyro (/imu, 1000.0 s to 1002.0 s)" in err
+    assert "do not overlap in time" in err and not (tmp_path / "s").exists()

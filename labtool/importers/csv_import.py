@@ -20,7 +20,7 @@ are counted in the manifest.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -375,14 +375,16 @@ def read_csv(sel: CsvSelection, known_ticks: int | None = None) -> Recording:
     imu, imu_notes = _imu(sel.imu, sel, files) if sel.imu is not None else (None, None)
     wheels, ticks, wheel_notes = _wheels(sel, files, known_ticks)
     wheel_source = f"{sel.wheels.path.name} (wheels)"
-    if poses is None:  # the gyro is the reference (docs/onboard.md)
-        rec = without_poses(wheels, ticks, {"kind": "csv", "wheels": wheel_notes}, wheel_source)
-    else:
+    if poses is not None:
         notes = {"kind": "csv", "wheels": wheel_notes, "poses": pose_notes}
-        rec = Recording(wheels, poses, ticks, wheel_source, f"{sel.poses.path.name} (poses)", notes)
-    if imu is not None and sel.imu is not None:
+        rec = Recording(wheels, poses, ticks, wheel_source, f"{sel.poses.path.name} (poses)", notes, imu)
+    elif imu is not None and sel.imu is not None:  # the gyro is the reference (docs/onboard.md)
+        notes = {"kind": "csv", "wheels": wheel_notes}
+        rec = without_poses(wheels, ticks, notes, wheel_source, imu, f"{sel.imu.path.name} (gyro)")
+    else:  # the first check above asked for one of them
+        raise BadInput("give the reference: --poses or --imu")
+    if imu_notes is not None:
         rec.notes["imu"] = imu_notes
-        rec = replace(rec, imu=imu, pose_source=rec.pose_source or f"{sel.imu.path.name} (gyro)")
     return rec
 
 

@@ -70,8 +70,12 @@ def rate_from_yaw(t_ns: np.ndarray, yaw: np.ndarray) -> np.ndarray:
     return rate
 
 
-def without_poses(wheels: WheelSeries, ticks: int, notes: dict[str, Any], wheel_source: str) -> Recording:
-    """A recording of the wheels and (added by the caller) the gyro, with no pose stream at all."""
+def without_poses(
+    wheels: WheelSeries, ticks: int, notes: dict[str, Any], wheel_source: str, imu: ImuSeries, imu_source: str
+) -> Recording:
+    """A recording of the wheels and the gyro, with no pose stream at all. The gyro is then the
+    reference, so `imu_source` (its topic or file) names it where messages name the poses' source:
+    "the gyro (/imu, ...)", never an empty pair of brackets."""
     empty = np.zeros(0)
     poses = PoseSeries(np.zeros(0, dtype=np.int64), empty, empty, empty, np.zeros(0, dtype="<U8"))
-    return Recording(wheels, poses, ticks, wheel_source, "", notes)
+    return Recording(wheels, poses, ticks, wheel_source, imu_source, notes, imu)

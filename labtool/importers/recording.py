@@ -208,8 +208,9 @@ def overlap(rec: Recording, origin_ns: int, clock_hint: str = CLOCK_HINT) -> tup
     if not len(rec.poses) and rec.imu is not None:
         ok_t, what = rec.imu.t_ns, "gyro"
     if ok_t.size < 2:
+        held = "gyro sample(s)" if what == "gyro" else "usable pose(s)"
         raise BadInput(
-            f"{rec.pose_source} holds {ok_t.size} usable pose(s); a calibration needs the robot's pose "
+            f"{rec.pose_source} holds {ok_t.size} {held}; a calibration needs the robot's {what} "
             "throughout the motion (check the topic or the frames)"
         )
     if len(rec.wheels) < 2:

@@ -454,7 +454,7 @@ def read_bag(bag: Path, sel: BagSelection, known_ticks: int | None = None) -> Re
             t_w, cl, cr, ticks, notes = _wheels_only(bag, plan, sel, rows, known_ticks)
             imu, notes["imu"] = onboard_imu(plan.imu.result(reader.typestore, ros1), plan.imu.name)
             source = notes.pop("wheel_source")
-            return replace(without_poses(WheelSeries(t_w, cl, cr), ticks, notes, source), imu=imu)
+            return without_poses(WheelSeries(t_w, cl, cr), ticks, notes, source, imu, plan.imu.name)
         t_p, values = plan.truth.result(reader.typestore, ros1)
         gyro = plan.imu.result(reader.typestore, ros1) if plan.imu is not None else None
     duplicates = 0
