@@ -76,7 +76,8 @@ def test_the_covariances_carry_the_slip_the_robot_had(slipping):
     for folder in sessions:
         data = load(folder)
         noise = odometry_noise(estimate_session(data).to_json(), data)
-        assert noise is not None and noise.measured
+        assert isinstance(noise, OdometryNoise) and noise.measured
+        assert noise.source == "the validation heading error beyond the camera's noise"
         ratios.append(noise.slip / 0.002)
     # One 60 s validation sees one random walk: each session is right to a factor of a few, and
     # together they are right to tens of percent.
@@ -84,7 +85,7 @@ def test_the_covariances_carry_the_slip_the_robot_had(slipping):
     assert 0.6 < math.exp(np.mean(np.log(ratios))) < 1.7, ratios
     data = load(clean)
     noise = odometry_noise(estimate_session(data).to_json(), data)
-    assert noise is not None and noise.slip < 0.0005  # no slip: at most the bound the camera allows
+    assert isinstance(noise, OdometryNoise) and noise.slip < 0.0005  # no slip: at most the camera's bound
 
 
 def test_the_ros_form_of_the_slip_model():
@@ -103,6 +104,8 @@ def test_the_ros_form_of_the_slip_model():
 def test_no_covariance_without_anything_that_measures_it(tmp_path):
     folder = endpoint_session(tmp_path / "endpoints", LabConfig(seed=2), motions=8)
     text = export(folder, "ros1-yaml", tmp_path / "p.yaml").read_text(encoding="utf-8")
+    comment = " ".join(line.strip(" #") for line in text.splitlines() if line.strip().startswith("#"))
+    assert "not set: the session has no validation (or cross-validation)" in comment
     assert "not set" in text and "pose_covariance_diagonal:" not in text.replace("# pose_covariance", "")
     assert read_controller_yaml(tmp_path / "p.yaml")[0].is_physical()
 

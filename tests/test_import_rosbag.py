@@ -174,7 +174,9 @@ def test_the_example_bag_gives_the_truth_and_the_controller_file(tmp_path, monke
     assert validation[results["default"]]["pos_rms"] < validation["nominal"]["pos_rms"] / 10
 
     run(export_command)
-    node = YAML(typ="safe").load(exported.read_text())["diff_drive_controller"]["ros__parameters"]
+    text = exported.read_text()
+    assert "the motion capture's noise" in text and "camera" not in text  # the session's pose source
+    node = YAML(typ="safe").load(text)["diff_drive_controller"]["ros__parameters"]
     assert (node["wheel_separation"], node["wheel_radius"]) == (0.16, 0.033)  # the controller file's own
     for key, value in expected["export"].items():
         assert node[key] == pytest.approx(value, abs=2e-6), key

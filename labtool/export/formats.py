@@ -16,6 +16,7 @@ in a folder from someone else.
 from __future__ import annotations
 
 import math
+import textwrap
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,7 +24,7 @@ from typing import Any
 
 from labtool import __version__
 from labtool.errors import BadInput, NotIdentifiable
-from labtool.export.odometry_noise import WINDOW, OdometryNoise, odometry_noise
+from labtool.export.odometry_noise import NO_VALIDATION, WINDOW, OdometryNoise, Unmeasured, odometry_noise
 from labtool.export.tables import wheelbase_label
 from labtool.files.writing import staged
 from labtool.session.wheel_noise import wheel_noise
@@ -48,18 +49,21 @@ def _method(results: dict[str, Any], method: str | None) -> tuple[str, dict[str,
     return name, methods[name]
 
 
+COMMENT_WIDTH = 92  # characters of a comment's text after its indent and '# '
+
+
 def _yaml_float(value: float) -> str:
     """A float that YAML 1.1 (ROS 1's rosparam) reads as one too: a point and a signed exponent."""
     return f"{value:.4e}"
 
 
-def _noise_lines(noise: OdometryNoise | None, indent: str) -> list[str]:
-    """The covariance parameters and the comment that says what they are (export/odometry_noise.py)."""
-    if noise is None:
-        return [
-            f"{indent}# pose_covariance_diagonal and twist_covariance_diagonal are not set: the session has",
-            f"{indent}# no validation (or cross-validation) and no fit that measures the odometry's noise.",
-        ]
+def _noise_lines(noise: OdometryNoise | Unmeasured | None, indent: str) -> list[str]:
+    """The covariance parameters and the comment that says what they are (export/odometry_noise.py), or
+    the comment that says why the session could not measure them (None: nothing was measured)."""
+    if not isinstance(noise, OdometryNoise):
+        reason = noise.reason if noise is not None else NO_VALIDATION
+        text = f"pose_covariance_diagonal and twist_covariance_diagonal are not set: {reason}."
+        return [f"{indent}# {line}" for line in textwrap.wrap(text, COMMENT_WIDTH)]
     deg = math.degrees
     kind = "measured" if noise.measured else "an upper bound"
     pose = ", ".join(_yaml_float(v) for v in noise.pose_diagonal())
@@ -130,7 +134,7 @@ def ros_yaml_text(
     results: dict[str, Any],
     method: str | None = None,
     node: str = "diff_drive_controller",
-    noise: OdometryNoise | None = None,
+    noise: OdometryNoise | Unmeasured | None = None,
     robot: dict[str, Any] | None = None,
 ) -> str:
     """ros2_controllers diff_drive_controller parameters: configured values, multipliers on them, noise.
@@ -163,7 +167,7 @@ def ros1_yaml_text(
     results: dict[str, Any],
     method: str | None = None,
     node: str = "diff_drive_controller",
-    noise: OdometryNoise | None = None,
+    noise: OdometryNoise | Unmeasured | None = None,
     robot: dict[str, Any] | None = None,
 ) -> str:
     """ROS 1 (ros_controllers) diff_drive_controller parameters, with the per-wheel radius multipliers."""
@@ -193,8 +197,9 @@ def ros1_yaml_text(
     )
 
 
-def session_noise(results: dict[str, Any], method: str | None, session: Path) -> OdometryNoise | None:
-    """The odometry noise of the session's estimate (export/odometry_noise.py), for the ROS exports."""
+def session_noise(results: dict[str, Any], method: str | None, session: Path) -> OdometryNoise | Unmeasured:
+    """The odometry noise of the session's estimate (export/odometry_noise.py), or why the session could
+    not measure it, for the ROS exports."""
     from labtool.session.reader import load
 
     name, _ = _method(results, method)

@@ -14,13 +14,17 @@ trust the odometry more than it deserves):
   camera's when the residuals show one (`slip_xy`, `slip_theta` per increment, else 0):
   k = 4 n slip_xy² / W and k = b² n slip_theta² / W over its n increments and W of travel;
 - from the validation: the calibrated odometry's heading error on data the fit never saw grows
-  as a random walk, E[H²] = sigma_theta² + k W(t) / b², where sigma_theta is the camera's heading
-  noise that the ml residuals measure; the mean of H² is the validation's heading_rms², so
+  as a random walk, E[H²] = sigma_theta² + k W(t) / b², where sigma_theta is the pose source's
+  heading noise that the ml residuals measure; the mean of H² is the validation's heading_rms², so
   k = b² (heading_rms² - sigma_theta²) / mean W(t). (The increments between camera frames are too
   short for the fit to see a slip that the validation sees plainly, so this is usually the one.)
 
-When the validation error does not exceed the camera's noise by twice its standard error, the
-session cannot see the slip; k is then that bound, and the export says it is one.
+When the validation error does not exceed the pose source's noise by twice its standard error,
+the session cannot see the slip; k is then that bound, and the export says it is one. Both ways
+need headings: a pose source of positions only (UWB, a total station) measures no heading noise
+and paper does not run on it, so such a session's noise is `Unmeasured`, and the export says why
+rather than blaming a validation it has. The sentences name the pose source as the tables do
+(`tables.pose_source_noun`): motion capture's noise is not a camera's.
 
 The ROS covariances: `pose_covariance_diagonal` holds the variance the odometry adds per metre
 driven (x, y) and per radian turned (yaw) -- diff_drive_controller publishes the numbers as they
@@ -39,6 +43,7 @@ from typing import Any
 
 import numpy as np
 
+from labtool.export.tables import pose_source_noun
 from labtool.kinematics.params import Params
 from labtool.session.data import Phase, SessionData
 
@@ -86,6 +91,19 @@ class OdometryNoise:
         return [v, v, UNKNOWN, UNKNOWN, UNKNOWN, w]
 
 
+@dataclass(frozen=True)
+class Unmeasured:
+    """Why the session cannot measure its odometry's noise: a sentence the exports' comments end on."""
+
+    reason: str
+
+
+NO_VALIDATION = (
+    "the session has no validation (or cross-validation) and no fit that measures the odometry's noise"
+)
+FIT_SOURCE = "the increment residuals of the fit"
+
+
 def _travel(data: SessionData, phase: Phase, params: Params) -> tuple[np.ndarray, np.ndarray]:
     """(times, cumulative metres both wheels have rolled) over one phase's encoder readings."""
     enc = data.encoders.window(phase.t0, phase.t1)
@@ -124,8 +142,9 @@ def _from_fit(results: dict[str, Any], data: SessionData, params: Params) -> flo
 
 def _from_validation(
     results: dict[str, Any], data: SessionData, params: Params, method: str
-) -> tuple[float, float] | None:
-    """(k, its 2-sigma detection limit) from the calibrated odometry's heading error on unseen data."""
+) -> tuple[float, float] | str:
+    """(k, its 2-sigma detection limit) from the calibrated odometry's heading error on unseen data, or
+    why there is none (a sentence)."""
     sigma = _sigma_theta(results, method)
     if data.has_phase("validation"):
         summary = (results.get("validation") or {}).get(method)
@@ -136,8 +155,17 @@ def _from_validation(
         summary = cv.get(method)
         phases = [p for p in data.phases if p.name != "validation" and not p.is_trajectory]
         blocks = int(cv.get("blocks") or 0)
-    if not summary or sigma is None or not phases or blocks <= 0:
-        return None
+    if not summary or not phases or blocks <= 0:
+        return NO_VALIDATION
+    heading_rms = summary.get("heading_rms")
+    if sigma is None or not isinstance(heading_rms, int | float) or not math.isfinite(heading_rms):
+        noun = pose_source_noun(results)
+        if not data.pose_source.heading:
+            return (
+                f"the {noun}'s poses have no heading, and the wheel slip is measured from the odometry's "
+                "heading error beyond the heading noise, which cannot be measured from positions"
+            )
+        return f"no method measured the {noun}'s heading noise, beyond which the slip would show"
     mean_w, n = 0.0, 0
     for phase in phases:
         t, w = _travel(data, phase, params)
@@ -147,22 +175,22 @@ def _from_validation(
         mean_w += float(np.sum(np.interp(pt, t, w)))
         n += int(pt.size)
     if n == 0 or mean_w <= 0:
-        return None
+        return "the wheels did not roll while the validation's poses were recorded"
     mean_w /= n * blocks  # a block's travel counts from the block's start
     b = params.wheelbase
-    excess = float(summary["heading_rms"]) ** 2 - sigma**2
+    excess = float(heading_rms) ** 2 - sigma**2
     limit = 2.0 * sigma**2 * math.sqrt(2.0 / n)
     return b**2 * excess / mean_w, b**2 * limit / mean_w
 
 
 def odometry_noise(
     results: dict[str, Any], data: SessionData, method: str | None = None
-) -> OdometryNoise | None:
-    """The wheel-slip noise for the estimate of `method` (the default one); None if unmeasurable."""
+) -> OdometryNoise | Unmeasured:
+    """The wheel-slip noise for the estimate of `method` (the default one), or why it is unmeasurable."""
     name = method or results.get("default")
     entry = (results.get("methods") or {}).get(name or "")
     if not entry or "r_right" not in entry:
-        return None
+        return Unmeasured(f"there is no physical estimate {name!r} to measure the noise of")
     params = Params(float(entry["r_right"]), float(entry["r_left"]), float(entry["wheelbase"]))
     k_fit = _from_fit(results, data, params)
     val = _from_validation(results, data, params, str(name))
@@ -170,27 +198,23 @@ def odometry_noise(
     seconds = sum(p.duration for p in ident)
     rolled = sum(float(_travel(data, p, params)[1][-1]) for p in ident)
     rate = rolled / seconds if seconds > 0 else 0.0
-    k_val = None if val is None else max(val[0], 0.0)
+    noun = pose_source_noun(results)
+    if isinstance(val, str):
+        if k_fit:
+            return OdometryNoise(k_fit, True, FIT_SOURCE, params.wheelbase, rate, k_fit)
+        return Unmeasured(val)
+    k_val = max(val[0], 0.0)
     candidates = [k for k in (k_fit, k_val) if k]
-    if val is not None and (val[0] > val[1] or k_fit):
+    if val[0] > val[1] or k_fit:
         k = max(candidates)
-        source = (
-            "the validation heading error beyond the camera's noise"
-            if k == k_val
-            else "the increment residuals of the fit"
-        )
+        source = f"the validation heading error beyond the {noun}'s noise" if k == k_val else FIT_SOURCE
         return OdometryNoise(k, True, source, params.wheelbase, rate, k_fit, k_val)
-    if val is not None:
-        bound = max(val[0], 0.0) + val[1]
-        return OdometryNoise(
-            bound,
-            False,
-            "the validation heading error, which does not exceed the camera's noise",
-            params.wheelbase,
-            rate,
-            k_fit,
-            k_val,
-        )
-    if k_fit:
-        return OdometryNoise(k_fit, True, "the increment residuals of the fit", params.wheelbase, rate, k_fit)
-    return None
+    return OdometryNoise(
+        max(val[0], 0.0) + val[1],
+        False,
+        f"the validation heading error, which does not exceed the {noun}'s noise",
+        params.wheelbase,
+        rate,
+        k_fit,
+        k_val,
+    )
