@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -18,8 +19,10 @@ import pytest
 from estimation_cases import single_phase
 
 from labtool.cli import main
+from labtool.estimation import estimate_session
 from labtool.estimation.crlb import cramer_rao
 from labtool.estimation.preparation import prepare
+from labtool.export.report import phase_trajectories, render_report
 from labtool.kinematics.odometry import dead_reckon
 from labtool.kinematics.params import Params
 from labtool.session.reader import load
@@ -172,3 +175,42 @@ def test_two_sessions_of_positions_pool(positions: Path, tmp_path: Path, capsys)
     assert np.all(np.abs(z) < 3.5), z
     assert all(m["yaw"] is None for m in ml["marker"].values())
     assert 5 < obj["identifiability"]["condition"] < 75
+
+
+def test_the_report_draws_the_odometry_of_positions_as_the_validation_starts_it(positions: Path) -> None:
+    """The report's trajectories (and the CSV export's) start from the pose the validation aligns on,
+    not the first pose, whose heading a positioning system does not give: the calibrated odometry
+    is there, finite, and as far from the positions as the validation says. The words are the pose
+    source's, and the marker line the validation used is printed."""
+    data = load(positions)
+    res = estimate_session(data)
+    ml = res.estimates["ml"].params
+    tr = phase_trajectories(data, data.phase("validation"), {"nominal": data.nominal, "ml": ml})
+    assert tr is not None and np.isnan(tr.camera[:, 2]).all()
+    for name, odo in tr.odometry.items():
+        assert np.isfinite(odo).all(), name
+    rms = {
+        name: float(np.sqrt(np.mean(np.sum((odo[:, :2] - tr.camera[:, :2]) ** 2, axis=1))))
+        for name, odo in tr.odometry.items()
+    }
+    assert res.validation is not None
+    assert rms["ml"] == pytest.approx(res.validation["ml"].summary()["pos_rms"], abs=5e-4)  # 3.3 mm
+    assert rms["nominal"] > 10 * rms["ml"]
+    page = render_report(data, res)
+    text = re.sub(r"base64,[^']*", "", page)
+    assert "<figcaption>Trajectory: positioning system against odometry" in text
+    assert "camera" not in text.lower()
+    assert re.search(r"<p>validated with the marker pose forward -?\d+\.\d mm, left -?\d+\.\d mm, a point: "
+                     r"no yaw \(ml&#x27;s fit\)</p>", text)  # fmt: skip
+
+
+def test_the_ros_export_of_positions_says_why_it_sets_no_covariance(positions: Path, capsys) -> None:
+    """Positions give no heading noise, from which the slip is measured: the comment says so, and not
+    that the session lacks the validation it has."""
+    rc, out, err = _run(capsys, "export", str(positions), "--format", "ros-yaml", "--out", "-")
+    assert rc == 0, err
+    comment = " ".join(line.strip(" #") for line in out.splitlines() if line.strip().startswith("#"))
+    assert "are not set: the positioning system's poses have no heading" in comment
+    assert "cannot be measured from positions" in comment and "no validation" not in comment
+    assert "camera" not in out
+

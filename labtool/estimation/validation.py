@@ -261,6 +261,29 @@ def validate_track(
     `trajectory.to_axle`): the odometry is moved to that point instead, and aligned on positions.
     """
     grid = grid or make_grid(track.enc_t, track.enc_r, track.enc_l, track.t)
+    x, y, th = aligned_odometry(track, model, align, grid, point)
+    pos = np.hypot(track.x - x, track.y - y)
+    head = wrap_angle(track.theta - th)
+    nominal_ds, _ = increments(theta_right=grid.phi_r, theta_left=grid.phi_l, params=nominal)
+    return ValidationResult(track.t, pos, head, float(np.sum(np.abs(nominal_ds))))
+
+
+def aligned_odometry(
+    track: Track,
+    model: Odometry,
+    align: float = ALIGN_SECONDS,
+    grid: Grid | None = None,
+    point: Marker = NO_MARKER,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The odometry of `model` at the track's camera times (x, y of `point`, the axle's heading), from
+    the start pose that lays it best on the poses of the first `align` seconds.
+
+    One helper for everything that draws or scores odometry against the poses (the validation, the
+    report's and the CSV export's trajectories), so that they start where the validation starts: from
+    a start pose averaged over seconds, not one noisy frame, and for positions without a heading from
+    the direction of travel (`align_pose0`), where a first pose's NaN heading would leave no odometry.
+    """
+    grid = grid or make_grid(track.enc_t, track.enc_r, track.enc_l, track.t)
     ds, dth = _increments(model, grid.phi_r, grid.phi_l)
     x, y, th = integrate(ds, dth, (0.0, 0.0, 0.0))
     c = grid.cam
@@ -270,12 +293,7 @@ def validate_track(
     xc, yc, thc = marker_point(x[c], y[c], th[c], point)
     x0, y0, th0 = align_pose0(xc, yc, thc, track, first)
     cs, sn = np.cos(th0), np.sin(th0)
-    xr = cs * xc - sn * yc
-    yr = sn * xc + cs * yc
-    pos = np.hypot(track.x - (x0 + xr), track.y - (y0 + yr))
-    head = wrap_angle(track.theta - (th[c] + th0))
-    nominal_ds, _ = increments(theta_right=grid.phi_r, theta_left=grid.phi_l, params=nominal)
-    return ValidationResult(track.t, pos, head, float(np.sum(np.abs(nominal_ds))))
+    return x0 + (cs * xc - sn * yc), y0 + (sn * xc + cs * yc), th[c] + th0
 
 
 def validate_tracks(

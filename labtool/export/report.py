@@ -1,11 +1,17 @@
 """The HTML report of a session: one self-contained file with the figures the paper shows.
 
 A colleague opens `report.html` in a browser, without labtool: the figures are
-PNG images embedded in the page. They are the trajectory (camera, nominal
+PNG images embedded in the page. They are the trajectory (the poses, nominal
 odometry, calibrated odometry), the estimates converging over time (the
 paper's Fig. 4), the validation error over time per method (the paper's
 Fig. 10), and the parameter table with intervals. matplotlib draws them (Agg,
 no display needed).
+
+The odometry starts where the validation starts it (`validation.aligned_odometry`: aligned on the
+first seconds of poses), so that a figure and the validation table beside it show one comparison,
+and a pose source of positions only, whose first pose has no heading, still gets its odometry
+drawn. The words are the session's: its pose source's noun (`tables.pose_source_noun`), and the
+marker pose the validation used (`tables.validation_marker_lines`), as the CLI prints them.
 """
 
 from __future__ import annotations
@@ -22,24 +28,28 @@ import numpy as np
 from labtool import __version__
 from labtool.estimation import SessionResults
 from labtool.estimation.sync import interpolate_counts
-from labtool.export.tables import wheelbase_label
-from labtool.kinematics.odometry import dead_reckon_counts
+from labtool.estimation.tracks import Track
+from labtool.estimation.trajectory import make_grid
+from labtool.estimation.validation import ALIGN_SECONDS, aligned_odometry
+from labtool.export.tables import pose_source_noun, validation_marker_lines, wheelbase_label
+from labtool.kinematics.odometry import wheel_angles
 from labtool.kinematics.params import PARAM_NAMES, Params
 from labtool.session.data import Phase, SessionData
 
 
 @dataclass(frozen=True)
 class Trajectories:
-    """One phase seen by the camera and dead-reckoned with each parameter set from its first pose."""
+    """One phase's poses and its odometry with each parameter set, started as the validation starts it."""
 
     phase: Phase
     t: np.ndarray
-    camera: np.ndarray  # (N, 3): x, y, unwrapped theta
+    camera: np.ndarray  # (N, 3): x, y, theta of the pose source (theta NaN for positions only)
     odometry: dict[str, np.ndarray]  # name -> (N, 3)
 
 
 def phase_trajectories(data: SessionData, phase: Phase, params: dict[str, Params]) -> Trajectories | None:
-    """Camera poses of a phase and the odometry of each parameter set at the same times."""
+    """The poses of a phase and the odometry of each parameter set at the same times, from the start
+    pose the poses of the phase's first ALIGN_SECONDS give (`validation.aligned_odometry`)."""
     part = data.select(phase)
     t, x, y, theta = part.poses.ok()
     enc = part.encoders
@@ -49,17 +59,24 @@ def phase_trajectories(data: SessionData, phase: Phase, params: dict[str, Params
     t, x, y, theta, counts = t[valid], x[valid], y[valid], theta[valid], counts[valid]
     if t.size < 2:
         return None
-    odometry = {}
-    for name, p in params.items():
-        ox, oy, oth = dead_reckon_counts(
-            right=counts[:, 1],
-            left=counts[:, 0],
-            params=p,
-            ticks_per_rev=data.ticks_per_rev,
-            pose0=(float(x[0]), float(y[0]), float(theta[0])),
-        )
-        odometry[name] = np.column_stack([ox, oy, oth])
+    tpr = data.ticks_per_rev
+    phi = wheel_angles(counts, tpr)
+    enc_t = np.asarray(enc.t, dtype=float)
+    track = Track(
+        phase.name, enc_t, wheel_angles(enc.right, tpr), wheel_angles(enc.left, tpr),
+        t, x, y, theta, phi[:, 1], phi[:, 0],
+    )  # fmt: skip
+    grid = make_grid(track.enc_t, track.enc_r, track.enc_l, track.t)
+    odometry = {name: np.column_stack(aligned_odometry(track, p, grid=grid)) for name, p in params.items()}
     return Trajectories(phase, t, np.column_stack([x, y, theta]), odometry)
+
+
+def trajectory_caption(results: dict[str, Any]) -> str:
+    """The trajectory figure's caption: what recorded the poses, and where the odometry starts."""
+    return (
+        f"Trajectory: {pose_source_noun(results)} against odometry, started as the validation starts it "
+        f"(aligned on the first {ALIGN_SECONDS:g} s of each phase)"
+    )
 
 
 def parameter_sets(results: SessionResults, obj: dict[str, Any], truth: Params | None) -> dict[str, Params]:
@@ -92,10 +109,11 @@ def _figures(data: SessionData, results: SessionResults, obj: dict[str, Any]) ->
         data.phases
     )
     trajs = [tr for p in phases if (tr := phase_trajectories(data, p, shown)) is not None]
+    noun = pose_source_noun(obj)
     if trajs:
         fig, axes = plt.subplots(1, len(trajs), figsize=(5.2 * len(trajs), 4.8), squeeze=False)
         for ax, tr in zip(axes[0], trajs, strict=True):
-            ax.plot(tr.camera[:, 0], tr.camera[:, 1], "k.", ms=1.5, label="camera")
+            ax.plot(tr.camera[:, 0], tr.camera[:, 1], "k.", ms=1.5, label=noun)
             for (name, xy), style in zip(tr.odometry.items(), ("r--", "b-"), strict=False):
                 ax.plot(xy[:, 0], xy[:, 1], style, lw=1.2, label=f"odometry, {name}")
             ax.set_title(f"{tr.phase.name}: {tr.phase.kind or 'path'}")
@@ -104,7 +122,7 @@ def _figures(data: SessionData, results: SessionResults, obj: dict[str, Any]) ->
             ax.set_aspect("equal", adjustable="datalim")
             ax.grid(alpha=0.3)
         axes[0][0].legend(fontsize=8, loc="best")
-        figures.append(("Trajectory: camera against odometry from the same start", _png(fig)))
+        figures.append((trajectory_caption(obj), _png(fig)))
         plt.close(fig)
 
     if results.rls is not None and results.rls.series.t.size > 1:
@@ -260,6 +278,7 @@ def render_report(data: SessionData, results: SessionResults) -> str:
         truth_line,
         "<h2>Parameters</h2>",
         _parameter_table(obj),
+        "".join(f"<p>{html.escape(line)}</p>" for line in validation_marker_lines(obj)),
         four_line,
         f"<p>Identifiability: step-1 condition number {ident.get('condition') or '–'}"
         + (f" — {html.escape(ident.get('message') or '')}" if ident.get("message") else "")

@@ -3,8 +3,10 @@
 The session's own CSV files are raw (counts, poses at their own times); a
 spreadsheet user wants one table per question. `parameters.csv` has a row per
 method; `trajectory.csv` has a row per camera pose, with the encoder counts
-interpolated at that time and the pose each parameter set dead-reckons from
-the phase's first pose.
+interpolated at that time and the pose each parameter set dead-reckons, from
+the start pose the phase's first seconds of poses give, as the validation
+starts it (`report.phase_trajectories`; a first pose alone would leave a
+positions-only session, whose poses have no heading, without odometry).
 """
 
 from __future__ import annotations
