@@ -214,3 +214,21 @@ def test_the_ros_export_of_positions_says_why_it_sets_no_covariance(positions: P
     assert "cannot be measured from positions" in comment and "no validation" not in comment
     assert "camera" not in out
 
+
+def test_a_yaw_given_for_a_point_is_said_to_be_ignored(positions: Path, capsys) -> None:
+    truth = load(positions).truth
+    given = ",".join(repr(getattr(truth, n)) for n in ("r_right", "r_left", "wheelbase"))
+    runs = {}
+    for pose in ("0.01,0,30", "0.01,0"):
+        args = ("--params", given, "--marker-pose", pose, "--json")
+        rc, out, err = _run(capsys, "validate", str(positions), *args)
+        assert rc == 0, err
+        runs[pose] = json.loads(out)
+    with_yaw, without = runs["0.01,0,30"], runs["0.01,0"]
+    assert with_yaw["validation"] == without["validation"]  # the yaw changed nothing
+    assert with_yaw["validation_marker"]["yaw"] is None
+    assert "its yaw of 30.00 deg is ignored" in with_yaw["validation_marker"]["note"]
+    assert "note" not in without["validation_marker"]
+    rc, out, _ = _run(capsys, "validate", str(positions), "--params", given, "--marker-pose", "0.01,0,30")
+    assert rc == 0
+    assert "a point: no yaw (given with --marker-pose: its yaw of 30.00 deg is ignored" in out

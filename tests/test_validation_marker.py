@@ -131,7 +131,8 @@ def test_a_marker_pose_is_the_inverse_of_a_fits_mount_for_any_configured_marker(
         ("0.01,0,200", "within 180 degrees"),
         ("0.01", "is not FORWARD,LEFT[,YAW_DEG]"),
         ("0.01,0,1,2", "is not FORWARD,LEFT[,YAW_DEG]"),
-        ("nan,0", "finite numbers"),
+        ("nan,0", "'nan,0': the marker's forward offset must be a finite number"),  # no "separation"
+        ("0.01,inf,nan", "the marker's left offset and yaw must be finite numbers"),
         ("estimate", "give configured or estimated"),
     ],
 )
@@ -139,7 +140,7 @@ def test_a_bad_marker_pose_is_one_line(estimated, value: str, said: str) -> None
     params = ("--params", "0.008,0.008,0.053")
     rc, out, err = cli("validate", str(estimated[0]), *params, f"--marker-pose={value}")
     assert rc == 2 and out == "" and err.count("\n") == 1
-    assert err.startswith("labtool: --marker-pose") and said in err
+    assert err.startswith("labtool: --marker-pose") and said in err and "separation" not in err
 
 
 def test_without_a_fit_of_this_session_the_configured_marker_is_used_and_said(copy: Path) -> None:
@@ -174,6 +175,24 @@ def test_an_older_results_json_gives_its_ml_marker_and_a_damaged_one_is_named(co
     # The configured marker needs no results.json: a damaged one does not stand in its way.
     rc, _, err = cli("validate", str(copy), "--params", "0.008,0.008,0.053", "--marker-pose", "configured")
     assert rc == 0, err
+
+
+def test_a_damaged_marker_source_is_said_to_be_damaged_not_unfitted(copy: Path, estimated) -> None:
+    """The configured marker stands in for a results.json whose validation_marker.source is none that
+    estimate writes; the note says the file is damaged, and keeps "no method could fit it" for the
+    estimate that recorded the configured marker because no method fitted one."""
+    _, est = estimated
+    for source, said, unsaid in (
+        ("mll", "is damaged: its validation_marker.source 'mll' is none of ml, paper, configured", "fit it"),
+        (7, "validation_marker.source 7 is none of", "fit it"),
+        ("configured", "has no fitted marker pose (no method could fit it)", "is damaged"),
+    ):
+        recorded = {**est, "validation_marker": {**est["validation_marker"], "source": source}}
+        (copy / RESULTS).write_text(json.dumps(recorded))
+        marker = validate(copy, est["methods"]["ml"])["validation_marker"]
+        assert marker["source"] == "configured" and said in marker["note"] and unsaid not in marker["note"]
+    rc, _, err = cli("validate", str(copy), "--params", "0.008,0.008,0.053", "--marker-pose", "estimated")
+    assert rc == 2 and err.count("\n") == 1 and "no method could fit it" in err
 
 
 def test_a_pooled_estimate_names_each_sessions_marker_and_validate_agrees(estimated, tmp_path) -> None:

@@ -17,6 +17,7 @@ from typing import Any
 
 from labtool.errors import BadInput
 from labtool.export.tables import text_table, validation_marker_lines, validation_rows
+from labtool.files.text import printable
 from labtool.kinematics.marker import MarkerMount
 from labtool.kinematics.params import Params
 
@@ -63,7 +64,7 @@ def marker_pose_option(text: str) -> str | MarkerMount:
     try:
         return MarkerMount.parse_pose(text)
     except BadInput as exc:
-        raise BadInput(f"--marker-pose: {exc}") from None
+        raise BadInput(f"--marker-pose {printable(text)!r}: {exc}") from None
 
 
 def run(args: argparse.Namespace) -> int:

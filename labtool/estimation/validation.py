@@ -47,6 +47,7 @@ from labtool.estimation.trajectory import (
     marker_point,
     to_axle,
 )
+from labtool.files.text import printable
 from labtool.kinematics.marker import MarkerMount
 from labtool.kinematics.odometry import increments, integrate
 from labtool.kinematics.params import Params
@@ -217,7 +218,12 @@ def _marker_for(
     "configured": the poses as recorded; a `MarkerMount`: where the marker sits."""
     configured = session_marker(data)
     if isinstance(choice, MarkerMount):
-        return ValidationMarker.at(choice, configured)
+        if data.pose_source.heading or choice.yaw == 0.0:
+            return ValidationMarker.at(choice, configured)
+        # Positions have no heading for a yaw to turn: the pose is validated as if no yaw were given,
+        # and the marker line says so rather than print the yaw the user typed as if it counted.
+        note = f"its yaw of {math.degrees(choice.yaw):.2f} deg is ignored, positions have no heading to turn"
+        return replace(ValidationMarker.at(replace(choice, yaw=0.0), configured), note=note)
     if choice == "configured":
         return ValidationMarker.as_configured(configured)
     path = folder / RESULTS
@@ -225,6 +231,8 @@ def _marker_for(
         why = f"{path} is missing or records no estimate"
     elif results.get("session") != data.id:
         why = f"{path} is session {results.get('session')}'s, not {data.id}'s"
+    elif (damaged := _damaged_source(results, path)) is not None:
+        why = damaged
     else:
         fitted = ValidationMarker.of_results(results, configured, where=str(path))
         if fitted is not None:
@@ -236,6 +244,25 @@ def _marker_for(
             "--marker-pose configured or FORWARD,LEFT[,YAW_DEG]"
         )
     return ValidationMarker.as_configured(configured, why)
+
+
+# The sources `labtool estimate` records in results.json's validation_marker: a fit, or the configured
+# marker where no method could fit one (`ValidationMarker.of_estimates`).
+RECORDED_SOURCES = (*FITTED_MARKER, "configured")
+
+
+def _damaged_source(results: Mapping[str, Any], path: Path) -> str | None:
+    """Why results.json's validation_marker.source cannot be read, or None when it can (or there is
+    none): a value estimate never writes is damage, not a fit that failed, and is said as such."""
+    recorded = results.get("validation_marker")
+    if not isinstance(recorded, dict) or "source" not in recorded:
+        return None
+    source = recorded["source"]
+    if isinstance(source, str) and source in RECORDED_SOURCES:
+        return None
+    shown = printable(repr(source))
+    shown = shown if len(shown) <= 40 else shown[:37] + "..."
+    return f"{path} is damaged: its validation_marker.source {shown} is none of {', '.join(RECORDED_SOURCES)}"
 
 
 def _increments(model: Odometry, phi_r: np.ndarray, phi_l: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

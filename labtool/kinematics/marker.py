@@ -117,9 +117,14 @@ class MarkerMount:
     tag: TagSpec | None = None
 
     def __post_init__(self) -> None:
-        values = (self.separation, self.forward, self.left, self.yaw)
-        if not all(isinstance(v, int | float) and math.isfinite(v) for v in values):
-            raise BadInput("the marker's separation, offsets and yaw must be finite numbers")
+        values = {
+            "LED separation": self.separation, "forward offset": self.forward,
+            "left offset": self.left, "yaw": self.yaw,
+        }  # fmt: skip
+        bad = [name for name, v in values.items() if not (isinstance(v, int | float) and math.isfinite(v))]
+        if bad:  # named, so that a message of an option that takes no separation does not speak of one
+            numbers = "a finite number" if len(bad) == 1 else "finite numbers"
+            raise BadInput(f"the marker's {' and '.join(bad)} must be {numbers}")
         if not 0.005 <= self.separation <= 0.5:
             raise BadInput(
                 f"the LED separation {self.separation:g} m is not between 0.005 and 0.5 m: give it in metres"
