@@ -449,7 +449,7 @@ def read_bag(bag: Path, sel: BagSelection, known_ticks: int | None = None) -> Re
         if plan.truth is None:  # the onboard procedure: the gyro is the only reference
             wheels, ticks, notes = _read_wheels(bag, plan, sel, rows, known_ticks)
             imu, notes["imu"] = onboard_imu(plan.imu.result(reader.typestore, ros1), plan.imu.name)
-            return replace(without_poses(wheels, ticks, notes, _wheel_source(plan)), imu=imu)
+            return without_poses(wheels, ticks, notes, _wheel_source(plan), imu, plan.imu.name)
         t_p, values = plan.truth.result(reader.typestore, ros1)
         gyro = plan.imu.result(reader.typestore, ros1) if plan.imu is not None else None
     t_p, values, repeats = _pose_order(t_p, values)
