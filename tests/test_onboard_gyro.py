@@ -18,6 +18,10 @@ import pytest
 from labtool.cli import main
 from labtool.errors import SessionError
 from labtool.estimation import estimate_session
+from labtool.estimation.methods import gyro
+from labtool.estimation.preparation.stages import estimation_phases
+from labtool.estimation.preparation.wheels import angles_from_counts
+from labtool.session.data import MAX_RATE
 from labtool.session.reader import load
 from labtool.simulation.core import LabConfig, Segment, simulate_segments
 from labtool.simulation.segments import arc
@@ -65,10 +69,45 @@ def test_gyro_and_one_measured_run_recover_the_truth_and_the_bias(onboard: Path)
     bias_z = (est.diagnostics["gyro_bias"] - BIAS) / est.diagnostics["gyro_bias_std"]
     assert abs(bias_z) < 3.5 and est.diagnostics["gyro_bias_std"] < math.radians(0.03)
     assert 0.8 < est.diagnostics["gyro_sigma"] / math.radians(0.2) < 1.2
-    assert res.crlb is not None and np.allclose(res.crlb.std, est.std)
+    # The reported bound is the fit's own covariance; the yardstick is the bound at the true noise.
+    wheels = angles_from_counts(data.encoders, data.ticks_per_rev)
+    spans = [(p.t0, p.t1) for p in estimation_phases(data)]
+    rounding = est.diagnostics["rounding_share"]
+    crlb = gyro.bound(wheels, data.imu, spans, data.distances, truth, math.radians(0.2), rounding)
+    assert res.crlb is not None and np.allclose(res.crlb.std, np.sqrt(np.diag(crlb)), rtol=0.15)
     assert any("scale factor cannot be told from the wheelbase" in w for w in res.warnings)
     obj = res.to_json()
     assert obj["noise"]["model"].startswith("gyro") and obj["methods"]["gyro"]["gyro"]["bias"] < 0
+
+
+@pytest.mark.parametrize("rate", ["1e300", "100", "10", "3"])
+def test_one_wild_gyro_sample_is_dropped_counted_and_said(onboard: Path, tmp_path: Path, rate: str) -> None:
+    """One glitch row in 18705 (review of issue 23): beyond MAX_RATE the reader drops it, below it the
+    increment screen does; either way the estimate stays at the truth and the user is told."""
+    folder = tmp_path / "glitch"
+    shutil.copytree(onboard, folder)
+    lines = (folder / "imu.csv").read_text().splitlines()
+    t = lines[3000].split(",")[0]
+    lines[3000] = f"{t},{rate}"
+    (folder / "imu.csv").write_text("\n".join(lines) + "\n")
+    data = load(folder)
+    res = estimate_session(data)
+    est = res.estimates["gyro"]
+    assert data.truth is not None
+    z = (est.params.as_array() - data.truth.as_array()) / est.std
+    assert np.all(np.abs(z) < 3.5), z
+    assert 0.8 < est.diagnostics["gyro_sigma"] / math.radians(0.2) < 1.2
+    if float(rate) > MAX_RATE:
+        assert len(data.imu or ()) == len(load(onboard).imu or ()) - 1
+        assert any("1 of" in w and "faster than a robot turns" in w for w in data.warnings)
+    else:
+        assert 1 <= res.checks["gyro_wild_increments"] <= 2
+        assert any("gyro increments were wild" in w for w in res.warnings)
+
+
+def test_a_clean_session_loses_no_increment(onboard: Path) -> None:
+    res = estimate_session(load(onboard))
+    assert res.checks["gyro_wild_increments"] == 0
 
 
 def test_without_a_distance_the_scale_is_named_and_estimate_exits_5(

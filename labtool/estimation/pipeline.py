@@ -647,6 +647,7 @@ def _fit_gyro(data: SessionData, plan: _Plan, est: dict[str, Estimate], res: Ses
     assert data.imu is not None
     try:
         est["gyro"] = gyro.estimate(plan.wheels, data.imu, _gyro_spans(data), data.distances, data.nominal)
+        res.checks["gyro_wild_increments"] = est["gyro"].diagnostics["wild_increments"]
         res.warnings.extend(est["gyro"].diagnostics.get("warnings", []))
     except (NotIdentifiable, *DEGENERATE) as exc:
         why = str(exc) if isinstance(exc, NotIdentifiable) else f"its fit is singular ({exc})"

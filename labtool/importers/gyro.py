@@ -1,10 +1,11 @@
 """The robot's gyro as every importer hands it on: yaw rates (and yaws) at stamps, checked once.
 
 A ROS bag's `sensor_msgs/Imu` (ros_imu) and a CSV log's rate or yaw column (csv_import) end
-the same way: samples in time order, a repeated stamp keeping its first sample (a rate has one
-value at one time), rows without a finite rate left out and counted, a rate in degrees per second
-refused before it reads as tens of turns a second, and the notes the manifest keeps under
-`source.imu`. A recording whose only reference is the gyro has no pose stream at all
+the same way: samples in time order, a repeated stamp keeping its first sample with a finite rate
+(a rate has one value at one time), rows without a finite rate left out and counted, a rate in
+degrees per second refused before it reads as tens of turns a second, a lone sample faster than any
+robot turns (`MAX_RATE`, the session reader's too: a glitch) dropped and counted, and the notes
+the manifest keeps under `source.imu`. A recording whose only reference is the gyro has no pose stream at all
 (`without_poses`); `recording.write_session` writes imu.csv either way (docs/onboard.md).
 
 A log with a yaw and no rate (an IMU whose filter publishes its heading only) gives its rate
@@ -15,15 +16,13 @@ back to within the curvature of a step.
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
 
 from labtool.errors import BadInput
 from labtool.importers.recording import NS, ImuSeries, PoseSeries, Recording, WheelSeries
-
-MAX_RATE = 4 * math.tau  # rad/s at the 99th percentile: beyond it, no robot turns (a unit in deg/s)
+from labtool.session.data import MAX_RATE
 
 
 def gyro_series(
@@ -32,25 +31,28 @@ def gyro_series(
     """The gyro's samples (rad/s; the yaw in rad, NaN where there is none) in time order, checked,
     and their notes. `unit_hint` ends the sentence that refuses degrees per second (what the
     source's unit is, or the option that gives it)."""
-    order = np.argsort(t_ns, kind="stable")
+    # Time order, and at one stamp a finite rate before an empty one: the first valid sample is kept.
+    order = np.lexsort((~np.isfinite(rate), t_ns))
     t_ns, rate = t_ns[order], rate[order]
     yaw = None if yaw is None else yaw[order]
     first = np.concatenate(([True], np.diff(t_ns) != 0)) if t_ns.size else np.zeros(0, dtype=bool)
     finite = first & np.isfinite(rate)
     if not finite.any():
         raise BadInput(f"{name}: no sample carries a finite yaw rate; is it the gyro?")
-    has_yaw = yaw is not None and bool(np.isfinite(yaw[finite]).any())
-    series = ImuSeries(t_ns[finite], rate[finite], yaw[finite] if has_yaw and yaw is not None else None)
-    high = float(np.percentile(np.abs(series.yaw_rate), 99))
+    high = float(np.percentile(np.abs(rate[finite]), 99))
     if high > MAX_RATE:
         raise BadInput(
             f"{name}: the yaw rate reaches {high:.0f} rad/s (99th percentile), more than a robot turns; "
             f"is it in degrees per second? {unit_hint}"
         )
+    possible = finite & (np.abs(np.where(finite, rate, 0.0)) <= MAX_RATE)
+    has_yaw = yaw is not None and bool(np.isfinite(yaw[possible]).any())
+    series = ImuSeries(t_ns[possible], rate[possible], yaw[possible] if has_yaw and yaw is not None else None)
     notes: dict[str, Any] = {
-        "samples": int(finite.sum()),
+        "samples": int(possible.sum()),
         "non_finite_dropped": int((first & ~np.isfinite(rate)).sum()),
         "duplicate_stamps_dropped": int((~first).sum()),
+        "impossible_dropped": int((finite & ~possible).sum()),
     }
     if series.t_ns.size > 1:
         period = float(np.median(np.diff(series.t_ns))) / NS

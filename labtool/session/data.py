@@ -7,6 +7,7 @@ last year.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -128,6 +129,11 @@ class ImuData:
     def window(self, t0: float, t1: float) -> ImuData:
         keep = (self.t >= t0) & (self.t <= t1)
         return _masked(self, keep)
+
+
+# rad/s: beyond it no robot turns; a sample past it is a glitch (or a log in deg/s, which the importers
+# refuse by the 99th percentile). The session reader and every importer drop such samples alike.
+MAX_RATE = 4 * math.tau
 
 
 @dataclass(frozen=True)

@@ -25,7 +25,16 @@ import numpy as np
 from labtool.errors import BadInput, SessionError
 from labtool.files.reading import parse_json, read_json, read_text
 from labtool.kinematics.params import PARAM_NAMES, Params
-from labtool.session.data import CommandData, Distance, EncoderData, ImuData, Phase, PoseData, SessionData
+from labtool.session.data import (
+    MAX_RATE,
+    CommandData,
+    Distance,
+    EncoderData,
+    ImuData,
+    Phase,
+    PoseData,
+    SessionData,
+)
 from labtool.session.distances import read_distances
 from labtool.session.format import (
     CAMERA,
@@ -439,7 +448,16 @@ def _read_imu(folder: Path, warnings: list[str]) -> ImuData:
     if bad.any():
         row = int(np.argmax(bad))
         raise SessionError(f"{table.path}: line {table.line(row)}: yaw_rate must be a number of rad/s")
-    return ImuData(c["t"], c["yaw_rate"], c.get("yaw"))
+    # A rate no robot turns at is a glitch of the gyro's link: dropped as the importers drop it, and said.
+    wild = np.abs(c["yaw_rate"]) > MAX_RATE
+    if wild.any():
+        warnings.append(
+            f"{table.path}: {int(wild.sum())} of {wild.size} yaw rates exceed {MAX_RATE:.0f} rad/s, faster "
+            f"than a robot turns (first at line {table.line(int(np.argmax(wild)))}); they were left out"
+        )
+    keep = ~wild
+    yaw = c.get("yaw")
+    return ImuData(c["t"][keep], c["yaw_rate"][keep], None if yaw is None else yaw[keep])
 
 
 def _distances(manifest: dict[str, Any], encoders: EncoderData, path: Path) -> tuple[Distance, ...]:

@@ -46,6 +46,7 @@ import numpy as np
 from labtool.errors import NotIdentifiable
 from labtool.estimation.identifiability import MIN_TURN_SHARE, Identifiability, assess
 from labtool.estimation.result import Estimate
+from labtool.estimation.stats import mad_sigma
 from labtool.kinematics.params import Params
 from labtool.session.data import Distance, ImuData
 from labtool.session.distances import check_runs
@@ -60,6 +61,10 @@ GAP_PERIODS = 5.0  # a gyro gap longer than this many sample periods is not brid
 MIN_KNOT_SAMPLES = 2  # gyro samples between two knots at least: keeps the covariance tridiagonal
 TURN_WARNING = math.radians(5.0)  # a measured run that turned more than this draws a warning
 BIAS_INFLATION_LIMIT = 10.0  # the bias may triple alpha's std, no more
+# An increment whose residual is this many robust stds of the gyro's noise beyond the largest error its
+# encoders' rounding can make is a glitch (a wild sample within MAX_RATE): 6 sigma is 2e-9 a row of
+# normal noise, so a clean session of an hour loses none.
+WILD_Z = 6.0
 
 
 class Wheels(Protocol):
@@ -96,6 +101,27 @@ class Increments:
     @property
     def columns(self) -> np.ndarray:
         return np.column_stack([self.d_right, self.d_left, self.dt])
+
+    def subset(self, keep: np.ndarray) -> Increments:
+        """The increments where `keep`, with their exact marginal covariance: a tridiagonal matrix
+        without row j is still tridiagonal, rows j-1 and j+1 being uncorrelated in it."""
+        # The kept rows' superdiagonal: each kept row's coupling to the next kept row (0 across a gap).
+        idx = np.flatnonzero(keep)
+        adjacent = np.diff(idx) == 1
+        sup = np.where(adjacent, self.gyro_super[idx[:-1]], 0.0) if idx.size > 1 else np.zeros(0)
+        chained = np.where(adjacent, self.chained[idx[:-1]], 0.0) if idx.size > 1 else np.zeros(0)
+        return Increments(
+            self.y[keep],
+            self.d_right[keep],
+            self.d_left[keep],
+            self.dt[keep],
+            self.gyro_diag[keep],
+            sup,
+            self.rounded[keep],
+            chained,
+            self.period,
+            self.segments,
+        )
 
 
 def _hat_integral(tg: np.ndarray, i: np.ndarray, e: np.ndarray) -> np.ndarray:
@@ -212,6 +238,43 @@ def gyro_increments(wheels: Wheels, imu: ImuData, spans: Sequence[tuple[float, f
         period,
         len(parts),
     )
+
+
+def screened(inc: Increments, nominal: Params, tick: float) -> tuple[Increments, int]:
+    """The increments without the wild ones, and how many those were (the pose screen's rule, on the
+    gyro: a MAD-based noise level that a few glitches do not move, docs/onboard.md).
+
+    A lone gyro sample far off (a bit flipped on the link, below MAX_RATE) shifts the one or two
+    increments around it by radians against a noise of milliradians; left in, it sets the
+    likelihood's noise level (61 deg/s a sample from one row in 18705) and widens every interval.
+    Residuals are of a weighted fit (weights of the gyro's own noise), refitted without the wild rows
+    until none changes; an increment may differ by its encoders' rounding at most (a tick a wheel).
+    """
+    n = len(inc)
+    if n < 4:
+        return inc, 0
+    X, y = inc.columns, inc.y
+    scale = np.sqrt(np.maximum(inc.gyro_diag, 1e-300))
+    rounding = (abs(nominal.alpha_right) + abs(nominal.alpha_left)) * tick
+    wild = ~(np.isfinite(y) & np.isfinite(X).all(axis=1))
+    for _ in range(5):
+        keep = ~wild
+        if keep.sum() <= X.shape[1]:
+            return inc, 0
+        w = 1.0 / scale[keep]
+        try:
+            z = np.linalg.lstsq(X[keep] * w[:, None], y[keep] * w, rcond=None)[0]
+        except np.linalg.LinAlgError:
+            return inc, 0
+        r = np.where(wild, np.inf, y - X @ np.nan_to_num(z))
+        u = r / scale
+        sigma = mad_sigma(u[keep])
+        new = ~(np.abs(r) <= WILD_Z * sigma * scale + rounding)
+        if np.array_equal(new, wild):
+            break
+        wild = new
+    dropped = int(wild.sum())
+    return (inc.subset(~wild), dropped) if dropped else (inc, 0)
 
 
 def _merged(spans: Sequence[tuple[float, float]]) -> list[tuple[float, float]]:
@@ -380,7 +443,8 @@ def session_identifiability(
 ) -> Identifiability:
     """`identify` for a session (the pipeline's check before any fit); a bad distance is a BadInput."""
     runs, _ = measured_runs(wheels, distances, nominal)
-    return identify(gyro_increments(wheels, imu, spans), runs, nominal)
+    inc, _ = screened(gyro_increments(wheels, imu, spans), nominal, wheels.tick)
+    return identify(inc, runs, nominal)
 
 
 # --------------------------------------------------------------------------- the fit
@@ -569,8 +633,13 @@ def estimate(
 ) -> Estimate:
     """r_right, r_left and the wheelbase from the gyro and the tape-measured runs, or NotIdentifiable
     (raised by the caller from `identify`) when they cannot give them."""
-    inc = gyro_increments(wheels, imu, spans)
+    inc, wild = screened(gyro_increments(wheels, imu, spans), nominal, wheels.tick)
     runs, warnings = measured_runs(wheels, distances, nominal)
+    if wild:
+        warnings.append(
+            f"{wild} of {len(inc) + wild} gyro increments were wild (beyond {WILD_Z:g} robust stds of the "
+            "gyro's noise: a glitch in imu.csv) and were left out of the fit; look at its samples there"
+        )
     ident = identify(inc, runs, nominal)
     if not ident.ok:
         raise NotIdentifiable(ident.message)
@@ -589,6 +658,7 @@ def estimate(
         "gyro_period": period,
         "gyro_noise_density": sigma * math.sqrt(period),  # rad/s/sqrt(Hz)
         "increments": len(inc),
+        "wild_increments": wild,
         "stretches": inc.segments,
         "residual_rms": result.residual_rms,
         "rounding_share": result.rounding,
