@@ -232,3 +232,22 @@ def test_a_taped_run_given_twice_or_while_moving_is_refused_wherever_it_comes_in
     assert main(["estimate", str(tmp_path / "once"), "--distance", run, "--no-write"]) == 2
     err = capsys.readouterr().err
     assert "overlaps distances[0]" in err and err.count("\n") == 1, err
+
+
+def test_a_distance_too_large_for_a_float_is_one_line_everywhere(
+    onboard: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # 1 followed by 400 zeros parses as an int whose isfinite overflows: the session format's one
+    # number rule (session/format.py is_number) refuses it for info, estimate and sessions alike.
+    folder = tmp_path / "huge"
+    shutil.copytree(onboard, folder)
+    manifest = json.loads((folder / "session.json").read_text())
+    manifest["id"] = folder.name
+    manifest["distances"][0]["t0"] = 10**400
+    (folder / "session.json").write_text(json.dumps(manifest))
+    for words in (["info", str(folder)], ["estimate", str(folder), "--no-write"]):
+        rc, _, err = run(capsys, *words)
+        assert rc == 2 and "distances[0].t0 is 1000" in err and "must be a number" in err
+        assert err.count("\n") == 1, err
+    rc, out, _ = run(capsys, "sessions", str(tmp_path))
+    assert rc == 0 and "huge" in out and "unreadable" in out

@@ -18,6 +18,7 @@ import numpy as np
 from labtool.errors import BadInput, SessionError
 from labtool.kinematics.params import Params
 from labtool.session.data import Distance
+from labtool.session.format import is_number
 
 # A tape measure read to the millimetre over a metre or two, its ends marked on the floor by eye.
 DEFAULT_STD = 0.001  # m
@@ -31,10 +32,6 @@ MARK = 2.0 * REST_WINDOW
 # are never 50 % off (labtool's own rule for --params), millimetres typed as metres are 1000x.
 MAX_OFF = 0.5
 _FORM = "T0,T1,METRES[,STD] (session seconds, metres), e.g. 2.0,19.5,1.000,0.001"
-
-
-def _number(value: object) -> bool:
-    return not isinstance(value, bool) and isinstance(value, int | float) and math.isfinite(value)
 
 
 def _checked(t0: float, t1: float, metres: float, std: float, where: str, error: type[BadInput]) -> None:
@@ -82,10 +79,10 @@ def read_distances(raw: object, where: str) -> tuple[Distance, ...]:
         if not isinstance(entry, dict):
             raise SessionError(f"{at} must be an object with t0, t1 (session seconds), metres and std")
         for key in ("t0", "t1", "metres"):
-            if not _number(entry.get(key)):
+            if not is_number(entry.get(key)):
                 raise SessionError(f"{at}.{key} is {entry.get(key)!r:.40}; it must be a number")
         std = entry.get("std", DEFAULT_STD)
-        if not _number(std):
+        if not is_number(std):
             raise SessionError(f"{at}.std is {std!r:.40}; it must be a number of metres")
         d = Distance(float(entry["t0"]), float(entry["t1"]), float(entry["metres"]), float(std))
         _checked(d.t0, d.t1, d.metres, d.std, at, SessionError)

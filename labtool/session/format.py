@@ -6,6 +6,7 @@ and the exporters alike.
 
 from __future__ import annotations
 
+import math
 import re
 from datetime import UTC, datetime
 
@@ -75,3 +76,15 @@ def make_session_id(start: datetime, path_kind: str) -> str:
 
 def iso_utc(moment: datetime) -> str:
     return moment.astimezone(UTC).strftime("%Y-%m-%dT%H:%M:%S.") + f"{moment.microsecond // 1000:03d}Z"
+
+
+def is_number(value: object) -> bool:
+    """A finite JSON number: not a bool, and not an integer too large for a float (a t0 of 1 followed by
+    400 zeros parses as a Python int whose isfinite overflows). Every number a session's JSON holds is
+    tested by this one rule, so that no reader of it ends in an OverflowError traceback."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return False
+    try:
+        return math.isfinite(value)
+    except OverflowError:
+        return False

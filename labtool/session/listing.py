@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 import os
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -11,7 +10,7 @@ from typing import Any
 
 from labtool.errors import LabtoolError, SessionError
 from labtool.kinematics.params import PARAM_NAMES
-from labtool.session.format import MANIFEST
+from labtool.session.format import MANIFEST, is_number
 from labtool.session.reader import effective_status, read_manifest
 from labtool.session.results import read_results
 
@@ -84,10 +83,8 @@ def _headline(folder: Path) -> dict[str, Any] | None:
         return None
     headline: dict[str, Any] = {"method": default, **{k: method[k] for k in PARAM_NAMES}}
     val = (results.get("validation") or {}).get(default)
-    if isinstance(val, dict) and _is_number(val.get("pos_rms")):
+    if isinstance(val, dict) and is_number(val.get("pos_rms")):
         headline["pos_rms"] = val["pos_rms"]
     return headline
 
 
-def _is_number(value: object) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)

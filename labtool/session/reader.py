@@ -53,6 +53,7 @@ from labtool.session.format import (
     STATUSES,
     VERSION,
     check_session_id,
+    is_number,
 )
 from labtool.session.pose_source import pose_source
 from labtool.session.table import Column, Table, read_table
@@ -244,7 +245,7 @@ def _check_robot(robot: object, path: Path) -> None:
     if "ticks_per_rev" not in robot:
         raise SessionError(f"{path}: robot.ticks_per_rev is missing (encoder counts per wheel revolution)")
     ticks = robot["ticks_per_rev"]
-    if not _is_number(ticks) or not 0 < ticks <= MAX_TICKS_PER_REV:
+    if not is_number(ticks) or not 0 < ticks <= MAX_TICKS_PER_REV:
         raise SessionError(
             f"{path}: robot.ticks_per_rev is {_show(ticks)}; it must be a positive number of encoder "
             f"counts per wheel revolution, at most {MAX_TICKS_PER_REV:g}"
@@ -262,7 +263,7 @@ def _check_params(params: object, where: str) -> None:
         if name not in params:
             raise SessionError(f"{where}.{name} is missing; give r_right, r_left and wheelbase in metres")
         value = params[name]
-        if not _is_number(value) or value <= 0:
+        if not is_number(value) or value <= 0:
             raise SessionError(f"{where}.{name} is {_show(value)}; it must be a positive number of metres")
 
 
@@ -277,11 +278,11 @@ def _check_phases(phases: object, status: str, path: Path) -> None:
             raise SessionError(f"{where} needs a 'name' (a string)")
         where = f"{where} ({ph['name']!r})"
         t0 = ph.get("t0")
-        if not _is_number(t0):
+        if not is_number(t0):
             raise SessionError(f"{where}: t0 must be a number of session seconds")
         if "t1" in ph or status in ("complete", "aborted") or i < len(phases) - 1:
             t1 = ph.get("t1")
-            if not _is_number(t1):
+            if not is_number(t1):
                 raise SessionError(f"{where}: t1 must be a number of session seconds")
             if not t0 < t1:
                 raise SessionError(f"{where}: t0 ({t0}) must be before t1 ({t1})")
@@ -295,16 +296,6 @@ def _check_phases(phases: object, status: str, path: Path) -> None:
                 raise SessionError(
                     f"{where}: path.kind must be a string, not {_json_type(ph['path']['kind'])}"
                 )
-
-
-def _is_number(value: object) -> bool:
-    """A finite JSON number: not a bool, and not an integer too large for a float."""
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        return False
-    try:
-        return math.isfinite(value)
-    except OverflowError:  # an int of hundreds of digits
-        return False
 
 
 def _is_int(value: object) -> bool:
@@ -532,7 +523,7 @@ def _read_events(folder: Path, warnings: list[str]) -> tuple[dict[str, Any], ...
         record = _session_file(lambda line=line, where=where: parse_json(line, where))
         if not isinstance(record, dict) or not isinstance(record.get("kind"), str) or not record["kind"]:
             raise SessionError(f"{where}: an event is an object with a 'kind' (a string) and 't'")
-        if not _is_number(record.get("t")):
+        if not is_number(record.get("t")):
             raise SessionError(f"{where}: the event's t is {_show(record.get('t'))}, not a number of seconds")
         events.append(record)
     return tuple(events)

@@ -8,7 +8,6 @@ use are checked; the rest is kept as it is.
 
 from __future__ import annotations
 
-import math
 import os
 from pathlib import Path
 from typing import Any
@@ -16,7 +15,7 @@ from typing import Any
 from labtool.errors import BadInput
 from labtool.files.reading import read_json
 from labtool.kinematics.params import PARAM_NAMES
-from labtool.session.format import LIMITS, RESULTS, check_session_id
+from labtool.session.format import LIMITS, RESULTS, check_session_id, is_number
 
 _REWRITE = "delete it or run `labtool estimate` to write it again"
 
@@ -65,29 +64,22 @@ def check_results(obj: dict[str, Any], path: Path | str) -> None:
 def _check_physical(values: dict[str, Any], key: str, path: Path | str, *, std: bool = True) -> None:
     for name in PARAM_NAMES:
         v = values.get(name)
-        if not _number(v) or v <= 0:
+        if not is_number(v) or v <= 0:
             shown = "missing" if name not in values else repr(v)[:40]
             raise BadInput(f"{path}: {key}.{name} is {shown}, not a positive number of metres; {_REWRITE}")
     if not std:
         return
     deviations = values.get("std")
     if deviations is not None and not (
-        isinstance(deviations, dict) and all(v is None or _number(v) for v in deviations.values())
+        isinstance(deviations, dict) and all(v is None or is_number(v) for v in deviations.values())
     ):
         raise BadInput(f"{path}: {key}.std must be an object of numbers; {_REWRITE}")
     cov = values.get("cov")
     if cov is not None and not (
         isinstance(cov, list)
         and len(cov) == 3
-        and all(isinstance(row, list) and len(row) == 3 and all(_number(v) for v in row) for row in cov)
+        and all(isinstance(row, list) and len(row) == 3 and all(is_number(v) for v in row) for row in cov)
     ):
         raise BadInput(f"{path}: {key}.cov must be a 3x3 list of numbers; {_REWRITE}")
 
 
-def _number(value: object) -> bool:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        return False
-    try:
-        return math.isfinite(value)
-    except OverflowError:
-        return False
