@@ -251,3 +251,31 @@ def test_a_distance_too_large_for_a_float_is_one_line_everywhere(
         assert err.count("\n") == 1, err
     rc, out, _ = run(capsys, "sessions", str(tmp_path))
     assert rc == 0 and "huge" in out and "unreadable" in out
+
+
+def test_gyro_sessions_pool_by_their_information_and_a_mixed_pool_exits_5(
+    onboard: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # Two gyro sessions (review of issue 23: pooled, they printed an empty table with "ok": true).
+    other = simulate_session(
+        tmp_path / "imu2",
+        SimulationConfig(reference="imu", duration=40.0, validation=0.0, seed=5, gyro_bias=BIAS),
+    )
+    alone = [estimate_session(load(f)).estimates["gyro"] for f in (onboard, other)]
+    rc, out, _ = run(capsys, "estimate", str(onboard), str(other), "--json")
+    obj = json.loads(out)
+    assert rc == 0 and obj["ok"] and obj["default"] == "gyro"
+    pooled = obj["methods"]["gyro"]
+    truth = load(onboard).truth
+    assert truth is not None
+    std = np.sqrt(np.diag(np.array(pooled["cov"])))
+    values = np.array([pooled[k] for k in ("r_right", "r_left", "wheelbase")])
+    assert np.all(np.abs(values - truth.as_array()) / std < 3.5)
+    assert np.all(std < np.minimum(alone[0].std, alone[1].std))  # two sessions know more than one
+    assert obj["crlb"] is not None and set(obj["noise"]["gyro_sigma"]) == {"imu", "imu2"}
+    positions = simulate_session(
+        tmp_path / "pos", SimulationConfig(reference="positions", duration=40.0, validation=0.0, seed=5)
+    )
+    rc, out, err = run(capsys, "estimate", str(onboard), str(positions), "--json")
+    assert rc == 5 and json.loads(out)["ok"] is False
+    assert err.strip().splitlines()[-1].startswith("labtool: No method ran in every session"), err

@@ -44,8 +44,9 @@ from labtool.kinematics.params import Params
 from labtool.session.data import SessionData
 
 # Methods whose sessions' estimates are pooled by their inverse-covariance mean (ml is fitted jointly;
-# four_param is not a physical model).
-MEANS = ("paper", "rls", "velocity", "endpoints", "umbmark")
+# four_param is not a physical model). The gyro's covariance is its model's inverse Fisher information,
+# and the sessions' gyros and tapes are independent: their mean is the joint fit to first order.
+MEANS = ("paper", "rls", "velocity", "endpoints", "umbmark", "gyro")
 SAME_NOMINAL = 1e-9  # m: sessions of one robot share its nominal parameters
 
 Single = tuple[SessionData, SessionResults, TrackSet | None]  # a session, its own results, its dense tracks
@@ -100,6 +101,19 @@ def estimate_sessions(
             f"{', '.join(skipped)} ran in only some of the sessions and is not pooled; estimate those alone"
         )
     res.estimates = {name: res.estimates[name] for name in METHODS if name in res.estimates}
+    if not res.estimates:  # never an empty success: say which methods ran where
+        ran = {d.id: ", ".join(s.estimates) or "none" for d, s, _ in singles}
+        res.ok = False
+        res.identifiability = Identifiability(
+            math.inf,
+            False,
+            "No method ran in every session, so nothing can be pooled ("
+            + "; ".join(f"{sid}: {names}" for sid, names in ran.items())
+            + "): pool sessions of one reference (all camera, or all gyro), or estimate each alone",
+        )
+        return res
+    if res.crlb is None and "gyro" in res.estimates:
+        _gyro_bound(singles, res)
     scales = [session_scale(d.camera, scale_std) for d in datas]
     carry_calibration_scale(res, max(scales, key=lambda sc: sc.std))
     _validate(singles, res)
@@ -167,6 +181,23 @@ def _pool_ml(
         res.identifiability.marker = all(
             bool(m.get("estimated")) for m in (est.extra.get("marker") or {}).values()
         )
+
+
+def _gyro_bound(singles: list[Single], res: SessionResults) -> None:
+    """The bound of gyro sessions pooled: their informations summed (each session's own bound, the
+    inverse Fisher information of its gyro model at its fit), and the noise of each gyro."""
+    bounds = [s.crlb for _, s, _ in singles]
+    if any(b is None for b in bounds):
+        return
+    infos = [np.linalg.pinv(b.cov) for b in bounds if b is not None]
+    res.crlb = Bound.from_cov(symmetric(np.linalg.pinv(sum(infos))))
+    noises = {d.id: s.noise for d, s, _ in singles}
+    res.noise = {
+        "model": next(iter(noises.values())).get("model"),
+        **{key: {sid: n.get(key) for sid, n in noises.items()} for key in ("gyro_sigma", "gyro_bias")},
+    }
+    if res.identifiability is not None:
+        res.identifiability.condition_full = res.crlb.condition
 
 
 def _pool_with_slip(estimates: list[tuple[str, Estimate]], res: SessionResults) -> Estimate:

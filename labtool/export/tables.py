@@ -396,9 +396,12 @@ def noise_words(results: dict[str, Any]) -> str:
     matcher's noise is not a camera's), and the wheels' slip where ml's residuals showed it and ml
     fitted it (`noise` in results.json); a gyro's where the gyro is the reference."""
     noise = results.get("noise") or {}
-    gyro = _number(noise.get("gyro_sigma"))
-    if gyro is not None:  # no poses: the gyro's samples and the taped runs are the data
-        return f"the gyro's noise ({math.degrees(gyro):.2g}°/s a sample), encoder rounding and the taped runs"
+    gyro = noise.get("gyro_sigma")
+    each = gyro.values() if isinstance(gyro, dict) else [gyro]  # pooled: each session's gyro its own
+    levels = [v for v in (_number(x) for x in each) if v is not None]
+    if levels:  # no poses: the gyro's samples and the taped runs are the data
+        deg = "-".join(dict.fromkeys(f"{math.degrees(v):.2g}" for v in (min(levels), max(levels))))
+        return f"the gyro's noise ({deg}°/s a sample), encoder rounding and the taped runs"
     sxy, sth = _number(noise.get("sigma_xy")), _number(noise.get("sigma_theta"))
     poses = f"{pose_source_noun(results)} noise"
     if sxy is not None and sth is not None:
