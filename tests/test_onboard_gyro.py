@@ -23,7 +23,7 @@ from labtool.estimation.preparation.stages import estimation_phases
 from labtool.estimation.preparation.wheels import angles_from_counts
 from labtool.session.data import MAX_RATE
 from labtool.session.reader import load
-from labtool.simulation.core import LabConfig, Segment, simulate_segments
+from labtool.simulation.core import MIN_TAPE_STD, LabConfig, Segment, simulate_segments
 from labtool.simulation.segments import arc
 from labtool.simulation.sessions import SimulationConfig, simulate_session
 
@@ -279,3 +279,31 @@ def test_gyro_sessions_pool_by_their_information_and_a_mixed_pool_exits_5(
     rc, out, err = run(capsys, "estimate", str(onboard), str(positions), "--json")
     assert rc == 5 and json.loads(out)["ok"] is False
     assert err.strip().splitlines()[-1].startswith("labtool: No method ran in every session"), err
+
+
+@pytest.mark.parametrize(
+    ("options", "words"),
+    [
+        (["--tape-std", "0"], "--tape-std 0: give a number above 0"),
+        (["--run-length", "0.05", "--tape-std", "0.1"], "shorter than 10 times --tape-std"),
+    ],
+)
+def test_a_tape_std_of_zero_or_a_run_within_its_noise_is_refused_in_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], options: list[str], words: str
+) -> None:
+    out = tmp_path / "s"
+    rc, _, err = run(capsys, "simulate", "--reference", "imu", "--duration", "5", "--out", str(out), *options)
+    assert rc == 2 and words in err and err.count("\n") == 1 and not out.exists(), err
+
+
+def test_a_noise_free_gyro_session_loads_and_gives_the_truth(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # --noise-free wrote "std": 0.0, which the reader refuses: its tape now carries MIN_TAPE_STD.
+    out = tmp_path / "nf"
+    rc, _, _ = run(capsys, "simulate", "--reference", "imu", "--noise-free", "--duration", "40",
+                   "--out", str(out))
+    data = load(out)
+    assert rc == 0 and data.distances[0].std == MIN_TAPE_STD and data.truth is not None
+    est = estimate_session(data).estimates["gyro"]
+    assert np.all(np.abs(est.params.as_array() / data.truth.as_array() - 1) < 2e-4)

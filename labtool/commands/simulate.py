@@ -17,7 +17,7 @@ from labtool.commands.path_options import (
     profile_from,
 )
 from labtool.errors import BadInput
-from labtool.simulation.core import default_truth
+from labtool.simulation.core import MIN_TAPE_STD, default_truth
 from labtool.simulation.references import REFERENCE_PERIODS, REFERENCES
 from labtool.simulation.sessions import SimulationConfig, simulate_session
 
@@ -106,9 +106,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     onboard.add_argument(
         "--tape-std",
-        type=number("--tape-std", unit="m", minimum=0.0, maximum=0.1, example="0.001"),
+        type=number("--tape-std", unit="m", above=0.0, maximum=0.1, example="0.001"),
         default=0.001,
-        help="the tape measure's error, m (default 0.001)",
+        help="the tape measure's error, m, above 0 (default 0.001; --noise-free: 1e-06)",
     )
     p.set_defaults(func=run)
 
@@ -155,7 +155,7 @@ def run(args: argparse.Namespace) -> int:
         gyro_bias=gyro_bias,
         gyro_sigma=gyro_sigma,
         gyro_period=1.0 / args.gyro_rate,
-        tape_std=0.0 if args.noise_free else args.tape_std,
+        tape_std=MIN_TAPE_STD if args.noise_free else args.tape_std,
         run_length=args.run_length,
     )
     if args.noise_free:

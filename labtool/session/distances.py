@@ -25,6 +25,7 @@ DEFAULT_STD = 0.001  # m
 MAX_METRES = 1000.0
 REST_WINDOW = 0.25  # s either side of a run's ends in which the wheels must be still
 REST_TRAVEL = 0.0005  # m of travel (nominal radius) that still counts as still
+RUN_STDS = 10.0  # a run rolls at least this many of its tape's stds: a shorter one is not what was measured
 # s before the wheels first turn (after they last turn) at which a recorded run's ends are stamped:
 # twice the rest window, so that a reading late by a robot period still finds the wheels still.
 MARK = 2.0 * REST_WINDOW
@@ -142,7 +143,7 @@ def check_run(
                 "after the measured run"
             )
     travel = rolled_between(t, right, left, d.t0, d.t1, nominal)
-    if travel < 10.0 * d.std:
+    if travel < RUN_STDS * d.std:
         raise BadInput(
             f"{name}: the wheels rolled only {travel * 1000:.1f} mm between {d.t0:g} s and {d.t1:g} s, "
             f"not the {d.metres:g} m measured; check T0 and T1 (session seconds)"

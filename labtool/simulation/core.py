@@ -51,6 +51,9 @@ from labtool.simulation.references import (
 
 DEFAULT_TRUE = Params(0.00795, 0.00803, 0.0542)  # the truth used in docs/background/estimation.md
 KHEPERA_NOMINAL = Params(0.008, 0.008, 0.053)
+# m: the least tape std a simulated run carries (--noise-free's): session.json writes its metres to the
+# micrometre, and a session's std must be above 0.
+MIN_TAPE_STD = 1e-6
 
 
 def default_truth(profile: RobotProfile) -> Params:
@@ -106,7 +109,7 @@ class LabConfig:
     gyro_bias: float = math.radians(0.3)  # rad/s, the gyro's constant bias
     gyro_sigma: float = math.radians(0.2)  # rad/s, white noise on each gyro sample
     gyro_period: float = 0.01  # s between gyro samples (100 Hz)
-    tape_std: float = 0.001  # m, the tape measure's error on each measured run
+    tape_std: float = 0.001  # m, the tape measure's error on each measured run (> 0: a session's std is)
     measured: tuple[tuple[float, float], ...] = ()  # (t0, t1) of the runs measured with the tape
 
     def __post_init__(self) -> None:
@@ -131,11 +134,15 @@ class LabConfig:
             raise BadInput(f"--reference is one of {', '.join(REFERENCES)}, not '{self.reference}'")
         if self.reference == "imu" and not (
             self.gyro_sigma >= 0
-            and self.tape_std >= 0
+            and self.tape_std > 0
             and math.isfinite(self.gyro_bias)
             and self.gyro_period > 0
         ):
-            raise BadInput("the gyro's noise and period and the tape's std must be positive numbers")
+            raise BadInput(
+                "the gyro's period and the tape's std (--tape-std) must be positive numbers, the gyro's "
+                "noise zero or positive (a session's distances need a std above 0; --noise-free gives "
+                f"{MIN_TAPE_STD:g} m)"
+            )
         for name in ("sigma_xy", "sigma_theta", "slip", "missing", "encoder_jitter", "camera_jitter"):
             if getattr(self, name) < 0:
                 raise BadInput(f"{name.replace('_', '-')} must not be negative")

@@ -16,6 +16,7 @@ from labtool.errors import BadInput
 from labtool.kinematics.profiles import load_profile
 from labtool.planning.choice import PathPlan
 from labtool.planning.paths import PATH_KINDS, SpeedSchedule
+from labtool.session.distances import RUN_STDS
 from labtool.simulation.core import DEFAULT_TRUE, LabConfig, Segment, simulate_segments
 from labtool.simulation.onboard import onboard_segments
 
@@ -47,6 +48,13 @@ class SimulationConfig(LabConfig, PathPlan):
         for kind in (self.kind, self.validation_path if self.validation > 0 else self.kind):
             if kind not in PATH_KINDS:  # the operator's hand-driven path needs an operator
                 raise BadInput(f"a simulated session drives one of {', '.join(PATH_KINDS)}, not '{kind}'")
+        if self.reference == "imu" and not self.run_length >= RUN_STDS * self.tape_std:
+            # The reader refuses a run shorter than that (and the tape's noise could make it negative).
+            raise BadInput(
+                f"--run-length {self.run_length:g} m is shorter than {RUN_STDS:g} times --tape-std "
+                f"({self.tape_std:g} m): make the run at least {RUN_STDS * self.tape_std:g} m or the tape's "
+                "std smaller"
+            )
 
 
 def simulate_session(out: Path | str, config: SimulationConfig | None = None) -> Path:
