@@ -320,10 +320,27 @@ def test_a_gyro_log_imports_to_the_session_s_own_estimate(gyro_session, tmp_path
     assert imu["rate_hz"] == pytest.approx(100.0) and imu["yaw"] == "none"
 
 
+def test_a_gyro_log_s_repeated_stamps_are_counted_and_keep_the_valid_rate(gyro_session, tmp_path, capsys):
+    """A stamp given twice, the first row without a rate: the valid one is kept, and both repeats are
+    counted in source.imu (the import's own de-duplication had made the count always 0)."""
+    rows = (gyro_session / "imu.csv").read_text().splitlines()
+    t0, r0 = rows[1].split(",")
+    t5, r5 = rows[6].split(",")
+    log = tmp_path / "dup.csv"
+    log.write_text("\n".join([rows[0], f"{t0},", *rows[1:6], f"{t5},{r5}", *rows[6:]]) + "\n")
+    code, _ = _gyro_import(gyro_session, tmp_path / "s", ["--imu", f"{log}:t,yaw_rate"], capsys)
+    imu = load(tmp_path / "s").manifest["source"]["imu"]
+    assert code == 0 and imu["duplicate_stamps_dropped"] == 2 and imu["non_finite_dropped"] == 0
+    assert imu["samples"] == len(rows) - 1
+    written = load(tmp_path / "s").imu
+    assert written is not None and written.yaw_rate[0] == pytest.approx(float(r0))
+
+
 def test_a_yaw_in_degrees_alone_gives_the_rate_s_estimate(gyro_session, tmp_path, capsys):
     """--imu-yaw FILE:TIME,YAW --imu-unit deg: an IMU that logs its heading (wrapped, in degrees) and
-    no rate. Its central difference integrates back to the yaw: within 0.3 std of the rate's
-    estimate. The rate in degrees per second without --imu-unit deg is refused, naming the option."""
+    no rate. Its central difference integrates back to the yaw: within 0.02 std of the rate's
+    estimate (0.013 measured on this seed, 0.010 and 0.009 on seeds 5 and 6: docs/import.md).
+    The rate in degrees per second without --imu-unit deg is refused, naming the option."""
     source = load(gyro_session).imu
     t, rate = source.t, source.yaw_rate
     yaw = np.concatenate(([0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * np.diff(t))))
@@ -339,7 +356,7 @@ def test_a_yaw_in_degrees_alone_gives_the_rate_s_estimate(gyro_session, tmp_path
     assert rate_code == code == 0
     a, b = by_rate["methods"]["gyro"], by_yaw["methods"]["gyro"]
     for key in KEYS:
-        assert abs(a[key] - b[key]) < 0.3 * a["std"][key], (key, (b[key] - a[key]) / a["std"][key])
+        assert abs(a[key] - b[key]) < 0.02 * a["std"][key], (key, (b[key] - a[key]) / a["std"][key])
     assert load(tmp_path / "y").manifest["source"]["imu"]["rate"].startswith("the central difference")
     degrees = tmp_path / "deg.csv"
     degrees.write_text(

@@ -284,10 +284,15 @@ def _imu(spec: ColumnSpec, sel: CsvSelection, files: _Files) -> tuple[ImuSeries,
     t_ns = _stamps(spec, table.lines, table.names[cols[0][0]], v[:, cols[0][0]], TIME_UNITS[sel.time_unit])
     scale = _choice(sel.imu_unit, IMU_UNITS, "--imu-unit")
     names = {"time": table.names[cols[0][0]]}
-    one = _unique(t_ns, "first")
-    t_ns, v = t_ns[one], v[one]
+    duplicates = None  # repeated stamps are gyro_series' to drop and count, but for a yaw's differences
     if sel.imu_yaw_only:
         yaw = v[:, cols[1][0]] * scale
+        # The central difference needs one yaw a stamp: the first finite one, the rest counted here.
+        order = np.lexsort((~np.isfinite(yaw), t_ns))
+        t_ns, yaw = t_ns[order], yaw[order]
+        one = _unique(t_ns, "first")
+        duplicates = int(t_ns.size - one.size)
+        t_ns, yaw = t_ns[one], yaw[one]
         rate = rate_from_yaw(t_ns, yaw)
         names["yaw"] = table.names[cols[1][0]]
         how = "the central difference of the unwrapped yaw (the log has no rate)"
@@ -300,6 +305,8 @@ def _imu(spec: ColumnSpec, sel: CsvSelection, files: _Files) -> tuple[ImuSeries,
         how = "the log's rate column"
     hint = f"give --imu-unit deg for a log in degrees (now {sel.imu_unit})"
     series, notes = gyro_series(t_ns, rate, yaw, f"{spec.option} {spec.path}", hint)
+    if duplicates is not None:
+        notes["duplicate_stamps_dropped"] = duplicates
     return series, {
         "file": spec.path.name,
         "tag": spec.tag,
