@@ -26,7 +26,7 @@ from labtool.planning.paths import PathRejected
 from labtool.planning.taped import REST, TapedRun
 from labtool.session.amend import add_distances, recorded_runs
 from labtool.session.data import Distance
-from labtool.session.distances import REST_TRAVEL, REST_WINDOW, rolled
+from labtool.session.distances import REST_TRAVEL, REST_WINDOW, check_run, rolled, run_stamps
 from labtool.session.events import EncoderSample
 from labtool.session.reader import load
 
@@ -133,3 +133,22 @@ def test_recorded_taped_runs_are_stamped_at_rest_and_their_lengths_added(tmp_pat
     given = [Distance(*stamps, metres, 0.001) for (_, stamps), metres in zip(runs[:2], lengths, strict=True)]
     add_distances(outcome.folder, given)
     assert load(outcome.folder).distances == tuple(given)
+
+
+def test_a_count_of_jitter_in_the_rest_is_not_the_run_s_start() -> None:
+    """A count of encoder jitter during the wait (0.08 mm) is still by check_run's rule (REST_TRAVEL):
+    the stamps fall around the run itself, not 0.5 s before the jitter, and check_run takes them."""
+    tick = 2 * math.pi / 600
+    t = np.arange(0.0, 20.0, 0.02)
+    moving = (t > 10.0) & (t < 14.0)
+    drive = np.cumsum(np.where(moving, 0.4, 0.0))  # rad of wheel per reading while driving
+    right = np.round(drive / tick) * tick
+    left = right.copy()
+    left[(t > 2.0) & (t < 2.1)] += tick  # one count of jitter, early in the wait
+    nominal = PROFILE.nominal
+    stamps = run_stamps(t, right, left, 0.0, 20.0, nominal)
+    assert stamps is not None
+    t0, t1 = stamps
+    assert 9.0 < t0 < 10.0 and 14.0 < t1 < 15.0, stamps
+    travel = 0.5 * nominal.r_right * (right[-1] + left[-1])
+    check_run(t, right, left, Distance(t0, t1, travel, 0.001), nominal, "the run")

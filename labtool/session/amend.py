@@ -61,6 +61,9 @@ def recorded_runs(data: SessionData) -> list[tuple[Phase, tuple[float, float] | 
     """The straight runs the app drove for the tape (its `tape` phases), each with its T0 and T1 at
     rest, or None where the operator skipped it (the wheels never turned)."""
     enc = data.encoders
+    right, left = wheel_angles(enc.right, data.ticks_per_rev), wheel_angles(enc.left, data.ticks_per_rev)
     return [
-        (p, run_stamps(enc.t, enc.left, enc.right, p.t0, p.t1)) for p in data.phases if p.name == TAPE_PHASE
+        (p, run_stamps(enc.t, right, left, p.t0, p.t1, data.nominal))
+        for p in data.phases
+        if p.name == TAPE_PHASE
     ]

@@ -178,20 +178,33 @@ def check_runs(
 
 
 def run_stamps(
-    t: np.ndarray, left: np.ndarray, right: np.ndarray, t_from: float, t_to: float
+    t: np.ndarray, right: np.ndarray, left: np.ndarray, t_from: float, t_to: float, nominal: Params
 ) -> tuple[float, float] | None:
-    """T0 and T1 of the one motion between `t_from` and `t_to` (encoder counts): `MARK` s before the
-    wheels first turn and after they last turn, or None if they never turned (or these fall outside).
+    """T0 and T1 of the one motion between `t_from` and `t_to` (wheel angles, rad): `MARK` s before the
+    wheels first roll more than REST_TRAVEL and after they last do, or None if they never did (or
+    these fall outside).
 
-    A recorded straight run is stamped from the counts, not from the commands: a real robot starts
-    a period or two after it is told to, and a stamp must fall where the wheels stood still."""
+    A recorded straight run is stamped from the wheels, not from the commands: a real robot starts
+    a period or two after it is told to, and a stamp must fall where the wheels stood still. Still
+    is what `check_run` calls still (a rolled span of REST_TRAVEL at most, nominal radii): a count
+    of encoder jitter in the rest is not the run's start (it made a stamp `check_run` refused, and
+    the app skipped the taped run)."""
     inside = np.flatnonzero((t >= t_from) & (t <= t_to))
     if inside.size < 2:
         return None
-    changed = (np.diff(left[inside]) != 0) | (np.diff(right[inside]) != 0)
-    if not changed.any():
+
+    def span(order: np.ndarray) -> np.ndarray:
+        """How far the wheel that moved most has rolled (ptp, m) over the readings up to each one."""
+        out = np.zeros(order.size)
+        for angles, r in ((right, nominal.r_right), (left, nominal.r_left)):
+            a = angles[order]
+            out = np.maximum(out, r * (np.maximum.accumulate(a) - np.minimum.accumulate(a)))
+        return out
+
+    ahead, behind = span(inside) > REST_TRAVEL, span(inside[::-1]) > REST_TRAVEL
+    if not ahead.any():
         return None
-    first = int(inside[int(np.argmax(changed))])  # the last reading before the wheels turned
-    last = int(inside[int(changed.size - np.argmax(changed[::-1]))])  # the first reading once still
+    first = int(inside[int(np.argmax(ahead)) - 1])  # the last reading before the wheels rolled
+    last = int(inside[::-1][int(np.argmax(behind)) - 1])  # the first reading once still
     t0, t1 = round(float(t[first]) - MARK, 6), round(float(t[last]) + MARK, 6)
     return (t0, t1) if t_from <= t0 and t1 <= t_to else None  # a run cut short has no rest to stamp
