@@ -119,6 +119,17 @@ def _floats(text: str, n: int, what: str) -> list[float]:
     return values
 
 
+def _check_noise(sigma_xy: float, sigma_deg: float, heading: bool) -> None:
+    """The bound divides by the noise: a zero (or negative) one is no camera, and its information is
+    singular (a LinAlgError traceback before). Positions without a heading have no heading noise."""
+    if not (sigma_xy > 0 and (sigma_deg > 0 or not heading)):
+        what = "position" if not sigma_xy > 0 else "heading"
+        raise BadInput(
+            f"--noise {sigma_xy:g},{sigma_deg:g}: the {what} noise must be above 0 (a camera without noise "
+            "is not a camera); give the camera's noise, e.g. --noise 0.002,1.5"
+        )
+
+
 def run(args: argparse.Namespace) -> int:
     profile = profile_from(args)
     arena, arena_source = _arena(args.calibration)
@@ -130,6 +141,7 @@ def run(args: argparse.Namespace) -> int:
     heading = args.reference != "positions"  # positions only: the bound of the positions-only model
     if args.noise_from is not None:
         sigma_xy, sigma_deg, slip = _noise_from(args.noise_from, heading)
+    _check_noise(sigma_xy, sigma_deg, heading)
     if not heading and slip > 0:
         raise BadInput(
             "--reference positions with wheel slip: the bound of positions without a heading is built for "
