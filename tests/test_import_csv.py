@@ -387,3 +387,14 @@ def test_bad_gyro_options(args, words, tmp_path, monkeypatch, capsys):
                  "--nominal", "0.03,0.03,0.2", *args])  # fmt: skip
     _one_line_error(capsys, code, words)
     assert not (tmp_path / "s").exists()
+
+
+def test_a_gyro_log_of_one_sample_is_named_as_the_gyro(gyro_session, tmp_path, capsys):
+    log = tmp_path / "one.csv"
+    log.write_text("t,rate\n0.5,0.1\n")
+    wheels = f"{gyro_session / 'encoders.csv'}:t,left,right"
+    code = main(
+        ["import", "csv", "--out", str(tmp_path / "o"), "--wheels", wheels, "--imu", f"{log}:t,rate",
+         "--profile", "khepera2"]
+    )  # fmt: skip
+    _one_line_error(capsys, code, "the gyro holds 1 usable sample(s)", "--imu")

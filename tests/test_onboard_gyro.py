@@ -301,9 +301,24 @@ def test_a_noise_free_gyro_session_loads_and_gives_the_truth(
 ) -> None:
     # --noise-free wrote "std": 0.0, which the reader refuses: its tape now carries MIN_TAPE_STD.
     out = tmp_path / "nf"
-    rc, _, _ = run(capsys, "simulate", "--reference", "imu", "--noise-free", "--duration", "40",
-                   "--out", str(out))
+    rc, _, _ = run(
+        capsys, "simulate", "--reference", "imu", "--noise-free", "--duration", "40", "--out", str(out)
+    )
     data = load(out)
     assert rc == 0 and data.distances[0].std == MIN_TAPE_STD and data.truth is not None
     est = estimate_session(data).estimates["gyro"]
     assert np.all(np.abs(est.params.as_array() / data.truth.as_array() - 1) < 2e-4)
+
+
+def test_a_gyro_without_samples_is_named_and_a_tape_without_a_gyro_is_said(
+    onboard: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    folder = tmp_path / "empty-gyro"
+    shutil.copytree(onboard, folder)
+    (folder / "imu.csv").write_text("t,yaw_rate\n")
+    rc, _, err = run(capsys, "estimate", str(folder), "--no-write")
+    assert rc == 5 and "The gyro (imu.csv) holds 0 sample(s)" in err.strip().splitlines()[-1], err
+    # A camera session given a taped run: the run is for a gyro, and the estimate says it left it out.
+    camera = simulate_session(tmp_path / "cam", SimulationConfig(duration=20.0, validation=0.0, seed=5))
+    rc, out, err = run(capsys, "estimate", str(camera), "--no-write", "--json", "--distance", "5,6,0.5")
+    assert rc == 0 and any("used only with a gyro (imu.csv)" in w for w in json.loads(out)["warnings"]), err

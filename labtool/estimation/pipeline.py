@@ -425,13 +425,14 @@ def _wanted(data: SessionData, plan: _Plan, methods: Sequence[str] | None) -> li
 def _check_identifiable(data: SessionData, plan: _Plan, res: SessionResults) -> None:
     """Can the motion identify the parameters? Sets `res.identifiability` and the data checks."""
     primary = plan.primary
+    if data.distances and data.imu is None:  # a tape gives a gyro its scale; nothing else uses it
+        res.warnings.append(
+            f"the {len(data.distances)} tape-measured run(s) (--distance or session.json distances) are "
+            "used only with a gyro (imu.csv), and this session has none: they were left out"
+        )
     if primary is None and not plan.trajectory and not plan.squares and not plan.gyro:
         res.identifiability = Identifiability(math.inf, False, "")
-        raise _Unidentifiable(
-            "No phase of this session has camera poses together with moving wheels"
-            + _missing_data(data)
-            + ": record an identification phase with the camera on (or trajectory phases with poses at rest)."
-        )
+        raise _Unidentifiable(_no_reference(data))
     glitches = plan.wheels.glitches
     res.screened = {"glitches": glitches, **(primary.screened if primary is not None else {})}
     if primary is not None:
@@ -510,6 +511,22 @@ def _check_identifiable(data: SessionData, plan: _Plan, res: SessionResults) -> 
     res.warnings.extend(ident.warnings)
     if not ident.ok:
         raise _Unidentifiable(ident.message)
+
+
+def _no_reference(data: SessionData) -> str:
+    """Why nothing can run: a gyro-only session whose gyro has (almost) no samples is named as such,
+    not as a camera's missing poses."""
+    if data.imu is not None and len(data.imu) <= 2 and not np.any(data.poses.is_ok):
+        return (
+            f"The gyro (imu.csv) holds {len(data.imu)} sample(s), and this session has no camera poses: "
+            "the gyro's rate is integrated between encoder readings, so record (or import) the gyro "
+            "throughout the motion."
+        )
+    return (
+        "No phase of this session has camera poses together with moving wheels"
+        + _missing_data(data)
+        + ": record an identification phase with the camera on (or trajectory phases with poses at rest)."
+    )
 
 
 def _missing_data(data: SessionData) -> str:

@@ -209,6 +209,11 @@ def overlap(rec: Recording, origin_ns: int, clock_hint: str = CLOCK_HINT) -> tup
     what = "poses"
     if not len(rec.poses) and rec.imu is not None:
         ok_t, what = rec.imu.t_ns, "gyro"
+    if ok_t.size < 2 and what == "gyro":
+        raise BadInput(
+            f"the gyro holds {ok_t.size} usable sample(s); a calibration without poses needs its yaw rate "
+            "throughout the motion (check the --imu topic or columns)"
+        )
     if ok_t.size < 2:
         raise BadInput(
             f"{rec.pose_source} holds {ok_t.size} usable pose(s); a calibration needs the robot's pose "
