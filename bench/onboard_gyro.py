@@ -1,6 +1,6 @@
 """The onboard calibration (issue 23): the robot's gyro and one tape-measured run, no camera.
 
-    .venv/bin/python bench/onboard_gyro.py [--runs N] [--workers K] [--duration S]
+    .venv/bin/python bench/onboard_gyro.py [--runs N] [--workers K] [--duration S] [--glitch RAD_S]
 
 Sessions from `labtool simulate --reference imu` (a Khepera II whose radii and wheelbase are off
 its nominal values by 1-3 % each, a 1 m straight run between two rests of 2 s measured with a
@@ -50,8 +50,16 @@ def truth_for(seed: int) -> tuple[Params, float]:
     return Params(r_r, r_l, b), bias
 
 
-def run(job: tuple[int, float, float]) -> dict[str, Any]:
-    seed, total, tape = job
+def _glitch(folder: Path, rate: float, seed: int) -> None:
+    """One gyro sample, at a row drawn by the seed, replaced by `rate` rad/s: a glitch of the link."""
+    lines = (folder / "imu.csv").read_text().splitlines()
+    row = int(np.random.default_rng(seed + 10_000).integers(1, len(lines)))
+    lines[row] = f"{lines[row].split(',')[0]},{rate!r}"
+    (folder / "imu.csv").write_text("\n".join(lines) + "\n")
+
+
+def run(job: tuple[int, float, float, float | None]) -> dict[str, Any]:
+    seed, total, tape, glitch = job
     true, bias = truth_for(seed)
     speed = 0.08
     run_time = 1.0 / speed
@@ -67,7 +75,10 @@ def run(job: tuple[int, float, float]) -> dict[str, Any]:
             gyro_sigma=SIGMA,
             tape_std=tape,
         )
-        data = load(simulate_session(Path(tmp) / "s", cfg))
+        folder = simulate_session(Path(tmp) / "s", cfg)
+        if glitch is not None:
+            _glitch(folder, glitch, seed)
+        data = load(folder)
     res = estimate_session(data, ["gyro"], validation=False)
     est = res.estimates["gyro"]
     assert data.imu is not None
@@ -81,6 +92,8 @@ def run(job: tuple[int, float, float]) -> dict[str, Any]:
         "bias_err": est.diagnostics["gyro_bias"] - bias,
         "bias_std": est.diagnostics["gyro_bias_std"],
         "sigma": est.diagnostics["gyro_sigma"],
+        "wild": est.diagnostics["wild_increments"],
+        "increments": est.diagnostics["increments"],
         "duration": data.duration,
     }
 
@@ -91,9 +104,10 @@ def main() -> int:
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--duration", type=float, default=120.0, help="whole session, s (default 120)")
     ap.add_argument("--tape-std", type=float, default=0.001, help="the tape's std, m (default 0.001)")
+    ap.add_argument("--glitch", type=float, help="one gyro sample a session set to this rate, rad/s")
     args = ap.parse_args()
     started = time.perf_counter()
-    jobs = [(seed, args.duration, args.tape_std) for seed in range(args.runs)]
+    jobs = [(seed, args.duration, args.tape_std, args.glitch) for seed in range(args.runs)]
     if args.workers > 1:
         with mp.Pool(args.workers) as pool:
             rows = pool.map(run, jobs)
@@ -125,6 +139,8 @@ def main() -> int:
         f"reported std {np.sqrt(np.mean(bias_std**2)):.4f} deg/s; noise found {np.mean(sigma):.3f} deg/s "
         f"(+-{np.std(sigma):.3f})"
     )
+    wild = sum(r["wild"] for r in rows)  # the glitch screen on clean gyros: it should drop none
+    print(f"wild increments dropped: {wild} of {sum(r['increments'] for r in rows) + wild}")
     return 0
 
 

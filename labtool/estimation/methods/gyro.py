@@ -273,6 +273,23 @@ def screened(inc: Increments, nominal: Params, tick: float) -> tuple[Increments,
         if np.array_equal(new, wild):
             break
         wild = new
+    # Then with the model's own variance of each increment (the gyro's noise and the rounding found by
+    # the likelihood on what is left): where the rounding dominates a short increment, the bound above
+    # hides a smaller glitch (3 rad/s in one sample got past it in 4 sessions of 100).
+    for _ in range(3):
+        sub = inc.subset(~wild)
+        if len(sub) <= X.shape[1]:
+            break
+        alpha = (nominal.alpha_right, nominal.alpha_left)
+        var, share = _noise_levels(sub, alpha, tick)
+        z, _, _ = _gls(sub, _covariance(sub, var, alpha, tick, share))
+        s2 = share * (alpha[0] ** 2 + alpha[1] ** 2) * ROUNDING_VARIANCE * tick**2
+        spread = np.sqrt(np.maximum(var * inc.gyro_diag + 2.0 * s2 * inc.rounded, 1e-300))
+        u = (y - X @ z) / spread
+        new = ~(np.abs(u) <= WILD_Z * max(mad_sigma(u[~wild]), 1.0))
+        if np.array_equal(new, wild):
+            break
+        wild = new
     dropped = int(wild.sum())
     return (inc.subset(~wild), dropped) if dropped else (inc, 0)
 
