@@ -19,8 +19,12 @@ from bag_cases import BASE_NS, LEFT, NS, RIGHT, BagWriter
 from labtool.cli import main
 from labtool.errors import SessionError
 from labtool.estimation import estimate_session
+from labtool.estimation.methods import gyro
+from labtool.estimation.preparation.stages import estimation_phases
+from labtool.estimation.preparation.wheels import angles_from_counts
+from labtool.session.data import MAX_RATE
 from labtool.session.reader import load
-from labtool.simulation.core import LabConfig, Segment, simulate_segments
+from labtool.simulation.core import MIN_TAPE_STD, LabConfig, Segment, simulate_segments
 from labtool.simulation.segments import arc
 from labtool.simulation.sessions import SimulationConfig, simulate_session
 
@@ -66,10 +70,45 @@ def test_gyro_and_one_measured_run_recover_the_truth_and_the_bias(onboard: Path)
     bias_z = (est.diagnostics["gyro_bias"] - BIAS) / est.diagnostics["gyro_bias_std"]
     assert abs(bias_z) < 3.5 and est.diagnostics["gyro_bias_std"] < math.radians(0.03)
     assert 0.8 < est.diagnostics["gyro_sigma"] / math.radians(0.2) < 1.2
-    assert res.crlb is not None and np.allclose(res.crlb.std, est.std)
+    # The reported bound is the fit's own covariance; the yardstick is the bound at the true noise.
+    wheels = angles_from_counts(data.encoders, data.ticks_per_rev)
+    spans = [(p.t0, p.t1) for p in estimation_phases(data)]
+    rounding = est.diagnostics["rounding_share"]
+    crlb = gyro.bound(wheels, data.imu, spans, data.distances, truth, math.radians(0.2), rounding)
+    assert res.crlb is not None and np.allclose(res.crlb.std, np.sqrt(np.diag(crlb)), rtol=0.15)
     assert any("scale factor cannot be told from the wheelbase" in w for w in res.warnings)
     obj = res.to_json()
     assert obj["noise"]["model"].startswith("gyro") and obj["methods"]["gyro"]["gyro"]["bias"] < 0
+
+
+@pytest.mark.parametrize("rate", ["1e300", "100", "10", "3"])
+def test_one_wild_gyro_sample_is_dropped_counted_and_said(onboard: Path, tmp_path: Path, rate: str) -> None:
+    """One glitch row in 18705 (review of issue 23): beyond MAX_RATE the reader drops it, below it the
+    increment screen does; either way the estimate stays at the truth and the user is told."""
+    folder = tmp_path / "glitch"
+    shutil.copytree(onboard, folder)
+    lines = (folder / "imu.csv").read_text().splitlines()
+    t = lines[3000].split(",")[0]
+    lines[3000] = f"{t},{rate}"
+    (folder / "imu.csv").write_text("\n".join(lines) + "\n")
+    data = load(folder)
+    res = estimate_session(data)
+    est = res.estimates["gyro"]
+    assert data.truth is not None
+    z = (est.params.as_array() - data.truth.as_array()) / est.std
+    assert np.all(np.abs(z) < 3.5), z
+    assert 0.8 < est.diagnostics["gyro_sigma"] / math.radians(0.2) < 1.2
+    if float(rate) > MAX_RATE:
+        assert len(data.imu or ()) == len(load(onboard).imu or ()) - 1
+        assert any("1 of" in w and "faster than a robot turns" in w for w in data.warnings)
+    else:
+        assert 1 <= res.checks["gyro_wild_increments"] <= 2
+        assert any("gyro increments were wild" in w for w in res.warnings)
+
+
+def test_a_clean_session_loses_no_increment(onboard: Path) -> None:
+    res = estimate_session(load(onboard))
+    assert res.checks["gyro_wild_increments"] == 0
 
 
 def test_without_a_distance_the_scale_is_named_and_estimate_exits_5(
@@ -211,3 +250,93 @@ def test_a_gyro_that_misses_the_wheels_is_named_by_its_topic(tmp_path: Path, cap
     assert rc == 2 and out == "" and err.count("\n") == 1, err
     assert "the wheels (/joint_states, 0.0 s to 2.0 s) and the gyro (/imu, 1000.0 s to 1002.0 s)" in err
     assert "do not overlap in time" in err and not (tmp_path / "s").exists()
+
+
+def test_a_distance_too_large_for_a_float_is_one_line_everywhere(
+    onboard: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # 1 followed by 400 zeros parses as an int whose isfinite overflows: the session format's one
+    # number rule (session/format.py is_number) refuses it for info, estimate and sessions alike.
+    folder = tmp_path / "huge"
+    shutil.copytree(onboard, folder)
+    manifest = json.loads((folder / "session.json").read_text())
+    manifest["id"] = folder.name
+    manifest["distances"][0]["t0"] = 10**400
+    (folder / "session.json").write_text(json.dumps(manifest))
+    for words in (["info", str(folder)], ["estimate", str(folder), "--no-write"]):
+        rc, _, err = run(capsys, *words)
+        assert rc == 2 and "distances[0].t0 is 1000" in err and "must be a number" in err
+        assert err.count("\n") == 1, err
+    rc, out, _ = run(capsys, "sessions", str(tmp_path))
+    assert rc == 0 and "huge" in out and "unreadable" in out
+
+
+def test_gyro_sessions_pool_by_their_information_and_a_mixed_pool_exits_5(
+    onboard: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # Two gyro sessions (review of issue 23: pooled, they printed an empty table with "ok": true).
+    other = simulate_session(
+        tmp_path / "imu2",
+        SimulationConfig(reference="imu", duration=40.0, validation=0.0, seed=5, gyro_bias=BIAS),
+    )
+    alone = [estimate_session(load(f)).estimates["gyro"] for f in (onboard, other)]
+    rc, out, _ = run(capsys, "estimate", str(onboard), str(other), "--json")
+    obj = json.loads(out)
+    assert rc == 0 and obj["ok"] and obj["default"] == "gyro"
+    pooled = obj["methods"]["gyro"]
+    truth = load(onboard).truth
+    assert truth is not None
+    std = np.sqrt(np.diag(np.array(pooled["cov"])))
+    values = np.array([pooled[k] for k in ("r_right", "r_left", "wheelbase")])
+    assert np.all(np.abs(values - truth.as_array()) / std < 3.5)
+    assert np.all(std < np.minimum(alone[0].std, alone[1].std))  # two sessions know more than one
+    assert obj["crlb"] is not None and set(obj["noise"]["gyro_sigma"]) == {"imu", "imu2"}
+    positions = simulate_session(
+        tmp_path / "pos", SimulationConfig(reference="positions", duration=40.0, validation=0.0, seed=5)
+    )
+    rc, out, err = run(capsys, "estimate", str(onboard), str(positions), "--json")
+    assert rc == 5 and json.loads(out)["ok"] is False
+    assert err.strip().splitlines()[-1].startswith("labtool: No method ran in every session"), err
+
+
+@pytest.mark.parametrize(
+    ("options", "words"),
+    [
+        (["--tape-std", "0"], "--tape-std 0: give a number above 0"),
+        (["--run-length", "0.05", "--tape-std", "0.1"], "shorter than 10 times --tape-std"),
+    ],
+)
+def test_a_tape_std_of_zero_or_a_run_within_its_noise_is_refused_in_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], options: list[str], words: str
+) -> None:
+    out = tmp_path / "s"
+    rc, _, err = run(capsys, "simulate", "--reference", "imu", "--duration", "5", "--out", str(out), *options)
+    assert rc == 2 and words in err and err.count("\n") == 1 and not out.exists(), err
+
+
+def test_a_noise_free_gyro_session_loads_and_gives_the_truth(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # --noise-free wrote "std": 0.0, which the reader refuses: its tape now carries MIN_TAPE_STD.
+    out = tmp_path / "nf"
+    rc, _, _ = run(
+        capsys, "simulate", "--reference", "imu", "--noise-free", "--duration", "40", "--out", str(out)
+    )
+    data = load(out)
+    assert rc == 0 and data.distances[0].std == MIN_TAPE_STD and data.truth is not None
+    est = estimate_session(data).estimates["gyro"]
+    assert np.all(np.abs(est.params.as_array() / data.truth.as_array() - 1) < 2e-4)
+
+
+def test_a_gyro_without_samples_is_named_and_a_tape_without_a_gyro_is_said(
+    onboard: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    folder = tmp_path / "empty-gyro"
+    shutil.copytree(onboard, folder)
+    (folder / "imu.csv").write_text("t,yaw_rate\n")
+    rc, _, err = run(capsys, "estimate", str(folder), "--no-write")
+    assert rc == 5 and "The gyro (imu.csv) holds 0 sample(s)" in err.strip().splitlines()[-1], err
+    # A camera session given a taped run: the run is for a gyro, and the estimate says it left it out.
+    camera = simulate_session(tmp_path / "cam", SimulationConfig(duration=20.0, validation=0.0, seed=5))
+    rc, out, err = run(capsys, "estimate", str(camera), "--no-write", "--json", "--distance", "5,6,0.5")
+    assert rc == 0 and any("used only with a gyro (imu.csv)" in w for w in json.loads(out)["warnings"]), err

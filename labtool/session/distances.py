@@ -18,12 +18,14 @@ import numpy as np
 from labtool.errors import BadInput, SessionError
 from labtool.kinematics.params import Params
 from labtool.session.data import Distance
+from labtool.session.format import is_number
 
 # A tape measure read to the millimetre over a metre or two, its ends marked on the floor by eye.
 DEFAULT_STD = 0.001  # m
 MAX_METRES = 1000.0
 REST_WINDOW = 0.25  # s either side of a run's ends in which the wheels must be still
 REST_TRAVEL = 0.0005  # m of travel (nominal radius) that still counts as still
+RUN_STDS = 10.0  # a run rolls at least this many of its tape's stds: a shorter one is not what was measured
 # s before the wheels first turn (after they last turn) at which a recorded run's ends are stamped:
 # twice the rest window, so that a reading late by a robot period still finds the wheels still.
 MARK = 2.0 * REST_WINDOW
@@ -31,10 +33,6 @@ MARK = 2.0 * REST_WINDOW
 # are never 50 % off (labtool's own rule for --params), millimetres typed as metres are 1000x.
 MAX_OFF = 0.5
 _FORM = "T0,T1,METRES[,STD] (session seconds, metres), e.g. 2.0,19.5,1.000,0.001"
-
-
-def _number(value: object) -> bool:
-    return not isinstance(value, bool) and isinstance(value, int | float) and math.isfinite(value)
 
 
 def _checked(t0: float, t1: float, metres: float, std: float, where: str, error: type[BadInput]) -> None:
@@ -82,10 +80,10 @@ def read_distances(raw: object, where: str) -> tuple[Distance, ...]:
         if not isinstance(entry, dict):
             raise SessionError(f"{at} must be an object with t0, t1 (session seconds), metres and std")
         for key in ("t0", "t1", "metres"):
-            if not _number(entry.get(key)):
+            if not is_number(entry.get(key)):
                 raise SessionError(f"{at}.{key} is {entry.get(key)!r:.40}; it must be a number")
         std = entry.get("std", DEFAULT_STD)
-        if not _number(std):
+        if not is_number(std):
             raise SessionError(f"{at}.std is {std!r:.40}; it must be a number of metres")
         d = Distance(float(entry["t0"]), float(entry["t1"]), float(entry["metres"]), float(std))
         _checked(d.t0, d.t1, d.metres, d.std, at, SessionError)
@@ -145,7 +143,7 @@ def check_run(
                 "after the measured run"
             )
     travel = rolled_between(t, right, left, d.t0, d.t1, nominal)
-    if travel < 10.0 * d.std:
+    if travel < RUN_STDS * d.std:
         raise BadInput(
             f"{name}: the wheels rolled only {travel * 1000:.1f} mm between {d.t0:g} s and {d.t1:g} s, "
             f"not the {d.metres:g} m measured; check T0 and T1 (session seconds)"
@@ -180,20 +178,33 @@ def check_runs(
 
 
 def run_stamps(
-    t: np.ndarray, left: np.ndarray, right: np.ndarray, t_from: float, t_to: float
+    t: np.ndarray, right: np.ndarray, left: np.ndarray, t_from: float, t_to: float, nominal: Params
 ) -> tuple[float, float] | None:
-    """T0 and T1 of the one motion between `t_from` and `t_to` (encoder counts): `MARK` s before the
-    wheels first turn and after they last turn, or None if they never turned (or these fall outside).
+    """T0 and T1 of the one motion between `t_from` and `t_to` (wheel angles, rad): `MARK` s before the
+    wheels first roll more than REST_TRAVEL and after they last do, or None if they never did (or
+    these fall outside).
 
-    A recorded straight run is stamped from the counts, not from the commands: a real robot starts
-    a period or two after it is told to, and a stamp must fall where the wheels stood still."""
+    A recorded straight run is stamped from the wheels, not from the commands: a real robot starts
+    a period or two after it is told to, and a stamp must fall where the wheels stood still. Still
+    is what `check_run` calls still (a rolled span of REST_TRAVEL at most, nominal radii): a count
+    of encoder jitter in the rest is not the run's start (it made a stamp `check_run` refused, and
+    the app skipped the taped run)."""
     inside = np.flatnonzero((t >= t_from) & (t <= t_to))
     if inside.size < 2:
         return None
-    changed = (np.diff(left[inside]) != 0) | (np.diff(right[inside]) != 0)
-    if not changed.any():
+
+    def span(order: np.ndarray) -> np.ndarray:
+        """How far the wheel that moved most has rolled (ptp, m) over the readings up to each one."""
+        out = np.zeros(order.size)
+        for angles, r in ((right, nominal.r_right), (left, nominal.r_left)):
+            a = angles[order]
+            out = np.maximum(out, r * (np.maximum.accumulate(a) - np.minimum.accumulate(a)))
+        return out
+
+    ahead, behind = span(inside) > REST_TRAVEL, span(inside[::-1]) > REST_TRAVEL
+    if not ahead.any():
         return None
-    first = int(inside[int(np.argmax(changed))])  # the last reading before the wheels turned
-    last = int(inside[int(changed.size - np.argmax(changed[::-1]))])  # the first reading once still
+    first = int(inside[int(np.argmax(ahead)) - 1])  # the last reading before the wheels rolled
+    last = int(inside[::-1][int(np.argmax(behind)) - 1])  # the first reading once still
     t0, t1 = round(float(t[first]) - MARK, 6), round(float(t[last]) + MARK, 6)
     return (t0, t1) if t_from <= t0 and t1 <= t_to else None  # a run cut short has no rest to stamp
