@@ -22,8 +22,8 @@ demo: $(STAMP)
 
 # Three workers on two cores: the terminal, pty and socket tests wait on a real clock part of the
 # time, and a third worker fills it; worksteal keeps the long app tests from ending the run alone.
-# On the 2-core machine of 2026-12-25 at a load below 2: 1143 tests in 157 s of wall time, 284 s
-# of CPU (the virtual environment's first build adds about 30 s).
+# On the 2-core machine of 2026-12-25, quiet: 1175 tests in 160 s of wall time, 274 s of CPU; a
+# fresh clone's CI run 171 s, 205 s with the virtual environment's build (-n 4: 154 s, not taken).
 test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/lint-imports --no-cache
