@@ -232,6 +232,7 @@ def test_estimate_pools_sessions_writes_nothing_into_them_and_validates_each(
     assert not any((f / RESULTS).exists() for f in three)
     rc, out, _ = _run(capsys, "estimate", *map(str, three))
     assert rc == 0 and "ml (s0)" in out and "marker in session s1 (ml): forward " in out
+    assert "the Cramér-Rao bound of these sessions' paths" in " ".join(out.split())
 
 
 def test_sessions_of_different_robots_are_not_pooled(three: list[Path], tmp_path: Path, capsys) -> None:

@@ -344,8 +344,9 @@ def legend_lines(results: dict[str, Any]) -> list[str]:
             reason = f"{best}: {reason}"
         lines.append(f"* the default, used for exports: {reason or best}")
     if results.get("methods"):
+        paths = "these sessions' paths" if results.get("sessions") else "this session's path"
         text = (
-            "± one standard deviation σ; σ/CRLB: σ over the Cramér-Rao bound of this session's path "
+            f"± one standard deviation σ; σ/CRLB: σ over the Cramér-Rao bound of {paths} "
             f"and {noise_words(results)} (1.0: the method uses all the information in the data)"
         )
         if any(_no_bound(results, n) for n in PARAM_NAMES):
