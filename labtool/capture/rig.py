@@ -322,18 +322,8 @@ def _simulated_rig(
         t0=clock.now(), seed=seed,
     )
     lab = SimulatedLab(world, sim_robot, sim_cam, true, seed, server, true_marker)
-    link = LinkLog(clock)
     try:
-        with device_errors():
-            driver = KheperaII(
-                url,
-                baud=baud,
-                clock=clock,
-                ticks_per_rev=profile.ticks_per_rev,
-                on_link_event=link,
-                rtscts=rtscts,
-                wire_log=_on_clock(wire, clock),
-            )
+        driver, link = _connect(url, baud, clock, profile, rtscts, wire)
     except BaseException:
         lab.close()
         raise
@@ -413,17 +403,7 @@ def _real_rig(
     tracker = tracker_for(model, geometry)
     tap = FrameTap(tracker)
     clock = MonotonicClock()
-    link = LinkLog(clock)
-    with device_errors():
-        driver = KheperaII(
-            robot,
-            baud=baud,
-            clock=clock,
-            ticks_per_rev=profile.ticks_per_rev,
-            on_link_event=link,
-            rtscts=rtscts,
-            wire_log=_on_clock(wire, clock),
-        )
+    driver, link = _connect(robot, baud, clock, profile, rtscts, wire)
     try:
         with device_errors():
             source = open_source(camera, clock=clock)
@@ -464,6 +444,25 @@ class RobotProbe:
         """The drive mode to use by default: `horizon` (the robot stops by itself if the host dies)
         when the firmware takes C targets, else `speed`."""
         return "horizon" if self.position_targets else "speed"
+
+
+def _connect(
+    url: str, baud: int, clock: Clock, profile: RobotProfile, rtscts: bool, wire: WireTranscript | None
+) -> tuple[KheperaII, LinkLog]:
+    """The robot's driver on `url` (a port, or the simulated robot's), with its link events logged on
+    the rig's clock: the one connection of a real rig and a simulated one."""
+    link = LinkLog(clock)
+    with device_errors():
+        driver = KheperaII(
+            url,
+            baud=baud,
+            clock=clock,
+            ticks_per_rev=profile.ticks_per_rev,
+            on_link_event=link,
+            rtscts=rtscts,
+            wire_log=_on_clock(wire, clock),
+        )
+    return driver, link
 
 
 def _on_clock(wire: WireTranscript | None, clock: Clock) -> WireTranscript | None:

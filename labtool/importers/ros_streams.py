@@ -10,6 +10,7 @@ field, a transform) is a `BadInput` naming it and listing what the topic does ho
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -211,24 +212,37 @@ class JointStream(Stream):
         return t[good], v[good]
 
 
-def integer_fields(fielddefs: dict[str, Any], msgtype: str, prefix: str = "", depth: int = 0) -> list[str]:
+def integer_fields(fielddefs: dict[str, Any], msgtype: str) -> list[str]:
     """The integer fields of a type, as --left-field/--right-field would name them ('data[i]')."""
+    return _fields(fielddefs, msgtype, lambda kind: kind in INTEGER_KINDS)
+
+
+def number_fields(fielddefs: dict[str, Any], msgtype: str) -> list[str]:
+    """The numeric fields (integer or float) of a type, named as --left-field would take them."""
+    return _fields(fielddefs, msgtype, lambda kind: kind in INTEGER_KINDS or str(kind).startswith("float"))
+
+
+def _fields(
+    fielddefs: dict[str, Any], msgtype: str, wanted: Callable[[Any], bool], prefix: str = "", depth: int = 0
+) -> list[str]:
+    """The fields of a type whose base kind is `wanted`, nested messages and arrays walked (headers
+    and array layouts left out), named as the field options take them."""
     out: list[str] = []
     if depth > 4 or msgtype not in fielddefs:
         return out
     for name, (node, detail) in fielddefs[msgtype][1]:
         path = f"{prefix}{name}"
         kind = int(node)
-        if kind == 1 and detail[0] in INTEGER_KINDS:
+        if kind == 1 and wanted(detail[0]):
             out.append(path)
         elif kind == 2 and detail not in ("std_msgs/msg/Header", "std_msgs/msg/MultiArrayLayout"):
-            out.extend(integer_fields(fielddefs, detail, path + ".", depth + 1))
+            out.extend(_fields(fielddefs, detail, wanted, path + ".", depth + 1))
         elif kind in (3, 4):
             sub_kind, sub = detail[0]
-            if int(sub_kind) == 1 and sub[0] in INTEGER_KINDS:
+            if int(sub_kind) == 1 and wanted(sub[0]):
                 out.append(f"{path}[i]")
             elif int(sub_kind) == 2:
-                out.extend(integer_fields(fielddefs, sub, f"{path}[i].", depth + 1))
+                out.extend(_fields(fielddefs, sub, wanted, f"{path}[i].", depth + 1))
     return out
 
 
@@ -299,27 +313,6 @@ class FieldStream(Stream):
                     "takes encoder counts (use --joints for wheel angles in radians, --speeds for speeds)"
                 )
         return t, v
-
-
-def number_fields(fielddefs: dict[str, Any], msgtype: str, prefix: str = "", depth: int = 0) -> list[str]:
-    """The numeric fields (integer or float) of a type, named as --left-field would take them."""
-    out: list[str] = []
-    if depth > 4 or msgtype not in fielddefs:
-        return out
-    for name, (node, detail) in fielddefs[msgtype][1]:
-        path = f"{prefix}{name}"
-        kind = int(node)
-        if kind == 1 and (detail[0] in INTEGER_KINDS or str(detail[0]).startswith("float")):
-            out.append(path)
-        elif kind == 2 and detail not in ("std_msgs/msg/Header", "std_msgs/msg/MultiArrayLayout"):
-            out.extend(number_fields(fielddefs, detail, path + ".", depth + 1))
-        elif kind in (3, 4):
-            sub_kind, sub = detail[0]
-            if int(sub_kind) == 1 and (sub[0] in INTEGER_KINDS or str(sub[0]).startswith("float")):
-                out.append(f"{path}[i]")
-            elif int(sub_kind) == 2:
-                out.extend(number_fields(fielddefs, sub, f"{path}[i].", depth + 1))
-    return out
 
 
 class PoseStream(Stream):

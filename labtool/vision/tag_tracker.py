@@ -26,7 +26,7 @@ import numpy as np
 from labtool.errors import BadInput
 from labtool.kinematics.marker import MarkerMount, TagSpec
 from labtool.vision.camera_model import CameraModel
-from labtool.vision.tracker import MarkerGeometry, TrackResult, _axle_pose, _Lock, relock
+from labtool.vision.tracker import MarkerGeometry, TrackResult, _axle_pose, _Lock, marker_plane, relock
 
 REFINEMENTS = ("subpix", "contour", "apriltag", "none", "cornersubpix")
 
@@ -131,19 +131,9 @@ class TagTracker:
     config: TagTrackerConfig = field(default_factory=TagTrackerConfig)
 
     def __post_init__(self) -> None:
-        if not self.camera.has_floor:
-            raise BadInput("the camera has no floor calibration: run 'labtool camera floor' first.")
-        height = self.geometry.height if self.geometry.height is not None else self.camera.marker_height
-        if height is None:
-            raise BadInput(
-                "the marker height is unknown: give --marker-height, or 'labtool camera floor "
-                "--marker-height'."
-            )
-        self.height = float(height)
+        self.height, self._px_per_m = marker_plane(self.camera, self.geometry.height)
         tag = self.geometry.tag
         self._detector = detector_for(tag.dictionary, self.config.refinement)
-        centre = self.camera.camera_centre()
-        self._px_per_m = float(self.camera.K[0, 0]) / max(centre[2] - self.height, 1e-3)
         self._lock: _Lock | None = None
 
     @property

@@ -150,6 +150,19 @@ class _Lock:
     omega: float = 0.0
 
 
+def marker_plane(camera: CameraModel, height: float | None) -> tuple[float, float]:
+    """The height of the plane a marker is tracked on (`height`, else the camera file's), and the
+    pixels a metre spans there: what every tracker (LEDs, tags) needs of its calibration first."""
+    if not camera.has_floor:
+        raise BadInput("the camera has no floor calibration: run 'labtool camera floor' first.")
+    height = height if height is not None else camera.marker_height
+    if height is None:
+        raise BadInput(
+            "the marker height is unknown: give --marker-height, or 'labtool camera floor --marker-height'."
+        )
+    return float(height), float(camera.K[0, 0]) / max(camera.camera_centre()[2] - float(height), 1e-3)
+
+
 @dataclass
 class Tracker:
     """Feed frames in time order with `update(t, frame)`; one `TrackResult` per frame."""
@@ -159,21 +172,11 @@ class Tracker:
     config: TrackerConfig = field(default_factory=TrackerConfig)
 
     def __post_init__(self) -> None:
-        if not self.camera.has_floor:
-            raise BadInput("the camera has no floor calibration: run 'labtool camera floor' first.")
-        height = self.geometry.height if self.geometry.height is not None else self.camera.marker_height
-        if height is None:
-            raise BadInput(
-                "the marker height is unknown: give it to the tracker or to 'labtool camera floor "
-                "--marker-height'."
-            )
+        self.height, self._px_per_m = marker_plane(self.camera, self.geometry.height)
         if self.geometry.separation <= 0:
             raise BadInput("the LED separation must be positive.")
         if self.config.open_kernel % 2 == 0:
             raise BadInput("the opening kernel must have an odd size.")
-        self.height = float(height)
-        centre = self.camera.camera_centre()
-        self._px_per_m = float(self.camera.K[0, 0]) / max(centre[2] - self.height, 1e-3)
         k = self.config.open_kernel
         self._kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (k, k))
         self._lock: _Lock | None = None
