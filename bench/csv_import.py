@@ -26,6 +26,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -75,7 +76,8 @@ def write_files(seconds: float) -> tuple[Path, Path]:
     half = th / 2.0
     qh = np.stack([np.zeros_like(half), np.sin(half), np.zeros_like(half), np.cos(half)], axis=1)
     qt = np.array([math.sin(tilt / 2), 0.0, 0.0, math.cos(tilt / 2)])
-    q = _multiply(np.broadcast_to(qt, qh.shape), qh)
+    # Composed by scipy, not by the importer's own product: the bench checks the importer.
+    q = (Rotation.from_quat(qt) * Rotation.from_quat(qh)).as_quat()
     lost = rng.random(tf.size) < 0.01
     started = time.perf_counter()
     with open(take, "w") as fh:
@@ -127,20 +129,6 @@ def write_files(seconds: float) -> tuple[Path, Path]:
             )
     print(f"wrote {take.name} and {log.name} in {time.perf_counter() - started:.0f} s", file=sys.stderr)
     return take, log
-
-
-def _multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    ax, ay, az, aw = a.T
-    bx, by, bz, bw = b.T
-    return np.stack(
-        [
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-            aw * bw - ax * bx - ay * by - az * bz,
-        ],
-        axis=1,
-    )
 
 
 CHILD = """
