@@ -62,23 +62,29 @@ def truth_for(seed: int) -> Params:
     return Params(r_r, r_l, b)
 
 
-def lidar(seed: int) -> dict[str, Any]:
+def _estimated(seed: int, reference: str, duration: float) -> tuple[Params, Any, Any, Any, Any]:
+    """The seed's truth, its simulated session seen by `reference`, ml's results on it, ml's estimate
+    and the tracks it fitted."""
     true = truth_for(seed)
     with tempfile.TemporaryDirectory() as tmp:
         cfg = SimulationConfig(
-            duration=100.0,
+            duration=duration,
             validation=0,
             seed=seed,
             true=true,
             profile=PROFILE,
-            reference="lidar",
-            camera_period=REFERENCE_PERIODS["lidar"],
+            reference=reference,
+            camera_period=REFERENCE_PERIODS[reference],
         )
         data = load(simulate_session(Path(tmp) / "s", cfg))
     res = estimate_session(data, ["ml"], validation=False)
-    est = res.estimates["ml"]
     ts = prepare(data).counts  # the tracks the estimate fitted
     assert ts is not None
+    return true, data, res, res.estimates["ml"], ts
+
+
+def lidar(seed: int) -> dict[str, Any]:
+    true, data, res, est, ts = _estimated(seed, "lidar", 100.0)
     dx, dth = LIDAR_DRIFT
     noise = Noise(1e-6, 1e-6, MIN_SLIP, MIN_SLIP, dx**2, dth**2)
     crlb = np.sqrt(np.diag(bound(ts.tracks, true, noise, marker=LIDAR_MOUNT.offsets)))
@@ -99,22 +105,7 @@ def lidar(seed: int) -> dict[str, Any]:
 
 
 def positions(seed: int) -> dict[str, Any]:
-    true = truth_for(seed)
-    with tempfile.TemporaryDirectory() as tmp:
-        cfg = SimulationConfig(
-            duration=60.0,
-            validation=0,
-            seed=seed,
-            true=true,
-            profile=PROFILE,
-            reference="positions",
-            camera_period=REFERENCE_PERIODS["positions"],
-        )
-        data = load(simulate_session(Path(tmp) / "s", cfg))
-    res = estimate_session(data, ["ml"], validation=False)
-    est = res.estimates["ml"]
-    ts = prepare(data).counts  # the tracks the estimate fitted
-    assert ts is not None
+    true, data, res, est, ts = _estimated(seed, "positions", 60.0)
     fitted = est.marker is not None and est.marker.estimated
     # The simulated point is the configured one (the axle): its true correction is none.
     bound = cramer_rao(ts.tracks, true, POSITIONS_NOISE, 1.0, marker=(0.0, 0.0, 0.0) if fitted else None)
