@@ -132,17 +132,17 @@ def estimate(trackset: TrackSet, start: Estimate, options: MLOptions | None = No
     if options.one_step:
         return _one_step(tracks, start, options, sigma)
     marker, note = _marker_choice(whole, start.params, sigma, options, trackset.marker)
-    model = TrajectoryModel(whole, offset=bool(options.time_offset), marker=marker)
-    if options.time_offset:
-        model = TrajectoryModel(whole, offset=True, max_offset=MAX_OFFSET, marker=marker)
+    # Long tracks are fitted in their windows from the start: the probe's winner is a few of its
+    # standard deviations from their optimum (`starts._start`), and a window's dead reckoning drifts
+    # for two minutes, not an hour. A polish on the whole tracks first took an hour at 120 Hz 2.3 s
+    # of its 3.4 and its peak memory (one 440 000-sample Jacobian with two dozen temporaries over
+    # its grid); 30 windows' Jacobians are built in cache, five times faster per sample.
+    offset = bool(options.time_offset)
+    model = TrajectoryModel(tracks, offset=offset, max_offset=MAX_OFFSET if offset else 0.0, marker=marker)
     if not model.tracks:
         raise ValueError("no track is long enough for the joint fit")
     tried: list[dict[str, Any]] = []
     z, sigma, iterations, blocks = _start(model, whole, start, options, sigma, warnings, tried)
-    if len(tracks) > len(whole):
-        blocks = None  # the whole tracks' Jacobian is let go before the windows' is built
-        model, z, sigma, more, blocks = _in_windows(model, z, sigma, tracks, options)
-        iterations += more
     if not options.covariance:
         params, _, _ = model.unpack(z)
         est = Estimate("ml", params, np.full((3, 3), np.nan), {"iterations": iterations, "starts": tried})
@@ -169,24 +169,6 @@ def estimate(trackset: TrackSet, start: Estimate, options: MLOptions | None = No
         _slip_unseen(model.tracks, est)
     est.diagnostics["starts"] = tried or est.diagnostics.get("starts") or []
     return est
-
-
-def _in_windows(
-    model: TrajectoryModel, z: np.ndarray, sigma: tuple[float, float], tracks: list[Track], options: MLOptions
-) -> tuple[TrajectoryModel, np.ndarray, tuple[float, float], int, list[TrackBlock]]:
-    """The whole-track fit polished on ROUNDING_WINDOW windows, each with its own start pose.
-
-    The starts and the first steps are taken on whole tracks, whose few pose blocks cost the least
-    (an hour in 30 windows makes every evaluation 30 small ones); from that optimum, a few
-    milliseconds of the encoders' rounding away, the windowed fit takes two or three steps."""
-    params, delta, _ = model.unpack(z)
-    marker = model.marker_of(z)
-    windowed = TrajectoryModel(
-        tracks, offset=model.offset, max_offset=MAX_OFFSET if model.offset else 0.0, marker=model.marker
-    )
-    zw = windowed.pack(params, windowed.initial_poses(params, delta, marker), delta, marker)
-    zw, sigma, it, blocks = _fit(windowed, zw, sigma, options.robust, options.max_iter)
-    return windowed, zw, sigma, it, blocks
 
 
 def _slip_not_modelled(est: Estimate, causes: str) -> None:

@@ -254,7 +254,7 @@ class Refit:
     def __init__(self, z: np.ndarray, blocks: list[TrackBlock], weights: list[np.ndarray]) -> None:
         self.z = z
         self._blocks = blocks
-        self._wj = [b.J * w[:, None] for b, w in zip(blocks, weights, strict=True)]
+        self._weights = weights  # the weighted rows are made per stretch: a copy of J would double it
 
     def on(self, times: np.ndarray) -> Params:
         """The parameters refitted on the samples at `times` (runs of them within a track are stretches)."""
@@ -262,7 +262,7 @@ class Refit:
         S = np.zeros((ng, ng))
         rhs = np.zeros(ng)
         known = np.sort(times)
-        for b, wj in zip(self._blocks, self._wj, strict=True):
+        for b, w in zip(self._blocks, self._weights, strict=True):
             n = b.t.size
             member = isin_sorted(b.t, known)
             if not member.any():
@@ -273,12 +273,14 @@ class Refit:
                     continue
                 # The x, y and heading rows of the stretch: three contiguous slices (views, no copy),
                 # two for positions without a heading.
-                H = np.zeros((wj.shape[1], wj.shape[1]))
-                g = np.zeros(wj.shape[1])
+                m = b.J.shape[1]
+                H = np.zeros((m, m))
+                g = np.zeros(m)
                 for k in range(b.rows):
                     rows = slice(k * n + i0, k * n + i1)
-                    H += wj[rows].T @ b.J[rows]
-                    g += wj[rows].T @ b.r[rows]
+                    wj = b.J[rows] * w[rows, None]
+                    H += wj.T @ b.J[rows]
+                    g += wj.T @ b.r[rows]
                 A = H[:ng, ng:] @ np.linalg.inv(H[ng:, ng:])
                 S += H[:ng, :ng] - A @ H[ng:, :ng]
                 rhs += g[:ng] - A @ g[ng:]
