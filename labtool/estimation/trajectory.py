@@ -218,6 +218,13 @@ def to_axle(tracks: list[Track], marker: Marker) -> tuple[list[Track], Marker]:
     return list(tracks), marker
 
 
+# The stored Jacobian's precision: seven digits, where a Gauss-Newton step needs two (a Jacobian 1 %
+# stale still converges, `ml.gauss_newton.REFRESH`) and a standard deviation three; every product
+# with it is summed in double (`_moments`), and the residuals stay double. Half the memory of an
+# hour at 120 Hz (1.3 M rows x 9 columns: 47 MB, not 95).
+JACOBIAN_DTYPE = np.float32
+
+
 @dataclass
 class TrackBlock:
     """One track's scaled residuals and Jacobian: global columns and its own three pose columns."""
@@ -445,7 +452,7 @@ class TrajectoryModel:
             jx, jy, jt = param_jacobian(g, params, th)
             xc, yc, thc = marker_point(x[c], y[c], tc, marker)
             ng = self.n_global
-            J = np.zeros((self.rows * n, ng + 3))
+            J = np.zeros((self.rows * n, ng + 3), dtype=JACOBIAN_DTYPE)
             if self.marker:
                 # The offset turns with the heading: d(offset vector)/d theta = (-(y_c - y), x_c - x).
                 jx -= (yc - y[c])[:, None] * jt
@@ -533,7 +540,7 @@ def _moments(J: np.ndarray, r: np.ndarray, w: np.ndarray | None) -> tuple[np.nda
     H = np.zeros((m, m))
     g = np.zeros(m)
     for a in range(0, J.shape[0], CHUNK_ROWS):
-        Jc = J[a : a + CHUNK_ROWS]
+        Jc = J[a : a + CHUNK_ROWS].astype(float)  # single-precision rows, summed in double
         WJ = Jc if w is None else Jc * w[a : a + CHUNK_ROWS, None]
         H += WJ.T @ Jc
         g += WJ.T @ r[a : a + CHUNK_ROWS]
