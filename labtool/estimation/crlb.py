@@ -53,7 +53,7 @@ def cramer_rao(
     model = TrajectoryModel(tracks, offset=False, marker=marker is not None)
     m = marker or NO_MARKER
     z = model.pack(params, model.initial_poses(params, 0.0, m), 0.0, m)
-    profiled = normal_equations(model.blocks(z, (sigma_xy, sigma_theta))).S
+    profiled = normal_equations(model.each_block(z, (sigma_xy, sigma_theta))).S
     return Bound.from_cov(np.linalg.pinv(profiled)[:3, :3])
 
 
@@ -84,7 +84,7 @@ def cramer_rao_with_marker(
     `identifiability.marker_identified`)."""
     model = TrajectoryModel(tracks, offset=False, marker=True)
     z = model.pack(params, model.initial_poses(params, 0.0, marker), 0.0, marker)
-    profiled = normal_equations(model.blocks(z, (sigma_xy, sigma_theta))).S
+    profiled = normal_equations(model.each_block(z, (sigma_xy, sigma_theta))).S
     cov = np.linalg.pinv(profiled)
     marker_var = np.diag(cov)[model.marker_slice]
     # A direction the information does not see has no bound: the pseudo-inverse's 0 is not one.

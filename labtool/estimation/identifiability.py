@@ -233,7 +233,7 @@ def positions_condition(tracks: list[Track], nominal: Params) -> float:
         return math.inf
     z = model.pack(nominal, model.initial_poses(nominal, 0.0, (0.0, 0.0, 0.0)))
     try:
-        info = normal_equations(model.blocks(z, (1.0, 1.0))).S
+        info = normal_equations(model.each_block(z, (1.0, 1.0))).S
     except np.linalg.LinAlgError:
         return math.inf
     r_l, a_r, a_l = nominal.r_left, nominal.alpha_right, nominal.alpha_left

@@ -34,6 +34,7 @@ no heading to turn). The model reads which it is from its tracks (`heading`).
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -439,51 +440,59 @@ class TrajectoryModel:
         return out
 
     def blocks(self, z: np.ndarray, sigma: tuple[float, float]) -> list[TrackBlock]:
+        return list(self.each_block(z, sigma))
+
+    def each_block(self, z: np.ndarray, sigma: tuple[float, float]) -> Iterator[TrackBlock]:
+        """The blocks one at a time: what only sums them (`normal_equations`: a bound, an
+        information) holds one track's Jacobian, not all of them."""
+        for i in range(len(self.tracks)):
+            yield self.block(i, z, sigma)
+
+    def block(self, i: int, z: np.ndarray, sigma: tuple[float, float]) -> TrackBlock:
+        """Track i's scaled residuals and Jacobian at z."""
         params, delta, poses = self.unpack(z)
         marker = self.marker_of(z)
         ms = self.marker_slice
-        out = []
-        for i, t in enumerate(self.tracks):
-            g = self._grid(i, delta)
-            x, y, th = self._dead_reckon(i, g, params, poses[i], delta)
-            n = len(t)
-            c = g.cam
-            tc = th[c]
-            jx, jy, jt = param_jacobian(g, params, th)
-            xc, yc, thc = marker_point(x[c], y[c], tc, marker)
-            ng = self.n_global
-            J = np.zeros((self.rows * n, ng + 3), dtype=JACOBIAN_DTYPE)
-            if self.marker:
-                # The offset turns with the heading: d(offset vector)/d theta = (-(y_c - y), x_c - x).
-                jx -= (yc - y[c])[:, None] * jt
-                jy += (xc - x[c])[:, None] * jt
-                cs, sn = np.cos(tc), np.sin(tc)
-                J[:n, ms.start], J[n : 2 * n, ms.start] = cs, sn
-                J[:n, ms.start + 1], J[n : 2 * n, ms.start + 1] = -sn, cs
-                if self.heading:
-                    J[2 * n :, ms.start + 2] = 1.0
-            J[:n, :3], J[n : 2 * n, :3] = jx, jy
-            if self.offset:
-                vx, vy, w = _point_velocity(g, params, tc, marker)
-                J[:n, 3], J[n : 2 * n, 3] = -vx, -vy
-                if self.heading:
-                    J[2 * n :, 3] = -w
-            x0, y0, _ = poses[i]
-            J[:n, ng] = 1.0
-            J[n : 2 * n, ng + 1] = 1.0
-            J[:n, ng + 2] = -(yc - y0)
-            J[n : 2 * n, ng + 2] = xc - x0
-            parts = [(t.x - xc) / sigma[0], (t.y - yc) / sigma[0]]
+        t = self.tracks[i]
+        g = self._grid(i, delta)
+        x, y, th = self._dead_reckon(i, g, params, poses[i], delta)
+        n = len(t)
+        c = g.cam
+        tc = th[c]
+        jx, jy, jt = param_jacobian(g, params, th)
+        xc, yc, thc = marker_point(x[c], y[c], tc, marker)
+        ng = self.n_global
+        J = np.zeros((self.rows * n, ng + 3), dtype=JACOBIAN_DTYPE)
+        if self.marker:
+            # The offset turns with the heading: d(offset vector)/d theta = (-(y_c - y), x_c - x).
+            jx -= (yc - y[c])[:, None] * jt
+            jy += (xc - x[c])[:, None] * jt
+            cs, sn = np.cos(tc), np.sin(tc)
+            J[:n, ms.start], J[n : 2 * n, ms.start] = cs, sn
+            J[:n, ms.start + 1], J[n : 2 * n, ms.start + 1] = -sn, cs
             if self.heading:
-                J[2 * n :, :3] = jt
-                J[2 * n :, ng + 2] = 1.0
-                parts.append(wrap_angle(t.theta - thc) / sigma[1])
-            r = np.concatenate(parts)
-            # Residuals are camera minus model: their derivative is minus the model's.
-            J[: 2 * n] /= -sigma[0]
-            J[2 * n :] /= -sigma[1]
-            out.append(TrackBlock(r, J, ng, t.t))
-        return out
+                J[2 * n :, ms.start + 2] = 1.0
+        J[:n, :3], J[n : 2 * n, :3] = jx, jy
+        if self.offset:
+            vx, vy, w = _point_velocity(g, params, tc, marker)
+            J[:n, 3], J[n : 2 * n, 3] = -vx, -vy
+            if self.heading:
+                J[2 * n :, 3] = -w
+        x0, y0, _ = poses[i]
+        J[:n, ng] = 1.0
+        J[n : 2 * n, ng + 1] = 1.0
+        J[:n, ng + 2] = -(yc - y0)
+        J[n : 2 * n, ng + 2] = xc - x0
+        parts = [(t.x - xc) / sigma[0], (t.y - yc) / sigma[0]]
+        if self.heading:
+            J[2 * n :, :3] = jt
+            J[2 * n :, ng + 2] = 1.0
+            parts.append(wrap_angle(t.theta - thc) / sigma[1])
+        r = np.concatenate(parts)
+        # Residuals are camera minus model: their derivative is minus the model's.
+        J[: 2 * n] /= -sigma[0]
+        J[2 * n :] /= -sigma[1]
+        return TrackBlock(r, J, ng, t.t)
 
 
 def _point_velocity(
@@ -548,11 +557,17 @@ def _moments(J: np.ndarray, r: np.ndarray, w: np.ndarray | None) -> tuple[np.nda
 
 
 def normal_equations(
-    blocks: list[TrackBlock], weights: list[np.ndarray] | None = None, lam: float = 0.0
+    blocks: Iterable[TrackBlock], weights: list[np.ndarray] | None = None, lam: float = 0.0
 ) -> Normal:
-    """Schur-reduced normal equations; `lam` damps the pose blocks (Levenberg) before the reduction."""
-    moments = [_moments(b.J, b.r, None if weights is None else weights[k]) for k, b in enumerate(blocks)]
-    return reduce_blocks([m[0] for m in moments], [m[1] for m in moments], blocks[0].n_global, lam)
+    """Schur-reduced normal equations; `lam` damps the pose blocks (Levenberg) before the reduction.
+    `blocks` may be `TrajectoryModel.each_block`: each is let go once summed."""
+    Hs, gs, ng = [], [], 0
+    for k, b in enumerate(blocks):
+        H, g = _moments(b.J, b.r, None if weights is None else weights[k])
+        Hs.append(H)
+        gs.append(g)
+        ng = b.n_global
+    return reduce_blocks(Hs, gs, ng, lam)
 
 
 def reduce_blocks(Hs: list[np.ndarray], gs: list[np.ndarray], ng: int, lam: float = 0.0) -> Normal:

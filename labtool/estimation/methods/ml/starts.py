@@ -231,7 +231,7 @@ def _marker_choice(
         return False, ""
     try:
         z = probe.pack(params, probe.initial_poses(params))
-        info = normal_equations(probe.blocks(z, sigma)).S
+        info = normal_equations(probe.each_block(z, sigma)).S
         cov = np.linalg.pinv(info) * sum(len(t) for t in probe.tracks) / n
     except (ValueError, np.linalg.LinAlgError):
         return False, ""
