@@ -6,6 +6,7 @@ here to a plain loop that says what it computes, on the edge cases the fast form
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -13,7 +14,7 @@ import pytest
 
 from labtool.estimation.methods.ml.robust import HUBER_SCALE, _huber_cost, _huber_weights
 from labtool.estimation.preparation.stretches import printed_step
-from labtool.estimation.stats import ew_sum, isin_sorted, lagged_instruments, median, wrap_angle
+from labtool.estimation.stats import EwSum, ew_sum, isin_sorted, lagged_instruments, median, wrap_angle
 from labtool.estimation.tracks import MIN_TRACK_POSES, Track
 from labtool.estimation.trajectory import TrajectoryModel
 
@@ -63,6 +64,17 @@ def test_ew_sum_is_the_exponentially_weighted_running_sum(shape, lam):
 def test_ew_sum_reads_a_column_major_table_as_a_row_major_one():
     x = np.random.default_rng(3).normal(size=(5000, 6))
     assert np.array_equal(ew_sum(np.asfortranarray(x), 0.9995), ew_sum(x, 0.9995))
+
+
+@pytest.mark.parametrize("lam", [0.5, 0.9995, 1.0])
+def test_ew_sum_in_chunks_is_ew_sum_of_all_rows_bit_for_bit(lam):
+    """Cut anywhere -- an empty chunk, one row, at and across the ends of the 721-row blocks of lam 0.5
+    -- the chunks' sums are those of one pass (rls takes small differences of them)."""
+    x = np.random.default_rng(5).normal(size=(3000, 3))
+    cuts = [0, 1, 1, 2, 700, 721, 1500, 2999, 3000]
+    sums = EwSum(lam)
+    got = np.concatenate([sums(x[a:b]) for a, b in itertools.pairwise(cuts)])
+    assert np.array_equal(got, ew_sum(x, lam))
 
 
 def test_huber_cost_and_weights_on_both_sides_of_the_threshold():

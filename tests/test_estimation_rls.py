@@ -123,6 +123,27 @@ def test_a_camera_faster_than_20_hz_is_read_every_third_frame_live_as_in_the_bat
     assert batch.estimate.diagnostics["n_updates"] < 0.4 * sum(len(t) - 1 for t in ts.tracks)
 
 
+@pytest.mark.parametrize("forgetting", [rls.DEFAULT_FORGETTING, 0.5])
+def test_the_batch_estimate_summed_in_chunks_is_the_one_pass_estimate_bit_for_bit(
+    session: SessionData, forgetting: float
+) -> None:
+    """Seven rows at a time -- chunks that cut across the tracks' ends and, at forgetting 0.5, across
+    the 721-row blocks in which EwSum rescales -- give the numbers of one chunk of every row. The
+    residual sums are small differences of the running sums: sums rounded anew at each chunk would
+    show here long before they moved an estimate."""
+    ts = _tracks(_blinded(session, [(20.0, 21.0), (45.0, 47.5)]))
+    assert len(ts.increment_tracks) == 3
+    options = rls.RlsOptions(forgetting=forgetting)
+    whole = rls.estimate(ts, options, chunk=1 << 30)
+    cut = rls.estimate(ts, options, chunk=7)
+    assert cut.series.t.size > 1000
+    assert np.array_equal(cut.series.t, whole.series.t)
+    assert np.array_equal(cut.series.values, whole.series.values)
+    assert np.array_equal(cut.series.std, whole.series.std)
+    assert np.array_equal(cut.estimate.cov, whole.estimate.cov)
+    assert cut.estimate.diagnostics == whole.estimate.diagnostics
+
+
 def test_rls_ends_near_the_truth_with_an_honest_interval(tmp_path) -> None:
     """Over 24 sessions its 95 % intervals hold the truth about 95 % of the time, and its errors are
     the size its standard deviations say (neither overstated nor understated by half).

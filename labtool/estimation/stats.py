@@ -15,6 +15,7 @@ added only when the residuals show it beyond doubt.
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -170,29 +171,56 @@ def ew_sum(x: np.ndarray, lam: float) -> np.ndarray:
     Within blocks short enough that lam^-n stays finite, s[k] = lam^k (c + sum_{i<=k} lam^-i x[i]);
     the terms of the sum grow toward the newest, so no precision is lost to cancellation. The sums
     run along contiguous memory, in place in one copy of `x`: down the columns of a row-major table
-    they stride, three times slower. A caller with several columns (rls sums 14 over an hour's
-    increments) hands them column-major (`np.array(rows).T`), so that even the copy is a plain one.
+    they stride, three times slower. A caller with several columns hands them column-major
+    (`np.array(rows).T`), so that even the copy is a plain one. A caller with many rows sums them
+    in chunks (`EwSum`): rls's tables of an hour of increments were most of its memory.
     """
-    x = np.asarray(x, dtype=float)
-    n = x.shape[0]
-    if n == 0:
-        return np.empty_like(x)
-    if lam >= 1.0:
-        return np.cumsum(x, axis=0)
-    out = np.array(x.reshape(n, -1).T, order="C")  # (columns, n)
-    log_lam = math.log(lam)
-    block = max(1, int(500.0 / -log_lam))
-    carry = np.zeros((out.shape[0], 1))
-    for start in range(0, n, block):
-        stop = min(start + block, n)
-        grow = np.exp(np.arange(stop - start, dtype=float) * -log_lam)  # lam^-i, i = 0, 1, ...
-        part = out[:, start:stop]
-        part *= grow
-        np.cumsum(part, axis=1, out=part)
-        part += lam * carry
-        part *= 1.0 / grow  # lam^i
-        carry = out[:, stop - 1 : stop]
-    return out.T.reshape(x.shape)
+    return EwSum(lam)(x)
+
+
+class EwSum:
+    """`ew_sum` of rows that come in chunks: call it on each chunk in turn.
+
+    The numbers are ew_sum's of all the rows at once, bit for bit, however they are cut: a block of
+    lam^-i runs on across the cuts, its partial sum carried, rather than restarting at each (a
+    restart rounds differently, and rls takes small differences of these sums). The chunks' rows
+    must have the same columns.
+    """
+
+    def __init__(self, lam: float) -> None:
+        self.lam = lam
+        self._log_lam = math.log(lam) if lam < 1.0 else 0.0
+        self._block = max(1, int(500.0 / -self._log_lam)) if lam < 1.0 else sys.maxsize
+        self._carry: np.ndarray | float = 0.0  # the sums before the current block, (columns, 1)
+        self._partial: np.ndarray | float = 0.0  # sum of lam^-i x[i] over the block's rows so far
+        self._done = 0  # rows of the current block summed
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        n = x.shape[0]
+        if n == 0:
+            return np.empty_like(x)
+        lam = self.lam
+        out = np.array(x.reshape(n, -1).T, order="C")  # (columns, n)
+        start = 0
+        while start < n:
+            stop = min(start + self._block - self._done, n)
+            part = out[:, start:stop]
+            if lam < 1.0:  # lam^-i, i counted from the block's start
+                grow = np.exp(np.arange(self._done, self._done + stop - start, dtype=float) * -self._log_lam)
+                part *= grow
+            if self._done:
+                part[:, :1] += self._partial  # as the block's cumsum would have it
+            np.cumsum(part, axis=1, out=part)
+            self._partial = part[:, -1:].copy()
+            self._done += stop - start
+            if lam < 1.0:
+                part += lam * self._carry
+                part *= 1.0 / grow  # lam^i
+                if self._done == self._block:
+                    self._carry, self._partial, self._done = part[:, -1:].copy(), 0.0, 0
+            start = stop
+        return out.T.reshape(x.shape)
 
 
 def median(x: np.ndarray, axis: int | None = None) -> np.ndarray:

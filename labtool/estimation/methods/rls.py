@@ -27,6 +27,7 @@ those of the point the tracker was told is the axle (the configured marker).
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -36,7 +37,7 @@ import numpy as np
 from labtool.estimation.preparation.encoders import DEFAULT_MAX_GAP
 from labtool.estimation.preparation.grid import CAMERA_GAP_FRAMES, camera_stride, instrument_lag_of
 from labtool.estimation.result import Estimate
-from labtool.estimation.stats import Z95, ew_sum, lagged_instruments
+from labtool.estimation.stats import Z95, EwSum, lagged_instruments
 from labtool.estimation.tracks import Track, TrackSet, wrap_angle
 from labtool.estimation.trajectory import sinc_half
 from labtool.kinematics.params import PARAM_NAMES, Params
@@ -130,20 +131,112 @@ def _rho_gradient(alpha: np.ndarray) -> np.ndarray:
 
 # --------------------------------------------------------------------------- batch (vectorised)
 
+# Rows summed at a time: 32 kB a column of the tables (whole-session ones took 93 MB on an hour at
+# 120 Hz); on that hour 1024 rows took 25-40 % more time, 16384 rows 7 MB more memory.
+CHUNK = 4096
 
-def _ew(x: np.ndarray, lam: float) -> np.ndarray:
-    """s[k] = lam s[k-1] + x[k] along axis 0."""
-    return ew_sum(x, lam)
 
+def estimate(trackset: TrackSet, options: RlsOptions | None = None, *, chunk: int = CHUNK) -> RlsResult:
+    """The live estimator's series on a whole session, the recursion vectorised.
 
-def estimate(trackset: TrackSet, options: RlsOptions | None = None) -> RlsResult:
+    It runs on a thread beside the main fit, whose freed memory glibc keeps for that thread: the
+    running sums therefore go `chunk` rows at a time (an hour at 120 Hz in whole-session tables of
+    products and sums took ~93 MB), and only what later rows and the series need is kept per row.
+    The numbers do not depend on `chunk` (`EwSum` carries the sums on as one pass would).
+    """
     options = options or RlsOptions()
     lam = options.forgetting
     lag = trackset.instrument_lag if options.lag is None else options.lag
     nominal = trackset.nominal
     tracks = trackset.increment_tracks  # cut at camera gaps, as paper's (`TrackSet.increment_tracks`)
-    # Step 1 rows (all tracks in time order); a row is used when its instrument exists.
-    a_rows, y_rows, z_rows, used_rows, first_rows, t_rows, id_rows = [], [], [], [], [], [], []
+    starts = np.cumsum([0] + [len(tr) - 1 for tr in tracks])  # each track's first row, and the end
+    A, Y, Z, used, first, T = _step1_rows(tracks, lag)
+    u = np.flatnonzero(used)
+    if u.size < MIN_ROWS:
+        raise ValueError("too few increments for the recursive estimate")
+    alpha0 = np.array([nominal.alpha_right, nominal.alpha_left])
+    alpha, cov1, rel, sig1 = _step1(A, Y, Z, u, first, lam, alpha0, chunk)
+    del A, Y, Z  # step 2 reads none of them
+    X2, Y2, U2, SR = _step2_table(tracks, starts, u, alpha, alpha0, chunk)
+    Z2 = np.full(X2.size, np.nan)
+    for start, stop in itertools.pairwise(starts):
+        if stop - start > lag:
+            Z2[start + lag : stop] = X2[start : stop - lag]
+    v = u[_gate(rel) :]
+    v = v[np.isfinite(Z2[v])]  # step 2's instrument is the regressor `lag` rows before, in the same track
+    if v.size == 0:
+        raise ValueError("too few increments for step 2 of the recursive estimate")
+    at = np.searchsorted(u, v)  # where the rows of step 2 are among the step-1 updates
+    track = np.searchsorted(starts, v, side="right")
+    first2 = np.concatenate(([True], track[1:] != track[:-1]))
+    values, std = np.empty((v.size, 3)), np.empty((v.size, 3))
+    sums, noise = EwSum(lam), _NoiseStructure(lam)
+    r0 = nominal.r_left
+    for lo in range(0, v.size, chunk):
+        s = slice(lo, lo + chunk)
+        rows, k = v[s], at[s]
+        x2u, y2u, z2u, U2u, sru = X2[rows], Y2[rows], Z2[rows], U2[rows], SR[rows]
+        decay2 = lam ** np.arange(lo + 1, lo + rows.size + 1)
+        # The regressor is linear in rho, x = (rho sr + sl)/2: keeping the two sums apart lets every row
+        # use the newest rho instead of the one in force when it arrived (which would bias rL early on).
+        # A row's own update is the alpha in force at it, so its q is its sl/2.
+        rho = -alpha[k, 0] / alpha[k, 1]
+        pp, qq = 0.5 * sru, x2u - 0.5 * rho * sru
+        s_zsr, s_zq, s_zy, s_pp, s_qq, s_pq, s_yp, s_yq, s_yy, s_one = sums(
+            np.array(
+                [
+                    z2u * pp,
+                    z2u * qq,
+                    z2u * y2u,
+                    pp * pp,
+                    qq * qq,
+                    pp * qq,
+                    y2u * pp,
+                    y2u * qq,
+                    y2u**2,
+                    np.ones(rows.size),
+                ]
+            ).T
+        ).T
+        Szx = rho * s_zsr + s_zq + PRIOR_WEIGHT * decay2
+        Szy2 = s_zy + PRIOR_WEIGHT * decay2 * r0
+        r_left = Szy2 / Szx
+        # RSS at the current (rho, rL): y - rL (rho p + q) with p = sr/2, q = sl/2.
+        b1, b2 = r_left * rho, r_left
+        rss2 = s_yy - 2 * (b1 * s_yp + b2 * s_yq) + b1 * b1 * s_pp + 2 * b1 * b2 * s_pq + b2 * b2 * s_qq
+        sig2 = np.clip(rss2, 0.0, None) / (2.0 * s_one)
+        M2 = noise((z2u[:, None] * U2u)[:, None, :], first2[s])[:, 0, 0]
+        var2 = sig2 * M2 / Szx**2
+        # d rL / d rho: the regressor is (rho sr + sl)/2, so d rL/d rho = -rL sum(z sr/2)/sum(z x).
+        drho = -r_left * s_zsr / Szx
+        alpha2 = alpha[k]
+        g = drho[:, None] * _rho_gradient(alpha2)
+        values[s], std[s], cov_last = _params_cov(alpha2, r_left, cov1[k], var2, g)
+    series = RlsSeries(T[v], values, std)
+    final = Estimate(
+        "rls",
+        Params.from_array(values[-1]),
+        0.5 * (cov_last + cov_last.T),
+        {
+            "forgetting": lam,
+            "memory_increments": 1.0 / (1.0 - lam) if lam < 1 else math.inf,
+            "instrument_lag": lag,
+            "n_updates": int(u.size),
+            "step2_start": float(T[v[0]]),
+            "sigma_theta": float(np.sqrt(sig1)),
+            "sigma_xy": float(np.sqrt(sig2[-1])),
+        },
+    )
+    return RlsResult(final, series)
+
+
+def _step1_rows(
+    tracks: list[Track], lag: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Step 1's rows of all tracks in time order: wheel-angle increments A, heading increments Y,
+    instruments Z, whether a row is used (its instrument exists), whether it is its track's first
+    used row, and its time."""
+    a_rows, y_rows, z_rows, used_rows, first_rows, t_rows = [], [], [], [], [], []
     for tr in tracks:
         a = np.column_stack([np.diff(tr.phi_r), np.diff(tr.phi_l)])
         n = a.shape[0]
@@ -156,134 +249,65 @@ def estimate(trackset: TrackSet, options: RlsOptions | None = None) -> RlsResult
         y_rows.append(np.diff(tr.theta))
         z_rows.append(z)
         used_rows.append(used)
-        id_rows.append(np.full(n, len(id_rows)))
         first_rows.append(first)
         t_rows.append(tr.t[1:])
-    A = np.vstack(a_rows)
-    Y = np.concatenate(y_rows)
-    Z = np.vstack(z_rows)
-    used = np.concatenate(used_rows)
-    first = np.concatenate(first_rows)
-    T = np.concatenate(t_rows)
-    track_id = np.concatenate(id_rows)
-    u = np.flatnonzero(used)
-    if u.size < MIN_ROWS:
-        raise ValueError("too few increments for the recursive estimate")
-    Au, Yu, Zu = A[u], Y[u], Z[u]
-    k = np.arange(1, u.size + 1)
-    decay = lam**k
-    alpha0 = np.array([nominal.alpha_right, nominal.alpha_left])
-    # All running sums of step 1 in one pass (each _ew call costs a pass over the rows), the columns
-    # column-major (np.array(rows).T), as ew_sum sums them fastest: z a', z y, 1, a a', a y, y^2.
-    z0, z1, a0, a1 = Zu[:, 0], Zu[:, 1], Au[:, 0], Au[:, 1]
-    products = [z0 * a0, z0 * a1, z1 * a0, z1 * a1, z0 * Yu, z1 * Yu, np.ones(u.size)]
-    products += [a0 * a0, a0 * a1, a1 * a0, a1 * a1, a0 * Yu, a1 * Yu, Yu**2]
-    sums = _ew(np.array(products).T, lam)
-    Sza = sums[:, 0:4].reshape(-1, 2, 2) + PRIOR_WEIGHT * decay[:, None, None] * np.eye(2)
-    Szy = sums[:, 4:6] + PRIOR_WEIGHT * decay[:, None] * alpha0
-    Sinv = _inv2(Sza)
-    alpha = (Sinv @ Szy[:, :, None])[:, :, 0]
-    weight = sums[:, 6]
-    # Residual sum of squares of all rows at the *current* estimate, from running sums (the residuals
-    # of early rows at their early estimates would inflate the noise for as long as they are remembered).
-    Saa = sums[:, 7:11].reshape(-1, 2, 2)
-    Say = sums[:, 11:13]
-    Syy = sums[:, 13]
-    rss1 = (
-        Syy
-        - 2 * np.sum(alpha * Say, axis=1)
-        + np.sum(alpha[:, :, None] * Saa * alpha[:, None, :], axis=(1, 2))
+    return (
+        np.vstack(a_rows),
+        np.concatenate(y_rows),
+        np.vstack(z_rows),
+        np.concatenate(used_rows),
+        np.concatenate(first_rows),
+        np.concatenate(t_rows),
     )
-    sig1 = np.clip(rss1, 0.0, None) / (2.0 * weight)
-    M1 = _noise_structure(Zu[:, :, None], first[u], lam)
-    cov1 = sig1[:, None, None] * (Sinv @ M1 @ Sinv.transpose(0, 2, 1))
-    # The alpha in force at every row (latest update at or before it; nominal before the first).
-    pos = np.searchsorted(u, np.arange(A.shape[0]), side="right") - 1
-    alpha_all = np.where(pos[:, None] >= 0, alpha[np.clip(pos, 0, None)], alpha0)
-    # Step 2 rows, track by track (the heading offset restarts with every track).
-    rho_row = -alpha_all[:, 0] / alpha_all[:, 1]
-    x_rows, y2_rows, U_rows, sr_rows = [], [], [], []
-    start = 0
-    for tr in tracks:
-        n = len(tr) - 1
-        al = alpha_all[start : start + n]
-        x, y2, U, sr = _step2_rows(tr, al)
-        x_rows.append(x)
-        y2_rows.append(y2)
-        U_rows.append(U)
-        sr_rows.append(sr)
-        start += n
-    X2 = np.concatenate(x_rows)
-    Y2 = np.concatenate(y2_rows)
-    U2 = np.vstack(U_rows)
-    SR = np.concatenate(sr_rows)
-    Z2 = np.full(X2.size, np.nan)
-    start = 0
-    for tr in tracks:
-        n = len(tr) - 1
-        if n > lag:
-            Z2[start + lag : start + n] = X2[start : start + n - lag]
-        start += n
-    gate = _gate(alpha, cov1)
-    v = u[gate:]
-    v = v[np.isfinite(Z2[v])]  # step 2's instrument is the regressor `lag` rows before, in the same track
-    at = np.searchsorted(u, v)  # where the rows of step 2 are among the step-1 updates
-    x2u, y2u, z2u, U2u, sru = X2[v], Y2[v], Z2[v], U2[v], SR[v]
-    first2 = np.concatenate(([True], track_id[v][1:] != track_id[v][:-1]))
-    k2 = np.arange(1, v.size + 1)
-    decay2 = lam**k2
-    r0 = nominal.r_left
-    # The regressor is linear in rho, x = (rho sr + sl)/2: keeping the two sums apart lets every row
-    # use the newest rho instead of the one in force when it arrived (which would bias rL early on).
-    rho = -alpha[at, 0] / alpha[at, 1]
-    pp, qq = 0.5 * sru, x2u - 0.5 * rho_row[v] * sru
-    s_zsr, s_zq, s_zy, s_pp, s_qq, s_pq, s_yp, s_yq, s_yy, s_one = _ew(
-        np.array(
-            [
-                z2u * pp,
-                z2u * qq,
-                z2u * y2u,
-                pp * pp,
-                qq * qq,
-                pp * qq,
-                y2u * pp,
-                y2u * qq,
-                y2u**2,
-                np.ones(v.size),
-            ]
-        ).T,
-        lam,
-    ).T
-    Szx = rho * s_zsr + s_zq + PRIOR_WEIGHT * decay2
-    Szy2 = s_zy + PRIOR_WEIGHT * decay2 * r0
-    r_left = Szy2 / Szx
-    # RSS at the current (rho, rL): y - rL (rho p + q) with p = sr/2, q = sl/2.
-    b1, b2 = r_left * rho, r_left
-    rss2 = s_yy - 2 * (b1 * s_yp + b2 * s_yq) + b1 * b1 * s_pp + 2 * b1 * b2 * s_pq + b2 * b2 * s_qq
-    sig2 = np.clip(rss2, 0.0, None) / (2.0 * s_one)
-    M2 = _noise_structure((z2u[:, None] * U2u)[:, None, :], first2, lam)[:, 0, 0]
-    var2 = sig2 * M2 / Szx**2
-    # d rL / d rho: the regressor is (rho sr + sl)/2, so d rL/d rho = -rL sum(z sr/2)/sum(z x).
-    drho = -r_left * s_zsr / Szx
-    alpha2, cov12 = alpha[at], cov1[at]
-    g = drho[:, None] * _rho_gradient(alpha2)
-    values, std, cov_last = _params_cov(alpha2, r_left, cov12, var2, g)
-    series = RlsSeries(T[v], values, std)
-    final = Estimate(
-        "rls",
-        Params.from_array(values[-1]),
-        0.5 * (cov_last + cov_last.T),
-        {
-            "forgetting": lam,
-            "memory_increments": 1.0 / (1.0 - lam) if lam < 1 else math.inf,
-            "instrument_lag": lag,
-            "n_updates": int(u.size),
-            "step2_start": float(T[v[0]]),
-            "sigma_theta": float(np.sqrt(sig1[-1])),
-            "sigma_xy": float(np.sqrt(sig2[-1])),
-        },
-    )
-    return RlsResult(final, series)
+
+
+def _step1(
+    A: np.ndarray,
+    Y: np.ndarray,
+    Z: np.ndarray,
+    u: np.ndarray,
+    first: np.ndarray,
+    lam: float,
+    alpha0: np.ndarray,
+    chunk: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.float64]:
+    """Step 1 after each used row `u`: alpha (n, 2), its covariance (n, 2, 2) and the relative std of
+    rho (n,) that `_gate` reads; and the heading's noise variance after the last."""
+    n = u.size
+    alpha, cov1, rel = np.empty((n, 2)), np.empty((n, 2, 2)), np.empty(n)
+    sums, noise = EwSum(lam), _NoiseStructure(lam)
+    for lo in range(0, n, chunk):
+        rows = u[lo : lo + chunk]
+        s = slice(lo, lo + rows.size)
+        Au, Yu, Zu = A[rows], Y[rows], Z[rows]
+        decay = lam ** np.arange(lo + 1, lo + rows.size + 1)
+        # All running sums of step 1 in one pass (each costs a pass over the rows), the columns
+        # column-major (np.array(rows).T), as EwSum sums them fastest: z a', z y, 1, a a', a y, y^2.
+        z0, z1, a0, a1 = Zu[:, 0], Zu[:, 1], Au[:, 0], Au[:, 1]
+        products = [z0 * a0, z0 * a1, z1 * a0, z1 * a1, z0 * Yu, z1 * Yu, np.ones(rows.size)]
+        products += [a0 * a0, a0 * a1, a1 * a0, a1 * a1, a0 * Yu, a1 * Yu, Yu**2]
+        S = sums(np.array(products).T)
+        Sza = S[:, 0:4].reshape(-1, 2, 2) + PRIOR_WEIGHT * decay[:, None, None] * np.eye(2)
+        Szy = S[:, 4:6] + PRIOR_WEIGHT * decay[:, None] * alpha0
+        Sinv = _inv2(Sza)
+        alpha[s] = (Sinv @ Szy[:, :, None])[:, :, 0]
+        al = alpha[s]
+        weight = S[:, 6]
+        # Residual sum of squares of all rows at the *current* estimate, from running sums (the residuals
+        # of early rows at their early estimates would inflate the noise for as long as they are remembered).
+        Saa = S[:, 7:11].reshape(-1, 2, 2)
+        Say = S[:, 11:13]
+        Syy = S[:, 13]
+        rss1 = (
+            Syy
+            - 2 * np.sum(al * Say, axis=1)
+            + np.sum(al[:, :, None] * Saa * al[:, None, :], axis=(1, 2))
+        )
+        sig1 = np.clip(rss1, 0.0, None) / (2.0 * weight)
+        M1 = noise(Zu[:, :, None], first[rows])
+        cov1[s] = sig1[:, None, None] * (Sinv @ M1 @ Sinv.transpose(0, 2, 1))
+        rel[s] = _rho_relative_std(al, cov1[s])
+    return alpha, cov1, rel, sig1[-1]
 
 
 def _rho_relative_std(alpha: np.ndarray, cov1: np.ndarray) -> np.ndarray:
@@ -292,57 +316,91 @@ def _rho_relative_std(alpha: np.ndarray, cov1: np.ndarray) -> np.ndarray:
     return np.sqrt(np.clip(var, 0.0, None)) / np.abs(alpha[:, 0] / alpha[:, 1])
 
 
-def _gate(alpha: np.ndarray, cov1: np.ndarray) -> int:
-    """First step-1 update after which step 2 may start: MIN_ROWS updates and rho known within RHO_GATE.
+def _gate(rel: np.ndarray) -> int:
+    """First step-1 update after which step 2 may start: MIN_ROWS updates and rho known within RHO_GATE
+    (`rel`, the relative std of rho after each update).
 
     The live estimator opens the same gate; the fallback for data that never reach RHO_GATE is batch-only.
 
     Step 2's regressor uses the step-1 estimate in force; rows regressed with
     an early, poor alpha would bias rL for as long as the memory keeps them.
     """
-    rel = _rho_relative_std(alpha, cov1)
     ready = (np.arange(rel.size) >= MIN_ROWS - 1) & (rel < RHO_GATE)
     if not ready.any():  # never that precise: start where it was most precise, the errors will say so
         return MIN_ROWS - 1 + int(np.argmin(rel[MIN_ROWS - 1 :])) if rel.size >= MIN_ROWS else rel.size - 1
     return int(np.argmax(ready))
 
 
-def _noise_structure(W: np.ndarray, first: np.ndarray, lam: float) -> np.ndarray:
-    """Exponentially weighted sum of the pose-noise coefficients of increments (see stats.fit_increments).
+class _NoiseStructure:
+    """Exponentially weighted sum of the pose-noise coefficients of increments (see stats.fit_increments),
+    fed the rows chunk by chunk.
 
     W[k] (k x d) is the instrument row k times the unit projection vector(s).
     An increment's noise is n[k+1] - n[k]; with weights lam^(K-k), pose noise
     n[j] gets lam^(K-j) (lam W[j-1] - W[j]) inside a track, the track's last
-    pose its own term, and the newest pose W[K].
+    pose its own term, and the newest pose W[K]. A chunk's first row needs the
+    row before it, kept from the chunk before.
     """
-    prev = np.concatenate([np.zeros((1, *W.shape[1:])), W[:-1]])
-    d = np.where(first[:, None, None], -W, lam * prev - W)
-    D = d @ d.transpose(0, 2, 1)
-    # A track's last pose, closed when the next track starts.
-    close = lam * prev
-    D += np.where(first[:, None, None], close @ close.transpose(0, 2, 1), 0.0)
-    Mp = _ew(D.reshape(D.shape[0], -1), lam * lam).reshape(D.shape)
-    return Mp + W @ W.transpose(0, 2, 1)
+
+    def __init__(self, lam: float) -> None:
+        self.lam = lam
+        self._sums = EwSum(lam * lam)
+        self._last: np.ndarray | None = None  # the previous chunk's last W (1, k, d)
+
+    def __call__(self, W: np.ndarray, first: np.ndarray) -> np.ndarray:
+        """The sums after each row of W (n, k, d); `first` marks the first row of a track."""
+        lam = self.lam
+        before = np.zeros((1, *W.shape[1:])) if self._last is None else self._last
+        prev = np.concatenate([before, W[:-1]])
+        self._last = W[-1:].copy()
+        d = np.where(first[:, None, None], -W, lam * prev - W)
+        D = d @ d.transpose(0, 2, 1)
+        # A track's last pose, closed when the next track starts.
+        close = lam * prev
+        D += np.where(first[:, None, None], close @ close.transpose(0, 2, 1), 0.0)
+        Mp = self._sums(D.reshape(D.shape[0], -1)).reshape(D.shape)
+        return Mp + W @ W.transpose(0, 2, 1)
 
 
-def _step2_rows(tr: Track, alpha: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Regressor, projected displacement, heading unit vector and dphi_R*sinc per increment of a track.
+def _step2_table(
+    tracks: list[Track], starts: np.ndarray, u: np.ndarray, alpha: np.ndarray, alpha0: np.ndarray, chunk: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Regressor, projected displacement, heading unit vector and dphi_R*sinc of every row.
 
-    `alpha` (n, 2) is the step-1 estimate in force at each increment. The
-    heading offset is an exponentially weighted mean of (theta - alpha . phi)
-    over the samples up to the end of the increment.
+    Each row uses the step-1 estimate in force at it (the latest update `u` at or before it, `alpha0`
+    before the first). The heading offset is an exponentially weighted mean of (theta - alpha . phi)
+    over the track's samples up to the end of the increment; it restarts with every track.
     """
-    n = len(tr) - 1
-    lam_h = HEADING_FORGETTING
-    th, pr, pl = tr.theta, tr.phi_r, tr.phi_l
-    s1, st, sr_, sl_ = _ew(np.array([np.ones(n + 1), th, pr, pl]).T, lam_h).T
+    rows = int(starts[-1])
+    X2, Y2, U2, SR = np.empty(rows), np.empty(rows), np.empty((rows, 2)), np.empty(rows)
+    for tr, start in zip(tracks, starts[:-1], strict=True):
+        heading = EwSum(HEADING_FORGETTING)
+        n = len(tr) - 1
+        for lo in range(0, n, chunk):
+            hi = min(lo + chunk, n)
+            at = slice(start + lo, start + hi)
+            pos = np.searchsorted(u, np.arange(at.start, at.stop), side="right") - 1
+            al = np.where(pos[:, None] >= 0, alpha[np.clip(pos, 0, None)], alpha0)
+            X2[at], Y2[at], U2[at], SR[at] = _step2_rows(tr, lo, hi, al, heading)
+    return X2, Y2, U2, SR
+
+
+def _step2_rows(
+    tr: Track, lo: int, hi: int, alpha: np.ndarray, heading: EwSum
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """`_step2_table` of increments lo..hi-1 of a track, `heading` summing its samples up to `lo` already."""
+    unseen = 0 if lo == 0 else lo + 1
+    th, pr, pl = tr.theta[unseen : hi + 1], tr.phi_r[unseen : hi + 1], tr.phi_l[unseen : hi + 1]
+    # At the ends of the increments: samples lo+1..hi.
+    s1, st, sr_, sl_ = heading(np.array([np.ones(th.size), th, pr, pl]).T)[lo + 1 - unseen :].T
     ar, al = alpha[:, 0], alpha[:, 1]
-    offset = (st[1:] - ar * sr_[1:] - al * sl_[1:]) / s1[1:]
+    offset = (st - ar * sr_ - al * sl_) / s1
+    pr, pl = tr.phi_r[lo : hi + 1], tr.phi_l[lo : hi + 1]
     hm = offset + ar * 0.5 * (pr[:-1] + pr[1:]) + al * 0.5 * (pl[:-1] + pl[1:])
     d_r, d_l = np.diff(pr), np.diff(pl)
     sinc = sinc_half(0.5 * (ar * d_r + al * d_l))
     c, s = np.cos(hm), np.sin(hm)
-    y = np.diff(tr.x) * c + np.diff(tr.y) * s
+    y = np.diff(tr.x[lo : hi + 1]) * c + np.diff(tr.y[lo : hi + 1]) * s
     rho = -ar / al
     sr = d_r * sinc
     x = 0.5 * (rho * sr + d_l * sinc)
