@@ -395,20 +395,18 @@ class TrajectoryModel:
             out.append(align_pose0(*marker_point(x, y, th, marker), t))
         return out
 
-    def _camera_minus_model(self, z: np.ndarray) -> list[tuple[np.ndarray, ...]]:
-        """Per track: camera minus model in x, y and (wrapped) heading, unscaled; x and y only without
-        headings."""
+    def _camera_minus_model(self, z: np.ndarray) -> Iterator[tuple[np.ndarray, ...]]:
+        """Per track, one at a time: camera minus model in x, y and (wrapped) heading, unscaled; x and y
+        only without headings."""
         params, delta, poses = self.unpack(z)
         marker = self.marker_of(z)
-        out: list[tuple[np.ndarray, ...]] = []
         for i, t in enumerate(self.tracks):
             g = self._grid(i, delta)
             xc, yc, thc = marker_point(*self._dead_reckon(i, g, params, poses[i], delta, at=g.cam), marker)
             if self.heading:
-                out.append((t.x - xc, t.y - yc, wrap_angle(t.theta - thc)))
+                yield t.x - xc, t.y - yc, wrap_angle(t.theta - thc)
             else:
-                out.append((t.x - xc, t.y - yc))
-        return out
+                yield t.x - xc, t.y - yc
 
     def raw_residuals(self, z: np.ndarray) -> list[np.ndarray]:
         """Per track an (n, 3) array of camera minus model (x, y, wrapped heading), unscaled; (n, 2)
@@ -416,28 +414,32 @@ class TrajectoryModel:
         return [np.column_stack(r) for r in self._camera_minus_model(z)]
 
     def residuals(self, z: np.ndarray, sigma: tuple[float, float]) -> np.ndarray:
-        """The stacked residual vector, [x..., y..., theta...] per track, each over its noise level."""
-        parts = []
+        """The stacked residual vector, [x..., y..., theta...] per track, each over its noise level
+        (written in place track by track: the fit asks for one at every trial step)."""
+        out = np.empty(self.rows * sum(len(t) for t in self.tracks))
+        start = 0
         for r in self._camera_minus_model(z):
-            parts += [r[0] / sigma[0], r[1] / sigma[0], *(h / sigma[1] for h in r[2:])]
-        return np.concatenate(parts)
+            for k, part in enumerate(r):
+                n = part.size
+                np.divide(part, sigma[0] if k < 2 else sigma[1], out=out[start : start + n])
+                start += n
+        return out
 
-    def offset_columns(self, z: np.ndarray, sigma: tuple[float, float]) -> list[np.ndarray]:
-        """Per track, the column `blocks` would add for a time offset: d(scaled residual)/d(offset).
+    def offset_columns(self, z: np.ndarray, sigma: tuple[float, float]) -> Iterator[np.ndarray]:
+        """Per track, the column `blocks` would add for a time offset: d(scaled residual)/d(offset);
+        one at a time, for a caller that sums each into its track's moments and lets it go.
 
         The pose stamped t is the dead-reckoned one at t - offset, so the
         derivative is minus the velocity; residuals are camera minus model.
         """
         params, delta, poses = self.unpack(z)
         marker = self.marker_of(z)
-        out = []
         for i in range(len(self.tracks)):
             g = self._grid(i, delta)
             _, _, th = self._dead_reckon(i, g, params, poses[i], delta, at=g.cam)
             vx, vy, w = _point_velocity(g, params, th, marker)
             parts = [vx / sigma[0], vy / sigma[0]] + ([w / sigma[1]] if self.heading else [])
-            out.append(np.concatenate(parts))
-        return out
+            yield np.concatenate(parts)
 
     def blocks(self, z: np.ndarray, sigma: tuple[float, float]) -> list[TrackBlock]:
         return list(self.each_block(z, sigma))
@@ -605,10 +607,15 @@ def unweighted(normal: Normal, blocks: list[TrackBlock], weights: list[np.ndarra
 
 
 def with_column(
-    normal: Normal, blocks: list[TrackBlock], weights: list[np.ndarray], columns: list[np.ndarray], at: int
+    normal: Normal,
+    blocks: list[TrackBlock],
+    weights: Iterable[np.ndarray],
+    columns: Iterable[np.ndarray],
+    at: int,
 ) -> Normal:
     """The normal equations with one more global column (`columns`: one per block) inserted at `at`,
-    from the ones without it: J' W c, c' W c and c' W r are matrix-vector products, not a new J' W J."""
+    from the ones without it: J' W c, c' W c and c' W r are matrix-vector products, not a new J' W J.
+    The weights and columns may come one block at a time (`TrajectoryModel.offset_columns`)."""
     Hs, gs = [], []
     for H, g, b, w, c in zip(normal.H, normal.g, blocks, weights, columns, strict=True):
         wc = w * c

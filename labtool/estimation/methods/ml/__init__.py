@@ -316,7 +316,9 @@ def _result(
             f"{outliers * 100:.0f} % of the camera samples are more than 3 sigma from the fitted trajectory; "
             "look for reflections, a lost marker or wheel slip"
         )
-    allraw = np.vstack(raw)
+    # Sums of squares track by track: a stacked copy of an hour at 120 Hz's residuals is 10 MB.
+    squares = np.sum([np.sum(r * r, axis=0) for r in raw], axis=0)
+    samples = sum(r.shape[0] for r in raw)
     diagnostics = {
         "sigma_xy": sigma[0],
         "sigma_theta": sigma[1] if heading else None,
@@ -332,8 +334,8 @@ def _result(
         "slip_like": bool(serial and far > LONG_RANGE and not ticks),
         "model": "white camera noise" if heading else POSITIONS_MODEL,
         "covariance": "inverse information",
-        "residual_rms_xy": float(np.sqrt(np.mean(allraw[:, :2] ** 2))),
-        "residual_rms_theta": float(np.sqrt(np.mean(allraw[:, 2] ** 2))) if heading else None,
+        "residual_rms_xy": float(np.sqrt((squares[0] + squares[1]) / (2 * samples))),
+        "residual_rms_theta": float(np.sqrt(squares[2] / samples)) if heading else None,
         "robust_loss": "huber" if robust else "none",
         "crlb_cov": symmetric(crlb).tolist(),
         "marker_fitted": model.marker,

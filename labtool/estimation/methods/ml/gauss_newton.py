@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from labtool.estimation.methods.ml.robust import _cost, _robust_sigma, _weights
+from labtool.estimation.methods.ml.robust import _cost, _robust_sigma, _weight, _weights
 from labtool.estimation.stats import isin_sorted
 from labtool.estimation.trajectory import (
     Normal,
@@ -224,7 +224,8 @@ def _offset_test(
     """
     columns = model.offset_columns(z, sigma)
     if normal is not None:
-        augmented = with_column(normal, blocks, _weights(blocks, robust), columns, 3)
+        weights = (_weight(b.r, robust) for b in blocks)  # a block's at a time, as its column
+        augmented = with_column(normal, blocks, weights, columns, 3)
         dg, _ = augmented.step()
         cov = np.linalg.pinv(augmented.S)
         return float(dg[3]), float(math.sqrt(max(cov[3, 3], 0.0)))

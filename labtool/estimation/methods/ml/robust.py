@@ -93,5 +93,10 @@ def _cost(r: np.ndarray, robust: bool) -> float:
     return _huber_cost(r) if robust else float(r @ r)
 
 
+def _weight(r: np.ndarray, robust: bool) -> np.ndarray:
+    """The IRLS weights of one block's residuals (all 1 without the Huber loss)."""
+    return _huber_weights(r) if robust else np.ones_like(r)
+
+
 def _weights(blocks: list[TrackBlock], robust: bool) -> list[np.ndarray]:
-    return [_huber_weights(b.r) if robust else np.ones_like(b.r) for b in blocks]
+    return [_weight(b.r, robust) for b in blocks]
