@@ -15,8 +15,9 @@
    poses, 183 000 encoder rows, a 29 MB folder), the same command: wall, CPU
    and the process's peak resident memory against the folder's size (targets
    < 3 s and < 10x the folder), best of 3.
-3. Scaling: sessions of 10 k, 100 k and 1 M camera samples, in-process times
-   of loading, estimate_session and per method, and the cost per sample.
+3. Scaling: sessions of 10 k, 100 k (20 Hz) and 1 M camera samples (two hours,
+   the simulator's longest session, at 139 Hz), in-process times of loading,
+   estimate_session and per method, and the cost per sample.
 
 Sessions are simulated once and kept in bench/out/speed/ (the 120 Hz hour and
 1 M samples take a few minutes each to simulate). --quick skips the 1 M session.
@@ -199,14 +200,16 @@ def main() -> int:
         f"folder (targets < 3 s: {'PASS' if best[0] < 3 else 'FAIL'}; < 10x: "
         f"{'PASS' if peak < 10 * size else 'FAIL'}; load average {os.getloadavg()[0]:.1f})\n"
     )
-    sizes = [("10k", 500.0), ("100k", 5000.0)] + ([] if args.quick else [("1M", 50000.0)])
+    # 1 M samples: two hours (the simulator's longest session) at 139 Hz, encoders at 50 Hz.
+    million = ("1M", 7200.0, {"camera_period": 0.0072, "encoder_period": 0.02})
+    sizes = [("10k", 500.0, {}), ("100k", 5000.0, {})] + ([] if args.quick else [million])
     print(
         "| camera samples | load s | estimate_session s | paper s | ml s | rls s | four_param s "
         "| µs per sample |"
     )
     print("|---|---|---|---|---|---|---|---|")
-    for name, seconds in sizes:
-        b = breakdown(session(name, seconds))
+    for name, seconds, config in sizes:
+        b = breakdown(session(name, seconds, **config))
         per = (b["load"] + b["estimate_session"]) / b["poses"] * 1e6
         print(
             f"| {b['poses']:,} | {b['load']:.2f} | {b['estimate_session']:.2f} | {b['paper']:.3f} "
