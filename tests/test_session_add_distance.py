@@ -179,3 +179,134 @@ def test_a_full_disk_leaves_the_old_manifest(measured: Path, untaped: Path) -> N
             add_distances(untaped, [tape])
     assert (untaped / "session.json").read_bytes() == before
     assert sorted(p.name for p in untaped.iterdir()) == sorted(p.name for p in measured.iterdir())
+
+
+# --------------------------------------------------------------------------- remove-distance
+
+
+@pytest.fixture
+def two_runs(measured: Path, untaped: Path) -> tuple[Path, Distance, Distance]:
+    """The untaped session with two runs: the measured one, added as add-distance adds it, and after
+    it one written into session.json by hand (not checked against the wheels: removing one must not
+    need them)."""
+    tape = load(measured).distances[0]
+    second = Distance(tape.t1 + 1.0, tape.t1 + 2.0, 0.5, 0.001)
+    add_distances(untaped, [tape])
+    manifest = json.loads((untaped / "session.json").read_text())
+    manifest["distances"].append(second.record())
+    (untaped / "session.json").write_text(json.dumps(manifest, indent=2))
+    assert load(untaped).distances == (tape, second)
+    return untaped, tape, second
+
+
+@pytest.mark.parametrize("index", ["0", "distances[1]"])  # a number, or the run as info prints it
+def test_removing_one_of_two_runs_leaves_the_other(
+    two_runs: tuple[Path, Distance, Distance], capsys: pytest.CaptureFixture[str], index: str
+) -> None:
+    folder, tape, second = two_runs
+    left = second if index == "0" else tape
+    before = json.loads((folder / "session.json").read_text())
+    rc, out, err = _run(capsys, "session", "remove-distance", str(folder), index)
+    assert rc == 0 and not err
+    assert out == f"distances[0]: {left.t0:g} s to {left.t1:g} s, {left.metres:.10g} m (std 0.001 m)\n"
+    after = json.loads((folder / "session.json").read_text())
+    assert after == {**before, "distances": [left.record()]}  # nothing else changed
+    assert load(folder).distances == (left,)  # a fresh reader
+    rc, out, _ = _run(capsys, "info", str(folder))
+    assert f"taped     distances[0]: {left.t0:g} s to {left.t1:g} s" in out and "distances[1]" not in out
+
+
+def test_the_json_has_the_shape_of_add_distances(
+    two_runs: tuple[Path, Distance, Distance], capsys: pytest.CaptureFixture[str]
+) -> None:
+    folder, tape, _ = two_runs
+    rc, out, err = _run(capsys, "session", "remove-distance", str(folder), "1", "--json")
+    assert rc == 0 and not err
+    assert json.loads(out) == {"session": "untaped", "removed": 1, "distances": [tape.record()]}
+    rc, out, _ = _run(capsys, "session", "remove-distance", str(folder), "0", "--json")
+    assert json.loads(out) == {"session": "untaped", "removed": 1, "distances": []}
+    rc, out, _ = _run(capsys, "session", "add-distance", str(folder), _text(tape), "--json")
+    assert rc == 0 and set(json.loads(out)) == {"session", "added", "distances"}  # the same but its count
+
+
+def test_removing_every_run_leaves_an_empty_list_and_a_stale_results_file_is_named(
+    two_runs: tuple[Path, Distance, Distance], capsys: pytest.CaptureFixture[str]
+) -> None:
+    folder, _, _ = two_runs
+    (folder / "results.json").write_text("{}")
+    rc, out, err = _run(capsys, "session", "remove-distance", str(folder), "1", "0", "--json")
+    assert rc == 0
+    assert json.loads(out) == {"session": "untaped", "removed": 2, "distances": []}
+    assert "results.json was estimated with the removed run; 'labtool estimate" in err
+    assert err.count("\n") == 1
+    assert json.loads((folder / "session.json").read_text())["distances"] == []
+    assert load(folder).distances == ()
+    rc, out, err = _run(capsys, "session", "remove-distance", str(folder), "0")
+    assert rc == 2 and not out and err.count("\n") == 1
+    assert "index 0 is not a run there; session untaped holds no tape-measured runs to remove" in err
+
+
+@pytest.mark.parametrize(
+    ("indexes", "words"),
+    [
+        (["2"], "index 2 is not a run there; session untaped holds 2 runs, distances[0] to distances[1]"),
+        (["-1"], "index -1 is not an index"),
+        (["1.0"], "index 1.0 is not an index"),
+        (["one"], "index one is not an index"),
+        (["distances[7]"], "index distances[7] is not a run there"),
+        (["0", "1", "distances[0]"], "index distances[0] names distances[0] again; give each run once"),
+    ],
+)
+def test_a_bad_index_is_one_line_exit_2_and_writes_nothing(
+    two_runs: tuple[Path, Distance, Distance],
+    capsys: pytest.CaptureFixture[str],
+    indexes: list[str],
+    words: str,
+) -> None:
+    folder, _, _ = two_runs
+    before = (folder / "session.json").read_bytes()
+    rc, out, err = _run(capsys, "session", "remove-distance", str(folder), *indexes)
+    assert rc == 2 and not out and words in err and err.count("\n") == 1, err
+    assert "give 0 to 1" in err  # the valid range, whatever was wrong
+    assert (folder / "session.json").read_bytes() == before
+
+
+def test_a_link_at_session_json_is_refused_and_left_as_it_was(
+    two_runs: tuple[Path, Distance, Distance], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    folder, _, _ = two_runs
+    elsewhere = tmp_path / "elsewhere.json"
+    (folder / "session.json").rename(elsewhere)
+    (folder / "session.json").symlink_to(elsewhere)
+    before = elsewhere.read_bytes()
+    rc, out, err = _run(capsys, "session", "remove-distance", str(folder), "0")
+    assert rc == 2 and not out and err.count("\n") == 1 and "link" in err, err
+    assert (folder / "session.json").is_symlink() and elsewhere.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["elsewhere.json", "untaped"]  # no stray file
+
+
+def test_removing_from_a_session_being_recorded_or_missing_is_refused(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    nominal = {"r_right": 0.008, "r_left": 0.008, "wheelbase": 0.053}
+    tape = Distance(0.5, 4.8, 0.05, 0.001)
+    folder = tmp_path / "live"
+    with Writer(folder, robot={"ticks_per_rev": 600, "nominal": nominal}) as writer:
+        writer.begin_phase("identification", 0.0, {"kind": "straight"})
+        for k in range(100):  # still for 1 s, 3 s straight, still again
+            counts = 10 * min(max(k - 20, 0), 60)
+            writer.encoder(0.05 * k, counts, counts)
+        before = (folder / "session.json").read_bytes()
+        rc, out, err = _run(capsys, "session", "remove-distance", str(folder), "0")
+        assert rc == 2 and not out and err.count("\n") == 1
+        assert "is still being recorded; remove the distance once its run has ended" in err
+        assert (folder / "session.json").read_bytes() == before
+    add_distances(folder, [tape])
+    rc, out, _ = _run(capsys, "session", "remove-distance", str(folder), "0", "--json")
+    assert rc == 0 and json.loads(out)["distances"] == [] and load(folder).distances == ()
+    rc, out, err = _run(capsys, "session", "remove-distance", str(tmp_path / "nowhere"), "0")
+    assert rc == 2 and not out and "is not a session folder" in err and err.count("\n") == 1
+    (tmp_path / "empty").mkdir()
+    rc, out, err = _run(capsys, "session", "remove-distance", str(tmp_path / "empty"), "0")
+    assert rc == 2 and not out and "session.json manifest" in err and err.count("\n") == 1
+    assert list((tmp_path / "empty").iterdir()) == []
