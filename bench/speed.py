@@ -200,8 +200,9 @@ def main() -> int:
         f"folder (targets < 3 s: {'PASS' if best[0] < 3 else 'FAIL'}; < 10x: "
         f"{'PASS' if peak < 10 * size else 'FAIL'}; load average {os.getloadavg()[0]:.1f})\n"
     )
-    # 1 M samples: two hours (the simulator's longest session) at 139 Hz, encoders at 50 Hz.
-    million = ("1M", 7200.0, {"camera_period": 0.0072, "encoder_period": 0.02})
+    # 1 M samples: two hours (the simulator's longest session) at 139 Hz with 1 ms jitter (a motion
+    # capture system's), encoders at 50 Hz.
+    million = ("1M", 7200.0, {"camera_period": 0.0072, "camera_jitter": 0.001, "encoder_period": 0.02})
     sizes = [("10k", 500.0, {}), ("100k", 5000.0, {})] + ([] if args.quick else [million])
     print(
         "| camera samples | load s | estimate_session s | paper s | ml s | rls s | four_param s "
