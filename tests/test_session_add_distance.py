@@ -246,6 +246,16 @@ def test_removing_every_run_leaves_an_empty_list_and_a_stale_results_file_is_nam
     assert "index 0 is not a run there; session untaped holds no tape-measured runs to remove" in err
 
 
+def test_removing_the_last_run_in_text_says_so_on_stderr_and_prints_no_run(
+    two_runs: tuple[Path, Distance, Distance], capsys: pytest.CaptureFixture[str]
+) -> None:
+    folder, _, _ = two_runs
+    rc, out, err = _run(capsys, "session", "remove-distance", str(folder), "0", "1")
+    assert rc == 0 and out == ""
+    assert err.strip().endswith("holds no tape-measured runs now")
+    assert load(folder).distances == ()
+
+
 @pytest.mark.parametrize(
     ("indexes", "words"),
     [

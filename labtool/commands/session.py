@@ -84,6 +84,8 @@ def _report(args: argparse.Namespace, runs: tuple[Distance, ...], change: str, c
     else:
         for i, d in enumerate(runs):
             print(run_line(i, d))
+        if not runs:  # the last one removed: a word, not silence (stdout keeps one line per run)
+            print(f"labtool: {printable(folder)} holds no tape-measured runs now", file=sys.stderr)
     if os.path.lexists(folder / RESULTS) and os.path.lexists(folder / IMU):
         print(
             f"labtool: {printable(folder / RESULTS)} was estimated {stale}; "
