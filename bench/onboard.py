@@ -1,6 +1,6 @@
 """References a robot carries (issue 23): a lidar's scan matcher, positions without a heading.
 
-    .venv/bin/python bench/onboard.py [--runs N] [--workers K] [--only lidar|positions]
+    .venv/bin/python bench/onboard.py [--runs N] [--workers K] [--only lidar|positions|positions-slip]
 
 Sessions of a TurtleBot3 Burger from `labtool simulate --reference ...` (the generic path, 100 s of
 identification, no validation phase, truths drawn 1-3 % off nominal per seed):
@@ -17,6 +17,11 @@ identification, no validation phase, truths drawn 1-3 % off nominal per seed):
   a nuisance) at the truth and the true noise, with the point's offset from the axle estimated where
   ml estimated it. Printed: ml's RMSE over that bound, its std over its RMSE, the coverage, and the
   point's offset error (its yaw means nothing: a point has none).
+- positions-slip: the same positions over 100 s of the generic path, the wheels slipping 1 mm per root
+  metre rolled (SLIP, bench/accuracy.py's slip table's). The yardstick is the bound of the model with
+  slip on positions only (`slip.fit.bound` on tracks without a heading: x and y rows, each pose's
+  heading a latent variable) at the truth and the true noise, the point's offset estimated where ml
+  estimated it. Printed besides: how many sessions ml fitted with slip, and the slip it found.
 
 Figures in docs/benchmarks.md ("Onboard references").
 """
@@ -54,6 +59,7 @@ from labtool.simulation.sessions import SimulationConfig, simulate_session  # no
 
 NOMINAL = np.array([0.033, 0.033, 0.160])
 PROFILE = "turtlebot3_burger"
+SLIP = 0.001  # m per root metre rolled: the positions-with-slip row (bench/accuracy.py's slip table's)
 
 
 def truth_for(seed: int) -> Params:
@@ -62,9 +68,11 @@ def truth_for(seed: int) -> Params:
     return Params(r_r, r_l, b)
 
 
-def _estimated(seed: int, reference: str, duration: float) -> tuple[Params, Any, Any, Any, Any]:
-    """The seed's truth, its simulated session seen by `reference`, ml's results on it, ml's estimate
-    and the tracks it fitted."""
+def _estimated(
+    seed: int, reference: str, duration: float, slip: float = 0.0
+) -> tuple[Params, Any, Any, Any, Any]:
+    """The seed's truth, its simulated session seen by `reference` (the wheels slipping `slip` m per
+    root metre rolled), ml's results on it, ml's estimate and the tracks it fitted."""
     true = truth_for(seed)
     with tempfile.TemporaryDirectory() as tmp:
         cfg = SimulationConfig(
@@ -75,6 +83,7 @@ def _estimated(seed: int, reference: str, duration: float) -> tuple[Params, Any,
             profile=PROFILE,
             reference=reference,
             camera_period=REFERENCE_PERIODS[reference],
+            slip=slip,
         )
         data = load(simulate_session(Path(tmp) / "s", cfg))
     res = estimate_session(data, ["ml"], validation=False)
@@ -123,6 +132,30 @@ def positions(seed: int) -> dict[str, Any]:
     }
 
 
+def positions_slip(seed: int) -> dict[str, Any]:
+    """Positions only, the wheels slipping SLIP: ml against the bound of the model with slip (x and y
+    rows, each pose's heading latent) at the truth and the true noise, the point's offset estimated
+    where ml estimated it."""
+    true, data, res, est, ts = _estimated(seed, "positions", 100.0, SLIP)
+    fitted = est.marker is not None and est.marker.estimated
+    noise = Noise(POSITIONS_NOISE, 1.0, SLIP**2, MIN_SLIP)  # sigma_theta: no factor has a heading row
+    crlb = np.sqrt(np.diag(bound(ts.tracks, true, noise, marker=(0.0, 0.0, 0.0) if fitted else None)))
+    m = est.marker
+    mount = np.array(m.correction) if m is not None and fitted else np.full(3, np.nan)
+    mount[2] = 0.0
+    return {
+        "err": (est.params.as_array() - true.as_array()).tolist(),
+        "std": est.std.tolist(),
+        "crlb": crlb.tolist(),
+        "mount": mount.tolist(),
+        "dropped": int(res.checks.get("outlier_poses_dropped", 0)),
+        "poses": int(np.sum(data.poses.is_ok)),
+        "model": est.diagnostics.get("model"),
+        "slip": est.diagnostics.get("slip_m_per_sqrt_m"),
+        "sigma_theta": res.noise.get("sigma_theta"),
+    }
+
+
 def report(name: str, rows: list[dict[str, Any]]) -> list[str]:
     err = np.array([r["err"] for r in rows])
     std = np.array([r["std"] for r in rows])
@@ -138,6 +171,13 @@ def report(name: str, rows: list[dict[str, Any]]) -> list[str]:
         f"{', '.join(f'{v:.2f}' for v in honest)} | {', '.join(f'{v * 100:.0f} %' for v in cover)} | "
         f"{dropped * 100:.2f} % (worst {worst * 100:.2f} %) |"
     ]
+    slips = np.array([r["slip"] for r in rows if r.get("slip") is not None])
+    if "slip" in rows[0]:
+        share = f"{slips.size} of {len(rows)}"
+        found = (
+            ", ".join(f"{v * 1000:.2f}" for v in np.percentile(slips, [10, 50, 90])) if slips.size else "-"
+        )
+        lines.append(f"\nfitted with slip: {share}; slip found (10, 50, 90 %) {found} mm/sqrt(m)")
     mount = np.array([r["mount"] for r in rows if "mount" in r])
     if mount.size:
         rms = np.sqrt(np.nanmean(mount**2, axis=0))
@@ -155,14 +195,14 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--runs", type=int, default=100)
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--only", choices=("lidar", "positions"), default=None)
+    ap.add_argument("--only", choices=("lidar", "positions", "positions-slip"), default=None)
     args = ap.parse_args()
     started = time.perf_counter()
     print(
         "| reference | sessions | ml RMSE / bound (rR, rL, b) | std / RMSE | 95 % coverage | poses dropped |"
     )
     print("|---|---|---|---|---|---|")
-    jobs = [("lidar", lidar), ("positions", positions)]
+    jobs = [("lidar", lidar), ("positions", positions), ("positions-slip", positions_slip)]
     with mp.Pool(args.workers) as pool:
         for name, fn in jobs:
             if args.only and args.only != name:

@@ -151,8 +151,6 @@ def test_plan_gives_the_bound_of_positions_and_refuses_a_circle(capsys) -> None:
     for name in ("r_right", "r_left", "wheelbase"):
         assert generic["crlb"][name] > camera["generic"]["crlb"][name]
     assert generic["marker"]["crlb"]["yaw"] is None  # a point
-    rc, _, err = _run(capsys, "plan", "--reference", "positions", "--slip", "0.001")
-    assert rc == 2 and "white position noise only" in err
 
 
 def test_plan_takes_the_noise_of_a_session_of_positions(positions: Path, capsys) -> None:

@@ -142,11 +142,6 @@ def run(args: argparse.Namespace) -> int:
     if args.noise_from is not None:
         sigma_xy, sigma_deg, slip = _noise_from(args.noise_from, heading)
     _check_noise(sigma_xy, sigma_deg, heading)
-    if not heading and slip > 0:
-        raise BadInput(
-            "--reference positions with wheel slip: the bound of positions without a heading is built for "
-            "white position noise only; plan without --slip (and --noise-from a session without slip)."
-        )
     kinds = [args.path] if args.path else list(PATH_KINDS)
     chosen = replace(path_plan_from(args), validation=0.0)  # a number out of range: exit 2 at once
     rows: list[dict[str, Any]] = []

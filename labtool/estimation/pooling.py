@@ -37,6 +37,7 @@ from labtool.estimation.pipeline import (
 from labtool.estimation.preparation.stages import session_marker
 from labtool.estimation.result import Estimate
 from labtool.estimation.slip import MODEL as SLIP_MODEL
+from labtool.estimation.slip import MODEL_POSITIONS as SLIP_MODEL_POSITIONS
 from labtool.estimation.stats import symmetric
 from labtool.estimation.tracks import TrackSet
 from labtool.estimation.validation import ValidationMarker, ValidationResult, validate
@@ -160,7 +161,7 @@ def _pool_ml(
     parts = [(d.id, ts, s.estimates["ml"]) for d, s, ts in singles if ts is not None]
     if len(parts) < len(singles):
         return
-    if any(e.diagnostics.get("model") == SLIP_MODEL for _, _, e in parts):
+    if any(e.diagnostics.get("model") in (SLIP_MODEL, SLIP_MODEL_POSITIONS) for _, _, e in parts):
         res.estimates["ml"] = _pool_with_slip([(sid, e) for sid, _, e in parts], res)
         return
     try:
@@ -213,8 +214,9 @@ def _pool_with_slip(estimates: list[tuple[str, Estimate]], res: SessionResults) 
     if res.identifiability is not None:
         res.identifiability.condition_full = res.crlb.condition
         res.identifiability.marker = all(e.marker is not None and e.marker.estimated for _, e in estimates)
+    positions = all(e.diagnostics.get("model") == SLIP_MODEL_POSITIONS for _, e in estimates)
     est.diagnostics.update(
-        model=SLIP_MODEL,
+        model=SLIP_MODEL_POSITIONS if positions else SLIP_MODEL,
         slip_m_per_sqrt_m={sid: e.diagnostics.get("slip_m_per_sqrt_m") for sid, e in estimates},
         sigma_xy={sid: e.diagnostics.get("sigma_xy") for sid, e in estimates},
         sigma_theta={sid: e.diagnostics.get("sigma_theta") for sid, e in estimates},

@@ -54,7 +54,8 @@ PLAN_NOTES = {
     "positions": "positions without a heading (UWB, a total station): the paper's step 1 cannot run, and "
     "ml's heading comes only from the direction of travel, so the path must turn both ways (generic or "
     "figure8); a straight line or a circle one way identifies neither the wheelbase nor the radii apart; "
-    "the CRLB above is that of positions only (x and y, each track's start heading a nuisance), at "
+    "the CRLB above is that of positions only (x and y, each track's start heading a nuisance; with --slip, "
+    "that of the model with slip, each pose's heading a nuisance), at "
     f"{1 / POSITIONS_PERIOD:.0f} Hz",
     "imu": "the robot's gyro and tape-measured straight runs (docs/onboard.md): the gyro's bias is told "
     "from the radii's ratios to the wheelbase only where the wheel speeds vary or the robot rests, so "

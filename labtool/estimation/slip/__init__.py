@@ -21,4 +21,5 @@ slip need not pay).
 """
 
 MODEL = "white camera noise and wheel slip"  # `model` of an estimate fitted with it (results.json)
+MODEL_POSITIONS = "white position noise, no heading, and wheel slip"  # the same on positions only
 MODEL_DRIFT = "pose source drift and wheel slip"  # the same with an odometry-like source's drift

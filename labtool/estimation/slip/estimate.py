@@ -10,6 +10,10 @@ estimated slip, and the white fit's diagnostics beside them.
 A camera-encoder time offset judged with white-noise errors is spurious under slip (slip looks like
 a 10 ms lag): where the white fit fitted one and it was not asked for, the model with slip is fitted
 with it and without it, and the offset stays only if the likelihood gains more than OFFSET_EVIDENCE.
+
+Positions without a heading (`white.diagnostics["heading"]` false) are fitted by the same model with
+x and y rows only (`labtool.estimation.slip.factors`): it has no heading noise, so sigma_theta is
+reported null there, as the white-noise positions model reports it, and the marker is a point.
 """
 
 from __future__ import annotations
@@ -17,8 +21,8 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from labtool.estimation.result import Estimate, MarkerEstimate
-from labtool.estimation.slip import MODEL, MODEL_DRIFT
+from labtool.estimation.result import Estimate, MarkerEstimate, marker_cov
+from labtool.estimation.slip import MODEL, MODEL_DRIFT, MODEL_POSITIONS
 from labtool.estimation.slip.fit import SlipFit, SlipFitError, fit
 from labtool.estimation.stats import symmetric
 from labtool.estimation.tracks import TrackSet
@@ -36,7 +40,9 @@ def with_slip(trackset: TrackSet, white: Estimate, *, time_offset: bool | None, 
     said = f"the ml residuals are serially correlated (lag-1 {rho:.2f}: {causes})"
     fitted = white.marker is not None and white.marker.estimated
     marker = white.marker.correction if (fitted and white.marker is not None) else NO_MARKER
-    sigma = (float(diag["sigma_xy"]), float(diag["sigma_theta"]))
+    heading = diag.get("heading", True) is not False
+    # Without a heading no factor has a heading row: any sigma_theta stands in (its weight is nought).
+    sigma = (float(diag["sigma_xy"]), float(diag["sigma_theta"]) if heading else 1.0)
     delta = float(white.extra.get("time_offset") or 0.0)
     offset_fitted = bool(white.extra.get("time_offset_fitted"))
     drift = trackset.pose_source.odometry_like  # its error is a drift: the model with it, always
@@ -55,7 +61,7 @@ def with_slip(trackset: TrackSet, white: Estimate, *, time_offset: bool | None, 
             f"{said}: the model with slip could not be fitted, and ml's white-noise uncertainty is optimistic"
         )
         return white
-    return _estimate(white, sf, trackset.marker, said, delta, offset_fitted, rho)
+    return _estimate(white, sf, trackset.marker, said, delta, offset_fitted, rho, heading)
 
 
 def _estimate(
@@ -66,15 +72,16 @@ def _estimate(
     delta: float,
     offset_fitted: bool,
     rho: float,
+    heading: bool = True,
 ) -> Estimate:
     cov = symmetric(sf.cov)
-    fitted = cov.shape[0] == 6
+    fitted = cov.shape[0] > 3  # the marker's three columns, or a point's two (positions only)
     note = white.marker.note if white.marker is not None else ""
     marker = MarkerEstimate(
         configured,
         sf.marker,
-        symmetric(cov[3:, 3:]) if fitted else None,
-        symmetric(cov[3:, 3:]) if fitted else None,
+        marker_cov(cov[3:, 3:]) if fitted else None,
+        marker_cov(cov[3:, 3:]) if fitted else None,
         estimated=fitted,
         note=note,
     )
@@ -93,10 +100,10 @@ def _estimate(
         )
     diagnostics: dict[str, Any] = {
         **white.diagnostics,
-        "model": MODEL_DRIFT if drift else MODEL,
+        "model": MODEL_DRIFT if drift else (MODEL if heading else MODEL_POSITIONS),
         "covariance": "inverse information of the model with slip",
         "sigma_xy": sf.noise.sigma_xy,
-        "sigma_theta": sf.noise.sigma_theta,
+        "sigma_theta": sf.noise.sigma_theta if heading else None,
         "slip_m_per_sqrt_m": slip,
         "slip_evidence": sf.slip_evidence,
         **(
@@ -115,7 +122,7 @@ def _estimate(
     extra = {
         **white.extra,
         "sigma_xy": sf.noise.sigma_xy,
-        "sigma_theta": sf.noise.sigma_theta,
+        "sigma_theta": sf.noise.sigma_theta if heading else None,
         "slip_m_per_sqrt_m": slip,
         "time_offset": delta,
         "time_offset_fitted": offset_fitted,

@@ -17,6 +17,15 @@ known better than FLOOR of a camera pose.
 
 *Pose factor* at p_k: camera minus the marker's point, white (sigma_xy, sigma_xy, sigma_theta),
 heading wrapped. Residuals and Jacobians are vectorised over the track.
+
+*Positions without a heading* (a UWB tag, a total station, a single LED: theta NaN): the pose
+factor has its x and y rows only, and the marker is a point (forward, left; no yaw). Each pose's
+heading stays a variable, known through the factors around it: the odometry factor's forward and
+sideways rows tie the heading of p_k to the direction from p_k to p_k+1, which the positions fix
+while the robot moves, and its turn row carries it across a rest or a spin in place. The heading
+row is kept in the arrays with a zero weight and a zero residual, so that the solver's 3x3 blocks
+serve both kinds of track; sigma_theta is then no noise level of the model (its log-determinant
+leaves it out, and `fit` does not search it).
 """
 
 from __future__ import annotations
@@ -27,7 +36,14 @@ import numpy as np
 
 from labtool.estimation.stats import wrap_angle
 from labtool.estimation.tracks import Track
-from labtool.estimation.trajectory import Grid, Marker, dead_reckon_grid, make_grid, param_jacobian
+from labtool.estimation.trajectory import (
+    Grid,
+    Marker,
+    dead_reckon_grid,
+    has_heading,
+    make_grid,
+    param_jacobian,
+)
 from labtool.kinematics.params import Params
 
 FLOOR = 1e-4  # an odometry step's standard deviation is at least this fraction of the camera's
@@ -63,7 +79,8 @@ class TrackData:
 
     track: Track
     grid: Grid
-    cam: np.ndarray  # (n, 3) camera poses, headings unwrapped
+    cam: np.ndarray  # (n, 3) camera poses, headings unwrapped (NaN without a heading)
+    heading: bool = True  # False: positions only, the pose factor's x and y rows alone
 
     def __len__(self) -> int:
         return int(self.cam.shape[0])
@@ -73,7 +90,8 @@ def track_data(track: Track, delta: float = 0.0) -> TrackData:
     """The grid of `track` at the camera times shifted by the time offset (as `TrajectoryModel`)."""
     cam_t = np.clip(track.t - delta, track.enc_t[0], track.enc_t[-1])
     grid = make_grid(track.enc_t, track.enc_r, track.enc_l, cam_t)
-    return TrackData(track, grid, np.column_stack([track.x, track.y, track.theta]))
+    cam = np.column_stack([track.x, track.y, track.theta])
+    return TrackData(track, grid, cam, has_heading(track))
 
 
 @dataclass(frozen=True)
@@ -118,18 +136,18 @@ class Linearised:
     W: np.ndarray  # (n-1, 3, 3) inverse covariance of e_k
     r: np.ndarray  # (n, 3) pose residuals, camera minus model
     C: np.ndarray  # (n, 3, 3) d r_k / d p_k
-    M: np.ndarray  # (n, 3, 3) d r_k / d marker
-    rw: np.ndarray  # (3,) inverse variances of the pose factor
+    M: np.ndarray  # (n, 3, 3) d r_k / d marker; (n, 3, 2) for a point (positions only: no yaw)
+    rw: np.ndarray  # (3,) inverse variances of the pose factor (the heading's 0 without a heading)
     logdet: float  # log det of every factor's covariance
+    heading: bool = True
 
     def reweighted(self, odo: Odometry, noise: Noise) -> Linearised:
         """The same residuals and Jacobians under other noise levels."""
         W, logdet_odo = odometry_weights(odo, noise)
-        rw = pose_weights(noise)
+        rw = pose_weights(noise, self.heading)
         n = self.r.shape[0]
-        return Linearised(
-            self.e, self.A, self.B, self.G, W, self.r, self.C, self.M, rw, logdet_odo + pose_logdet(n, noise)
-        )
+        logdet = logdet_odo + pose_logdet(n, noise, self.heading)
+        return Linearised(self.e, self.A, self.B, self.G, W, self.r, self.C, self.M, rw, logdet, self.heading)
 
     @property
     def cost(self) -> float:
@@ -187,7 +205,7 @@ def linearise(data: TrackData, odo: Odometry, poses: np.ndarray, marker: Marker,
     c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
     model = np.column_stack([poses[:, 0] + c * f - s * lt, poses[:, 1] + s * f + c * lt, poses[:, 2] + yaw])
     r = data.cam - model
-    r[:, 2] = wrap_angle(r[:, 2])
+    r[:, 2] = wrap_angle(r[:, 2]) if data.heading else 0.0
     C = np.zeros((n, 3, 3))
     C[:, 0, 0] = C[:, 1, 1] = C[:, 2, 2] = -1.0
     C[:, 0, 2] = s * f + c * lt
@@ -196,12 +214,17 @@ def linearise(data: TrackData, odo: Odometry, poses: np.ndarray, marker: Marker,
     M[:, 0, 0], M[:, 0, 1] = -c, s
     M[:, 1, 0], M[:, 1, 1] = -s, -c
     M[:, 2, 2] = -1.0
-    return Linearised(e, A, B, -odo.dmu, W, r, C, M, pose_weights(noise), logdet_odo + pose_logdet(n, noise))
+    if not data.heading:  # a point: its forward and left columns
+        M = M[:, :, :2]
+    logdet = logdet_odo + pose_logdet(n, noise, data.heading)
+    return Linearised(e, A, B, -odo.dmu, W, r, C, M, pose_weights(noise, data.heading), logdet, data.heading)
 
 
-def pose_weights(noise: Noise) -> np.ndarray:
-    return np.array([noise.sigma_xy**-2, noise.sigma_xy**-2, noise.sigma_theta**-2])
+def pose_weights(noise: Noise, heading: bool = True) -> np.ndarray:
+    return np.array([noise.sigma_xy**-2, noise.sigma_xy**-2, noise.sigma_theta**-2 if heading else 0.0])
 
 
-def pose_logdet(n: int, noise: Noise) -> float:
+def pose_logdet(n: int, noise: Noise, heading: bool = True) -> float:
+    if not heading:
+        return n * float(np.log(noise.sigma_xy**4))
     return n * float(np.log(noise.sigma_xy**4 * noise.sigma_theta**2))

@@ -144,7 +144,9 @@ def _poses_at(
     return total, out, lins
 
 
-def _noise_levels(odos: list[Odometry], lins: list[Linearised], start: Noise, drift: bool = False) -> Noise:
+def _noise_levels(
+    odos: list[Odometry], lins: list[Linearised], start: Noise, drift: bool = False, heading: bool = True
+) -> Noise:
     """The noise levels of maximum marginal likelihood (L-BFGS-B in their logarithms): the camera's
     and the wheels' slip.
 
@@ -160,15 +162,22 @@ def _noise_levels(odos: list[Odometry], lins: list[Linearised], start: Noise, dr
 
     With `drift` (an odometry-like pose source) the source's drift per step, each way and in heading,
     is searched too: a drift grows with the steps, the slip with the distance rolled, the white noise
-    with neither, so the three leave different marks."""
+    with neither, so the three leave different marks.
+
+    Without `heading` (positions only) no factor has a heading row, the likelihood does not depend on
+    sigma_theta, and it stays where it started."""
     lo = np.log([1e-7, 1e-6, MIN_SLIP] + ([MIN_DRIFT, MIN_DRIFT] if drift else []))
     hi = np.log([1.0, 1.0, 1e-2] + ([1e-4, 1e-2] if drift else []))
     u = [start.sigma_xy, start.sigma_theta, max(start.slip, MIN_SLIP)]
     u += [max(start.drift_xy, MIN_DRIFT), max(start.drift_theta, MIN_DRIFT)] if drift else []
     u0 = np.clip(np.log(u), lo, hi)
+    free = np.ones(u0.size, dtype=bool)
+    free[1] = heading
 
     def noise_of(u: np.ndarray) -> Noise:
-        v = np.exp(u)
+        full = u0.copy()
+        full[free] = u
+        v = np.exp(full)
         if drift:
             return Noise(float(v[0]), float(v[1]), float(v[2]), MIN_SLIP, float(v[3]), float(v[4]))
         return Noise(float(v[0]), float(v[1]), float(v[2]), MIN_SLIP)
@@ -181,17 +190,18 @@ def _noise_levels(odos: list[Odometry], lins: list[Linearised], start: Noise, dr
 
     res = minimize(
         cost,
-        u0,
+        u0[free],
         method="L-BFGS-B",
-        bounds=list(zip(lo, hi, strict=True)),
+        bounds=list(zip(lo[free], hi[free], strict=True)),
         options={"eps": 1e-5, "ftol": 1e-10, "gtol": 1.0, "maxfun": 200},
     )
     return noise_of(res.x)
 
 
-def _globals(params: Params, marker: Marker, fit_marker: bool) -> np.ndarray:
+def _globals(params: Params, marker: Marker, fit_marker: bool, heading: bool = True) -> np.ndarray:
+    """The global parameters as the solver orders them; a point's marker (no heading) has no yaw."""
     g = [params.r_right, params.r_left, params.wheelbase]
-    return np.array(g + list(marker) if fit_marker else g, dtype=float)
+    return np.array(g + list(marker if heading else marker[:2]) if fit_marker else g, dtype=float)
 
 
 def _fit_globals(
@@ -203,6 +213,7 @@ def _fit_globals(
     noise: Noise,
 ) -> tuple[Params, Marker, list[np.ndarray], np.ndarray, int]:
     """Gauss-Newton over the globals and every pose at fixed noise levels."""
+    heading = all(d.heading for d in datas)
     it = 0
     S = np.eye(3)
     for it in range(1, MAX_ITER + 1):  # noqa: B007 - the count is reported
@@ -215,10 +226,10 @@ def _fit_globals(
         S = red.S
         dg, dps = red.step()
         poses = [p + dp for p, dp in zip(poses, dps, strict=True)]
-        g = _globals(params, marker, fit_marker) + dg
+        g = _globals(params, marker, fit_marker, heading) + dg
         params = Params(float(g[0]), float(g[1]), float(g[2]))
         if fit_marker:
-            marker = (float(g[3]), float(g[4]), float(g[5]))
+            marker = (float(g[3]), float(g[4]), float(g[5]) if heading else 0.0)
         std = np.sqrt(np.clip(np.diag(np.linalg.pinv(S)), 1e-300, None))
         if np.all(np.abs(dg) <= STEP_TOLERANCE * std):
             break
@@ -246,6 +257,11 @@ def fit(
     datas = [track_data(t, delta) for t in tracks if len(t) >= 3]
     if not datas:
         raise SlipFitError("no track is long enough for the model with slip")
+    heading = datas[0].heading
+    if any(d.heading != heading for d in datas):
+        raise SlipFitError("the model with slip needs every track with a heading, or every track without")
+    if not heading:
+        marker = (marker[0], marker[1], 0.0)  # a point has no yaw
     start = [start_poses(d, params, marker) for d in datas]
     white = Noise(sigma[0], sigma[1], MIN_SLIP, MIN_SLIP)
     iterations = 0
@@ -262,15 +278,15 @@ def fit(
         )
         for _ in range(ROUNDS):
             _, poses, lins = _poses_at(datas, odos, poses, marker, noise)
-            searched = _noise_levels(odos, lins, noise, drift)
+            searched = _noise_levels(odos, lins, noise, drift, heading)
             moved = _log_change(searched, noise)
             noise = searched
-            before = _globals(params, marker, fit_marker)
+            before = _globals(params, marker, fit_marker, heading)
             params, marker, poses, S, it = _fit_globals(datas, poses, params, marker, fit_marker, noise)
             iterations += it
             odos = [odometry(d, params) for d in datas]
             std = np.sqrt(np.clip(np.diag(np.linalg.pinv(S)), 1e-300, None))
-            still = np.all(np.abs(_globals(params, marker, fit_marker) - before) <= 0.1 * std)
+            still = np.all(np.abs(_globals(params, marker, fit_marker, heading) - before) <= 0.1 * std)
             if still and moved < NOISE_TOLERANCE:
                 break
         neg2, poses, _ = _poses_at(datas, odos, poses, marker, noise)
@@ -295,9 +311,12 @@ def bound(tracks: list[Track], params: Params, noise: Noise, marker: Marker | No
     """The Cramér-Rao bound of this model on (r_right, r_left, wheelbase) at `params` and `noise`;
     with `marker` (the camera's point off the axle, as ml fits it), of the model that estimates the
     marker's pose too. The information is that of the odometry's own trajectory laid on the camera
-    (it depends on the headings and the wheel travel, not on where the slip took the robot)."""
+    (it depends on the headings and the wheel travel, not on where the slip took the robot). Tracks
+    of positions without a heading give the bound of that model: x and y rows, a point's marker."""
     datas = [track_data(t) for t in tracks if len(t) >= 3]
     m = marker or NO_MARKER
+    if datas and not datas[0].heading:
+        m = (m[0], m[1], 0.0)  # a point has no yaw
     systems = []
     for d in datas:
         lin = linearise(d, odometry(d, params), start_poses(d, params, m), m, noise)

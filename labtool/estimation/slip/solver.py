@@ -74,8 +74,8 @@ class TrackSystem:
 
     @classmethod
     def build(cls, lin: Linearised, marker: bool | None) -> TrackSystem:
-        """`marker`: whether the marker's three columns are global parameters; None: the poses alone
-        (the globals held, as the search for the noise levels needs)."""
+        """`marker`: whether the marker's columns (three; a point's two, positions only) are global
+        parameters; None: the poses alone (the globals held, as the search for the noise levels needs)."""
         n = lin.r.shape[0]
         AW = _t(lin.A) @ lin.W  # matmul of stacked 3x3: einsum was ten times slower
         BW = _t(lin.B) @ lin.W
@@ -86,7 +86,7 @@ class TrackSystem:
         ab = _band(lin, AW, BW)
         if marker is None:
             return cls(lin, ab, np.zeros((3 * n, 0)), bp.ravel(), np.zeros((0, 0)), np.zeros(0))
-        ng = 6 if marker else 3
+        ng = 3 + lin.M.shape[2] if marker else 3
         Hpg = np.zeros((n, 3, ng))
         Hpg[:-1, :, :3] += AW @ lin.G
         Hpg[1:, :, :3] += BW @ lin.G
@@ -216,7 +216,7 @@ class FixedGeometry:
     def neg2_log_likelihood(self, noise: Noise) -> float:
         """`TrackSystem.profiled_neg2_log_likelihood` of the factors reweighted to `noise`."""
         w, logdet_odo = odometry_weight_entries(self.odo, noise)  # (4, n-1)
-        rw = pose_weights(noise)
+        rw = pose_weights(noise, self.lin.heading)
         n = self.lin.r.shape[0]
         K = np.zeros((10, n))
         K[0], K[1] = rw[0], rw[2]
@@ -233,4 +233,4 @@ class FixedGeometry:
         chol = cholesky_banded(ab, lower=True, check_finite=False)
         half = blas.dtbsv(BAND, chol, bp.ravel(), lower=1)  # L^-1 b, so that b' H^-1 b = |L^-1 b|^2
         logdet_h = 2.0 * float(np.sum(np.log(chol[0])))
-        return cost - float(half @ half) + logdet_odo + pose_logdet(n, noise) + logdet_h
+        return cost - float(half @ half) + logdet_odo + pose_logdet(n, noise, self.lin.heading) + logdet_h

@@ -23,7 +23,8 @@ unwrapping decision enters the fit. When the residuals are still correlated a
 second apart (a random walk in the wheels' travel: slip), the white-noise model
 is the wrong one: the session is fitted again with the wheels' slip in the
 likelihood (`labtool.estimation.slip`), its noise levels estimated from the
-session, with a warning that says why.
+session, with a warning that says why. Positions without a heading (a UWB tag, a
+total station) are refitted the same way, the pose factors then x and y only.
 
 The rooms: `options` (what a caller asks), `robust` (the Huber loss, the residuals' noise and
 correlation), `gauss_newton` (the white-noise fit, its covariance, refits), `starts` (which start,
@@ -158,9 +159,7 @@ def estimate(trackset: TrackSet, start: Estimate, options: MLOptions | None = No
         tick=trackset.tick,
         noise=trackset.wheel_noise,
     )
-    if est.diagnostics["slip_like"] and not model.heading:
-        _slip_not_modelled(est, _correlation_causes(sigma[0], _tick_travel(trackset.tick, est.params)))
-    elif est.diagnostics["slip_like"] or trackset.pose_source.odometry_like:  # a drifting source: its model
+    if est.diagnostics["slip_like"] or trackset.pose_source.odometry_like:  # a drifting source: its model
         from labtool.estimation.slip.estimate import with_slip  # scipy: on first use only
 
         causes = _correlation_causes(sigma[0], _tick_travel(trackset.tick, est.params))
@@ -169,18 +168,6 @@ def estimate(trackset: TrackSet, start: Estimate, options: MLOptions | None = No
         _slip_unseen(model.tracks, est)
     est.diagnostics["starts"] = tried or est.diagnostics.get("starts") or []
     return est
-
-
-def _slip_not_modelled(est: Estimate, causes: str) -> None:
-    """Positions without a heading whose residuals look like slip: the model with slip
-    (`labtool.estimation.slip`) has a heading row in every pose factor, so it is not fitted, and the
-    warning says that the white-noise interval is then too narrow."""
-    rho = float(est.diagnostics["lag1_xy"])
-    est.diagnostics["warnings"].append(
-        f"the ml residuals are serially correlated (lag-1 {rho:.2f}: {causes}), and the model with slip is "
-        "not built for positions without a heading, so ml's white-noise uncertainty is optimistic: take "
-        "it as a lower limit, or record a heading too (two markers, or the pose topic's orientation)"
-    )
 
 
 def _slip_unseen(tracks: list[Track], est: Estimate) -> None:
@@ -286,6 +273,12 @@ def _result(
     # rounding covariance above carries: slip cannot be told from it, and the model with slip took it
     # for slip (0.35 mm per root metre on noise-free poses, the wheelbase 0.03 % off for 0.005 %).
     ticks = sigma[0] < _tick_travel(tick, params)
+    # Positions come at a few hertz, a sample 0.2 s from the next at 5 Hz (a camera's 0.05 s at 20 Hz),
+    # and 1 mm of slip per root metre under 2 mm of noise left a lag-1 of only 0.13-0.29 in 7 of 20
+    # simulated 100 s sessions, each then 2-3 of its white std off; the 1 s correlation still showed
+    # it (0.15-0.31), which white positions kept under 0.07 (60 sessions). So without a heading
+    # the lag-1 need only pass LONG_RANGE too.
+    near = CORRELATED if model.heading else LONG_RANGE
     if serial and (far <= LONG_RANGE or ticks):
         # Correlated over a few samples only (encoder quantisation against a very precise camera):
         # scores summed over 5 s blocks are independent, and widen the white-noise covariance.
@@ -331,7 +324,7 @@ def _result(
         "lag1_theta": rho_th,
         "serially_correlated": serial,
         "long_range_correlation": far,
-        "slip_like": bool(serial and far > LONG_RANGE and not ticks),
+        "slip_like": bool(max(rho_xy, rho_th) > near and far > LONG_RANGE and not ticks),
         "model": "white camera noise" if heading else POSITIONS_MODEL,
         "covariance": "inverse information",
         "residual_rms_xy": float(np.sqrt((squares[0] + squares[1]) / (2 * samples))),
