@@ -101,6 +101,11 @@ def test_ml_fits_the_model_with_slip_to_positions_and_results_json_carries_it(
     assert "refitted with the wheels' slip" in said and "not built for positions" not in said
     marker = ml["marker"]
     assert marker["estimated"] and marker["correction"]["yaw"] == 0.0
+    # plan takes that noise and slip for positions (it refused a session of positions with slip)
+    args = ["plan", "--reference", "positions", "--noise-from", str(slipping), "--path", "generic", "--json"]
+    assert main(args) == 0
+    planned = json.loads(capsys.readouterr().out)
+    assert planned["slip_m_per_sqrt_m"] == noise["slip_m_per_sqrt_m"] and planned["paths"][0]["ok"]
 
 
 def test_plan_gives_the_bound_of_positions_with_slip(capsys: pytest.CaptureFixture[str]) -> None:

@@ -98,7 +98,8 @@ def planned_bound(
     """The CRLB of the identification data these predictions would give, for the model ml would fit
     on them (the marker's pose estimated where the information pins it down; the wheels' slip, m per
     root metre, where `slip` > 0). Without `heading`, for positions only (a UWB tag, a total station):
-    the bound of the positions-only model, and whether the path turns enough is what ml's
+    the bound of the positions-only model (with `slip`, of the model with slip on positions: x and y
+    rows, each pose's heading a nuisance), and whether the path turns enough is what ml's
     identifiability check (`assess_positions`) would say, which the full condition cannot tell."""
     tracks = [prediction_track(p, "identification", camera_period, heading) for p in predictions]
     known = cramer_rao(tracks, profile.nominal, sigma_xy, sigma_theta)
