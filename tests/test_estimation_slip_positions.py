@@ -120,3 +120,45 @@ def test_plan_gives_the_bound_of_positions_with_slip(capsys: pytest.CaptureFixtu
     assert out["slip_m_per_sqrt_m"] == 0.001 and out["paths"][0]["ok"]
     for name in ("r_right", "r_left", "wheelbase"):
         assert np.isfinite(slip[name]) and slip[name] > 1.2 * white[name], (name, slip[name], white[name])
+
+
+def test_the_banded_normal_equations_of_positions_are_the_dense_ones(slipping: Path) -> None:
+    """The band, the point's two marker columns and the globals' part against J'WJ written out from
+    the Jacobians, the heading rows weighted nought; and the point's columns against finite differences."""
+    d = track_data(prepare(load(slipping)).counts.tracks[0].cut(slice(0, 30)))
+    marker = (0.004, -0.003, 0.0)
+    noise = Noise(POSITIONS_NOISE, 1.0, 1e-6, MIN_SLIP)
+    o = odometry(d, TRUE)
+    poses = start_poses(d, TRUE, marker) + 0.001
+    lin = linearise(d, o, poses, marker, noise)
+    assert lin.M.shape[2] == 2 and lin.rw[2] == 0.0 and np.all(lin.r[:, 2] == 0.0)
+    sy = TrackSystem.build(lin, marker=True)
+    n, ng = len(d), 5
+    H = np.zeros((3 * n + ng, 3 * n + ng))
+    b = np.zeros(3 * n + ng)
+    for k in range(n - 1):
+        J = np.zeros((3, 3 * n + ng))
+        J[:, 3 * k : 3 * k + 6] = np.hstack([lin.A[k], lin.B[k]])
+        J[:, 3 * n : 3 * n + 3] = lin.G[k]
+        H += J.T @ lin.W[k] @ J
+        b += J.T @ lin.W[k] @ lin.e[k]
+    for k in range(n):
+        J = np.zeros((2, 3 * n + ng))  # the x and y rows only
+        J[:, 3 * k : 3 * k + 3] = lin.C[k, :2]
+        J[:, 3 * n + 3 :] = lin.M[k, :2]
+        H += J.T @ J / POSITIONS_NOISE**2
+        b += J.T @ lin.r[k, :2] / POSITIONS_NOISE**2
+    band = np.zeros((3 * n, 3 * n))
+    for diag in range(sy.ab.shape[0]):
+        idx = np.arange(3 * n - diag)
+        band[idx + diag, idx] = sy.ab[diag, : 3 * n - diag]
+    assert np.allclose(np.tril(H[: 3 * n, : 3 * n]), band, rtol=1e-10, atol=1e-6)
+    assert np.allclose(H[: 3 * n, 3 * n :], sy.Hpg, rtol=1e-10, atol=1e-6)
+    assert np.allclose(H[3 * n :, 3 * n :], sy.Hgg, rtol=1e-10, atol=1e-3)
+    assert np.allclose(b, np.concatenate([sy.bp, sy.bg]), rtol=1e-10, atol=1e-6)
+    h = 1e-7
+    for col in (0, 1):
+        moved = list(marker)
+        moved[col] += h
+        lin2 = linearise(d, o, poses, (moved[0], moved[1], moved[2]), noise)
+        assert np.allclose((lin2.r[:, :2] - lin.r[:, :2]) / h, lin.M[:, :2, col], atol=1e-5)
