@@ -53,7 +53,13 @@ def with_slip(trackset: TrackSet, white: Estimate, *, time_offset: bool | None, 
             trackset.tracks, white.params, marker, fit_marker=fitted, sigma=sigma, delta=delta, drift=drift
         )
         if offset_fitted and time_offset is None:
-            without = fit(trackset.tracks, white.params, marker, fit_marker=fitted, sigma=sigma, drift=drift)
+            # Positions: from the white fit's noise (6 mm where 2 mm of noise and 2 mm per root metre of
+            # slip were simulated) and its marker, fitted with the offset, the latent headings let the
+            # fit without it find a slip of 42 mm/sqrt(m) and the point 77 mm off (seed 74 of
+            # bench/onboard.py's positions at 2 mm/sqrt(m)), 1100 of -2 log-likelihood above its
+            # optimum; from the noise the fit with the offset found, it reaches that optimum.
+            start = sigma if heading else (sf.noise.sigma_xy, sigma[1])
+            without = fit(trackset.tracks, white.params, marker, fit_marker=fitted, sigma=start, drift=drift)
             if sf.neg2_log_likelihood - without.neg2_log_likelihood > -OFFSET_EVIDENCE:
                 sf, delta, offset_fitted = without, 0.0, False
     except SlipFitError:
