@@ -21,6 +21,7 @@ from labtool.estimation.slip import MODEL_POSITIONS
 from labtool.estimation.slip.factors import Noise, linearise, odometry, track_data
 from labtool.estimation.slip.fit import MIN_SLIP, bound, start_poses
 from labtool.estimation.slip.solver import FixedGeometry, TrackSystem
+from labtool.export.odometry_noise import MODEL_SOURCE, OdometryNoise, odometry_noise
 from labtool.kinematics.params import Params
 from labtool.session.reader import load
 from labtool.session.results import read_results
@@ -106,6 +107,11 @@ def test_ml_fits_the_model_with_slip_to_positions_and_results_json_carries_it(
     assert main(args) == 0
     planned = json.loads(capsys.readouterr().out)
     assert planned["slip_m_per_sqrt_m"] == noise["slip_m_per_sqrt_m"] and planned["paths"][0]["ok"]
+    # The ROS export's covariances from that slip (positions measure no heading noise, so without the
+    # model there was nothing to take them from).
+    exported = odometry_noise(results, load(slipping))
+    assert isinstance(exported, OdometryNoise) and exported.source == MODEL_SOURCE
+    assert exported.slip == noise["slip_m_per_sqrt_m"]
 
 
 def test_plan_gives_the_bound_of_positions_with_slip(capsys: pytest.CaptureFixture[str]) -> None:

@@ -16,7 +16,7 @@ from ruamel.yaml import YAML
 from labtool.cli import main
 from labtool.estimation import estimate_session
 from labtool.export.formats import export
-from labtool.export.odometry_noise import UNKNOWN, WINDOW, OdometryNoise, odometry_noise
+from labtool.export.odometry_noise import MODEL_SOURCE, UNKNOWN, WINDOW, OdometryNoise, odometry_noise
 from labtool.importers.ros_controller import read_controller_yaml
 from labtool.session.reader import load
 from labtool.simulation.core import LabConfig
@@ -71,21 +71,37 @@ def test_stdout_export_of_both_yaml_formats(slipping, capsys):
 
 
 def test_the_covariances_carry_the_slip_the_robot_had(slipping):
+    """ml's model with slip measures it over the whole identification (12 seeds: 0.80-1.05 of the
+    truth, where the validation's heading walk gave 0.41-4.92); the validation's figure is kept
+    beside it. Without slip the white model stays, and the validation gives its bound."""
     sessions, clean = slipping
-    ratios = []
+    ratios, by_validation = [], []
     for folder in sessions:
         data = load(folder)
-        noise = odometry_noise(estimate_session(data).to_json(), data)
+        results = estimate_session(data).to_json()
+        noise = odometry_noise(results, data)
         assert isinstance(noise, OdometryNoise) and noise.measured
-        assert noise.source == "the validation heading error beyond the camera's noise"
+        assert noise.source == MODEL_SOURCE
+        assert noise.slip == pytest.approx(results["noise"]["slip_m_per_sqrt_m"], rel=1e-12)
         ratios.append(noise.slip / 0.002)
-    # One 60 s validation sees one random walk: each session is right to a factor of a few, and
-    # together they are right to tens of percent.
-    assert all(0.25 < r < 5 for r in ratios), ratios
-    assert 0.6 < math.exp(np.mean(np.log(ratios))) < 1.7, ratios
+        by_validation.append(math.sqrt(noise.k_validation) / 0.002)
+    assert all(0.7 < r < 1.3 for r in ratios), ratios
+    # One 60 s validation sees one random walk: right to a factor of a few.
+    assert all(0.25 < r < 5 for r in by_validation), by_validation
     data = load(clean)
     noise = odometry_noise(estimate_session(data).to_json(), data)
     assert isinstance(noise, OdometryNoise) and noise.slip < 0.0005  # no slip: at most the camera's bound
+    assert noise.source != MODEL_SOURCE
+
+
+def test_a_model_with_slip_of_nonsense_is_no_measurement(slipping):
+    """A hand-edited results.json's slip (negative, 1e300, a string) falls back to the validation."""
+    data = load(slipping[0][0])
+    results = estimate_session(data).to_json()
+    for bad in (-1.0, 1e300, "0.002", float("nan")):
+        results["noise"]["slip_m_per_sqrt_m"] = bad
+        noise = odometry_noise(results, data)
+        assert isinstance(noise, OdometryNoise) and noise.source != MODEL_SOURCE
 
 
 def test_the_ros_form_of_the_slip_model():

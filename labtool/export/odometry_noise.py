@@ -7,8 +7,12 @@ stretch in which the two wheels roll W metres together, the path length gains va
 and the heading k W / b². So one number, k, gives the noise per metre driven (W = 2 m) and per
 radian turned on the spot (W = b).
 
-k is measured twice, and the larger is kept (a covariance that is too small makes a filter
-trust the odometry more than it deserves):
+Where ml fitted the model with slip (docs/estimation.md; results.json `noise.slip_m_per_sqrt_m`), k
+is its estimate: the likelihood's own, from every pose of the identification, with or without
+headings (positions from UWB or a total station too), where the validation sees one random walk
+(on 300 simulated positions sessions at 1 mm/sqrt(m) it was within 0.65-1.11 of the truth in 80 %,
+docs/benchmarks.md). Otherwise k is measured twice, and the larger is kept (a covariance that is
+too small makes a filter trust the odometry more than it deserves):
 
 - from the fit: the paper method's increment fits find a white increment noise beyond the
   camera's when the residuals show one (`slip_xy`, `slip_theta` per increment, else 0):
@@ -22,9 +26,10 @@ trust the odometry more than it deserves):
 When the validation error does not exceed the pose source's noise by twice its standard error,
 the session cannot see the slip; k is then that bound, and the export says it is one. Both ways
 need headings: a pose source of positions only (UWB, a total station) measures no heading noise
-and paper does not run on it, so such a session's noise is `Unmeasured`, and the export says why
-rather than blaming a validation it has. The sentences name the pose source as the tables do
-(`tables.pose_source_noun`): motion capture's noise is not a camera's.
+and paper does not run on it, so such a session's noise without the model with slip is
+`Unmeasured`, and the export says why rather than blaming a validation it has. The sentences name
+the pose source as the tables do (`tables.pose_source_noun`): motion capture's noise is not a
+camera's.
 
 The ROS covariances: `pose_covariance_diagonal` holds the variance the odometry adds per metre
 driven (x, y) and per radian turned (yaw) -- diff_drive_controller publishes the numbers as they
@@ -102,6 +107,7 @@ NO_VALIDATION = (
     "the session has no validation (or cross-validation) and no fit that measures the odometry's noise"
 )
 FIT_SOURCE = "the increment residuals of the fit"
+MODEL_SOURCE = "ml's model with slip (its maximum-likelihood slip over the identification)"
 
 
 def _travel(data: SessionData, phase: Phase, params: Params) -> tuple[np.ndarray, np.ndarray]:
@@ -122,6 +128,16 @@ def _sigma_theta(results: dict[str, Any], method: str) -> float | None:
         if value is not None:
             return float(value)
     return None
+
+
+def _from_model(results: dict[str, Any]) -> float | None:
+    """k as the model with slip estimated it (`noise.slip_m_per_sqrt_m`, squared), or None where ml
+    kept the white-noise model (its 0 is then no measurement) or a hand-edited file says nonsense."""
+    noise = results.get("noise") or {}
+    slip = noise.get("slip_m_per_sqrt_m")
+    if "slip" not in str(noise.get("model") or "") or not isinstance(slip, int | float):
+        return None
+    return float(slip) ** 2 if math.isfinite(slip) and 0 < slip < 1 else None
 
 
 def _from_fit(results: dict[str, Any], data: SessionData, params: Params) -> float | None:
@@ -199,6 +215,10 @@ def odometry_noise(
     rolled = sum(float(_travel(data, p, params)[1][-1]) for p in ident)
     rate = rolled / seconds if seconds > 0 else 0.0
     noun = pose_source_noun(results)
+    k_model = _from_model(results)
+    if k_model is not None:
+        k_val = None if isinstance(val, str) else max(val[0], 0.0)
+        return OdometryNoise(k_model, True, MODEL_SOURCE, params.wheelbase, rate, k_fit, k_val)
     if isinstance(val, str):
         if k_fit:
             return OdometryNoise(k_fit, True, FIT_SOURCE, params.wheelbase, rate, k_fit)
