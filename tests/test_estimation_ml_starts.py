@@ -17,12 +17,12 @@ from estimation_cases import TRUE, hold
 from labtool.estimation import estimate_session
 from labtool.estimation.methods import ml, paper
 from labtool.estimation.methods.ml.starts import PROBE_WINDOWS, _probe_windows
-from labtool.estimation.pipeline import SessionResults, choose_default
+from labtool.estimation.pipeline import SessionResults, _plan, choose_default
 from labtool.estimation.preparation import prepare_tracks
 from labtool.estimation.preparation.headings import guided_unwrap
 from labtool.estimation.preparation.wheels import angles_from_counts
 from labtool.estimation.result import Estimate
-from labtool.estimation.tracks import wrap_angle
+from labtool.estimation.tracks import windows, wrap_angle
 from labtool.estimation.validation import ValidationResult
 from labtool.kinematics.params import Params
 from labtool.session.reader import load
@@ -144,3 +144,27 @@ def test_a_long_clean_session_has_no_rival_minimum_to_report(tmp_path):
     ).tracks)
     assert len(windows) == PROBE_WINDOWS
     assert all(len(w.enc_t) > 3 * len(w) / 2 for w in windows)  # the encoder grid kept whole
+
+
+@pytest.mark.parametrize("others", [(), ("nominal",)], ids=["one start", "and nominal"])
+def test_a_long_session_fitted_in_windows_goes_on_from_the_probe_s_optimum_not_the_start(
+    tmp_path: Path, others: tuple[str, ...]
+) -> None:
+    """A 300 s session is fitted in its 120 s windows. From paper's wheelbase 30 % out, Gauss-Newton in
+    the windows ended in another minimum (58.2 mm for 54.2, one start or two) once the fit on the
+    whole tracks before them was gone; from the probe's optimum it reaches the truth."""
+    data = load(simulate_session(tmp_path / "s", SimulationConfig(duration=300, seed=1)))
+    ts = _plan(data).counts
+    assert ts is not None and len(windows(ts.tracks, ml.ROUNDING_WINDOW)) > len(ts.tracks)
+    good = paper.estimate(ts)
+    wide = dataclasses.replace(good.params, wheelbase=good.params.wheelbase * 1.3)
+    far = dataclasses.replace(good, params=wide)
+    starts = tuple((name, data.nominal) for name in others)
+    for offset in (None, True):
+        est = ml.estimate(ts, far, ml.MLOptions(time_offset=offset, starts=starts))
+        # (In the wrong minimum the residuals walk, and the model with slip widened the std to cover it.)
+        assert est.diagnostics.get("model") == "white camera noise", offset
+        std = np.sqrt(np.diag(est.cov))
+        assert std[2] < 2e-5, (offset, std)
+        z = (est.params.as_array() - TRUE.as_array()) / std
+        assert np.all(np.abs(z) < 4.0), (offset, z)

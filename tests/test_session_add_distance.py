@@ -263,6 +263,10 @@ def test_removing_the_last_run_in_text_says_so_on_stderr_and_prints_no_run(
         (["-1"], "index -1 is not an index"),
         (["1.0"], "index 1.0 is not an index"),
         (["one"], "index one is not an index"),
+        ([" 1"], "index  1 is not an index"),
+        (["+1"], "index +1 is not an index"),
+        (["\u0663"], "is not an index"),  # an Arabic-Indic three: a digit to int(), not as printed
+        (["9" * 5000], "is not an index"),  # int() refuses 4300 digits with a traceback
         (["distances[7]"], "index distances[7] is not a run there"),
         (["0", "1", "distances[0]"], "index distances[0] names distances[0] again; give each run once"),
     ],

@@ -81,8 +81,9 @@ def remove_distances(folder: Path | str, indexes: Sequence[int | str]) -> tuple[
     return _store(folder, manifest, [d for i, d in enumerate(runs) if i not in chosen])
 
 
-# A run as `info` and add-distance print it, or its number.
-_INDEX = re.compile(r"distances\[([0-9]+)\]|([0-9]+)")
+# A run as `info` and add-distance print it, or its number: ASCII digits, as printed, no spaces or
+# signs; nine at most (no session holds a billion runs, and int() refuses 4300 digits with a traceback).
+_INDEX = re.compile(r"distances\[([0-9]{1,9})\]|([0-9]{1,9})")
 
 
 def _index(given: int | str, count: int, session: str) -> int:
@@ -90,12 +91,14 @@ def _index(given: int | str, count: int, session: str) -> int:
     if isinstance(given, int):
         i: int | None = given
     else:
-        match = _INDEX.fullmatch(str(given).strip())
+        match = _INDEX.fullmatch(str(given))
         i = int(match.group(1) or match.group(2)) if match else None
     if i is not None and 0 <= i < count:
         return i
     what = "is not a run there" if i is not None else "is not an index (a run's number, 0 or distances[0])"
-    raise BadInput(f"index {printable(str(given))} {what}; {_runs_there(count, session)}")
+    shown = printable(str(given))
+    shown = shown if len(shown) <= 40 else shown[:40] + "..."
+    raise BadInput(f"index {shown} {what}; {_runs_there(count, session)}")
 
 
 def _runs_there(count: int, session: str) -> str:

@@ -105,25 +105,17 @@ def _probe_windows(tracks: list[Track]) -> list[Track]:
 
 
 def _best_start(
-    tracks: list,
-    starts: list[_Start],
-    sigma: tuple[float, float],
-    robust: bool,
-    max_iter: int,
-    marker: bool = False,
+    probe: TrajectoryModel, starts: list[_Start], sigma: tuple[float, float], robust: bool, max_iter: int
 ) -> tuple[_Start, TrajectoryModel, list[str]]:
-    """Each start fitted on every k-th camera sample; the lowest robust cost at a common noise level wins.
+    """Each start fitted on the probe (`_probe_windows`); the lowest robust cost at a common noise level
+    wins.
 
     Gauss-Newton from one start can end in a wrong minimum (a start spoilt by bad
     frames went to r_right = 2 mm from paper while nominal reached the truth), and
-    nothing in one run shows it. Minima are compared on a decimated model so that
-    an hour of data costs no more than a hundred seconds; the winner is then
-    polished on all the data. Returns the winner, the probe model and warnings.
+    nothing in one run shows it. Minima are compared on a small probe so that
+    an hour of data costs no more than a hundred seconds; the fit then goes on from
+    the winner's optimum on all the data. Returns the winner, the probe model and warnings.
     """
-    # Which minimum a start falls into does not hang on a marker a few millimetres off: the probe fits
-    # the marker only when it is the whole model (its optimum is then the answer).
-    windows = _probe_windows(tracks)
-    probe = TrajectoryModel(windows, marker=marker and windows is tracks)
     for st in starts:
         try:
             z0 = probe.pack(st.params, probe.initial_poses(st.params), 0.0)
@@ -180,28 +172,44 @@ def _start(
         if params.is_physical() and all(np.any(params.as_array() != st.params.as_array()) for st in starts):
             starts.append(_Start(name, params))
     params = start.params
-    if len(starts) > 1:
-        best, probe, notes = _best_start(tracks, starts, sigma, robust, options.max_iter, model.marker)
-        warnings.extend(notes)
-        tried.extend(
-            {
-                "start": st.name,
-                "cost": st.cost if math.isfinite(st.cost) else None,
-                "params": None if st.z is None else [float(v) for v in st.z[:3]],
-                "won": st is best,
-            }
-            for st in starts
-        )
-        whole = not model.offset and len(probe.tracks) == len(model.tracks)
-        if whole and sum(len(t) for t in probe.tracks) == sum(len(t) for t in model.tracks):
-            return best.z, best.sigma, best.iterations, None  # the probe was the whole model
-        # Polished from the winning start itself, with its noise levels (the probe's per-window start
-        # poses are not the whole model's).
-        params = best.params
-    # The marker from where paper's linear step 2 put it, when the polish starts from paper.
+    # The marker from where paper's linear step 2 put it, when the fit starts from paper.
     m0 = NO_MARKER
-    if model.marker and start.marker is not None and start.marker.estimated and params == start.params:
+    if model.marker and start.marker is not None and start.marker.estimated:
         m0 = start.marker.correction
+    windows = _probe_windows(tracks)
+    if len(starts) > 1 or windows is not tracks:  # several starts to compare, or a long session
+        # Which minimum a start falls into does not hang on a marker a few millimetres off: the probe
+        # fits the marker only when it is the whole model (its optimum is then the answer).
+        probe = TrajectoryModel(windows, marker=model.marker and windows is tracks)
+        try:
+            best, probe, notes = _best_start(probe, starts, sigma, robust, options.max_iter)
+        except ValueError:
+            if len(starts) > 1:
+                raise
+            best, notes = None, []  # one start, whose probe did not converge: the whole fit tries it
+        warnings.extend(notes)
+        if len(starts) > 1:
+            tried.extend(
+                {
+                    "start": st.name,
+                    "cost": st.cost if math.isfinite(st.cost) else None,
+                    "params": None if st.z is None else [float(v) for v in st.z[:3]],
+                    "won": st is best,
+                }
+                for st in starts
+            )
+        if best is not None and best.z is not None:
+            whole = not model.offset and len(probe.tracks) == len(model.tracks)
+            if whole and sum(len(t) for t in probe.tracks) == sum(len(t) for t in model.tracks):
+                return best.z, best.sigma, best.iterations, None  # the probe was the whole model
+            # The probe's optimum, not the winning start, is where the whole fit goes on from (with
+            # the probe's marker where it fitted one): in ROUNDING_WINDOW windows, Gauss-Newton from a
+            # start far off (paper's wheelbase 30 % out on a 300 s session) ends in another minimum,
+            # and a fit on the whole tracks in between, which recovered, cost the 120 Hz hour 2.3 s of
+            # its 3.4 s. The probe keeps every encoder reading (`Track.cut`), so its optimum is
+            # unbiased, only less precise: a few of the whole fit's steps away.
+            params = Params(*(float(v) for v in best.z[:3]))
+            m0 = probe.marker_of(best.z) if probe.marker else m0
     z = model.pack(params, model.initial_poses(params, 0.0, m0), 0.0, m0)
     return _fit(model, z, sigma, robust, options.max_iter)
 
