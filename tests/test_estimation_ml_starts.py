@@ -168,30 +168,3 @@ def test_a_long_session_fitted_in_windows_goes_on_from_the_probe_s_optimum_not_t
         assert std[2] < 2e-5, (offset, std)
         z = (est.params.as_array() - TRUE.as_array()) / std
         assert np.all(np.abs(z) < 4.0), (offset, z)
-
-
-def test_a_probe_that_did_not_see_the_robot_move_leaves_the_fit_to_the_start(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    """Where the probe's stretches hardly moved (a session of rests), its optimum can be far off: the
-    fit goes on from whichever of it and the winning start costs less on all the data."""
-    from labtool.estimation.methods.ml import starts as starts_module
-
-    data = load(simulate_session(tmp_path / "s", SimulationConfig(duration=300, seed=1)))
-    ts = _plan(data).counts
-    assert ts is not None
-    good = paper.estimate(ts)
-    real = starts_module._best_start
-
-    def lost(probe, starts, sigma, robust, max_iter):  # the probe's wheelbase ends 30 % off
-        best, model, notes = real(probe, starts, sigma, robust, max_iter)
-        assert best.z is not None
-        best.z = best.z.copy()
-        best.z[2] *= 1.3
-        return best, model, notes
-
-    monkeypatch.setattr(starts_module, "_best_start", lost)
-    est = ml.estimate(ts, good, ml.MLOptions())
-    std = np.sqrt(np.diag(est.cov))
-    assert est.diagnostics.get("model") == "white camera noise" and std[2] < 2e-5
-    assert np.all(np.abs((est.params.as_array() - TRUE.as_array()) / std) < 4.0)

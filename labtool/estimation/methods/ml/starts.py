@@ -17,7 +17,6 @@ from labtool.estimation.result import Estimate
 from labtool.estimation.tracks import Track
 from labtool.estimation.trajectory import (
     NO_MARKER,
-    Marker,
     TrackBlock,
     TrajectoryModel,
     normal_equations,
@@ -208,22 +207,11 @@ def _start(
             # start far off (paper's wheelbase 30 % out on a 300 s session) ends in another minimum,
             # and a fit on the whole tracks in between, which recovered, cost the 120 Hz hour 2.3 s of
             # its 3.4 s. The probe keeps every encoder reading (`Track.cut`), so its optimum is
-            # unbiased, only less precise: a few of the whole fit's steps away. Unless the probe's
-            # stretches hardly moved (a session of rests): the start itself goes on where it costs less.
-            optimum = Params(*(float(v) for v in best.z[:3]))
-            candidates = [
-                (optimum, probe.marker_of(best.z) if probe.marker else m0),
-                (best.params, m0 if best.params == start.params else NO_MARKER),
-            ]
-            packed = [_packed(model, p, m) for p, m in candidates]
-            z = min(packed, key=lambda c: _cost(model.residuals(c, sigma), robust))
-            return _fit(model, z, sigma, robust, options.max_iter)
-    return _fit(model, _packed(model, params, m0), sigma, robust, options.max_iter)
-
-
-def _packed(model: TrajectoryModel, params: Params, marker: Marker) -> np.ndarray:
-    """The parameter vector of `params` and `marker`, each track's start pose laid onto its poses."""
-    return model.pack(params, model.initial_poses(params, 0.0, marker), 0.0, marker)
+            # unbiased, only less precise: a few of the whole fit's steps away.
+            params = Params(*(float(v) for v in best.z[:3]))
+            m0 = probe.marker_of(best.z) if probe.marker else m0
+    z = model.pack(params, model.initial_poses(params, 0.0, m0), 0.0, m0)
+    return _fit(model, z, sigma, robust, options.max_iter)
 
 
 def _marker_choice(
