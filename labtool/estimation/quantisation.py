@@ -83,7 +83,8 @@ def encoder_covariance(
     # Tracks fitted in windows (`ml.ROUNDING_WINDOW`) are alike and independent given their start
     # poses: beyond SAMPLED of them, the sum over evenly spaced ones scaled by the samples stands for
     # all (an hour's 30 windows: 0.3 s of the one-second budget otherwise).
-    chosen = np.unique(np.linspace(0, len(blocks) - 1, min(len(blocks), SAMPLED)).round().astype(int))
+    # (sorted(set()) rather than np.unique, which imports numpy.ma: 8 ms of every estimate)
+    chosen = sorted({round(float(v)) for v in np.linspace(0, len(blocks) - 1, min(len(blocks), SAMPLED))})
     scale = sum(len(t) for t in model.tracks) / sum(len(model.tracks[i]) for i in chosen)
     for i in chosen:
         track, b = model.tracks[i], blocks[i]
@@ -113,7 +114,9 @@ def encoder_covariance(
         heading_at = np.zeros((nodes, ng))
         heading_at[grid.cam] = mt
         # The readings behind each node: an encoder node is one reading, a camera node interpolates two.
-        enc_nodes = np.setdiff1d(np.arange(nodes), grid.cam)
+        is_enc = np.ones(nodes, dtype=bool)
+        is_enc[grid.cam] = False
+        enc_nodes = np.flatnonzero(is_enc)  # np.setdiff1d's, without its sort (nor numpy.ma)
         n_enc = track.enc_t.size
         idx = np.searchsorted(track.enc_t, cam_t, side="right")
         hi = np.clip(idx, 1, track.enc_t.size - 1)
