@@ -146,16 +146,24 @@ def test_a_long_clean_session_has_no_rival_minimum_to_report(tmp_path):
     assert all(len(w.enc_t) > 3 * len(w) / 2 for w in windows)  # the encoder grid kept whole
 
 
+@pytest.fixture(scope="module")
+def long_session(tmp_path_factory: pytest.TempPathFactory):
+    """A 300 s session, which ml fits in its 120 s windows, and its tracks."""
+    folder = tmp_path_factory.mktemp("long") / "s"
+    data = load(simulate_session(folder, SimulationConfig(duration=300, seed=1)))
+    ts = _plan(data).counts
+    assert ts is not None and len(windows(ts.tracks, ml.ROUNDING_WINDOW)) > len(ts.tracks)
+    return data, ts
+
+
 @pytest.mark.parametrize("others", [(), ("nominal",)], ids=["one start", "and nominal"])
 def test_a_long_session_fitted_in_windows_goes_on_from_the_probe_s_optimum_not_the_start(
-    tmp_path: Path, others: tuple[str, ...]
+    long_session, others: tuple[str, ...]
 ) -> None:
     """A 300 s session is fitted in its 120 s windows. From paper's wheelbase 30 % out, Gauss-Newton in
     the windows ended in another minimum (58.2 mm for 54.2, one start or two) once the fit on the
     whole tracks before them was gone; from the probe's optimum it reaches the truth."""
-    data = load(simulate_session(tmp_path / "s", SimulationConfig(duration=300, seed=1)))
-    ts = _plan(data).counts
-    assert ts is not None and len(windows(ts.tracks, ml.ROUNDING_WINDOW)) > len(ts.tracks)
+    data, ts = long_session
     good = paper.estimate(ts)
     wide = dataclasses.replace(good.params, wheelbase=good.params.wheelbase * 1.3)
     far = dataclasses.replace(good, params=wide)
