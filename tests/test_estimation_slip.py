@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from slip_system import assert_banded_is_dense, dense_normal
 
 from labtool.estimation import estimate_session
 from labtool.estimation.methods import ml, paper
@@ -80,29 +81,6 @@ def _made_by_the_model(ts: TrackSet, slip: float, seed: int) -> list[Track]:
     return out
 
 
-def _dense(lin, marker: bool) -> tuple[np.ndarray, np.ndarray]:
-    """J'WJ and J'W r of one track written out densely from the factors' Jacobians."""
-    n = lin.r.shape[0]
-    ng = 6 if marker else 3
-    H = np.zeros((3 * n + ng, 3 * n + ng))
-    b = np.zeros(3 * n + ng)
-    for k in range(n - 1):
-        J = np.zeros((3, 3 * n + ng))
-        J[:, 3 * k : 3 * k + 3] = lin.A[k]
-        J[:, 3 * k + 3 : 3 * k + 6] = lin.B[k]
-        J[:, 3 * n : 3 * n + 3] = lin.G[k]
-        H += J.T @ lin.W[k] @ J
-        b += J.T @ lin.W[k] @ lin.e[k]
-    for k in range(n):
-        J = np.zeros((3, 3 * n + ng))
-        J[:, 3 * k : 3 * k + 3] = lin.C[k]
-        if marker:
-            J[:, 3 * n + 3 :] = lin.M[k]
-        H += J.T @ np.diag(lin.rw) @ J
-        b += J.T @ np.diag(lin.rw) @ lin.r[k]
-    return H, b
-
-
 def test_the_banded_normal_equations_are_the_dense_ones(clean: TrackSet) -> None:
     """The band, the coupling to the globals and the globals' own part, entry by entry, against J'WJ
     written out from the Jacobians; and the Jacobians against finite differences of the residuals."""
@@ -114,16 +92,8 @@ def test_the_banded_normal_equations_are_the_dense_ones(clean: TrackSet) -> None
     poses = np.column_stack([track.x, track.y, track.theta]) + 0.001
     lin = linearise(d, o, poses, marker, noise)
     sy = TrackSystem.build(lin, marker=True)
-    H, b = _dense(lin, marker=True)
-    n = len(d)
-    band = np.zeros((3 * n, 3 * n))
-    for diag in range(sy.ab.shape[0]):
-        idx = np.arange(3 * n - diag)
-        band[idx + diag, idx] = sy.ab[diag, : 3 * n - diag]
-    assert np.allclose(np.tril(H[: 3 * n, : 3 * n]), band, rtol=1e-10, atol=1e-6)
-    assert np.allclose(H[: 3 * n, 3 * n :], sy.Hpg, rtol=1e-10, atol=1e-6)
-    assert np.allclose(H[3 * n :, 3 * n :], sy.Hgg, rtol=1e-10, atol=1e-3)
-    assert np.allclose(b, np.concatenate([sy.bp, sy.bg]), rtol=1e-10, atol=1e-6)
+    H, b = dense_normal(lin, marker=True)
+    assert_banded_is_dense(sy, H, b)
     # The Jacobians: a small move of one pose, of a radius, of the marker, against the residuals'.
     h = 1e-7
     for k, col in ((5, 2), (6, 0)):

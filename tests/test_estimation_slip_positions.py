@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from slip_system import assert_banded_is_dense, dense_normal
 
 from labtool.cli import main
 from labtool.estimation.crlb import cramer_rao
@@ -139,29 +140,11 @@ def test_the_banded_normal_equations_of_positions_are_the_dense_ones(slipping: P
     lin = linearise(d, o, poses, marker, noise)
     assert lin.M.shape[2] == 2 and lin.rw[2] == 0.0 and np.all(lin.r[:, 2] == 0.0)
     sy = TrackSystem.build(lin, marker=True)
-    n, ng = len(d), 5
-    H = np.zeros((3 * n + ng, 3 * n + ng))
-    b = np.zeros(3 * n + ng)
-    for k in range(n - 1):
-        J = np.zeros((3, 3 * n + ng))
-        J[:, 3 * k : 3 * k + 6] = np.hstack([lin.A[k], lin.B[k]])
-        J[:, 3 * n : 3 * n + 3] = lin.G[k]
-        H += J.T @ lin.W[k] @ J
-        b += J.T @ lin.W[k] @ lin.e[k]
-    for k in range(n):
-        J = np.zeros((2, 3 * n + ng))  # the x and y rows only
-        J[:, 3 * k : 3 * k + 3] = lin.C[k, :2]
-        J[:, 3 * n + 3 :] = lin.M[k, :2]
-        H += J.T @ J / POSITIONS_NOISE**2
-        b += J.T @ lin.r[k, :2] / POSITIONS_NOISE**2
-    band = np.zeros((3 * n, 3 * n))
-    for diag in range(sy.ab.shape[0]):
-        idx = np.arange(3 * n - diag)
-        band[idx + diag, idx] = sy.ab[diag, : 3 * n - diag]
-    assert np.allclose(np.tril(H[: 3 * n, : 3 * n]), band, rtol=1e-10, atol=1e-6)
-    assert np.allclose(H[: 3 * n, 3 * n :], sy.Hpg, rtol=1e-10, atol=1e-6)
-    assert np.allclose(H[3 * n :, 3 * n :], sy.Hgg, rtol=1e-10, atol=1e-3)
-    assert np.allclose(b, np.concatenate([sy.bp, sy.bg]), rtol=1e-10, atol=1e-6)
+    # The dense J'WJ with the factors' weights: x and y over the positions' noise, the heading nought.
+    assert np.allclose(lin.rw, [POSITIONS_NOISE**-2, POSITIONS_NOISE**-2, 0.0], rtol=1e-12)
+    H, b = dense_normal(lin, marker=True)
+    assert H.shape[0] == 3 * len(d) + 5  # the radii and wheelbase, and the point's two columns
+    assert_banded_is_dense(sy, H, b)
     h = 1e-7
     for col in (0, 1):
         moved = list(marker)
