@@ -10,6 +10,11 @@ Its inverse bounds the covariance of any unbiased estimator, so std / CRLB
 says how much of the data's information a method leaves unused. The
 normalised 3x3 information (the nuisance poses profiled out) also gives the
 condition number of the full problem.
+
+It is the bound of the model ml fits: a track longer than 180 s in ml's ROUNDING_WINDOW windows, each
+with its own start pose (on an hour 18 % wider than the whole tracks' bound, which no fit of the
+windows reaches), so that the bound beside paper or rls alone, ml's own and `labtool plan`'s
+prediction are one; the windows' blocks are summed one at a time (`TrajectoryModel.each_block`).
 """
 
 from __future__ import annotations
@@ -18,7 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from labtool.estimation.tracks import Track
+from labtool.estimation.methods.ml.options import ROUNDING_WINDOW
+from labtool.estimation.tracks import Track, windows
 from labtool.estimation.trajectory import NO_MARKER, Marker, TrajectoryModel, normal_equations
 from labtool.kinematics.params import Params
 
@@ -50,7 +56,7 @@ def cramer_rao(
     """The bound on (r_right, r_left, wheelbase); with `marker` (the camera's point off the axle, as
     ml fits it), the bound of the model that estimates the marker's pose too: wider, by what the
     marker's three unknowns take from the data."""
-    model = TrajectoryModel(tracks, offset=False, marker=marker is not None)
+    model = TrajectoryModel(windows(tracks, ROUNDING_WINDOW), offset=False, marker=marker is not None)
     m = marker or NO_MARKER
     z = model.pack(params, model.initial_poses(params, 0.0, m), 0.0, m)
     profiled = normal_equations(model.each_block(z, (sigma_xy, sigma_theta))).S
@@ -82,7 +88,7 @@ def cramer_rao_with_marker(
     """`cramer_rao` with the marker estimated, and the marker's own bound from the same information
     (what `labtool plan` predicts, to say whether ml would fit the marker:
     `identifiability.marker_identified`)."""
-    model = TrajectoryModel(tracks, offset=False, marker=True)
+    model = TrajectoryModel(windows(tracks, ROUNDING_WINDOW), offset=False, marker=True)
     z = model.pack(params, model.initial_poses(params, 0.0, marker), 0.0, marker)
     profiled = normal_equations(model.each_block(z, (sigma_xy, sigma_theta))).S
     cov = np.linalg.pinv(profiled)

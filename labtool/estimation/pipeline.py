@@ -43,7 +43,7 @@ from labtool.estimation.preparation import Prepared, estimation_phases, prepare
 from labtool.estimation.preparation.stages import session_marker
 from labtool.estimation.preparation.wheels import WheelAngles
 from labtool.estimation.result import Estimate, FourParamEstimate, jsonable
-from labtool.estimation.tracks import MIN_TRACK_POSES, TrackSet, windows
+from labtool.estimation.tracks import MIN_TRACK_POSES, TrackSet
 from labtool.estimation.trajectory import axle_from_marker
 from labtool.estimation.units import units_problem
 from labtool.estimation.validation import (
@@ -891,10 +891,7 @@ def _bound(plan: _Plan, res: SessionResults) -> None:
         res.crlb = Bound.from_cov(np.array(ref.diagnostics.pop("crlb_cov")))
     else:
         fitted = ref.marker.correction if ref.marker is not None and ref.marker.estimated else None
-        # In ml's windows, whose bound ml's own diagnostics give when it ran: the same yardstick
-        # whichever methods ran, and one window's Jacobian at a time, not an hour's.
-        tracks = windows(plan.counts.tracks, ml.ROUNDING_WINDOW)
-        res.crlb = cramer_rao(tracks, ref.params, sxy, sth, marker=fitted)
+        res.crlb = cramer_rao(plan.counts.tracks, ref.params, sxy, sth, marker=fitted)  # in ml's windows
     res.crlb_noise = (sxy, sth if sth > 0 else math.nan)  # positions only: no heading noise (null)
     res.noise = noise_summary(ref)
     if res.identifiability is not None:

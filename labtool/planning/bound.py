@@ -30,8 +30,7 @@ import numpy as np
 
 from labtool.estimation.crlb import Bound, cramer_rao, cramer_rao_with_marker
 from labtool.estimation.identifiability import assess_positions, marker_identified, slip_unseen
-from labtool.estimation.methods.ml.options import ROUNDING_WINDOW
-from labtool.estimation.tracks import Track, windows
+from labtool.estimation.tracks import Track
 from labtool.kinematics.params import PARAM_NAMES
 from labtool.kinematics.profiles import RobotProfile
 from labtool.planning.arena import Arena
@@ -103,12 +102,10 @@ def planned_bound(
     rows, each pose's heading a nuisance), and whether the path turns enough is what ml's
     identifiability check (`assess_positions`) would say, which the full condition cannot tell."""
     tracks = [prediction_track(p, "identification", camera_period, heading) for p in predictions]
-    # ml's white-noise fit is in ROUNDING_WINDOW windows on a path longer than 180 s, and so is the
-    # bound `estimate` reports beside it: the prediction is of the same (the model with slip below is
-    # of whole tracks, as its fit is).
-    fitted_tracks = windows(tracks, ROUNDING_WINDOW)
-    known = cramer_rao(fitted_tracks, profile.nominal, sigma_xy, sigma_theta)
-    with_marker = cramer_rao_with_marker(fitted_tracks, profile.nominal, sigma_xy, sigma_theta)
+    # (in ml's windows past 180 s, as `estimate` reports it; the model with slip below is of whole
+    # tracks, as its fit is)
+    known = cramer_rao(tracks, profile.nominal, sigma_xy, sigma_theta)
+    with_marker = cramer_rao_with_marker(tracks, profile.nominal, sigma_xy, sigma_theta)
     marker_std = [float(v) for v in with_marker.marker_std]
     positions = None if heading else assess_positions(tracks, profile.nominal)
     known_ok = math.isfinite(known.condition) and known.condition < MAX_CONDITION
