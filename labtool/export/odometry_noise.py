@@ -48,7 +48,7 @@ from typing import Any
 
 import numpy as np
 
-from labtool.export.tables import pose_source_noun
+from labtool.export.tables import modelled_slip, pose_source_noun
 from labtool.kinematics.params import Params
 from labtool.session.data import Phase, SessionData
 
@@ -133,11 +133,8 @@ def _sigma_theta(results: dict[str, Any], method: str) -> float | None:
 def _from_model(results: dict[str, Any]) -> float | None:
     """k as the model with slip estimated it (`noise.slip_m_per_sqrt_m`, squared), or None where ml
     kept the white-noise model (its 0 is then no measurement) or a hand-edited file says nonsense."""
-    noise = results.get("noise") or {}
-    slip = noise.get("slip_m_per_sqrt_m")
-    if "slip" not in str(noise.get("model") or "") or not isinstance(slip, int | float):
-        return None
-    return float(slip) ** 2 if math.isfinite(slip) and 0 < slip < 1 else None
+    slip = modelled_slip(results.get("noise") or {})
+    return slip**2 if slip is not None and slip < 1 else None
 
 
 def _from_fit(results: dict[str, Any], data: SessionData, params: Params) -> float | None:

@@ -34,6 +34,14 @@ def _number(value: Any) -> float | None:
     return float(value) if math.isfinite(value) else None
 
 
+def modelled_slip(noise: dict[str, Any]) -> float | None:
+    """The wheels' slip (m per root metre rolled) that ml's model with slip estimated, from results.json
+    `noise`; None where that model was not fitted (the white model's 0 is no estimate) or the number is
+    none (a hand-edited file). A pooled estimate's per-session slips are not one number: None too."""
+    slip = _number(noise.get("slip_m_per_sqrt_m"))
+    return slip if slip is not None and slip > 0 and "slip" in str(noise.get("model")) else None
+
+
 def mm(value: Any, digits: int = 3) -> str:
     v = _number(value)
     return "-" if v is None else _fixed(v * 1000, digits)
@@ -414,8 +422,8 @@ def noise_words(results: dict[str, Any]) -> str:
         values = [v for v in (_number(x) for x in slip.values()) if v is not None]
         slip = max(values) if values else None
         return f"{poses} and wheel slip (up to {slip * 1000:.2g} mm per root metre rolled, estimated)"
-    slip = _number(slip)
-    if slip is not None and slip > 0 and "slip" in str(noise.get("model")):
+    slip = modelled_slip(noise)
+    if slip is not None:
         return f"{poses} and wheel slip ({slip * 1000:.2g} mm per root metre rolled, estimated)"
     return poses
 
