@@ -255,7 +255,7 @@ class Refit:
     def __init__(self, z: np.ndarray, blocks: list[TrackBlock], weights: list[np.ndarray]) -> None:
         self.z = z
         self._blocks = blocks
-        self._weights = weights  # the weighted rows are made per stretch: a copy of J would double it
+        self._weights = weights  # rows weighted per stretch, each fold anew (a multiply): a copy doubles J
 
     def on(self, times: np.ndarray) -> Params:
         """The parameters refitted on the samples at `times` (runs of them within a track are stretches)."""
